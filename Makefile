@@ -1,0 +1,32 @@
+# Two entry points for a fresh machine (Debian/Ubuntu, Python >= 3.10):
+#   make run    install everything, then run the main job on the embedded default
+#   make test   install everything, then run the whole test suite
+VENV   ?= .venv
+PYTHON ?= python3
+PY     := $(VENV)/bin/python
+SUDO   := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
+
+.PHONY: run test test-slow install system-deps clean
+
+run: install
+	$(VENV)/bin/s2p2-edge preview --camera synthetic --frames 4 --out preview.png
+
+test: install
+	$(PY) -m pytest
+
+test-slow: install
+	$(PY) -m pytest -m slow
+
+install: system-deps $(VENV)/.installed
+
+# pyrealsense2 needs the USB library at import time, also for recordings.
+system-deps:
+	@dpkg -s libusb-1.0-0 >/dev/null 2>&1 || { $(SUDO) apt-get update -qq && $(SUDO) apt-get install -y -qq libusb-1.0-0; }
+
+$(VENV)/.installed: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q -e ".[dev]"
+	touch $@
+
+clean:
+	rm -rf $(VENV) preview.png

@@ -1,0 +1,51 @@
+"""Arguments shared by every subcommand that reads a frame source."""
+
+from __future__ import annotations
+
+import argparse
+
+from ..sources import CAMERA_HELP, SourceOptions, make_source
+from ..sources.realsense.config import FILTER_ORDER
+
+
+def positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got '{text}'") from None
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
+    return value
+
+
+def filter_list(text: str) -> tuple[str, ...]:
+    names = tuple(n.strip() for n in text.split(",") if n.strip())
+    unknown = [n for n in names if n not in FILTER_ORDER]
+    if unknown:
+        raise argparse.ArgumentTypeError(f"unknown filter(s) {', '.join(unknown)}; choose from {', '.join(FILTER_ORDER)}")
+    return names
+
+
+def add_source_arguments(parser: argparse.ArgumentParser, *, frames_default: int | None,
+                         camera_default: str | None = "synthetic") -> None:
+    group = parser.add_argument_group("frame source")
+    group.add_argument("--camera", default=camera_default, required=camera_default is None,
+                       help=f"where frames come from: {CAMERA_HELP} (default: %(default)s)")
+    group.add_argument("--frames", type=positive_int, default=frames_default,
+                       help="stop after this many frames (a synthetic or live source never ends by itself)"
+                            + (" (default: %(default)s)" if frames_default else ""))
+    group.add_argument("--width", type=positive_int, help="colour/depth width for live cameras and synthetic frames")
+    group.add_argument("--height", type=positive_int, help="colour/depth height for live cameras and synthetic frames")
+    group.add_argument("--fps", type=positive_int, help="frame rate for live cameras (and nominal rate elsewhere)")
+    group.add_argument("--realtime", action="store_true",
+                       help="recordings: play at the recorded pace and drop frames like a live camera")
+    group.add_argument("--loop", action="store_true", help="recordings and folders: start again at the end")
+    group.add_argument("--filters", type=filter_list, default=(),
+                       help=f"RealSense depth filters, comma-separated, from {', '.join(FILTER_ORDER)} "
+                            "(run in the SDK's order)")
+
+
+def source_from_args(args: argparse.Namespace):
+    options = SourceOptions(width=args.width, height=args.height, fps=args.fps, realtime=args.realtime,
+                            loop=args.loop, filters=args.filters)
+    return make_source(args.camera, options)

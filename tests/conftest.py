@@ -1,0 +1,15 @@
+import os
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+#: The real RealSense D415 frames beside a developer's checkout; a user's fresh clone has none.
+GMRPD = Path(os.environ.get("S2P2_GMRPD", REPO.parent / "shared" / "data" / "gmrpd"))
+
+
+@pytest.fixture(scope="session")
+def gmrpd() -> Path:
+    if not (GMRPD / "camera.json").is_file():
+        pytest.skip(f"real GMRPD frames not found at {GMRPD} (set S2P2_GMRPD to use them)")
+    return GMRPD
