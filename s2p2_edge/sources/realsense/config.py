@@ -35,6 +35,8 @@ class RealSenseConfig:
     width: int = 640
     height: int = 480
     fps: int = 30
+    depth_width: int | None = None  # default: the colour size (depth is aligned to colour either way)
+    depth_height: int | None = None
     filters: tuple[str, ...] = ()
     realtime: bool = False
     loop: bool = False
@@ -53,3 +55,7 @@ class RealSenseConfig:
         self.filters = tuple(f for f in FILTER_ORDER if f in self.filters)
         if self.file is not None:
             self.file = Path(self.file)
+
+    @property
+    def depth_size(self) -> tuple[int, int]:
+        return (self.depth_width or self.width, self.depth_height or self.height)

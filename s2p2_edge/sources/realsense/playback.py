@@ -51,6 +51,7 @@ class PlaybackReader:
         self._ended = False
         self._closing = False
         self.dropped = 0
+        self._resumer: threading.Thread | None = None
         try:
             self._device = rs.context().load_device(str(path))
         except RuntimeError as err:
@@ -80,16 +81,26 @@ class PlaybackReader:
             by_sensor.setdefault(id(sensor), (sensor, []))[1].append(profile)
         self._sensors = [s for s, _ in by_sensor.values()]
         try:
+            # Hold the playback until every sensor streams, or the first sensor started would
+            # get frames whose partners the others are not yet there to receive.
+            self.playback.pause()
             for sensor, profiles in by_sensor.values():
                 sensor.open(profiles)
                 sensor.start(self._on_frame)
         except RuntimeError as err:
             raise SourceError(f"cannot start playing {self._path}: {sdk_message(err)}") from None
+        # resume() may deliver frames in the calling thread, and our callbacks block until the
+        # reader takes them: resume from a thread of its own so the reader is never the one blocked.
+        self._resumer = threading.Thread(target=self.playback.resume, name="s2p2-playback-resume", daemon=True)
+        self._resumer.start()
 
     def close(self) -> None:
         with self._cond:
             self._closing = True
             self._cond.notify_all()
+        if self._resumer is not None:
+            self._resumer.join(timeout=2.0)
+            self._resumer = None
         for sensor in getattr(self, "_sensors", []):
             for call in (sensor.stop, sensor.close):
                 try:

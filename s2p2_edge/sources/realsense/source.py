@@ -13,6 +13,7 @@ from ...geometry import Intrinsics, depth_from_raw, register_depth
 from ..base import END_OF_STREAM, EndOfStream, FrameSource, SourceError, SourceInfo, SourceUnavailable
 from ._sdk import import_pyrealsense2, sdk_message
 from .config import PLAYBACK_SUFFIXES, RealSenseConfig
+from .live import LiveCamera, find_device, select_profiles
 from .playback import PlaybackReader
 
 class _FrameDecoder:
@@ -123,13 +124,14 @@ def _colour_converter(rs, fmt):
 class RealSenseSource(FrameSource):
     """A live RealSense camera, or a ``.db3``/``.bag`` recording when ``config.file`` is set."""
 
-    def __init__(self, config: RealSenseConfig) -> None:
+    def __init__(self, config: RealSenseConfig, device=None) -> None:
+        """``device``: a ``pyrealsense2.device`` to use instead of looking one up by serial (tests, embedding)."""
         super().__init__()
         self.config = config
         self.kind = "file" if config.file is not None else "realsense"
+        self._device = device
         self._rs = None
-        self._pipeline = None
-        self._queue = None
+        self._camera: LiveCamera | None = None
         self._reader: PlaybackReader | None = None
         self._decoder: _FrameDecoder | None = None
         self._device_info: dict = {}
@@ -152,19 +154,10 @@ class RealSenseSource(FrameSource):
             self._start_live()
 
     def _close_impl(self) -> None:
-        self._stop_pipeline()
+        self._disconnect()
         if self._reader is not None:
             self._reader.close()
             self._reader = None
-
-    def _stop_pipeline(self) -> None:
-        if self._pipeline is not None:
-            try:
-                self._pipeline.stop()
-            except RuntimeError:
-                pass  # already stopped, e.g. the device is gone
-        self._pipeline = None
-        self._queue = None
 
     # -- recordings -------------------------------------------------------------
 
@@ -209,38 +202,26 @@ class RealSenseSource(FrameSource):
     # -- live camera -------------------------------------------------------------
 
     def _start_live(self) -> None:
-        rs = self._rs
-        devices = list(rs.context().query_devices())
-        serials = [d.get_info(rs.camera_info.serial_number) for d in devices]
-        if not devices:
-            raise SourceError("no RealSense camera found (is it plugged in, and are the udev rules installed?)")
-        if self.config.serial is not None and self.config.serial not in serials:
-            raise SourceError(f"no RealSense camera with serial {self.config.serial}; found {', '.join(serials)}")
-        self._connect()
+        try:
+            self._connect()
+        except SourceUnavailable as err:  # at start-up a missing camera is an error, not a wait
+            raise SourceError(str(err)) from None
 
     def _connect(self) -> None:
         rs, c = self._rs, self.config
-        cfg = rs.config()
-        if c.serial is not None:
-            cfg.enable_device(c.serial)
-        cfg.enable_stream(rs.stream.depth, c.width, c.height, rs.format.z16, c.fps)
-        cfg.enable_stream(rs.stream.color, c.width, c.height, rs.format.bgr8, c.fps)
-        pipeline = rs.pipeline()
-        queue = rs.frame_queue(1, keep_frames=True)  # depth 1: the newest frame wins
-        try:
-            profile = pipeline.start(cfg, queue)
-        except RuntimeError as err:
-            raise SourceUnavailable(f"cannot start the RealSense camera at {c.width}x{c.height}@{c.fps}: "
-                                    f"{_reason(err)}") from None
-        try:
-            self._decoder = _FrameDecoder(rs, profile.get_stream(rs.stream.depth).as_video_stream_profile(),
-                                          profile.get_stream(rs.stream.color).as_video_stream_profile(), c)
-        except (SourceError, RuntimeError) as err:
-            pipeline.stop()
-            raise SourceError(f"the RealSense camera's streams are unusable: {err}") from None
-        self._pipeline, self._queue = pipeline, queue
-        self._device_info = _camera_info(rs, profile.get_device())
+        device = self._device if self._device is not None else find_device(rs, c.serial)
+        profiles = select_profiles(rs, device, (c.width, c.height), c.depth_size, c.fps)
+        (_, depth), (_, colour) = profiles["depth"], profiles["colour"]
+        decoder = _FrameDecoder(rs, depth, colour, c)
+        self._camera = LiveCamera(rs, device, profiles)
+        self._decoder = decoder
+        self._device_info = _camera_info(rs, device)
         self._backoff_s = c.reconnect_initial_s
+
+    def _disconnect(self) -> None:
+        if self._camera is not None:
+            self._camera.stop()
+            self._camera = None
 
     def _reconnect(self) -> None:
         """One reconnection attempt, after waiting out the back-off; raises SourceUnavailable on failure."""
@@ -257,21 +238,20 @@ class RealSenseSource(FrameSource):
         self.reconnects += 1
 
     def _read_live(self) -> Frame:
-        if self._pipeline is None:
+        if self._camera is None:
             self._reconnect()
-        try:
-            frame = self._queue.wait_for_frame(int(self.config.frame_timeout_s * 1000))
-        except RuntimeError:
-            self._stop_pipeline()
+        frameset = self._camera.wait(int(self.config.frame_timeout_s * 1000))
+        if frameset is None:
+            self._disconnect()
             self._next_attempt = time.monotonic() + self._backoff_s
             raise SourceUnavailable(f"the RealSense camera delivered no frame for {self.config.frame_timeout_s} s; "
-                                    "reconnecting") from None
+                                    "reconnecting")
         try:
-            result = self._decoder.decode_frameset(frame.as_frameset(), self._seq)
+            frame = self._decoder.decode_frameset(frameset, self._seq)
         except RuntimeError as err:
             raise SourceError(f"cannot decode a RealSense frame: {sdk_message(err)}") from None
         self._seq += 1
-        return result
+        return frame
 
     # -- reading -------------------------------------------------------------------
 
@@ -282,7 +262,7 @@ class RealSenseSource(FrameSource):
 
     @property
     def connected(self) -> bool:
-        return self._pipeline is not None
+        return self._camera is not None or self._reader is not None
 
     def _info_impl(self) -> SourceInfo:
         d = self._decoder
@@ -300,7 +280,7 @@ class RealSenseSource(FrameSource):
     def _depth_scale(self) -> float:
         rs = self._rs
         device = self._reader.playback if self._reader is not None else (
-            self._pipeline.get_active_profile().get_device() if self._pipeline is not None else None)
+            self._camera.device if self._camera is not None else None)
         try:
             return float(device.first_depth_sensor().get_option(rs.option.depth_units))
         except (RuntimeError, AttributeError):
@@ -314,9 +294,3 @@ def _camera_info(rs, device) -> dict:
         if device.supports(field_):
             info[key] = device.get_info(field_)
     return info
-
-
-def _reason(err: Exception) -> str:
-    """The useful tail of the SDK's 'Failed to resolve request ... Reason: X' messages."""
-    text = sdk_message(err)
-    return text.split("Reason: ", 1)[-1]
