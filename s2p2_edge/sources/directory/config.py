@@ -19,7 +19,8 @@ class DirectoryConfig:
     (uint16 depth units, 0 = none), optional ``label/NAME.png`` (uint8: 0 other,
     1 drivable, 2 obstacle) and ``camera.json`` (width, height, fx, fy, cx, cy,
     optional depth_scale_m, max_range_m and an ``extrinsics`` object with height,
-    pitch, roll, yaw, x, y). Frames are read in name order.
+    pitch, roll, yaw, x, y, for every frame) and optional ``extrinsics/NAME.json``
+    (one frame's camera mounting). Frames are read in name order.
     """
 
     path: Path

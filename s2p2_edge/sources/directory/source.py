@@ -73,13 +73,20 @@ class DirectorySource(FrameSource):
         label_file = root / "label" / f"{name}.png"
         if self._has_label and label_file.is_file():
             label = _imread(label_file, cv2.IMREAD_UNCHANGED, np.uint8, 2)
+        extrinsics = self.extrinsics
+        extrinsics_file = root / "extrinsics" / f"{name}.json"
+        if extrinsics_file.is_file():
+            try:
+                extrinsics = Extrinsics.from_dict(json.loads(extrinsics_file.read_text()))
+            except (json.JSONDecodeError, GeometryError, TypeError, AttributeError) as err:
+                raise SourceError(f"{extrinsics_file} is not a valid camera mounting: {err}") from None
         k = self.intrinsics
         for what, arr in (("image", image), ("depth", raw), ("label", label)):
             if arr is not None and arr.shape[:2] != (k.height, k.width):
                 raise SourceError(f"{name}: {what} is {arr.shape[1]}x{arr.shape[0]} but camera.json says "
                                   f"{k.width}x{k.height}")
         frame = Frame(image=image, depth=depth_from_raw(raw, self.depth_scale, self.max_range), intrinsics=k,
-                      timestamp_ns=time.time_ns(), seq=self._seq, label=label, extrinsics=self.extrinsics,
+                      timestamp_ns=time.time_ns(), seq=self._seq, label=label, extrinsics=extrinsics,
                       depth_scale=self.depth_scale)
         self._seq += 1
         return frame
@@ -107,7 +114,11 @@ def _imread(path: Path, flags: int, dtype, ndim: int) -> np.ndarray:
 
 
 class DirectoryWriter:
-    """Writes frames in the layout :class:`DirectorySource` reads (``NAME`` = zero-padded sequence)."""
+    """Writes frames in the layout :class:`DirectorySource` reads (``NAME`` = zero-padded sequence).
+
+    A frame's extrinsics, when it has them, go to ``extrinsics/NAME.json`` (they may change from
+    frame to frame, as in the synthetic world).
+    """
 
     def __init__(self, path: str | Path, depth_scale: float | None = None) -> None:
         self.path = Path(path)
@@ -128,8 +139,6 @@ class DirectoryWriter:
             if self.depth_scale is None:
                 self.depth_scale = frame.depth_scale
             self._camera = {**frame.intrinsics.to_dict(), "depth_scale_m": self.depth_scale}
-            if frame.extrinsics is not None:
-                self._camera["extrinsics"] = frame.extrinsics.to_dict()
             (self.path / "camera.json").write_text(json.dumps(self._camera, indent=2) + "\n")
         elif frame.intrinsics.to_dict() != {k: self._camera[k] for k in frame.intrinsics.to_dict()}:
             raise SourceError(f"frame {frame.seq} has other intrinsics than the first; a folder keeps one camera model")
@@ -138,6 +147,9 @@ class DirectoryWriter:
         _imwrite(self.path / "depth_u16" / name, depth_to_raw(frame.depth, self.depth_scale))
         if frame.label is not None:
             _imwrite(self.path / "label" / name, frame.label)
+        if frame.extrinsics is not None:
+            (self.path / "extrinsics").mkdir(exist_ok=True)
+            (self.path / "extrinsics" / name).with_suffix(".json").write_text(json.dumps(frame.extrinsics.to_dict()))
         self.frames_written += 1
 
     def close(self) -> None:
