@@ -100,3 +100,4 @@ class LiveCamera:
                 except RuntimeError:
                     pass  # the device is gone or was never started
         self._sensors = []
+        self.profiles = {}  # let the SDK objects go while Python still runs (see playback.close)

@@ -112,6 +112,11 @@ class PlaybackReader:
             self._incoming.clear()
             for pending in self._pending.values():
                 pending.clear()
+        # Destroy the playback device now, while Python still runs: destroyed at interpreter exit,
+        # its threads call back into a finalising interpreter and the SDK aborts the process.
+        self.profiles = {}
+        self.playback = None
+        self._device = None
 
     # -- SDK threads ----------------------------------------------------------------
 

@@ -1,0 +1,260 @@
+"""Sensor and perception noise: RealSense-like depth, colour-sensor noise, and segmentation-label noise.
+
+All models are frozen dataclasses with an ``apply(array, rng)`` method that
+returns a new array and never modifies its input; for a given ``rng`` state the
+result is deterministic. They are vectorised (numpy and OpenCV); the only Python
+loops run over a handful of blobs.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from ..frame import LABEL_DRIVABLE, LABEL_OBSTACLE, LABEL_OTHER
+from ..geometry import DEFAULT_MAX_RANGE_M
+
+#: Image width the pixel sizes in these models are given for; they scale with the real width.
+REFERENCE_WIDTH = 320
+
+
+def as_rng(rng: np.random.Generator | int | None) -> np.random.Generator:
+    """A Generator from a Generator (returned as is), a seed, or None (seed 0)."""
+    if isinstance(rng, np.random.Generator):
+        return rng
+    return np.random.default_rng(0 if rng is None else rng)
+
+
+def smooth_field(shape: tuple[int, int], rng: np.random.Generator, cells: tuple[int, int] = (4, 5)) -> np.ndarray:
+    """A smooth random field in [-1, 1] of ``shape`` (H, W), varying over about ``cells`` blobs."""
+    coarse = rng.uniform(-1.0, 1.0, size=cells).astype(np.float32)
+    return np.clip(cv2.resize(coarse, (shape[1], shape[0]), interpolation=cv2.INTER_CUBIC), -1.0, 1.0)
+
+
+def _blobs(shape: tuple[int, int], fraction: float, size: float, rng: np.random.Generator) -> np.ndarray:
+    """Boolean mask of round-ish blobs about ``size`` pixels across covering about ``fraction`` of ``shape``.
+
+    A coarse random on/off grid, smoothly upsampled and thresholded; the
+    threshold is jittered by a second random field so the blobs are irregular.
+    """
+    h, w = shape
+    size = max(size, 1.0)
+    coarse_shape = (max(int(round(h / size)), 1), max(int(round(w / size)), 1))
+    coarse = (rng.random(coarse_shape) < fraction).astype(np.float32)
+    jitter = rng.uniform(0.3, 0.7, size=coarse_shape).astype(np.float32)
+    up = cv2.resize(coarse, (w, h), interpolation=cv2.INTER_LINEAR)
+    return up > cv2.resize(jitter, (w, h), interpolation=cv2.INTER_NEAREST)
+
+
+# --------------------------------------------------------------------------- depth
+
+
+@dataclass(frozen=True)
+class DepthNoise:
+    """An Intel RealSense D415-like depth error model, applied to a true depth image in metres.
+
+    * Gaussian error with ``sigma = z**2 * subpixel / (f_native * baseline)``
+      (Intel's RMS-error formula), ``f_native`` the focal length in pixels of the
+      native ``native_width``-wide depth imager with ``native_hfov_deg``;
+    * quantisation to ``quantum_m`` (the 1 mm depth unit);
+    * no reading nearer than ``min_range_m`` or beyond ``max_range_m``;
+    * holes: blobs of zeros of two sizes, about ``hole_size_px`` and
+      ``big_hole_size_px`` across, covering about ``hole_fraction`` and
+      ``big_hole_fraction`` of the image, plus speckle dropouts that grow with
+      range (probability ``far_dropout * (z / max_range_m)**2`` per pixel);
+    * the D415's invalid band at the left (``left_band_fraction`` of the width)
+      and ``right_invalid_cols`` columns at the right.
+
+    Pixel sizes are for a 320-wide image and scale with the width.
+    """
+
+    baseline_m: float = 0.055
+    subpixel: float = 0.08
+    native_width: int = 1280
+    native_hfov_deg: float = 65.0
+    quantum_m: float = 0.001
+    min_range_m: float = 0.3
+    max_range_m: float = DEFAULT_MAX_RANGE_M
+    hole_fraction: float = 0.006
+    hole_size_px: float = 5.0
+    big_hole_fraction: float = 0.004
+    big_hole_size_px: float = 16.0
+    far_dropout: float = 0.08
+    left_band_fraction: float = 0.04
+    right_invalid_cols: int = 2
+
+    @property
+    def native_focal_px(self) -> float:
+        return (self.native_width / 2.0) / math.tan(math.radians(self.native_hfov_deg) / 2.0)
+
+    def sigma(self, z: np.ndarray | float) -> np.ndarray | float:
+        """Standard deviation in metres of a reading at true depth ``z`` metres."""
+        return np.square(z) * (self.subpixel / (self.native_focal_px * self.baseline_m))
+
+    def left_band_px(self, width: int) -> int:
+        return int(round(self.left_band_fraction * width))
+
+    def apply(self, depth: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """Noisy float32 depth in metres (0 = none) from a true depth image (0 = nothing there)."""
+        z = np.asarray(depth, dtype=np.float32)
+        h, w = z.shape
+        valid = z > 0
+        noise = rng.standard_normal(z.shape, dtype=np.float32)
+        out = z + noise * self.sigma(z).astype(np.float32)
+        if self.quantum_m > 0:
+            out = np.round(out * np.float32(1.0 / self.quantum_m)) * np.float32(self.quantum_m)
+        valid &= (out >= self.min_range_m) & (out <= self.max_range_m)
+        for fraction, size_px in ((self.hole_fraction, self.hole_size_px),
+                                  (self.big_hole_fraction, self.big_hole_size_px)):
+            valid &= ~_blobs((h, w), fraction, size_px * w / REFERENCE_WIDTH, rng)
+        if self.far_dropout > 0:
+            p_drop = np.float32(self.far_dropout / self.max_range_m ** 2) * z * z
+            valid &= rng.random(z.shape, dtype=np.float32) >= p_drop
+        valid[:, : self.left_band_px(w)] = False
+        if self.right_invalid_cols > 0:
+            valid[:, w - self.right_invalid_cols:] = False
+        return np.where(valid, out, np.float32(0.0)).astype(np.float32)
+
+
+# --------------------------------------------------------------------------- colour
+
+
+@dataclass(frozen=True)
+class ImageNoise:
+    """Colour-sensor effects on a float image (0..255 BGR): slight optical blur, then zero-mean noise.
+
+    The noise has standard deviation ``sigma`` digital numbers and a triangular
+    distribution (the sum of two uniform draws): close to Gaussian, and several
+    times cheaper to draw, which matters at tens of thousands of frames.
+    """
+
+    sigma: float = 2.5  # digital numbers
+    blur_sigma_px: float = 0.6
+
+    #: Standard deviation of the sum of two uniform int8 draws.
+    _TRIANGULAR_STD = math.sqrt(2.0 * (256.0 ** 2 - 1.0) / 12.0)
+
+    def apply(self, image: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """Float (H, W, 3) in 0..255 -> uint8 BGR."""
+        img = np.asarray(image, dtype=np.float32)
+        if self.blur_sigma_px > 0:
+            img = cv2.GaussianBlur(img, (3, 3), self.blur_sigma_px)
+        if self.sigma > 0:
+            draws = rng.integers(-128, 128, size=(2,) + img.shape, dtype=np.int8)
+            noise = draws[0].astype(np.float32)
+            noise += draws[1]
+            img = img + noise * np.float32(self.sigma / self._TRIANGULAR_STD)
+        return np.clip(img + 0.5, 0, 255).astype(np.uint8)
+
+
+# --------------------------------------------------------------------------- labels
+
+
+@dataclass(frozen=True)
+class LabelNoise:
+    """Segmentation errors a real network makes, scaled by one ``strength`` in [0, 1].
+
+    At ``strength`` s:
+
+    * the drivable area's boundary moves in or out by up to ``s * max_boundary_px``
+      pixels, smoothly varying over the image (erosion in some places, dilation in
+      others); pixels it gives up take the nearer of the obstacle / other labels;
+    * each obstacle blob smaller than ``small_blob_fraction`` of the image is
+      missed with probability ``s * miss_probability`` (it takes its surroundings'
+      majority label);
+    * about ``s * spurious_blobs`` false obstacle blobs (ellipses up to
+      ``spurious_size_px`` across) appear on the drivable area.
+
+    ``strength == 0`` returns an equal copy. Pixel sizes are for a 320-wide
+    image and scale with the width.
+    """
+
+    strength: float = 0.5
+    max_boundary_px: float = 16.0
+    miss_probability: float = 0.6
+    small_blob_fraction: float = 0.03
+    spurious_blobs: float = 8.0
+    spurious_size_px: float = 20.0
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.strength <= 1.0:
+            raise ValueError(f"label-noise strength must be in [0, 1], got {self.strength}")
+
+    def apply(self, label: np.ndarray, rng: np.random.Generator | int | None = None) -> np.ndarray:
+        """A perturbed copy of a uint8 (H, W) label image (0 other, 1 drivable, 2 obstacle)."""
+        label = np.asarray(label)
+        if label.ndim != 2:
+            raise ValueError(f"label must be (H, W), got shape {label.shape}")
+        out = label.astype(np.uint8, copy=True)
+        if self.strength == 0.0:
+            return out
+        rng = as_rng(rng)
+        scale = label.shape[1] / REFERENCE_WIDTH
+        out = self._move_boundary(out, self.strength * self.max_boundary_px * scale, rng)
+        out = self._miss_obstacles(out, rng)
+        out = self._add_spurious(out, self.spurious_size_px * scale, rng)
+        return out
+
+    def _move_boundary(self, label: np.ndarray, radius: float, rng: np.random.Generator) -> np.ndarray:
+        field = smooth_field(label.shape, rng)
+        drivable = label == LABEL_DRIVABLE
+        if radius <= 0 or drivable.all() or not drivable.any():
+            return label
+        dist_in = cv2.distanceTransform(drivable.astype(np.uint8), cv2.DIST_L2, 3)
+        dist_out = cv2.distanceTransform((~drivable).astype(np.uint8), cv2.DIST_L2, 3)
+        signed = np.where(drivable, dist_in - 0.5, 0.5 - dist_out)
+        new_drivable = signed + radius * field > 0
+        out = label.copy()
+        out[new_drivable & ~drivable] = LABEL_DRIVABLE
+        lost = drivable & ~new_drivable
+        if lost.any():
+            to_obstacle = cv2.distanceTransform((label != LABEL_OBSTACLE).astype(np.uint8), cv2.DIST_L2, 3)
+            to_other = cv2.distanceTransform((label != LABEL_OTHER).astype(np.uint8), cv2.DIST_L2, 3)
+            out[lost] = np.where(to_obstacle[lost] <= to_other[lost], LABEL_OBSTACLE, LABEL_OTHER)
+        return out
+
+    def _miss_obstacles(self, label: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        obstacle = (label == LABEL_OBSTACLE).astype(np.uint8)
+        count, comp, stats, _ = cv2.connectedComponentsWithStats(obstacle, connectivity=8)
+        if count <= 1:
+            return label
+        draws = rng.random(count)
+        small = stats[:, cv2.CC_STAT_AREA] < self.small_blob_fraction * label.size
+        missed = np.nonzero(small & (draws < self.strength * self.miss_probability))[0]
+        out = label.copy()
+        h, w = label.shape
+        for k in missed[missed > 0]:
+            x, y, bw, bh = stats[k, :4]
+            x0, y0, x1, y1 = max(x - 3, 0), max(y - 3, 0), min(x + bw + 3, w), min(y + bh + 3, h)
+            blob = comp[y0:y1, x0:x1] == k
+            ring = cv2.dilate(blob.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool) & ~blob
+            around = label[y0:y1, x0:x1][ring]
+            around = around[around != LABEL_OBSTACLE]
+            fill = np.bincount(around, minlength=3).argmax() if around.size else LABEL_DRIVABLE
+            out[y0:y1, x0:x1][blob] = fill
+        return out
+
+    def _add_spurious(self, label: np.ndarray, size: float, rng: np.random.Generator) -> np.ndarray:
+        n = int(rng.poisson(self.strength * self.spurious_blobs))
+        rows, cols = np.nonzero(label == LABEL_DRIVABLE)
+        if n == 0 or len(rows) == 0:
+            return label
+        mask = np.zeros(label.shape, dtype=np.uint8)
+        picks = rng.integers(len(rows), size=n)
+        axes = rng.uniform(0.2, 0.5, size=(n, 2)) * size
+        angles = rng.uniform(0.0, 180.0, size=n)
+        for k in range(n):
+            centre = (int(cols[picks[k]]), int(rows[picks[k]]))
+            half_axes = (max(int(round(axes[k, 0])), 1), max(int(round(axes[k, 1])), 1))
+            cv2.ellipse(mask, centre, half_axes, float(angles[k]), 0.0, 360.0, 1, -1)
+        out = label.copy()
+        out[(mask > 0) & (label == LABEL_DRIVABLE)] = LABEL_OBSTACLE
+        return out
+
+
+def perturb_labels(label: np.ndarray, strength: float, rng: np.random.Generator | int | None = None) -> np.ndarray:
+    """Shorthand for ``LabelNoise(strength).apply(label, rng)``."""
+    return LabelNoise(strength=strength).apply(label, rng)
