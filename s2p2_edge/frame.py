@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Protocol
 
 import numpy as np
@@ -50,6 +50,22 @@ class Frame:
             raise ValueError(f"depth must be float32 ({h}, {w}), got {self.depth.dtype} {self.depth.shape}")
         if self.label is not None and (self.label.shape != (h, w) or self.label.dtype != np.uint8):
             raise ValueError(f"label must be uint8 ({h}, {w}), got {self.label.dtype} {self.label.shape}")
+
+    def resized(self, width: int, height: int) -> "Frame":
+        """The frame at another size: area-averaged image, nearest-neighbour depth and label
+        (so no depth is invented between a foreground and a background surface)."""
+        if (width, height) == (self.width, self.height):
+            return self
+        import cv2
+
+        return replace(
+            self,
+            image=cv2.resize(self.image, (width, height), interpolation=cv2.INTER_AREA),
+            depth=cv2.resize(self.depth, (width, height), interpolation=cv2.INTER_NEAREST),
+            label=None if self.label is None else cv2.resize(self.label, (width, height),
+                                                             interpolation=cv2.INTER_NEAREST),
+            intrinsics=self.intrinsics.scaled(width, height),
+        )
 
     @property
     def width(self) -> int:

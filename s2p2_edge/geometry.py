@@ -350,6 +350,23 @@ def project_body_points(points_b: np.ndarray, extrinsics: Extrinsics, intrinsics
     return points_to_pixels(body_to_camera(points_b, extrinsics), intrinsics)
 
 
+def ground_under_pixels(intrinsics: Intrinsics, extrinsics: Extrinsics,
+                        max_range: float = DEFAULT_MAX_RANGE_M) -> tuple[np.ndarray, np.ndarray]:
+    """Where each pixel's ray meets the ground plane (body z = 0).
+
+    Returns the (H, W, 2) projected-body-frame points and the (H, W) depth (camera z,
+    metres) at which the ray reaches the ground; depth is 0 where the ray never meets
+    the ground in front of the camera or meets it beyond ``max_range``.
+    """
+    rays_b = intrinsics.rays() @ extrinsics.rotation.T  # body-frame direction per unit camera depth
+    down = rays_b[..., 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(down < -1e-9, -extrinsics.height / down, 0.0)
+    t[t > max_range] = 0.0
+    points = extrinsics.translation[:2] + t[..., None] * rays_b[..., :2]
+    return points, t.astype(np.float32)
+
+
 # --------------------------------------------------------------------------- 2-D poses
 
 

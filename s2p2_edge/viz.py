@@ -66,3 +66,36 @@ def write_png(path: str | Path, image: np.ndarray) -> Path:
         raise UsageError(f"cannot encode {path}")
     buf.tofile(path)
     return path
+
+
+#: BGR colours of costmap cells.
+COSTMAP_COLOURS = {"free": (235, 235, 235), "occupied": (40, 40, 40), "unknown": (150, 150, 150)}
+
+
+def costmap_image(cells: np.ndarray, scale: int = 4) -> np.ndarray:
+    """A costmap (rows along x forward, cols along y left) as a BGR picture seen from above.
+
+    Forward is up and the robot's left is on the left, so the robot sits at the bottom centre.
+    """
+    from .geometry import FREE, OCCUPIED
+
+    img = np.empty(cells.shape + (3,), dtype=np.uint8)
+    img[:] = COSTMAP_COLOURS["unknown"]
+    img[cells == FREE] = COSTMAP_COLOURS["free"]
+    img[cells == OCCUPIED] = COSTMAP_COLOURS["occupied"]
+    img = img[::-1, ::-1]  # x up, +y to the left
+    return cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
+
+
+def draw_path_on_costmap(img: np.ndarray, grid, path: np.ndarray, colour=(0, 0, 255), scale: int = 4,
+                         thickness: int = 2) -> np.ndarray:
+    """Draw a projected-body-frame path (metres) on a :func:`costmap_image` picture, in place."""
+    if len(path) == 0:
+        return img
+    rows = (np.asarray(path)[:, 0] - grid.x_min) / grid.resolution
+    cols = (np.asarray(path)[:, 1] - grid.y_min) / grid.resolution
+    px = ((grid.cols - cols) * scale).round().astype(np.int32)
+    py = ((grid.rows - rows) * scale).round().astype(np.int32)
+    cv2.polylines(img, [np.stack([px, py], axis=1)], False, colour, thickness, cv2.LINE_AA)
+    cv2.circle(img, (int(px[-1]), int(py[-1])), 2 * thickness, colour, -1, cv2.LINE_AA)
+    return img

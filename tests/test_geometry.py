@@ -204,3 +204,18 @@ def test_register_depth_reprojects_into_the_colour_camera():
     # an identity registration at equal resolution changes nothing
     same = g.register_depth(expected, colour, colour, np.eye(3), np.zeros(3))
     np.testing.assert_allclose(same, expected, rtol=1e-6)
+
+
+def test_ground_under_pixels_matches_projection(intr):
+    extr = g.Extrinsics(height=0.5, pitch=math.radians(10), roll=math.radians(1), x=0.2)
+    points, depth = g.ground_under_pixels(intr, extr)
+    assert points.shape == (intr.height, intr.width, 2)
+    hit = depth > 0
+    assert hit[-1].all() and not hit[0].any()  # the bottom row sees the floor, the top row the horizon
+    body = g.projected_to_body(points[hit])
+    u, v, z = g.project_body_points(body, extr, intr)
+    vv, uu = np.nonzero(hit)
+    np.testing.assert_allclose(u, uu, atol=1e-6)
+    np.testing.assert_allclose(v, vv, atol=1e-6)
+    np.testing.assert_allclose(z, depth[hit], rtol=1e-5)
+    np.testing.assert_allclose(depth, _plane_depth(intr, extr), rtol=1e-5)

@@ -1,0 +1,51 @@
+"""Costmaps in the projected body frame (S2P2 Algorithm 1).
+
+A :class:`Costmap` is an occupancy grid (``geometry.GridSpec``, 0.1 m cells by
+default) whose cells are ``geometry.FREE``, ``OCCUPIED`` or ``UNKNOWN``. After
+:func:`build_costmap` the free area has been constricted and the occupied area
+inflated by the robot's radius, so a planner may treat the robot as a point:
+**only FREE cells are traversable**; unknown cells never are.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..geometry import FREE, OCCUPIED, UNKNOWN, GridSpec
+
+
+@dataclass
+class Costmap:
+    grid: GridSpec
+    cells: np.ndarray  # (rows, cols) int8: FREE / OCCUPIED / UNKNOWN
+
+    def __post_init__(self) -> None:
+        if self.cells.shape != self.grid.shape:
+            raise ValueError(f"cells are {self.cells.shape} but the grid is {self.grid.shape}")
+        self.cells = np.asarray(self.cells, dtype=np.int8)
+
+    @classmethod
+    def filled(cls, grid: GridSpec, value: int = UNKNOWN) -> "Costmap":
+        return cls(grid, np.full(grid.shape, value, dtype=np.int8))
+
+    @property
+    def traversable(self) -> np.ndarray:
+        """Boolean (rows, cols): where the robot's reference point may be."""
+        return self.cells == FREE
+
+    @property
+    def occupied(self) -> np.ndarray:
+        return self.cells == OCCUPIED
+
+    def traversable_at(self, points: np.ndarray) -> np.ndarray:
+        """Whether each (N, 2) projected-body point lies in a traversable cell (off the grid: no)."""
+        rows, cols = self.grid.to_cells(np.atleast_2d(points))
+        inside = self.grid.contains(rows, cols)
+        out = np.zeros(rows.shape, dtype=bool)
+        out[inside] = self.traversable[rows[inside], cols[inside]]
+        return out
+
+    def free_fraction(self) -> float:
+        return float(self.traversable.mean())

@@ -1,0 +1,213 @@
+"""The PPG dataset on disk: one file per frame, one per sample, and a manifest.
+
+::
+
+    DIR/manifest.json                 config, camera, counts, the split of every frame
+    DIR/frames/FFFFFF.npz             image (BGR uint8), depth (uint16 mm), label, costmap cells,
+                                      truth and reference cells, point counts, intrinsics, extrinsics
+    DIR/frames/FFFFFF.json            intrinsics, extrinsics, which samples were planned (for the manifest)
+    DIR/samples/FFFFFF_KK.npz         goal (x, y, theta), nodes (25 x 2 m), ok, reason, goal_used,
+                                      path_label and goal_label (bit-packed)
+    DIR/preview.png
+
+``FFFFFF`` is the frame's index in the source, so shards of one source (``--shard i/n``
+takes every n-th frame from the i-th) never collide, a run that was interrupted resumes
+by skipping frames whose files are complete, and shard folders merge by copying files.
+Every file is written to a temporary name and renamed, so a file that exists is whole.
+The split (the paper's 60/20/20) is a function of the frame index and the seed, so it
+does not depend on sharding, and all samples of one frame fall into one split.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .. import __version__
+from ..errors import UsageError
+from ..geometry import Extrinsics, GridSpec, Intrinsics, depth_to_raw
+from .costmap import Costmap
+from .pipeline import FrameResult
+
+SPLITS = (("train", 0.6), ("val", 0.2), ("test", 0.2))
+FORMAT_VERSION = 1
+
+
+def split_of(index: int, seed: int) -> str:
+    h = int.from_bytes(hashlib.sha256(f"{seed}:{index}".encode()).digest()[:8], "little") / 2.0**64
+    edge = 0.0
+    for name, share in SPLITS:
+        edge += share
+        if h < edge:
+            return name
+    return SPLITS[-1][0]
+
+
+def _atomic_savez(path: Path, **arrays) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as fh:
+        np.savez_compressed(fh, **arrays)
+    os.replace(tmp, path)
+
+
+def frame_path(root: Path, index: int) -> Path:
+    return root / "frames" / f"{index:06d}.npz"
+
+
+def sample_path(root: Path, index: int, k: int) -> Path:
+    return root / "samples" / f"{index:06d}_{k:02d}.npz"
+
+
+def is_complete(root: Path, index: int, samples_per_frame: int) -> bool:
+    return frame_path(root, index).is_file() and all(
+        sample_path(root, index, k).is_file() for k in range(samples_per_frame))
+
+
+def write_frame(root: Path, index: int, result: FrameResult) -> None:
+    """Write one frame's files (samples first, the frame file last: it marks the frame done)."""
+    (root / "frames").mkdir(parents=True, exist_ok=True)
+    (root / "samples").mkdir(parents=True, exist_ok=True)
+    f = result.frame
+    for k, s in enumerate(result.samples):
+        _atomic_savez(sample_path(root, index, k), goal=s.goal, nodes=s.nodes.astype(np.float32), ok=s.ok,
+                      reason=s.reason, goal_used=s.goal_used, goal_replaced=s.goal_replaced,
+                      path_label=np.packbits(s.path_label if s.path_label is not None
+                                             else np.zeros(f.depth.shape, np.uint8)),
+                      goal_label=np.packbits(s.goal_label), shape=np.array(f.depth.shape))
+    grid = result.build.costmap.grid
+    meta = {"index": index, "seq": f.seq, "intrinsics": f.intrinsics.to_dict(),
+            "extrinsics": result.extrinsics.to_dict(), "planned": [bool(s.ok) for s in result.samples],
+            "has_truth": result.truth is not None}
+    tmp = frame_path(root, index).with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(meta))
+    os.replace(tmp, frame_path(root, index).with_suffix(".json"))
+    extra = {} if result.truth is None else {"truth_cells": result.truth.cells}
+    _atomic_savez(frame_path(root, index), image=f.image, depth=depth_to_raw(f.depth, 0.001), label=result.label,
+                  cells=result.build.costmap.cells, reference_cells=result.reference.cells, drivable_counts=result.build.drivable_counts,
+                  obstacle_counts=result.build.obstacle_counts, free_raw=result.build.free_raw,
+                  occupied_raw=result.build.occupied_raw,
+                  intrinsics=json.dumps(f.intrinsics.to_dict()), extrinsics=json.dumps(result.extrinsics.to_dict()),
+                  grid=json.dumps(grid.__dict__), seq=f.seq, **extra)
+
+
+@dataclass
+class StoredFrame:
+    index: int
+    image: np.ndarray
+    depth: np.ndarray  # float32 metres
+    label: np.ndarray
+    costmap: Costmap
+    truth: Costmap | None
+    reference: Costmap  # Algorithm 1 on the true labels (the costmap-distance reference)
+    drivable_counts: np.ndarray
+    obstacle_counts: np.ndarray
+    free_raw: np.ndarray  # free hulls before constriction
+    occupied_raw: np.ndarray  # obstacle hulls before inflation
+    intrinsics: Intrinsics
+    extrinsics: Extrinsics
+
+
+@dataclass
+class StoredSample:
+    index: int
+    k: int
+    goal: np.ndarray
+    nodes: np.ndarray
+    ok: bool
+    reason: str
+    goal_used: np.ndarray
+    goal_replaced: bool
+    path_label: np.ndarray
+    goal_label: np.ndarray
+
+
+def read_frame(root: Path, index: int) -> StoredFrame:
+    with np.load(frame_path(root, index)) as z:
+        grid = GridSpec(**json.loads(str(z["grid"])))
+        return StoredFrame(
+            index=index, image=z["image"], depth=z["depth"].astype(np.float32) * np.float32(0.001), label=z["label"],
+            costmap=Costmap(grid, z["cells"]), reference=Costmap(grid, z["reference_cells"]), truth=Costmap(grid, z["truth_cells"]) if "truth_cells" in z else None,
+            drivable_counts=z["drivable_counts"], obstacle_counts=z["obstacle_counts"],
+            free_raw=z["free_raw"], occupied_raw=z["occupied_raw"],
+            intrinsics=Intrinsics.from_dict(json.loads(str(z["intrinsics"]))),
+            extrinsics=Extrinsics.from_dict(json.loads(str(z["extrinsics"]))))
+
+
+def read_sample(root: Path, index: int, k: int) -> StoredSample:
+    with np.load(sample_path(root, index, k)) as z:
+        shape = tuple(int(v) for v in z["shape"])
+        n = shape[0] * shape[1]
+        return StoredSample(index=index, k=k, goal=z["goal"], nodes=z["nodes"].astype(np.float64), ok=bool(z["ok"]),
+                            reason=str(z["reason"]), goal_used=z["goal_used"], goal_replaced=bool(z["goal_replaced"]),
+                            path_label=np.unpackbits(z["path_label"])[:n].reshape(shape),
+                            goal_label=np.unpackbits(z["goal_label"])[:n].reshape(shape))
+
+
+def write_manifest(root: Path, config: dict, source: str, seed: int) -> dict:
+    """Rebuild the manifest from the files on disk (so shards and resumed runs all count)."""
+    frames, camera = [], None
+    for path in sorted((root / "frames").glob("*.npz")):
+        index = int(path.stem)
+        meta = json.loads(path.with_suffix(".json").read_text())
+        frames.append({"index": index, "split": split_of(index, seed), "samples": len(meta["planned"]),
+                       "planned": sum(meta["planned"]), "seq": meta["seq"], "extrinsics": meta["extrinsics"]})
+        camera = meta["intrinsics"]
+    counts = {name: sum(f["samples"] for f in frames if f["split"] == name) for name, _ in SPLITS}
+    manifest = {"format": FORMAT_VERSION, "package_version": __version__, "source": source, "seed": seed,
+                "config": config, "camera": camera, "frames": frames, "samples": counts,
+                "total_samples": sum(counts.values())}
+    tmp = root / "manifest.json.tmp"
+    tmp.write_text(json.dumps(manifest, indent=1) + "\n")
+    os.replace(tmp, root / "manifest.json")
+    return manifest
+
+
+def read_manifest(root: Path) -> dict:
+    path = Path(root) / "manifest.json"
+    if not path.is_file():
+        raise UsageError(f"{root} is not a PPG dataset (no manifest.json); make one with s2p2-edge ppg")
+    try:
+        manifest = json.loads(path.read_text())
+    except json.JSONDecodeError as err:
+        raise UsageError(f"{path} is corrupt: {err.msg}") from None
+    if manifest.get("format") != FORMAT_VERSION:
+        raise UsageError(f"{path} has format {manifest.get('format')}, this version reads {FORMAT_VERSION}")
+    return manifest
+
+
+def check_compatible(root: Path, config: dict, source: str) -> None:
+    """Refuse to add to a folder made with another configuration or source."""
+    path = root / "manifest.json"
+    if not path.is_file():
+        return
+    old = read_manifest(root)
+    if old["config"] != config or old["source"] != source:
+        raise UsageError(f"{root} holds a dataset made with another configuration or source; "
+                         "use a new --out folder (or the same arguments to resume)")
+
+
+def merge(out: Path, parts: list[Path]) -> dict:
+    """Copy shard folders into ``out`` (they must share config and source) and rebuild its manifest."""
+    manifests = [read_manifest(p) for p in parts]
+    first = manifests[0]
+    for p, m in zip(parts, manifests):
+        if m["config"] != first["config"] or m["source"] != first["source"] or m["seed"] != first["seed"]:
+            raise UsageError(f"{p} was made with another configuration or source than {parts[0]}")
+    check_compatible(out, first["config"], first["source"])
+    for sub in ("frames", "samples"):
+        (out / sub).mkdir(parents=True, exist_ok=True)
+    for p in parts:
+        for sub, pattern in (("samples", "*.npz"), ("frames", "*.json"), ("frames", "*.npz")):
+            # frame .npz last: it marks the frame and its samples complete
+            for f in sorted((p / sub).glob(pattern)):
+                target = out / sub / f.name
+                if not target.exists():
+                    shutil.copy2(f, target.with_name(f.name + ".tmp"))
+                    os.replace(target.with_name(f.name + ".tmp"), target)
+    return write_manifest(out, first["config"], first["source"], first["seed"])
