@@ -367,6 +367,17 @@ def ground_under_pixels(intrinsics: Intrinsics, extrinsics: Extrinsics,
     return points, t.astype(np.float32)
 
 
+def projection_matrix(intrinsics: Intrinsics, extrinsics: Extrinsics) -> np.ndarray:
+    """The 3x4 matrix taking homogeneous body-frame points [x, y, z, 1] to homogeneous pixels [u w, v w, w].
+
+    ``K [R^T | -R^T t]`` for the mounted camera; for projected-body ground points use z = 0.
+    Consumers that must project in another framework (the training losses in torch) apply
+    this matrix rather than re-deriving the camera model.
+    """
+    rot_cb = extrinsics.rotation.T
+    return intrinsics.matrix @ np.hstack([rot_cb, (-rot_cb @ extrinsics.translation)[:, None]])
+
+
 # --------------------------------------------------------------------------- 2-D poses
 
 

@@ -20,11 +20,14 @@ class Progress:
         self._tty = hasattr(self.stream, "isatty") and self.stream.isatty()
         self.interval_s = interval_s if interval_s is not None else (0.2 if self._tty else 5.0)
         self.count = 0
+        self.status = ""  # shown after the counts, e.g. running loss terms
         self._start = time.monotonic()
         self._last = -float("inf")
 
-    def update(self, n: int = 1) -> None:
+    def update(self, n: int = 1, status: str | None = None) -> None:
         self.count += n
+        if status is not None:
+            self.status = status
         now = time.monotonic()
         if now - self._last >= self.interval_s:
             self._last = now
@@ -50,7 +53,7 @@ class Progress:
                 text += f", {rate:.1f}/s, {elapsed:.1f} s"
         else:
             text = f"{self.job}: {self.count} {self.unit}, {rate:.1f}/s, {elapsed:.1f} s"
-        return text
+        return f"{text}, {self.status}" if self.status else text
 
     def _emit(self, final: bool) -> None:
         if self._tty:

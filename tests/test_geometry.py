@@ -219,3 +219,13 @@ def test_ground_under_pixels_matches_projection(intr):
     np.testing.assert_allclose(v, vv, atol=1e-6)
     np.testing.assert_allclose(z, depth[hit], rtol=1e-5)
     np.testing.assert_allclose(depth, _plane_depth(intr, extr), rtol=1e-5)
+
+
+def test_projection_matrix_matches_project_body_points(intr):
+    extr = g.Extrinsics(height=0.52, pitch=math.radians(9), roll=math.radians(-1), yaw=0.02, x=0.3)
+    pts = np.array([[2.0, 0.5, 0.0], [5.0, -1.0, 0.3], [1.2, 0.0, 0.0]])
+    u, v, z = g.project_body_points(pts, extr, intr)
+    hom = g.projection_matrix(intr, extr) @ np.hstack([pts, np.ones((3, 1))]).T
+    np.testing.assert_allclose(hom[0] / hom[2], u, atol=1e-9)
+    np.testing.assert_allclose(hom[1] / hom[2], v, atol=1e-9)
+    np.testing.assert_allclose(hom[2], z, atol=1e-9)

@@ -1,0 +1,79 @@
+"""Model configuration and the one factory that builds E3RS / I3RS from it."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields
+
+from torch import nn
+
+from .e3rs import E3RS
+from .i3rs import HEADS, MODALITIES, I3RS
+from .resnet import RESNET_LAYOUTS
+from .rtfnet import check_image_size
+
+KINDS = ("e3rs", "i3rs")
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Everything needed to rebuild a model (stored beside checkpoints and ONNX files).
+
+    Attributes:
+        kind: 'e3rs' (segmentation of the path label) or 'i3rs' (CNN-LSTM node regression).
+        depth: ResNet depth, 18, 34 or 50 (50 = the paper's RTFNet-50).
+        width: channel multiplier of the encoders (1.0 = full size; 0.25 trains on a CPU).
+        input_height, input_width: the image size the model is trained and exported at,
+            pixels; both multiples of 32.
+        nodes: number of path nodes I3RS outputs (the paper's 25, goal included).
+        modality: I3RS input, 'rgbd', 'rgb' or 'depth' (E3RS always takes RGB + goal mask).
+        head: I3RS head, 'many_to_many', 'one_to_many' or 'fc'.
+        hidden: I3RS visual vector / LSTM state size.
+        coord_dim: I3RS position and goal encoding size.
+    """
+
+    kind: str = "e3rs"
+    depth: int = 50
+    width: float = 1.0
+    input_height: int = 224
+    input_width: int = 320
+    nodes: int = 25
+    modality: str = "rgbd"
+    head: str = "many_to_many"
+    hidden: int = 256
+    coord_dim: int = 64
+
+    def __post_init__(self) -> None:
+        if self.kind not in KINDS:
+            raise ValueError(f"kind must be one of {KINDS}, got {self.kind!r}")
+        if isinstance(self.depth, bool) or self.depth not in RESNET_LAYOUTS:
+            raise ValueError(f"depth must be one of {sorted(RESNET_LAYOUTS)}, got {self.depth!r}")
+        if isinstance(self.width, bool) or not isinstance(self.width, (int, float)) or not self.width > 0:
+            raise ValueError(f"width must be a number > 0 (channel multiplier), got {self.width!r}")
+        for name in ("input_height", "input_width", "nodes", "hidden", "coord_dim"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        check_image_size(self.input_height, self.input_width)
+        if self.modality not in MODALITIES:
+            raise ValueError(f"modality must be one of {MODALITIES}, got {self.modality!r}")
+        if self.head not in HEADS:
+            raise ValueError(f"head must be one of {HEADS}, got {self.head!r}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "ModelConfig":
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"unknown ModelConfig keys {unknown}; known keys are {sorted(known)}")
+        return cls(**data)
+
+
+def build_model(config: ModelConfig) -> nn.Module:
+    """A freshly initialised (no pretrained weights) E3RS or I3RS for ``config``."""
+    if config.kind == "e3rs":
+        return E3RS(depth=config.depth, width=config.width)
+    return I3RS(depth=config.depth, width=config.width, modality=config.modality, head=config.head,
+                hidden=config.hidden, coord_dim=config.coord_dim, nodes=config.nodes)

@@ -1,0 +1,135 @@
+"""I3RS: the intrinsic 3-D reconstruction submodel (S2P2, Section III-C).
+
+A CNN-LSTM that outputs the planned path directly as nodes in the projected body
+frame (x forward, y left, metres):
+
+1. Visual vector: the RTFNet encoder on (RGB, depth) (modality 'rgbd'; 'rgb' and
+   'depth' use a single ResNet on that input), global average pooling of the top
+   feature, then Linear + ReLU to ``hidden``.
+2. Goal encoding: the goal (x, y, theta) becomes (x/s, y/s, cos theta, sin theta),
+   s = ``position_scale`` (10 m), lifted by an MLP to ``coord_dim``.
+3. Heads:
+
+   * ``many_to_many`` (the paper's): ``nodes`` LSTMCell steps; step k's input is
+     concat(visual, enc(p_k), goal_enc) where p_0 = (0, 0) and p_k (k >= 1) is step
+     k-1's output, fed back differentiably. Each hidden state is decoded by a Linear
+     layer to the next position p_{k+1} (absolute, not a step; its weights start small,
+     std 0.01, so the untrained loop begins near the origin). Initial (h, c) are zeros.
+   * ``one_to_many``: step 0 gets the same combined input; later steps get only the
+     fed-back position, concat(0, enc(p_k), 0) (visual and goal slots zeroed).
+   * ``fc``: an MLP from concat(visual, goal_enc) to nodes x 2.
+
+Positions inside the network are divided by ``position_scale``; outputs are
+multiplied back, so ``forward`` returns metres. The loop over steps is a fixed
+Python loop with no data-dependent control flow, so tracing (ONNX) unrolls it.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from .resnet import ResNetEncoder
+from .rtfnet import RTFNetEncoder, check_image
+
+MODALITIES = ("rgbd", "rgb", "depth")
+HEADS = ("many_to_many", "one_to_many", "fc")
+#: Metres per unit of the network's internal position coordinates.
+POSITION_SCALE_M = 10.0
+
+
+def mlp(in_dim: int, hidden: int, out_dim: int, final_relu: bool = True) -> nn.Sequential:
+    layers: list[nn.Module] = [nn.Linear(in_dim, hidden), nn.ReLU(inplace=True), nn.Linear(hidden, out_dim)]
+    if final_relu:
+        layers.append(nn.ReLU(inplace=True))
+    return nn.Sequential(*layers)
+
+
+class I3RS(nn.Module):
+    """CNN-LSTM path regressor.
+
+    Args:
+        depth, width: ResNet depth (18/34/50) and channel multiplier of the encoder(s).
+        modality: 'rgbd' (two-stream RTFNet encoder), 'rgb' or 'depth' (one ResNet).
+        head: 'many_to_many', 'one_to_many' or 'fc' (see module doc).
+        hidden: size of the visual vector and of the LSTM state.
+        coord_dim: size of the position and goal encodings.
+        nodes: number of output nodes (25 in the paper, the last one is the goal).
+        position_scale: metres per internal unit.
+
+    ``forward(rgb, depth, goal)``:
+        rgb: (B, 3, H, W) float, normalised (ignored, may be None, for 'depth').
+        depth: (B, 1, H, W) float, normalised depth as the dataset provides it
+            (e.g. metres / 10, 0 = no measurement; ignored, may be None, for 'rgb').
+        goal: (B, 3) = (x, y, theta), metres / radians, projected body frame.
+        returns nodes (B, nodes, 2), metres, projected body frame (x forward, y left).
+    """
+
+    def __init__(self, depth: int = 50, width: float = 1.0, modality: str = "rgbd",
+                 head: str = "many_to_many", hidden: int = 256, coord_dim: int = 64,
+                 nodes: int = 25, position_scale: float = POSITION_SCALE_M):
+        super().__init__()
+        if modality not in MODALITIES:
+            raise ValueError(f"modality must be one of {MODALITIES}, got {modality!r}")
+        if head not in HEADS:
+            raise ValueError(f"head must be one of {HEADS}, got {head!r}")
+        self.modality, self.head, self.nodes = modality, head, int(nodes)
+        self.position_scale = float(position_scale)
+        if modality == "rgbd":
+            self.backbone = RTFNetEncoder(depth, width, in_channels_a=3, in_channels_b=1)
+        else:
+            self.backbone = ResNetEncoder(depth, width, in_channels=3 if modality == "rgb" else 1)
+        self.visual = nn.Sequential(nn.Linear(self.backbone.out_channels, hidden), nn.ReLU(inplace=True))
+        self.goal_encoder = mlp(4, coord_dim, coord_dim)
+        if head == "fc":
+            self.fc = mlp(hidden + coord_dim, hidden, self.nodes * 2, final_relu=False)
+        else:
+            self.position_encoder = mlp(2, coord_dim, coord_dim)
+            self.cell = nn.LSTMCell(hidden + 2 * coord_dim, hidden)
+            self.position_decoder = nn.Linear(hidden, 2)
+            # Start near "stay at the origin": small outputs keep the fed-back loop stable early on.
+            nn.init.normal_(self.position_decoder.weight, std=0.01)
+            nn.init.zeros_(self.position_decoder.bias)
+
+    def encode_image(self, rgb: torch.Tensor | None, depth: torch.Tensor | None) -> torch.Tensor:
+        """The visual vector (B, hidden)."""
+        if self.modality == "rgbd":
+            top = self.backbone(rgb, depth)
+        else:
+            x = rgb if self.modality == "rgb" else depth
+            if x is None:
+                raise ValueError(f"modality {self.modality!r} needs its input, got None")
+            check_image("rgb" if self.modality == "rgb" else "depth", x, self.backbone.in_channels)
+            top = self.backbone(x)
+        return self.visual(top.mean(dim=(2, 3)))
+
+    def encode_goal(self, goal: torch.Tensor) -> torch.Tensor:
+        """goal (B, 3) (x, y, theta) -> (B, coord_dim) via (x/s, y/s, cos, sin)."""
+        if not torch.jit.is_tracing() and (goal.dim() != 2 or goal.shape[1] != 3):
+            raise ValueError(f"goal must have shape (B, 3) = (x, y, theta), got {tuple(goal.shape)}")
+        s = self.position_scale
+        feats = torch.stack([goal[:, 0] / s, goal[:, 1] / s, torch.cos(goal[:, 2]), torch.sin(goal[:, 2])], dim=1)
+        return self.goal_encoder(feats)
+
+    def forward(self, rgb: torch.Tensor | None, depth: torch.Tensor | None, goal: torch.Tensor) -> torch.Tensor:
+        visual = self.encode_image(rgb, depth)
+        goal_feat = self.encode_goal(goal)
+        if self.head == "fc":
+            out = self.fc(torch.cat([visual, goal_feat], dim=1)).view(-1, self.nodes, 2)
+            return out * self.position_scale
+        h = torch.zeros_like(visual)
+        c = torch.zeros_like(visual)
+        pos = torch.zeros_like(visual[:, :2])          # p_0 = (0, 0), internal units
+        zero_visual = torch.zeros_like(visual)
+        zero_goal = torch.zeros_like(goal_feat)
+        outputs = []
+        for k in range(self.nodes):
+            pos_feat = self.position_encoder(pos)
+            if k == 0 or self.head == "many_to_many":
+                step_in = torch.cat([visual, pos_feat, goal_feat], dim=1)
+            else:
+                step_in = torch.cat([zero_visual, pos_feat, zero_goal], dim=1)
+            h, c = self.cell(step_in, (h, c))
+            pos = self.position_decoder(h)             # next position, fed back next step
+            outputs.append(pos)
+        return torch.stack(outputs, dim=1) * self.position_scale

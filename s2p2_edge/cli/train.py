@@ -1,0 +1,71 @@
+"""``s2p2-edge train``: train E3RS or I3RS on a PPG dataset (needs the training extra: torch)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from ..errors import MissingDependencyError, UsageError
+from .common import positive_int
+
+
+def add_parser(sub):
+    p = sub.add_parser("train", help="train E3RS or I3RS on a PPG dataset (needs torch)",
+                       description="Train a model on the labels `s2p2-edge ppg` wrote. Run it under torchrun for "
+                                   "several GPUs or machines.")
+    p.add_argument("--model", required=True, choices=["e3rs", "i3rs"])
+    p.add_argument("--dataset", required=True, help="a folder written by s2p2-edge ppg")
+    p.add_argument("--out", required=True, help="run folder (config.json, metrics.jsonl, last.pt, best.pt)")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out from its last.pt")
+    p.add_argument("--epochs", type=positive_int, default=10)
+    p.add_argument("--batch-size", type=positive_int, default=8)
+    p.add_argument("--lr", type=float, default=1e-4, help="SGD learning rate (default: the paper's 1e-4)")
+    p.add_argument("--momentum", type=float, default=0.9)
+    p.add_argument("--workers", type=int, default=0, help="data-loading processes")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--depth", type=int, choices=[18, 34, 50], default=18, help="ResNet depth (the paper: 50)")
+    p.add_argument("--width", type=float, default=0.25, help="channel width multiplier (1.0 = RTFNet)")
+    p.add_argument("--modality", choices=["rgbd", "rgb", "depth"], default="rgbd", help="I3RS inputs (ablation)")
+    p.add_argument("--head", choices=["many_to_many", "one_to_many", "fc"], default="many_to_many",
+                   help="I3RS path head (ablation)")
+    p.add_argument("--lambda-er", type=float, default=0.10)
+    p.add_argument("--lambda-ir", type=float, default=0.15)
+    p.add_argument("--val-samples", type=positive_int, default=200)
+    p.add_argument("--max-steps-per-epoch", type=positive_int)
+    p.add_argument("--device", default="auto", help="auto, cpu, cuda or cuda:N")
+    p.add_argument("--threads", type=positive_int, help="CPU threads for torch")
+    return p
+
+
+def import_training():
+    try:
+        from models import config, train
+    except ImportError as err:
+        raise MissingDependencyError(f"training needs the training extra ({err}); "
+                                     "install it with: pip install -e '.[train]'") from None
+    return config, train
+
+
+def run(args) -> int:
+    config, train = import_training()
+    if not (Path(args.dataset) / "manifest.json").is_file():
+        raise UsageError(f"{args.dataset} is not a PPG dataset (no manifest.json); make one with s2p2-edge ppg")
+    if args.resume and not (Path(args.out) / "last.pt").is_file():
+        raise UsageError(f"nothing to resume: {args.out} has no last.pt")
+    manifest_cfg = json.loads((Path(args.dataset) / "manifest.json").read_text())["config"]
+    try:
+        model = config.ModelConfig(kind=args.model, depth=args.depth, width=args.width,
+                                   input_height=manifest_cfg["height"], input_width=manifest_cfg["width"],
+                                   modality=args.modality, head=args.head)
+    except ValueError as err:
+        raise UsageError(str(err)) from None
+    cfg = train.TrainConfig(model=model, dataset=str(args.dataset), out=str(args.out), epochs=args.epochs,
+                            batch_size=args.batch_size, lr=args.lr, momentum=args.momentum, workers=args.workers,
+                            seed=args.seed, lambda_er=args.lambda_er, lambda_ir=args.lambda_ir,
+                            val_samples=args.val_samples, max_steps_per_epoch=args.max_steps_per_epoch,
+                            device=args.device, threads=args.threads)
+    try:
+        train.train(cfg, resume=args.resume)
+    except ValueError as err:
+        raise UsageError(str(err)) from None
+    return 0

@@ -1,0 +1,342 @@
+"""E3RS / I3RS / RTFNet / ResNet: shapes, input checks, fusion, feedback, trainability, size, export."""
+
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+REPO = Path(__file__).resolve().parents[1]
+if str(REPO) not in sys.path:  # `models/` is a top-level folder, not an installed package
+    sys.path.insert(0, str(REPO))
+
+from models.config import ModelConfig, build_model  # noqa: E402
+from models.e3rs import E3RS  # noqa: E402
+from models.i3rs import HEADS, MODALITIES, I3RS  # noqa: E402
+from models.losses import e3rs_loss, i3rs_loss  # noqa: E402
+from models.resnet import ResNetEncoder, scale_channels  # noqa: E402
+from models.rtfnet import RTFNet  # noqa: E402
+
+H, W = 64, 96          # smallest handy multiple-of-32 input
+TINY = 0.125           # width multiplier for fast tests
+
+
+@pytest.fixture(autouse=True, scope="module")
+def one_torch_thread():
+    """Tiny models run about as fast on one thread, while two OpenMP threads on a busy
+    2-core machine spin-wait and run ~10x slower; restore the setting afterwards."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def count(model: torch.nn.Module) -> int:
+    return sum(p.numel() for p in model.parameters())
+
+
+def inputs(batch: int = 2, seed: int = 0):
+    g = torch.Generator().manual_seed(seed)
+    rgb = torch.randn(batch, 3, H, W, generator=g)
+    depth = torch.rand(batch, 1, H, W, generator=g)
+    goal_mask = torch.zeros(batch, 1, H, W)
+    goal_mask[:, :, 10:14, 40:44] = 1.0
+    goal = torch.tensor([[4.0, 1.0, 0.2], [3.0, -1.5, -0.5]])[:batch]
+    return rgb, depth, goal_mask, goal
+
+
+# --------------------------------------------------------------------------- shapes / config
+
+@pytest.mark.parametrize("depth", [18, 50])
+def test_e3rs_forward_shape(depth):
+    torch.manual_seed(0)
+    model = build_model(ModelConfig(kind="e3rs", depth=depth, width=TINY, input_height=H, input_width=W))
+    rgb, _, goal_mask, _ = inputs()
+    logits = model(rgb, goal_mask)
+    assert logits.shape == (2, 2, H, W)
+    assert torch.isfinite(logits).all()
+
+
+@pytest.mark.parametrize("modality", MODALITIES)
+@pytest.mark.parametrize("head", HEADS)
+def test_i3rs_forward_shape(modality, head):
+    torch.manual_seed(0)
+    model = build_model(ModelConfig(kind="i3rs", depth=18, width=TINY, modality=modality, head=head,
+                                    hidden=32, coord_dim=16))
+    rgb, depth, _, goal = inputs()
+    nodes = model(rgb, depth, goal)
+    assert nodes.shape == (2, 25, 2)
+    assert torch.isfinite(nodes).all()
+
+
+def test_i3rs_depth50_and_node_count():
+    torch.manual_seed(0)
+    model = I3RS(depth=50, width=TINY, nodes=7, hidden=32, coord_dim=16)
+    rgb, depth, _, goal = inputs()
+    assert model(rgb, depth, goal).shape == (2, 7, 2)
+
+
+@pytest.mark.parametrize("size", [(60, 96), (64, 100), (48, 320)])
+def test_input_size_not_multiple_of_32_rejected(size):
+    torch.manual_seed(0)
+    h, w = size
+    with pytest.raises(ValueError, match="multiples of 32"):
+        E3RS(18, TINY)(torch.randn(1, 3, h, w), torch.zeros(1, 1, h, w))
+    for modality in MODALITIES:
+        with pytest.raises(ValueError, match="multiples of 32"):
+            I3RS(18, TINY, modality=modality)(torch.randn(1, 3, h, w), torch.rand(1, 1, h, w), torch.zeros(1, 3))
+    with pytest.raises(ValueError, match="multiples of 32"):
+        ModelConfig(kind="e3rs", input_height=h, input_width=w)
+
+
+def test_wrong_channels_and_goal_shape_rejected():
+    torch.manual_seed(0)
+    with pytest.raises(ValueError, match=r"\(B, 1, H, W\)"):
+        E3RS(18, TINY)(torch.randn(1, 3, H, W), torch.zeros(1, 3, H, W))
+    with pytest.raises(ValueError, match=r"\(B, 3\)"):
+        I3RS(18, TINY)(torch.randn(1, 3, H, W), torch.rand(1, 1, H, W), torch.zeros(1, 2))
+
+
+def test_config_roundtrip_and_validation():
+    cfg = ModelConfig(kind="i3rs", depth=34, width=0.25, modality="depth", head="fc", hidden=128)
+    assert ModelConfig.from_dict(cfg.to_dict()) == cfg
+    assert cfg.to_dict()["input_height"] == 224 and cfg.to_dict()["input_width"] == 320
+    bad = [dict(kind="segnet"), dict(depth=101), dict(width=0.0), dict(width="1"), dict(nodes=0),
+           dict(modality="thermal"), dict(head="gru"), dict(hidden=1.5)]
+    for changes in bad:
+        with pytest.raises(ValueError):
+            ModelConfig(**changes)
+    with pytest.raises(ValueError, match="unknown ModelConfig keys"):
+        ModelConfig.from_dict({"kind": "e3rs", "colour": True})
+    assert isinstance(build_model(ModelConfig(kind="i3rs", depth=18, width=TINY, head="fc")), I3RS)
+
+
+def test_resnet_stages_channels_and_strides():
+    assert [scale_channels(64, w) for w in (1.0, 0.25, 0.125, 0.05)] == [64, 16, 8, 8]
+    assert scale_channels(100, 1.0) == 104  # 12.5 rounds half-up to 13 x 8
+    torch.manual_seed(0)
+    enc = ResNetEncoder(depth=50, width=0.25, in_channels=5)
+    assert enc.stem_channels == 16 and enc.channels == (64, 128, 256, 512)
+    x = torch.randn(1, 5, H, W)
+    s = enc.stem(x)
+    assert s.shape == (1, 16, H // 2, W // 2)
+    x = enc.maxpool(s)
+    assert x.shape[2:] == (H // 4, W // 4)
+    for layer, ch, stride in zip((enc.layer1, enc.layer2, enc.layer3, enc.layer4), enc.channels, (4, 8, 16, 32)):
+        x = layer(x)
+        assert x.shape == (1, ch, H // stride, W // stride)
+    assert ResNetEncoder(18, 1.0).out_channels == 512
+
+
+# --------------------------------------------------------------------------- RTFNet fusion
+
+def test_rtfnet_second_stream_changes_output():
+    torch.manual_seed(0)
+    net = RTFNet(n_classes=2, depth=18, width=TINY).eval()
+    a = torch.randn(1, 3, H, W)
+    b1, b2 = torch.zeros(1, 1, H, W), torch.zeros(1, 1, H, W)
+    b2[:, :, 20:30, 30:50] = 1.0
+    with torch.no_grad():
+        out1, out2 = net(a, b1), net(a, b2)
+        top1, top2 = net.encode(a, b1), net.encode(a, b2)
+        same = net(a, b1.clone())
+    assert torch.equal(out1, same)                      # deterministic in eval mode
+    assert (out1 - out2).abs().max() > 1e-3 * out1.abs().max()
+    assert (top1 - top2).abs().max() > 1e-3 * top1.abs().max()
+    assert out1.shape == (1, 2, H, W) and top1.shape == (1, net.encoder.out_channels, H // 32, W // 32)
+
+
+def test_rtfnet_fuses_after_stem_and_after_layer4():
+    """Stream A's maxpool sees stem_A(a) + stem_B(b); stream B's layer4 output reaches the top feature."""
+    torch.manual_seed(0)
+    net = RTFNet(n_classes=2, depth=18, width=TINY).eval()
+    enc = net.encoder
+    a, b = torch.randn(1, 3, H, W), torch.rand(1, 1, H, W)
+    seen = {}
+    handle = enc.stream_a.maxpool.register_forward_hook(lambda m, inp, out: seen.update(pool_in=inp[0]))
+    with torch.no_grad():
+        top = net.encode(a, b)
+        expected = enc.stream_a.stem(a) + enc.stream_b.stem(b)
+    handle.remove()
+    assert torch.allclose(seen["pool_in"], expected)
+
+    handle = enc.stream_b.layer4.register_forward_hook(lambda m, inp, out: out + 1.0)
+    with torch.no_grad():
+        top_shifted = net.encode(a, b)
+    handle.remove()
+    assert torch.allclose(top_shifted, top + 1.0, atol=1e-5)  # the top fusion is a plain sum
+
+
+# --------------------------------------------------------------------------- I3RS behaviour
+
+def test_i3rs_inputs_that_matter():
+    torch.manual_seed(0)
+    rgb, depth, _, goal = inputs()
+    depth2 = torch.rand_like(depth)
+    rgb2 = torch.randn_like(rgb)
+    goal2 = goal + torch.tensor([1.0, -2.0, 0.5])
+    with torch.no_grad():
+        m = I3RS(18, TINY, modality="rgbd").eval()
+        assert not torch.allclose(m(rgb, depth, goal), m(rgb, depth2, goal))
+        assert not torch.allclose(m(rgb, depth, goal), m(rgb, depth, goal2))
+        m = I3RS(18, TINY, modality="rgb").eval()
+        assert torch.equal(m(rgb, depth, goal), m(rgb, depth2, goal))
+        assert torch.equal(m(rgb, depth, goal), m(rgb, None, goal))
+        assert not torch.allclose(m(rgb, depth, goal), m(rgb2, depth, goal))
+        m = I3RS(18, TINY, modality="depth").eval()
+        assert torch.equal(m(rgb, depth, goal), m(rgb2, depth, goal))
+        assert not torch.allclose(m(rgb, depth, goal), m(rgb, depth2, goal))
+
+
+@pytest.mark.parametrize("head", ["many_to_many", "one_to_many"])
+def test_lstm_heads_feed_back_their_outputs(head):
+    """Step k's position input is step k-1's output; perturbing step 0's output moves later steps."""
+    torch.manual_seed(0)
+    model = I3RS(18, TINY, head=head).eval()
+    rgb, depth, _, goal = inputs()
+    fed = []
+    handle = model.position_encoder.register_forward_hook(lambda m, inp, out: fed.append(inp[0].clone()))
+    with torch.no_grad():
+        nodes = model(rgb, depth, goal)
+    handle.remove()
+    assert len(fed) == 25
+    assert torch.equal(fed[0], torch.zeros(2, 2))
+    for k in range(1, 25):
+        assert torch.allclose(fed[k] * model.position_scale, nodes[:, k - 1], atol=1e-5)
+
+    # what each LSTM step sees besides the position: visual and goal every step, or only at step 0
+    step_inputs = []
+    handle = model.cell.register_forward_hook(lambda m, inp, out: step_inputs.append(inp[0].clone()))
+    with torch.no_grad():
+        visual = model.encode_image(rgb, depth)
+        goal_feat = model.encode_goal(goal)
+        model(rgb, depth, goal)
+    handle.remove()
+    hid = visual.shape[1]
+    for k, x in enumerate(step_inputs):
+        context = torch.cat([x[:, :hid], x[:, -goal_feat.shape[1]:]], dim=1)
+        if k == 0 or head == "many_to_many":
+            assert torch.allclose(context, torch.cat([visual, goal_feat], dim=1))
+        else:
+            assert torch.equal(context, torch.zeros_like(context))
+
+    calls = []
+
+    def nudge_first(module, inp, out):
+        calls.append(1)
+        return out + 0.05 if len(calls) == 1 else out
+
+    handle = model.position_decoder.register_forward_hook(nudge_first)
+    with torch.no_grad():
+        nudged = model(rgb, depth, goal)
+    handle.remove()
+    assert torch.allclose(nudged[:, 0], nodes[:, 0] + 0.05 * model.position_scale, atol=1e-5)
+    later_change = (nudged[:, 1:] - nodes[:, 1:]).abs().amax(dim=(1, 2))
+    assert (later_change > 1e-4).all()
+
+    # and the feedback is differentiable: step 1 has a gradient w.r.t. step 0's output
+    out0 = {}
+
+    def keep_first(module, inp, out):
+        if "p" not in out0:
+            out0["p"] = out
+        return out
+
+    handle = model.position_decoder.register_forward_hook(keep_first)
+    nodes = model(rgb, depth, goal)
+    handle.remove()
+    (grad,) = torch.autograd.grad(nodes[:, 1].sum(), out0["p"])
+    assert grad.abs().sum() > 0
+
+
+# --------------------------------------------------------------------------- training
+
+def _ground_batch(batch: int = 2):
+    inv_depth = torch.linspace(0.1, 1.0, H).view(1, 1, H, 1).expand(batch, 1, H, W).contiguous()
+    valid = torch.ones(batch, 1, H, W, dtype=torch.bool)
+    # an affine "camera": u = 48 - 20 y, v = 60 - 10 x (pixels), w = 1
+    P = torch.tensor([[0.0, -20.0, 0.0, 48.0], [-10.0, 0.0, 0.0, 60.0], [0.0, 0.0, 0.0, 1.0]]).expand(batch, 3, 4)
+    return inv_depth, valid, P
+
+
+def test_e3rs_few_steps_lower_loss():
+    torch.manual_seed(0)
+    model = E3RS(18, TINY)
+    rgb, _, goal_mask, _ = inputs()
+    target = torch.zeros(2, H, W, dtype=torch.long)
+    target[:, 14:, 40:56] = 1
+    inv_depth, valid, _ = _ground_batch()
+    opt = torch.optim.Adam(model.parameters(), lr=1e-2)
+    losses = []
+    for _ in range(15):
+        loss, parts = e3rs_loss(model(rgb, goal_mask), target, inv_depth, valid)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    assert all(torch.isfinite(v) for v in parts.values())
+    assert sum(losses[-3:]) / 3 < 0.6 * losses[0]
+
+
+@pytest.mark.parametrize("head", HEADS)
+def test_i3rs_few_steps_lower_loss(head):
+    torch.manual_seed(0)
+    model = I3RS(18, TINY, head=head)
+    rgb, depth, _, goal = inputs()
+    target = torch.linspace(0, 1, 26)[1:].view(1, 25, 1) * goal[:, None, :2]   # straight line to the goal
+    inv_depth, valid, P = _ground_batch()
+    opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+    losses = []
+    for _ in range(40):
+        loss, parts = i3rs_loss(model(rgb, depth, goal), target, inv_depth, valid, P)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    assert all(torch.isfinite(v) for v in parts.values())
+    assert sum(losses[-5:]) / 5 < 0.5 * losses[0], losses
+
+
+# --------------------------------------------------------------------------- size and export
+
+#: Parameter counts at width 1.0 (computed once with this code; see the report).
+E3RS_50_PARAMS = 185_232_964
+I3RS_50_PARAMS = 48_201_090     # rgbd, many_to_many, hidden 256, coord_dim 64
+RESNET50_ENCODER = 23_508_032   # torchvision's resnet50 (25,557,032) minus its fc (2,049,000)
+RESNET18_ENCODER = 11_176_512   # torchvision's resnet18 (11,689,512) minus its fc (513,000)
+
+
+def test_rtfnet50_parameter_counts():
+    with torch.device("meta"):   # full-size models without allocating their weights
+        e3rs = E3RS(depth=50, width=1.0)
+        i3rs = I3RS(depth=50, width=1.0)
+        r18 = ResNetEncoder(18, 1.0)
+    assert count(e3rs.net.encoder.stream_a) == RESNET50_ENCODER
+    assert count(e3rs.net.encoder.stream_b) == RESNET50_ENCODER - 64 * 2 * 49  # 1-channel first conv
+    assert count(r18) == RESNET18_ENCODER
+    assert e3rs.net.decoder_channels == (1024, 512, 256, 128, 2)
+    assert 180e6 < count(e3rs) < 190e6 and count(e3rs) == E3RS_50_PARAMS
+    assert 47e6 < count(i3rs) < 50e6 and count(i3rs) == I3RS_50_PARAMS
+
+
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")   # the legacy exporter announces its removal
+@pytest.mark.parametrize("kind", ["e3rs", "i3rs"])
+def test_onnx_export_matches_torch(kind, tmp_path):
+    onnx = pytest.importorskip("onnx")
+    ort = pytest.importorskip("onnxruntime")
+    torch.manual_seed(0)
+    rgb, depth, goal_mask, goal = inputs(batch=1)
+    if kind == "e3rs":
+        model, args, names = E3RS(18, TINY).eval(), (rgb, goal_mask), ["rgb", "goal_mask"]
+    else:
+        model, args, names = I3RS(18, TINY).eval(), (rgb, depth, goal[:1]), ["rgb", "depth", "goal"]
+    path = tmp_path / f"{kind}.onnx"
+    torch.onnx.export(model, args, str(path), dynamo=False, opset_version=17, input_names=names,
+                      output_names=["out"], dynamic_axes={n: {0: "batch"} for n in names + ["out"]})
+    onnx.checker.check_model(onnx.load(str(path)))
+    session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    got = session.run(None, {n: a.numpy() for n, a in zip(names, args)})[0]
+    with torch.no_grad():
+        want = model(*args).numpy()
+    assert got.shape == want.shape
+    assert abs(got - want).max() <= 1e-4 * max(1.0, abs(want).max())
