@@ -81,21 +81,24 @@ def mask_to_path(mask: np.ndarray, depth: np.ndarray, intrinsics: Intrinsics, ex
 
     cells = np.argwhere(band > 0)
     centres = grid.cell_centres(cells[:, 0], cells[:, 1])
-    start_i = int(np.argmin(np.hypot(centres[:, 0], centres[:, 1])))
-    if np.hypot(*centres[start_i]) > max_start_gap_m:
-        return DecodedPath.invalid(f"the path mask starts {np.hypot(*centres[start_i]):.1f} m ahead, "
-                                   f"beyond {max_start_gap_m} m")
-    route = _centre_route(band, cells, start_i, np.array([goal.x, goal.y]), centres, centre_weight)
+    reach = np.hypot(centres[:, 0], centres[:, 1])
+    if reach.min() > max_start_gap_m:
+        return DecodedPath.invalid(f"the path mask starts {reach.min():.1f} m ahead, beyond {max_start_gap_m} m")
+    # enter the band at its centre line: the most central cell among those nearest the robot
+    dt = cv2.distanceTransform(np.pad(band, 1), cv2.DIST_L2, 3)[1:-1, 1:-1]
+    near = np.flatnonzero(reach <= reach.min() + 0.3)
+    start_i = int(near[np.argmax(dt[cells[near, 0], cells[near, 1]])])
+    route = _centre_route(band, cells, dt, start_i, np.array([goal.x, goal.y]), centres, centre_weight)
     if route is None:
         return DecodedPath.invalid("the path mask does not connect the robot to the goal")
     path = np.vstack([[0.0, 0.0], centres[route]])
     return DecodedPath(projected_to_body(resample_path(path)), True)
 
 
-def _centre_route(band: np.ndarray, cells: np.ndarray, start: int, goal_xy: np.ndarray, centres: np.ndarray,
-                  centre_weight: float) -> list[int] | None:
-    """Cheapest 8-connected route through band cells, from ``start`` to the reachable cell nearest the goal."""
-    dt = cv2.distanceTransform(np.pad(band, 1), cv2.DIST_L2, 3)[1:-1, 1:-1]
+def _centre_route(band: np.ndarray, cells: np.ndarray, dt: np.ndarray, start: int, goal_xy: np.ndarray,
+                  centres: np.ndarray, centre_weight: float) -> list[int] | None:
+    """Cheapest 8-connected route through band cells (``dt``: distance to the band's edge, in cells),
+    from ``start`` to the reachable cell nearest the goal."""
     index = -np.ones(band.shape, dtype=np.int64)
     index[cells[:, 0], cells[:, 1]] = np.arange(len(cells))
     penalty = 1.0 + centre_weight * (1.0 - dt[cells[:, 0], cells[:, 1]] / max(float(dt.max()), 1e-9))

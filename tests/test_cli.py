@@ -97,8 +97,11 @@ def test_without_pyrealsense2(tmp_path):
 
 
 def test_runtime_imports_neither_torch_nor_pyrealsense2():
-    code = ("import sys, s2p2_edge.cli, s2p2_edge.sources, s2p2_edge.geometry, s2p2_edge.viz; "
-            "print(sorted(m for m in ('torch', 'pyrealsense2') if m in sys.modules))")
+    """The runtime package works with torch impossible to import (blocked in sys.modules)."""
+    code = ("import sys; sys.modules['torch'] = None; "
+            "import s2p2_edge.cli, s2p2_edge.sources, s2p2_edge.geometry, s2p2_edge.viz, s2p2_edge.engine, "
+            "s2p2_edge.planner, s2p2_edge.decode, s2p2_edge.ppg.pipeline, s2p2_edge.world.render; "
+            "print(sorted(m for m in ('torch', 'pyrealsense2') if sys.modules.get(m) is not None))")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=60)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == "[]"

@@ -1,0 +1,141 @@
+"""Running an exported S2P2 model with onnxruntime: loading and checking it, execution providers, warm-up.
+
+Providers are tried in the configured order of preference, keeping those this onnxruntime
+build offers: ``tensorrt`` (FP16, engine and timing caches in ``trt_cache_dir`` under a
+folder keyed by the model file's hash, so a changed model never reuses an engine; onnxruntime
+itself keys the engines by TensorRT version and GPU, so those rebuild too), ``cuda``, ``cpu``.
+Only the CPU provider exists in the PyPI onnxruntime; onnxruntime-gpu on a Jetson offers the
+other two, and choosing them is configuration, not code.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .model_meta import INPUTS, ModelError, ModelMeta, parse_metadata
+
+PROVIDERS = {"tensorrt": "TensorrtExecutionProvider", "cuda": "CUDAExecutionProvider", "cpu": "CPUExecutionProvider"}
+
+
+@dataclass
+class EngineConfig:
+    providers: tuple[str, ...] = ("tensorrt", "cuda", "cpu")
+    threads: int | None = None  # intra-op threads for the CPU provider (None: onnxruntime's default)
+    trt_fp16: bool = True
+    trt_cache_dir: Path = field(default_factory=lambda: Path(os.environ.get(
+        "S2P2_TRT_CACHE", Path.home() / ".cache" / "s2p2-edge" / "tensorrt")))
+    warmup_runs: int = 2
+    profile_prefix: str | None = None  # onnxruntime's own per-operator profiler, written on close()
+
+    def __post_init__(self) -> None:
+        unknown = [p for p in self.providers if p not in PROVIDERS]
+        if unknown:
+            raise ModelError(f"unknown execution provider(s) {', '.join(unknown)}; choose from {', '.join(PROVIDERS)}")
+
+
+def file_digest(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+class InferenceEngine:
+    """One loaded model. ``run(feeds)`` returns the single output array."""
+
+    def __init__(self, path: str | Path, config: EngineConfig | None = None, expected_kind: str | None = None,
+                 input_size: tuple[int, int] | None = None) -> None:
+        import onnxruntime as ort
+
+        self.path = Path(path)
+        self.config = config or EngineConfig()
+        if not self.path.is_file():
+            raise ModelError(f"model {self.path} does not exist")
+        self.digest = file_digest(self.path)
+        options = ort.SessionOptions()
+        if self.config.threads:
+            options.intra_op_num_threads = self.config.threads
+        if self.config.profile_prefix:
+            options.enable_profiling = True
+            options.profile_file_prefix = self.config.profile_prefix
+        providers = self._providers(ort)
+        try:
+            self.session = ort.InferenceSession(str(self.path), sess_options=options, providers=providers)
+        except Exception as err:  # onnxruntime raises several unrelated types for unreadable files
+            reason = " ".join(str(err).split())[:200]
+            raise ModelError(f"cannot load model {self.path} (corrupt or truncated?): {reason}") from None
+        self.meta: ModelMeta = parse_metadata(self.session.get_modelmeta().custom_metadata_map, str(self.path))
+        self._check_graph(expected_kind, input_size)
+        self.provider = self.session.get_providers()[0]
+
+    def _providers(self, ort) -> list:
+        available = set(ort.get_available_providers())
+        chosen = []
+        for name in self.config.providers:
+            provider = PROVIDERS[name]
+            if provider not in available:
+                continue
+            if name == "tensorrt":
+                cache = self.config.trt_cache_dir / self.digest[:16]
+                cache.mkdir(parents=True, exist_ok=True)
+                print(f"s2p2-edge: building or loading the TensorRT engine in {cache}; a first build can take minutes",
+                      file=sys.stderr)
+                chosen.append((provider, {"trt_fp16_enable": self.config.trt_fp16, "trt_engine_cache_enable": True,
+                                          "trt_engine_cache_path": str(cache), "trt_timing_cache_enable": True,
+                                          "trt_timing_cache_path": str(cache)}))
+            else:
+                chosen.append(provider)
+        if not chosen:
+            raise ModelError(f"none of the providers {', '.join(self.config.providers)} is available in this "
+                             f"onnxruntime (it offers {', '.join(sorted(available))})")
+        return chosen
+
+    def _check_graph(self, expected_kind: str | None, input_size: tuple[int, int] | None) -> None:
+        meta, where = self.meta, str(self.path)
+        if expected_kind is not None and meta.kind != expected_kind:
+            raise ModelError(f"{where} is an {meta.kind} model, but an {expected_kind} model was asked for")
+        if input_size is not None and tuple(input_size) != (meta.input_height, meta.input_width):
+            raise ModelError(f"{where} takes {meta.input_height}x{meta.input_width} images, the configuration "
+                             f"feeds {input_size[0]}x{input_size[1]}")
+        graph_inputs = {i.name: i.shape for i in self.session.get_inputs()}
+        if set(graph_inputs) != set(meta.inputs):
+            raise ModelError(f"{where}: the graph's inputs {sorted(graph_inputs)} differ from its metadata "
+                             f"{sorted(meta.inputs)}")
+        for name, shape in graph_inputs.items():
+            expected = INPUTS[meta.kind][name]
+            sizes = {"H": meta.input_height, "W": meta.input_width}
+            want = [sizes.get(d, d) for d in expected[1:]]
+            got = list(shape[1:])
+            if len(got) != len(want) or any(isinstance(g, int) and g != w for g, w in zip(got, want)):
+                raise ModelError(f"{where}: input {name} has shape {shape}, expected (batch, "
+                                 f"{', '.join(map(str, want))})")
+        if [o.name for o in self.session.get_outputs()] != list(meta.outputs):
+            raise ModelError(f"{where}: outputs {[o.name for o in self.session.get_outputs()]} differ from "
+                             f"{list(meta.outputs)}")
+
+    def run(self, feeds: dict[str, np.ndarray]) -> np.ndarray:
+        return self.session.run([self.meta.output], {k: feeds[k] for k in self.meta.inputs})[0]
+
+    def zero_inputs(self) -> dict[str, np.ndarray]:
+        """Inputs of the right shapes, for warm-up and bare-inference benchmarks."""
+        sizes = {"B": 1, "H": self.meta.input_height, "W": self.meta.input_width}
+        return {name: np.zeros([sizes.get(d, d) for d in INPUTS[self.meta.kind][name]], dtype=np.float32)
+                for name in self.meta.inputs}
+
+    def warmup(self) -> None:
+        feeds = self.zero_inputs()
+        for _ in range(self.config.warmup_runs):
+            self.run(feeds)
+
+    def close(self) -> str | None:
+        """End the session; returns the onnxruntime profile file when profiling was on."""
+        if self.config.profile_prefix:
+            return self.session.end_profiling()
+        return None

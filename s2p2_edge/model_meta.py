@@ -1,0 +1,116 @@
+"""The contract between the exporters (export/, with torch) and the runtime (no torch): ONNX
+input/output names and the metadata every S2P2 model carries.
+
+Every key is prefixed ``s2p2.`` and stored in the ONNX model's ``metadata_props``:
+
+================  ==========================================================================
+format            this schema's version (``FORMAT``)
+kind              ``e3rs`` or ``i3rs``
+inputs / outputs  JSON lists of tensor names, in order (a subset of :data:`INPUTS` / :data:`OUTPUTS`)
+input_height/-width  the image size the model was trained at
+channel_order     ``RGB``; rgb_mean / rgb_std JSON lists; depth_scale_m (see ``preprocess``)
+nodes             25: path nodes (I3RS output rows; E3RS paths are resampled to it)
+frames            the frame conventions of the outputs, in words
+precision         fp32, fp16 or int8
+model_config      the model's configuration (JSON); config_hash: the training configuration's hash
+package_version   s2p2-edge version that exported it; git_commit: the commit it was exported from
+================  ==========================================================================
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+
+from . import preprocess
+from .errors import S2P2Error
+
+FORMAT = "1"
+PREFIX = "s2p2."
+KINDS = ("e3rs", "i3rs")
+#: Input tensor names and shapes (B is the dynamic batch axis).
+INPUTS = {
+    "e3rs": {"rgb": ("B", 3, "H", "W"), "goal_mask": ("B", 1, "H", "W")},
+    "i3rs": {"rgb": ("B", 3, "H", "W"), "depth": ("B", 1, "H", "W"), "goal": ("B", 3)},
+}
+OUTPUTS = {"e3rs": {"path_logits": ("B", 2, "H", "W")}, "i3rs": {"path_nodes": ("B", 25, 2)}}
+FRAMES = ("path_nodes: metres in the projected body frame (x forward, y left, origin on the ground below the "
+          "robot); goal: (x, y, theta) in that frame; images: camera optical frame (x right, y down, z forward)")
+PRECISIONS = ("fp32", "fp16", "int8")
+REQUIRED = ("format", "kind", "inputs", "outputs", "input_height", "input_width", "channel_order", "rgb_mean",
+            "rgb_std", "depth_scale_m", "nodes", "precision")
+
+
+class ModelError(S2P2Error):
+    """A model file the runtime cannot use: missing, corrupt, not an S2P2 model, or not what was asked for."""
+
+
+@dataclass(frozen=True)
+class ModelMeta:
+    kind: str
+    inputs: tuple[str, ...]
+    outputs: tuple[str, ...]
+    input_height: int
+    input_width: int
+    nodes: int
+    precision: str
+    raw: dict
+
+    @property
+    def output(self) -> str:
+        return self.outputs[0]
+
+
+def build_metadata(kind: str, inputs: list[str], outputs: list[str], input_height: int, input_width: int, *,
+                   precision: str = "fp32", model_config: dict | None = None, config_hash: str = "",
+                   package_version: str = "", git_commit: str = "", nodes: int = 25) -> dict[str, str]:
+    """The ``metadata_props`` an exporter writes (all values strings)."""
+    values = {
+        "format": FORMAT, "kind": kind, "inputs": json.dumps(list(inputs)), "outputs": json.dumps(list(outputs)),
+        "input_height": str(input_height), "input_width": str(input_width),
+        "channel_order": preprocess.CHANNEL_ORDER, "rgb_mean": json.dumps(list(preprocess.RGB_MEAN)),
+        "rgb_std": json.dumps(list(preprocess.RGB_STD)), "depth_scale_m": repr(preprocess.DEPTH_SCALE_M),
+        "nodes": str(nodes), "frames": FRAMES, "precision": precision,
+        "model_config": json.dumps(model_config or {}, sort_keys=True), "config_hash": config_hash,
+        "package_version": package_version, "git_commit": git_commit,
+    }
+    return {PREFIX + k: v for k, v in values.items()}
+
+
+def parse_metadata(props: dict[str, str], source: str = "model") -> ModelMeta:
+    """Validate an ONNX model's metadata against this runtime; raise ModelError with a one-line reason."""
+    values = {k[len(PREFIX):]: v for k, v in props.items() if k.startswith(PREFIX)}
+    if not values:
+        raise ModelError(f"{source} is not an S2P2 model (it has no s2p2.* metadata; export it with s2p2-edge export)")
+    missing = [k for k in REQUIRED if k not in values]
+    if missing:
+        raise ModelError(f"{source} lacks the metadata {', '.join(PREFIX + k for k in missing)}")
+    if values["format"] != FORMAT:
+        raise ModelError(f"{source} has metadata format {values['format']}; this runtime reads format {FORMAT}")
+    kind = values["kind"]
+    if kind not in KINDS:
+        raise ModelError(f"{source} is of unknown kind '{kind}'")
+    try:
+        inputs, outputs = tuple(json.loads(values["inputs"])), tuple(json.loads(values["outputs"]))
+        height, width, nodes = int(values["input_height"]), int(values["input_width"]), int(values["nodes"])
+        mean, std = json.loads(values["rgb_mean"]), json.loads(values["rgb_std"])
+        depth_scale = float(values["depth_scale_m"])
+    except (ValueError, TypeError) as err:
+        raise ModelError(f"{source} has malformed metadata: {err}") from None
+    unknown = [n for n in inputs if n not in INPUTS[kind]]
+    if unknown or not inputs:
+        raise ModelError(f"{source}: inputs {list(inputs)} are not those of an {kind} model ({list(INPUTS[kind])})")
+    if list(outputs) != list(OUTPUTS[kind]):
+        raise ModelError(f"{source}: outputs {list(outputs)}, expected {list(OUTPUTS[kind])}")
+    if values["channel_order"] != preprocess.CHANNEL_ORDER or \
+            [round(x, 6) for x in mean] != [round(x, 6) for x in preprocess.RGB_MEAN] or \
+            [round(x, 6) for x in std] != [round(x, 6) for x in preprocess.RGB_STD] or \
+            abs(depth_scale - preprocess.DEPTH_SCALE_M) > 1e-9:
+        raise ModelError(f"{source} was trained with other preprocessing (channel order, normalisation or depth "
+                         "scale) than this runtime applies")
+    if height % 32 or width % 32 or height <= 0 or width <= 0:
+        raise ModelError(f"{source} has input size {height}x{width}, not multiples of 32")
+    if values["precision"] not in PRECISIONS:
+        raise ModelError(f"{source} has unknown precision '{values['precision']}'")
+    return ModelMeta(kind=kind, inputs=inputs, outputs=outputs, input_height=height, input_width=width,
+                     nodes=nodes, precision=values["precision"], raw=values)

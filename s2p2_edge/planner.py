@@ -1,0 +1,162 @@
+"""One call, frame + goal -> path, for serve, bench and evaluation alike.
+
+``make_path_planner("i3rs.onnx")`` runs an exported E3RS or I3RS model;
+``make_path_planner("astar")`` (or jps, prm, rrtstar) runs PPG's own pipeline as a classical
+planner, so every comparison goes through the same call. Every plan returns a
+:class:`~s2p2_edge.decode.DecodedPath` (25 x 3 metres in the body frame, a validity flag and a
+reason) with the time each stage took.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .decode import DecodedPath, mask_to_path, nodes_to_path
+from .engine import EngineConfig, InferenceEngine
+from .frame import LABEL_DRIVABLE, Frame
+from .geometry import Extrinsics, GeometryError, Pose2D, estimate_ground_plane, project_body_points
+from .ppg.build import CostmapConfig, build_costmap
+from .ppg.labels import LabelProjector
+from .ppg.path import resample_path
+from .ppg.planners import PLANNERS, make_planner
+from .ppg.segmentation import SegmentationConfig, segment
+from .preprocess import depth_tensor, rgb_tensor
+
+
+@dataclass
+class Plan:
+    path: DecodedPath
+    timings: dict = field(default_factory=dict)  # seconds per stage
+    extrinsics: Extrinsics | None = None
+
+
+def frame_mounting(frame: Frame, fixed: Extrinsics | None = None) -> Extrinsics:
+    """The camera mounting to plan with: configured, else the frame's, else fitted to the ground."""
+    if fixed is not None:
+        return fixed
+    if frame.extrinsics is not None:
+        return frame.extrinsics
+    mask = frame.label == LABEL_DRIVABLE if frame.label is not None else None
+    return estimate_ground_plane(frame.depth, frame.intrinsics, mask=mask).to_extrinsics()
+
+
+class PathPlanner:
+    kind = "planner"
+    name = ""
+
+    def __init__(self, extrinsics: Extrinsics | None = None) -> None:
+        self.extrinsics = extrinsics
+
+    def plan(self, frame: Frame, goal: Pose2D) -> Plan:
+        t0 = time.perf_counter()
+        try:
+            mount = frame_mounting(frame, self.extrinsics)
+        except GeometryError as err:
+            return Plan(DecodedPath.invalid(f"no camera mounting: {err}"), {"calibration": time.perf_counter() - t0})
+        timings = {"calibration": time.perf_counter() - t0}
+        path = self._plan(frame, goal, mount, timings)
+        return Plan(path, timings, mount)
+
+    def _plan(self, frame: Frame, goal: Pose2D, mount: Extrinsics, timings: dict) -> DecodedPath:
+        raise NotImplementedError
+
+
+class ClassicalPlanner(PathPlanner):
+    """PPG's pipeline: segmentation (the frame's label, else geometric), Algorithm 1, a grid/sampling planner."""
+
+    kind = "classical"
+
+    def __init__(self, name: str, extrinsics: Extrinsics | None = None, costmap: CostmapConfig = CostmapConfig(),
+                 start_snap_m: float = 3.0, **options) -> None:
+        super().__init__(extrinsics)
+        self.name = name
+        self.costmap_config = costmap
+        self.planner = make_planner(name, max_start_snap_m=start_snap_m, **options)
+
+    def _plan(self, frame, goal, mount, timings):
+        t = time.perf_counter()
+        origin = "label" if frame.label is not None else "geometric"
+        label = segment(frame, SegmentationConfig(origin=origin), mount)
+        costmap = build_costmap(frame, label, mount, self.costmap_config).costmap
+        timings["costmap"] = time.perf_counter() - t
+        t = time.perf_counter()
+        result = self.planner.plan(costmap, (0.0, 0.0), goal)
+        timings["inference"] = time.perf_counter() - t
+        if not result.ok:
+            return DecodedPath.invalid(f"{self.name}: {result.reason}")
+        return nodes_to_path(resample_path(result.path))
+
+
+class LearnedPlanner(PathPlanner):
+    """An exported E3RS or I3RS model: preprocess as training did, infer, decode to 25 nodes."""
+
+    kind = "learned"
+
+    def __init__(self, model: str, extrinsics: Extrinsics | None = None, engine: EngineConfig | None = None,
+                 depth_tolerance: float = 0.1) -> None:
+        super().__init__(extrinsics)
+        self.engine = InferenceEngine(model, engine)
+        self.name = f"{self.engine.meta.kind}:{model}"
+        self.depth_tolerance = depth_tolerance
+        self._projectors: dict = {}
+
+    def preprocess(self, frame: Frame, goal: Pose2D, mount: Extrinsics) -> tuple[Frame, dict]:
+        meta = self.engine.meta
+        small = frame.resized(meta.input_width, meta.input_height)
+        feeds = {"rgb": rgb_tensor(small.image)[None]}
+        if "depth" in meta.inputs:
+            feeds["depth"] = depth_tensor(small.depth)[None]
+        if "goal" in meta.inputs:
+            feeds["goal"] = np.array([[goal.x, goal.y, goal.theta]], dtype=np.float32)
+        if "goal_mask" in meta.inputs:
+            feeds["goal_mask"] = self._projector(small, mount).goal_label(goal, small.depth)[None, None].astype(
+                np.float32)
+        return small, feeds
+
+    def _projector(self, small: Frame, mount: Extrinsics) -> LabelProjector:
+        key = (small.intrinsics, mount)
+        if key not in self._projectors:  # PPG's own label code draws the goal label, as in training
+            self._projectors = {key: LabelProjector(small.intrinsics, mount)}
+        return self._projectors[key]
+
+    def _plan(self, frame, goal, mount, timings):
+        t = time.perf_counter()
+        small, feeds = self.preprocess(frame, goal, mount)
+        timings["preprocess"] = time.perf_counter() - t
+        t = time.perf_counter()
+        out = self.engine.run(feeds)[0]
+        timings["inference"] = time.perf_counter() - t
+        t = time.perf_counter()
+        if self.engine.meta.kind == "e3rs":
+            path = mask_to_path(out.argmax(0).astype(bool), small.depth, small.intrinsics, mount, goal)
+        else:
+            path = self._check_against_depth(nodes_to_path(out), small, mount)
+        timings["decode"] = time.perf_counter() - t
+        return path
+
+    def _check_against_depth(self, path: DecodedPath, small: Frame, mount: Extrinsics) -> DecodedPath:
+        """I3RS nodes sit on the ground plane; where the camera sees a surface clearly nearer than the
+        ground at a node, the node lies on (or behind) an obstacle and the path is invalid."""
+        if not path.ok:
+            return path
+        u, v, z = project_body_points(path.points, mount, small.intrinsics)
+        inside = np.isfinite(u) & (u >= 0) & (u <= small.width - 1) & (v >= 0) & (v <= small.height - 1)
+        d = np.zeros(len(u))
+        d[inside] = small.depth[np.rint(v[inside]).astype(int), np.rint(u[inside]).astype(int)]
+        blocked = inside & (d > 0) & (d < z * (1.0 - self.depth_tolerance))
+        if blocked.any():
+            k = int(np.flatnonzero(blocked)[0])
+            return DecodedPath(path.points, False, f"node {k + 1} lies behind a nearer surface "
+                                                   f"({d[k]:.2f} m seen, ground at {z[k]:.2f} m)")
+        return path
+
+
+def make_path_planner(model: str, extrinsics: Extrinsics | None = None, engine: EngineConfig | None = None,
+                      **options) -> PathPlanner:
+    """A classical planner by name (astar, jps, prm, rrtstar) or a learned one from an ONNX file."""
+    if model in PLANNERS:
+        return ClassicalPlanner(model, extrinsics, **options)
+    return LearnedPlanner(model, extrinsics, engine)
