@@ -1,0 +1,142 @@
+"""The runtime engine and the Planner facade, on ONNX graphs built by hand (no torch needed).
+
+The hand-made "I3RS" maps the goal (x, y) linearly to 25 nodes on the straight line from the
+robot to the goal: a real ONNX model with the S2P2 metadata, so loading, checking, preprocessing,
+decoding and the depth check all run for real.
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+onnx = pytest.importorskip("onnx", reason="onnx (training extra) builds the test graphs")
+from onnx import TensorProto, helper  # noqa: E402
+
+from s2p2_edge.engine import EngineConfig, InferenceEngine  # noqa: E402
+from s2p2_edge.geometry import Pose2D  # noqa: E402
+from s2p2_edge.model_meta import ModelError, build_metadata  # noqa: E402
+from s2p2_edge.planner import make_path_planner  # noqa: E402
+from s2p2_edge.sources import make_source, read_frames  # noqa: E402
+from s2p2_edge.sources.synthetic import SyntheticConfig, SyntheticSource  # noqa: E402
+
+H, W = 64, 96
+
+
+def straight_i3rs(path, height=H, width=W, metadata=True, inputs=("rgb", "depth", "goal")):
+    k = (np.arange(1, 26) / 25.0).astype(np.float32)
+    weights = np.zeros((3, 50), np.float32)
+    weights[0, 0::2] = k  # node_k = k/25 * (x, y)
+    weights[1, 1::2] = k
+    nodes = [helper.make_node("MatMul", ["goal", "W"], ["flat"]),
+             helper.make_node("Reshape", ["flat", "shape"], ["raw_nodes"]),
+             helper.make_node("ReduceMean", ["rgb"], ["m_rgb"], keepdims=0),
+             helper.make_node("ReduceMean", ["depth"], ["m_depth"], keepdims=0),
+             helper.make_node("Add", ["m_rgb", "m_depth"], ["m"]),
+             helper.make_node("Mul", ["m", "zero"], ["z"]),
+             helper.make_node("Add", ["raw_nodes", "z"], ["path_nodes"])]
+    graph = helper.make_graph(
+        nodes, "straight",
+        [helper.make_tensor_value_info("rgb", TensorProto.FLOAT, ["B", 3, height, width]),
+         helper.make_tensor_value_info("depth", TensorProto.FLOAT, ["B", 1, height, width]),
+         helper.make_tensor_value_info("goal", TensorProto.FLOAT, ["B", 3])],
+        [helper.make_tensor_value_info("path_nodes", TensorProto.FLOAT, ["B", 25, 2])],
+        [helper.make_tensor("W", TensorProto.FLOAT, [3, 50], weights.ravel()),
+         helper.make_tensor("shape", TensorProto.INT64, [3], [-1, 25, 2]),
+         helper.make_tensor("zero", TensorProto.FLOAT, [], [0.0])])
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    if metadata:
+        props = build_metadata("i3rs", list(inputs), ["path_nodes"], height, width, config_hash="abc123",
+                               package_version="test", git_commit="deadbeef")
+        helper.set_model_props(model, props)
+    onnx.checker.check_model(model)
+    onnx.save(model, path)
+    return path
+
+
+@pytest.fixture
+def model_file(tmp_path):
+    return straight_i3rs(tmp_path / "straight.onnx")
+
+
+def test_engine_loads_checks_and_runs(model_file):
+    engine = InferenceEngine(model_file, EngineConfig(providers=("tensorrt", "cuda", "cpu"), threads=1))
+    assert engine.meta.kind == "i3rs" and engine.meta.raw["config_hash"] == "abc123"
+    assert engine.meta.raw["git_commit"] == "deadbeef" and engine.provider == "CPUExecutionProvider"
+    engine.warmup()
+    feeds = engine.zero_inputs()
+    feeds["goal"] = np.array([[5.0, 1.0, 0.0]], np.float32)
+    out = engine.run(feeds)
+    assert out.shape == (1, 25, 2)
+    np.testing.assert_allclose(out[0, -1], [5.0, 1.0], atol=1e-6)
+
+
+def test_bad_model_files_are_refused_with_a_reason(tmp_path, model_file):
+    with pytest.raises(ModelError, match="does not exist"):
+        InferenceEngine(tmp_path / "missing.onnx")
+    truncated = tmp_path / "truncated.onnx"
+    truncated.write_bytes(model_file.read_bytes()[:200])
+    with pytest.raises(ModelError, match="corrupt or truncated"):
+        InferenceEngine(truncated)
+    garbage = tmp_path / "garbage.onnx"
+    garbage.write_bytes(b"not a model at all" * 20)
+    with pytest.raises(ModelError, match="cannot load"):
+        InferenceEngine(garbage)
+    foreign = straight_i3rs(tmp_path / "foreign.onnx", metadata=False)
+    with pytest.raises(ModelError, match="not an S2P2 model"):
+        InferenceEngine(foreign)
+    with pytest.raises(ModelError, match="e3rs model was asked for"):
+        InferenceEngine(model_file, expected_kind="e3rs")
+    with pytest.raises(ModelError, match="takes 64x96 images"):
+        InferenceEngine(model_file, input_size=(224, 320))
+    wrong_shape = straight_i3rs(tmp_path / "wrong.onnx", height=H, width=W)
+    model = onnx.load(wrong_shape)
+    model.graph.input[0].type.tensor_type.shape.dim[2].dim_value = 32  # rgb now 32 rows, metadata says 64
+    onnx.save(model, wrong_shape)
+    with pytest.raises(ModelError, match="input rgb has shape"):
+        InferenceEngine(wrong_shape)
+    with pytest.raises(ModelError, match="unknown execution provider"):
+        EngineConfig(providers=("gpu",))
+
+
+def test_learned_planner_on_synthetic_frames(model_file):
+    planner = make_path_planner(str(model_file))
+    with SyntheticSource(SyntheticConfig(seed=2, scene_kinds=("plaza",))) as src:
+        frames = list(read_frames(src, 3))
+    for f in frames:
+        plan = planner.plan(f, Pose2D(3.0, 0.5, 0.0))
+        assert plan.path.points.shape == (25, 3) and np.isfinite(plan.path.points).all()
+        assert {"calibration", "preprocess", "inference", "decode"} <= set(plan.timings)
+        if plan.path.ok:
+            np.testing.assert_allclose(plan.path.points[-1, :2], [3.0, 0.5], atol=1e-5)
+
+
+def test_depth_check_rejects_a_path_through_an_obstacle(model_file):
+    """A straight path into a wall: the camera sees the wall nearer than the ground at the nodes."""
+    planner = make_path_planner(str(model_file))
+    with SyntheticSource(SyntheticConfig(seed=0, scene_kinds=("corridor",), depth_noise=False)) as src:
+        for f in read_frames(src, 60):
+            wall_ahead = np.median(f.depth[: f.height // 3, f.width // 3: 2 * f.width // 3])
+            if 1.5 < wall_ahead < 6.0:
+                break
+    plan = planner.plan(f, Pose2D(9.5, 0.0, 0.0))  # beyond the wall
+    assert not plan.path.ok and "nearer surface" in plan.path.reason
+
+
+def test_classical_planner_through_the_same_call(gmrpd):
+    planner = make_path_planner("astar")
+    with make_source(f"dir:{gmrpd}") as src:
+        frame = src.read().resized(320, 180)
+    plan = planner.plan(frame, Pose2D(2.5, 0.0, 0.0))
+    assert plan.path.points.shape == (25, 3)
+    assert plan.path.ok, plan.path.reason
+    assert plan.extrinsics is not None and 0.45 <= plan.extrinsics.height <= 0.6
+    assert np.isfinite(plan.path.points).all() and math.isclose(plan.path.points[-1, 0], 2.5, abs_tol=0.2)
+
+
+def test_learned_planner_on_real_frames(model_file, gmrpd):
+    planner = make_path_planner(str(model_file))
+    with make_source(f"dir:{gmrpd}") as src:
+        for frame in read_frames(src):
+            plan = planner.plan(frame, Pose2D(2.0, 0.0, 0.0))
+            assert plan.path.points.shape == (25, 3) and np.isfinite(plan.path.points).all()
