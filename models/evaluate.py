@@ -43,7 +43,8 @@ def evaluate(model, kind: str, dataset: PPGDataset, device, batch_size: int = 8,
     """SR/TC of the model and of its PPG teacher on every sample of ``dataset`` (scored on ground truth)."""
     model.eval()
     frames = _Frames(dataset)
-    learned, teacher = Tally(), Tally()
+    learned, teacher, decoder_only = Tally(), Tally(), Tally()
+    iou_sum, iou_n = 0.0, 0
     loader = DataLoader(dataset, batch_size=batch_size, shuffle=False, num_workers=0)
     progress = Progress(progress_job, len(dataset), unit="samples") if progress_job else None
     for batch in loader:
@@ -56,6 +57,15 @@ def evaluate(model, kind: str, dataset: PPGDataset, device, batch_size: int = 8,
                 mask = out[i].argmax(0).numpy().astype(bool)
                 decoded = mask_to_path(mask, frame.depth, frame.intrinsics, frame.extrinsics, Pose2D(*goal))
                 nodes = decoded.nodes if decoded.ok else None
+                # the decoder alone, on a mask covering the whole image: how much of E3RS's success the
+                # depth-based reconstruction brings by itself
+                alone = mask_to_path(np.ones_like(mask), frame.depth, frame.intrinsics, frame.extrinsics,
+                                     Pose2D(*goal))
+                decoder_only.add(score_path(alone.nodes, goal, truth, tolerance_m) if alone.ok else None)
+                if bool(batch["planned"][i]):
+                    target = batch["path_label"][i].numpy().astype(bool)
+                    iou_sum += (mask & target).sum() / max((mask | target).sum(), 1)
+                    iou_n += 1
             else:
                 nodes = out[i].numpy().astype(np.float64)
             learned.add(score_path(nodes, goal, truth, tolerance_m) if nodes is not None else None)
@@ -65,16 +75,25 @@ def evaluate(model, kind: str, dataset: PPGDataset, device, batch_size: int = 8,
             progress.update(len(batch["goal"]))
     if progress:
         progress.close()
-    return {"samples": learned.total, "sr": learned.success_rate, "tc": learned.mean_turning_cost,
-            "teacher_sr": teacher.success_rate, "teacher_tc": teacher.mean_turning_cost}
+    result = {"samples": learned.total, "sr": learned.success_rate, "tc": learned.mean_turning_cost,
+              "teacher_sr": teacher.success_rate, "teacher_tc": teacher.mean_turning_cost}
+    if kind == "e3rs":
+        result.update({"mask_iou": iou_sum / iou_n if iou_n else float("nan"),
+                       "decoder_only_sr": decoder_only.success_rate, "decoder_only_tc": decoder_only.mean_turning_cost})
+    return result
 
 
 def table(kind: str, planner: str, result: dict) -> str:
     """The Table II columns for one planner: 'Traditional (PPG)' next to the learned model."""
     title = {"astar": "A*", "jps": "JPS", "rrtstar": "RRT*", "prm": "PRM"}.get(planner, planner)
     name = kind.upper()
-    return "\n".join([
+    lines = [
         f"{'':8}{'PPG ' + title:>14}{name + ' ' + title:>14}   ({result['samples']} samples)",
         f"{'SR':8}{100 * result['teacher_sr']:13.1f}%{100 * result['sr']:13.1f}%",
         f"{'TC':8}{result['teacher_tc']:14.3f}{result['tc']:14.3f}",
-    ])
+    ]
+    if "decoder_only_sr" in result:
+        lines.append(f"E3RS path-mask IoU against the PPG labels {result['mask_iou']:.3f}; the depth decoder alone "
+                     f"(whole image as mask) reaches SR {100 * result['decoder_only_sr']:.1f}%, "
+                     f"TC {result['decoder_only_tc']:.3f}")
+    return "\n".join(lines)

@@ -98,3 +98,17 @@ def test_train_without_torch_says_how_to_install(tmp_path):
     r = cli("train", "--model", "i3rs", "--dataset", tmp_path, "--out", tmp_path / "x",
             env={"PYTHONPATH": f"{blocker}{os.pathsep}{REPO}"})
     assert r.returncode == 2 and "training extra" in r.stderr and "Traceback" not in r.stderr
+
+
+@pytest.mark.slow
+def test_distributed_data_parallel_under_torchrun(tiny_dataset, tmp_path):
+    """Two CPU processes (gloo) through PyTorch's own launcher train one model; rank 0 writes the run."""
+    run = tmp_path / "ddp"
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2", "--master-port", "29581",
+           "-m", "s2p2_edge", "train", "--model", "i3rs", "--dataset", str(tiny_dataset), "--out", str(run),
+           "--epochs", "1", "--width", "0.125", "--max-steps-per-epoch", "2", "--val-samples", "4",
+           "--batch-size", "2", "--threads", "1"]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=REPO)
+    assert r.returncode == 0, r.stderr[-2000:]
+    lines = (run / "metrics.jsonl").read_text().splitlines()
+    assert len(lines) == 1 and (run / "best.pt").is_file()

@@ -7,10 +7,10 @@ import sys
 
 from .. import __version__
 from ..errors import S2P2Error
-from . import eval_model, eval_ppg, info, ppg, preview, record, train
+from . import eval_model, eval_ppg, export, info, ppg, preview, record, train
 
 #: Subcommand modules, in the order ``--help`` lists them.
-COMMANDS = (info, preview, record, ppg, eval_ppg, train, eval_model)
+COMMANDS = (info, preview, record, ppg, eval_ppg, train, eval_model, export)
 
 #: Exit codes: 0 success, 1 the job ran but failed its goal, 2 a user or input error, 130 interrupted.
 EXIT_USAGE = 2
