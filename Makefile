@@ -6,16 +6,13 @@ PYTHON ?= python3
 PY     := $(VENV)/bin/python
 SUDO   := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
-.PHONY: run test test-slow install system-deps clean
+.PHONY: run test install system-deps clean
 
 run: install
 	$(VENV)/bin/s2p2-edge preview --camera synthetic --frames 4 --out preview.png
 
 test: install
 	$(PY) -m pytest
-
-test-slow: install
-	$(PY) -m pytest -m slow
 
 install: system-deps $(VENV)/.installed
 

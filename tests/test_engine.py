@@ -6,6 +6,7 @@ decoding and the depth check all run for real.
 """
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -140,3 +141,27 @@ def test_learned_planner_on_real_frames(model_file, gmrpd):
         for frame in read_frames(src):
             plan = planner.plan(frame, Pose2D(2.0, 0.0, 0.0))
             assert plan.path.points.shape == (25, 3) and np.isfinite(plan.path.points).all()
+
+
+EMBEDDED = Path(__file__).resolve().parents[1] / "models"
+
+
+@pytest.mark.parametrize("name,kind", [("e3rs_small.onnx", "e3rs"), ("i3rs_small.onnx", "i3rs")])
+def test_embedded_models_plan_on_synthetic_and_real_frames(name, kind, gmrpd):
+    """The committed default models load, pass their checks and give 25 finite points, or a reason."""
+    planner = make_path_planner(str(EMBEDDED / name), engine=EngineConfig(providers=("cpu",), threads=1))
+    assert planner.engine.meta.kind == kind
+    with SyntheticSource(SyntheticConfig(seed=9)) as src:
+        frames = list(read_frames(src, 4))
+    with make_source(f"dir:{gmrpd}") as src:
+        frames += list(read_frames(src))
+    planned = 0
+    for f in frames:
+        plan = planner.plan(f, Pose2D(3.0, 0.0, 0.0))
+        assert plan.path.points.shape == (25, 3)
+        if plan.path.ok:
+            planned += 1
+            assert np.isfinite(plan.path.points).all()
+        else:
+            assert plan.path.reason
+    assert planned >= 2

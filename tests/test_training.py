@@ -100,7 +100,6 @@ def test_train_without_torch_says_how_to_install(tmp_path):
     assert r.returncode == 2 and "training extra" in r.stderr and "Traceback" not in r.stderr
 
 
-@pytest.mark.slow
 def test_distributed_data_parallel_under_torchrun(tiny_dataset, tmp_path):
     """Two CPU processes (gloo) through PyTorch's own launcher train one model; rank 0 writes the run."""
     run = tmp_path / "ddp"
