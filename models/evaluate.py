@@ -11,6 +11,7 @@ from torch.utils.data import DataLoader
 from s2p2_edge.decode import mask_to_path
 from s2p2_edge.geometry import Pose2D
 from s2p2_edge.ppg.metrics import Tally, score_path
+from s2p2_edge.evaluation import table  # noqa: F401  (the one Table II layout)
 from s2p2_edge.progress import Progress
 
 from .data import PPGDataset
@@ -81,19 +82,3 @@ def evaluate(model, kind: str, dataset: PPGDataset, device, batch_size: int = 8,
         result.update({"mask_iou": iou_sum / iou_n if iou_n else float("nan"),
                        "decoder_only_sr": decoder_only.success_rate, "decoder_only_tc": decoder_only.mean_turning_cost})
     return result
-
-
-def table(kind: str, planner: str, result: dict) -> str:
-    """The Table II columns for one planner: 'Traditional (PPG)' next to the learned model."""
-    title = {"astar": "A*", "jps": "JPS", "rrtstar": "RRT*", "prm": "PRM"}.get(planner, planner)
-    name = kind.upper()
-    lines = [
-        f"{'':8}{'PPG ' + title:>14}{name + ' ' + title:>14}   ({result['samples']} samples)",
-        f"{'SR':8}{100 * result['teacher_sr']:13.1f}%{100 * result['sr']:13.1f}%",
-        f"{'TC':8}{result['teacher_tc']:14.3f}{result['tc']:14.3f}",
-    ]
-    if "decoder_only_sr" in result:
-        lines.append(f"E3RS path-mask IoU against the PPG labels {result['mask_iou']:.3f}; the depth decoder alone "
-                     f"(whole image as mask) reaches SR {100 * result['decoder_only_sr']:.1f}%, "
-                     f"TC {result['decoder_only_tc']:.3f}")
-    return "\n".join(lines)

@@ -7,14 +7,18 @@ from pathlib import Path
 
 from ..errors import UsageError
 from .common import positive_int
+from ..ppg.planners import PLANNERS
 from .train import import_training
 
 
 def add_parser(sub):
-    p = sub.add_parser("eval", help="SR and TC of a trained model on a dataset's test split (needs torch)",
-                       description="Score a trained E3RS/I3RS and the PPG planner that made its labels on the "
-                                   "ground truth, in the layout of the paper's Table II.")
-    p.add_argument("--model", required=True, help="a run folder (its best.pt) or a checkpoint .pt")
+    p = sub.add_parser("eval", help="SR and TC of a model or planner on a dataset's test split",
+                       description="Score a trained E3RS/I3RS (a run folder or checkpoint: needs torch), an exported "
+                                   "ONNX model or a PPG planner (astar, jps, prm, rrtstar: through the runtime, no "
+                                   "torch) and the PPG planner that made the labels on the ground truth, in the "
+                                   "layout of the paper's Table II.")
+    p.add_argument("--model", required=True,
+                   help="a run folder (its best.pt), a checkpoint .pt, an exported .onnx, or astar/jps/prm/rrtstar")
     p.add_argument("--dataset", required=True, help="a folder written by s2p2-edge ppg")
     p.add_argument("--split", default="test", choices=["train", "val", "test", "all"])
     p.add_argument("--max-samples", type=positive_int)
@@ -24,9 +28,11 @@ def add_parser(sub):
 
 
 def run(args) -> int:
+    if args.model.endswith(".onnx") or args.model in PLANNERS:
+        return _run_runtime(args)
     _, train = import_training()
     from models.data import PPGDataset
-    from models.evaluate import evaluate, table
+    from models.evaluate import evaluate
 
     path = Path(args.model)
     if not path.exists():
@@ -36,9 +42,32 @@ def run(args) -> int:
     if len(data) == 0:
         raise UsageError(f"the {args.split} split of {args.dataset} holds no samples")
     result = evaluate(model, cfg.model.kind, data, "cpu", args.batch_size)
-    planner = data.manifest["config"]["planner"]
-    print(table(cfg.model.kind, planner, result))
-    if args.json:
-        Path(args.json).write_text(json.dumps({"model": str(path), "dataset": args.dataset, "split": args.split,
-                                               "planner": planner, **result}, indent=2) + "\n")
+    _print(args, cfg.model.kind.upper(), data.manifest["config"]["planner"], result)
     return 0
+
+
+def _run_runtime(args) -> int:
+    """ONNX models and classical planners through the runtime's one planning call."""
+    from ..evaluation import evaluate_planner
+    from ..planner import make_path_planner
+    from ..ppg import dataset as ds
+
+    manifest = ds.read_manifest(Path(args.dataset))
+    if args.model.endswith(".onnx") and not Path(args.model).is_file():
+        raise UsageError(f"{args.model} does not exist")
+    planner = make_path_planner(args.model)
+    result = evaluate_planner(planner, args.dataset, args.split, args.max_samples)
+    if result["samples"] == 0:
+        raise UsageError(f"the {args.split} split of {args.dataset} holds no samples")
+    name = planner.engine.meta.kind.upper() if hasattr(planner, "engine") else args.model
+    _print(args, name, manifest["config"]["planner"], result)
+    return 0
+
+
+def _print(args, name: str, teacher: str, result: dict) -> None:
+    from ..evaluation import table
+
+    print(table(name, teacher, result))
+    if args.json:
+        Path(args.json).write_text(json.dumps({"model": args.model, "dataset": args.dataset, "split": args.split,
+                                               "planner": teacher, **result}, indent=2) + "\n")
