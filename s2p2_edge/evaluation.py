@@ -32,8 +32,10 @@ def evaluate_planner(planner: PathPlanner, root: str | Path, split: str = "test"
                 break
             stored = ds.read_frame(root, entry["index"])
             truth = stored.truth if stored.truth is not None else stored.reference
+            # the frame as PPG saw it, with the segmentation PPG used: a classical planner then plans on
+            # exactly the teacher's costmap
             frame = Frame(image=stored.image, depth=stored.depth, intrinsics=stored.intrinsics, timestamp_ns=1,
-                          seq=entry["index"], extrinsics=stored.extrinsics)
+                          seq=entry["index"], label=stored.label, extrinsics=stored.extrinsics)
             for k in range(entry["samples"]):
                 if learned.total >= total:
                     break

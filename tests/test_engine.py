@@ -165,3 +165,31 @@ def test_embedded_models_plan_on_synthetic_and_real_frames(name, kind, gmrpd):
         else:
             assert plan.path.reason
     assert planned >= 2
+
+
+def test_eval_command_runs_onnx_models_and_classical_planners(tmp_path):
+    """`s2p2-edge eval` on an ONNX model and on astar, through the runtime (no torch involved)."""
+    import json
+    import subprocess
+    import sys
+
+    repo = Path(__file__).resolve().parents[1]
+    data = tmp_path / "ds"
+    run = lambda *a: subprocess.run([sys.executable, "-m", "s2p2_edge", *map(str, a)], capture_output=True,  # noqa
+                                    text=True, timeout=300, cwd=repo)
+    r = run("ppg", "--camera", "synthetic:8", "--frames", 6, "--goals-per-frame", 2, "--input-size", "64x96",
+            "--workers", 1, "--out", data)
+    assert r.returncode == 0, r.stderr
+    model = straight_i3rs(tmp_path / "straight.onnx")
+    for name in (model, "astar"):
+        out = tmp_path / "result.json"
+        r = run("eval", "--model", name, "--dataset", data, "--split", "all", "--json", out)
+        assert r.returncode == 0, r.stderr
+        assert "PPG A*" in r.stdout and "SR" in r.stdout
+        result = json.loads(out.read_text())
+        assert result["samples"] == 12 and 0.0 <= result["sr"] <= 1.0
+    # astar through the facade plans on the teacher's own costmaps (the stored segmentation): same results
+    assert result["sr"] == pytest.approx(result["teacher_sr"], abs=1e-9)
+    assert result["tc"] == pytest.approx(result["teacher_tc"], abs=1e-6)  # nodes are stored as float32
+    r = run("eval", "--model", tmp_path / "missing.onnx", "--dataset", data)
+    assert r.returncode == 2 and "does not exist" in r.stderr
