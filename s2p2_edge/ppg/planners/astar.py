@@ -39,6 +39,15 @@ def octile_to(goal_r: int, goal_c: int, shape: tuple[int, int], res: float) -> l
     return h.ravel().tolist()
 
 
+def flat_problem(traversable: np.ndarray, start_cell, goal_cell, grid: GridSpec):
+    """The search problem in padded flat indices: (traversable list, row width, start, goal, heuristic list)."""
+    trav, width = padded_grid(traversable)
+    start = (start_cell[0] + 1) * width + start_cell[1] + 1
+    goal = (goal_cell[0] + 1) * width + goal_cell[1] + 1
+    h = octile_to(goal_cell[0] + 1, goal_cell[1] + 1, (traversable.shape[0] + 2, width), grid.resolution)
+    return trav, width, start, goal, h
+
+
 def flat_to_centres(indices: list[int], width: int, grid: GridSpec) -> np.ndarray:
     """Padded flat indices -> (M, 2) metric cell centres."""
     idx = np.asarray(indices, dtype=np.int64)
@@ -51,10 +60,7 @@ class AStar(Planner):
     name = "astar"
 
     def _search(self, traversable, start_cell, goal_cell, grid) -> Search:
-        trav, width = padded_grid(traversable)
-        start = (start_cell[0] + 1) * width + start_cell[1] + 1
-        goal = (goal_cell[0] + 1) * width + goal_cell[1] + 1
-        h = octile_to(goal_cell[0] + 1, goal_cell[1] + 1, (traversable.shape[0] + 2, width), grid.resolution)
+        trav, width, start, goal, h = flat_problem(traversable, start_cell, goal_cell, grid)
         res, dres = grid.resolution, grid.resolution * SQRT2
         orth = (-width, width, -1, 1)
         # (offset, first orthogonal cell, second orthogonal cell) of each diagonal move

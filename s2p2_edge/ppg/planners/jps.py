@@ -22,7 +22,7 @@ from __future__ import annotations
 import heapq
 import math
 
-from .astar import SQRT2, flat_to_centres, octile_to, padded_grid
+from .astar import SQRT2, flat_problem, flat_to_centres
 from .base import Planner, Search
 
 
@@ -32,10 +32,7 @@ class JPS(Planner):
     name = "jps"
 
     def _search(self, traversable, start_cell, goal_cell, grid) -> Search:
-        trav, width = padded_grid(traversable)
-        start = (start_cell[0] + 1) * width + start_cell[1] + 1
-        goal = (goal_cell[0] + 1) * width + goal_cell[1] + 1
-        h = octile_to(goal_cell[0] + 1, goal_cell[1] + 1, (traversable.shape[0] + 2, width), grid.resolution)
+        trav, width, start, goal, h = flat_problem(traversable, start_cell, goal_cell, grid)
         res = grid.resolution
         perps = {1: (width, -width), -1: (width, -width), width: (1, -1), -width: (1, -1)}
 
