@@ -16,11 +16,12 @@ import numpy as np
 
 from .decode import DecodedPath, mask_to_path, nodes_to_path
 from .engine import EngineConfig, InferenceEngine
-from .frame import LABEL_DRIVABLE, Frame
-from .geometry import Extrinsics, GeometryError, Pose2D, estimate_ground_plane, project_body_points
+from .frame import Frame
+from .geometry import Extrinsics, GeometryError, Pose2D, project_body_points
 from .ppg.build import CostmapConfig, build_costmap
 from .ppg.labels import LabelProjector
 from .ppg.path import resample_path
+from .ppg.pipeline import frame_extrinsics
 from .ppg.planners import PLANNERS, make_planner
 from .ppg.segmentation import SegmentationConfig, segment
 from .preprocess import depth_tensor, rgb_tensor
@@ -34,13 +35,8 @@ class Plan:
 
 
 def frame_mounting(frame: Frame, fixed: Extrinsics | None = None) -> Extrinsics:
-    """The camera mounting to plan with: configured, else the frame's, else fitted to the ground."""
-    if fixed is not None:
-        return fixed
-    if frame.extrinsics is not None:
-        return frame.extrinsics
-    mask = frame.label == LABEL_DRIVABLE if frame.label is not None else None
-    return estimate_ground_plane(frame.depth, frame.intrinsics, mask=mask).to_extrinsics()
+    """The camera mounting to plan with: configured, else the frame's, else fitted to the ground (as PPG does)."""
+    return fixed if fixed is not None else frame_extrinsics(frame)
 
 
 class PathPlanner:

@@ -91,10 +91,9 @@ def run(args) -> int:
         pool = cf.ProcessPoolExecutor(args.workers, mp_context=context) if args.workers > 1 else None
         pending: set = set()
 
-        def collect(done):
+        def collect(results):
             nonlocal ok, planned, failed
-            for fut in done:
-                index, n_ok, n, timings, error = fut.result()
+            for index, n_ok, n, timings, error in results:
                 if error:
                     failed += 1
                 ok, planned = ok + n_ok, planned + n
@@ -111,14 +110,14 @@ def run(args) -> int:
                 truth = frame.truth.occupancy(config.costmap.grid) if frame.truth is not None else None
                 item = (out, index, dataclasses.replace(frame, truth=None), truth, config)
                 if pool is None:
-                    collect([_Done(_work(item))])
+                    collect([_work(item)])
                     continue
                 pending.add(pool.submit(_work, item))
-                if len(pending) >= 2 * args.workers:
+                if len(pending) >= 2 * args.workers:  # bounded: frames wait in the source, not in memory
                     done, pending = cf.wait(pending, return_when=cf.FIRST_COMPLETED)
-                    collect(done)
+                    collect(f.result() for f in done)
             if pool is not None:
-                collect(cf.wait(pending)[0])
+                collect(f.result() for f in cf.wait(pending)[0])
                 pool.shutdown()
     manifest = ds.write_manifest(out, config_dict, source_name, config.seed)
     _preview(out, manifest)
@@ -129,16 +128,6 @@ def run(args) -> int:
     if share:
         print(f"time per stage: {share}")
     return 0
-
-
-class _Done:
-    """A finished result that looks like a future, for the single-process path."""
-
-    def __init__(self, value):
-        self._value = value
-
-    def result(self):
-        return self._value
 
 
 def _preview(root: Path, manifest: dict, count: int = 4) -> None:
