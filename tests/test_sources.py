@@ -62,6 +62,7 @@ def test_source_contract(camera):
         source.info()
     with source:
         info = source.info()
+        assert info.endless == (n is None)
         frames = list(read_frames(source, n if n is not None else 4))
         if n is not None:
             assert source.read() is END_OF_STREAM

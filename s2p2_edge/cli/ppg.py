@@ -84,7 +84,7 @@ def run(args) -> int:
     stage: dict = {}
     with source_from_args(args) as source:
         info = source.info()
-        if args.frames is None and info.frames is None:
+        if args.frames is None and info.endless:
             raise UsageError(f"camera {args.camera} does not end by itself; say how many frames with --frames N")
         total = args.frames if args.frames is not None else info.frames
         context = multiprocessing.get_context("fork") if args.workers > 1 else None

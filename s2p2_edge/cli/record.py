@@ -25,7 +25,7 @@ def run(args) -> int:
     out = Path(args.out)
     with source_from_args(args) as source:
         info = source.info()
-        if args.frames is None and info.frames is None:
+        if args.frames is None and info.endless:
             raise UsageError(f"camera {args.camera} does not end by itself; say how many frames with --frames N")
         if out.suffix.lower() == ".db3":
             from ..sources.realsense import RealSenseRecorder

@@ -54,6 +54,7 @@ class SourceInfo:
     depth_scale: float
     fps: float | None = None
     frames: int | None = None  # None when unknown or endless
+    endless: bool = False  # live cameras, the synthetic world, looped files: never END_OF_STREAM
     has_label: bool = False
     extra: dict = field(default_factory=dict)
 

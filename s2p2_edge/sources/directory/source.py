@@ -95,7 +95,8 @@ class DirectorySource(FrameSource):
         k = self.intrinsics
         return SourceInfo(kind=self.kind, description=f"folder {self.config.path}", width=k.width, height=k.height,
                           intrinsics=k, depth_scale=self.depth_scale, fps=self.config.fps,
-                          frames=None if self.config.loop else len(self._names), has_label=self._has_label,
+                          frames=None if self.config.loop else len(self._names), endless=self.config.loop,
+                          has_label=self._has_label,
                           extra={"names": self._names[:5] + (["..."] if len(self._names) > 5 else []),
                                  "max_range_m": self.max_range,
                                  "extrinsics": self.extrinsics.to_dict() if self.extrinsics else None})

@@ -273,6 +273,7 @@ class RealSenseSource(FrameSource):
         return SourceInfo(
             kind=self.kind, description=description, width=d.intrinsics.width, height=d.intrinsics.height,
             intrinsics=d.intrinsics, depth_scale=self._depth_scale(), fps=d.fps, frames=None,
+            endless=self.config.file is None or self.config.loop,
             extra={**self._device_info, "colour_format": str(d.colour_format), "depth_format": str(d.depth_format),
                    "registered_here": d.aligns, "filters": list(self.config.filters)},
         )

@@ -79,7 +79,7 @@ class SyntheticSource(FrameSource):
             kind="synthetic",
             description=f"synthetic {'/'.join(cfg.scene_kinds)} scenes, seed {cfg.seed}",
             width=cfg.width, height=cfg.height, intrinsics=cfg.intrinsics(),
-            depth_scale=DEFAULT_DEPTH_SCALE_M, fps=cfg.fps, frames=None, has_label=True,
+            depth_scale=DEFAULT_DEPTH_SCALE_M, fps=cfg.fps, frames=None, endless=True, has_label=True,
             extra={"seed": cfg.seed, "frames_per_scene": cfg.frames_per_scene,
                    "scene_kinds": list(cfg.scene_kinds), "next_index": self._next})
 
