@@ -1,0 +1,82 @@
+"""``s2p2-edge bench``: per-stage and end-to-end latency, bare inference and pipelined throughput."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from ..bench import DEFAULT_MODEL, BenchConfig, format_table, parse_goal, parse_providers, render_plot, run_benchmark
+from ..errors import UsageError
+from ..sources import SourceOptions
+from ..viz import write_png
+from .common import add_source_arguments, positive_int
+
+
+def add_parser(sub):
+    p = sub.add_parser(
+        "bench", help="benchmark a planner's latency and throughput on a frame source",
+        description="MLPerf-style single-stream benchmark: frames are read first (timed as capture), then an "
+                    "untimed warm-up, then N plans one after another with every stage timed; then the bare "
+                    "InferenceSession.run on the same tensors, and a pipelined run (preprocess and inference on "
+                    "two threads). Prints a table; --json keeps everything, --plot draws it.")
+    p.add_argument("--model", default=DEFAULT_MODEL,
+                   help="an exported .onnx model, or a classical planner: astar, jps, prm, rrtstar "
+                        "(default: %(default)s)")
+    add_source_arguments(p, frames_default=100)
+    p.add_argument("--warmup", type=int, default=10, help="untimed plans before each timed run (default: %(default)s)")
+    p.add_argument("--provider", default="tensorrt,cuda,cpu",
+                   help="execution providers in order of preference, comma-separated (default: %(default)s)")
+    p.add_argument("--threads", type=positive_int, help="intra-op threads for the CPU provider")
+    p.add_argument("--goal", default="4,0,0", help="goal x,y,theta in the body frame, metres and radians "
+                                                   "(default: %(default)s)")
+    p.add_argument("--queue-depth", type=int, choices=(1, 2), default=2,
+                   help="queue between the pipelined run's two threads (default: %(default)s)")
+    p.add_argument("--pool", type=positive_int, default=64,
+                   help="distinct frames held in memory; longer runs cycle through them (default: %(default)s)")
+    p.add_argument("--json", dest="json_out", metavar="OUT.json", help="write the full result as JSON")
+    p.add_argument("--plot", metavar="OUT.png", help="draw a latency histogram and per-frame timeline")
+    p.add_argument("--profile-out", metavar="OUT.jsonl", help="write every timed frame's stages as a JSON line")
+    return p
+
+
+def _check_output(path: str | None, suffix: str) -> Path | None:
+    """Fail before benchmarking, not after, on an output that cannot be written."""
+    if path is None:
+        return None
+    out = Path(path)
+    if out.suffix.lower() != suffix:
+        raise UsageError(f"{out}: expected a {suffix} file")
+    if not out.parent.is_dir():
+        raise UsageError(f"folder {out.parent} does not exist (for {out})")
+    return out
+
+
+def config_from_args(args) -> BenchConfig:
+    if args.warmup < 0:
+        raise UsageError(f"--warmup must be 0 or more, got {args.warmup}")
+    options = SourceOptions(width=args.width, height=args.height, fps=args.fps, realtime=args.realtime,
+                            loop=args.loop, filters=args.filters)
+    return BenchConfig(model=args.model, camera=args.camera, frames=args.frames, warmup=args.warmup,
+                       providers=parse_providers(args.provider), threads=args.threads, goal=parse_goal(args.goal),
+                       queue_depth=args.queue_depth, pool=args.pool, source=options)
+
+
+def run(args) -> int:
+    config = config_from_args(args)
+    json_out = _check_output(args.json_out, ".json")
+    plot_out = _check_output(args.plot, ".png")
+    profile_out = _check_output(args.profile_out, ".jsonl")
+    if profile_out is not None:
+        with open(profile_out, "w", encoding="utf-8") as jsonl:
+            result = run_benchmark(config, stream=sys.stderr, jsonl=jsonl)
+    else:
+        result = run_benchmark(config, stream=sys.stderr)
+    print(format_table(result))
+    if json_out is not None:
+        json_out.write_text(json.dumps(result, indent=2, default=str) + "\n")
+        print(f"wrote {json_out}")
+    if plot_out is not None:
+        write_png(plot_out, render_plot(result))
+        print(f"wrote {plot_out}")
+    return 0

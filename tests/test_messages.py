@@ -1,0 +1,81 @@
+"""Path and goal messages: our schema (JSON and binary) and ROS 2 CDR, read back by an independent library."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from s2p2_edge.messages import (MessageError, PathMessage, decode_binary, decode_json, decode_ros_pose_stamped,
+                                encode_binary, encode_json, encode_ros_path, parse_goal)
+
+
+def _msg(valid=True):
+    pts = np.stack([np.linspace(0.2, 5.0, 25), np.linspace(0, 1, 25), np.zeros(25)], axis=1).astype(np.float32)
+    return PathMessage(seq=42, capture_ns=1_700_000_000_123_456_789, publish_ns=1_700_000_000_200_000_000,
+                       goal=(5.0, 1.0, 0.3), valid=valid, reason="" if valid else "blocked", model="i3rs:x.onnx",
+                       points=pts if valid else np.zeros((0, 3), np.float32))
+
+
+@pytest.mark.parametrize("valid", [True, False])
+def test_own_schema_round_trips(valid):
+    msg = _msg(valid)
+    for enc, dec in ((encode_json, decode_json), (encode_binary, decode_binary)):
+        back = dec(enc(msg))
+        assert (back.seq, back.capture_ns, back.publish_ns, back.valid, back.reason, back.model) == \
+               (msg.seq, msg.capture_ns, msg.publish_ns, msg.valid, msg.reason, msg.model)
+        np.testing.assert_allclose(back.goal, msg.goal, rtol=1e-6)
+        np.testing.assert_allclose(back.points, msg.points, atol=1e-5)
+        assert len(back.points) == (25 if valid else 0)
+    assert len(encode_binary(_msg(True))) == 52 + 25 * 12 + len("i3rs:x.onnx") + len("s2p2_projected_body")
+
+
+def test_malformed_paths_are_rejected():
+    for bad in (b"", b"S2P2", encode_binary(_msg())[:-3], b"XXXX" + encode_binary(_msg())[4:]):
+        with pytest.raises(MessageError):
+            decode_binary(bad)
+    with pytest.raises(MessageError):
+        decode_json(b'{"schema": "other"}')
+
+
+def test_ros_path_cdr_reads_back_with_rosbags():
+    rosbags = pytest.importorskip("rosbags.typesys")
+    store = rosbags.get_typestore(rosbags.Stores.ROS2_HUMBLE)
+    msg = _msg(True)
+    path = store.deserialize_cdr(encode_ros_path(msg), "nav_msgs/msg/Path")
+    assert path.header.frame_id == "s2p2_projected_body"
+    assert path.header.stamp.sec == 1_700_000_000 and path.header.stamp.nanosec == 123_456_789
+    assert len(path.poses) == 25
+    xyz = np.array([[p.pose.position.x, p.pose.position.y, p.pose.position.z] for p in path.poses])
+    np.testing.assert_allclose(xyz, msg.points, atol=1e-6)
+    q = path.poses[-1].pose.orientation
+    assert math.isclose(2 * math.atan2(q.z, q.w), 0.3, abs_tol=1e-9)
+    stop = store.deserialize_cdr(encode_ros_path(_msg(False)), "nav_msgs/msg/Path")
+    assert len(stop.poses) == 0  # a stop: an empty path
+
+
+def test_goals_json_and_cdr():
+    g = parse_goal(json.dumps({"x": 3.0, "y": -1.0, "theta": 0.5}).encode(), "application/json")
+    assert (g.x, g.y, g.theta, g.frame) == (3.0, -1.0, 0.5, "pb")
+    assert parse_goal(b'{"x": 1, "y": 2, "frame": "world"}', "application/json").frame == "world"
+    rosbags = pytest.importorskip("rosbags.typesys")
+    store = rosbags.get_typestore(rosbags.Stores.ROS2_HUMBLE)
+    T = store.types
+    pose = T["geometry_msgs/msg/PoseStamped"](
+        header=T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=1, nanosec=2), frame_id="map"),
+        pose=T["geometry_msgs/msg/Pose"](position=T["geometry_msgs/msg/Point"](x=4.0, y=0.5, z=0.0),
+                                         orientation=T["geometry_msgs/msg/Quaternion"](
+                                             x=0.0, y=0.0, z=math.sin(0.35), w=math.cos(0.35))))
+    data = store.serialize_cdr(pose, "geometry_msgs/msg/PoseStamped")
+    x, y, yaw, frame = decode_ros_pose_stamped(bytes(data))
+    assert (x, y, frame) == (4.0, 0.5, "map") and math.isclose(yaw, 0.7, abs_tol=1e-9)
+    assert parse_goal(bytes(data), "application/cdr").frame == "world"
+
+
+@pytest.mark.parametrize("payload,reason", [
+    (b"not json", "not valid JSON"), (b'{"y": 1}', "lacks"), (b'{"x": "a", "y": 1}', "numbers"),
+    (b'{"x": NaN, "y": 1}', "NaN"), (b'{"x": 1, "y": 1, "frame": "moon"}', "frame"), (b"[1, 2]", "JSON object"),
+])
+def test_bad_goals_say_why(payload, reason):
+    with pytest.raises(MessageError, match=reason):
+        parse_goal(payload, "application/json")
