@@ -33,7 +33,7 @@ from .errors import S2P2Error, UsageError
 from .geometry import GeometryError, Pose2D
 from .planner import LearnedPlanner, PathPlanner, frame_mounting, make_path_planner
 from .ppg.planners import PLANNERS
-from .profiling import FrameProfiler, summarise
+from .profiling import FrameProfiler
 from .progress import Progress
 from .sources import SourceOptions, make_source, read_frames
 

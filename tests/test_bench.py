@@ -1,6 +1,7 @@
 """The stage profiler and ``s2p2-edge bench``: real runs on synthetic frames; timings are reported, never judged."""
 
 import argparse
+import contextlib
 import hashlib
 import io
 import json
@@ -112,12 +113,9 @@ def run_bench(capsys, *argv):
 def i3rs_run(tmp_path_factory):
     """One small i3rs benchmark with every output, shared by the tests that read it."""
     tmp = tmp_path_factory.mktemp("bench")
-    out, err = io.StringIO(), None
+    out, err = io.StringIO(), io.StringIO()
     args = bench_args("--model", I3RS, "--camera", "synthetic:1", "--frames", 8, "--warmup", 2, "--provider", "cpu",
                       "--json", tmp / "r.json", "--plot", tmp / "r.png", "--profile-out", tmp / "r.jsonl")
-    import contextlib
-
-    err = io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
         assert args.run(args) == 0
     return tmp, out.getvalue(), err.getvalue()
@@ -181,7 +179,8 @@ def test_bench_classical_astar(tmp_path, capsys):
     assert result["bare_inference"] is None and result["overhead_ratio"] is None
     assert {"costmap", "inference", "end_to_end"} <= set(result["stages"])
     assert result["model"]["sha256"] is None and result["pipelined"]["frames"] == 3
-    assert "astar" in out and "bare inference" not in out
+    rows = [line for line in out.splitlines() if line.startswith("ok ")]
+    assert len(rows) == 2 and all("astar" in r for r in rows) and not any("bare inference" in r for r in rows)
     assert cv2.imread(str(tmp_path / "a.png")) is not None
 
 

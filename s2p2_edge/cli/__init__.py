@@ -7,10 +7,10 @@ import sys
 
 from .. import __version__
 from ..errors import S2P2Error
-from . import eval_model, eval_ppg, export, info, ppg, preview, record, train
+from . import bench, echo, eval_model, eval_ppg, export, info, ppg, preview, record, serve, train
 
 #: Subcommand modules, in the order ``--help`` lists them.
-COMMANDS = (info, preview, record, ppg, eval_ppg, train, eval_model, export)
+COMMANDS = (info, preview, record, ppg, eval_ppg, train, eval_model, export, serve, echo, bench)
 
 #: Exit codes: 0 success, 1 the job ran but failed its goal, 2 a user or input error, 130 interrupted.
 EXIT_USAGE = 2

@@ -1,0 +1,107 @@
+"""``s2p2-edge serve``: plan on every frame and publish paths over zenoh; ``s2p2-edge echo`` listens."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from ..errors import UsageError
+from ..messages import MessageError, decode_binary, decode_json
+from ..serve import ENCODINGS, ServeConfig, Server, install_signal_handlers, parse_goal_arg
+from ..transport import Topics, ZenohOptions, open_session
+from .common import add_source_arguments, source_from_args
+
+DEFAULT_MODEL = str(Path(__file__).resolve().parents[2] / "models" / "i3rs_small.onnx")
+
+
+def _zenoh_arguments(p) -> None:
+    g = p.add_argument_group("zenoh")
+    g.add_argument("--robot", default="wheelchair", help="topics live under s2p2/ROBOT/ (default: %(default)s)")
+    g.add_argument("--prefix", help="another topic prefix instead of s2p2/ROBOT")
+    g.add_argument("--mode", choices=["peer", "client"], default="peer")
+    g.add_argument("--connect", action="append", default=[], help="endpoint to connect to, e.g. tcp/10.0.0.2:7447")
+    g.add_argument("--listen", action="append", default=[], help="endpoint to listen on, e.g. tcp/0.0.0.0:7447")
+    g.add_argument("--multicast-scouting", action="store_true", help="find peers by multicast (off by default)")
+    g.add_argument("--zenoh-config", type=Path, help="a zenoh JSON5 config file, passed through as is")
+
+
+def _zenoh(args) -> ZenohOptions:
+    return ZenohOptions(mode=args.mode, connect=args.connect, listen=args.listen,
+                        multicast_scouting=args.multicast_scouting, config_file=args.zenoh_config)
+
+
+def add_parser(sub):
+    p = sub.add_parser("serve", help="plan a path on every frame and publish it over zenoh",
+                       description="Source -> plan -> safety check -> publish, for every frame.")
+    p.add_argument("--model", default=DEFAULT_MODEL, help="an exported .onnx, or astar/jps/prm/rrtstar "
+                                                          "(default: the embedded I3RS)")
+    add_source_arguments(p, frames_default=None)
+    p.add_argument("--goal", help="a fixed goal x,y,theta in the projected body frame (else: the goal topic)")
+    p.add_argument("--encoding", choices=ENCODINGS, default="s2p2-json", help="path encoding (default: %(default)s)")
+    p.add_argument("--fallback", default="astar", help="when a learned path fails the safety check: a PPG planner "
+                                                       "or 'blocked' (default: %(default)s)")
+    p.add_argument("--deadline", type=float, help="seconds without a valid path before a stop is published "
+                                                  "(default: 3 frame periods)")
+    _zenoh_arguments(p)
+    return p
+
+
+def run(args) -> int:
+    try:
+        goal = parse_goal_arg(args.goal) if args.goal else None
+    except ValueError as err:
+        raise UsageError(str(err)) from None
+    config = ServeConfig(model=args.model, robot=args.robot, prefix=args.prefix, encoding=args.encoding, goal=goal,
+                         fallback=args.fallback, deadline_s=args.deadline, frames=args.frames,
+                         realtime=args.realtime, zenoh=_zenoh(args))
+    with source_from_args(args) as source:
+        server = Server(config, source)
+        install_signal_handlers(server)
+        return server.run()
+
+
+def add_echo_parser(sub):
+    p = sub.add_parser("echo", help="print the paths and status a planner publishes (a reference controller side)",
+                       description="Subscribe to a planner's path and status topics and print them; warns when no "
+                                   "valid path arrived within --deadline, as a real controller must enforce itself.")
+    p.add_argument("--seconds", type=float, default=10.0, help="listen this long (default: %(default)s)")
+    p.add_argument("--deadline", type=float, default=0.5, help="seconds without a valid path before STOP is shown")
+    _zenoh_arguments(p)
+    return p
+
+
+def run_echo(args) -> int:
+    topics = Topics.for_robot(args.robot, args.prefix)
+    session = open_session(_zenoh(args))
+    last_valid = [time.monotonic()]
+
+    def on_path(sample):
+        data, encoding = sample.payload.to_bytes(), str(sample.encoding)
+        try:
+            msg = decode_json(data) if "json" in encoding else decode_binary(data) if "octet" in encoding else None
+        except MessageError as err:
+            print(f"path: malformed ({err})")
+            return
+        if msg is None:
+            print(f"path: {len(data)} bytes of {encoding}")
+            return
+        if msg.valid:
+            last_valid[0] = time.monotonic()
+        end = f" -> ({msg.points[-1][0]:.2f}, {msg.points[-1][1]:.2f})" if msg.valid else ""
+        print(f"path {msg.seq}: {'VALID' if msg.valid else 'invalid'}{end} {msg.reason}".rstrip(), flush=True)
+
+    subs = [session.declare_subscriber(topics.path, on_path),
+            session.declare_subscriber(topics.status, lambda s: print("status", s.payload.to_bytes().decode(),
+                                                                      flush=True))]
+    end = time.monotonic() + args.seconds
+    stopped = False
+    while time.monotonic() < end:
+        time.sleep(0.05)
+        late = time.monotonic() - last_valid[0] > args.deadline
+        if late and not stopped:
+            print(f"STOP: no valid path for {args.deadline} s", flush=True)
+        stopped = late
+    for s in subs:
+        s.undeclare()
+    session.close()
+    return 0

@@ -1,0 +1,273 @@
+"""serve: source -> plan -> safety check -> publish, for every frame, over zenoh.
+
+What a controller can rely on:
+
+* A path message is published for every planned frame, in order, with ``valid`` true only when the
+  path passed the safety check: every segment, from the robot through all 25 nodes, stays out of the
+  cells that the same frame's depth shows occupied (PPG's Algorithm 1, obstacles inflated by the
+  robot's radius). A learned path that fails it is replaced by the fallback (``--fallback astar``:
+  PPG's planner on that costmap, itself checked) or published invalid (``--fallback blocked``).
+* If no valid path has gone out for ``deadline`` seconds (3 frame periods by default), an explicitly
+  invalid path (a stop) is published, and again every deadline until valid paths resume.
+* Without a goal, status says 'no goal' and no path is published.
+* A controller must still enforce its own deadline on the ``path`` topic: a hung planner process can
+  keep its liveliness token alive.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import queue
+import signal
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .frame import Frame
+from .geometry import OCCUPIED, Pose2D
+from .messages import GoalMessage, MessageError, PathMessage, encode_binary, encode_json, encode_ros_path, parse_goal
+from .planner import ClassicalPlanner, make_path_planner
+from .ppg.build import CostmapConfig, build_costmap
+from .ppg.path import pad_mask, segments_free
+from .ppg.segmentation import SegmentationConfig, segment
+from .sources import END_OF_STREAM, FrameSource, SourceUnavailable
+from .transport import Topics, ZenohOptions, open_session
+
+ENCODINGS = ("s2p2-json", "s2p2-binary", "ros2")
+
+
+@dataclass
+class ServeConfig:
+    model: str
+    robot: str = "wheelchair"
+    prefix: str | None = None
+    encoding: str = "s2p2-json"
+    goal: Pose2D | None = None
+    fallback: str = "astar"  # a PPG planner name, or 'blocked'
+    deadline_s: float | None = None  # default: 3 frame periods
+    frames: int | None = None
+    realtime: bool = False  # drop frames like a live camera (live sources always do)
+    status_period_s: float = 1.0
+    zenoh: ZenohOptions = field(default_factory=ZenohOptions)
+    costmap: CostmapConfig = field(default_factory=lambda: CostmapConfig(free_fill="observed"))
+
+
+def safety_check(frame: Frame, nodes: np.ndarray, mount, config: CostmapConfig) -> tuple[bool, str]:
+    """Whether the path from the robot through ``nodes`` avoids every occupied cell of this frame's costmap."""
+    origin = "label" if frame.label is not None else "geometric"
+    label = segment(frame, SegmentationConfig(origin=origin), mount)
+    costmap = build_costmap(frame, label, mount, config).costmap
+    chain = np.vstack([[0.0, 0.0], np.asarray(nodes, dtype=np.float64)[:, :2]])
+    clear = pad_mask(costmap.cells != OCCUPIED, outside=True)
+    ok = segments_free(clear, costmap.grid, chain[:-1], chain[1:])
+    if ok.all():
+        return True, ""
+    return False, f"segment {int(np.flatnonzero(~ok)[0]) + 1} crosses an obstacle"
+
+
+class Server:
+    def __init__(self, config: ServeConfig, source: FrameSource) -> None:
+        if config.encoding not in ENCODINGS:
+            raise ValueError(f"encoding must be one of {', '.join(ENCODINGS)}")
+        self.config, self.source = config, source
+        self.planner = make_path_planner(config.model)
+        self.fallback = ClassicalPlanner(config.fallback) if config.fallback != "blocked" else None
+        self.topics = Topics.for_robot(config.robot, config.prefix)
+        self.stop_event = threading.Event()
+        self._frames: queue.Queue = queue.Queue(maxsize=1)
+        self.dropped = 0
+        self.published = 0
+        self.state = "starting"
+        self.last_reason = ""
+        self._goal: Pose2D | None = config.goal
+        self._last_valid = time.monotonic()
+        self._last_stop = 0.0
+        self._latencies: list[float] = []
+        self._lock = threading.Lock()
+        self._period = 1.0 / 30.0
+
+    # -- zenoh ----------------------------------------------------------------------
+
+    def _open(self) -> None:
+        import zenoh
+
+        self.session = open_session(self.config.zenoh)
+        schema = {"s2p2-json": ("APPLICATION_JSON", "s2p2/Path/1"), "s2p2-binary": ("APPLICATION_OCTET_STREAM",
+                  "s2p2/Path/1"), "ros2": ("APPLICATION_CDR", "nav_msgs/msg/Path")}[self.config.encoding]
+        self.encoding = getattr(zenoh.Encoding, schema[0]).with_schema(schema[1])
+        self.path_pub = self.session.declare_publisher(
+            self.topics.path, encoding=self.encoding, congestion_control=zenoh.CongestionControl.DROP,
+            priority=zenoh.Priority.INTERACTIVE_HIGH, express=True)
+        self.status_pub = self.session.declare_publisher(
+            self.topics.status, encoding=zenoh.Encoding.APPLICATION_JSON.with_schema("s2p2/Status/1"),
+            congestion_control=zenoh.CongestionControl.DROP)
+        self.goal_sub = self.session.declare_subscriber(self.topics.goal, self._on_goal)
+        self.token = self.session.liveliness().declare_token(self.topics.alive)
+
+    def _on_goal(self, sample) -> None:
+        try:
+            goal = parse_goal(sample.payload.to_bytes(), str(sample.encoding))
+            self._accept_goal(goal)
+        except MessageError as err:
+            self._status_now(f"goal rejected: {err}")
+
+    def _accept_goal(self, goal: GoalMessage) -> None:
+        grid = self.config.costmap.grid
+        if goal.frame != "pb":
+            raise MessageError("world-frame goals need --route mode and odometry (not available yet)")
+        if not (grid.x_min <= goal.x <= grid.x_max and grid.y_min <= goal.y <= grid.y_max):
+            raise MessageError(f"goal ({goal.x:.2f}, {goal.y:.2f}) is outside the planner's range "
+                               f"(x {grid.x_min:g}..{grid.x_max:g} m, y {grid.y_min:g}..{grid.y_max:g} m)")
+        with self._lock:
+            self._goal = Pose2D(goal.x, goal.y, goal.theta)
+        self._status_now("goal accepted")
+
+    # -- threads ----------------------------------------------------------------------
+
+    def _capture(self) -> None:
+        """Reads the source; the newest frame wins (live, --realtime) or every frame waits its turn."""
+        drop = self.config.realtime or self.source.kind == "realsense"
+        count = 0
+        while not self.stop_event.is_set():
+            try:
+                item = self.source.read()
+            except SourceUnavailable as err:
+                self.state, self.last_reason = "camera unavailable", str(err)
+                continue
+            if item is END_OF_STREAM:
+                break
+            while not self.stop_event.is_set():
+                try:
+                    self._frames.put(item, timeout=0.1 if not drop else 0)
+                    break
+                except queue.Full:
+                    if drop:
+                        try:
+                            self._frames.get_nowait()
+                            self.dropped += 1
+                        except queue.Empty:
+                            pass
+            count += 1
+            if self.config.frames is not None and count >= self.config.frames:
+                break
+        self._frames.put(None)  # end of stream
+
+    def _watchdog(self) -> None:
+        next_status = time.monotonic()
+        while not self.stop_event.wait(0.02):
+            now = time.monotonic()
+            deadline = self.config.deadline_s or 3 * self._period
+            if self._goal is not None and now - self._last_valid > deadline and now - self._last_stop > deadline:
+                self._publish_stop(f"no valid path for {deadline:.2f} s: stop")
+                self._last_stop = now
+            if now >= next_status:
+                self._status_now()
+                next_status = now + self.config.status_period_s
+
+    # -- publishing ----------------------------------------------------------------------
+
+    def _encode(self, msg: PathMessage) -> bytes:
+        return {"s2p2-json": encode_json, "s2p2-binary": encode_binary, "ros2": encode_ros_path}[
+            self.config.encoding](msg)
+
+    def _publish(self, msg: PathMessage) -> None:
+        msg.publish_ns = time.time_ns()
+        self.path_pub.put(self._encode(msg))
+        self.published += 1
+
+    def _publish_stop(self, reason: str) -> None:
+        goal = self._goal.as_array() if self._goal is not None else (0.0, 0.0, 0.0)
+        self.state, self.last_reason = "stopped", reason
+        self._publish(PathMessage(seq=-1 & 0xFFFFFFFF, capture_ns=time.time_ns(), publish_ns=0,
+                                  goal=tuple(map(float, goal)), valid=False, reason=reason,
+                                  model=self.planner.name))
+
+    def _status_now(self, note: str | None = None) -> None:
+        lat = np.array(self._latencies[-300:]) * 1000 if self._latencies else np.zeros(1)
+        status = {"state": self.state, "note": note or "", "reason": self.last_reason, "published": self.published,
+                  "dropped_frames": self.dropped, "model": self.planner.name,
+                  "provider": getattr(getattr(self.planner, "engine", None), "provider", "classical"),
+                  "latency_ms": {"p50": float(np.percentile(lat, 50)), "p90": float(np.percentile(lat, 90)),
+                                 "p99": float(np.percentile(lat, 99)), "max": float(lat.max())},
+                  "fps": 1000.0 / float(np.mean(lat)) if self._latencies else 0.0}
+        self.status_pub.put(json.dumps(status).encode())
+
+    # -- the loop ----------------------------------------------------------------------
+
+    def run(self) -> int:
+        self._open()
+        info = self.source.info()
+        self._period = 1.0 / (info.fps or 30.0)
+        threads = [threading.Thread(target=self._capture, name="capture", daemon=True),
+                   threading.Thread(target=self._watchdog, name="watchdog", daemon=True)]
+        for t in threads:
+            t.start()
+        self.state = "running"
+        try:
+            while not self.stop_event.is_set():
+                try:
+                    frame = self._frames.get(timeout=0.1)
+                except queue.Empty:
+                    continue
+                if frame is None:
+                    break
+                self._step(frame)
+        finally:
+            self.stop_event.set()
+            self._status_now("shutting down")
+            for t in threads:
+                t.join(timeout=1.0)
+            self.token.undeclare()
+            self.session.close()
+        return 0
+
+    def _step(self, frame: Frame) -> None:
+        with self._lock:
+            goal = self._goal
+        if goal is None:
+            self.state = "no goal"
+            return
+        t0 = time.perf_counter()
+        plan = self.planner.plan(frame, goal)
+        path, reason = plan.path, plan.path.reason
+        if path.ok and plan.extrinsics is not None:
+            safe, why = safety_check(frame, path.points, plan.extrinsics, self.config.costmap)
+            if not safe:
+                path, reason = None, f"learned path rejected: {why}"
+        elif not path.ok:
+            path = None
+        if path is None and self.fallback is not None:
+            backup = self.fallback.plan(frame, goal)
+            if backup.path.ok:
+                path, reason = backup.path, f"{reason}; fallback {self.fallback.name}"
+        valid = path is not None
+        self.state, self.last_reason = ("planning" if valid else "blocked"), reason
+        points = path.points.astype(np.float32) if valid else np.zeros((0, 3), np.float32)
+        self._publish(PathMessage(seq=frame.seq, capture_ns=frame.timestamp_ns, publish_ns=0,
+                                  goal=(goal.x, goal.y, goal.theta), valid=valid, reason=reason,
+                                  model=self.planner.name, points=points))
+        if valid:
+            self._last_valid = time.monotonic()
+        self._latencies.append(time.perf_counter() - t0)
+        if len(self._latencies) > 1000:  # bounded
+            del self._latencies[:500]
+
+
+def install_signal_handlers(server: Server) -> None:
+    def stop(signum, _frame):
+        server.stop_event.set()
+    signal.signal(signal.SIGINT, stop)
+    signal.signal(signal.SIGTERM, stop)
+
+
+def parse_goal_arg(text: str) -> Pose2D:
+    try:
+        x, y, theta = (float(v) for v in text.split(","))
+    except ValueError:
+        raise ValueError(f"--goal takes x,y,theta in metres and radians, got '{text}'") from None
+    if not all(math.isfinite(v) for v in (x, y, theta)):
+        raise ValueError("--goal values must be finite")
+    return Pose2D(x, y, theta)
