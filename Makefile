@@ -8,8 +8,12 @@ SUDO   := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
 .PHONY: run test install system-deps clean
 
+# The main job: serve plans on synthetic frames with the embedded I3RS and publishes over loopback zenoh;
+# echo, a reference controller-side subscriber, prints the paths.
 run: install
-	$(VENV)/bin/s2p2-edge preview --camera synthetic --frames 4 --out preview.png
+	$(VENV)/bin/s2p2-edge echo --listen tcp/127.0.0.1:7447 --seconds 25 & \
+	sleep 2; $(VENV)/bin/s2p2-edge serve --camera synthetic --frames 300 --realtime --goal 4,0,0 \
+	    --connect tcp/127.0.0.1:7447; status=$$?; wait; exit $$status
 
 test: install
 	$(PY) -m pytest

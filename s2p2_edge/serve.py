@@ -130,8 +130,13 @@ class Server:
     def _capture(self) -> None:
         """Reads the source; the newest frame wins (live, --realtime) or every frame waits its turn."""
         drop = self.config.realtime or self.source.kind == "realsense"
+        pace = self.config.realtime and self.source.kind in ("synthetic", "dir")  # files pace themselves (SDK)
+        next_at = time.monotonic()
         count = 0
         while not self.stop_event.is_set():
+            if pace:
+                next_at += self._period
+                self.stop_event.wait(max(0.0, next_at - time.monotonic()))
             try:
                 item = self.source.read()
             except SourceUnavailable as err:
