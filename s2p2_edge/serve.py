@@ -29,7 +29,9 @@ import numpy as np
 from .frame import Frame
 from .geometry import OCCUPIED, Pose2D
 from .messages import GoalMessage, MessageError, PathMessage, encode_binary, encode_json, encode_ros_path, parse_goal
+from .engine import EngineConfig
 from .planner import ClassicalPlanner, make_path_planner
+from .profiling import FrameProfiler, FrameTimer
 from .ppg.build import CostmapConfig, build_costmap
 from .ppg.path import pad_mask, segments_free
 from .ppg.segmentation import SegmentationConfig, segment
@@ -51,6 +53,8 @@ class ServeConfig:
     frames: int | None = None
     realtime: bool = False  # drop frames like a live camera (live sources always do)
     status_period_s: float = 1.0
+    profile_out: str | None = None  # JSON lines, one per frame, with every stage's time
+    ort_profile: str | None = None  # onnxruntime's own per-operator profile (file prefix)
     zenoh: ZenohOptions = field(default_factory=ZenohOptions)
     costmap: CostmapConfig = field(default_factory=lambda: CostmapConfig(free_fill="observed"))
 
@@ -73,7 +77,9 @@ class Server:
         if config.encoding not in ENCODINGS:
             raise ValueError(f"encoding must be one of {', '.join(ENCODINGS)}")
         self.config, self.source = config, source
-        self.planner = make_path_planner(config.model)
+        engine = EngineConfig(profile_prefix=config.ort_profile) if config.ort_profile else None
+        self.planner = make_path_planner(config.model, engine=engine)
+        self.profiler = FrameProfiler(capacity=1024, jsonl_path=config.profile_out)
         self.fallback = ClassicalPlanner(config.fallback) if config.fallback != "blocked" else None
         self.topics = Topics.for_robot(config.robot, config.prefix)
         self.stop_event = threading.Event()
@@ -85,7 +91,6 @@ class Server:
         self._goal: Pose2D | None = config.goal
         self._last_valid = time.monotonic()
         self._last_stop = 0.0
-        self._latencies: list[float] = []
         self._lock = threading.Lock()
         self._period = 1.0 / 30.0
 
@@ -191,13 +196,14 @@ class Server:
                                   model=self.planner.name))
 
     def _status_now(self, note: str | None = None) -> None:
-        lat = np.array(self._latencies[-300:]) * 1000 if self._latencies else np.zeros(1)
+        summary = self.profiler.summary()
+        e2e = summary.get("end_to_end", {})
         status = {"state": self.state, "note": note or "", "reason": self.last_reason, "published": self.published,
                   "dropped_frames": self.dropped, "model": self.planner.name,
                   "provider": getattr(getattr(self.planner, "engine", None), "provider", "classical"),
-                  "latency_ms": {"p50": float(np.percentile(lat, 50)), "p90": float(np.percentile(lat, 90)),
-                                 "p99": float(np.percentile(lat, 99)), "max": float(lat.max())},
-                  "fps": 1000.0 / float(np.mean(lat)) if self._latencies else 0.0}
+                  "latency_ms": {k: e2e.get(f"{k}_ms") for k in ("p50", "p90", "p99", "max")},
+                  "stages_p50_ms": {name: st["p50_ms"] for name, st in summary.items()},
+                  "fps": self.profiler.throughput() or 0.0}
         self.status_pub.put(json.dumps(status).encode())
 
     # -- the loop ----------------------------------------------------------------------
@@ -213,13 +219,14 @@ class Server:
         self.state = "running"
         try:
             while not self.stop_event.is_set():
+                t_wait = time.perf_counter()
                 try:
                     frame = self._frames.get(timeout=0.1)
                 except queue.Empty:
                     continue
                 if frame is None:
                     break
-                self._step(frame)
+                self._step(frame, time.perf_counter() - t_wait)
         finally:
             self.stop_event.set()
             self._status_now("shutting down")
@@ -227,38 +234,51 @@ class Server:
                 t.join(timeout=1.0)
             self.token.undeclare()
             self.session.close()
+            self.profiler.close()
+            engine = getattr(self.planner, "engine", None)
+            report = engine.close() if engine is not None else None
+            if report:
+                print(f"onnxruntime profile: {report}")
         return 0
 
-    def _step(self, frame: Frame) -> None:
+    def _step(self, frame: Frame, capture_wait_s: float) -> None:
         with self._lock:
             goal = self._goal
         if goal is None:
             self.state = "no goal"
             return
-        t0 = time.perf_counter()
+        timer = FrameTimer()
+        timer.add("capture_wait", capture_wait_s)
         plan = self.planner.plan(frame, goal)
-        path, reason = plan.path, plan.path.reason
-        if path.ok and plan.extrinsics is not None:
-            safe, why = safety_check(frame, path.points, plan.extrinsics, self.config.costmap)
+        for stage, seconds in plan.timings.items():
+            timer.add(stage, seconds)
+        path, reason = (plan.path, plan.path.reason) if plan.path.ok else (None, plan.path.reason)
+        if path is not None and plan.extrinsics is not None:
+            with timer.stage("safety_check"):
+                safe, why = safety_check(frame, path.points, plan.extrinsics, self.config.costmap)
             if not safe:
                 path, reason = None, f"learned path rejected: {why}"
-        elif not path.ok:
-            path = None
         if path is None and self.fallback is not None:
-            backup = self.fallback.plan(frame, goal)
+            with timer.stage("fallback"):
+                backup = self.fallback.plan(frame, goal)
             if backup.path.ok:
                 path, reason = backup.path, f"{reason}; fallback {self.fallback.name}"
         valid = path is not None
         self.state, self.last_reason = ("planning" if valid else "blocked"), reason
         points = path.points.astype(np.float32) if valid else np.zeros((0, 3), np.float32)
-        self._publish(PathMessage(seq=frame.seq, capture_ns=frame.timestamp_ns, publish_ns=0,
-                                  goal=(goal.x, goal.y, goal.theta), valid=valid, reason=reason,
-                                  model=self.planner.name, points=points))
+        msg = PathMessage(seq=frame.seq, capture_ns=frame.timestamp_ns, publish_ns=time.time_ns(),
+                          goal=(goal.x, goal.y, goal.theta), valid=valid, reason=reason, model=self.planner.name,
+                          points=points)
+        with timer.stage("serialise"):
+            payload = self._encode(msg)
+        with timer.stage("publish"):
+            self.path_pub.put(payload)
+            self.published += 1
         if valid:
             self._last_valid = time.monotonic()
-        self._latencies.append(time.perf_counter() - t0)
-        if len(self._latencies) > 1000:  # bounded
-            del self._latencies[:500]
+        # end to end: from the frame's capture (host clock) to the publish call
+        timer.add("end_to_end", max(0.0, (msg.publish_ns - frame.timestamp_ns) / 1e9))
+        self.profiler.record(timer.durations, seq=frame.seq, valid=valid)
 
 
 def install_signal_handlers(server: Server) -> None:

@@ -36,7 +36,7 @@ class Controller:
         config.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
         self.session = zenoh.open(config)
         self.prefix = f"s2p2/{robot}"
-        self.paths, self.status, self.alive = [], [], []
+        self.paths, self.status, self.alive, self.cdr = [], [], [], []
         self.lock = threading.Lock()
         self.subs = [
             self.session.declare_subscriber(f"{self.prefix}/path", self._on_path),
@@ -48,6 +48,9 @@ class Controller:
 
     def _on_path(self, sample):
         data, enc = sample.payload.to_bytes(), str(sample.encoding)
+        if "cdr" in enc:
+            self.cdr.append((enc, data))
+            return
         msg = decode_json(data) if "json" in enc else decode_binary(data)
         with self.lock:
             self.paths.append((enc, msg))
@@ -145,3 +148,35 @@ def test_bad_serve_arguments_are_one_line(controller):
     r = subprocess.run([sys.executable, "-m", "s2p2_edge", "serve", "--model", "/nope.onnx", "--goal", "1,0,0"],
                        capture_output=True, text=True, cwd=REPO, timeout=60)
     assert r.returncode == 2 and "does not exist" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_serve_from_a_recording_with_ros2_paths_and_profile(controller, tmp_path):
+    rosbags = pytest.importorskip("rosbags.typesys")
+    store = rosbags.get_typestore(rosbags.Stores.ROS2_HUMBLE)
+    rec = tmp_path / "run.db3"
+    r = subprocess.run([sys.executable, "-m", "s2p2_edge", "record", "--camera", "synthetic:5", "--frames", "8",
+                        "--out", str(rec)], capture_output=True, text=True, cwd=REPO, timeout=120)
+    assert r.returncode == 0, r.stderr
+    profile = tmp_path / "profile.jsonl"
+    proc = serve(controller.port, "--camera", f"file:{rec}", "--goal", "3,0,0", "--encoding", "ros2",
+                 "--profile-out", profile, "--deadline", "5")
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, err
+    assert controller.wait_for(lambda: len(controller.cdr) >= 8, 10)
+    frames = list(controller.cdr)
+    assert len(frames) >= 8 and all("application/cdr" in enc and "nav_msgs/msg/Path" in enc for enc, _ in frames)
+    paths = [store.deserialize_cdr(data, "nav_msgs/msg/Path") for _, data in frames]
+    assert all(len(p.poses) in (0, 25) for p in paths) and any(len(p.poses) == 25 for p in paths)
+    lines = [json.loads(x) for x in profile.read_text().splitlines()]
+    assert len(lines) == 8
+    assert {"capture_wait", "inference", "serialise", "publish", "end_to_end"} <= set(lines[0]["stages_ms"])
+
+
+def test_a_stalled_pipeline_publishes_a_stop(controller):
+    """Frames arrive once a second (a stalled camera); with a 0.3 s deadline stops go out in between."""
+    proc = serve(controller.port, "--camera", "synthetic:3", "--frames", 4, "--realtime", "--fps", 1,
+                 "--goal", "3,0,0", "--deadline", "0.3")
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, err
+    stops = [m for _, m in controller.paths if not m.valid and "stop" in m.reason]
+    assert len(stops) >= 2 and all(len(m.points) == 0 for m in stops)

@@ -42,6 +42,8 @@ def add_parser(sub):
                                                        "or 'blocked' (default: %(default)s)")
     p.add_argument("--deadline", type=float, help="seconds without a valid path before a stop is published "
                                                   "(default: 3 frame periods)")
+    p.add_argument("--profile-out", help="write every frame's stage times as JSON lines to this file")
+    p.add_argument("--ort-profile", metavar="PREFIX", help="onnxruntime's per-operator profile, written at exit")
     _zenoh_arguments(p)
     return p
 
@@ -53,7 +55,8 @@ def run(args) -> int:
         raise UsageError(str(err)) from None
     config = ServeConfig(model=args.model, robot=args.robot, prefix=args.prefix, encoding=args.encoding, goal=goal,
                          fallback=args.fallback, deadline_s=args.deadline, frames=args.frames,
-                         realtime=args.realtime, zenoh=_zenoh(args))
+                         realtime=args.realtime, profile_out=args.profile_out, ort_profile=args.ort_profile,
+                         zenoh=_zenoh(args))
     with source_from_args(args) as source:
         server = Server(config, source)
         install_signal_handlers(server)
