@@ -18,7 +18,7 @@ Paths, two encodings (chosen by serve's ``--encoding``):
       52      12 n  points x, y, z (float32, metres, body frame)
       ...           reason, model, frame_id (UTF-8, in that order)
 
-  JSON carries the same fields: ``schema, seq, capture_ns, publish_ns, frame_id, goal {x, y, theta},
+  A stop that serve sends on its deadline has seq ``STOP_SEQ`` (2^32 - 1). JSON carries the same fields: ``schema, seq, capture_ns, publish_ns, frame_id, goal {x, y, theta},
   valid, reason, model, points [[x, y, z] x 25]`` (``points`` is empty when not valid).
 
 * ``ros2``: ``nav_msgs/msg/Path`` in CDR (little endian, with the 4-byte encapsulation header), as
@@ -44,6 +44,8 @@ SCHEMA = "s2p2/Path/1"
 MAGIC = b"S2P2"
 _HEADER = struct.Struct("<4sHHQqq3fHHHH")
 FRAME_ID = "s2p2_projected_body"
+#: The sequence number of stop messages serve sends when its deadline passes (not tied to a frame).
+STOP_SEQ = 2**32 - 1
 
 
 class MessageError(S2P2Error):

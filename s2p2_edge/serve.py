@@ -28,7 +28,8 @@ import numpy as np
 
 from .frame import Frame
 from .geometry import OCCUPIED, Pose2D
-from .messages import GoalMessage, MessageError, PathMessage, encode_binary, encode_json, encode_ros_path, parse_goal
+from .messages import (STOP_SEQ, GoalMessage, MessageError, PathMessage, encode_binary, encode_json, encode_ros_path,
+                       parse_goal)
 from .engine import EngineConfig
 from .planner import ClassicalPlanner, make_path_planner
 from .profiling import FrameProfiler, FrameTimer
@@ -191,7 +192,7 @@ class Server:
     def _publish_stop(self, reason: str) -> None:
         goal = self._goal.as_array() if self._goal is not None else (0.0, 0.0, 0.0)
         self.state, self.last_reason = "stopped", reason
-        self._publish(PathMessage(seq=-1 & 0xFFFFFFFF, capture_ns=time.time_ns(), publish_ns=0,
+        self._publish(PathMessage(seq=STOP_SEQ, capture_ns=time.time_ns(), publish_ns=0,
                                   goal=tuple(map(float, goal)), valid=False, reason=reason,
                                   model=self.planner.name))
 
@@ -261,8 +262,12 @@ class Server:
         if path is None and self.fallback is not None:
             with timer.stage("fallback"):
                 backup = self.fallback.plan(frame, goal)
-            if backup.path.ok:
+                safe, why = safety_check(frame, backup.path.points, backup.extrinsics, self.config.costmap) \
+                    if backup.path.ok else (False, backup.path.reason)
+            if safe:
                 path, reason = backup.path, f"{reason}; fallback {self.fallback.name}"
+            else:
+                reason = f"{reason}; fallback {self.fallback.name}: {why}"
         valid = path is not None
         self.state, self.last_reason = ("planning" if valid else "blocked"), reason
         points = path.points.astype(np.float32) if valid else np.zeros((0, 3), np.float32)
