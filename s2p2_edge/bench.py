@@ -27,7 +27,6 @@ from typing import IO
 import numpy as np
 
 from . import __version__
-from .decode import mask_to_path, nodes_to_path
 from .engine import PROVIDERS, EngineConfig
 from .errors import S2P2Error, UsageError
 from .geometry import GeometryError, Pose2D
@@ -246,16 +245,13 @@ def _prepare(planner: PathPlanner, frame, goal: Pose2D):
 
 
 def _finish(planner: PathPlanner, item, goal: Pose2D) -> bool:
-    """Consumer half: inference and decoding, as :meth:`LearnedPlanner._plan` does; True for a valid path."""
+    """Consumer half: inference and decoding, as :meth:`LearnedPlanner.plan_mounted` does; True for a valid path."""
     if item is None:
         return False
     frame, small, feeds, mount = item
     if not isinstance(planner, LearnedPlanner):
-        return planner._plan(frame, goal, mount, {}).ok
-    out = planner.engine.run(feeds)[0]
-    if planner.engine.meta.kind == "e3rs":
-        return mask_to_path(out.argmax(0).astype(bool), small.depth, small.intrinsics, mount, goal).ok
-    return planner._check_against_depth(nodes_to_path(out), small, mount).ok
+        return planner.plan_mounted(frame, goal, mount).ok
+    return planner.decode(planner.engine.run(feeds)[0], small, mount, goal).ok
 
 
 def pipelined(planner: PathPlanner, frames: list, config: BenchConfig, stream: IO[str] | None) -> dict:

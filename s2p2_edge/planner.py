@@ -53,10 +53,11 @@ class PathPlanner:
         except GeometryError as err:
             return Plan(DecodedPath.invalid(f"no camera mounting: {err}"), {"calibration": time.perf_counter() - t0})
         timings = {"calibration": time.perf_counter() - t0}
-        path = self._plan(frame, goal, mount, timings)
+        path = self.plan_mounted(frame, goal, mount, timings)
         return Plan(path, timings, mount)
 
-    def _plan(self, frame: Frame, goal: Pose2D, mount: Extrinsics, timings: dict) -> DecodedPath:
+    def plan_mounted(self, frame: Frame, goal: Pose2D, mount: Extrinsics, timings: dict | None = None) -> DecodedPath:
+        """The plan for a known camera mounting; stage times are added to ``timings``."""
         raise NotImplementedError
 
 
@@ -72,7 +73,8 @@ class ClassicalPlanner(PathPlanner):
         self.costmap_config = costmap
         self.planner = make_planner(name, max_start_snap_m=start_snap_m, **options)
 
-    def _plan(self, frame, goal, mount, timings):
+    def plan_mounted(self, frame, goal, mount, timings=None):
+        timings = {} if timings is None else timings
         t = time.perf_counter()
         origin = "label" if frame.label is not None else "geometric"
         label = segment(frame, SegmentationConfig(origin=origin), mount)
@@ -118,7 +120,8 @@ class LearnedPlanner(PathPlanner):
             self._projectors = {key: LabelProjector(small.intrinsics, mount)}
         return self._projectors[key]
 
-    def _plan(self, frame, goal, mount, timings):
+    def plan_mounted(self, frame, goal, mount, timings=None):
+        timings = {} if timings is None else timings
         t = time.perf_counter()
         small, feeds = self.preprocess(frame, goal, mount)
         timings["preprocess"] = time.perf_counter() - t
@@ -126,12 +129,15 @@ class LearnedPlanner(PathPlanner):
         out = self.engine.run(feeds)[0]
         timings["inference"] = time.perf_counter() - t
         t = time.perf_counter()
-        if self.engine.meta.kind == "e3rs":
-            path = mask_to_path(out.argmax(0).astype(bool), small.depth, small.intrinsics, mount, goal)
-        else:
-            path = self._check_against_depth(nodes_to_path(out), small, mount)
+        path = self.decode(out, small, mount, goal)
         timings["decode"] = time.perf_counter() - t
         return path
+
+    def decode(self, output: np.ndarray, small: Frame, mount: Extrinsics, goal: Pose2D) -> DecodedPath:
+        """One sample's network output (logits or nodes) -> 25 checked points (``small``: the resized frame)."""
+        if self.engine.meta.kind == "e3rs":
+            return mask_to_path(output.argmax(0).astype(bool), small.depth, small.intrinsics, mount, goal)
+        return self._check_against_depth(nodes_to_path(output), small, mount)
 
     def _check_against_depth(self, path: DecodedPath, small: Frame, mount: Extrinsics) -> DecodedPath:
         """I3RS nodes sit on the ground plane; where the camera sees a surface clearly nearer than the
