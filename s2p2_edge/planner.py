@@ -34,6 +34,18 @@ class Plan:
     extrinsics: Extrinsics | None = None
 
 
+#: Costmaps and ground-plane fits run at this image width at most (the paper's 320): a 640 or 1280 wide
+#: camera frame would cost 4 to 16 times as much for the same 0.1 m cells.
+PROCESSING_WIDTH = 320
+
+
+def processing_frame(frame: Frame, width: int = PROCESSING_WIDTH) -> Frame:
+    """The frame at most ``width`` pixels wide (aspect kept), for costmaps and calibration."""
+    if frame.width <= width:
+        return frame
+    return frame.resized(width, max(1, int(round(frame.height * width / frame.width))))
+
+
 def frame_mounting(frame: Frame, fixed: Extrinsics | None = None) -> Extrinsics:
     """The camera mounting to plan with: configured, else the frame's, else fitted to the ground (as PPG does)."""
     return fixed if fixed is not None else frame_extrinsics(frame)
@@ -49,7 +61,7 @@ class PathPlanner:
     def plan(self, frame: Frame, goal: Pose2D) -> Plan:
         t0 = time.perf_counter()
         try:
-            mount = frame_mounting(frame, self.extrinsics)
+            mount = frame_mounting(processing_frame(frame), self.extrinsics)
         except GeometryError as err:
             return Plan(DecodedPath.invalid(f"no camera mounting: {err}"), {"calibration": time.perf_counter() - t0})
         timings = {"calibration": time.perf_counter() - t0}
@@ -76,6 +88,7 @@ class ClassicalPlanner(PathPlanner):
     def plan_mounted(self, frame, goal, mount, timings=None):
         timings = {} if timings is None else timings
         t = time.perf_counter()
+        frame = processing_frame(frame)
         origin = "label" if frame.label is not None else "geometric"
         label = segment(frame, SegmentationConfig(origin=origin), mount)
         costmap = build_costmap(frame, label, mount, self.costmap_config).costmap

@@ -31,7 +31,7 @@ from .geometry import OCCUPIED, Pose2D
 from .messages import (STOP_SEQ, GoalMessage, MessageError, PathMessage, encode_binary, encode_json, encode_ros_path,
                        parse_goal)
 from .engine import EngineConfig
-from .planner import ClassicalPlanner, make_path_planner
+from .planner import ClassicalPlanner, make_path_planner, processing_frame
 from .profiling import FrameProfiler, FrameTimer
 from .ppg.build import CostmapConfig, build_costmap
 from .ppg.path import pad_mask, segments_free
@@ -62,6 +62,7 @@ class ServeConfig:
 
 def safety_check(frame: Frame, nodes: np.ndarray, mount, config: CostmapConfig) -> tuple[bool, str]:
     """Whether the path from the robot through ``nodes`` avoids every occupied cell of this frame's costmap."""
+    frame = processing_frame(frame)
     origin = "label" if frame.label is not None else "geometric"
     label = segment(frame, SegmentationConfig(origin=origin), mount)
     costmap = build_costmap(frame, label, mount, config).costmap
