@@ -6,7 +6,7 @@ PYTHON ?= python3
 PY     := $(VENV)/bin/python
 SUDO   := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
-.PHONY: run test install system-deps clean
+.PHONY: run test test-long install system-deps clean
 
 # The main job: serve plans on synthetic frames with the embedded I3RS and publishes over loopback zenoh;
 # echo, a reference controller-side subscriber, prints the paths.
@@ -17,6 +17,10 @@ run: install
 
 test: install
 	$(PY) -m pytest
+
+# Runs of minutes (a 20,000-frame serve run with flat memory), kept out of `make test`.
+test-long: install
+	$(PY) -m pytest -m long
 
 install: system-deps $(VENV)/.installed
 

@@ -1,0 +1,52 @@
+"""A long serve run whose memory stays flat (`make test-long`; kept out of the default run, ~3 minutes)."""
+
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def rss_mb(pid: int) -> float:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024.0
+    raise RuntimeError("no VmRSS")
+
+
+@pytest.mark.long
+@pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="needs Linux /proc to read memory")
+def test_twenty_thousand_frames_with_flat_memory(tmp_path):
+    frames = 20000
+    profile = tmp_path / "profile.jsonl"
+    proc = subprocess.Popen([sys.executable, "-m", "s2p2_edge", "serve", "--camera", "synthetic:1", "--width", "96",
+                             "--height", "64", "--frames", str(frames), "--goal", "3,0,0", "--robot", "longrun",
+                             "--profile-out", str(profile)], cwd=REPO, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True, env=dict(os.environ))
+    samples = []  # (frames done, RSS MB)
+    try:
+        while proc.poll() is None:
+            time.sleep(2.0)
+            if proc.poll() is None and profile.exists():
+                done = sum(1 for _ in open(profile))
+                samples.append((done, rss_mb(proc.pid)))
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.wait(timeout=30) == 0, proc.stderr.read()[-2000:]
+    assert sum(1 for _ in open(profile)) == frames
+    (tmp_path / "rss.txt").write_text("\n".join(f"{d} {mb:.1f}" for d, mb in samples))
+    warm = np.array([(done, mb) for done, mb in samples if done >= frames // 4])
+    assert len(warm) >= 10
+    # After warm-up the memory may swing with the scenes the synthetic world builds (tens of MB), but it
+    # must not grow with the number of frames: the fitted trend stays under 10 MB per 10,000 frames and the
+    # last quarter's median is within 20 MB of the second quarter's.
+    slope = np.polyfit(warm[:, 0], warm[:, 1], 1)[0] * 10000
+    quarter = len(warm) // 3
+    drift = np.median(warm[-quarter:, 1]) - np.median(warm[:quarter, 1])
+    assert slope < 10.0 and drift < 20.0, (slope, drift, samples)
