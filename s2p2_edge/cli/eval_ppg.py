@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import UsageError
+from ..evaluation import TITLES
 from ..ppg import dataset as ds
 from ..ppg.metrics import Tally, costmap_distance, score_path
 from ..ppg.path import resample_path
@@ -23,7 +24,6 @@ from ..progress import Progress
 from .common import positive_int
 
 PAPER_ORDER = ("astar", "jps", "rrtstar", "prm")
-TITLES = {"astar": "A*", "jps": "JPS", "rrtstar": "RRT*", "prm": "PRM"}
 
 
 def add_parser(sub):

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 from ...geometry import DEFAULT_MAX_RANGE_M
@@ -45,7 +45,6 @@ class RealSenseConfig:
     reconnect_initial_s: float = 0.5
     reconnect_max_s: float = 8.0
     max_range_m: float = DEFAULT_MAX_RANGE_M
-    extra: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         unknown = [f for f in self.filters if f not in FILTER_ORDER]
