@@ -47,8 +47,11 @@ def processing_frame(frame: Frame, width: int = PROCESSING_WIDTH) -> Frame:
 
 
 def frame_mounting(frame: Frame, fixed: Extrinsics | None = None) -> Extrinsics:
-    """The camera mounting to plan with: configured, else the frame's, else fitted to the ground (as PPG does)."""
-    return fixed if fixed is not None else frame_extrinsics(frame)
+    """The camera mounting to plan with: configured, else the frame's, else fitted to the ground (as PPG does,
+    on the frame at processing width)."""
+    if fixed is not None:
+        return fixed
+    return frame.extrinsics if frame.extrinsics is not None else frame_extrinsics(processing_frame(frame))
 
 
 class PathPlanner:
@@ -61,7 +64,7 @@ class PathPlanner:
     def plan(self, frame: Frame, goal: Pose2D) -> Plan:
         t0 = time.perf_counter()
         try:
-            mount = frame_mounting(processing_frame(frame), self.extrinsics)
+            mount = frame_mounting(frame, self.extrinsics)
         except GeometryError as err:
             return Plan(DecodedPath.invalid(f"no camera mounting: {err}"), {"calibration": time.perf_counter() - t0})
         timings = {"calibration": time.perf_counter() - t0}
