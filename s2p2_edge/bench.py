@@ -1,13 +1,15 @@
 """Latency and throughput of a path planner, after MLPerf's single-stream scenario.
 
 :func:`run_benchmark` reads frames from the source first (timed on their own, as ``capture``),
-runs an untimed warm-up, then plans N frames one after another, timing every stage of
-:meth:`PathPlanner.plan` and the whole call (``end_to_end``). For a learned planner it then
+runs an untimed warm-up, then plans N frames one after another through
+:class:`~s2p2_edge.safety.GuardedPlanner` (the planner, the safety check on the frame's own costmap
+and the fallback: serve's pipeline minus serialising and publishing), timing every stage and the
+whole call (``end_to_end``). For a learned planner it then
 times the bare ``InferenceSession.run`` on the very tensors the planner's own ``preprocess``
 made from the same frames, so the pipeline's overhead shows as the ratio of the two p50s.
-Last, a pipelined run overlaps calibration + preprocessing (one thread) with inference +
-decoding (another), through a queue of depth 1 or 2, and reports its frame rate beside the
-ceiling 1 / bare inference time.
+Last, a pipelined run overlaps calibration, preprocessing and the safety costmap (one thread) with
+inference, decoding and the safety check (another), through a queue of depth 1 or 2, and reports
+its frame rate beside the ceiling 1 / bare inference time.
 
 The result is a JSON-ready dict (see :func:`run_benchmark`); :func:`format_table` prints it
 and :func:`render_plot` draws it. Timings are reported, never judged.
@@ -30,10 +32,11 @@ from . import __version__
 from .engine import PROVIDERS, EngineConfig
 from .errors import S2P2Error, UsageError
 from .geometry import GeometryError, Pose2D
-from .planner import LearnedPlanner, PathPlanner, frame_mounting, make_path_planner
+from .planner import ClassicalPlanner, LearnedPlanner, PathPlanner, frame_mounting, make_path_planner
 from .ppg.planners import PLANNERS
 from .profiling import FrameProfiler
 from .progress import Progress
+from .safety import GuardedPlanner, check_path, safety_costmap
 from .sources import SourceOptions, make_source, read_frames
 
 DEFAULT_MODEL = "models/i3rs_small.onnx"
@@ -54,6 +57,8 @@ class BenchConfig:
     goal: Pose2D = field(default_factory=lambda: Pose2D(4.0, 0.0, 0.0))
     queue_depth: int = 2
     pool: int = DEFAULT_POOL
+    fallback: str = "astar"  # as serve's --fallback: a PPG planner, or 'blocked'
+    overlap: bool = True  # build the safety costmap while the planner runs, as serve does
     source: SourceOptions = field(default_factory=SourceOptions)
 
     def to_dict(self) -> dict:
@@ -179,7 +184,13 @@ def capture_frames(config: BenchConfig, stream: IO[str] | None) -> tuple[list, F
     return frames, prof, described
 
 
-def single_stream(planner: PathPlanner, frames: list, config: BenchConfig, jsonl: IO[str] | None,
+def guarded(planner: PathPlanner, config: BenchConfig) -> GuardedPlanner:
+    """The planner as serve runs it: safety check and fallback included."""
+    fallback = ClassicalPlanner(config.fallback) if config.fallback != "blocked" else None
+    return GuardedPlanner(planner, fallback, overlap=config.overlap)
+
+
+def single_stream(planner: GuardedPlanner, frames: list, config: BenchConfig, jsonl: IO[str] | None,
                   stream: IO[str] | None) -> tuple[FrameProfiler, int, float]:
     """Untimed warm-up, then ``config.frames`` plans one after another; returns (profiler, valid paths, wall s)."""
     for i in range(config.warmup):
@@ -192,8 +203,8 @@ def single_stream(planner: PathPlanner, frames: list, config: BenchConfig, jsonl
             t = time.perf_counter()
             plan = planner.plan(frames[i % len(frames)], config.goal)
             elapsed = time.perf_counter() - t
-            valid += bool(plan.path.ok)
-            prof.record({**plan.timings, "end_to_end": elapsed}, valid=bool(plan.path.ok))
+            valid += plan.valid
+            prof.record({**plan.timings, "end_to_end": elapsed}, valid=plan.valid)
             bar.update()
         wall = time.perf_counter() - start
     return prof, valid, wall
@@ -232,30 +243,42 @@ def bare_inference(planner: LearnedPlanner, feeds: list[dict], config: BenchConf
 _DONE = object()
 
 
-def _prepare(planner: PathPlanner, frame, goal: Pose2D):
-    """Producer half of a plan: calibration and (learned) preprocessing."""
+def _prepare(guard: GuardedPlanner, frame, goal: Pose2D):
+    """Producer half of a guarded plan: calibration, (learned) preprocessing and the safety costmap."""
+    planner = guard.planner
     try:
         mount = frame_mounting(frame, planner.extrinsics)
     except GeometryError:
         return None
+    costmap = safety_costmap(frame, mount, guard.costmap_config)
     if isinstance(planner, LearnedPlanner):
         small, feeds = planner.preprocess(frame, goal, mount)
-        return frame, small, feeds, mount
-    return frame, None, None, mount
+        return frame, small, feeds, mount, costmap
+    return frame, None, None, mount, costmap
 
 
-def _finish(planner: PathPlanner, item, goal: Pose2D) -> bool:
-    """Consumer half: inference and decoding, as :meth:`LearnedPlanner.plan_mounted` does; True for a valid path."""
+def _finish(guard: GuardedPlanner, item, goal: Pose2D) -> bool:
+    """Consumer half: inference, decoding and the safety check (and the fallback), as
+    :meth:`GuardedPlanner.plan` does; True for a valid path."""
     if item is None:
         return False
-    frame, small, feeds, mount = item
-    if not isinstance(planner, LearnedPlanner):
-        return planner.plan_mounted(frame, goal, mount).ok
-    return planner.decode(planner.engine.run(feeds)[0], small, mount, goal).ok
+    frame, small, feeds, mount, costmap = item
+    planner = guard.planner
+    if isinstance(planner, LearnedPlanner):
+        path = planner.decode(planner.engine.run(feeds)[0], small, mount, goal)
+    else:
+        path = planner.plan_mounted(frame, goal, mount)
+    if path.ok and check_path(costmap, path.points)[0]:
+        return True
+    if guard.fallback is None:
+        return False
+    backup = guard.fallback.plan_mounted(frame, goal, mount)
+    return backup.ok and check_path(costmap, backup.points)[0]
 
 
-def pipelined(planner: PathPlanner, frames: list, config: BenchConfig, stream: IO[str] | None) -> dict:
-    """Preprocess on one thread, infer + decode on this one, through a queue of ``config.queue_depth``."""
+def pipelined(planner: GuardedPlanner, frames: list, config: BenchConfig, stream: IO[str] | None) -> dict:
+    """Preprocess + safety costmap on one thread, infer + decode + check on this one, through a queue of
+    ``config.queue_depth``."""
     items: queue.Queue = queue.Queue(maxsize=config.queue_depth)
     stop = threading.Event()
     failure: list[BaseException] = []
@@ -308,9 +331,13 @@ def run_benchmark(config: BenchConfig, stream: IO[str] | None = None, jsonl: IO[
     progress lines (stderr by default); ``jsonl`` every timed frame as a JSON line.
     """
     planner = load_planner(config)
+    guard = guarded(planner, config)
     frames, capture, source = capture_frames(config, stream)
     source["capture"] = capture.summary()["capture"]
-    prof, valid, wall = single_stream(planner, frames, config, jsonl, stream)
+    try:
+        prof, valid, wall = single_stream(guard, frames, config, jsonl, stream)
+    finally:
+        guard.close()
     stages = prof.summary()
     bare, bare_ms, ratio, ideal = None, [], None, None
     if isinstance(planner, LearnedPlanner):
@@ -321,7 +348,7 @@ def run_benchmark(config: BenchConfig, stream: IO[str] | None = None, jsonl: IO[
             bare_ms = (bare_prof.values("inference") * 1e3).round(4).tolist()
             ratio = stages["end_to_end"]["p50_ms"] / bare["p50_ms"]
             ideal = 1e3 / bare["p50_ms"]
-    piped = pipelined(planner, frames, config, stream)
+    piped = pipelined(guard, frames, config, stream)
     piped["ideal_fps"] = ideal  # 1 / bare inference p50: what perfect overlap would reach
     piped["efficiency"] = piped["fps"] / ideal if ideal and piped["fps"] else None
     piped["speedup_vs_single_stream"] = piped["fps"] * wall / config.frames if piped["fps"] else None
@@ -329,7 +356,8 @@ def run_benchmark(config: BenchConfig, stream: IO[str] | None = None, jsonl: IO[
         "status": "ok", "model": model_info(planner, config.model), "config": config.to_dict(),
         "machine": machine_info(), "versions": versions(), "source": source, "stages": stages,
         "single_stream_fps": config.frames / wall if wall > 0 else None, "bare_inference": bare,
-        "overhead_ratio": ratio, "pipelined": piped, "paths": {"valid": valid, "frames": config.frames},
+        "overhead_ratio": ratio, "tail_ratio": stages["end_to_end"]["p99_ms"] / stages["end_to_end"]["p50_ms"],
+        "pipelined": piped, "paths": {"valid": valid, "frames": config.frames},
         "per_frame": {"end_to_end_ms": (prof.values("end_to_end") * 1e3).round(4).tolist(),
                       "bare_inference_ms": bare_ms},
     }
@@ -359,7 +387,8 @@ def format_table(result: dict) -> str:
             for run, p50, p90, p99, fps, r in rows]
     lines = _columns(head, body)
     cfg, src = result["config"], result["source"]
-    lines.append(f"Ratio: end-to-end p50 / bare inference p50; pipelined FPS / (1 / bare inference p50). "
+    lines.append(f"Ratio: end-to-end p50 / bare inference p50; pipelined FPS / (1 / bare inference p50); "
+                 f"end-to-end p99 / p50 = {result['tail_ratio']:.2f}. "
                  f"{cfg['frames']} frames after {cfg['warmup']} warm-up, camera {src['camera']} "
                  f"{src['width']}x{src['height']}, valid paths {result['paths']['valid']}/{result['paths']['frames']}")
     lines.append("")

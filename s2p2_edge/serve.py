@@ -31,11 +31,10 @@ from .geometry import OCCUPIED, Pose2D
 from .messages import (STOP_SEQ, GoalMessage, MessageError, PathMessage, encode_binary, encode_json, encode_ros_path,
                        parse_goal)
 from .engine import EngineConfig
-from .planner import ClassicalPlanner, make_path_planner, processing_frame
+from .planner import ClassicalPlanner, make_path_planner
 from .profiling import FrameProfiler, FrameTimer
-from .ppg.build import CostmapConfig, build_costmap
-from .ppg.path import pad_mask, segments_free
-from .ppg.segmentation import SegmentationConfig, segment
+from .ppg.build import CostmapConfig
+from .safety import SAFETY_COSTMAP, GuardedPlanner
 from .sources import END_OF_STREAM, FrameSource, SourceUnavailable
 from .transport import Topics, ZenohOptions, open_session
 
@@ -57,21 +56,7 @@ class ServeConfig:
     profile_out: str | None = None  # JSON lines, one per frame, with every stage's time
     ort_profile: str | None = None  # onnxruntime's own per-operator profile (file prefix)
     zenoh: ZenohOptions = field(default_factory=ZenohOptions)
-    costmap: CostmapConfig = field(default_factory=lambda: CostmapConfig(free_fill="observed"))
-
-
-def safety_check(frame: Frame, nodes: np.ndarray, mount, config: CostmapConfig) -> tuple[bool, str]:
-    """Whether the path from the robot through ``nodes`` avoids every occupied cell of this frame's costmap."""
-    frame = processing_frame(frame)
-    origin = "label" if frame.label is not None else "geometric"
-    label = segment(frame, SegmentationConfig(origin=origin), mount)
-    costmap = build_costmap(frame, label, mount, config).costmap
-    chain = np.vstack([[0.0, 0.0], np.asarray(nodes, dtype=np.float64)[:, :2]])
-    clear = pad_mask(costmap.cells != OCCUPIED, outside=True)
-    ok = segments_free(clear, costmap.grid, chain[:-1], chain[1:])
-    if ok.all():
-        return True, ""
-    return False, f"segment {int(np.flatnonzero(~ok)[0]) + 1} crosses an obstacle"
+    costmap: CostmapConfig = SAFETY_COSTMAP  # what paths are checked against (see s2p2_edge.safety)
 
 
 class Server:
@@ -82,7 +67,8 @@ class Server:
         engine = EngineConfig(profile_prefix=config.ort_profile) if config.ort_profile else None
         self.planner = make_path_planner(config.model, engine=engine)
         self.profiler = FrameProfiler(capacity=1024, jsonl_path=config.profile_out)
-        self.fallback = ClassicalPlanner(config.fallback) if config.fallback != "blocked" else None
+        fallback = ClassicalPlanner(config.fallback) if config.fallback != "blocked" else None
+        self.guard = GuardedPlanner(self.planner, fallback, config.costmap)
         self.topics = Topics.for_robot(config.robot, config.prefix)
         self.stop_event = threading.Event()
         self._frames: queue.Queue = queue.Queue(maxsize=1)
@@ -237,6 +223,7 @@ class Server:
             self.token.undeclare()
             self.session.close()
             self.profiler.close()
+            self.guard.close()
             engine = getattr(self.planner, "engine", None)
             report = engine.close() if engine is not None else None
             if report:
@@ -251,24 +238,10 @@ class Server:
             return
         timer = FrameTimer()
         timer.add("capture_wait", capture_wait_s)
-        plan = self.planner.plan(frame, goal)
+        plan = self.guard.plan(frame, goal)
         for stage, seconds in plan.timings.items():
             timer.add(stage, seconds)
-        path, reason = (plan.path, plan.path.reason) if plan.path.ok else (None, plan.path.reason)
-        if path is not None and plan.extrinsics is not None:
-            with timer.stage("safety_check"):
-                safe, why = safety_check(frame, path.points, plan.extrinsics, self.config.costmap)
-            if not safe:
-                path, reason = None, f"learned path rejected: {why}"
-        if path is None and self.fallback is not None:
-            with timer.stage("fallback"):
-                backup = self.fallback.plan(frame, goal)
-                safe, why = safety_check(frame, backup.path.points, backup.extrinsics, self.config.costmap) \
-                    if backup.path.ok else (False, backup.path.reason)
-            if safe:
-                path, reason = backup.path, f"{reason}; fallback {self.fallback.name}"
-            else:
-                reason = f"{reason}; fallback {self.fallback.name}: {why}"
+        path, reason = plan.path, plan.reason
         valid = path is not None
         self.state, self.last_reason = ("planning" if valid else "blocked"), reason
         points = path.points.astype(np.float32) if valid else np.zeros((0, 3), np.float32)

@@ -17,7 +17,8 @@ def add_parser(sub):
     p = sub.add_parser(
         "bench", help="benchmark a planner's latency and throughput on a frame source",
         description="MLPerf-style single-stream benchmark: frames are read first (timed as capture), then an "
-                    "untimed warm-up, then N plans one after another with every stage timed; then the bare "
+                    "untimed warm-up, then N plans one after another as serve makes them (planner, safety check on the "
+                    "frame's own costmap, fallback) with every stage timed; then the bare "
                     "InferenceSession.run on the same tensors, and a pipelined run (preprocess and inference on "
                     "two threads). Prints a table; --json keeps everything, --plot draws it.")
     p.add_argument("--model", default=DEFAULT_MODEL,
@@ -30,6 +31,10 @@ def add_parser(sub):
     p.add_argument("--threads", type=positive_int, help="intra-op threads for the CPU provider")
     p.add_argument("--goal", default="4,0,0", help="goal x,y,theta in the body frame, metres and radians "
                                                    "(default: %(default)s)")
+    p.add_argument("--fallback", default="astar", help="as serve's: the PPG planner run when a path fails the "
+                                                       "safety check, or 'blocked' (default: %(default)s)")
+    p.add_argument("--no-overlap", action="store_true", help="build the safety costmap after the planner instead "
+                                                             "of beside it on a worker thread")
     p.add_argument("--queue-depth", type=int, choices=(1, 2), default=2,
                    help="queue between the pipelined run's two threads (default: %(default)s)")
     p.add_argument("--pool", type=positive_int, default=64,
@@ -59,7 +64,8 @@ def config_from_args(args) -> BenchConfig:
                             loop=args.loop, filters=args.filters)
     return BenchConfig(model=args.model, camera=args.camera, frames=args.frames, warmup=args.warmup,
                        providers=parse_providers(args.provider), threads=args.threads, goal=parse_goal(args.goal),
-                       queue_depth=args.queue_depth, pool=args.pool, source=options)
+                       queue_depth=args.queue_depth, pool=args.pool, source=options, fallback=args.fallback,
+                       overlap=not args.no_overlap)
 
 
 def run(args) -> int:
