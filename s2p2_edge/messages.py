@@ -27,6 +27,12 @@ Paths, two encodings (chosen by serve's ``--encoding``):
 
 Goals: JSON ``{"x": m, "y": m, "theta": rad, "frame": "pb" | "world"}`` (frame optional, ``pb`` by
 default) or CDR ``geometry_msgs/msg/PoseStamped``, told apart by the sample's encoding.
+
+Odometry (the robot's pose in the world frame, for world goals and routes): JSON ``{"x": m, "y": m,
+"theta": rad, "stamp_ns": int}`` (``stamp_ns`` optional: the time of the pose, ns since the Unix
+epoch; the arrival time when absent), CDR ``geometry_msgs/msg/PoseStamped`` or CDR
+``nav_msgs/msg/Odometry`` (its ``pose.pose``; the encoding's schema says which), e.g. from
+zenoh-bridge-ros2dds.
 """
 
 from __future__ import annotations
@@ -182,17 +188,26 @@ def encode_ros_path(msg: PathMessage) -> bytes:
 
 def decode_ros_pose_stamped(data: bytes) -> tuple[float, float, float, str]:
     """geometry_msgs/msg/PoseStamped CDR -> (x, y, yaw, frame_id)."""
+    x, y, yaw, frame, _ = _decode_ros_pose(data, odometry=False)
+    return x, y, yaw, frame
+
+
+def _decode_ros_pose(data: bytes, odometry: bool) -> tuple[float, float, float, str, int]:
+    """PoseStamped or nav_msgs/msg/Odometry CDR -> (x, y, yaw, frame_id, stamp_ns)."""
+    name = "nav_msgs/msg/Odometry" if odometry else "geometry_msgs/msg/PoseStamped"
     try:
         r = _CdrReader(data)
-        r.get("i")
-        r.get("I")
+        sec, = r.get("i")
+        nanosec, = r.get("I")
         frame = r.string()
+        if odometry:
+            r.string()  # child_frame_id
         x, y, _ = r.get("ddd")
         qx, qy, qz, qw = r.get("dddd")
-    except struct.error:
-        raise MessageError("truncated geometry_msgs/msg/PoseStamped") from None
+    except (struct.error, UnicodeDecodeError):
+        raise MessageError(f"truncated or corrupt {name}") from None
     yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
-    return x, y, yaw, frame
+    return x, y, yaw, frame, sec * 1_000_000_000 + nanosec
 
 
 # --------------------------------------------------------------------------- goals
@@ -229,3 +244,41 @@ def parse_goal(data: bytes, encoding: str) -> GoalMessage:
     if frame not in ("pb", "world"):
         raise MessageError(f"goal frame must be 'pb' or 'world', got '{frame}'")
     return GoalMessage(x, y, theta, frame)
+
+
+# --------------------------------------------------------------------------- odometry
+
+
+@dataclass(frozen=True)
+class PoseMessage:
+    """The robot's pose in the world frame (metres, radians) and when it held (ns since the Unix epoch, or
+    None when the message did not say)."""
+
+    x: float
+    y: float
+    theta: float
+    stamp_ns: int | None = None
+
+
+def parse_odometry(data: bytes, encoding: str) -> PoseMessage:
+    """An odometry sample (JSON, CDR PoseStamped or CDR nav_msgs/Odometry, by its encoding) -> PoseMessage,
+    or a MessageError saying why."""
+    stamp: int | None
+    if "cdr" in encoding:
+        x, y, theta, _, stamp = _decode_ros_pose(bytes(data), odometry="Odometry" in encoding)
+    else:
+        try:
+            d = json.loads(bytes(data))
+            if not isinstance(d, dict):
+                raise MessageError("odometry is a JSON object with x, y and theta")
+            x, y, theta = float(d["x"]), float(d["y"]), float(d["theta"])
+            stamp = int(d["stamp_ns"]) if d.get("stamp_ns") is not None else None
+        except json.JSONDecodeError as err:
+            raise MessageError(f"odometry is not valid JSON: {err.msg}") from None
+        except KeyError as missing:
+            raise MessageError(f"odometry lacks {missing}") from None
+        except (TypeError, ValueError, OverflowError):
+            raise MessageError("odometry values must be numbers") from None
+    if not all(math.isfinite(v) for v in (x, y, theta)):
+        raise MessageError("odometry holds NaN or infinite values")
+    return PoseMessage(x, y, theta, stamp)

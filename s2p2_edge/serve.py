@@ -10,6 +10,13 @@ What a controller can rely on:
 * If no valid path has gone out for ``deadline`` seconds (3 frame periods by default), an explicitly
   invalid path (a stop) is published, and again every deadline until valid paths resume.
 * Without a goal, status says 'no goal' and no path is published.
+* World goals (``"frame": "world"`` or ``--goal-world``) need the robot's pose on the ``odom`` topic.
+  Serve plans a route (on ``--map`` with the global planner, else the straight line), cuts it into
+  intermediate goals in the camera's view (Algorithm 2), plans locally toward the current one in
+  the projected body frame, switches to the next when it is reached and reports progress in status.
+  When odometry is older than ``odom_timeout_s`` every frame's path goes out invalid ('odometry
+  stale'); reaching the final goal publishes one invalid path with the reason 'goal reached' and
+  ends the route.
 * A controller must still enforce its own deadline on the ``path`` topic: a hung planner process can
   keep its liveliness token alive.
 """
@@ -20,6 +27,7 @@ import json
 import math
 import queue
 import signal
+import sys
 import threading
 import time
 from dataclasses import dataclass, field
@@ -27,15 +35,18 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .frame import Frame
-from .geometry import OCCUPIED, Pose2D
-from .messages import (STOP_SEQ, GoalMessage, MessageError, PathMessage, encode_binary, encode_json, encode_ros_path,
-                       parse_goal)
+from .geometry import GeometryError, Pose2D
+from .messages import (STOP_SEQ, GoalMessage, MessageError, PathMessage, PoseMessage, encode_binary, encode_json,
+                       encode_ros_path, parse_goal, parse_odometry)
 from .engine import EngineConfig
-from .planner import ClassicalPlanner, make_path_planner
+from .nav.global_planner import GlobalPlanner
+from .nav.maps import OccupancyMap
+from .nav.navigator import Navigator, Route, RouteError
+from .planner import ClassicalPlanner, frame_mounting, make_path_planner
 from .profiling import FrameProfiler, FrameTimer
 from .ppg.build import CostmapConfig
 from .safety import SAFETY_COSTMAP, GuardedPlanner
-from .sources import END_OF_STREAM, FrameSource, SourceUnavailable
+from .sources import END_OF_STREAM, FrameSource, SourceError, SourceUnavailable
 from .transport import Topics, ZenohOptions, open_session
 
 ENCODINGS = ("s2p2-json", "s2p2-binary", "ros2")
@@ -47,7 +58,13 @@ class ServeConfig:
     robot: str = "wheelchair"
     prefix: str | None = None
     encoding: str = "s2p2-json"
-    goal: Pose2D | None = None
+    goal: Pose2D | None = None  # a fixed goal in the projected body frame
+    world_goal: Pose2D | None = None  # a fixed goal in the world frame (needs odometry)
+    route_map: OccupancyMap | None = None  # the world map for routes (else the straight line)
+    global_planner: str = "prm"
+    range_m: float = 10.0  # Algorithm 2's r
+    reach_m: float = 0.5  # an intermediate / the final goal counts as reached this near
+    odom_timeout_s: float = 0.5  # older odometry stops route planning
     fallback: str = "astar"  # a PPG planner name, or 'blocked'
     deadline_s: float | None = None  # default: 3 frame periods
     frames: int | None = None
@@ -73,10 +90,17 @@ class Server:
         self.stop_event = threading.Event()
         self._frames: queue.Queue = queue.Queue(maxsize=1)
         self.dropped = 0
+        self.capture_error: SourceError | None = None
         self.published = 0
         self.state = "starting"
         self.last_reason = ""
         self._goal: Pose2D | None = config.goal
+        self._world_goal: Pose2D | None = config.world_goal if config.goal is None else None
+        self._route: Route | None = None
+        self._route_status: dict | None = None
+        self._odom: tuple[PoseMessage, float] | None = None  # the latest pose and its arrival (monotonic s)
+        self.navigator = Navigator(config.route_map, GlobalPlanner(config.global_planner), config.range_m,
+                                   config.reach_m, config.reach_m)
         self._last_valid = time.monotonic()
         self._last_stop = 0.0
         self._lock = threading.Lock()
@@ -98,6 +122,7 @@ class Server:
             self.topics.status, encoding=zenoh.Encoding.APPLICATION_JSON.with_schema("s2p2/Status/1"),
             congestion_control=zenoh.CongestionControl.DROP)
         self.goal_sub = self.session.declare_subscriber(self.topics.goal, self._on_goal)
+        self.odom_sub = self.session.declare_subscriber(self.topics.odom, self._on_odom)
         self.token = self.session.liveliness().declare_token(self.topics.alive)
 
     def _on_goal(self, sample) -> None:
@@ -107,16 +132,40 @@ class Server:
         except MessageError as err:
             self._status_now(f"goal rejected: {err}")
 
+    def _on_odom(self, sample) -> None:
+        try:
+            pose = parse_odometry(sample.payload.to_bytes(), str(sample.encoding))
+        except MessageError as err:
+            self._status_now(f"odometry rejected: {err}")
+            return
+        with self._lock:
+            self._odom = (pose, time.monotonic())
+
     def _accept_goal(self, goal: GoalMessage) -> None:
         grid = self.config.costmap.grid
-        if goal.frame != "pb":
-            raise MessageError("world-frame goals need --route mode and odometry (not available yet)")
+        if goal.frame == "world":
+            if self._fresh_odometry() is None:
+                raise MessageError(f"a world-frame goal needs the robot's pose on {self.topics.odom} "
+                                   f"(none newer than {self.config.odom_timeout_s:g} s)")
+            with self._lock:
+                self._goal, self._world_goal, self._route, self._route_status = \
+                    None, Pose2D(goal.x, goal.y, goal.theta), None, None
+            self._status_now("world goal accepted")
+            return
         if not (grid.x_min <= goal.x <= grid.x_max and grid.y_min <= goal.y <= grid.y_max):
             raise MessageError(f"goal ({goal.x:.2f}, {goal.y:.2f}) is outside the planner's range "
                                f"(x {grid.x_min:g}..{grid.x_max:g} m, y {grid.y_min:g}..{grid.y_max:g} m)")
         with self._lock:
-            self._goal = Pose2D(goal.x, goal.y, goal.theta)
+            self._goal, self._world_goal, self._route, self._route_status = \
+                Pose2D(goal.x, goal.y, goal.theta), None, None, None
         self._status_now("goal accepted")
+
+    def _fresh_odometry(self) -> Pose2D | None:
+        with self._lock:
+            odom = self._odom
+        if odom is None or time.monotonic() - odom[1] > self.config.odom_timeout_s:
+            return None
+        return Pose2D(odom[0].x, odom[0].y, odom[0].theta)
 
     # -- threads ----------------------------------------------------------------------
 
@@ -132,9 +181,13 @@ class Server:
                 self.stop_event.wait(max(0.0, next_at - time.monotonic()))
             try:
                 item = self.source.read()
-            except SourceUnavailable as err:
+            except SourceUnavailable as err:  # the source reconnects with its own back-off; status says so
                 self.state, self.last_reason = "camera unavailable", str(err)
+                self.stop_event.wait(0.05)
                 continue
+            except SourceError as err:  # a corrupt recording, an undecodable frame: stop serving, say why
+                self.capture_error = err
+                break
             if item is END_OF_STREAM:
                 break
             while not self.stop_event.is_set():
@@ -158,7 +211,8 @@ class Server:
         while not self.stop_event.wait(0.02):
             now = time.monotonic()
             deadline = self.config.deadline_s or 3 * self._period
-            if self._goal is not None and now - self._last_valid > deadline and now - self._last_stop > deadline:
+            active = self._goal is not None or self._world_goal is not None
+            if active and now - self._last_valid > deadline and now - self._last_stop > deadline:
                 self._publish_stop(f"no valid path for {deadline:.2f} s: stop")
                 self._last_stop = now
             if now >= next_status:
@@ -192,6 +246,8 @@ class Server:
                   "latency_ms": {k: e2e.get(f"{k}_ms") for k in ("p50", "p90", "p99", "max")},
                   "stages_p50_ms": {name: st["p50_ms"] for name, st in summary.items()},
                   "fps": self.profiler.throughput() or 0.0}
+        if self._route_status is not None:
+            status["route"] = self._route_status
         self.status_pub.put(json.dumps(status).encode())
 
     # -- the loop ----------------------------------------------------------------------
@@ -228,16 +284,24 @@ class Server:
             report = engine.close() if engine is not None else None
             if report:
                 print(f"onnxruntime profile: {report}")
+        if self.capture_error is not None:
+            print(f"s2p2-edge serve: error: the camera failed: {self.capture_error}", file=sys.stderr)
+            return 1
         return 0
 
     def _step(self, frame: Frame, capture_wait_s: float) -> None:
         with self._lock:
-            goal = self._goal
+            goal, world_goal = self._goal, self._world_goal
+        timer = FrameTimer()
+        timer.add("capture_wait", capture_wait_s)
+        if world_goal is not None:
+            with timer.stage("route"):
+                goal = self._route_goal(frame, world_goal)
+            if goal is None:
+                return
         if goal is None:
             self.state = "no goal"
             return
-        timer = FrameTimer()
-        timer.add("capture_wait", capture_wait_s)
         plan = self.guard.plan(frame, goal)
         for stage, seconds in plan.timings.items():
             timer.add(stage, seconds)
@@ -260,6 +324,50 @@ class Server:
         self.profiler.record(timer.durations, seq=frame.seq, valid=valid)
 
 
+    def _route_goal(self, frame: Frame, world_goal: Pose2D) -> Pose2D | None:
+        """This frame's local goal (projected body frame) on the route to ``world_goal``, or None after
+        publishing this frame's path as invalid with the reason."""
+        robot = self._fresh_odometry()
+        if robot is None:
+            self.state = "no odometry"
+            self._publish_invalid(frame, f"odometry stale: no pose on {self.topics.odom} newer than "
+                                         f"{self.config.odom_timeout_s:g} s")
+            return None
+        if self._route is None:
+            try:
+                mount = frame_mounting(frame, self.planner.extrinsics)
+                route = self.navigator.plan(robot, world_goal, frame.intrinsics, mount)
+            except (GeometryError, RouteError) as err:
+                with self._lock:
+                    self._world_goal = None
+                self.state = "route failed"
+                self._publish_invalid(frame, f"route failed: {err}")
+                self._status_now(f"route failed: {err}")
+                return None
+            with self._lock:
+                if self._world_goal != world_goal:  # a new goal arrived meanwhile
+                    return None
+                self._route = route
+            self._status_now(f"route planned: {len(route.goals)} goals over "
+                             f"{route.progress(route.update(robot))['global_path_m']:.1f} m")
+        state = self._route.update(robot)
+        self._route_status = self._route.progress(state)
+        if state.done:
+            with self._lock:
+                self._world_goal = None
+            self.state = "goal reached"
+            self._publish_invalid(frame, "goal reached")
+            self._status_now("goal reached")
+            return None
+        return state.goal_pb
+
+    def _publish_invalid(self, frame: Frame, reason: str) -> None:
+        """This frame's path message, invalid (the controller stops), with the reason."""
+        self.last_reason = reason
+        self._publish(PathMessage(seq=frame.seq, capture_ns=frame.timestamp_ns, publish_ns=0,
+                                  goal=(0.0, 0.0, 0.0), valid=False, reason=reason, model=self.planner.name))
+
+
 def install_signal_handlers(server: Server) -> None:
     def stop(signum, _frame):
         server.stop_event.set()
@@ -267,11 +375,11 @@ def install_signal_handlers(server: Server) -> None:
     signal.signal(signal.SIGTERM, stop)
 
 
-def parse_goal_arg(text: str) -> Pose2D:
+def parse_goal_arg(text: str, flag: str = "--goal") -> Pose2D:
     try:
         x, y, theta = (float(v) for v in text.split(","))
     except ValueError:
-        raise ValueError(f"--goal takes x,y,theta in metres and radians, got '{text}'") from None
+        raise ValueError(f"{flag} takes x,y,theta in metres and radians, got '{text}'") from None
     if not all(math.isfinite(v) for v in (x, y, theta)):
-        raise ValueError("--goal values must be finite")
+        raise ValueError(f"{flag} values must be finite")
     return Pose2D(x, y, theta)

@@ -66,6 +66,11 @@ class Topics:
         return f"{self.prefix}/goal"
 
     @property
+    def odom(self) -> str:
+        """Subscribed: the robot's pose in the world frame (for world goals and routes)."""
+        return f"{self.prefix}/odom"
+
+    @property
     def alive(self) -> str:
         return f"{self.prefix}/alive"
 

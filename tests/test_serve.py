@@ -1,82 +1,17 @@
 """serve end to end on loopback zenoh: serve in its own process, the test as the controller."""
 
 import json
-import os
 import signal
-import socket
 import subprocess
 import sys
-import threading
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 zenoh = pytest.importorskip("zenoh")
 
-from s2p2_edge.messages import decode_binary, decode_json  # noqa: E402
-
-REPO = Path(__file__).resolve().parents[1]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-class Controller:
-    """A zenoh peer listening on a loopback port, recording what the planner publishes."""
-
-    def __init__(self, port: int, robot: str = "testchair") -> None:
-        config = zenoh.Config()
-        config.insert_json5("mode", '"peer"')
-        config.insert_json5("scouting/multicast/enabled", "false")
-        config.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
-        self.session = zenoh.open(config)
-        self.prefix = f"s2p2/{robot}"
-        self.paths, self.status, self.alive, self.cdr = [], [], [], []
-        self.lock = threading.Lock()
-        self.subs = [
-            self.session.declare_subscriber(f"{self.prefix}/path", self._on_path),
-            self.session.declare_subscriber(f"{self.prefix}/status",
-                                            lambda s: self.status.append(json.loads(s.payload.to_bytes()))),
-            self.session.liveliness().declare_subscriber(f"{self.prefix}/alive",
-                                                         lambda s: self.alive.append(str(s.kind))),
-        ]
-
-    def _on_path(self, sample):
-        data, enc = sample.payload.to_bytes(), str(sample.encoding)
-        if "cdr" in enc:
-            self.cdr.append((enc, data))
-            return
-        msg = decode_json(data) if "json" in enc else decode_binary(data)
-        with self.lock:
-            self.paths.append((enc, msg))
-
-    def send_goal(self, payload: bytes):
-        self.session.put(f"{self.prefix}/goal", payload, encoding=zenoh.Encoding.APPLICATION_JSON)
-
-    def wait_for(self, predicate, timeout=60.0):
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            if predicate():
-                return True
-            time.sleep(0.05)
-        return False
-
-    def close(self):
-        for s in self.subs:
-            s.undeclare()
-        self.session.close()
-
-
-def serve(port, *extra):
-    cmd = [sys.executable, "-m", "s2p2_edge", "serve", "--robot", "testchair", "--connect",
-           f"tcp/127.0.0.1:{port}", *map(str, extra)]
-    return subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env=dict(os.environ))
+from zenoh_peer import REPO, Controller, free_port, serve  # noqa: E402
 
 
 @pytest.fixture
@@ -127,7 +62,7 @@ def test_goals_over_zenoh_and_malformed_goals(controller):
         proc.send_signal(signal.SIGTERM)
         t0 = time.monotonic()
         proc.wait(timeout=20)
-    assert proc.returncode == 0 and time.monotonic() - t0 < 5  # clean shutdown on SIGTERM
+    assert proc.returncode == 0 and time.monotonic() - t0 < 1.0  # clean shutdown on SIGTERM within a second
     assert controller.wait_for(lambda: "SampleKind.DELETE" in controller.alive, 10)  # the token is gone
 
 
@@ -180,3 +115,83 @@ def test_a_stalled_pipeline_publishes_a_stop(controller):
     assert proc.returncode == 0, err
     stops = [m for _, m in controller.paths if not m.valid and "stop" in m.reason]
     assert len(stops) >= 2 and all(len(m.points) == 0 for m in stops)
+
+
+def _ros_pose_stamped(x, y, yaw, frame_id):
+    rosbags = pytest.importorskip("rosbags.typesys")
+    store = rosbags.get_typestore(rosbags.Stores.ROS2_HUMBLE)
+    t = store.types
+    msg = t["geometry_msgs/msg/PoseStamped"](
+        header=t["std_msgs/msg/Header"](stamp=t["builtin_interfaces/msg/Time"](sec=1, nanosec=0), frame_id=frame_id),
+        pose=t["geometry_msgs/msg/Pose"](position=t["geometry_msgs/msg/Point"](x=x, y=y, z=0.0),
+                                         orientation=t["geometry_msgs/msg/Quaternion"](
+                                             x=0.0, y=0.0, z=float(np.sin(yaw / 2)), w=float(np.cos(yaw / 2)))))
+    return bytes(store.serialize_cdr(msg, "geometry_msgs/msg/PoseStamped"))
+
+
+def test_cdr_goals_over_zenoh_and_a_zenoh_config_file(controller, tmp_path):
+    """A ROS 2 PoseStamped goal (as zenoh-bridge-ros2dds forwards it) changes the path's goal; serve's zenoh
+    settings come from a JSON5 file passed through as is."""
+    config = tmp_path / "planner.json5"
+    config.write_text('{ mode: "peer", connect: { endpoints: ["tcp/127.0.0.1:%d"] },\n'
+                      '  scouting: { multicast: { enabled: false } } }\n' % controller.port)
+    cmd = [sys.executable, "-m", "s2p2_edge", "serve", "--robot", "testchair", "--zenoh-config", str(config),
+           "--camera", "synthetic:3", "--frames", 400, "--realtime", "--fps", 15]
+    proc = subprocess.Popen(list(map(str, cmd)), cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert controller.wait_for(lambda: any(s["state"] == "no goal" for s in controller.status), 60)
+        cdr = zenoh.Encoding.APPLICATION_CDR.with_schema("geometry_msgs/msg/PoseStamped")
+        controller.send_goal(_ros_pose_stamped(3.0, -0.5, 0.3, "base_link"), cdr)
+        assert controller.wait_for(lambda: any(m.goal == pytest.approx((3.0, -0.5, 0.3), abs=1e-5)
+                                               for _, m in controller.paths), 30)
+        controller.send_goal(b"\x00\x01\x00\x00\x01", cdr)  # truncated CDR
+        assert controller.wait_for(lambda: "goal rejected" in controller.notes(), 20)
+        assert "truncated" in controller.notes()
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=20)
+    assert proc.returncode == 0
+
+
+def test_a_camera_that_disappears_is_reported_and_serving_resumes():
+    """In process: a source that is unavailable for a while (as a RealSense unplugged and re-plugged)."""
+    from s2p2_edge.serve import ServeConfig, Server
+    from s2p2_edge.sources import SourceUnavailable, make_source
+    from s2p2_edge.geometry import Pose2D
+    from s2p2_edge.transport import ZenohOptions
+
+    class Flaky:
+        kind = "realsense"  # a live camera: newest frame wins
+
+        def __init__(self):
+            self.inner, self.reads = make_source("synthetic:3"), 0
+
+        def info(self):
+            return self.inner.info()
+
+        def read(self):
+            self.reads += 1
+            if 10 <= self.reads < 40:  # about 1.5 s without frames
+                time.sleep(0.05)
+                raise SourceUnavailable("no RealSense camera found (unplugged)")
+            time.sleep(1 / 15)
+            return self.inner.read()
+
+    port = free_port()
+    c = Controller(port)
+    try:
+        source = Flaky()
+        source.inner.open()
+        server = Server(ServeConfig(model="astar", robot="testchair", goal=Pose2D(3.0, 0.0, 0.0), frames=40,
+                                    deadline_s=0.3, status_period_s=0.2,
+                                    zenoh=ZenohOptions(connect=[f"tcp/127.0.0.1:{port}"])), source)
+        assert server.run() == 0
+        source.inner.close()
+        assert c.wait_for(lambda: len(c.paths) >= 20, 10)
+        assert any(s["state"] == "camera unavailable" and "unplugged" in s["reason"] for s in c.status)
+        seqs = [m.seq for _, m in c.paths]
+        stops = [i for i, s in enumerate(seqs) if s == 2**32 - 1]
+        assert stops, "no stop while the camera was gone"
+        assert any(m.valid for _, m in c.paths[stops[-1]:]), "no valid path after the camera came back"
+    finally:
+        c.close()

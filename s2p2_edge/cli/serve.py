@@ -7,6 +7,7 @@ from pathlib import Path
 
 from ..errors import UsageError
 from ..messages import MessageError, decode_binary, decode_json
+from ..nav.maps import load_map
 from ..serve import ENCODINGS, ServeConfig, Server, install_signal_handlers, parse_goal_arg
 from ..transport import Topics, ZenohOptions, open_session
 from .common import add_source_arguments, source_from_args
@@ -37,6 +38,21 @@ def add_parser(sub):
                                                           "(default: the embedded I3RS)")
     add_source_arguments(p, frames_default=None)
     p.add_argument("--goal", help="a fixed goal x,y,theta in the projected body frame (else: the goal topic)")
+    r = p.add_argument_group("routes (world goals; the robot's pose comes on s2p2/ROBOT/odom)")
+    r.add_argument("--goal-world", metavar="X,Y,THETA", help="a fixed goal in the world frame, reached through "
+                                                             "intermediate goals (Algorithm 2)")
+    r.add_argument("--map", type=Path, help="the world map for the global planner: ROS map_server YAML (+ PGM/PNG), "
+                                            "or a PNG/PGM with --map-resolution (without: straight-line routes)")
+    r.add_argument("--map-resolution", type=float, help="metres per pixel of a bare PNG/PGM map")
+    r.add_argument("--map-origin", default="0,0", help="world x,y of a bare map's bottom-left pixel (default: %(default)s)")
+    r.add_argument("--global-planner", choices=["prm", "astar", "jps"], default="prm",
+                   help="global planner on the map (default: %(default)s, as the paper)")
+    r.add_argument("--range", type=float, default=10.0, dest="range_m",
+                   help="the camera's range r of Algorithm 2, metres (default: %(default)s)")
+    r.add_argument("--reach", type=float, default=0.5, help="metres within which a goal counts as reached "
+                                                            "(default: %(default)s)")
+    r.add_argument("--odom-timeout", type=float, default=0.5, help="seconds after which odometry is stale and "
+                                                                   "paths go out invalid (default: %(default)s)")
     p.add_argument("--encoding", choices=ENCODINGS, default="s2p2-json", help="path encoding (default: %(default)s)")
     p.add_argument("--fallback", default="astar", help="when a learned path fails the safety check: a PPG planner "
                                                        "or 'blocked' (default: %(default)s)")
@@ -48,12 +64,30 @@ def add_parser(sub):
     return p
 
 
+def _route_map(args):
+    if args.map is None:
+        return None
+    try:
+        ox, oy = (float(v) for v in args.map_origin.split(","))
+    except ValueError:
+        raise UsageError(f"--map-origin takes x,y in metres, got '{args.map_origin}'") from None
+    return load_map(args.map, resolution=args.map_resolution, origin=(ox, oy))
+
+
 def run(args) -> int:
     try:
         goal = parse_goal_arg(args.goal) if args.goal else None
+        world_goal = parse_goal_arg(args.goal_world, "--goal-world") if args.goal_world else None
     except ValueError as err:
         raise UsageError(str(err)) from None
+    if goal is not None and world_goal is not None:
+        raise UsageError("give --goal (projected body frame) or --goal-world (world frame), not both")
+    for name in ("range_m", "reach", "odom_timeout"):
+        if not getattr(args, name) > 0:
+            raise UsageError(f"--{name.replace('_m', '').replace('_', '-')} must be positive")
     config = ServeConfig(model=args.model, robot=args.robot, prefix=args.prefix, encoding=args.encoding, goal=goal,
+                         world_goal=world_goal, route_map=_route_map(args), global_planner=args.global_planner,
+                         range_m=args.range_m, reach_m=args.reach, odom_timeout_s=args.odom_timeout,
                          fallback=args.fallback, deadline_s=args.deadline, frames=args.frames,
                          realtime=args.realtime, profile_out=args.profile_out, ort_profile=args.ort_profile,
                          zenoh=_zenoh(args))
