@@ -24,9 +24,11 @@ test-long: install
 
 install: system-deps $(VENV)/.installed
 
-# pyrealsense2 needs the USB library at import time, also for recordings.
+# pyrealsense2 needs the USB library at import time, also for recordings; shellcheck checks deploy/'s scripts.
+SYSTEM_PACKAGES := libusb-1.0-0 shellcheck openssl
 system-deps:
-	@dpkg -s libusb-1.0-0 >/dev/null 2>&1 || { $(SUDO) apt-get update -qq && $(SUDO) apt-get install -y -qq libusb-1.0-0; }
+	@dpkg -s $(SYSTEM_PACKAGES) >/dev/null 2>&1 || { $(SUDO) apt-get update -qq && \
+	    $(SUDO) apt-get install -y -qq $(SYSTEM_PACKAGES); }
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)

@@ -7,10 +7,10 @@ import sys
 
 from .. import __version__
 from ..errors import S2P2Error
-from . import bench, echo, eval_model, eval_ppg, export, info, ppg, preview, record, serve, train
+from . import bench, doctor, echo, eval_model, eval_paper, eval_ppg, export, info, ppg, preview, record, serve, sim, train
 
 #: Subcommand modules, in the order ``--help`` lists them.
-COMMANDS = (info, preview, record, ppg, eval_ppg, train, eval_model, export, serve, echo, bench)
+COMMANDS = (info, preview, record, ppg, eval_ppg, train, eval_model, export, serve, echo, bench, sim, eval_paper, doctor)
 
 #: Exit codes: 0 success, 1 the job ran but failed its goal, 2 a user or input error, 130 interrupted.
 EXIT_USAGE = 2

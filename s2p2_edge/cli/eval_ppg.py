@@ -11,19 +11,11 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import numpy as np
-
 from ..errors import UsageError
-from ..evaluation import TITLES
+from ..evaluation import PAPER_ORDER, compare_on_dataset, format_table_ii, quality_curve
 from ..ppg import dataset as ds
-from ..ppg.metrics import Tally, costmap_distance, score_path
-from ..ppg.path import resample_path
-from ..ppg.planners import PLANNERS, make_planner
-from ..ppg.rcm import RCMConfig, rcm_costmap
-from ..progress import Progress
+from ..ppg.planners import PLANNERS
 from .common import positive_int
-
-PAPER_ORDER = ("astar", "jps", "rrtstar", "prm")
 
 
 def add_parser(sub):
@@ -42,7 +34,6 @@ def add_parser(sub):
 
 def run(args) -> int:
     root = Path(args.dataset)
-    manifest = ds.read_manifest(root)
     planners = [p.strip() for p in args.planners.split(",") if p.strip()]
     unknown = [p for p in planners if p not in PLANNERS]
     if unknown:
@@ -51,98 +42,18 @@ def run(args) -> int:
         deltas = [float(d) for d in args.rcm.split(",") if d.strip()]
     except ValueError:
         raise UsageError(f"--rcm takes risk bounds like 0.01,0.1, got '{args.rcm}'") from None
-    seed = manifest["seed"]
-    snap = manifest["config"].get("start_snap_m", 3.0)
-    instances = {name: make_planner(name, max_start_snap_m=snap,
-                                    **({"seed": seed} if name in ("prm", "rrtstar") else {}))
-                 for name in planners}
-    columns = [("PPG", name, None) for name in planners] + [(f"RCM ({d:g})", name, d) for d in deltas
-                                                             for name in planners]
-    tallies = {col: Tally() for col in columns}
-    per_sample: list[tuple[float, dict]] = []  # (costmap distance, success per column)
-
-    frames = [f for f in manifest["frames"] if args.split == "all" or f["split"] == args.split]
-    total = sum(f["samples"] for f in frames)
-    if args.max_samples:
-        total = min(total, args.max_samples)
-    if total == 0:
-        raise UsageError(f"the {args.split} split of {root} holds no samples")
-    done = 0
-    with Progress("eval-ppg", total, unit="samples") as progress:
-        for entry in frames:
-            frame = ds.read_frame(root, entry["index"])
-            if frame.truth is None:
-                raise UsageError(f"{root} has no ground-truth costmaps (make it from a synthetic source, or from "
-                                 "labelled frames with --segmentation geometric or --noise)")
-            maps = {None: frame.costmap}
-            for d in deltas:
-                maps[d] = rcm_costmap(frame.costmap.grid, frame.free_raw, frame.occupied_raw, frame.obstacle_counts,
-                                      RCMConfig(delta=d))
-            distance = costmap_distance(frame.costmap, frame.reference)
-            for k in range(entry["samples"]):
-                if done >= total:
-                    break
-                sample = ds.read_sample(root, entry["index"], k)
-                outcome = {}
-                for col in columns:
-                    _, name, delta = col
-                    result = instances[name].plan(maps[delta], (0.0, 0.0), sample.goal)
-                    score = score_path(resample_path(result.path), sample.goal, frame.truth, args.tolerance) \
-                        if result.ok else None
-                    tallies[col].add(score)
-                    outcome[col] = bool(score and score.success)
-                per_sample.append((distance, outcome))
-                done += 1
-                progress.update()
-            if done >= total:
-                break
-
-    print(_table(columns, tallies))
-    curve = _quality_curve(per_sample, columns, args.bins)
+    ds.read_manifest(root)  # a clear error for a folder that is not a dataset
+    out = compare_on_dataset(root, args.split, planners, deltas, max_samples=args.max_samples,
+                             tolerance_m=args.tolerance)
+    columns, tallies = out["columns"], out["tallies"]
+    print(format_table_ii(columns, tallies))
+    curve = quality_curve(out["per_sample"], columns, args.bins)
     print()
     print(curve["text"])
     if args.json:
         Path(args.json).write_text(json.dumps({
-            "dataset": str(root), "split": args.split, "samples": done,
+            "dataset": str(root), "split": args.split, "samples": out["samples"],
             "results": [{"group": g, "planner": n, "delta": d, "sr": tallies[(g, n, d)].success_rate,
                          "tc": tallies[(g, n, d)].mean_turning_cost} for g, n, d in columns],
             "quality_curve": curve["data"]}, indent=2) + "\n")
     return 0
-
-
-def _table(columns, tallies) -> str:
-    groups = []
-    for g, _, _ in columns:
-        if g not in groups:
-            groups.append(g)
-    head1, head2, sr, tc = ["metric"], [""], ["SR"], ["TC"]
-    for g in groups:
-        cols = [c for c in columns if c[0] == g]
-        head1.append(g.center(8 * len(cols) - 1))
-        for col in cols:
-            head2.append(f"{TITLES.get(col[1], col[1]):>7}")
-            sr.append(f"{100 * tallies[col].success_rate:6.1f}%")
-            tc.append(f"{tallies[col].mean_turning_cost:7.3f}")
-    rows = [head1, head2, sr, tc]
-    return "\n".join(f"{r[0]:<7}" + " ".join(r[1:]) for r in rows)
-
-
-def _quality_curve(per_sample, columns, bins: int) -> dict:
-    """SR per costmap-quality bin (equal-count bins of Birk's distance), the paper's Fig. 5."""
-    if not per_sample:
-        return {"text": "", "data": []}
-    dist = np.array([d for d, _ in per_sample])
-    edges = np.unique(np.quantile(dist, np.linspace(0, 1, bins + 1)))
-    which = np.clip(np.searchsorted(edges, dist, side="right") - 1, 0, len(edges) - 2)
-    lines = ["SR by costmap distance D (Birk; larger = worse perception):",
-             "D range (m)      n  " + " ".join(f"{c[0][:3]}-{TITLES.get(c[1], c[1]):<5}" for c in columns)]
-    data = []
-    for b in range(len(edges) - 1):
-        idx = np.flatnonzero(which == b)
-        if not len(idx):
-            continue
-        rates = [float(np.mean([per_sample[i][1][c] for i in idx])) for c in columns]
-        data.append({"d_min": float(edges[b]), "d_max": float(edges[b + 1]), "n": int(len(idx)), "sr": rates})
-        lines.append(f"{edges[b]:6.2f}-{edges[b + 1]:<6.2f} {len(idx):5d}  " +
-                     " ".join(f"{100 * r:8.1f}%" for r in rates))
-    return {"text": "\n".join(lines), "data": data}

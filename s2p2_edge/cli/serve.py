@@ -11,6 +11,7 @@ from ..nav.maps import load_map
 from ..serve import ENCODINGS, ServeConfig, Server, install_signal_handlers, parse_goal_arg
 from ..transport import Topics, ZenohOptions, open_session
 from .common import add_source_arguments, source_from_args
+from .config_file import add_config_argument
 
 DEFAULT_MODEL = str(Path(__file__).resolve().parents[2] / "models" / "i3rs_small.onnx")
 
@@ -61,6 +62,7 @@ def add_parser(sub):
     p.add_argument("--profile-out", help="write every frame's stage times as JSON lines to this file")
     p.add_argument("--ort-profile", metavar="PREFIX", help="onnxruntime's per-operator profile, written at exit")
     _zenoh_arguments(p)
+    add_config_argument(p)
     return p
 
 

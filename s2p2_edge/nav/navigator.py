@@ -4,7 +4,8 @@ The framework of S2P2 Sec. III-D, as serve's ``--route`` mode and the closed-loo
 given the robot's world pose, a world goal and the camera (intrinsics and mounting, for Visible),
 :meth:`Navigator.plan` plans a global path on the map (:class:`~.global_planner.GlobalPlanner`),
 cuts it into intermediate goals that each lie in the camera's view from the previous one
-(:func:`~.route.plan_route`, Algorithm 2) and returns a :class:`Route`, whose
+(:func:`~.route.plan_route`, Algorithm 2, run from the start position facing along the path: see
+:func:`departure_heading`) and returns a :class:`Route`, whose
 :meth:`Route.update` gives, for every new robot pose, the current goal in the projected body
 frame (the local planner's input).
 
@@ -88,6 +89,24 @@ class Navigator:
         if not all(math.isfinite(v) for v in (*start.as_array(), *goal.as_array())):
             raise RouteError("start and goal must be finite poses")
         path = self.global_path(start, goal)
-        goals = plan_route(path, start, goal, Visibility(intrinsics, mount, self.range_m), self.range_m,
+        aligned = Pose2D(start.x, start.y, departure_heading(path, start.theta))
+        goals = plan_route(path, aligned, goal, Visibility(intrinsics, mount, self.range_m), self.range_m,
                            self.spacing)
         return Route(path, goals, RouteFollower(goals, self.reach_m, self.final_reach_m))
+
+
+def departure_heading(path: np.ndarray, fallback: float, ahead_m: float = 1.0) -> float:
+    """The direction from the path's start to its point ``ahead_m`` metres along it (radians, world frame).
+
+    Algorithm 2 runs from the start pose *facing along the global path*: from a robot that faces away
+    from its route nothing on the path is Visible, and the algorithm would emit only goals beyond the
+    range. The robot turns to this heading first (the sim and serve's controller turn in place toward a
+    goal outside the view), which is what a wheelchair does before setting off.
+    """
+    pts = np.asarray(path, dtype=np.float64)
+    d = np.hypot(pts[:, 0] - pts[0, 0], pts[:, 1] - pts[0, 1])
+    far = np.flatnonzero(d >= ahead_m)
+    target = pts[far[0]] if len(far) else pts[-1]
+    if np.allclose(target, pts[0]):
+        return float(fallback)
+    return float(math.atan2(target[1] - pts[0, 1], target[0] - pts[0, 0]))

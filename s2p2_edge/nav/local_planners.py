@@ -1,0 +1,146 @@
+"""Every local planner the paper compares, behind one call: a frame and a goal in, a path in ``pb`` out.
+
+``make_local_planner(name)``:
+
+* ``e3rs``, ``i3rs`` (the embedded small models) or a path to an exported ``.onnx``: S2P2 through the
+  runtime (:class:`~s2p2_edge.planner.LearnedPlanner`);
+* ``astar``, ``jps``, ``prm``, ``rrtstar``: PPG's pipeline planning directly on the perceived costmap
+  (Algorithm 1 on the frame's segmentation); as local planners they go to the reachable cell nearest
+  the goal when the goal's free area is not connected to the robot's (``reachable_goal``), as a
+  navigation stack's local planner would, instead of giving up;
+* ``rcm-0.01``, ``rcm-0.1`` (``rcm-DELTA`` with any bound): A* on the risk-contour map built from the
+  same points (:mod:`s2p2_edge.ppg.rcm`);
+* ``apf``, ``dwa``: the classical local planners on the perceived costmap (only its OCCUPIED cells
+  count as obstacles for them, see :mod:`.apf`, :mod:`.dwa`).
+
+``guarded=True`` (or the name with ``+guard``, e.g. ``i3rs+guard``) runs the planner as serve does (:class:`~s2p2_edge.safety.GuardedPlanner`: the
+safety check on the frame's own costmap and the A* fallback); by default the planner runs alone, so
+a comparison measures the planner and not the safety net.
+
+Every plan returns a :class:`~.local.LocalPlan` whose path starts at the robot, (0, 0), in the
+projected body frame (metres).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..decode import DecodedPath
+from ..errors import UsageError
+from ..frame import Frame
+from ..geometry import Pose2D
+from ..planner import ClassicalPlanner, LearnedPlanner, PathPlanner, frame_mounting, processing_frame
+from ..ppg.build import CostmapConfig, build_costmap
+from ..ppg.path import resample_path
+from ..ppg.planners import PLANNERS, make_planner
+from ..ppg.rcm import RCMConfig, rcm_costmap
+from ..ppg.segmentation import SegmentationConfig, segment
+from ..safety import GuardedPlanner
+from .apf import APF
+from .dwa import DWA
+from .local import LocalPlan, LocalPlanner
+
+MODELS_DIR = Path(__file__).resolve().parents[2] / "models"
+#: Short names of the embedded models.
+EMBEDDED = {"e3rs": MODELS_DIR / "e3rs_small.onnx", "i3rs": MODELS_DIR / "i3rs_small.onnx"}
+CLASSICAL_LOCAL = {"apf": APF, "dwa": DWA}
+
+
+class FramePlanner:
+    """A local planner that sees the camera frame: ``plan(frame, goal_pb, velocity) -> LocalPlan``.
+
+    ``reactive``: the planner chooses the velocity itself for one control period (DWA): it is run
+    every control step and its ``LocalPlan.command`` is executed instead of following its path.
+    """
+
+    name = "frame"
+    reactive = False
+
+    def plan(self, frame: Frame, goal: Pose2D, velocity: tuple[float, float] = (0.0, 0.0)) -> LocalPlan:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        """Release worker threads (a guarded planner has one)."""
+
+
+def _from_decoded(path: DecodedPath | None, reason: str = "") -> LocalPlan:
+    if path is None or not path.ok:
+        return LocalPlan(False, reason=reason or (path.reason if path is not None else "no path"))
+    return LocalPlan(True, np.vstack([[0.0, 0.0], np.asarray(path.points, dtype=np.float64)[:, :2]]))
+
+
+class S2P2Local(FramePlanner):
+    """A runtime path planner (learned or PPG), optionally guarded as serve runs it."""
+
+    def __init__(self, planner: PathPlanner, name: str, guarded: bool = False) -> None:
+        self.planner, self.name = planner, name
+        self.guard = GuardedPlanner(planner, ClassicalPlanner("astar")) if guarded else None
+
+    def plan(self, frame, goal, velocity=(0.0, 0.0)) -> LocalPlan:
+        if self.guard is not None:
+            result = self.guard.plan(frame, goal)
+            return _from_decoded(result.path, result.reason)
+        return _from_decoded(self.planner.plan(frame, goal).path)
+
+    def close(self) -> None:
+        if self.guard is not None:
+            self.guard.close()
+
+
+def perceived_costmap(frame: Frame, config: CostmapConfig = CostmapConfig()):
+    """Algorithm 1 on the frame (its own label, else geometric segmentation): the CostmapBuild."""
+    mount = frame_mounting(frame)
+    small = processing_frame(frame)
+    origin = "label" if small.label is not None else "geometric"
+    return build_costmap(small, segment(small, SegmentationConfig(origin=origin), mount), mount, config)
+
+
+class CostmapLocal(FramePlanner):
+    """A costmap planner on the frame's perceived costmap: APF / DWA, or a PPG planner on the RCM map."""
+
+    def __init__(self, name: str, planner, rcm: RCMConfig | None = None) -> None:
+        self.name, self.planner, self.rcm = name, planner, rcm
+        self.reactive = bool(getattr(planner, "gives_command", False))
+
+    def plan(self, frame, goal, velocity=(0.0, 0.0)) -> LocalPlan:
+        build = perceived_costmap(frame)
+        if self.rcm is None:
+            return self.planner.plan(build.costmap, goal, velocity)
+        costmap = rcm_costmap(build.costmap.grid, build.free_raw, build.occupied_raw, build.obstacle_counts, self.rcm)
+        result = self.planner.plan(costmap, (0.0, 0.0), goal)
+        if not result.ok:
+            return LocalPlan(False, reason=result.reason)
+        return LocalPlan(True, np.vstack([[0.0, 0.0], resample_path(result.path)]))
+
+
+def make_local_planner(name: str, guarded: bool = False, start_snap_m: float = 3.0) -> FramePlanner:
+    """The local planner called ``name`` (see the module docstring); UsageError for an unknown one."""
+    key = str(name).lower()
+    if key.endswith("+guard"):
+        planner = make_local_planner(name[: -len("+guard")], guarded=True, start_snap_m=start_snap_m)
+        if not isinstance(planner, S2P2Local):
+            raise UsageError(f"'+guard' applies to S2P2 and PPG planners, not to '{name}'")
+        planner.name += "+guard"
+        return planner
+    if key in CLASSICAL_LOCAL:
+        planner: LocalPlanner = CLASSICAL_LOCAL[key]()
+        return CostmapLocal(key, planner)
+    if key.startswith("rcm-"):
+        try:
+            delta = float(key[4:])
+        except ValueError:
+            raise UsageError(f"an RCM planner is named rcm-DELTA, e.g. rcm-0.01; got '{name}'") from None
+        if not 0.0 < delta < 1.0:
+            raise UsageError(f"the RCM risk bound must lie in (0, 1), got {delta}")
+        return CostmapLocal(key, make_planner("astar", max_start_snap_m=start_snap_m, reachable_goal=True),
+                            RCMConfig(delta=delta))
+    if key in PLANNERS:
+        return S2P2Local(ClassicalPlanner(key, start_snap_m=start_snap_m, reachable_goal=True), key, guarded)
+    path = EMBEDDED.get(key, Path(name))
+    if path.suffix != ".onnx" or not path.is_file():
+        choices = ", ".join([*EMBEDDED, *PLANNERS, "rcm-0.01", "rcm-0.1", *CLASSICAL_LOCAL])
+        raise UsageError(f"unknown local planner '{name}'; choose from {choices}, or give an exported .onnx file")
+    planner = LearnedPlanner(str(path))
+    return S2P2Local(planner, key if key in EMBEDDED else path.name, guarded)

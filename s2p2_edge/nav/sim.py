@@ -1,0 +1,291 @@
+"""Closed-loop navigation in the synthetic world: the paper's framework with any local planner.
+
+One episode (deterministic from ``(config.seed, index)``):
+
+1. a world of the scene family (``indoor``: rooms and corridors; ``outdoor``: plazas and
+   sidewalks), its whole-world occupancy map (0.05 m cells), a start and a goal pose far apart
+   (at least ``min_distance_m``, 6 m by default, anywhere in the world) with a global path between them;
+2. the framework: the global path (PRM by default, as the paper) cut into intermediate goals by
+   Algorithm 2 with the camera's real intrinsics and mounting (:class:`~.navigator.Navigator`);
+3. the loop, every ``dt`` seconds of simulated time: the route follower gives the current goal in
+   the projected body frame; every ``plan_period_s`` the camera renders what it sees (RGB-D and
+   segmentation, with optional perception noise) and the local planner plans toward that goal;
+   the same pure-pursuit controller follows the latest local path for every planner; a goal
+   outside the camera's view (e.g. behind the robot at the start) is first turned to in place;
+   the differential-drive model moves the wheelchair, whose 1 m x 0.5 m footprint is checked
+   against the true world. When local plans keep failing for ``recovery_after_s`` (the camera sees
+   only the obstacle in front), the robot turns in place toward the global path's direction a few
+   metres ahead, or, already facing it, 45 degrees toward the goal's side: the rotate recovery of
+   a navigation stack, the same for every planner.
+
+An episode succeeds when the robot reaches the final goal (within ``final_reach_m``) without a
+collision inside the time limit (``time_limit_s``, by default 30 s plus 2.5 times the global
+path's length at the cruise speed). It fails on a collision, on the time limit, or when stuck
+(less than 0.3 m of progress over ``stuck_s``).
+
+Turning cost of a driven trajectory: the paper's TC (:func:`~s2p2_edge.ppg.path.turning_cost`) on
+the trajectory resampled every 0.5 m, so it measures the same thing as on a 25-node path: mean
+absolute turn per node, in units of 90 degrees.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from ..errors import UsageError
+from ..frame import Frame
+from ..geometry import DEFAULT_DEPTH_SCALE_M, Extrinsics, Intrinsics, Pose2D, wrap_angle
+from ..ppg.path import turning_cost
+from ..world import Renderer, RenderSettings, World, make_scene, perturb_labels
+from .global_planner import GlobalPlanner
+from .local import LocalPlan
+from .local_planners import FramePlanner
+from .maps import OccupancyMap
+from .navigator import Navigator, Route, RouteError
+from .robot import DiffDrive, PurePursuit, RobotModel
+
+SCENES = {"indoor": ("indoor_room", "corridor"), "outdoor": ("plaza", "sidewalk")}
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Everything an episode depends on (metres, seconds, radians unless a name says degrees)."""
+
+    scene: str = "indoor"
+    seed: int = 0
+    dt: float = 0.1
+    plan_period_s: float = 0.3
+    time_limit_s: float | None = None  # None: 30 s + 2.5 x global path length / speed
+    min_distance_m: float = 6.0
+    label_noise: float = 0.0  # perception noise on the segmentation (the PPG's --noise)
+    depth_noise: bool = True
+    width: int = 320
+    height: int = 224
+    hfov_deg: float = 69.0
+    camera_height_m: float = 0.5
+    camera_pitch_deg: float = 10.0
+    global_planner: str = "prm"
+    range_m: float = 10.0
+    reach_m: float = 0.6
+    final_reach_m: float = 0.5
+    speed: float = 0.8
+    turn_in_place_rad: float = 0.5  # a goal farther off the heading than this is turned to first
+    stuck_s: float = 20.0
+    recovery_after_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.scene not in SCENES:
+            raise UsageError(f"unknown scene '{self.scene}'; choose from {', '.join(SCENES)}")
+        for name in ("dt", "plan_period_s", "min_distance_m", "range_m", "reach_m", "final_reach_m", "speed",
+                     "stuck_s"):
+            if not getattr(self, name) > 0:
+                raise UsageError(f"{name} must be positive, got {getattr(self, name)}")
+        if not 0.0 <= self.label_noise <= 1.0:
+            raise UsageError(f"label_noise must lie in [0, 1], got {self.label_noise}")
+
+    def intrinsics(self) -> Intrinsics:
+        return Intrinsics.from_fov(self.width, self.height, math.radians(self.hfov_deg))
+
+    def mount(self) -> Extrinsics:
+        return Extrinsics(height=self.camera_height_m, pitch=math.radians(self.camera_pitch_deg))
+
+
+@dataclass
+class Episode:
+    index: int
+    kind: str
+    world: World
+    map: OccupancyMap
+    start: Pose2D
+    goal: Pose2D
+    route: Route
+
+
+@dataclass
+class EpisodeResult:
+    index: int
+    scene: str
+    planner: str
+    success: bool
+    outcome: str  # 'success', 'collision', 'timeout', 'stuck'
+    time_s: float
+    path_length_m: float
+    turning_cost: float
+    global_length_m: float
+    goals: int
+    plans: int
+    failed_plans: int
+    trace: dict | None = field(default=None, repr=False)  # with record=True: what the pictures need
+
+    def to_dict(self) -> dict:
+        data = asdict(self)
+        data.pop("trace")
+        return data
+
+
+def make_episode(config: SimConfig, index: int, max_tries: int = 50) -> Episode:
+    """The world, start, goal and route of episode ``index``: a pure function of (config, index)."""
+    rng = np.random.default_rng([config.seed, index])
+    kinds = SCENES[config.scene]
+    for _ in range(max_tries):
+        kind = kinds[int(rng.integers(len(kinds)))]
+        world = make_scene(kind, rng)
+        occupancy = OccupancyMap.from_world(world, 0.05)
+        navigator = Navigator(occupancy, GlobalPlanner(config.global_planner, seed=index, time_limit_s=2.0),
+                              config.range_m, config.reach_m, config.final_reach_m)
+        for _ in range(20):
+            try:
+                start = world.sample_free_pose(rng, clearance=1.0, within_spawn=False)
+                goal = world.sample_free_pose(rng, clearance=1.0, within_spawn=False)
+            except ValueError:  # no place with that clearance in this world: draw another
+                break
+            if math.hypot(goal.x - start.x, goal.y - start.y) < config.min_distance_m:
+                continue
+            try:
+                route = navigator.plan(start, goal, config.intrinsics(), config.mount())
+            except RouteError:
+                continue
+            return Episode(index, kind, world, occupancy, start, goal, route)
+    raise UsageError(f"no start and goal {config.min_distance_m} m apart with a global path found in "
+                     f"{max_tries} {config.scene} worlds")
+
+
+def render_frame(config: SimConfig, renderer: Renderer, world: World, pose: Pose2D, seq: int,
+                 rng: np.random.Generator) -> Frame:
+    """What the camera sees at ``pose``; the label is the perceived segmentation (noisy when asked)."""
+    mount = config.mount()
+    settings = RenderSettings(depth_noise=RenderSettings().depth_noise if config.depth_noise else None)
+    out = renderer.render(world, pose, mount, rng, settings)
+    label = perturb_labels(out.label, config.label_noise, rng) if config.label_noise > 0 else out.label
+    return Frame(image=out.image, depth=out.depth, intrinsics=renderer.intrinsics, timestamp_ns=seq, seq=seq,
+                 label=label, extrinsics=mount, depth_scale=DEFAULT_DEPTH_SCALE_M, truth=world.truth(pose, mount))
+
+
+def run_episode(planner: FramePlanner, config: SimConfig, index: int, record: bool = False) -> EpisodeResult:
+    """One closed-loop episode with ``planner`` as the local planner (see the module docstring)."""
+    ep = make_episode(config, index)
+    model = RobotModel()
+    drive, follow = DiffDrive(model), PurePursuit(speed=config.speed, max_yaw_rate=model.max_yaw_rate)
+    renderer = Renderer(config.intrinsics())
+    rng = np.random.default_rng([config.seed, index, 1])
+    global_length = float(np.sum(np.hypot(*np.diff(ep.route.global_path, axis=0).T)))
+    limit = config.time_limit_s or 30.0 + 2.5 * global_length / config.speed
+    pose, velocity = ep.start, (0.0, 0.0)
+    path_w: np.ndarray | None = None
+    chosen: tuple[float, float] | None = None  # a reactive planner's velocity for this step
+    plans = failed = 0
+    t, next_plan = 0.0, 0.0
+    failing_since: float | None = None
+    recovery: float | None = None  # the heading a rotate recovery turns to
+    trajectory = [(pose.x, pose.y)]
+    trace = {"poses": [], "local_paths": [], "plan_times": [], "images": [], "reasons": [], "goals_pb": []} \
+        if record else None
+    progress_at, progress_pose = 0.0, pose
+    outcome = "timeout"
+    while t < limit:
+        state = ep.route.update(pose)
+        if state.done:
+            outcome = "success"
+            break
+        final = state.index == state.count - 1
+        bearing = math.atan2(state.goal_pb.y, state.goal_pb.x)
+        turning = abs(bearing) > config.turn_in_place_rad
+        if t >= next_plan - 1e-9:
+            next_plan = t + (config.dt if planner.reactive else config.plan_period_s)
+            if turning:
+                path_w, chosen = None, None
+            else:
+                frame = render_frame(config, renderer, ep.world, pose, plans, rng)
+                plan: LocalPlan = planner.plan(frame, state.goal_pb, velocity)
+                plans += 1
+                failed += not plan.ok
+                failing_since = None if plan.ok else (t if failing_since is None else failing_since)
+                path_w = pose.to_world(plan.path) if plan.ok and len(plan.path) >= 2 else None
+                chosen = plan.command if planner.reactive else None
+                if trace is not None:
+                    trace["local_paths"].append(path_w)
+                    trace["plan_times"].append(t)
+                    trace["images"].append(frame.image)
+                    trace["reasons"].append(plan.reason)
+                    trace["goals_pb"].append(state.goal_pb)
+        if recovery is None and failing_since is not None and t - failing_since >= config.recovery_after_s:
+            recovery = recovery_heading(ep.route.global_path, pose, bearing)
+            failing_since = None
+        if recovery is not None and abs(wrap_angle(recovery - pose.theta)) < 0.05:
+            recovery = None
+        if recovery is not None:
+            error = float(wrap_angle(recovery - pose.theta))
+            command = (0.0, math.copysign(min(model.max_yaw_rate, 2.0 * abs(error)), error))
+        elif turning:
+            command = (0.0, math.copysign(min(model.max_yaw_rate, 2.0 * abs(bearing)), bearing))
+        elif planner.reactive:
+            command = chosen if chosen is not None else (0.0, 0.0)
+        elif path_w is not None:
+            command = follow.command(pose.to_local(path_w), final=final)
+        else:
+            command = (0.0, 0.0)
+        pose, velocity = drive.step(pose, velocity, command, config.dt)
+        t += config.dt
+        trajectory.append((pose.x, pose.y))
+        if trace is not None:
+            trace["poses"].append(pose)
+        if ep.world.footprint_in_collision(pose, model.footprint()):
+            outcome = "collision"
+            break
+        if math.hypot(pose.x - progress_pose.x, pose.y - progress_pose.y) > 0.3:
+            progress_at, progress_pose = t, pose
+        elif t - progress_at > config.stuck_s:
+            outcome = "stuck"
+            break
+    traj = np.array(trajectory)
+    length = float(np.sum(np.hypot(*np.diff(traj, axis=0).T)))
+    if trace is not None:
+        trace.update(episode=ep, trajectory=traj, outcome=outcome, dt=config.dt, planner=planner.name)
+    return EpisodeResult(index=index, scene=ep.kind, planner=planner.name, success=outcome == "success",
+                         outcome=outcome, time_s=round(t, 3), path_length_m=round(length, 3),
+                         turning_cost=round(trajectory_turning_cost(traj, ep.start.theta), 4),
+                         global_length_m=round(global_length, 3), goals=len(ep.route.goals), plans=plans,
+                         failed_plans=failed, trace=trace)
+
+
+def recovery_heading(global_path: np.ndarray, pose: Pose2D, goal_bearing: float, ahead_m: float = 3.0) -> float:
+    """Where a rotate recovery turns (world heading, radians): toward the global path ``ahead_m`` beyond its
+    point nearest the robot; when the robot already faces that way, 45 degrees toward the goal's side."""
+    pts = np.asarray(global_path, dtype=np.float64)
+    seg = np.hypot(*np.diff(pts, axis=0).T)
+    arc = np.concatenate([[0.0], np.cumsum(seg)])
+    k = int(np.argmin(np.hypot(pts[:, 0] - pose.x, pts[:, 1] - pose.y)))
+    s = min(arc[k] + ahead_m, arc[-1])
+    target = np.array([np.interp(s, arc, pts[:, 0]), np.interp(s, arc, pts[:, 1])])
+    heading = math.atan2(target[1] - pose.y, target[0] - pose.x)
+    if abs(float(wrap_angle(heading - pose.theta))) < 0.2:
+        heading = pose.theta + math.copysign(math.pi / 4, goal_bearing)
+    return float(wrap_angle(heading))
+
+
+def trajectory_turning_cost(trajectory: np.ndarray, start_heading: float, spacing: float = 0.5) -> float:
+    """The paper's TC of a driven (N, 2) world trajectory resampled every ``spacing`` metres."""
+    pts = np.asarray(trajectory, dtype=np.float64)
+    seg = np.hypot(*np.diff(pts, axis=0).T)
+    arc = np.concatenate([[0.0], np.cumsum(seg)])
+    if arc[-1] < spacing:
+        return 0.0
+    s = np.arange(0.0, arc[-1], spacing)[1:]
+    keep = np.concatenate([[True], seg > 0])
+    nodes = np.stack([np.interp(s, arc[keep], pts[keep, 0]), np.interp(s, arc[keep], pts[keep, 1])], axis=1)
+    local = Pose2D(pts[0, 0], pts[0, 1], start_heading).to_local(nodes)
+    return turning_cost(local)
+
+
+def summarise(results: list[EpisodeResult]) -> dict:
+    """SR, collision rate, and the means over successful episodes (time, length, TC)."""
+    n = len(results)
+    ok = [r for r in results if r.success]
+    mean = (lambda key: float(np.mean([getattr(r, key) for r in ok])) if ok else float("nan"))
+    return {"episodes": n, "sr": len(ok) / n if n else float("nan"),
+            "collision_rate": sum(r.outcome == "collision" for r in results) / n if n else float("nan"),
+            "timeouts": sum(r.outcome in ("timeout", "stuck") for r in results),
+            "time_s": mean("time_s"), "path_length_m": mean("path_length_m"), "turning_cost": mean("turning_cost")}

@@ -1,0 +1,96 @@
+"""The closed-loop simulation: every local planner drives a short episode; outcomes are real and reproducible."""
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from s2p2_edge.errors import UsageError
+from s2p2_edge.nav.local import LocalPlan
+from s2p2_edge.nav.local_planners import FramePlanner, make_local_planner
+from s2p2_edge.nav.robot import RobotModel
+from s2p2_edge.nav.sim import SimConfig, make_episode, run_episode, trajectory_turning_cost
+
+REPO = Path(__file__).resolve().parents[1]
+SHORT = SimConfig(scene="indoor", time_limit_s=6.0, width=192, height=128)
+
+
+class Straight(FramePlanner):
+    """Drives straight ahead whatever it sees: the sim must catch it hitting a wall."""
+
+    name = "straight"
+
+    def plan(self, frame, goal, velocity=(0.0, 0.0)):
+        return LocalPlan(True, np.array([[0.0, 0.0], [8.0, 0.0]]))
+
+
+@pytest.mark.parametrize("name", ["astar", "rcm-0.1", "e3rs", "i3rs", "i3rs+guard", "apf", "dwa"])
+def test_a_short_episode_per_planner_ends_within_bounds(name):
+    planner = make_local_planner(name)
+    try:
+        r = run_episode(planner, SHORT, 2, record=True)
+    finally:
+        planner.close()
+    assert r.outcome in ("success", "collision", "timeout", "stuck")
+    assert 0 < r.time_s <= SHORT.time_limit_s + SHORT.dt + 1e-9 and r.plans > 0
+    poses = r.trace["poses"]
+    steps = np.hypot(np.diff([p.x for p in poses]), np.diff([p.y for p in poses]))
+    assert steps.max() <= RobotModel().max_speed * SHORT.dt + 1e-9  # kinematics respected
+    if r.outcome != "collision":
+        ep = r.trace["episode"]
+        assert not any(ep.world.footprint_in_collision(p, RobotModel().footprint()) for p in poses[::5])
+
+
+def test_episodes_are_deterministic_and_a_classical_planner_reaches_the_goal():
+    a = run_episode(make_local_planner("astar"), SimConfig(scene="indoor"), 3)
+    b = run_episode(make_local_planner("astar"), SimConfig(scene="indoor"), 3)
+    assert a.to_dict() == b.to_dict()
+    assert a.success and a.goals >= 2  # a route through at least one intermediate goal
+    assert a.path_length_m >= 0.9 * a.global_length_m
+
+
+def test_driving_blindly_straight_collides():
+    outcomes = [run_episode(Straight(), SimConfig(scene="indoor", time_limit_s=20), i).outcome for i in (1, 2)]
+    assert outcomes == ["collision", "collision"]
+
+
+def test_episode_setup_is_far_apart_and_reachable():
+    for scene in ("indoor", "outdoor"):
+        ep = make_episode(SimConfig(scene=scene), 0)
+        assert math.hypot(ep.goal.x - ep.start.x, ep.goal.y - ep.start.y) >= 6.0
+        assert ep.route.goals[-1] == ep.goal and ep.kind in {"indoor": ("indoor_room", "corridor"),
+                                                              "outdoor": ("plaza", "sidewalk")}[scene]
+
+
+def test_trajectory_turning_cost():
+    straight = np.stack([np.linspace(0, 5, 50), np.zeros(50)], axis=1)
+    assert trajectory_turning_cost(straight, 0.0) == pytest.approx(0.0, abs=1e-9)
+    ell = np.vstack([straight, np.stack([np.full(50, 5.0), np.linspace(0, 5, 50)], axis=1)])
+    tc = trajectory_turning_cost(ell, 0.0)
+    assert 0.0 < tc < 0.2  # one 90-degree turn over about 20 nodes: about 1/20
+
+
+def test_unknown_planner_and_bad_config_are_usage_errors():
+    with pytest.raises(UsageError, match="unknown local planner"):
+        make_local_planner("teleport")
+    with pytest.raises(UsageError, match="does not apply|applies to"):
+        make_local_planner("apf+guard")
+    with pytest.raises(UsageError, match="scene"):
+        SimConfig(scene="moon")
+
+
+def test_sim_cli_writes_json_and_pictures(tmp_path):
+    out = tmp_path / "sim.json"
+    r = subprocess.run([sys.executable, "-m", "s2p2_edge", "sim", "--planner", "astar", "--episodes", "1",
+                        "--first", "3", "--json", str(out), "--video", str(tmp_path / "frames"),
+                        "--png", str(tmp_path / "png")], capture_output=True, text=True, cwd=REPO, timeout=300)
+    assert r.returncode == 0, r.stderr
+    data = json.loads(out.read_text())
+    assert data["summary"]["episodes"] == 1 and data["episodes"][0]["outcome"] == "success"
+    assert len(list((tmp_path / "frames").glob("frame_*.png"))) > 10
+    assert (tmp_path / "png" / "episode_0003.png").is_file()
+    assert "SR 100.0%" in r.stdout
