@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .frame import Frame
-from .geometry import GeometryError, Pose2D
+from .geometry import Extrinsics, GeometryError, Pose2D
 from .messages import (STOP_SEQ, GoalMessage, MessageError, PathMessage, PoseMessage, encode_binary, encode_json,
                        encode_ros_path, parse_goal, parse_odometry)
 from .engine import EngineConfig
@@ -65,6 +65,7 @@ class ServeConfig:
     range_m: float = 10.0  # Algorithm 2's r
     reach_m: float = 0.5  # an intermediate / the final goal counts as reached this near
     odom_timeout_s: float = 0.5  # older odometry stops route planning
+    mount: Extrinsics | None = None  # the camera's mounting; None: the frame's own, else fitted to the ground
     fallback: str = "astar"  # a PPG planner name, or 'blocked'
     deadline_s: float | None = None  # default: 3 frame periods
     frames: int | None = None
@@ -82,7 +83,7 @@ class Server:
             raise ValueError(f"encoding must be one of {', '.join(ENCODINGS)}")
         self.config, self.source = config, source
         engine = EngineConfig(profile_prefix=config.ort_profile) if config.ort_profile else None
-        self.planner = make_path_planner(config.model, engine=engine)
+        self.planner = make_path_planner(config.model, extrinsics=config.mount, engine=engine)
         self.profiler = FrameProfiler(capacity=1024, jsonl_path=config.profile_out)
         fallback = ClassicalPlanner(config.fallback) if config.fallback != "blocked" else None
         self.guard = GuardedPlanner(self.planner, fallback, config.costmap)

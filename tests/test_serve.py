@@ -195,3 +195,24 @@ def test_a_camera_that_disappears_is_reported_and_serving_resumes():
         assert any(m.valid for _, m in c.paths[stops[-1]:]), "no valid path after the camera came back"
     finally:
         c.close()
+
+
+def test_a_fixed_camera_mounting_is_used_and_bad_ones_are_one_line():
+    import math as _math
+
+    from s2p2_edge.cli.serve import parse_mount
+    from s2p2_edge.errors import UsageError
+    from s2p2_edge.safety import GuardedPlanner
+    from s2p2_edge.planner import make_path_planner
+    from s2p2_edge.sources import make_source
+    from s2p2_edge.geometry import Pose2D
+
+    mount = parse_mount("0.52,12,1")
+    assert (mount.height, mount.pitch, mount.roll) == pytest.approx((0.52, _math.radians(12), _math.radians(1)))
+    with make_source("synthetic:2") as src:
+        frame = src.read()
+    guard = GuardedPlanner(make_path_planner("astar", extrinsics=mount), overlap=False)
+    assert guard.plan(frame, Pose2D(3.0, 0.0, 0.0)).extrinsics == mount  # not the frame's own mounting
+    for bad in ("0.5", "a,b", "9,10", "0.5,nan"):
+        with pytest.raises(UsageError, match="--mount"):
+            parse_mount(bad)

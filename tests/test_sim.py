@@ -86,11 +86,16 @@ def test_unknown_planner_and_bad_config_are_usage_errors():
 def test_sim_cli_writes_json_and_pictures(tmp_path):
     out = tmp_path / "sim.json"
     r = subprocess.run([sys.executable, "-m", "s2p2_edge", "sim", "--planner", "astar", "--episodes", "1",
-                        "--first", "3", "--json", str(out), "--video", str(tmp_path / "frames"),
+                        "--first", "3", "--json", str(out), "--video", str(tmp_path / "episode.mp4"),
                         "--png", str(tmp_path / "png")], capture_output=True, text=True, cwd=REPO, timeout=300)
     assert r.returncode == 0, r.stderr
     data = json.loads(out.read_text())
     assert data["summary"]["episodes"] == 1 and data["episodes"][0]["outcome"] == "success"
-    assert len(list((tmp_path / "frames").glob("frame_*.png"))) > 10
+    import cv2
+
+    video, frames = cv2.VideoCapture(str(tmp_path / "episode.mp4")), 0
+    while video.read()[0]:
+        frames += 1
+    assert frames > 10
     assert (tmp_path / "png" / "episode_0003.png").is_file()
     assert "SR 100.0%" in r.stdout

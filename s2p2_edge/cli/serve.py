@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import math
 import time
 from pathlib import Path
 
 from ..errors import UsageError
+from ..geometry import Extrinsics
 from ..messages import MessageError, decode_binary, decode_json
 from ..nav.maps import load_map
 from ..serve import ENCODINGS, ServeConfig, Server, install_signal_handlers, parse_goal_arg
@@ -54,6 +56,9 @@ def add_parser(sub):
                                                             "(default: %(default)s)")
     r.add_argument("--odom-timeout", type=float, default=0.5, help="seconds after which odometry is stale and "
                                                                    "paths go out invalid (default: %(default)s)")
+    p.add_argument("--mount", metavar="HEIGHT,PITCH[,ROLL]",
+                   help="the camera's mounting: height above the ground in metres, pitch down and roll in degrees "
+                        "(default: the source's own, else fitted to the ground in every frame)")
     p.add_argument("--encoding", choices=ENCODINGS, default="s2p2-json", help="path encoding (default: %(default)s)")
     p.add_argument("--fallback", default="astar", help="when a learned path fails the safety check: a PPG planner "
                                                        "or 'blocked' (default: %(default)s)")
@@ -64,6 +69,20 @@ def add_parser(sub):
     _zenoh_arguments(p)
     add_config_argument(p)
     return p
+
+
+def parse_mount(text: str | None) -> Extrinsics | None:
+    """``HEIGHT,PITCH[,ROLL]`` (metres, degrees) -> the camera's Extrinsics, or a UsageError."""
+    if text is None:
+        return None
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        values = []
+    if len(values) not in (2, 3) or not all(math.isfinite(v) for v in values) or not 0.05 <= values[0] <= 3.0:
+        raise UsageError(f"--mount takes HEIGHT,PITCH[,ROLL]: metres (0.05..3) and degrees, e.g. 0.5,10; got '{text}'")
+    roll = values[2] if len(values) == 3 else 0.0
+    return Extrinsics(height=values[0], pitch=math.radians(values[1]), roll=math.radians(roll))
 
 
 def _route_map(args):
@@ -88,7 +107,7 @@ def run(args) -> int:
         if not getattr(args, name) > 0:
             raise UsageError(f"--{name.replace('_m', '').replace('_', '-')} must be positive")
     config = ServeConfig(model=args.model, robot=args.robot, prefix=args.prefix, encoding=args.encoding, goal=goal,
-                         world_goal=world_goal, route_map=_route_map(args), global_planner=args.global_planner,
+                         world_goal=world_goal, route_map=_route_map(args), mount=parse_mount(args.mount), global_planner=args.global_planner,
                          range_m=args.range_m, reach_m=args.reach, odom_timeout_s=args.odom_timeout,
                          fallback=args.fallback, deadline_s=args.deadline, frames=args.frames,
                          realtime=args.realtime, profile_out=args.profile_out, ort_profile=args.ort_profile,
