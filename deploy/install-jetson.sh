@@ -340,7 +340,7 @@ fi
 
 step "11. s2p2-edge doctor"
 cd /   # the service user may not read the directory this was started from
-if ! run runuser -u "$user" -- "$venv/bin/python" -m s2p2_edge.cli.doctor --no-camera --trt-cache "$cachedir" \
+if ! run runuser -u "$user" -- "$venv/bin/s2p2-edge" doctor --no-camera --trt-cache "$cachedir" \
         --model "$prefix/models/i3rs.onnx"; then
     warn "doctor reported failures (above); the service may not run until they are fixed"
 fi

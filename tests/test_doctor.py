@@ -37,8 +37,8 @@ def _cameras_here() -> int:
 
 
 def run_cli(*args: str, timeout: float = 60) -> subprocess.CompletedProcess:
-    """The real command line: ``python -m s2p2_edge.cli.doctor`` builds its parser as the main CLI does."""
-    return subprocess.run([sys.executable, "-m", "s2p2_edge.cli.doctor", *args], capture_output=True, text=True,
+    """The real command line, ``s2p2-edge doctor``."""
+    return subprocess.run([sys.executable, "-m", "s2p2_edge", "doctor", *args], capture_output=True, text=True,
                           timeout=timeout, cwd=REPO)
 
 

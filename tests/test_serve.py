@@ -14,15 +14,6 @@ zenoh = pytest.importorskip("zenoh")
 from zenoh_peer import REPO, Controller, free_port, serve  # noqa: E402
 
 
-@pytest.fixture
-def controller():
-    port = free_port()
-    c = Controller(port)
-    c.port = port
-    yield c
-    c.close()
-
-
 def test_every_frame_gets_a_path_in_order(controller):
     proc = serve(controller.port, "--camera", "synthetic:3", "--frames", 15, "--goal", "3.5,0,0",
                  "--encoding", "s2p2-binary", "--deadline", "5")

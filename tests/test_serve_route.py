@@ -8,20 +8,11 @@ import pytest
 
 zenoh = pytest.importorskip("zenoh")
 
-from zenoh_peer import Controller, free_port, serve  # noqa: E402
+from zenoh_peer import serve  # noqa: E402
 
 from s2p2_edge.geometry import Extrinsics, Pose2D  # noqa: E402
 from s2p2_edge.nav.navigator import Navigator  # noqa: E402
 from s2p2_edge.sources.synthetic import SyntheticConfig  # noqa: E402
-
-
-@pytest.fixture
-def controller():
-    port = free_port()
-    c = Controller(port)
-    c.port = port
-    yield c
-    c.close()
 
 
 def _route_of(status):

@@ -43,7 +43,7 @@ import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from ..errors import MissingDependencyError, S2P2Error
+from ..errors import MissingDependencyError
 
 DEFAULT_MODEL = str(Path(__file__).resolve().parents[2] / "models" / "i3rs_small.onnx")
 CHECKS = ("onnxruntime", "gpu", "trt-cache", "model", "camera", "zenoh", "jetson")
@@ -553,23 +553,7 @@ def run(args) -> int:
     return code
 
 
-def main(argv: list[str] | None = None) -> int:
-    """``s2p2-edge doctor ARGS`` on its own (``python -m s2p2_edge.cli.doctor ARGS``), as the CLI runs it."""
-    from . import _Parser
+if __name__ == "__main__":  # the same as `s2p2-edge doctor ...`
+    from . import main
 
-    parser = _Parser(prog="s2p2-edge")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
-    add_parser(sub).set_defaults(run=run)
-    args = parser.parse_args(["doctor", *(sys.argv[1:] if argv is None else argv)])
-    try:
-        return int(args.run(args) or 0)
-    except S2P2Error as err:
-        print(f"s2p2-edge doctor: error: {err}", file=sys.stderr)
-        return EXIT_USAGE
-    except KeyboardInterrupt:
-        print("s2p2-edge doctor: interrupted", file=sys.stderr)
-        return 130
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(main(["doctor", *sys.argv[1:]]))
