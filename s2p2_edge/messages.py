@@ -30,7 +30,8 @@ default) or CDR ``geometry_msgs/msg/PoseStamped``, told apart by the sample's en
 
 Odometry (the robot's pose in the world frame, for world goals and routes): JSON ``{"x": m, "y": m,
 "theta": rad, "stamp_ns": int}`` (``stamp_ns`` optional: the time of the pose, ns since the Unix
-epoch; the arrival time when absent), CDR ``geometry_msgs/msg/PoseStamped`` or CDR
+epoch; kept for logs: serve judges freshness by the arrival time, since the controller's clock and the
+planner's need not agree), CDR ``geometry_msgs/msg/PoseStamped`` or CDR
 ``nav_msgs/msg/Odometry`` (its ``pose.pose``; the encoding's schema says which), e.g. from
 zenoh-bridge-ros2dds.
 """

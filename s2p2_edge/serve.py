@@ -30,7 +30,7 @@ import signal
 import sys
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -73,6 +73,7 @@ class ServeConfig:
     status_period_s: float = 1.0
     profile_out: str | None = None  # JSON lines, one per frame, with every stage's time
     ort_profile: str | None = None  # onnxruntime's own per-operator profile (file prefix)
+    engine: EngineConfig = field(default_factory=EngineConfig)  # providers, threads, TensorRT FP16
     zenoh: ZenohOptions = field(default_factory=ZenohOptions)
     costmap: CostmapConfig = SAFETY_COSTMAP  # what paths are checked against (see s2p2_edge.safety)
 
@@ -82,7 +83,7 @@ class Server:
         if config.encoding not in ENCODINGS:
             raise ValueError(f"encoding must be one of {', '.join(ENCODINGS)}")
         self.config, self.source = config, source
-        engine = EngineConfig(profile_prefix=config.ort_profile) if config.ort_profile else None
+        engine = replace(config.engine, profile_prefix=config.ort_profile) if config.ort_profile else config.engine
         self.planner = make_path_planner(config.model, extrinsics=config.mount, engine=engine)
         self.profiler = FrameProfiler(capacity=1024, jsonl_path=config.profile_out)
         fallback = ClassicalPlanner(config.fallback) if config.fallback != "blocked" else None
@@ -100,6 +101,7 @@ class Server:
         self._route: Route | None = None
         self._route_status: dict | None = None
         self._odom: tuple[PoseMessage, float] | None = None  # the latest pose and its arrival (monotonic s)
+        self._last_odom_note = -math.inf
         self.navigator = Navigator(config.route_map, GlobalPlanner(config.global_planner), config.range_m,
                                    config.reach_m, config.reach_m)
         self._last_valid = time.monotonic()
@@ -137,7 +139,10 @@ class Server:
         try:
             pose = parse_odometry(sample.payload.to_bytes(), str(sample.encoding))
         except MessageError as err:
-            self._status_now(f"odometry rejected: {err}")
+            now = time.monotonic()
+            if now - self._last_odom_note > 1.0:  # a broken 50 Hz stream must not flood the status topic
+                self._last_odom_note = now
+                self._status_now(f"odometry rejected: {err}")
             return
         with self._lock:
             self._odom = (pose, time.monotonic())
@@ -193,7 +198,7 @@ class Server:
                 break
             while not self.stop_event.is_set():
                 try:
-                    self._frames.put(item, timeout=0.1 if not drop else 0)
+                    self._frames.put((item, time.time_ns()), timeout=0.1 if not drop else 0)
                     break
                 except queue.Full:
                     if drop:
@@ -266,12 +271,13 @@ class Server:
             while not self.stop_event.is_set():
                 t_wait = time.perf_counter()
                 try:
-                    frame = self._frames.get(timeout=0.1)
+                    item = self._frames.get(timeout=0.1)
                 except queue.Empty:
                     continue
-                if frame is None:
+                if item is None:
                     break
-                self._step(frame, time.perf_counter() - t_wait)
+                frame, read_ns = item
+                self._step(frame, time.perf_counter() - t_wait, read_ns)
         finally:
             self.stop_event.set()
             self._status_now("shutting down")
@@ -290,7 +296,7 @@ class Server:
             return 1
         return 0
 
-    def _step(self, frame: Frame, capture_wait_s: float) -> None:
+    def _step(self, frame: Frame, capture_wait_s: float, read_ns: int) -> None:
         with self._lock:
             goal, world_goal = self._goal, self._world_goal
         timer = FrameTimer()
@@ -320,8 +326,7 @@ class Server:
             self.published += 1
         if valid:
             self._last_valid = time.monotonic()
-        # end to end: from the frame's capture (host clock) to the publish call
-        timer.add("end_to_end", max(0.0, (msg.publish_ns - frame.timestamp_ns) / 1e9))
+        timer.add("end_to_end", max(0.0, (msg.publish_ns - latency_origin(frame.timestamp_ns, read_ns)) / 1e9))
         self.profiler.record(timer.durations, seq=frame.seq, valid=valid)
 
 
@@ -367,6 +372,13 @@ class Server:
         self.last_reason = reason
         self._publish(PathMessage(seq=frame.seq, capture_ns=frame.timestamp_ns, publish_ns=0,
                                   goal=(0.0, 0.0, 0.0), valid=False, reason=reason, model=self.planner.name))
+
+
+def latency_origin(capture_ns: int, read_ns: int, max_age_ns: int = 5_000_000_000) -> int:
+    """Where end-to-end latency starts: the frame's capture time when it is on this host's clock (live
+    cameras and synthetic frames arrive within milliseconds of it), else the moment the frame was read
+    (a recording's timestamps are when it was recorded, minutes or days ago)."""
+    return capture_ns if 0 <= read_ns - capture_ns <= max_age_ns else read_ns
 
 
 def install_signal_handlers(server: Server) -> None:

@@ -115,3 +115,15 @@ def test_eval_ppg_prints_table_ii(dataset, tmp_path):
 def test_eval_ppg_errors(tmp_path):
     r = cli("eval-ppg", "--dataset", tmp_path)
     assert r.returncode == 2 and "not a PPG dataset" in r.stderr
+
+
+def test_eval_ppg_refuses_a_dataset_without_ground_truth(tmp_path):
+    """Frames from an unlabelled recording have no truth to score on: one line, not a meaningless 100 %."""
+    rec = tmp_path / "run.db3"
+    assert cli("record", "--camera", "synthetic:2", "--frames", 2, "--out", rec).returncode == 0
+    ds_dir = tmp_path / "ds"
+    r = cli("ppg", "--camera", f"file:{rec}", "--segmentation", "geometric", "--goals-per-frame", 2,
+            "--out", ds_dir)
+    assert r.returncode == 0, r.stderr
+    r = cli("eval-ppg", "--dataset", ds_dir, "--split", "all")
+    assert r.returncode == 2 and "no ground-truth costmaps" in r.stderr and "Traceback" not in r.stderr

@@ -207,3 +207,12 @@ def test_a_fixed_camera_mounting_is_used_and_bad_ones_are_one_line():
     for bad in ("0.5", "a,b", "9,10", "0.5,nan"):
         with pytest.raises(UsageError, match="--mount"):
             parse_mount(bad)
+
+
+def test_latency_starts_at_capture_on_the_host_clock_else_at_reading():
+    from s2p2_edge.serve import latency_origin
+
+    now = time.time_ns()
+    assert latency_origin(now - 20_000_000, now) == now - 20_000_000  # a live frame, 20 ms old
+    assert latency_origin(now - 3600 * 10**9, now) == now  # a recording made an hour ago
+    assert latency_origin(now + 10**9, now) == now  # a clock ahead of ours

@@ -19,7 +19,9 @@ EXIT_INTERRUPTED = 130
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str):  # one line and exit 2, as argparse does, but in our format
-        self.exit(EXIT_USAGE, f"s2p2-edge: error: {message} (see s2p2-edge {self.prog.split()[-1]} --help)\n")
+        command = self.prog.split()[-1]
+        where = "s2p2-edge --help" if command == "s2p2-edge" else f"s2p2-edge {command} --help"
+        self.exit(EXIT_USAGE, f"s2p2-edge: error: {message} (see {where})\n")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -6,13 +6,15 @@ import math
 import time
 from pathlib import Path
 
+from ..bench import parse_providers
+from ..engine import EngineConfig
 from ..errors import UsageError
 from ..geometry import Extrinsics
 from ..messages import MessageError, decode_binary, decode_json
 from ..nav.maps import load_map
 from ..serve import ENCODINGS, ServeConfig, Server, install_signal_handlers, parse_goal_arg
 from ..transport import Topics, ZenohOptions, open_session
-from .common import add_source_arguments, source_from_args
+from .common import add_source_arguments, positive_int, source_from_args
 from .config_file import add_config_argument
 
 DEFAULT_MODEL = str(Path(__file__).resolve().parents[2] / "models" / "i3rs_small.onnx")
@@ -64,6 +66,10 @@ def add_parser(sub):
                                                        "or 'blocked' (default: %(default)s)")
     p.add_argument("--deadline", type=float, help="seconds without a valid path before a stop is published "
                                                   "(default: 3 frame periods)")
+    p.add_argument("--provider", default="tensorrt,cuda,cpu",
+                   help="execution providers in order of preference, comma-separated (default: %(default)s)")
+    p.add_argument("--threads", type=positive_int, help="intra-op threads for the CPU provider")
+    p.add_argument("--no-trt-fp16", action="store_true", help="TensorRT in FP32 (default: FP16 where the GPU has it)")
     p.add_argument("--profile-out", help="write every frame's stage times as JSON lines to this file")
     p.add_argument("--ort-profile", metavar="PREFIX", help="onnxruntime's per-operator profile, written at exit")
     _zenoh_arguments(p)
@@ -108,6 +114,8 @@ def run(args) -> int:
             raise UsageError(f"--{name.replace('_m', '').replace('_', '-')} must be positive")
     config = ServeConfig(model=args.model, robot=args.robot, prefix=args.prefix, encoding=args.encoding, goal=goal,
                          world_goal=world_goal, route_map=_route_map(args), mount=parse_mount(args.mount), global_planner=args.global_planner,
+                         engine=EngineConfig(providers=parse_providers(args.provider), threads=args.threads,
+                                             trt_fp16=not args.no_trt_fp16),
                          range_m=args.range_m, reach_m=args.reach, odom_timeout_s=args.odom_timeout,
                          fallback=args.fallback, deadline_s=args.deadline, frames=args.frames,
                          realtime=args.realtime, profile_out=args.profile_out, ort_profile=args.ort_profile,

@@ -147,7 +147,8 @@ def run_ppg(frame: Frame, config: PPGConfig, truth_occupancy: np.ndarray | None 
     if truth_occupancy is not None:  # the simulator knows better: its true occupancy, inflated
         truth = truth_costmap(truth_occupancy, build.costmap.grid, config.costmap)
     else:
-        truth = None if perceived_from_truth else reference
+        # no truth without labels: the reference would be the perceived costmap itself
+        truth = None if perceived_from_truth or frame.label is None else reference
     rng = np.random.default_rng([config.seed, frame.seq if index is None else index])
     goals = sample_goals(build.costmap, frame.intrinsics, extrinsics, config.goals_per_frame, config.goals, rng)
     planner = make_planner(config.planner, max_start_snap_m=config.start_snap_m, **config.planner_options)
