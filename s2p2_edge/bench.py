@@ -36,7 +36,7 @@ from .planner import ClassicalPlanner, LearnedPlanner, PathPlanner, frame_mounti
 from .ppg.planners import PLANNERS
 from .profiling import FrameProfiler
 from .progress import Progress
-from .safety import GuardedPlanner, check_path, safety_costmap
+from .safety import GuardedPlanner, safety_costmap
 from .sources import SourceOptions, make_source, read_frames
 
 DEFAULT_MODEL = "models/i3rs_small.onnx"
@@ -268,12 +268,7 @@ def _finish(guard: GuardedPlanner, item, goal: Pose2D) -> bool:
         path = planner.decode(planner.engine.run(feeds)[0], small, mount, goal)
     else:
         path = planner.plan_mounted(frame, goal, mount)
-    if path.ok and check_path(costmap, path.points)[0]:
-        return True
-    if guard.fallback is None:
-        return False
-    backup = guard.fallback.plan_mounted(frame, goal, mount)
-    return backup.ok and check_path(costmap, backup.points)[0]
+    return guard.check(frame, goal, mount, costmap, path).valid
 
 
 def pipelined(planner: GuardedPlanner, frames: list, config: BenchConfig, stream: IO[str] | None) -> dict:

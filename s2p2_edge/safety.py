@@ -116,6 +116,13 @@ class GuardedPlanner:
         timings["safety_wait" if pending is not None else "safety_costmap"] = time.perf_counter() - t
         if pending is not None:
             timings["safety_costmap"] = build_s  # on the worker, overlapping the planner
+        return self.check(frame, goal, mount, costmap, path, timings)
+
+    def check(self, frame: Frame, goal: Pose2D, mount: Extrinsics, costmap: Costmap, path: DecodedPath,
+              timings: dict | None = None) -> GuardedPlan:
+        """The second half of :meth:`plan`: the planner's ``path`` against this frame's ``costmap``, and the
+        fallback when it fails (bench's pipelined run calls it with a costmap built on another thread)."""
+        timings = {} if timings is None else timings
         with _Stage(timings, "safety_check"):
             safe, why = check_path(costmap, path.points) if path.ok else (False, path.reason)
         if safe:
