@@ -329,7 +329,6 @@ class Server:
         timer.add("end_to_end", max(0.0, (msg.publish_ns - latency_origin(frame.timestamp_ns, read_ns)) / 1e9))
         self.profiler.record(timer.durations, seq=frame.seq, valid=valid)
 
-
     def _route_goal(self, frame: Frame, world_goal: Pose2D) -> Pose2D | None:
         """This frame's local goal (projected body frame) on the route to ``world_goal``, or None after
         publishing this frame's path as invalid with the reason."""
