@@ -15,7 +15,9 @@ What a controller can rely on:
   intermediate goals in the camera's view (Algorithm 2), plans locally toward the current one in
   the projected body frame, switches to the next when it is reached and reports progress in status.
   When odometry is older than ``odom_timeout_s`` every frame's path goes out invalid ('odometry
-  stale'); reaching the final goal publishes one invalid path with the reason 'goal reached' and
+  stale'), and so does every frame's while the route is planned on its own thread ('planning the
+  route'); a route that cannot be planned is reported in status ('route failed: ...') and the goal
+  dropped; reaching the final goal publishes one invalid path with the reason 'goal reached' and
   ends the route.
 * A controller must still enforce its own deadline on the ``path`` topic: a hung planner process can
   keep its liveliness token alive.
@@ -99,6 +101,7 @@ class Server:
         self._goal: Pose2D | None = config.goal
         self._world_goal: Pose2D | None = config.world_goal if config.goal is None else None
         self._route: Route | None = None
+        self._route_job: tuple[Pose2D, threading.Thread] | None = None  # the goal being planned for
         self._route_status: dict | None = None
         self._odom: tuple[PoseMessage, float] | None = None  # the latest pose and its arrival (monotonic s)
         self._last_odom_note = -math.inf
@@ -153,18 +156,20 @@ class Server:
             if self._fresh_odometry() is None:
                 raise MessageError(f"a world-frame goal needs the robot's pose on {self.topics.odom} "
                                    f"(none newer than {self.config.odom_timeout_s:g} s)")
-            with self._lock:
-                self._goal, self._world_goal, self._route, self._route_status = \
-                    None, Pose2D(goal.x, goal.y, goal.theta), None, None
+            self._set_goals(None, Pose2D(goal.x, goal.y, goal.theta))
             self._status_now("world goal accepted")
             return
         if not (grid.x_min <= goal.x <= grid.x_max and grid.y_min <= goal.y <= grid.y_max):
             raise MessageError(f"goal ({goal.x:.2f}, {goal.y:.2f}) is outside the planner's range "
                                f"(x {grid.x_min:g}..{grid.x_max:g} m, y {grid.y_min:g}..{grid.y_max:g} m)")
-        with self._lock:
-            self._goal, self._world_goal, self._route, self._route_status = \
-                Pose2D(goal.x, goal.y, goal.theta), None, None, None
+        self._set_goals(Pose2D(goal.x, goal.y, goal.theta), None)
         self._status_now("goal accepted")
+
+    def _set_goals(self, goal_pb: Pose2D | None, goal_world: Pose2D | None) -> None:
+        """A new goal replaces the old one and any route to it (a route still being planned is dropped)."""
+        with self._lock:
+            self._goal, self._world_goal = goal_pb, goal_world
+            self._route, self._route_job, self._route_status = None, None, None
 
     def _fresh_odometry(self) -> Pose2D | None:
         with self._lock:
@@ -338,25 +343,25 @@ class Server:
             self._publish_invalid(frame, f"odometry stale: no pose on {self.topics.odom} newer than "
                                          f"{self.config.odom_timeout_s:g} s")
             return None
-        if self._route is None:
-            try:
-                mount = frame_mounting(frame, self.planner.extrinsics)
-                route = self.navigator.plan(robot, world_goal, frame.intrinsics, mount)
-            except (GeometryError, RouteError) as err:
-                with self._lock:
-                    self._world_goal = None
-                self.state = "route failed"
-                self._publish_invalid(frame, f"route failed: {err}")
-                self._status_now(f"route failed: {err}")
-                return None
-            with self._lock:
-                if self._world_goal != world_goal:  # a new goal arrived meanwhile
+        with self._lock:
+            route, job = self._route, self._route_job
+        if route is None:
+            if job is None or job[0] != world_goal:  # plan on a worker: a PRM on a big map takes seconds
+                try:
+                    mount = frame_mounting(frame, self.planner.extrinsics)
+                except GeometryError as err:
+                    self._route_failed(world_goal, f"no camera mounting: {err}")
                     return None
-                self._route = route
-            self._status_now(f"route planned: {len(route.goals)} goals over "
-                             f"{route.progress(route.update(robot))['global_path_m']:.1f} m")
-        state = self._route.update(robot)
-        self._route_status = self._route.progress(state)
+                worker = threading.Thread(target=self._plan_route, args=(robot, world_goal, frame.intrinsics, mount),
+                                          name="route", daemon=True)
+                with self._lock:
+                    self._route_job = (world_goal, worker)
+                worker.start()
+            self.state = "planning route"
+            self._publish_invalid(frame, "planning the route")
+            return None
+        state = route.update(robot)
+        self._route_status = route.progress(state)
         if state.done:
             with self._lock:
                 self._world_goal = None
@@ -365,6 +370,28 @@ class Server:
             self._status_now("goal reached")
             return None
         return state.goal_pb
+
+    def _plan_route(self, robot: Pose2D, world_goal: Pose2D, intrinsics, mount) -> None:
+        """The route thread: global path and Algorithm 2; the result counts only if the goal still holds."""
+        try:
+            route = self.navigator.plan(robot, world_goal, intrinsics, mount)
+        except RouteError as err:
+            self._route_failed(world_goal, str(err))
+            return
+        with self._lock:
+            if self._world_goal != world_goal:  # a new goal arrived meanwhile
+                return
+            self._route = route
+        self._status_now(f"route planned: {len(route.goals)} goals over "
+                         f"{route.progress(route.update(robot))['global_path_m']:.1f} m")
+
+    def _route_failed(self, world_goal: Pose2D, why: str) -> None:
+        with self._lock:
+            if self._world_goal != world_goal:
+                return
+            self._world_goal = None
+        self.state, self.last_reason = "route failed", f"route failed: {why}"
+        self._status_now(f"route failed: {why}")
 
     def _publish_invalid(self, frame: Frame, reason: str) -> None:
         """This frame's path message, invalid (the controller stops), with the reason."""

@@ -2,6 +2,7 @@
 
 import math
 import signal
+import time
 
 import numpy as np
 import pytest
@@ -80,3 +81,33 @@ def test_world_goals_over_zenoh_need_odometry(controller):
         proc.send_signal(signal.SIGTERM)
         proc.wait(timeout=20)
     assert proc.returncode == 0
+
+
+def test_a_route_that_cannot_be_planned_is_reported(controller, tmp_path):
+    """A ROS map whose goal lies in an obstacle: status says so and serve keeps running without a goal."""
+    from s2p2_edge.geometry import FREE, OCCUPIED, GridSpec
+    from s2p2_edge.nav.maps import OccupancyMap, save_ros_map
+
+    grid = GridSpec(x_min=-2.0, y_min=-5.0, rows=200, cols=100, resolution=0.1)
+    cells = np.full(grid.shape, FREE, np.int8)
+    cells[120:140, 40:60] = OCCUPIED  # a block around (11, 0)
+    yaml_path, _ = save_ros_map(OccupancyMap(grid, cells), tmp_path / "map.yaml")
+    proc = serve(controller.port, "--camera", "synthetic:3", "--frames", 3000, "--realtime", "--fps", 10,
+                 "--model", "astar", "--map", yaml_path, "--global-planner", "astar")
+    c = controller
+    try:
+        assert c.wait_for(lambda: any(s["state"] == "no goal" for s in c.status), 60)
+        for _ in range(5):  # odometry first: a world goal without it is rejected
+            c.send_odom(0.0, 0.0, 0.0)
+            time.sleep(0.1)
+        c.send_goal(b'{"x": 11.0, "y": 0.0, "theta": 0, "frame": "world"}')
+        assert c.wait_for(lambda: (c.send_odom(0.0, 0.0, 0.0), "route failed" in c.notes())[1], 30), c.notes()
+        assert "obstacle" in c.notes()
+        c.send_goal(b'{"x": 6.0, "y": 2.0, "theta": 0, "frame": "world"}')  # a reachable one: planned
+        assert c.wait_for(lambda: (c.send_odom(0.0, 0.0, 0.0), "route planned" in c.notes())[1], 30), c.notes()
+        assert c.wait_for(lambda: (c.send_odom(0.0, 0.0, 0.0), any(
+            m.valid and m.goal[0] > 0 for _, m in list(c.paths)[-5:]))[1], 30)
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=20)
+    assert proc.returncode == 0, err
