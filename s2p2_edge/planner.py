@@ -18,7 +18,7 @@ from .decode import DecodedPath, mask_to_path, nodes_to_path
 from .engine import EngineConfig, InferenceEngine
 from .frame import Frame
 from .geometry import Extrinsics, GeometryError, Pose2D, project_body_points
-from .ppg.build import CostmapConfig, build_costmap
+from .ppg.build import CostmapBuild, CostmapConfig, build_costmap
 from .ppg.labels import LabelProjector
 from .ppg.path import resample_path
 from .ppg.pipeline import frame_extrinsics
@@ -44,6 +44,13 @@ def processing_frame(frame: Frame, width: int = PROCESSING_WIDTH) -> Frame:
     if frame.width <= width:
         return frame
     return frame.resized(width, max(1, int(round(frame.height * width / frame.width))))
+
+
+def frame_costmap(frame: Frame, mount: Extrinsics, config: CostmapConfig = CostmapConfig()) -> CostmapBuild:
+    """Algorithm 1 on the frame at processing width, segmented by its own label, else from depth alone."""
+    frame = processing_frame(frame)
+    origin = "label" if frame.label is not None else "geometric"
+    return build_costmap(frame, segment(frame, SegmentationConfig(origin=origin), mount), mount, config)
 
 
 def frame_mounting(frame: Frame, fixed: Extrinsics | None = None) -> Extrinsics:
@@ -91,10 +98,7 @@ class ClassicalPlanner(PathPlanner):
     def plan_mounted(self, frame, goal, mount, timings=None):
         timings = {} if timings is None else timings
         t = time.perf_counter()
-        frame = processing_frame(frame)
-        origin = "label" if frame.label is not None else "geometric"
-        label = segment(frame, SegmentationConfig(origin=origin), mount)
-        costmap = build_costmap(frame, label, mount, self.costmap_config).costmap
+        costmap = frame_costmap(frame, mount, self.costmap_config).costmap
         timings["costmap"] = time.perf_counter() - t
         t = time.perf_counter()
         result = self.planner.plan(costmap, (0.0, 0.0), goal)

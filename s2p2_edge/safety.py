@@ -33,11 +33,10 @@ import numpy as np
 from .decode import DecodedPath
 from .frame import Frame
 from .geometry import OCCUPIED, Extrinsics, GeometryError, Pose2D
-from .planner import ClassicalPlanner, PathPlanner, frame_mounting, processing_frame
-from .ppg.build import CostmapConfig, build_costmap
+from .planner import ClassicalPlanner, PathPlanner, frame_costmap, frame_mounting
+from .ppg.build import CostmapConfig
 from .ppg.costmap import Costmap
 from .ppg.path import pad_mask, segments_free
-from .ppg.segmentation import SegmentationConfig, segment
 
 #: The run-time safety costmap: observed free space, every obstacle point kept (see the module docstring).
 SAFETY_COSTMAP = CostmapConfig(free_fill="observed", sor_k=0)
@@ -45,10 +44,7 @@ SAFETY_COSTMAP = CostmapConfig(free_fill="observed", sor_k=0)
 
 def safety_costmap(frame: Frame, mount: Extrinsics, config: CostmapConfig = SAFETY_COSTMAP) -> Costmap:
     """The costmap a path is checked against: Algorithm 1 on this frame (at processing width)."""
-    frame = processing_frame(frame)
-    origin = "label" if frame.label is not None else "geometric"
-    label = segment(frame, SegmentationConfig(origin=origin), mount)
-    return build_costmap(frame, label, mount, config).costmap
+    return frame_costmap(frame, mount, config).costmap
 
 
 def check_path(costmap: Costmap, nodes: np.ndarray) -> tuple[bool, str]:

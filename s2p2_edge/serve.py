@@ -381,9 +381,8 @@ class Server:
         with self._lock:
             if self._world_goal != world_goal:  # a new goal arrived meanwhile
                 return
-            self._route = route
-        self._status_now(f"route planned: {len(route.goals)} goals over "
-                         f"{route.progress(route.update(robot))['global_path_m']:.1f} m")
+            self._route = route  # from here on only the main thread touches it
+        self._status_now(f"route planned: {len(route.goals)} goals over {route.length_m:.1f} m")
 
     def _route_failed(self, world_goal: Pose2D, why: str) -> None:
         with self._lock:

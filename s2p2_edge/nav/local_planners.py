@@ -31,12 +31,11 @@ from ..decode import DecodedPath
 from ..errors import UsageError
 from ..frame import Frame
 from ..geometry import Pose2D
-from ..planner import ClassicalPlanner, LearnedPlanner, PathPlanner, frame_mounting, processing_frame
-from ..ppg.build import CostmapConfig, build_costmap
+from ..planner import ClassicalPlanner, LearnedPlanner, PathPlanner, frame_costmap, frame_mounting
+from ..ppg.build import CostmapConfig
 from ..ppg.path import resample_path
 from ..ppg.planners import PLANNERS, make_planner
 from ..ppg.rcm import RCMConfig, rcm_costmap
-from ..ppg.segmentation import SegmentationConfig, segment
 from ..safety import GuardedPlanner
 from .apf import APF
 from .dwa import DWA
@@ -91,10 +90,7 @@ class S2P2Local(FramePlanner):
 
 def perceived_costmap(frame: Frame, config: CostmapConfig = CostmapConfig()):
     """Algorithm 1 on the frame (its own label, else geometric segmentation): the CostmapBuild."""
-    mount = frame_mounting(frame)
-    small = processing_frame(frame)
-    origin = "label" if small.label is not None else "geometric"
-    return build_costmap(small, segment(small, SegmentationConfig(origin=origin), mount), mount, config)
+    return frame_costmap(frame, frame_mounting(frame), config)
 
 
 class CostmapLocal(FramePlanner):

@@ -48,6 +48,11 @@ class Route:
         return self.follower.update(robot)
 
     @property
+    def length_m(self) -> float:
+        """The global path's length, metres."""
+        return float(np.sum(np.hypot(*np.diff(self.global_path, axis=0).T)))
+
+    @property
     def done(self) -> bool:
         return self.follower.done
 
@@ -57,7 +62,7 @@ class Route:
                 "distance_to_goal_m": round(state.distance_to_goal, 3),
                 "goal_world": [round(state.goal_world.x, 3), round(state.goal_world.y, 3),
                                round(state.goal_world.theta, 4)],
-                "global_path_m": round(float(np.sum(np.hypot(*np.diff(self.global_path, axis=0).T))), 3)}
+                "global_path_m": round(self.length_m, 3)}
 
 
 class Navigator:

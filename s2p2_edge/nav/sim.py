@@ -171,7 +171,7 @@ def run_episode(planner: FramePlanner, config: SimConfig, index: int, record: bo
     drive, follow = DiffDrive(model), PurePursuit(speed=config.speed, max_yaw_rate=model.max_yaw_rate)
     renderer = Renderer(config.intrinsics())
     rng = np.random.default_rng([config.seed, index, 1])
-    global_length = float(np.sum(np.hypot(*np.diff(ep.route.global_path, axis=0).T)))
+    global_length = ep.route.length_m
     limit = config.time_limit_s or 30.0 + 2.5 * global_length / config.speed
     pose, velocity = ep.start, (0.0, 0.0)
     path_w: np.ndarray | None = None
