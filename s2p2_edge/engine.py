@@ -18,7 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .model_meta import INPUTS, ModelError, ModelMeta, parse_metadata
+from .model_meta import (INPUT_TYPES, INPUTS, OUTPUT_MEANING, OUTPUT_TYPES, ModelError, ModelMeta, expected_shape,
+                         parse_metadata, shape_mismatch, shape_text)
 
 PROVIDERS = {"tensorrt": "TensorrtExecutionProvider", "cuda": "CUDAExecutionProvider", "cpu": "CPUExecutionProvider"}
 
@@ -104,21 +105,52 @@ class InferenceEngine:
         if input_size is not None and tuple(input_size) != (meta.input_height, meta.input_width):
             raise ModelError(f"{where} takes {meta.input_height}x{meta.input_width} images, the configuration "
                              f"feeds {input_size[0]}x{input_size[1]}")
-        graph_inputs = {i.name: i.shape for i in self.session.get_inputs()}
+        graph_inputs = {i.name: i for i in self.session.get_inputs()}
         if set(graph_inputs) != set(meta.inputs):
             raise ModelError(f"{where}: the graph's inputs {sorted(graph_inputs)} differ from its metadata "
                              f"{sorted(meta.inputs)}")
-        for name, shape in graph_inputs.items():
-            expected = INPUTS[meta.kind][name]
-            sizes = {"H": meta.input_height, "W": meta.input_width}
-            want = [sizes.get(d, d) for d in expected[1:]]
-            got = list(shape[1:])
-            if len(got) != len(want) or any(isinstance(g, int) and g != w for g, w in zip(got, want)):
-                raise ModelError(f"{where}: input {name} has shape {shape}, expected (batch, "
-                                 f"{', '.join(map(str, want))})")
-        if [o.name for o in self.session.get_outputs()] != list(meta.outputs):
-            raise ModelError(f"{where}: outputs {[o.name for o in self.session.get_outputs()]} differ from "
+        for name, arg in graph_inputs.items():
+            want = expected_shape(meta, name)
+            mismatch, _ = shape_mismatch(arg.shape, want)  # symbolic sizes are fine: the runtime feeds these
+            if mismatch:
+                raise ModelError(f"{where}: input {name} has shape {shape_text(arg.shape)}, expected (batch, "
+                                 f"{', '.join(map(str, want[1:]))}) for {meta.input_height}x{meta.input_width} "
+                                 f"images")
+            if arg.type not in INPUT_TYPES:
+                raise ModelError(f"{where}: input {name} is {arg.type}; the runtime feeds {INPUT_TYPES[0]}")
+        outputs = self.session.get_outputs()
+        if [o.name for o in outputs] != list(meta.outputs):
+            raise ModelError(f"{where}: outputs {[o.name for o in outputs]} differ from "
                              f"{list(meta.outputs)}")
+        unresolved = []
+        for arg in outputs:
+            mismatch, unknown = shape_mismatch(arg.shape, expected_shape(meta, arg.name))
+            if mismatch:
+                raise ModelError(self._output_problem(arg.name, shape_text(arg.shape)))
+            if arg.type not in OUTPUT_TYPES:
+                raise ModelError(f"{where}: output {arg.name} is {arg.type}, expected a floating-point tensor "
+                                 f"({', '.join(OUTPUT_TYPES)})")
+            if unknown:
+                unresolved.append(arg.name)
+        if unresolved:  # sizes the graph leaves open: one run on blank inputs tells
+            self._check_output_run(unresolved)
+
+    def _output_problem(self, name: str, shape: str, seen: str = "has") -> str:
+        want = expected_shape(self.meta, name)
+        return (f"{self.path}: output {name} {seen} shape {shape}, but an {self.meta.kind} model must output "
+                f"(batch, {', '.join(map(str, want[1:]))}): {OUTPUT_MEANING[name]}")
+
+    def _check_output_run(self, names: list[str]) -> None:
+        """Run once on blank inputs and check the named outputs' actual shapes (batch 1)."""
+        try:
+            values = self.session.run(names, self.zero_inputs())
+        except Exception as err:  # onnxruntime raises several unrelated types when a graph cannot run
+            reason = " ".join(str(err).split())[:200]
+            raise ModelError(f"cannot run model {self.path} on blank inputs: {reason}") from None
+        for name, value in zip(names, values):
+            want = (1, *expected_shape(self.meta, name)[1:])
+            if tuple(value.shape) != want:
+                raise ModelError(self._output_problem(name, shape_text(value.shape), seen="gave (on a test run)"))
 
     def run(self, feeds: dict[str, np.ndarray]) -> np.ndarray:
         return self.session.run([self.meta.output], {k: feeds[k] for k in self.meta.inputs})[0]

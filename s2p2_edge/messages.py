@@ -1,39 +1,60 @@
-"""Messages between the planner and the motion controller: paths out, goals in.
+"""Messages between the planner and the motion controller: paths out, goals and odometry in.
+
+Everything read from the network is hostile until checked: :func:`parse_goal`, :func:`parse_odometry`,
+:func:`decode_json`, :func:`decode_binary` and :func:`decode_ros_pose_stamped` raise
+:class:`MessageError` and nothing else, whatever the bytes and whatever the encoding string (a zenoh
+callback that raised anything else would die silently). The rules and their bounds are listed in
+docs/messages.md ("Validation") and are the constants below.
 
 Paths, two encodings (chosen by serve's ``--encoding``):
 
 * ``s2p2``: our own schema ``s2p2/Path/1``, as JSON (zenoh encoding ``application/json;s2p2/Path/1``)
-  or as the fixed little-endian binary layout below (``application/octet-stream;s2p2/Path/1``)::
+  or as the fixed little-endian binary layout below (``application/octet-stream;s2p2/Path/1``),
+  layout version 2 (60-byte header)::
 
       offset  size  field
       0       4     magic b"S2P2"
-      4       2     version (uint16) = 1
-      6       2     flags (uint16): bit 0 = valid
+      4       2     version (uint16) = 2
+      6       2     flags (uint16): bit 0 = valid, the other bits 0
       8       8     seq (uint64)
       16      8     capture_ns (int64): the frame's capture time, ns since the Unix epoch
       24      8     publish_ns (int64): when the message was published, same clock
-      32      12    goal x, y (m), theta (rad) (3 x float32), projected body frame
-      44      2     n points (uint16): 25 when valid, 0 when not
-      46      2     len(reason), 48: len(model), 50: len(frame_id) (uint16 each)
-      52      12 n  points x, y, z (float32, metres, body frame)
+      32      8     age_ns (int64): the frame's age at publication (publish time minus the moment serve
+                    read the frame), ns; -1 = unknown
+      40      12    goal x, y (m), theta (rad) (3 x float32), projected body frame
+      52      2     n points (uint16): 25 when valid, 0 when not
+      54      2     len(reason), 56: len(model), 58: len(frame_id) (uint16 each)
+      60      12 n  points x, y, z (float32, metres, body frame)
       ...           reason, model, frame_id (UTF-8, in that order)
 
-  A stop that serve sends on its deadline has seq ``STOP_SEQ`` (2^32 - 1). JSON carries the same fields: ``schema, seq, capture_ns, publish_ns, frame_id, goal {x, y, theta},
-  valid, reason, model, points [[x, y, z] x 25]`` (``points`` is empty when not valid).
+  Version 1 (old recordings) is the same without ``age_ns``: goal at 32, n at 44, the lengths at 46,
+  48, 50 and the points at 52. :func:`decode_binary` reads both; a version 1 message decodes with
+  ``age_ns`` = -1 (``AGE_UNKNOWN``).
+
+  A stop that serve sends on its deadline has seq ``STOP_SEQ`` (2^32 - 1). JSON carries the same
+  fields: ``schema, seq, capture_ns, publish_ns, age_ns, frame_id, goal {x, y, theta}, valid, reason,
+  model, points [[x, y, z] x 25]`` (``points`` is empty when not valid; a message without ``age_ns``
+  decodes with -1).
 
 * ``ros2``: ``nav_msgs/msg/Path`` in CDR (little endian, with the 4-byte encapsulation header), as
   zenoh-bridge-ros2dds forwards it to a ROS 2 graph; encoding ``application/cdr;nav_msgs/msg/Path``.
-  An invalid path (a stop) is a Path with no poses, the ROS convention for "do not move".
+  An invalid path (a stop) is a Path with no poses, the ROS convention for "do not move". It has no
+  field for ``age_ns`` (nor ``seq``, ``reason``, ``model``).
 
-Goals: JSON ``{"x": m, "y": m, "theta": rad, "frame": "pb" | "world"}`` (frame optional, ``pb`` by
-default) or CDR ``geometry_msgs/msg/PoseStamped``, told apart by the sample's encoding.
+Goals: JSON ``{"x": m, "y": m, "theta": rad, "frame": "pb" | "world"}`` (``theta`` optional, 0 by
+default; ``frame`` optional, ``pb`` by default; no other keys) or CDR ``geometry_msgs/msg/PoseStamped``.
 
 Odometry (the robot's pose in the world frame, for world goals and routes): JSON ``{"x": m, "y": m,
 "theta": rad, "stamp_ns": int}`` (``stamp_ns`` optional: the time of the pose, ns since the Unix
 epoch; kept for logs: serve judges freshness by the arrival time, since the controller's clock and the
-planner's need not agree), CDR ``geometry_msgs/msg/PoseStamped`` or CDR
-``nav_msgs/msg/Odometry`` (its ``pose.pose``; the encoding's schema says which), e.g. from
-zenoh-bridge-ros2dds.
+planner's need not agree), CDR ``geometry_msgs/msg/PoseStamped`` or CDR ``nav_msgs/msg/Odometry``
+(its ``pose.pose``), e.g. from zenoh-bridge-ros2dds.
+
+JSON or CDR is told by the encoding: ``json`` in its MIME type means JSON, ``cdr`` means CDR, anything
+else (``zenoh/bytes`` or an empty encoding, as zenoh-bridge-ros2dds sends, ``application/octet-stream``,
+``text/plain``...) by the first byte (CDR starts with 00, JSON never does). Which CDR type is told by
+the encoding's schema (``application/cdr;nav_msgs/msg/Odometry``) and by the content's exact length;
+without a schema the content decides, and a schema that contradicts the content is rejected.
 """
 
 from __future__ import annotations
@@ -49,10 +70,49 @@ from .errors import S2P2Error
 
 SCHEMA = "s2p2/Path/1"
 MAGIC = b"S2P2"
-_HEADER = struct.Struct("<4sHHQqq3fHHHH")
+#: The binary layout :func:`encode_binary` writes; :func:`decode_binary` also reads version 1.
+BINARY_VERSION = 2
+_HEADER_V1 = struct.Struct("<4sHHQqq3fHHHH")   # 52 bytes, no age
+_HEADER = struct.Struct("<4sHHQqqq3fHHHH")     # 60 bytes, version 2
 FRAME_ID = "s2p2_projected_body"
 #: The sequence number of stop messages serve sends when its deadline passes (not tied to a frame).
 STOP_SEQ = 2**32 - 1
+#: ``age_ns`` of a message that did not say (binary version 1, JSON without ``age_ns``).
+AGE_UNKNOWN = -1
+
+# -- validation bounds (docs/messages.md, "Validation") --------------------------------------------------
+#: Largest goal or odometry payload (a PoseStamped is about 80 bytes, an Odometry about 720, JSON < 200).
+MAX_INPUT_BYTES = 4096
+#: Largest s2p2/Path/1 JSON message decode_json reads (25 points take about 1 KiB).
+MAX_PATH_JSON_BYTES = 65536
+#: |x|, |y|, |z| of a world-frame pose (odometry, world goals), metres.
+MAX_WORLD_M = 1e5
+#: |x|, |y|, |z| of a projected-body-frame goal, metres (serve then checks its planning window).
+MAX_BODY_M = 1e3
+#: |theta| before it is normalised to (-pi, pi], radians.
+MAX_ABS_THETA = 4.0 * math.pi
+#: A quaternion is a unit quaternion when | |q| - 1 | is at most this.
+MAX_QUATERNION_NORM_ERROR = 0.01
+#: The largest roll/pitch tilt (the angle between the pose's z axis and the world's), radians (20 deg).
+MAX_TILT_RAD = 0.35
+#: The longest CDR frame_id / child_frame_id, bytes (without the NUL terminator).
+MAX_FRAME_ID_BYTES = 256
+#: stamp_ns must lie in 0 .. 2100-01-01T00:00:00Z.
+MAX_STAMP_NS = 4_102_444_800 * 1_000_000_000
+#: CDR frame_ids that make a goal a world goal (a leading "/" is ignored); any other non-empty one: "pb".
+WORLD_FRAME_IDS = ("map", "odom", "world")
+_MAX_ENCODING_CHARS = 256
+_MAX_JSON_CONTAINERS = 16        # "[" and "{" in a goal / odometry payload (one object is enough)
+_MAX_INT_DIGITS = 20             # a JSON integer longer than this is rejected before int() sees it
+
+POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
+ODOMETRY = "nav_msgs/msg/Odometry"
+_SCHEMAS = {name: kind for kind in (POSE_STAMPED, ODOMETRY) for name in (
+    kind, kind.replace("/msg/", "/"), kind.replace("/msg/", "::msg::dds_::") + "_",
+    kind.replace("/msg/", "::msg::"))}
+# What can still escape from the standard library on hostile input; turned into MessageError at the
+# public functions (belt and braces: the checks below are meant to catch everything first).
+_PARSE_ERRORS = (ValueError, TypeError, KeyError, IndexError, OverflowError, RecursionError, struct.error)
 
 
 class MessageError(S2P2Error):
@@ -70,6 +130,187 @@ class PathMessage:
     model: str = ""
     points: np.ndarray = field(default_factory=lambda: np.zeros((0, 3), np.float32))
     frame_id: str = FRAME_ID
+    #: The frame's age when the message was published: publish time minus the moment serve read the frame,
+    #: ns (serve fills it in); ``AGE_UNKNOWN`` (-1) when a decoded message did not carry it.
+    age_ns: int = 0
+
+
+# --------------------------------------------------------------------------- checks shared by every reader
+
+
+def _show(value: object, limit: int = 40) -> str:
+    """A value for an error message: repr, cut short (hostile strings can be long or odd)."""
+    text = ascii(value)
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
+def _kind(value: object) -> str:
+    if value is None:
+        return "null"
+    if isinstance(value, bool):
+        return "a boolean"
+    return {str: "a string", list: "an array", dict: "an object"}.get(type(value), type(value).__name__)
+
+
+def _payload(data: object, what: str, limit: int | None) -> bytes:
+    """The sample's bytes, refused before any parsing when they are not bytes or more than ``limit``."""
+    if isinstance(data, memoryview):
+        size = data.nbytes
+    elif isinstance(data, (bytes, bytearray)):
+        size = len(data)
+    else:  # never bytes(data): bytes(10**10) would allocate 10 GB
+        raise MessageError(f"{what} must be bytes, not {type(data).__name__}")
+    if limit is not None and size > limit:
+        raise MessageError(f"{what} is {size} bytes, more than the {limit} allowed")
+    return bytes(data)
+
+
+def _finite(value: float, what: str, name: str) -> float:
+    if not math.isfinite(value):
+        raise MessageError(f"{what} {name} is {value}: NaN and infinite values are not accepted")
+    return value
+
+
+def _within(value: float, limit: float, what: str, name: str, where: str) -> float:
+    _finite(value, what, name)
+    if abs(value) > limit:
+        raise MessageError(f"{what} {name} = {value:.6g} m is out of range (|{name}| <= {limit:g} m {where})")
+    return value
+
+
+def _heading(theta: float, what: str) -> float:
+    """A finite angle of at most 4 pi, normalised to (-pi, pi]."""
+    _finite(theta, what, "theta")
+    if abs(theta) > MAX_ABS_THETA:
+        raise MessageError(f"{what} theta = {theta:.6g} rad is out of range (|theta| <= 4 pi)")
+    wrapped = math.remainder(theta, math.tau)
+    return math.pi if wrapped <= -math.pi else wrapped
+
+
+def _stamp(value: object, what: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise MessageError(f"{what} stamp_ns must be an integer, not {_kind(value)}")
+    if not 0 <= value <= MAX_STAMP_NS:
+        raise MessageError(f"{what} stamp_ns = {value} is out of range (0 .. {MAX_STAMP_NS}, year 2100)")
+    return value
+
+
+def _yaw(qx: float, qy: float, qz: float, qw: float, what: str) -> float:
+    """The heading of a finite, unit, nearly level quaternion."""
+    if not all(math.isfinite(v) for v in (qx, qy, qz, qw)):
+        raise MessageError(f"{what} orientation holds NaN or infinite values")
+    norm = math.hypot(qx, qy, qz, qw)
+    if not abs(norm - 1.0) <= MAX_QUATERNION_NORM_ERROR:
+        raise MessageError(f"{what} orientation is not a unit quaternion (norm {norm:.6g}, expected 1 "
+                           f"within {MAX_QUATERNION_NORM_ERROR:g})")
+    qx, qy, qz, qw = qx / norm, qy / norm, qz / norm, qw / norm
+    tilt = math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (qx * qx + qy * qy))))
+    if tilt > MAX_TILT_RAD:
+        raise MessageError(f"{what} orientation is tilted {math.degrees(tilt):.1f} deg from level (at most "
+                           f"{math.degrees(MAX_TILT_RAD):.0f} deg): not a pose of a wheelchair")
+    return math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+
+
+# --------------------------------------------------------------------------- strict JSON
+
+
+def _load_json(raw: bytes, what: str, max_containers: int | None) -> object:
+    """json.loads, strict: UTF-8 only, no NaN/Infinity, no integer of more than 20 digits, no number that
+    overflows a float, no repeated key, no nesting that recurses deeply."""
+    if max_containers is not None and raw.count(b"[") + raw.count(b"{") > max_containers:
+        raise MessageError(f"{what} is not a flat JSON object: it nests arrays or objects")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise MessageError(f"{what} is not valid JSON: not UTF-8 (byte {err.start})") from None
+
+    def constant(name: str) -> float:
+        raise MessageError(f"{what} holds {name}: NaN and infinite values are not accepted")
+
+    def integer(digits: str) -> int:
+        if len(digits.lstrip("-")) > _MAX_INT_DIGITS:
+            raise MessageError(f"{what} holds an integer of {len(digits)} digits: out of range")
+        return int(digits)
+
+    def real(digits: str) -> float:
+        value = float(digits)
+        if not math.isfinite(value):
+            raise MessageError(f"{what} holds {_show(digits, 24)}: out of the range of a float")
+        return value
+
+    def pairs(items: list[tuple[str, object]]) -> dict:
+        out: dict = {}
+        for key, value in items:
+            if key in out:
+                raise MessageError(f"{what} repeats the key {_show(key)}")
+            out[key] = value
+        return out
+
+    try:
+        return json.loads(text, parse_constant=constant, parse_int=integer, parse_float=real,
+                          object_pairs_hook=pairs)
+    except json.JSONDecodeError as err:
+        raise MessageError(f"{what} is not valid JSON: {err.msg} (character {err.pos})") from None
+    except RecursionError:
+        raise MessageError(f"{what} is not valid JSON for it: nested too deep") from None
+
+
+def _json_object(value: object, what: str, required: tuple[str, ...], optional: tuple[str, ...]) -> dict:
+    if not isinstance(value, dict):
+        raise MessageError(f"a {what} is a JSON object with {', '.join(required)}"
+                           + (f" (and optionally {', '.join(optional)})" if optional else ""))
+    unknown = sorted(k for k in value if k not in required and k not in optional)
+    if unknown:
+        raise MessageError(f"{what} has unknown key {_show(unknown[0])} (the keys are "
+                           f"{', '.join(sorted(required + optional))})")
+    for key in required:
+        if key not in value:
+            raise MessageError(f"{what} lacks '{key}'")
+    return value
+
+
+def _json_number(d: dict, key: str, what: str) -> float:
+    value = d[key]
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise MessageError(f"{what} values must be numbers: {key} is {_kind(value)}")
+    return _finite(float(value), what, key)  # ints have at most 20 digits: no OverflowError
+
+
+def _json_int(d: dict, key: str, what: str, low: int, high: int) -> int:
+    value = d[key]
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise MessageError(f"{what} {key} must be an integer, not {_kind(value)}")
+    if not low <= value <= high:
+        raise MessageError(f"{what} {key} = {value} is out of range ({low} .. {high})")
+    return value
+
+
+def _json_str(d: dict, key: str, what: str) -> str:
+    if not isinstance(d[key], str):
+        raise MessageError(f"{what} {key} must be a string, not {_kind(d[key])}")
+    return d[key]
+
+
+# --------------------------------------------------------------------------- encodings
+
+
+def _classify(encoding: object, raw: bytes) -> tuple[str, str | None]:
+    """-> ("json" | "cdr", the CDR type the encoding's schema names, or None when it names none)."""
+    if not isinstance(encoding, str):
+        raise MessageError(f"the encoding must be a string, not {type(encoding).__name__}")
+    if len(encoding) > _MAX_ENCODING_CHARS:
+        raise MessageError(f"unsupported encoding of {len(encoding)} characters")
+    mime, _, schema = encoding.partition(";")
+    mime, schema = mime.strip().lower(), schema.strip()
+    kind = _SCHEMAS.get(schema)
+    if "json" in mime:
+        return "json", None
+    if "cdr" in mime:
+        if schema and kind is None:
+            raise MessageError(f"unsupported CDR schema {_show(schema)} (expected {POSE_STAMPED} or {ODOMETRY})")
+        return "cdr", kind
+    # zenoh/bytes or no encoding (zenoh-bridge-ros2dds), octet-stream, text/plain...: by the content.
+    return ("cdr" if kind is not None or raw[:1] == b"\x00" else "json"), kind
 
 
 # --------------------------------------------------------------------------- our schema
@@ -79,47 +320,119 @@ def encode_json(msg: PathMessage) -> bytes:
     pts = np.asarray(msg.points, dtype=np.float64).reshape(-1, 3) if msg.valid else np.zeros((0, 3))
     return json.dumps({
         "schema": SCHEMA, "seq": msg.seq, "capture_ns": msg.capture_ns, "publish_ns": msg.publish_ns,
-        "frame_id": msg.frame_id, "goal": dict(zip(("x", "y", "theta"), map(float, msg.goal))), "valid": msg.valid,
+        "age_ns": int(msg.age_ns), "frame_id": msg.frame_id,
+        "goal": dict(zip(("x", "y", "theta"), map(float, msg.goal))), "valid": msg.valid,
         "reason": msg.reason, "model": msg.model, "points": [[round(v, 5) for v in p] for p in pts.tolist()],
     }).encode()
 
 
+_PATH_KEYS = ("schema", "seq", "capture_ns", "publish_ns", "frame_id", "goal", "valid", "reason", "model",
+              "points")
+_INT64 = (-2**63, 2**63 - 1)
+_MAX_POINTS = 65535
+
+
 def decode_json(data: bytes) -> PathMessage:
+    """An s2p2/Path/1 JSON message -> PathMessage, or a MessageError saying why (unknown keys are ignored:
+    fields may be added to the schema, as age_ns was)."""
     try:
-        d = json.loads(data)
-        if d.get("schema") != SCHEMA:
-            raise MessageError(f"not an {SCHEMA} message")
-        pts = np.asarray(d["points"], dtype=np.float32).reshape(-1, 3)
-        return PathMessage(seq=int(d["seq"]), capture_ns=int(d["capture_ns"]), publish_ns=int(d["publish_ns"]),
-                           goal=(float(d["goal"]["x"]), float(d["goal"]["y"]), float(d["goal"]["theta"])),
-                           valid=bool(d["valid"]), reason=str(d["reason"]), model=str(d["model"]), points=pts,
-                           frame_id=str(d["frame_id"]))
-    except (ValueError, KeyError, TypeError) as err:
-        raise MessageError(f"malformed {SCHEMA} JSON: {err}") from None
+        return _decode_json(data)
+    except _PARSE_ERRORS as err:
+        raise MessageError(f"malformed {SCHEMA} JSON ({type(err).__name__})") from None
+
+
+def _decode_json(data: bytes) -> PathMessage:
+    what = f"{SCHEMA} JSON"
+    d = _load_json(_payload(data, what, MAX_PATH_JSON_BYTES), what, None)
+    if not isinstance(d, dict) or d.get("schema") != SCHEMA:
+        raise MessageError(f"not an {SCHEMA} message")
+    for key in _PATH_KEYS:
+        if key not in d:
+            raise MessageError(f"malformed {what}: lacks '{key}'")
+    seq = _json_int(d, "seq", what, 0, 2**64 - 1)
+    capture_ns, publish_ns = (_json_int(d, k, what, *_INT64) for k in ("capture_ns", "publish_ns"))
+    age_ns = _json_int(d, "age_ns", what, AGE_UNKNOWN, _INT64[1]) if "age_ns" in d else AGE_UNKNOWN
+    goal = d["goal"]
+    if not isinstance(goal, dict) or not all(k in goal for k in ("x", "y", "theta")):
+        raise MessageError(f"malformed {what}: goal must be an object with x, y and theta")
+    gx, gy, gt = (_json_number(goal, k, f"{what} goal") for k in ("x", "y", "theta"))
+    valid = d["valid"]
+    if not isinstance(valid, bool):
+        raise MessageError(f"malformed {what}: valid must be true or false, not {_kind(valid)}")
+    reason, model, frame_id = (_json_str(d, k, what) for k in ("reason", "model", "frame_id"))
+    points = d["points"]
+    if not isinstance(points, list) or len(points) > _MAX_POINTS:
+        raise MessageError(f"malformed {what}: points must be an array of at most {_MAX_POINTS} [x, y, z]")
+    if valid != bool(points):
+        raise MessageError(f"malformed {what}: a valid path has points and an invalid one none")
+    rows = []
+    for p in points:
+        if not isinstance(p, list) or len(p) != 3:
+            raise MessageError(f"malformed {what}: a point is [x, y, z]")
+        rows.append([_json_number(dict(zip("xyz", p)), k, f"{what} point") for k in "xyz"])
+    with np.errstate(over="ignore"):  # a value beyond float32 becomes inf, rejected just below
+        pts = np.asarray(rows, dtype=np.float32).reshape(-1, 3)
+    if not np.isfinite(pts).all():
+        raise MessageError(f"malformed {what}: a point is out of the range of float32")
+    return PathMessage(seq=seq, capture_ns=capture_ns, publish_ns=publish_ns, goal=(gx, gy, gt), valid=valid,
+                       reason=reason, model=model, points=pts, frame_id=frame_id, age_ns=age_ns)
 
 
 def encode_binary(msg: PathMessage) -> bytes:
+    """Layout version 2 (with age_ns); see the module docstring."""
     pts = np.asarray(msg.points, dtype="<f4").reshape(-1, 3) if msg.valid else np.zeros((0, 3), "<f4")
     reason, model, frame = (s.encode() for s in (msg.reason, msg.model, msg.frame_id))
-    head = _HEADER.pack(MAGIC, 1, 1 if msg.valid else 0, msg.seq, msg.capture_ns, msg.publish_ns, *msg.goal,
-                        len(pts), len(reason), len(model), len(frame))
+    head = _HEADER.pack(MAGIC, BINARY_VERSION, 1 if msg.valid else 0, msg.seq, msg.capture_ns, msg.publish_ns,
+                        int(msg.age_ns), *msg.goal, len(pts), len(reason), len(model), len(frame))
     return head + pts.tobytes() + reason + model + frame
 
 
 def decode_binary(data: bytes) -> PathMessage:
-    if len(data) < _HEADER.size:
-        raise MessageError(f"binary path message too short ({len(data)} bytes)")
-    magic, version, flags, seq, cap, pub, gx, gy, gt, n, lr, lm, lf = _HEADER.unpack_from(data)
-    if magic != MAGIC or version != 1:
-        raise MessageError("not an s2p2/Path/1 binary message")
-    off = _HEADER.size
-    if len(data) != off + 12 * n + lr + lm + lf:
+    """A binary s2p2/Path/1 message, layout version 2 or 1 (age_ns = AGE_UNKNOWN) -> PathMessage, or a
+    MessageError saying why."""
+    try:
+        return _decode_binary(data)
+    except _PARSE_ERRORS as err:
+        raise MessageError(f"malformed binary path message ({type(err).__name__})") from None
+
+
+def _decode_binary(data: bytes) -> PathMessage:
+    raw = _payload(data, "binary path message", None)
+    if raw[:4] != MAGIC:
+        raise MessageError("not an s2p2/Path/1 binary message (no S2P2 magic)")
+    if len(raw) < 6:
+        raise MessageError(f"binary path message too short ({len(raw)} bytes)")
+    (version,) = struct.unpack_from("<H", raw, 4)
+    header = {1: _HEADER_V1, 2: _HEADER}.get(version)
+    if header is None:
+        raise MessageError(f"unsupported s2p2/Path/1 binary layout version {version} (this reads 1 and 2)")
+    if len(raw) < header.size:
+        raise MessageError(f"binary path message too short ({len(raw)} bytes)")
+    if version == 2:
+        _, _, flags, seq, cap, pub, age, gx, gy, gt, n, lr, lm, lf = header.unpack_from(raw)
+    else:
+        _, _, flags, seq, cap, pub, gx, gy, gt, n, lr, lm, lf = header.unpack_from(raw)
+        age = AGE_UNKNOWN
+    if flags & ~1:
+        raise MessageError(f"binary path message has unknown flags {flags:#06x}")
+    valid = bool(flags & 1)
+    if valid != (n > 0):
+        raise MessageError("binary path message: a valid path has points and an invalid one none")
+    if age < AGE_UNKNOWN:
+        raise MessageError(f"binary path message has a negative age ({age} ns)")
+    off = header.size
+    if len(raw) != off + 12 * n + lr + lm + lf:
         raise MessageError("binary path message has the wrong length")
-    pts = np.frombuffer(data, dtype="<f4", count=3 * n, offset=off).reshape(n, 3).copy()
+    pts = np.frombuffer(raw, dtype="<f4", count=3 * n, offset=off).reshape(n, 3).astype(np.float32)
+    if not (np.isfinite(pts).all() and all(math.isfinite(v) for v in (gx, gy, gt))):
+        raise MessageError("binary path message holds NaN or infinite values")
     off += 12 * n
-    reason, model, frame = (data[a:b].decode() for a, b in ((off, off + lr), (off + lr, off + lr + lm),
-                                                             (off + lr + lm, off + lr + lm + lf)))
-    return PathMessage(seq, cap, pub, (gx, gy, gt), bool(flags & 1), reason, model, pts, frame)
+    try:
+        reason, model, frame = (raw[a:b].decode("utf-8") for a, b in (
+            (off, off + lr), (off + lr, off + lr + lm), (off + lr + lm, off + lr + lm + lf)))
+    except UnicodeDecodeError:
+        raise MessageError("binary path message holds a string that is not UTF-8") from None
+    return PathMessage(seq, cap, pub, (gx, gy, gt), valid, reason, model, pts, frame, age)
 
 
 # --------------------------------------------------------------------------- CDR (ROS 2)
@@ -150,30 +463,117 @@ class _CdrWriter:
         self.string(frame_id)
 
 
+_U32 = struct.Struct("<I")
+_STAMP = struct.Struct("<iI")
+_POSE = struct.Struct("<7d")
+#: nav_msgs/Odometry after pose.pose: pose.covariance (36 doubles), twist.twist (6), twist.covariance (36).
+_ODOMETRY_TAIL = (36 + 6 + 36) * 8
+
+
+def _align(pos: int, n: int) -> int:
+    return pos + (-pos % n)
+
+
 class _CdrReader:
-    def __init__(self, data: bytes) -> None:
-        if len(data) < 4 or data[:2] != b"\x00\x01":
-            raise MessageError("not little-endian CDR (expected the encapsulation header 00 01 00 00)")
+    """Little-endian CDR (encapsulation 00 01, options 00 00) with every read bounds-checked."""
+
+    def __init__(self, data: bytes, name: str) -> None:
+        self.name = name
+        if len(data) < 4:
+            raise MessageError(f"truncated or corrupt {name}: {len(data)} bytes")
+        if data[:2] != b"\x00\x01":
+            raise MessageError(f"{name} is not little-endian CDR (encapsulation {data[:2].hex(' ')}, "
+                               "expected 00 01 00 00)")
+        if data[2:4] != b"\x00\x00":
+            raise MessageError(f"{name} has CDR options {data[2:4].hex(' ')} (expected 00 00)")
         self.data, self.pos = data[4:], 0
 
-    def get(self, fmt: str):
-        size = struct.calcsize("<" + fmt[0])
-        self.pos += -self.pos % size
-        values = struct.unpack_from("<" + fmt, self.data, self.pos)
-        self.pos += struct.calcsize("<" + fmt)
-        return values
+    def take(self, size: int, align: int) -> int:
+        start = _align(self.pos, align)
+        if start + size > len(self.data):
+            raise MessageError(f"truncated or corrupt {self.name}: it ends at byte {len(self.data) + 4}, "
+                               f"a field needs {start + size + 4}")
+        self.pos = start + size
+        return start
 
-    def string(self) -> str:
-        (n,) = self.get("I")
-        raw = self.data[self.pos:self.pos + n]
-        if len(raw) != n:
-            raise MessageError("CDR string runs past the end of the message")
-        self.pos += n
-        return raw.rstrip(b"\0").decode()
+    def unpack(self, st: struct.Struct, align: int) -> tuple:
+        return st.unpack_from(self.data, self.take(st.size, align))
+
+    def string(self, name: str) -> str:
+        (n,) = self.unpack(_U32, 4)
+        if n == 0:
+            raise MessageError(f"corrupt {self.name}: {name} has no NUL terminator")
+        if n - 1 > MAX_FRAME_ID_BYTES:
+            raise MessageError(f"{self.name} {name} is {n - 1} bytes long (at most {MAX_FRAME_ID_BYTES})")
+        start = self.take(n, 1)
+        raw = self.data[start:start + n]
+        if raw[-1] != 0 or 0 in raw[:-1]:
+            raise MessageError(f"corrupt {self.name}: {name} is not one NUL-terminated string")
+        try:
+            text = raw[:-1].decode("utf-8")
+        except UnicodeDecodeError:
+            raise MessageError(f"corrupt {self.name}: {name} is not UTF-8") from None
+        if any(c < " " or c == "\x7f" for c in text):
+            raise MessageError(f"corrupt {self.name}: {name} holds control characters")
+        return text
+
+    def kind_by_length(self) -> str | None:
+        """After the header: the type whose exact length this payload has (PoseStamped and Odometry
+        lengths cannot coincide while frame_ids are at most MAX_FRAME_ID_BYTES), or None."""
+        size = len(self.data)
+        end = _align(self.pos, 8) + _POSE.size
+        if end <= size <= end + 3:
+            return POSE_STAMPED
+        at = _align(self.pos, 4)
+        if at + 4 <= size:
+            (n,) = _U32.unpack_from(self.data, at)
+            end = _align(at + 4 + n, 8) + _POSE.size + _ODOMETRY_TAIL
+            if end <= size <= end + 3:
+                return ODOMETRY
+        return None
+
+    def end(self) -> None:
+        rest = self.data[self.pos:]
+        if len(rest) > 3 or any(rest):
+            raise MessageError(f"corrupt {self.name}: {len(rest)} bytes after its end")
+
+
+@dataclass(frozen=True)
+class _CdrPose:
+    kind: str
+    frame_id: str
+    stamp_ns: int
+    position: tuple[float, float, float]
+    orientation: tuple[float, float, float, float]
+
+
+def _read_cdr_pose(data: bytes, schema_kind: str | None, what: str) -> _CdrPose:
+    """A PoseStamped or an Odometry (``schema_kind``, or by its length when None), every byte accounted for."""
+    r = _CdrReader(data, schema_kind or f"CDR {what}")
+    sec, nanosec = r.unpack(_STAMP, 4)
+    frame_id = r.string("frame_id")
+    by_length = r.kind_by_length()
+    if schema_kind is not None and by_length is not None and by_length != schema_kind:
+        raise MessageError(f"{what} is labelled {schema_kind} but its content is a {by_length}")
+    kind = schema_kind or by_length
+    if kind is None:
+        raise MessageError(f"truncated or corrupt CDR {what}: {len(data)} bytes are neither a {POSE_STAMPED} "
+                           f"nor a {ODOMETRY}")
+    r.name = kind
+    if kind == ODOMETRY:
+        r.string("child_frame_id")
+    values = r.unpack(_POSE, 8)
+    if kind == ODOMETRY:
+        r.take(_ODOMETRY_TAIL, 8)  # covariances and twist: not read
+    r.end()
+    if sec < 0 or nanosec >= 1_000_000_000:
+        raise MessageError(f"corrupt {kind}: header.stamp {sec} s {nanosec} ns is not a time")
+    return _CdrPose(kind, frame_id, sec * 1_000_000_000 + nanosec, values[:3], values[3:])
 
 
 def encode_ros_path(msg: PathMessage) -> bytes:
-    """nav_msgs/msg/Path (header.stamp = the capture time); an invalid path has no poses."""
+    """nav_msgs/msg/Path (header.stamp = the capture time); an invalid path has no poses. It has no field
+    for age_ns."""
     w = _CdrWriter()
     w.header(msg.capture_ns, msg.frame_id)
     pts = np.asarray(msg.points, dtype=np.float64).reshape(-1, 3) if msg.valid else np.zeros((0, 3))
@@ -188,27 +588,19 @@ def encode_ros_path(msg: PathMessage) -> bytes:
 
 
 def decode_ros_pose_stamped(data: bytes) -> tuple[float, float, float, str]:
-    """geometry_msgs/msg/PoseStamped CDR -> (x, y, yaw, frame_id)."""
-    x, y, yaw, frame, _ = _decode_ros_pose(data, odometry=False)
-    return x, y, yaw, frame
-
-
-def _decode_ros_pose(data: bytes, odometry: bool) -> tuple[float, float, float, str, int]:
-    """PoseStamped or nav_msgs/msg/Odometry CDR -> (x, y, yaw, frame_id, stamp_ns)."""
-    name = "nav_msgs/msg/Odometry" if odometry else "geometry_msgs/msg/PoseStamped"
+    """geometry_msgs/msg/PoseStamped CDR -> (x, y, yaw, frame_id), checked as a world pose (finite, within
+    MAX_WORLD_M, a unit and nearly level quaternion), or a MessageError saying why."""
     try:
-        r = _CdrReader(data)
-        sec, = r.get("i")
-        nanosec, = r.get("I")
-        frame = r.string()
-        if odometry:
-            r.string()  # child_frame_id
-        x, y, _ = r.get("ddd")
-        qx, qy, qz, qw = r.get("dddd")
-    except (struct.error, UnicodeDecodeError):
-        raise MessageError(f"truncated or corrupt {name}") from None
-    yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
-    return x, y, yaw, frame, sec * 1_000_000_000 + nanosec
+        pose = _read_cdr_pose(_payload(data, "PoseStamped", MAX_INPUT_BYTES), POSE_STAMPED, "PoseStamped")
+        x, y, yaw = _pose_xy_yaw(pose, MAX_WORLD_M, "for a world pose", "PoseStamped")
+    except _PARSE_ERRORS as err:
+        raise MessageError(f"malformed {POSE_STAMPED} ({type(err).__name__})") from None
+    return x, y, yaw, pose.frame_id
+
+
+def _pose_xy_yaw(pose: _CdrPose, limit: float, where: str, what: str) -> tuple[float, float, float]:
+    x, y, _ = (_within(v, limit, what, name, where) for v, name in zip(pose.position, "xyz"))
+    return x, y, _yaw(*pose.orientation, what)
 
 
 # --------------------------------------------------------------------------- goals
@@ -218,32 +610,46 @@ def _decode_ros_pose(data: bytes, odometry: bool) -> tuple[float, float, float, 
 class GoalMessage:
     x: float
     y: float
-    theta: float
+    theta: float  # radians, in (-pi, pi]
     frame: str = "pb"  # 'pb' (projected body frame) or 'world'
 
 
 def parse_goal(data: bytes, encoding: str) -> GoalMessage:
-    """A goal sample (JSON or CDR PoseStamped by its encoding) -> GoalMessage, or a MessageError saying why."""
-    if "cdr" in encoding:
-        x, y, theta, frame_id = decode_ros_pose_stamped(bytes(data))
-        frame = "world" if frame_id in ("map", "odom", "world") else "pb"
-    else:
-        try:
-            d = json.loads(bytes(data))
-            if not isinstance(d, dict):
-                raise MessageError("a goal is a JSON object with x, y and theta")
-            x, y, theta = float(d["x"]), float(d["y"]), float(d.get("theta", 0.0))
-            frame = str(d.get("frame", "pb"))
-        except json.JSONDecodeError as err:
-            raise MessageError(f"goal is not valid JSON: {err.msg}") from None
-        except KeyError as missing:
-            raise MessageError(f"goal lacks {missing}") from None
-        except (TypeError, ValueError):
-            raise MessageError("goal values must be numbers") from None
-    if not all(math.isfinite(v) for v in (x, y, theta)):
-        raise MessageError("goal holds NaN or infinite values")
-    if frame not in ("pb", "world"):
-        raise MessageError(f"goal frame must be 'pb' or 'world', got '{frame}'")
+    """A goal sample (JSON, or CDR geometry_msgs/msg/PoseStamped) -> GoalMessage, or a MessageError saying
+    why; never any other exception, whatever ``data`` and ``encoding`` hold."""
+    try:
+        return _parse_goal(data, encoding)
+    except _PARSE_ERRORS as err:
+        raise MessageError(f"goal could not be read ({type(err).__name__})") from None
+
+
+def _goal_limit(frame: str) -> tuple[float, str]:
+    return (MAX_WORLD_M, "for a world goal") if frame == "world" else (MAX_BODY_M, "for a pb goal")
+
+
+def _parse_goal(data: bytes, encoding: str) -> GoalMessage:
+    raw = _payload(data, "goal", MAX_INPUT_BYTES)
+    form, schema_kind = _classify(encoding, raw)
+    if form == "cdr":
+        if schema_kind == ODOMETRY:
+            raise MessageError(f"a {ODOMETRY} is not a goal: send a {POSE_STAMPED}")
+        pose = _read_cdr_pose(raw, schema_kind, "goal")
+        if pose.kind != POSE_STAMPED:
+            raise MessageError(f"a {pose.kind} is not a goal: send a {POSE_STAMPED}")
+        name = pose.frame_id[1:] if pose.frame_id.startswith("/") else pose.frame_id
+        if not name:
+            raise MessageError("goal frame_id is empty: say map, odom or world for a world goal, or the robot's "
+                               "frame (e.g. base_link) for a pb goal")
+        frame = "world" if name in WORLD_FRAME_IDS else "pb"
+        x, y, theta = _pose_xy_yaw(pose, *_goal_limit(frame), "goal")
+        return GoalMessage(x, y, _heading(theta, "goal"), frame)
+    d = _json_object(_load_json(raw, "goal", _MAX_JSON_CONTAINERS), "goal", ("x", "y"), ("theta", "frame"))
+    frame = d.get("frame", "pb")
+    if not isinstance(frame, str) or frame not in ("pb", "world"):
+        raise MessageError(f"goal frame must be 'pb' or 'world', got {_show(frame)}")
+    limit, where = _goal_limit(frame)
+    x, y = (_within(_json_number(d, k, "goal"), limit, "goal", k, where) for k in ("x", "y"))
+    theta = _heading(_json_number(d, "theta", "goal"), "goal") if "theta" in d else 0.0
     return GoalMessage(x, y, theta, frame)
 
 
@@ -252,8 +658,8 @@ def parse_goal(data: bytes, encoding: str) -> GoalMessage:
 
 @dataclass(frozen=True)
 class PoseMessage:
-    """The robot's pose in the world frame (metres, radians) and when it held (ns since the Unix epoch, or
-    None when the message did not say)."""
+    """The robot's pose in the world frame (metres, radians in (-pi, pi]) and when it held (ns since the
+    Unix epoch, or None when the message did not say)."""
 
     x: float
     y: float
@@ -262,24 +668,26 @@ class PoseMessage:
 
 
 def parse_odometry(data: bytes, encoding: str) -> PoseMessage:
-    """An odometry sample (JSON, CDR PoseStamped or CDR nav_msgs/Odometry, by its encoding) -> PoseMessage,
-    or a MessageError saying why."""
-    stamp: int | None
-    if "cdr" in encoding:
-        x, y, theta, _, stamp = _decode_ros_pose(bytes(data), odometry="Odometry" in encoding)
-    else:
-        try:
-            d = json.loads(bytes(data))
-            if not isinstance(d, dict):
-                raise MessageError("odometry is a JSON object with x, y and theta")
-            x, y, theta = float(d["x"]), float(d["y"]), float(d["theta"])
-            stamp = int(d["stamp_ns"]) if d.get("stamp_ns") is not None else None
-        except json.JSONDecodeError as err:
-            raise MessageError(f"odometry is not valid JSON: {err.msg}") from None
-        except KeyError as missing:
-            raise MessageError(f"odometry lacks {missing}") from None
-        except (TypeError, ValueError, OverflowError):
-            raise MessageError("odometry values must be numbers") from None
-    if not all(math.isfinite(v) for v in (x, y, theta)):
-        raise MessageError("odometry holds NaN or infinite values")
-    return PoseMessage(x, y, theta, stamp)
+    """An odometry sample (JSON, CDR geometry_msgs/msg/PoseStamped or CDR nav_msgs/msg/Odometry) ->
+    PoseMessage, or a MessageError saying why; never any other exception, whatever ``data`` and
+    ``encoding`` hold."""
+    try:
+        return _parse_odometry(data, encoding)
+    except _PARSE_ERRORS as err:
+        raise MessageError(f"odometry could not be read ({type(err).__name__})") from None
+
+
+def _parse_odometry(data: bytes, encoding: str) -> PoseMessage:
+    raw = _payload(data, "odometry", MAX_INPUT_BYTES)
+    form, schema_kind = _classify(encoding, raw)
+    where = "for a world pose"
+    if form == "cdr":
+        pose = _read_cdr_pose(raw, schema_kind, "odometry")  # header.frame_id is not read: odometry is world
+        x, y, theta = _pose_xy_yaw(pose, MAX_WORLD_M, where, "odometry")
+        return PoseMessage(x, y, _heading(theta, "odometry"), _stamp(pose.stamp_ns, "odometry"))
+    d = _json_object(_load_json(raw, "odometry", _MAX_JSON_CONTAINERS), "odometry", ("x", "y", "theta"),
+                     ("stamp_ns",))
+    x, y = (_within(_json_number(d, k, "odometry"), MAX_WORLD_M, "odometry", k, where) for k in ("x", "y"))
+    theta = _heading(_json_number(d, "theta", "odometry"), "odometry")
+    stamp = d.get("stamp_ns")
+    return PoseMessage(x, y, theta, None if stamp is None else _stamp(stamp, "odometry"))

@@ -33,7 +33,18 @@ INPUTS = {
     "e3rs": {"rgb": ("B", 3, "H", "W"), "goal_mask": ("B", 1, "H", "W")},
     "i3rs": {"rgb": ("B", 3, "H", "W"), "depth": ("B", 1, "H", "W"), "goal": ("B", 3)},
 }
-OUTPUTS = {"e3rs": {"path_logits": ("B", 2, "H", "W")}, "i3rs": {"path_nodes": ("B", 25, 2)}}
+#: The path nodes this runtime decodes (``decode.N_POINTS``): I3RS outputs this many rows, E3RS paths are
+#: resampled to it.
+NODES = 25
+#: Output tensor names and shapes: E3RS gives two-class (not path / path) logits at the input
+#: resolution, whose argmax is the path mask; I3RS gives NODES (x, y) nodes in metres.
+OUTPUTS = {"e3rs": {"path_logits": ("B", 2, "H", "W")}, "i3rs": {"path_nodes": ("B", NODES, 2)}}
+#: What each output means, for messages.
+OUTPUT_MEANING = {"path_logits": "two-class path logits at the input resolution",
+                  "path_nodes": f"{NODES} path nodes of (x, y) metres"}
+#: Element types: the runtime feeds float32 inputs and decodes any floating-point output.
+INPUT_TYPES = ("tensor(float)",)
+OUTPUT_TYPES = ("tensor(float)", "tensor(float16)", "tensor(double)")
 FRAMES = ("path_nodes: metres in the projected body frame (x forward, y left, origin on the ground below the "
           "robot); goal: (x, y, theta) in that frame; images: camera optical frame (x right, y down, z forward)")
 PRECISIONS = ("fp32", "fp16", "int8")
@@ -110,7 +121,47 @@ def parse_metadata(props: dict[str, str], source: str = "model") -> ModelMeta:
                          "scale) than this runtime applies")
     if height % 32 or width % 32 or height <= 0 or width <= 0:
         raise ModelError(f"{source} has input size {height}x{width}, not multiples of 32")
+    if nodes != NODES:
+        raise ModelError(f"{source} has {nodes} path nodes; this runtime decodes {NODES}")
     if values["precision"] not in PRECISIONS:
         raise ModelError(f"{source} has unknown precision '{values['precision']}'")
     return ModelMeta(kind=kind, inputs=inputs, outputs=outputs, input_height=height, input_width=width,
                      nodes=nodes, precision=values["precision"], raw=values)
+
+
+# --------------------------------------------------------------------------- graph shapes
+
+
+def expected_shape(meta: ModelMeta, name: str) -> tuple:
+    """The shape input or output ``name`` must have for ``meta``'s kind and input size ('B': the batch axis)."""
+    table = INPUTS[meta.kind] if name in INPUTS[meta.kind] else OUTPUTS[meta.kind]
+    sizes = {"H": meta.input_height, "W": meta.input_width}
+    return tuple(sizes.get(d, d) for d in table[name])
+
+
+def shape_text(shape) -> str:
+    """'(B, 25, 2)' for a graph shape; '?' for a dimension of unknown size."""
+    return "(" + ", ".join("?" if d is None else str(d) for d in shape) + ")"
+
+
+def shape_mismatch(shape, expected: tuple) -> tuple[bool, bool]:
+    """Compare a graph's static ``shape`` (ints; strings or None for symbolic / unknown sizes) with ``expected``.
+
+    Returns (mismatch, unresolved): ``mismatch`` when the rank differs, a fixed size differs, or the
+    batch axis is fixed to more than 1 (the runtime feeds one frame); ``unresolved`` when a non-batch
+    axis is symbolic or unknown, so only a run can tell (symbolic batch axes are expected).
+    """
+    shape = list(shape) if shape is not None else []
+    if len(shape) != len(expected):
+        return True, False
+    unresolved = False
+    for got, want in zip(shape, expected):
+        fixed = isinstance(got, int) and not isinstance(got, bool)
+        if want == "B":
+            if fixed and got != 1:
+                return True, False
+        elif not fixed:
+            unresolved = True
+        elif got != want:
+            return True, False
+    return False, unresolved

@@ -15,6 +15,12 @@ milliseconds. Each recorded frame can also be written as one JSON line to a file
                     ...
         print(prof.summary()["inference"]["p99_ms"])
 
+Thread safety: one thread records while others read. serve records on its main thread and reads
+(:meth:`FrameProfiler.summary`, :meth:`FrameProfiler.throughput`) on the watchdog and zenoh
+threads; a lock guards the ring, so a reader never sees the stage table change size under it or a
+frame half written, and every summary is one consistent snapshot. :meth:`FrameProfiler.record`
+holds the lock only for its few array writes; readers copy under the lock and compute outside it.
+
 Nothing here knows about models or benchmarks; bench and serve both build on it.
 """
 
@@ -22,6 +28,7 @@ from __future__ import annotations
 
 import json
 import math
+import threading
 import time
 from contextlib import contextmanager
 from pathlib import Path
@@ -89,6 +96,10 @@ class FrameProfiler:
     (``total`` still counts every frame ever recorded). With ``jsonl_path`` (or an open
     ``jsonl_stream``) each frame is also written as ``{"frame": i, "t": s, "stages_ms": {...}}``,
     where ``t`` is seconds since the profiler started on the monotonic clock.
+
+    Safe to :meth:`record` from one thread while others call the reading methods (see the module
+    docstring); recording from several threads at once is safe too, though frame numbers then
+    follow the order the lock was taken in.
     """
 
     def __init__(self, capacity: int = 1024, jsonl_path: str | Path | None = None,
@@ -96,6 +107,8 @@ class FrameProfiler:
         if capacity <= 0:
             raise ValueError(f"capacity must be positive, got {capacity}")
         self.capacity = int(capacity)
+        self._lock = threading.Lock()  # guards _stages, _stamps, _next and total
+        self._io_lock = threading.Lock()  # guards the JSON stream (written outside _lock, closed by close())
         self._stages: dict[str, np.ndarray] = {}
         self._stamps = np.full(self.capacity, np.nan)  # perf_counter time each frame was recorded
         self._next = 0  # ring slot the next frame goes to
@@ -119,20 +132,24 @@ class FrameProfiler:
         Keyword ``fields`` (JSON-serialisable) go only into that frame's JSON line.
         """
         now = time.perf_counter()
-        slot = self._next
-        for array in self._stages.values():
-            array[slot] = np.nan
-        for name, seconds in durations.items():
-            self._column(name)[slot] = float(seconds)
-        self._stamps[slot] = now
-        index = self.total
-        self.total += 1
-        self._next = (slot + 1) % self.capacity
+        with self._lock:
+            slot = self._next
+            for array in self._stages.values():
+                array[slot] = np.nan
+            for name, seconds in durations.items():
+                self._column(name)[slot] = float(seconds)
+            self._stamps[slot] = now
+            index = self.total
+            self.total += 1
+            self._next = (slot + 1) % self.capacity
         if self._stream is not None:
             line = {"frame": index, "t": round(now - self._t0, 6),
                     "stages_ms": {k: round(float(v) * 1e3, 4) for k, v in durations.items()}, **self._extra, **fields}
-            self._stream.write(json.dumps(line) + "\n")
-            self._stream.flush()
+            text = json.dumps(line) + "\n"
+            with self._io_lock:
+                if self._stream is not None:  # close() may have run meanwhile
+                    self._stream.write(text)
+                    self._stream.flush()
         return index
 
     @contextmanager
@@ -146,6 +163,7 @@ class FrameProfiler:
         self.record(timer.durations, **fields)
 
     def _column(self, name: str) -> np.ndarray:
+        """The ring column of ``name``, added on first use (call with ``_lock`` held)."""
         if name not in self._stages:
             if len(self._stages) >= MAX_STAGES:
                 raise ValueError(f"more than {MAX_STAGES} distinct stage names; stage names must be fixed labels")
@@ -160,29 +178,33 @@ class FrameProfiler:
 
     @property
     def stages(self) -> list[str]:
-        return list(self._stages)
+        with self._lock:
+            return list(self._stages)
 
     @property
     def nbytes(self) -> int:
         """Memory the ring holds; fixed once every stage name has been seen."""
-        return int(self._stamps.nbytes + sum(a.nbytes for a in self._stages.values()))
+        with self._lock:
+            return int(self._stamps.nbytes + sum(a.nbytes for a in self._stages.values()))
 
     def _order(self) -> np.ndarray:
-        """Ring slots oldest first."""
-        n = len(self)
+        """Ring slots oldest first (call with ``_lock`` held)."""
+        n = min(self.total, self.capacity)
         if self.total <= self.capacity:
             return np.arange(n)
         return (np.arange(n) + self._next) % self.capacity
 
     def values(self, stage: str) -> np.ndarray:
         """Durations (seconds) of ``stage`` over the held frames, oldest first; NaN where a frame lacked it."""
-        if stage not in self._stages:
-            return np.full(len(self), np.nan)
-        return self._stages[stage][self._order()].copy()
+        with self._lock:
+            order = self._order()
+            column = self._stages.get(stage)
+            return np.full(len(order), np.nan) if column is None else column[order]  # fancy indexing copies
 
     def stamps(self) -> np.ndarray:
         """When each held frame was recorded (perf_counter seconds), oldest first."""
-        return self._stamps[self._order()].copy()
+        with self._lock:
+            return self._stamps[self._order()]
 
     def throughput(self) -> float | None:
         """Frames per second actually recorded over the held window (None with fewer than 2 frames)."""
@@ -192,15 +214,22 @@ class FrameProfiler:
         return (stamps.size - 1) / float(stamps[-1] - stamps[0])
 
     def summary(self) -> dict[str, dict]:
-        """:func:`summarise` of every stage over the held frames, in the order stages first appeared."""
-        return {name: summarise(self.values(name)) for name in self._stages}
+        """:func:`summarise` of every stage over the held frames, in the order stages first appeared.
+
+        One consistent snapshot: the columns are copied under the lock, the figures computed outside it.
+        """
+        with self._lock:
+            order = self._order()
+            snapshot = [(name, column[order]) for name, column in self._stages.items()]
+        return {name: summarise(values) for name, values in snapshot}
 
     # -- lifetime ------------------------------------------------------------
 
     def close(self) -> None:
-        if self._owns_stream and self._stream is not None:
-            self._stream.close()
-        self._stream = None
+        with self._io_lock:
+            if self._owns_stream and self._stream is not None:
+                self._stream.close()
+            self._stream = None
 
     def __enter__(self) -> "FrameProfiler":
         return self

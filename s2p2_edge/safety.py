@@ -1,20 +1,41 @@
 """The safety check every published path passes, and the guarded planner serve and bench share.
 
 :class:`GuardedPlanner` runs one frame through: calibration -> the planner (learned or classical)
--> the safety check against the **same frame's** costmap -> the fallback when the check fails.
-serve publishes what it returns; bench times exactly this call, so its end-to-end figure is
+-> the safety check against the **same frame's** :class:`SafetyMap` -> the fallback when the check
+fails. serve publishes what it returns; bench times exactly this call, so its end-to-end figure is
 serve's pipeline minus serialising and publishing.
 
-The safety costmap (:data:`SAFETY_COSTMAP`) is PPG's Algorithm 1 with two changes, both
-towards caution: free space only where drivable points landed (``free_fill="observed"``: no hulls
-over occluded floor), and no statistical outlier removal (``sor_k=0``): every obstacle point is
-kept, so the check sees at least the obstacles Algorithm 1 sees. Depth noise that outlier removal
-would drop either is caught by the flying-pixel filter and the minimum cluster size, or makes the
-check reject a path it could have accepted (measured on 263 synthetic paths: 205 accepted without
-outlier removal, 209 with it), never the reverse. Outlier removal is the costliest step of
-Algorithm 1 (about 20 ms of 22 ms at 320x224 on a 2-core CPU); without it the check takes about 3 ms.
+**Valid means seen.** A path passes :func:`check_path` only when the robot, from the origin through
+every node, stays
 
-With ``overlap`` (the default), the safety costmap is built on a worker thread while the planner
+1. on the grid, in front of the robot (``x >= 0``): off-grid cells and cells behind the robot were
+   never seen by a forward camera, so they are never allowed;
+2. out of every OCCUPIED cell of the frame's costmap (PPG's Algorithm 1, obstacles inflated by the
+   robot's radius, see below);
+3. on ground the camera saw free in this frame (:func:`seen_ground`): a ground cell counts as seen
+   when its point on the ground plane projects into the image onto a pixel that is segmented
+   drivable and whose depth puts the surface on the ground plane there (height within the D415's
+   noise at that range, range consistent with the cell's), at most of five points of the cell and
+   none showing anything else (pixels without depth are tolerated). A cell behind a nearer surface
+   (occluded), with no depth, outside the field of view, or above a drop (a kerb, stairs down:
+   the surface lies below the plane) is not seen. The robot's whole footprint must be on seen
+   ground: the seen cells are shrunk by the robot's radius (``constrict_m``);
+4. with one exception, the **blind zone**: the ground right in front of the robot that lies below
+   the image's lower edge cannot be seen from where the robot is now. The path may begin with a
+   stretch of unseen (never occupied) cells no longer than the blind zone's depth plus the robot's
+   radius (:func:`blind_zone_m`, capped at :data:`MAX_BLIND_ZONE_M`); from its first seen cell on,
+   every point must be seen. The blind-zone ground was in view while the robot approached it; until
+   serve remembers it (the camera-perception issue), that is an assumption, stated here.
+
+The costmap's obstacles (:data:`SAFETY_COSTMAP`) are PPG's Algorithm 1 without statistical outlier
+removal (``sor_k=0``): every obstacle point is kept, so the check sees at least the obstacles
+Algorithm 1 sees. Outlier removal is the costliest step of Algorithm 1 (about 20 ms of 22 ms at
+320x224 on a 2-core CPU); without it the costmap takes about 3 ms.
+
+The fallback (a PPG planner, A* by default) plans on the check's own traversable cells (seen,
+footprint-shrunk, not occupied), so what it returns is what the check accepts.
+
+With ``overlap`` (the default), the safety map is built on a worker thread while the planner
 runs: it needs only the frame's depth and the camera mounting, and onnxruntime releases Python's
 lock during inference, so on a GPU (a Jetson) the check costs only the segment test at the end.
 
@@ -24,40 +45,209 @@ projected body frame, from the robot at the origin through every node.
 
 from __future__ import annotations
 
+import math
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 
-from .decode import DecodedPath
-from .frame import Frame
-from .geometry import OCCUPIED, Extrinsics, GeometryError, Pose2D
-from .planner import ClassicalPlanner, PathPlanner, frame_costmap, frame_mounting
-from .ppg.build import CostmapConfig
+from .decode import DecodedPath, nodes_to_path
+from .frame import LABEL_DRIVABLE, Frame
+from .geometry import (FREE, OCCUPIED, UNKNOWN, Extrinsics, GeometryError, GridSpec, Intrinsics, Pose2D,
+                       camera_to_body, pixels_to_points, project_body_points, projected_to_body)
+from .planner import ClassicalPlanner, PathPlanner, frame_mounting, processing_frame
+from .ppg.build import CostmapConfig, build_costmap, disk
 from .ppg.costmap import Costmap
-from .ppg.path import pad_mask, segments_free
+from .ppg.path import resample_path
+from .ppg.planners import make_planner
+from .ppg.segmentation import SegmentationConfig, segment
 
-#: The run-time safety costmap: observed free space, every obstacle point kept (see the module docstring).
+#: The run-time safety costmap: every obstacle point kept (see the module docstring).
 SAFETY_COSTMAP = CostmapConfig(free_fill="observed", sor_k=0)
+#: The longest unseen stretch a path may begin with, whatever the mounting says (metres).
+MAX_BLIND_ZONE_M = 2.0
+#: Sample spacing along a path for the check, as a fraction of a cell.
+_STEP_CELLS = 0.25
 
 
-def safety_costmap(frame: Frame, mount: Extrinsics, config: CostmapConfig = SAFETY_COSTMAP) -> Costmap:
-    """The costmap a path is checked against: Algorithm 1 on this frame (at processing width)."""
-    return frame_costmap(frame, mount, config).costmap
+@dataclass(frozen=True)
+class SeenConfig:
+    """When the camera counts a ground cell as seen (metres; D415 noise grows with range)."""
+
+    height_tol_m: float = 0.05  # the surface's height above/below the ground plane allowed at 0 m ...
+    height_tol_per_m: float = 0.01  # ... plus this per metre of range (depth noise, mounting error)
+    range_tol_m: float = 0.25  # the surface's range may differ from the cell's by this ...
+    range_tol_rel: float = 0.15  # ... or this fraction of the range, whichever is larger
+    samples: int = 5  # points looked at per cell (its centre and four around it) ...
+    min_good: int = 3  # ... of which this many must show drivable ground, and none anything else
 
 
-def check_path(costmap: Costmap, nodes: np.ndarray) -> tuple[bool, str]:
-    """Whether the path from the robot (the origin) through ``nodes`` (N, >= 2; x, y in metres, projected
-    body frame) avoids every OCCUPIED cell; off-grid and unknown cells are allowed (the camera's blind zone)."""
-    chain = np.vstack([[0.0, 0.0], np.asarray(nodes, dtype=np.float64)[:, :2]])
+@dataclass
+class SafetyMap:
+    """What one frame's paths are checked against (projected body frame, the costmap's grid).
+
+    ``costmap``: Algorithm 1's cells (OCCUPIED is what the check refuses); ``seen``: cells whose
+    ground the camera saw free this frame; ``traversable``: seen, shrunk by the robot's radius and not
+    occupied (where the robot's reference point may be, its footprint on seen or blind-zone ground);
+    ``blind_m``: how deep the blind zone in front of the robot reaches (its radius included).
+    """
+
+    costmap: Costmap
+    seen: np.ndarray
+    traversable: np.ndarray
+    blind_m: float
+    blind: np.ndarray | None = None  # the blind-zone cells (out of view, just ahead)
+
+    @property
+    def grid(self) -> GridSpec:
+        return self.costmap.grid
+
+    @property
+    def cells(self) -> np.ndarray:
+        return self.costmap.cells
+
+    def planning_costmap(self) -> Costmap:
+        """The traversable cells as FREE, obstacles OCCUPIED, the rest UNKNOWN: what the fallback plans on."""
+        cells = np.full(self.grid.shape, UNKNOWN, np.int8)
+        cells[self.traversable] = FREE
+        cells[self.costmap.cells == OCCUPIED] = OCCUPIED
+        return Costmap(self.grid, cells)
+
+
+def blind_zone_m(intrinsics: Intrinsics, mount: Extrinsics) -> float:
+    """How far ahead of the robot the image's lower edge meets the ground (metres; inf if it never does)."""
+    u = np.array([intrinsics.cx])
+    v = np.array([intrinsics.height - 0.5])
+    ray_c = pixels_to_points(u, v, np.ones(1), intrinsics)[0]
+    ray_b = mount.rotation @ ray_c
+    if ray_b[2] >= -1e-9:
+        return math.inf
+    t = -mount.height / ray_b[2]
+    return float(max(0.0, mount.x + t * ray_b[0]))
+
+
+def seen_ground(frame: Frame, label: np.ndarray, mount: Extrinsics, grid: GridSpec,
+                config: SeenConfig = SeenConfig()) -> tuple[np.ndarray, np.ndarray]:
+    """Two (rows, cols) bool masks: the cells whose ground this frame's camera saw free (see the module
+    docstring), and the cells in the camera's view at all (enough of their points project into the image)."""
+    intr = frame.intrinsics
+    res = grid.resolution
+    offsets = np.array([[0.0, 0.0], [0.3, 0.3], [0.3, -0.3], [-0.3, 0.3], [-0.3, -0.3]])[:config.samples] * res
+    centres = grid.all_centres().reshape(-1, 2)
+    pts = (centres[None, :, :] + offsets[:, None, :]).reshape(-1, 2)
+    u, v, z = project_body_points(projected_to_body(pts), mount, intr)
+    with np.errstate(invalid="ignore"):
+        inside = np.isfinite(u) & (u >= 0) & (u <= intr.width - 1) & (v >= 0) & (v <= intr.height - 1)
+    ui = np.where(inside, np.rint(np.nan_to_num(u)), 0).astype(np.int64)
+    vi = np.where(inside, np.rint(np.nan_to_num(v)), 0).astype(np.int64)
+    d = np.asarray(frame.depth, dtype=np.float64)[vi, ui]
+    measured = inside & np.isfinite(d) & (d > 0)
+    surface = camera_to_body(pixels_to_points(ui, vi, np.where(measured, d, 1.0), intr), mount)
+    cam = np.array([mount.x, mount.y])
+    r_cell = np.hypot(pts[:, 0] - cam[0], pts[:, 1] - cam[1])
+    r_seen = np.hypot(surface[:, 0] - cam[0], surface[:, 1] - cam[1])
+    on_ground = (np.abs(surface[:, 2]) <= config.height_tol_m + config.height_tol_per_m * r_cell) & \
+        (np.abs(r_seen - r_cell) <= np.maximum(config.range_tol_m, config.range_tol_rel * r_cell))
+    good = measured & on_ground & (np.asarray(label)[vi, ui] == LABEL_DRIVABLE)
+    bad = measured & ~good  # a surface off the ground (an occluder, a drop) or not drivable
+    n = len(offsets)
+    good, bad = good.reshape(n, -1), bad.reshape(n, -1)
+    # Samples without depth (a D415 drops pixels) are tolerated when most of the cell is seen;
+    # one sample that sees something other than drivable ground disqualifies the cell.
+    seen = (good.sum(axis=0) >= config.min_good) & ~bad.any(axis=0)
+    in_view = inside.reshape(n, -1).sum(axis=0) >= config.min_good  # enough of the cell can be seen at all
+    return seen.reshape(grid.shape), in_view.reshape(grid.shape)
+
+
+def build_safety_map(frame: Frame, mount: Extrinsics, config: CostmapConfig = SAFETY_COSTMAP,
+                     seen_config: SeenConfig = SeenConfig()) -> SafetyMap:
+    """The frame's safety map, at processing width, segmented by its own label, else from depth alone."""
+    small = processing_frame(frame)
+    origin = "label" if small.label is not None else "geometric"
+    label = segment(small, SegmentationConfig(origin=origin), mount)
+    costmap = build_costmap(small, label, mount, config).costmap
+    grid = costmap.grid
+    seen, in_view = seen_ground(small, label, mount, grid, seen_config)
+    depth = min(MAX_BLIND_ZONE_M, blind_zone_m(small.intrinsics, mount) + config.constrict_m + grid.resolution)
+    centres = grid.all_centres()
+    blind = ~in_view & (centres[..., 0] >= 0.0) & (centres[..., 0] <= depth) & (np.abs(centres[..., 1]) <= depth)
+    return SafetyMap(costmap, seen, _traversable(seen | blind, costmap, config.constrict_m), float(depth), blind)
+
+
+def _traversable(ground: np.ndarray, costmap: Costmap, radius_m: float) -> np.ndarray:
+    """Cells whose disk of ``radius_m`` lies on ``ground`` or obstacles (and that are not occupied). The robot's own
+    footprint (the disk at the origin, and behind it) counts as ground; the rest of off-grid as unseen."""
+    grid = costmap.grid
+    centres = grid.all_centres()
+    here = np.hypot(centres[..., 0], centres[..., 1]) <= radius_m  # where the robot stands now
+    occupied = costmap.cells == OCCUPIED
+    ok = (ground | here) & ~occupied
+    r = int(math.ceil(radius_m / grid.resolution))
+    if r == 0:
+        return ok
+    padded = np.zeros((grid.rows + 2 * r, grid.cols + 2 * r), np.uint8)
+    # Obstacles are already inflated by the radius (a centre outside them clears them): their cells count as
+    # known for the footprint, or the clearance would be counted twice.
+    padded[r:-r, r:-r] = ok | occupied
+    behind = max(0, int(round(-grid.x_min / grid.resolution)))  # rows of the grid behind the origin
+    if behind < r:
+        y = grid.y_min + (np.arange(-r, grid.cols + r) + 0.5) * grid.resolution
+        padded[:r - behind, np.abs(y) <= radius_m + grid.resolution] = 1  # the robot's own footprint
+    eroded = cv2.erode(padded, disk(radius_m / grid.resolution), borderType=cv2.BORDER_CONSTANT, borderValue=0)
+    return (eroded[r:-r, r:-r] > 0) & ok
+
+
+def safety_costmap(frame: Frame, mount: Extrinsics, config: CostmapConfig = SAFETY_COSTMAP) -> SafetyMap:
+    """What a path is checked against: :func:`build_safety_map` (kept under this name for bench)."""
+    return build_safety_map(frame, mount, config)
+
+
+def check_path(safety: SafetyMap | Costmap, nodes: np.ndarray) -> tuple[bool, str]:
+    """Whether the path from the robot (the origin) through ``nodes`` (N >= 1; x, y in metres, projected body
+    frame) is safe by the rules of the module docstring; the reason when it is not.
+
+    A bare :class:`Costmap` (tests, tools) is checked as if its FREE cells were the traversable ones."""
+    if isinstance(safety, Costmap):
+        free = safety.cells == FREE
+        safety = SafetyMap(safety, free, free & (safety.cells != OCCUPIED), 0.0)
+    pts = np.asarray(nodes, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[0] < 1 or pts.shape[1] < 2:
+        return False, f"the path has the wrong shape {pts.shape}"
+    chain = np.vstack([[0.0, 0.0], pts[:, :2]])
     if not np.isfinite(chain).all():
         return False, "the path has non-finite points"
-    clear = pad_mask(costmap.cells != OCCUPIED, outside=True)
-    ok = segments_free(clear, costmap.grid, chain[:-1], chain[1:])
-    if ok.all():
-        return True, ""
-    return False, f"segment {int(np.flatnonzero(~ok)[0]) + 1} crosses an obstacle"
+    grid = safety.grid
+    seg = np.diff(chain, axis=0)
+    seg_len = np.hypot(seg[:, 0], seg[:, 1])
+    if seg_len.sum() > 4.0 * math.hypot(grid.x_max - grid.x_min, grid.y_max - grid.y_min):
+        return False, "the path is far longer than the planning window"
+    step = _STEP_CELLS * grid.resolution
+    counts = np.maximum(1, np.ceil(seg_len / step).astype(np.int64))
+    owner = np.repeat(np.arange(len(seg)), counts)
+    frac = (np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts) + 1) / counts[owner]
+    samples = chain[owner] + seg[owner] * frac[:, None]
+    arc = np.concatenate([[0.0], np.cumsum(seg_len)])[owner] + seg_len[owner] * frac
+    rows, cols = grid.to_cells(samples)
+    on_grid = grid.contains(rows, cols)
+    where = lambda k: f"segment {int(owner[k]) + 1} at ({samples[k, 0]:.2f}, {samples[k, 1]:.2f})"  # noqa: E731
+    if not on_grid.all():
+        k = int(np.flatnonzero(~on_grid)[0])
+        side = "behind the robot" if samples[k, 0] < grid.x_min else "outside the camera's planning window"
+        return False, f"{where(k)} lies {side}"
+    r, c = rows, cols
+    occupied = safety.cells[r, c] == OCCUPIED
+    if occupied.any():
+        k = int(np.flatnonzero(occupied)[0])
+        return False, f"{where(k)} crosses an obstacle"
+    ok = safety.traversable[r, c]
+    if not ok.all():
+        k = int(np.flatnonzero(~ok)[0])
+        what = "unseen ground (the camera did not see it free)" if not (safety.seen[r[k], c[k]] or (
+            safety.blind is not None and safety.blind[r[k], c[k]])) else "ground too near unseen ground for the robot's footprint"
+        return False, f"{where(k)} crosses {what}"
+    return True, ""
 
 
 @dataclass
@@ -101,7 +291,7 @@ class GuardedPlanner:
             return GuardedPlan(None, f"no camera mounting: {err}", timings)
         timings["calibration"] = time.perf_counter() - t
 
-        def build() -> tuple[Costmap, float]:
+        def build() -> tuple[SafetyMap, float]:
             t0 = time.perf_counter()
             return safety_costmap(frame, mount, self.costmap_config), time.perf_counter() - t0
 
@@ -114,7 +304,7 @@ class GuardedPlanner:
             timings["safety_costmap"] = build_s  # on the worker, overlapping the planner
         return self.check(frame, goal, mount, costmap, path, timings)
 
-    def check(self, frame: Frame, goal: Pose2D, mount: Extrinsics, costmap: Costmap, path: DecodedPath,
+    def check(self, frame: Frame, goal: Pose2D, mount: Extrinsics, costmap: SafetyMap, path: DecodedPath,
               timings: dict | None = None) -> GuardedPlan:
         """The second half of :meth:`plan`: the planner's ``path`` against this frame's ``costmap``, and the
         fallback when it fails (bench's pipelined run calls it with a costmap built on another thread)."""
@@ -127,11 +317,30 @@ class GuardedPlanner:
         if self.fallback is None:
             return GuardedPlan(None, reason, timings, mount)
         with _Stage(timings, "fallback"):
-            backup = self.fallback.plan_mounted(frame, goal, mount)
+            backup = fallback_path(self.fallback, costmap, goal)
             safe, why = check_path(costmap, backup.points) if backup.ok else (False, backup.reason)
         if safe:
-            return GuardedPlan(backup, f"{reason}; fallback {self.fallback.name}", timings, mount)
+            note = f" ({backup.reason})" if backup.reason else ""
+            return GuardedPlan(backup, f"{reason}; fallback {self.fallback.name}{note}", timings, mount)
         return GuardedPlan(None, f"{reason}; fallback {self.fallback.name}: {why}", timings, mount)
+
+
+def fallback_path(fallback: ClassicalPlanner, safety: SafetyMap, goal: Pose2D) -> DecodedPath:
+    """The fallback planner's path on the safety map's own traversable cells, as 25 nodes.
+
+    Its start may be snapped across the blind zone (never through an obstacle); a goal in unseen ground
+    or cut off from the robot is replaced by the nearest traversable cell the robot can reach
+    (``reachable_goal``): the chair moves toward the goal over what it saw and replans as it sees more.
+    The path message keeps the requested goal; the reason says it was shortened."""
+    planner = make_planner(fallback.name, max_start_snap_m=MAX_BLIND_ZONE_M, reachable_goal=True)
+    result = planner.plan(safety.planning_costmap(), (0.0, 0.0), goal)
+    if not result.ok:
+        return DecodedPath.invalid(f"{fallback.name}: {result.reason}")
+    path = nodes_to_path(resample_path(result.path))
+    if result.goal_replaced:
+        path = DecodedPath(path.points, path.ok, f"goal moved to ({result.goal[0]:.2f}, {result.goal[1]:.2f}), "
+                                                 "the nearest seen reachable ground")
+    return path
 
 
 class _Stage:

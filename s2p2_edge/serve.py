@@ -3,41 +3,63 @@
 What a controller can rely on:
 
 * A path message is published for every planned frame, in order, with ``valid`` true only when the
-  path passed the safety check: every segment, from the robot through all 25 nodes, stays out of the
-  cells that the same frame's depth shows occupied (PPG's Algorithm 1, obstacles inflated by the
-  robot's radius). A learned path that fails it is replaced by the fallback (``--fallback astar``:
-  PPG's planner on that costmap, itself checked) or published invalid (``--fallback blocked``).
-* If no valid path has gone out for ``deadline`` seconds (3 frame periods by default), an explicitly
-  invalid path (a stop) is published, and again every deadline until valid paths resume.
-* Without a goal, status says 'no goal' and no path is published.
+  path passed the safety check against **that frame** (:mod:`s2p2_edge.safety`): from the robot
+  through all 25 nodes it stays on the planning grid in front of the robot (never off the grid or
+  behind it), out of every cell the frame's depth shows occupied (PPG's Algorithm 1, obstacles
+  inflated by the robot's radius), and, with the robot's whole footprint, on ground the camera saw
+  free in that frame; the only exception is the blind zone just ahead of the robot, below the
+  image's lower edge (at most 2 m deep). A learned path that fails it is replaced by the fallback
+  (``--fallback astar``: A* on the check's own traversable cells, toward the goal or, when the goal
+  lies in unseen ground, to the nearest seen ground the robot can reach; itself checked) or
+  published invalid (``--fallback blocked``).
+* Every path message carries ``age_ns``, the age of its frame when it was published. A frame older
+  than the deadline (a frozen or stalled process) is never planned on as valid: its path goes out
+  invalid ('frame too old').
+* If no valid path has gone out for ``deadline`` seconds (3 frame periods, at least 0.25 s, by
+  default), an explicitly invalid path (a stop) is published, and again every deadline until valid
+  paths resume. The deadline is fixed, not derived from the pipeline's speed: it bounds how far the
+  chair drives on its last valid path (see :data:`MIN_DEFAULT_DEADLINE_S`); status reports
+  ``pipeline_slower_than_deadline`` when the end-to-end p99 exceeds it.
+* Without a goal, status says 'no goal' and no path is published. Goals outside the planning window
+  (the costmap's grid, not at the robot) are refused at the command line and on the goal topic, and
+  world goals farther than ``max_world_goal_m`` from the robot; every rejected goal or odometry
+  message is counted by reason on status (``rejected``), with at most one note per topic every 0.5 s,
+  and none can stop goal handling.
 * World goals (``"frame": "world"`` or ``--goal-world``) need the robot's pose on the ``odom`` topic.
   Serve plans a route (on ``--map`` with the global planner, else the straight line), cuts it into
   intermediate goals in the camera's view (Algorithm 2), plans locally toward the current one in
   the projected body frame, switches to the next when it is reached and reports progress in status.
   When odometry is older than ``odom_timeout_s`` every frame's path goes out invalid ('odometry
   stale'), and so does every frame's while the route is planned on its own thread ('planning the
-  route'); a route that cannot be planned is reported in status ('route failed: ...') and the goal
-  dropped; reaching the final goal publishes one invalid path with the reason 'goal reached' and
-  ends the route.
-* A controller must still enforce its own deadline on the ``path`` topic: a hung planner process can
-  keep its liveliness token alive.
+  route') or while its current goal lies behind the robot ('turn toward it'); a route that cannot be
+  planned (bounded in time and memory) is reported in status ('route failed: ...', ``route.failed``
+  the outcome's code) and the goal dropped; reaching the final goal publishes one invalid path with
+  the reason 'goal reached' and ends the route.
+* A thread that fails (capture, watchdog, the planning loop) makes serve publish a stop, report it on
+  status (``failure``) and exit 1, so that systemd restarts it.
+* A controller must still enforce its own deadline on the ``path`` topic (a frozen process publishes
+  nothing, not even a stop): stop when no valid path arrived within the deadline, when a valid
+  path's ``age_ns`` plus its time in transit and since arrival exceeds it, or when the liveliness
+  token disappears.
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import math
 import queue
 import signal
-import sys
 import threading
 import time
+from collections import Counter
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from .frame import Frame
 from .geometry import Extrinsics, GeometryError, Pose2D
+from .goals import GoalError, check_local_goal
 from .messages import (STOP_SEQ, GoalMessage, MessageError, PathMessage, PoseMessage, encode_binary, encode_json,
                        encode_ros_path, parse_goal, parse_odometry)
 from .engine import EngineConfig
@@ -51,7 +73,18 @@ from .safety import SAFETY_COSTMAP, GuardedPlanner
 from .sources import END_OF_STREAM, FrameSource, SourceError, SourceUnavailable
 from .transport import Topics, ZenohOptions, open_session
 
+log = logging.getLogger(__name__)
+
 ENCODINGS = ("s2p2-json", "s2p2-binary", "ros2")
+#: The shortest default deadline (seconds). A fixed deadline bounds how far the chair can drive on the
+#: last valid path: at a wheelchair's top speed of about 1.5 m/s, 0.25 s is 0.38 m, inside the 0.5 m by
+#: which every obstacle is inflated. It is not derived from the pipeline's speed, because a slow
+#: pipeline must not buy itself a longer blind drive; a pipeline slower than the deadline is reported.
+MIN_DEFAULT_DEADLINE_S = 0.25
+#: Exit codes of :meth:`Server.run` (as the command line documents them).
+EXIT_OK, EXIT_FAILED, EXIT_INTERRUPTED = 0, 1, 130
+#: The shortest interval between two status notes about rejected messages (a flood must not flood status).
+REJECT_NOTE_PERIOD_S = 0.5
 
 
 @dataclass
@@ -69,7 +102,7 @@ class ServeConfig:
     odom_timeout_s: float = 0.5  # older odometry stops route planning
     mount: Extrinsics | None = None  # the camera's mounting; None: the frame's own, else fitted to the ground
     fallback: str = "astar"  # a PPG planner name, or 'blocked'
-    deadline_s: float | None = None  # default: 3 frame periods
+    deadline_s: float | None = None  # default: 3 frame periods, at least MIN_DEFAULT_DEADLINE_S
     frames: int | None = None
     realtime: bool = False  # drop frames like a live camera (live sources always do)
     status_period_s: float = 1.0
@@ -77,13 +110,27 @@ class ServeConfig:
     ort_profile: str | None = None  # onnxruntime's own per-operator profile (file prefix)
     engine: EngineConfig = field(default_factory=EngineConfig)  # providers, threads, TensorRT FP16
     zenoh: ZenohOptions = field(default_factory=ZenohOptions)
+    insecure: bool = False  # the operator allowed plain (non-TLS) endpoints beyond loopback; status says so
+    max_world_goal_m: float = 200.0  # world goals farther than this from the robot are refused
     costmap: CostmapConfig = SAFETY_COSTMAP  # what paths are checked against (see s2p2_edge.safety)
+
+    def __post_init__(self) -> None:
+        for name in ("range_m", "reach_m", "odom_timeout_s", "status_period_s", "max_world_goal_m"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be finite and positive, got {value!r}")
+        if self.deadline_s is not None and not (math.isfinite(self.deadline_s) and self.deadline_s > 0):
+            raise ValueError(f"deadline_s must be finite and positive, got {self.deadline_s!r}")
+        if self.encoding not in ENCODINGS:
+            raise ValueError(f"encoding must be one of {', '.join(ENCODINGS)}")
+        if self.goal is not None:
+            check_local_goal(self.goal, self.costmap.grid)
+        if self.insecure and not self.zenoh.insecure:  # one switch: the session allows what the config says
+            self.zenoh = replace(self.zenoh, insecure=True)
 
 
 class Server:
     def __init__(self, config: ServeConfig, source: FrameSource) -> None:
-        if config.encoding not in ENCODINGS:
-            raise ValueError(f"encoding must be one of {', '.join(ENCODINGS)}")
         self.config, self.source = config, source
         engine = replace(config.engine, profile_prefix=config.ort_profile) if config.ort_profile else config.engine
         self.planner = make_path_planner(config.model, extrinsics=config.mount, engine=engine)
@@ -92,25 +139,35 @@ class Server:
         self.guard = GuardedPlanner(self.planner, fallback, config.costmap)
         self.topics = Topics.for_robot(config.robot, config.prefix)
         self.stop_event = threading.Event()
+        self.signal: int | None = None  # the signal that stopped serve (SIGINT -> exit 130)
         self._frames: queue.Queue = queue.Queue(maxsize=1)
+        self._lock = threading.RLock()  # guards every field below that more than one thread touches
         self.dropped = 0
         self.capture_error: SourceError | None = None
+        self.failure: str | None = None  # a thread that failed: serve stops, exit 1 (systemd restarts it)
         self.published = 0
         self.state = "starting"
         self.last_reason = ""
+        self.rejected: Counter = Counter()  # rejected messages by topic and reason
+        self._last_reject_note: dict[str, float] = {}  # per topic
         self._goal: Pose2D | None = config.goal
         self._world_goal: Pose2D | None = config.world_goal if config.goal is None else None
         self._route: Route | None = None
         self._route_job: tuple[Pose2D, threading.Thread] | None = None  # the goal being planned for
         self._route_status: dict | None = None
         self._odom: tuple[PoseMessage, float] | None = None  # the latest pose and its arrival (monotonic s)
-        self._last_odom_note = -math.inf
         self.navigator = Navigator(config.route_map, GlobalPlanner(config.global_planner), config.range_m,
-                                   config.reach_m, config.reach_m)
+                                   config.reach_m, config.reach_m, max_distance_m=config.max_world_goal_m)
         self._last_valid = time.monotonic()
         self._last_stop = 0.0
-        self._lock = threading.Lock()
         self._period = 1.0 / 30.0
+
+    @property
+    def deadline_s(self) -> float:
+        """Seconds without a valid path before a stop; also the oldest a frame may be to be planned on."""
+        if self.config.deadline_s is not None:
+            return self.config.deadline_s
+        return max(3.0 * self._period, MIN_DEFAULT_DEADLINE_S)
 
     # -- zenoh ----------------------------------------------------------------------
 
@@ -132,37 +189,61 @@ class Server:
         self.token = self.session.liveliness().declare_token(self.topics.alive)
 
     def _on_goal(self, sample) -> None:
+        """zenoh's callback thread: never raises; every rejection is counted and (rate-limited) reported."""
         try:
             goal = parse_goal(sample.payload.to_bytes(), str(sample.encoding))
             self._accept_goal(goal)
-        except MessageError as err:
-            self._status_now(f"goal rejected: {err}")
+        except (MessageError, GoalError) as err:
+            self._reject("goal", str(err))
+        except Exception as err:  # noqa: BLE001 - a bug must not silently kill goal handling
+            log.exception("goal handling failed")
+            self._reject("goal", f"internal error: {type(err).__name__}: {err}")
 
     def _on_odom(self, sample) -> None:
         try:
             pose = parse_odometry(sample.payload.to_bytes(), str(sample.encoding))
         except MessageError as err:
-            now = time.monotonic()
-            if now - self._last_odom_note > 1.0:  # a broken 50 Hz stream must not flood the status topic
-                self._last_odom_note = now
-                self._status_now(f"odometry rejected: {err}")
+            self._reject("odometry", str(err))
+            return
+        except Exception as err:  # noqa: BLE001
+            log.exception("odometry handling failed")
+            self._reject("odometry", f"internal error: {type(err).__name__}: {err}")
             return
         with self._lock:
             self._odom = (pose, time.monotonic())
 
+    def _reject(self, topic: str, why: str) -> None:
+        """Counts a rejected message; at most one status note per topic and REJECT_NOTE_PERIOD_S."""
+        key = f"{topic}: {why.split(':')[0][:80]}"
+        now = time.monotonic()
+        with self._lock:
+            self.rejected[key] += 1
+            if len(self.rejected) > 64:  # bounded, whatever the reasons
+                self.rejected = Counter(dict(self.rejected.most_common(32)))
+            due = now - self._last_reject_note.get(topic, -math.inf) >= REJECT_NOTE_PERIOD_S
+            if due:
+                self._last_reject_note[topic] = now
+        if due:
+            self._status_now(f"{topic} rejected: {why}")
+
     def _accept_goal(self, goal: GoalMessage) -> None:
-        grid = self.config.costmap.grid
         if goal.frame == "world":
-            if self._fresh_odometry() is None:
+            robot = self._fresh_odometry()
+            if robot is None:
                 raise MessageError(f"a world-frame goal needs the robot's pose on {self.topics.odom} "
                                    f"(none newer than {self.config.odom_timeout_s:g} s)")
+            distance = math.hypot(goal.x - robot.x, goal.y - robot.y)
+            if distance > self.config.max_world_goal_m:
+                raise GoalError(f"world goal is {distance:.0f} m from the robot, beyond the limit of "
+                                f"{self.config.max_world_goal_m:g} m")
+            if distance < self.config.reach_m:
+                raise GoalError(f"world goal is {distance:.2f} m from the robot: already reached")
             self._set_goals(None, Pose2D(goal.x, goal.y, goal.theta))
             self._status_now("world goal accepted")
             return
-        if not (grid.x_min <= goal.x <= grid.x_max and grid.y_min <= goal.y <= grid.y_max):
-            raise MessageError(f"goal ({goal.x:.2f}, {goal.y:.2f}) is outside the planner's range "
-                               f"(x {grid.x_min:g}..{grid.x_max:g} m, y {grid.y_min:g}..{grid.y_max:g} m)")
-        self._set_goals(Pose2D(goal.x, goal.y, goal.theta), None)
+        local = Pose2D(goal.x, goal.y, goal.theta)
+        check_local_goal(local, self.config.costmap.grid)
+        self._set_goals(local, None)
         self._status_now("goal accepted")
 
     def _set_goals(self, goal_pb: Pose2D | None, goal_world: Pose2D | None) -> None:
@@ -178,7 +259,34 @@ class Server:
             return None
         return Pose2D(odom[0].x, odom[0].y, odom[0].theta)
 
+    def _set_state(self, state: str, reason: str | None = None) -> None:
+        with self._lock:
+            self.state = state
+            if reason is not None:
+                self.last_reason = reason
+
     # -- threads ----------------------------------------------------------------------
+
+    def _thread(self, target, name: str) -> threading.Thread:
+        """A daemon thread whose failure stops serve: a stop goes out, status says why, run() returns 1."""
+        def run() -> None:
+            try:
+                target()
+            except Exception as err:  # noqa: BLE001 - any failure of a thread is fatal, and said so
+                log.exception("the %s thread failed", name)
+                self._fail(f"the {name} thread failed: {type(err).__name__}: {err}")
+        return threading.Thread(target=run, name=name, daemon=True)
+
+    def _fail(self, why: str) -> None:
+        with self._lock:
+            if self.failure is None:
+                self.failure = why
+        self.stop_event.set()
+        try:
+            self._publish_stop(f"serve failed: {why}")
+            self._status_now(f"serve failed: {why}")
+        except Exception:  # noqa: BLE001 - the session itself may be what failed
+            log.exception("could not publish the stop after a failure")
 
     def _capture(self) -> None:
         """Reads the source; the newest frame wins (live, --realtime) or every frame waits its turn."""
@@ -186,46 +294,53 @@ class Server:
         pace = self.config.realtime and self.source.kind in ("synthetic", "dir")  # files pace themselves (SDK)
         next_at = time.monotonic()
         count = 0
-        while not self.stop_event.is_set():
-            if pace:
-                next_at += self._period
-                self.stop_event.wait(max(0.0, next_at - time.monotonic()))
-            try:
-                item = self.source.read()
-            except SourceUnavailable as err:  # the source reconnects with its own back-off; status says so
-                self.state, self.last_reason = "camera unavailable", str(err)
-                self.stop_event.wait(0.05)
-                continue
-            except SourceError as err:  # a corrupt recording, an undecodable frame: stop serving, say why
-                self.capture_error = err
-                break
-            if item is END_OF_STREAM:
-                break
+        try:
             while not self.stop_event.is_set():
+                if pace:
+                    next_at += self._period
+                    self.stop_event.wait(max(0.0, next_at - time.monotonic()))
                 try:
-                    self._frames.put((item, time.time_ns()), timeout=0.1 if not drop else 0)
+                    item = self.source.read()
+                except SourceUnavailable as err:  # the source reconnects with its own back-off; status says so
+                    self._set_state("camera unavailable", str(err))
+                    self.stop_event.wait(0.05)
+                    continue
+                except SourceError as err:  # a corrupt recording, an undecodable frame: stop serving, say why
+                    self.capture_error = err
                     break
-                except queue.Full:
-                    if drop:
-                        try:
-                            self._frames.get_nowait()
-                            self.dropped += 1
-                        except queue.Empty:
-                            pass
-            count += 1
-            if self.config.frames is not None and count >= self.config.frames:
-                break
-        self._frames.put(None)  # end of stream
+                if item is END_OF_STREAM:
+                    break
+                entry = (item, time.time_ns(), time.monotonic())
+                while not self.stop_event.is_set():
+                    try:
+                        self._frames.put(entry, timeout=0.1 if not drop else 0)
+                        break
+                    except queue.Full:
+                        if drop:
+                            try:
+                                self._frames.get_nowait()
+                                with self._lock:
+                                    self.dropped += 1
+                            except queue.Empty:
+                                pass
+                count += 1
+                if self.config.frames is not None and count >= self.config.frames:
+                    break
+        finally:
+            self._frames.put(None)  # end of stream, also when this thread fails
 
     def _watchdog(self) -> None:
         next_status = time.monotonic()
         while not self.stop_event.wait(0.02):
             now = time.monotonic()
-            deadline = self.config.deadline_s or 3 * self._period
-            active = self._goal is not None or self._world_goal is not None
-            if active and now - self._last_valid > deadline and now - self._last_stop > deadline:
+            deadline = self.deadline_s
+            with self._lock:
+                active = self._goal is not None or self._world_goal is not None
+                late = now - self._last_valid > deadline and now - self._last_stop > deadline
+            if active and late:
                 self._publish_stop(f"no valid path for {deadline:.2f} s: stop")
-                self._last_stop = now
+                with self._lock:
+                    self._last_stop = now
             if now >= next_status:
                 self._status_now()
                 next_status = now + self.config.status_period_s
@@ -239,11 +354,13 @@ class Server:
     def _publish(self, msg: PathMessage) -> None:
         msg.publish_ns = time.time_ns()
         self.path_pub.put(self._encode(msg))
-        self.published += 1
+        with self._lock:
+            self.published += 1
 
     def _publish_stop(self, reason: str) -> None:
-        goal = self._goal.as_array() if self._goal is not None else (0.0, 0.0, 0.0)
-        self.state, self.last_reason = "stopped", reason
+        with self._lock:
+            goal = self._goal.as_array() if self._goal is not None else (0.0, 0.0, 0.0)
+        self._set_state("stopped", reason)
         self._publish(PathMessage(seq=STOP_SEQ, capture_ns=time.time_ns(), publish_ns=0,
                                   goal=tuple(map(float, goal)), valid=False, reason=reason,
                                   model=self.planner.name))
@@ -251,27 +368,38 @@ class Server:
     def _status_now(self, note: str | None = None) -> None:
         summary = self.profiler.summary()
         e2e = summary.get("end_to_end", {})
-        status = {"state": self.state, "note": note or "", "reason": self.last_reason, "published": self.published,
-                  "dropped_frames": self.dropped, "model": self.planner.name,
-                  "provider": getattr(getattr(self.planner, "engine", None), "provider", "classical"),
-                  "latency_ms": {k: e2e.get(f"{k}_ms") for k in ("p50", "p90", "p99", "max")},
-                  "stages_p50_ms": {name: st["p50_ms"] for name, st in summary.items()},
-                  "fps": self.profiler.throughput() or 0.0}
-        if self._route_status is not None:
-            status["route"] = self._route_status
+        p99 = e2e.get("p99_ms")
+        with self._lock:
+            status = {"state": self.state, "note": note or "", "reason": self.last_reason,
+                      "published": self.published, "dropped_frames": self.dropped,
+                      "rejected": dict(self.rejected), "rejected_total": sum(self.rejected.values()),
+                      "failure": self.failure}
+            route = self._route_status
+        deadline = self.deadline_s
+        status.update({
+            "model": self.planner.name, "provider": getattr(getattr(self.planner, "engine", None), "provider",
+                                                            "classical"),
+            "insecure": self.config.insecure, "deadline_s": round(deadline, 4),
+            "pipeline_slower_than_deadline": bool(p99 is not None and p99 / 1e3 > deadline),
+            "latency_ms": {k: e2e.get(f"{k}_ms") for k in ("p50", "p90", "p99", "max")},
+            "stages_p50_ms": {name: st["p50_ms"] for name, st in summary.items()},
+            "fps": self.profiler.throughput() or 0.0})
+        if route is not None:
+            status["route"] = route
         self.status_pub.put(json.dumps(status).encode())
 
     # -- the loop ----------------------------------------------------------------------
 
     def run(self) -> int:
+        """Serves until the source ends or a signal arrives: 0, 1 when the camera or a thread failed (said in
+        ``capture_error`` / ``failure`` and on status), 130 when stopped by SIGINT."""
         self._open()
         info = self.source.info()
         self._period = 1.0 / (info.fps or 30.0)
-        threads = [threading.Thread(target=self._capture, name="capture", daemon=True),
-                   threading.Thread(target=self._watchdog, name="watchdog", daemon=True)]
+        threads = [self._thread(self._capture, "capture"), self._thread(self._watchdog, "watchdog")]
         for t in threads:
             t.start()
-        self.state = "running"
+        self._set_state("running")
         try:
             while not self.stop_event.is_set():
                 t_wait = time.perf_counter()
@@ -281,11 +409,17 @@ class Server:
                     continue
                 if item is None:
                     break
-                frame, read_ns = item
-                self._step(frame, time.perf_counter() - t_wait, read_ns)
+                frame, read_ns, read_mono = item
+                self._step(frame, time.perf_counter() - t_wait, read_ns, read_mono)
+        except Exception as err:  # noqa: BLE001 - the planning loop itself: stop the chair, say why, exit 1
+            log.exception("the planning loop failed")
+            self._fail(f"the planning loop failed: {type(err).__name__}: {err}")
         finally:
             self.stop_event.set()
-            self._status_now("shutting down")
+            try:
+                self._status_now("shutting down")
+            except Exception:  # noqa: BLE001
+                log.exception("could not publish the last status")
             for t in threads:
                 t.join(timeout=1.0)
             self.token.undeclare()
@@ -295,53 +429,72 @@ class Server:
             engine = getattr(self.planner, "engine", None)
             report = engine.close() if engine is not None else None
             if report:
-                print(f"onnxruntime profile: {report}")
-        if self.capture_error is not None:
-            print(f"s2p2-edge serve: error: the camera failed: {self.capture_error}", file=sys.stderr)
-            return 1
-        return 0
+                log.info("onnxruntime profile: %s", report)
+        if self.failure is not None or self.capture_error is not None:
+            return EXIT_FAILED  # the command line says why (failure_message)
+        return EXIT_INTERRUPTED if self.signal == signal.SIGINT else EXIT_OK
 
-    def _step(self, frame: Frame, capture_wait_s: float, read_ns: int) -> None:
+    def failure_message(self) -> str | None:
+        """Why :meth:`run` returned 1, in one line (None when it did not)."""
+        if self.failure is not None:
+            return f"serve failed: {self.failure}"
+        if self.capture_error is not None:
+            return f"the camera failed: {self.capture_error}"
+        return None
+
+    def _step(self, frame: Frame, capture_wait_s: float, read_ns: int, read_mono: float) -> None:
         with self._lock:
             goal, world_goal = self._goal, self._world_goal
         timer = FrameTimer()
         timer.add("capture_wait", capture_wait_s)
+        deadline = self.deadline_s
+        age = time.monotonic() - read_mono
+        if (goal is not None or world_goal is not None) and age > deadline:
+            # A frame that waited longer than the deadline (a frozen process, a stalled loop) is not what the
+            # camera sees now: never planned on as valid.
+            self._set_state("stale frame")
+            self._publish_invalid(frame, f"frame too old: {age:.2f} s > deadline {deadline:.2f} s", read_mono)
+            return
         if world_goal is not None:
             with timer.stage("route"):
-                goal = self._route_goal(frame, world_goal)
+                goal = self._route_goal(frame, world_goal, read_mono)
             if goal is None:
                 return
         if goal is None:
-            self.state = "no goal"
+            self._set_state("no goal")
             return
         plan = self.guard.plan(frame, goal)
         for stage, seconds in plan.timings.items():
             timer.add(stage, seconds)
         path, reason = plan.path, plan.reason
         valid = path is not None
-        self.state, self.last_reason = ("planning" if valid else "blocked"), reason
+        age = time.monotonic() - read_mono
+        if valid and age > deadline:
+            valid, reason = False, f"frame too old after planning: {age:.2f} s > deadline {deadline:.2f} s"
+        self._set_state("planning" if valid else "blocked", reason)
         points = path.points.astype(np.float32) if valid else np.zeros((0, 3), np.float32)
         msg = PathMessage(seq=frame.seq, capture_ns=frame.timestamp_ns, publish_ns=time.time_ns(),
                           goal=(goal.x, goal.y, goal.theta), valid=valid, reason=reason, model=self.planner.name,
-                          points=points)
+                          points=points, age_ns=int(age * 1e9))
         with timer.stage("serialise"):
             payload = self._encode(msg)
         with timer.stage("publish"):
             self.path_pub.put(payload)
+        with self._lock:
             self.published += 1
-        if valid:
-            self._last_valid = time.monotonic()
+            if valid:
+                self._last_valid = time.monotonic()
         timer.add("end_to_end", max(0.0, (msg.publish_ns - latency_origin(frame.timestamp_ns, read_ns)) / 1e9))
         self.profiler.record(timer.durations, seq=frame.seq, valid=valid)
 
-    def _route_goal(self, frame: Frame, world_goal: Pose2D) -> Pose2D | None:
+    def _route_goal(self, frame: Frame, world_goal: Pose2D, read_mono: float) -> Pose2D | None:
         """This frame's local goal (projected body frame) on the route to ``world_goal``, or None after
         publishing this frame's path as invalid with the reason."""
         robot = self._fresh_odometry()
         if robot is None:
-            self.state = "no odometry"
+            self._set_state("no odometry")
             self._publish_invalid(frame, f"odometry stale: no pose on {self.topics.odom} newer than "
-                                         f"{self.config.odom_timeout_s:g} s")
+                                         f"{self.config.odom_timeout_s:g} s", read_mono)
             return None
         with self._lock:
             route, job = self._route, self._route_job
@@ -350,33 +503,47 @@ class Server:
                 try:
                     mount = frame_mounting(frame, self.planner.extrinsics)
                 except GeometryError as err:
-                    self._route_failed(world_goal, f"no camera mounting: {err}")
+                    self._route_failed(world_goal, f"no camera mounting: {err}", "no_mounting")
                     return None
                 worker = threading.Thread(target=self._plan_route, args=(robot, world_goal, frame.intrinsics, mount),
                                           name="route", daemon=True)
                 with self._lock:
                     self._route_job = (world_goal, worker)
                 worker.start()
-            self.state = "planning route"
-            self._publish_invalid(frame, "planning the route")
+            self._set_state("planning route")
+            self._publish_invalid(frame, "planning the route", read_mono)
             return None
         state = route.update(robot)
-        self._route_status = route.progress(state)
+        with self._lock:
+            self._route_status = route.progress(state)
         if state.done:
             with self._lock:
                 self._world_goal = None
-            self.state = "goal reached"
-            self._publish_invalid(frame, "goal reached")
+            self._set_state("goal reached")
+            self._publish_invalid(frame, "goal reached", read_mono)
             self._status_now("goal reached")
             return None
-        return state.goal_pb
+        goal = state.goal_pb
+        if goal.x <= 0.0:  # behind or beside the robot: the controller turns toward it first
+            self._set_state("turn toward the route")
+            self._publish_invalid(frame, f"route's local goal not plannable: ({goal.x:.2f}, {goal.y:.2f}) is "
+                                         "behind the robot; turn toward it", read_mono)
+            return None
+        # A goal ahead but a little beyond the window (Algorithm 2 spaces goals by the camera's range) is
+        # planned toward: the planner moves it to the nearest ground it saw, and the check still applies.
+        return goal
 
     def _plan_route(self, robot: Pose2D, world_goal: Pose2D, intrinsics, mount) -> None:
-        """The route thread: global path and Algorithm 2; the result counts only if the goal still holds."""
+        """The route thread: global path and Algorithm 2; the result counts only if the goal still holds.
+        Whatever goes wrong is reported as a failed route, never a silent thread death."""
         try:
             route = self.navigator.plan(robot, world_goal, intrinsics, mount)
         except RouteError as err:
-            self._route_failed(world_goal, str(err))
+            self._route_failed(world_goal, str(err), getattr(err, "code", "internal"))
+            return
+        except Exception as err:  # noqa: BLE001 - a bug or resource error: the goal is dropped, and said so
+            log.exception("route planning failed")
+            self._route_failed(world_goal, f"internal error: {type(err).__name__}: {err}", "internal")
             return
         with self._lock:
             if self._world_goal != world_goal:  # a new goal arrived meanwhile
@@ -384,19 +551,25 @@ class Server:
             self._route = route  # from here on only the main thread touches it
         self._status_now(f"route planned: {len(route.goals)} goals over {route.length_m:.1f} m")
 
-    def _route_failed(self, world_goal: Pose2D, why: str) -> None:
+    def _route_failed(self, world_goal: Pose2D, why: str, code: str = "internal") -> None:
+        """The goal is dropped and status says why (``route.failed``: the typed outcome's code)."""
         with self._lock:
             if self._world_goal != world_goal:
                 return
             self._world_goal = None
-        self.state, self.last_reason = "route failed", f"route failed: {why}"
+            self._route_job = None
+            self._route_status = {"done": False, "failed": code, "reason": why}
+        self._set_state("route failed", f"route failed: {why}")
         self._status_now(f"route failed: {why}")
 
-    def _publish_invalid(self, frame: Frame, reason: str) -> None:
+    def _publish_invalid(self, frame: Frame, reason: str, read_mono: float | None = None) -> None:
         """This frame's path message, invalid (the controller stops), with the reason."""
-        self.last_reason = reason
+        with self._lock:
+            self.last_reason = reason
+        age = int((time.monotonic() - read_mono) * 1e9) if read_mono is not None else 0
         self._publish(PathMessage(seq=frame.seq, capture_ns=frame.timestamp_ns, publish_ns=0,
-                                  goal=(0.0, 0.0, 0.0), valid=False, reason=reason, model=self.planner.name))
+                                  goal=(0.0, 0.0, 0.0), valid=False, reason=reason, model=self.planner.name,
+                                  age_ns=age))
 
 
 def latency_origin(capture_ns: int, read_ns: int, max_age_ns: int = 5_000_000_000) -> int:
@@ -408,6 +581,7 @@ def latency_origin(capture_ns: int, read_ns: int, max_age_ns: int = 5_000_000_00
 
 def install_signal_handlers(server: Server) -> None:
     def stop(signum, _frame):
+        server.signal = signum
         server.stop_event.set()
     signal.signal(signal.SIGINT, stop)
     signal.signal(signal.SIGTERM, stop)

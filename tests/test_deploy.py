@@ -549,7 +549,8 @@ def test_serve_toml_gives_the_intended_values():
     assert args.camera == "realsense" and (args.width, args.height, args.fps) == (640, 480, 30)
     assert args.frames is None and args.goal is None and args.deadline is None and args.prefix is None
     assert args.fallback == "astar" and args.encoding == "s2p2-json" and args.robot == "wheelchair"
-    assert args.mode == "peer" and args.connect == [] and args.listen == ["tcp/0.0.0.0:7447"]
+    assert args.mode == "peer" and args.connect == [] and args.listen == ["tcp/127.0.0.1:7447"]
+    assert args.insecure is False and args.max_world_goal == 200.0
     assert args.multicast_scouting is False and args.zenoh_config is None
     assert args.realtime is False and args.loop is False and args.filters == ()
     assert args.goal_world is None and args.map is None and args.map_resolution is None

@@ -193,3 +193,128 @@ def test_eval_command_runs_onnx_models_and_classical_planners(tmp_path):
     assert result["tc"] == pytest.approx(result["teacher_tc"], abs=1e-6)  # nodes are stored as float32
     r = run("eval", "--model", tmp_path / "missing.onnx", "--dataset", data)
     assert r.returncode == 2 and "does not exist" in r.stderr
+
+
+# --------------------------------------------------------------------------- output and input shapes at load (issue 12)
+
+
+def i3rs_graph(path, dims=(25, 2), declared=None, out_type=TensorProto.FLOAT, goal_type=TensorProto.FLOAT,
+               rgb_shape=("B", 3, H, W), nodes=25):
+    """An I3RS-labelled graph whose path_nodes output is Reshape(goal @ W) to (-1, *dims), declared ``declared``."""
+    size = int(np.prod(dims))
+    ops = [helper.make_node("Cast", ["goal"], ["goal_f"], to=TensorProto.FLOAT),
+           helper.make_node("MatMul", ["goal_f", "W"], ["flat"]),
+           helper.make_node("Reshape", ["flat", "shape"], ["raw"]),
+           helper.make_node("ReduceMean", ["rgb"], ["m_rgb"], keepdims=0),
+           helper.make_node("ReduceMean", ["depth"], ["m_depth"], keepdims=0),
+           helper.make_node("Add", ["m_rgb", "m_depth"], ["m"]),
+           helper.make_node("Mul", ["m", "zero"], ["z"]),
+           helper.make_node("Add", ["raw", "z"], ["sum"]),
+           helper.make_node("Cast", ["sum"], ["path_nodes"], to=out_type)]
+    graph = helper.make_graph(
+        ops, "i3rs_shapes",
+        [helper.make_tensor_value_info("rgb", TensorProto.FLOAT, list(rgb_shape)),
+         helper.make_tensor_value_info("depth", TensorProto.FLOAT, ["B", 1, H, W]),
+         helper.make_tensor_value_info("goal", goal_type, ["B", 3])],
+        [helper.make_tensor_value_info("path_nodes", out_type, list(declared or ("B", *dims)))],
+        [helper.make_tensor("W", TensorProto.FLOAT, [3, size], np.ones(3 * size, np.float32)),
+         helper.make_tensor("shape", TensorProto.INT64, [1 + len(dims)], [-1, *dims]),
+         helper.make_tensor("zero", TensorProto.FLOAT, [], [0.0])])
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    helper.set_model_props(model, build_metadata("i3rs", ["rgb", "depth", "goal"], ["path_nodes"], H, W,
+                                                 nodes=nodes))
+    onnx.checker.check_model(model)
+    onnx.save(model, path)
+    return path
+
+
+def e3rs_graph(path, channels=2, pool=1, image=("B", 3, H, W)):
+    """An E3RS-labelled graph: path_logits = the first ``channels`` image channels, average-pooled by ``pool``."""
+    ops = [helper.make_node("Slice", ["rgb", "starts", "ends", "axes"], ["sliced"]),
+           helper.make_node("Mul", ["goal_mask", "zero"], ["z"]),
+           helper.make_node("Add", ["sliced", "z"], ["logits"]),
+           helper.make_node("AveragePool", ["logits"], ["path_logits"], kernel_shape=[pool, pool],
+                            strides=[pool, pool])]
+    graph = helper.make_graph(
+        ops, "e3rs_shapes",
+        [helper.make_tensor_value_info("rgb", TensorProto.FLOAT, list(image)),
+         helper.make_tensor_value_info("goal_mask", TensorProto.FLOAT, [image[0], 1, *image[2:]])],
+        [helper.make_tensor_value_info("path_logits", TensorProto.FLOAT, ["B", "C", "OH", "OW"])],  # inferred
+        [helper.make_tensor("starts", TensorProto.INT64, [1], [0]),
+         helper.make_tensor("ends", TensorProto.INT64, [1], [channels]),
+         helper.make_tensor("axes", TensorProto.INT64, [1], [1]),
+         helper.make_tensor("zero", TensorProto.FLOAT, [], [0.0])])
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    helper.set_model_props(model, build_metadata("e3rs", ["rgb", "goal_mask"], ["path_logits"], H, W))
+    onnx.checker.check_model(model)
+    onnx.save(model, path)
+    return path
+
+
+@pytest.mark.parametrize("dims,declared,match", [
+    ((10, 3), None, r"output path_nodes has shape \(B, 10, 3\), but an i3rs model must output \(batch, 25, 2\)"),
+    ((25, 3), None, r"shape \(B, 25, 3\).*\(batch, 25, 2\): 25 path nodes"),
+    ((50,), None, r"shape \(B, 50\)"),
+    ((25, 2), (4, 25, 2), r"shape \(4, 25, 2\)"),  # a fixed batch of 4: the runtime feeds one frame
+])
+def test_i3rs_outputs_of_the_wrong_shape_are_refused_at_load(tmp_path, dims, declared, match):
+    """Issue 12: a (B, 10, 3) model loaded, and then every frame silently fell back."""
+    model = i3rs_graph(tmp_path / "bad.onnx", dims, declared)
+    with pytest.raises(ModelError, match=match):
+        InferenceEngine(model, EngineConfig(providers=("cpu",), threads=1))
+    with pytest.raises(ModelError, match=match):
+        make_path_planner(str(model), engine=EngineConfig(providers=("cpu",), threads=1))
+
+
+def test_shapes_and_types_that_fit_load(tmp_path):
+    cpu = EngineConfig(providers=("cpu",), threads=1)
+    for name, kwargs in {"plain": {}, "batch1": dict(declared=(1, 25, 2)),
+                         "open_image": dict(rgb_shape=("B", 3, "h", "w"))}.items():
+        engine = InferenceEngine(i3rs_graph(tmp_path / f"{name}.onnx", **kwargs), cpu)
+        assert engine.run(engine.zero_inputs()).shape == (1, 25, 2)
+    engine = InferenceEngine(e3rs_graph(tmp_path / "e3rs.onnx"), cpu)
+    assert engine.run(engine.zero_inputs()).shape == (1, 2, H, W)
+    engine = InferenceEngine(e3rs_graph(tmp_path / "e3rs_open.onnx", image=("B", 3, "h", "w")), cpu)  # test run
+    assert engine.run(engine.zero_inputs()).shape == (1, 2, H, W)
+
+
+def test_e3rs_outputs_and_bad_inputs_are_refused_at_load(tmp_path):
+    cpu = EngineConfig(providers=("cpu",), threads=1)
+    cases = [
+        (e3rs_graph(tmp_path / "one.onnx", channels=1),
+         rf"output path_logits has shape \(B, 1, {H}, {W}\), but an e3rs model must output \(batch, 2, {H}, {W}\): "
+         r"two-class path logits at the input resolution"),
+        (e3rs_graph(tmp_path / "half.onnx", pool=2), rf"shape \(B, 2, {H // 2}, {W // 2}\)"),
+        (e3rs_graph(tmp_path / "half_open.onnx", pool=2, image=("B", 3, "h", "w")),
+         rf"gave \(on a test run\) shape \(1, 2, {H // 2}, {W // 2}\)"),
+        (e3rs_graph(tmp_path / "wrong_input.onnx", image=("B", 3, H, 2 * W)),
+         rf"input rgb has shape \(B, 3, {H}, {2 * W}\), expected \(batch, 3, {H}, {W}\) for {H}x{W} images"),
+        (e3rs_graph(tmp_path / "batch2.onnx", image=(2, 3, H, W)), r"input rgb has shape \(2, 3,"),
+        (i3rs_graph(tmp_path / "int_out.onnx", out_type=TensorProto.INT64), r"output path_nodes is tensor\(int64\)"),
+        (i3rs_graph(tmp_path / "double_in.onnx", goal_type=TensorProto.DOUBLE),
+         r"input goal is tensor\(double\); the runtime feeds tensor\(float\)"),
+        (i3rs_graph(tmp_path / "ten_nodes.onnx", dims=(10, 2), nodes=10),
+         r"has 10 path nodes; this runtime decodes 25"),
+    ]
+    for model, match in cases:
+        with pytest.raises(ModelError, match=match):
+            InferenceEngine(model, cpu)
+
+
+def test_shape_checks_agree_with_the_decoder():
+    from s2p2_edge.decode import N_POINTS
+    from s2p2_edge.model_meta import NODES, OUTPUTS, shape_mismatch
+
+    assert NODES == N_POINTS and OUTPUTS["i3rs"]["path_nodes"] == ("B", N_POINTS, 2)
+    assert shape_mismatch(["B", 25, 2], ("B", 25, 2)) == (False, False)
+    assert shape_mismatch([None, 25, 2], ("B", 25, 2)) == (False, False)
+    assert shape_mismatch(["B", None, 2], ("B", 25, 2)) == (False, True)
+    assert shape_mismatch([], ("B", 25, 2)) == (True, False)
+
+
+@pytest.mark.parametrize("name,kind", [("e3rs_small.onnx", "e3rs"), ("i3rs_small.onnx", "i3rs")])
+def test_embedded_models_pass_the_shape_checks(name, kind):
+    engine = InferenceEngine(EMBEDDED / name, EngineConfig(providers=("cpu",), threads=1), expected_kind=kind)
+    out = engine.run(engine.zero_inputs())
+    meta = engine.meta
+    assert out.shape == ((1, 2, meta.input_height, meta.input_width) if kind == "e3rs" else (1, 25, 2))

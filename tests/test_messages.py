@@ -2,12 +2,13 @@
 
 import json
 import math
+import struct
 
 import numpy as np
 import pytest
 
-from s2p2_edge.messages import (MessageError, PathMessage, decode_binary, decode_json, decode_ros_pose_stamped,
-                                encode_binary, encode_json, encode_ros_path, parse_goal)
+from s2p2_edge.messages import (AGE_UNKNOWN, MessageError, PathMessage, decode_binary, decode_json,
+                                decode_ros_pose_stamped, encode_binary, encode_json, encode_ros_path, parse_goal)
 
 
 def _msg(valid=True):
@@ -27,7 +28,28 @@ def test_own_schema_round_trips(valid):
         np.testing.assert_allclose(back.goal, msg.goal, rtol=1e-6)
         np.testing.assert_allclose(back.points, msg.points, atol=1e-5)
         assert len(back.points) == (25 if valid else 0)
-    assert len(encode_binary(_msg(True))) == 52 + 25 * 12 + len("i3rs:x.onnx") + len("s2p2_projected_body")
+    # binary layout version 2: a 60-byte header (52 in version 1, before age_ns)
+    assert len(encode_binary(_msg(True))) == 60 + 25 * 12 + len("i3rs:x.onnx") + len("s2p2_projected_body")
+
+
+def test_age_ns_round_trips_and_old_messages_decode_with_age_unknown():
+    msg = _msg(True)
+    msg.age_ns = 23_456_789
+    assert decode_json(encode_json(msg)).age_ns == 23_456_789
+    assert decode_binary(encode_binary(msg)).age_ns == 23_456_789
+    assert json.loads(encode_json(msg))["age_ns"] == 23_456_789
+    assert PathMessage(1, 2, 3, (0.0, 0.0, 0.0), False).age_ns == 0  # serve fills it in
+    # a version 1 binary message (no age_ns), as old recordings hold it
+    v2 = encode_binary(msg)
+    v1 = v2[:4] + struct.pack("<H", 1) + v2[6:32] + v2[40:]
+    old = decode_binary(v1)
+    assert old.age_ns == AGE_UNKNOWN == -1 and old.seq == 42 and old.valid and old.model == "i3rs:x.onnx"
+    np.testing.assert_allclose(old.points, msg.points)
+    np.testing.assert_allclose(old.goal, msg.goal, rtol=1e-6)
+    # an s2p2/Path/1 JSON message from before age_ns
+    d = json.loads(encode_json(msg))
+    del d["age_ns"]
+    assert decode_json(json.dumps(d).encode()).age_ns == AGE_UNKNOWN
 
 
 def test_malformed_paths_are_rejected():

@@ -1,14 +1,21 @@
 """World occupancy maps (ROS map files, the synthetic world) and the global planner on them."""
 
 import math
+import re
+import threading
+import time
+import warnings
 
 import cv2
 import numpy as np
 import pytest
 
 from s2p2_edge.errors import UsageError
-from s2p2_edge.geometry import FREE, OCCUPIED, UNKNOWN, GridSpec, Pose2D
+from s2p2_edge.geometry import FREE, OCCUPIED, UNKNOWN, Extrinsics, GridSpec, Intrinsics, Pose2D
 from s2p2_edge.nav import GlobalPlanner, OccupancyMap, load_map, save_ros_map
+from s2p2_edge.nav.global_planner import CODES
+from s2p2_edge.nav.navigator import (GoalOccupied, GoalOffMap, GoalTooFar, InvalidPose, Navigator, NoRouteFound,
+                                     PlannerTimedOut, RouteError, StartBlocked, StartOffMap)
 from s2p2_edge.ppg.path import pad_mask, path_collision_free, segments_free
 from s2p2_edge.world import make_scene
 
@@ -291,3 +298,116 @@ def test_bad_planner_options():
         GlobalPlanner(inflate_m=-1.0)
     with pytest.raises(UsageError, match="OccupancyMap"):
         GlobalPlanner().plan(np.zeros((3, 3)), Pose2D(0, 0), Pose2D(1, 1))
+
+
+# --------------------------------------------------------------------------- typed, bounded route failures (issue 12)
+
+INTRINSICS = Intrinsics.from_fov(320, 224, math.radians(69))
+MOUNT = Extrinsics(height=0.5, pitch=math.radians(10.0))
+NAN = float("nan")
+
+
+def plan_within(nav, start, goal, seconds):
+    """Navigator.plan on a thread: (exception or None, route, seconds taken); fails past ``seconds`` + 1."""
+    box = {}
+
+    def run():
+        try:
+            box["route"] = nav.plan(start, goal, INTRINSICS, MOUNT)
+        except BaseException as err:  # noqa: BLE001 - handed to the test
+            box["error"] = err
+
+    t0 = time.monotonic()
+    worker = threading.Thread(target=run, daemon=True)
+    worker.start()
+    worker.join(seconds + 1.0)
+    assert not worker.is_alive(), f"planning to {goal} still running after {seconds + 1.0} s"
+    took = time.monotonic() - t0
+    assert took < seconds, f"planning to {goal} took {took:.2f} s"
+    return box.get("error"), box.get("route"), took
+
+
+def serpentine(size_m=30.0, res=0.05, pitch_m=1.5, gap_m=0.8):
+    """A size_m square, walls every pitch_m along x with a gap_m door at alternate ends: one long way through."""
+    n = int(round(size_m / res))
+    grid = GridSpec(0.0, 0.0, n, n, res)
+    cells = np.full(grid.shape, FREE, dtype=np.int8)
+    cells[[0, -1], :] = OCCUPIED
+    cells[:, [0, -1]] = OCCUPIED
+    step, gap = int(round(pitch_m / res)), int(round(gap_m / res))
+    for k, r in enumerate(range(step, n - 2, step)):
+        cells[r:r + 2, :] = OCCUPIED
+        door = slice(1, 1 + gap) if k % 2 else slice(n - 1 - gap, n - 1)
+        cells[r:r + 2, door] = FREE
+    return OccupancyMap(grid, cells)
+
+
+@pytest.mark.parametrize("kind", ["prm", "astar", "jps"])
+def test_navigator_failures_on_a_map_are_typed_and_quick(kind):
+    m = split_map()
+    closed = m.cells.copy()
+    closed[49:51, :] = OCCUPIED  # the door shut
+    shut = OccupancyMap(m.grid, closed)
+    start = Pose2D(2.0, 2.0, 0.0)
+    nav = Navigator(m, GlobalPlanner(kind, inflate_m=0.3))
+    unbounded = Navigator(m, GlobalPlanner(kind, inflate_m=0.3), max_distance_m=math.inf)
+    cases = [
+        (nav, start, Pose2D(1e300, 2.0), GoalTooFar, r"1e\+300.*farther than the 200 m"),
+        (nav, start, Pose2D(1e12, 2.0), GoalTooFar, r"1e\+12"),
+        (nav, start, Pose2D(2.0, 1e5), GoalTooFar, r"max_distance_m"),
+        (unbounded, start, Pose2D(1e300, 2.0), GoalOffMap, r"goal \(1e\+300, 2.00\) is off the map"),
+        (unbounded, start, Pose2D(-1e12, 2.0), GoalOffMap, r"off the map \(x 0.00..10.00"),
+        (unbounded, start, Pose2D(2.0, 1e5), GoalOffMap, r"off the map"),
+        (nav, start, Pose2D(12.0, 2.0), GoalOffMap, r"off the map"),
+        (nav, start, Pose2D(NAN, 2.0), InvalidPose, r"finite"),
+        (nav, Pose2D(2.0, NAN), Pose2D(8.0, 2.0), InvalidPose, r"start"),
+        (nav, start, Pose2D(4.95, 2.0), GoalOccupied, r"inside an obstacle"),
+        (nav, start, Pose2D(5.3, 2.0), GoalOccupied, r"robot radius"),
+        (nav, start, Pose2D(7.5, 1.5), GoalOccupied, r"unknown space"),
+        (nav, Pose2D(-3.0, 2.0), Pose2D(8.0, 2.0), StartOffMap, r"start \(-3.00, 2.00\) is off the map"),
+        (nav, Pose2D(0.05, 3.0), Pose2D(8.0, 2.0), StartBlocked, r"start .* inside an obstacle"),
+        (Navigator(shut, GlobalPlanner(kind, inflate_m=0.3)), start, Pose2D(8.0, 2.0), NoRouteFound, r"no path"),
+        (Navigator(m, GlobalPlanner(kind, inflate_m=0.5, max_start_snap_m=0.1)), Pose2D(1.0, 0.35),
+         Pose2D(3.0, 3.0), StartBlocked, r"start not connected"),
+    ]
+    for navigator, s, goal, cls, match in cases:
+        err, route, _ = plan_within(navigator, s, goal, 2.0)
+        assert route is None and isinstance(err, cls) and isinstance(err, RouteError), (goal, err)
+        assert err.code == cls.code and re.search(match, str(err)), (goal, str(err))
+        assert len(str(err)) < 400
+    err, route, _ = plan_within(nav, start, Pose2D(8.0, 2.0), 2.0)  # through the door: still plans
+    assert err is None and route.goals[-1] == Pose2D(8.0, 2.0)
+
+
+@pytest.mark.parametrize("kind", ["prm", "astar", "jps"])
+def test_global_planners_keep_to_their_time_budget(kind):
+    """A budget far shorter than the search needs: PlannerTimedOut, soon after the budget."""
+    m = serpentine()
+    prm = dict(min_samples=50, max_batch=50, max_samples=100_000)  # one small batch cannot join the ends
+    planner = GlobalPlanner(kind, inflate_m=0.3, time_limit_s=0.001, **(prm if kind == "prm" else {}))
+    planner.costmap(m)  # the map's costmap is made once per map, not per plan
+    result = planner.plan(m, Pose2D(0.7, 0.7), Pose2D(29.3, 0.7))
+    assert not result.ok and result.code == "timed_out" and "time limit 0.001 s" in result.reason
+    err, route, took = plan_within(Navigator(m, planner), Pose2D(0.7, 0.7), Pose2D(29.3, 0.7), 1.0)
+    assert isinstance(err, PlannerTimedOut) and err.code == "timed_out", repr(err)
+    assert str(err).startswith(f"global planner timed out: {kind}")
+    assert GlobalPlanner(kind).time_limit_s == 2.0  # the default budget
+    with pytest.raises(UsageError, match="time_limit_s"):
+        GlobalPlanner(kind, time_limit_s=0.0)
+    with pytest.raises(UsageError, match="time_limit_s"):
+        GlobalPlanner(kind, time_limit_s=math.inf)
+
+
+def test_global_path_failure_codes():
+    m = split_map()
+    planner = GlobalPlanner("astar", inflate_m=0.3)
+    start = Pose2D(2.0, 2.0)
+    codes = {Pose2D(4.95, 2.0): "goal_occupied", Pose2D(5.3, 2.0): "goal_near_obstacle",
+             Pose2D(7.5, 1.5): "goal_unknown", Pose2D(1e300, -1e300): "goal_off_map", Pose2D(NAN, 0.0): "invalid_goal"}
+    for goal, code in codes.items():
+        result = planner.plan(m, start, goal)
+        assert not result.ok and result.code == code and result.code in CODES, (goal, result)
+    assert planner.plan(m, start, Pose2D(8.0, 2.0)).code == ""
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no 'invalid value encountered in cast' for a far-off point
+        assert planner.plan(m, Pose2D(-1e300, 0.0), Pose2D(8.0, 2.0)).code == "start_off_map"

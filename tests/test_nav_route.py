@@ -1,6 +1,10 @@
 """Algorithm 2 (intermediate goal poses), camera visibility and the route follower."""
 
 import math
+import re
+import threading
+import time
+import tracemalloc
 
 import numpy as np
 import pytest
@@ -9,6 +13,7 @@ from s2p2_edge.errors import UsageError
 from s2p2_edge.geometry import Extrinsics, Intrinsics, Pose2D, ground_under_pixels
 from s2p2_edge.nav import (GlobalPlanner, OccupancyMap, RouteFollower, Visibility, densify, intermediate_goals,
                            plan_route)
+from s2p2_edge.nav.navigator import GoalTooFar, InvalidPose, Navigator, RouteError, RouteTooLong
 from s2p2_edge.nav.route import path_headings
 from s2p2_edge.world import make_scene
 
@@ -188,3 +193,114 @@ def test_route_follower_ends_at_the_final_goal_from_anywhere():
         RouteFollower([])
     with pytest.raises(UsageError):
         RouteFollower(goals, reach_m=0.0)
+
+
+# --------------------------------------------------------------------------- the navigator's bounds (issue 12)
+
+
+def within(seconds, fn, *args):
+    """``fn(*args)`` on a thread: (exception or None, result, seconds taken); fails past ``seconds``."""
+    box = {}
+
+    def run():
+        try:
+            box["value"] = fn(*args)
+        except BaseException as err:  # noqa: BLE001 - handed to the test
+            box["error"] = err
+
+    t0 = time.monotonic()
+    worker = threading.Thread(target=run, daemon=True)
+    worker.start()
+    worker.join(seconds)
+    assert not worker.is_alive(), f"{fn.__qualname__}{args[:2]} still running after {seconds} s"
+    return box.get("error"), box.get("value"), time.monotonic() - t0
+
+
+def assert_route_error(nav, start, goal, cls, match, seconds=2.0):
+    """Navigator.plan raises ``cls`` (a RouteError), saying ``match``, within ``seconds``."""
+    err, route, took = within(seconds + 1.0, nav.plan, start, goal, INTRINSICS, MOUNT)
+    assert route is None, f"{goal}: a route of {len(route.goals)} goals"
+    assert isinstance(err, cls) and isinstance(err, RouteError), f"{goal}: {err!r}"
+    assert re.search(match, str(err)), f"{goal}: {err}"
+    assert err.code == cls.code and len(str(err)) < 400
+    assert took < seconds, f"{goal}: {took:.2f} s"
+    return err
+
+
+NAN, INF = float("nan"), float("inf")
+
+
+@pytest.mark.parametrize("goal,cls,match", [
+    (Pose2D(1e300, 0.0), GoalTooFar, r"1e\+300.*farther than the 200 m"),
+    (Pose2D(-1e300, 1e300), GoalTooFar, r"max_distance_m"),
+    (Pose2D(1e12, 0.0), GoalTooFar, r"1e\+12 m from the robot"),
+    (Pose2D(0.0, 1e5), GoalTooFar, r"100000.0 m from the robot"),
+    (Pose2D(200.5, 0.0), GoalTooFar, r"200.5 m"),
+    (Pose2D(NAN, 0.0), InvalidPose, r"finite.*nan"),
+    (Pose2D(5.0, 0.0, NAN), InvalidPose, r"finite"),
+    (Pose2D(INF, 0.0), InvalidPose, r"finite.*inf"),
+    (Pose2D(10 ** 400, 0.0), InvalidPose, r"finite"),
+    ((5.0, 0.0), InvalidPose, r"must be a Pose2D"),
+])
+def test_navigator_refuses_bad_goals_without_a_map(goal, cls, match):
+    assert_route_error(Navigator(), Pose2D(0.0, 0.0, 0.0), goal, cls, match)
+
+
+def test_navigator_refuses_a_bad_start_and_caps_the_route_length():
+    assert_route_error(Navigator(), Pose2D(NAN, 0.0), Pose2D(5.0, 0.0), InvalidPose, r"the start is \(nan")
+    assert_route_error(Navigator(), Pose2D(-1e308, 0.0), Pose2D(1e308, 0.0), GoalTooFar, r"inf m")
+    unbounded = Navigator(max_distance_m=math.inf)  # no distance bound: the point cap still holds
+    for goal in (Pose2D(1e300, 0.0), Pose2D(1e12, 1e12), Pose2D(0.0, 1e5)):
+        assert_route_error(unbounded, Pose2D(0.0, 0.0), goal, RouteTooLong, r"more than max_route_points=8000")
+    short = Navigator(max_distance_m=math.inf, max_route_points=100)
+    assert_route_error(short, Pose2D(0.0, 0.0), Pose2D(30.0, 0.0), RouteTooLong, r"121 points")
+    route = short.plan(Pose2D(0.0, 0.0), Pose2D(24.0, 0.0), INTRINSICS, MOUNT)  # 97 points
+    assert route.goals[-1] == Pose2D(24.0, 0.0)
+    for bad in (dict(max_distance_m=0.0), dict(max_distance_m=NAN), dict(max_route_points=1),
+                dict(max_route_points=2.5), dict(spacing=0.0), dict(range_m=INF)):
+        with pytest.raises(UsageError):
+            Navigator(**bad)
+    with pytest.raises(UsageError, match="OccupancyMap"):
+        Navigator(np.zeros((3, 3)))
+
+
+def test_navigator_plans_near_the_distance_bound_in_time():
+    nav = Navigator(max_distance_m=200.0)
+    err, route, took = within(3.0, nav.plan, Pose2D(0.0, 0.0, 0.0), Pose2D(199.0, 0.0, 0.0), INTRINSICS, MOUNT)
+    assert err is None and route.goals[-1] == Pose2D(199.0, 0.0, 0.0) and took < 2.0
+    assert max(chain_distances(Pose2D(0.0, 0.0), route.goals)) <= R + 1e-9
+
+
+def test_an_unexpected_failure_becomes_a_route_error(monkeypatch):
+    import s2p2_edge.nav.navigator as navigator
+
+    def boom(*args, **kwargs):
+        raise MemoryError("Unable to allocate 29.1 TiB")
+
+    monkeypatch.setattr(navigator, "plan_route", boom)
+    err = assert_route_error(Navigator(), Pose2D(0.0, 0.0), Pose2D(5.0, 0.0), RouteError, r"internal error.*29.1 TiB")
+    assert type(err) is RouteError and err.code == "internal" and isinstance(err.__cause__, MemoryError)
+
+
+def test_far_goals_in_a_row_do_not_grow_memory():
+    """Issue 12: five goals 100 km away grew serve from 169 to 333 MB; now each is refused up front."""
+    nav, unbounded = Navigator(), Navigator(max_distance_m=math.inf)
+    start = Pose2D(0.0, 0.0)
+    goals = [Pose2D(1e5, 0.0), Pose2D(0.0, -1e5), Pose2D(1e12, 3.0), Pose2D(1e300, 0.0), Pose2D(7e4, 7e4)]
+    for n in (nav, unbounded):  # warm up (imports, caches)
+        within(3.0, n.plan, start, goals[0], INTRINSICS, MOUNT)
+    tracemalloc.start()
+    try:
+        before = tracemalloc.get_traced_memory()[0]
+        t0 = time.monotonic()
+        for _ in range(20):
+            for goal in goals:
+                for n in (nav, unbounded):
+                    err, route, _ = within(3.0, n.plan, start, goal, INTRINSICS, MOUNT)
+                    assert isinstance(err, (GoalTooFar, RouteTooLong)), repr(err)
+        current, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert time.monotonic() - t0 < 5.0
+    assert current - before < 256 * 1024, f"grew {(current - before) / 1024:.0f} KiB over 200 far goals"
+    assert peak - before < 2 * 1024 * 1024, f"peak {(peak - before) / 1024:.0f} KiB above the start"

@@ -42,9 +42,11 @@ def test_goals_over_zenoh_and_malformed_goals(controller):
         controller.send_goal(b'{"x": 1, "y": NaN}')
         controller.send_goal(b'{"x": 50, "y": 0}')
         controller.send_goal(b"garbage")
-        assert controller.wait_for(lambda: sum("goal rejected" in s["note"] for s in controller.status) >= 3, 20)
-        notes = " ".join(s["note"] for s in controller.status)
-        assert "NaN" in notes and "outside the planner's range" in notes and "not valid JSON" in notes
+        # every rejection is counted by reason on status; notes are rate-limited so a flood cannot flood status
+        assert controller.wait_for(lambda: any(s.get("rejected_total", 0) >= 3 for s in controller.status), 20)
+        assert "goal rejected" in controller.notes()
+        reasons = " ".join(controller.status[-1]["rejected"]) + controller.notes()
+        assert "NaN" in reasons and "outside the planning window" in reasons and "not valid JSON" in reasons
         controller.send_goal(b'{"x": 3.0, "y": 0.5, "theta": 0.2}')
         assert controller.wait_for(lambda: any(m.goal == pytest.approx((3.0, 0.5, 0.2), abs=1e-6)
                                                for _, m in controller.paths), 30)

@@ -2,18 +2,29 @@
 
 Certificates come from deploy/zenoh/make-certs.sh (openssl) in a temporary folder. The deploy files are
 loaded as they are (zenoh validates every key) and only the certificate paths, the endpoint (a free port
-on 127.0.0.1) and, for clients that must fail, the connect timeout are replaced. Each message is sent by
-one session and awaited by another, so it crosses the router and its access control; waits are bounded.
+on 127.0.0.1) and, for clients that must fail, the connect timeout are replaced.
+
+Traffic runs for a window of seconds from publishers declared once, as serve and a controller do, and
+every test counts what arrived: one early message proves nothing, since a zenoh 1.x client sends a
+publication to the router only once the router has told it of a matching subscriber, and until that
+answer comes it sends everything (so a first message can cross an access control that stops all later
+ones). Each count that must be high is taken over the messages sent after a short settling time and,
+separately, over the last half second of the window; each count that must be zero runs in the same
+window as traffic that must arrive, so it cannot pass on a set-up that carries nothing.
 """
 
 from __future__ import annotations
 
 import contextlib
 import json
+import math
 import shutil
+import signal
 import socket
 import subprocess
+import sys
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import pytest
@@ -24,6 +35,10 @@ REPO = Path(__file__).resolve().parents[1]
 ZENOH_DIR = REPO / "deploy" / "zenoh"
 MAKE_CERTS = ZENOH_DIR / "make-certs.sh"
 WAIT_S = 3.0
+SETTLE_S = 0.5  # declarations reach the router and come back to the publishers in well under this
+LATE_S = 0.5  # the end of a window, where a set-up that lets only early messages through shows
+DRAIN_S = 0.4  # after a window, for the last messages to arrive
+MIN_FRACTION = 0.8  # of the messages sent after SETTLE_S (and of the late ones) that must arrive
 
 
 def free_port() -> int:
@@ -32,12 +47,10 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def wait_for(predicate, timeout: float = WAIT_S, poll: float = 0.05, action=None) -> bool:
-    """Poll ``predicate`` (running ``action`` before each poll, e.g. a publication) until true or timeout."""
+def wait_for(predicate, timeout: float = WAIT_S, poll: float = 0.05) -> bool:
+    """Poll ``predicate`` until it is true or ``timeout`` seconds have passed."""
     end = time.monotonic() + timeout
     while True:
-        if action is not None:
-            action()
         if predicate():
             return True
         if time.monotonic() >= end:
@@ -112,14 +125,92 @@ def sessions():
 
     yield open_
     for session in reversed(opened):
-        with contextlib.suppress(Exception):
+        with contextlib.suppress(zenoh.ZError):
             session.close()
 
 
-def collect(session, key: str) -> list:
-    received: list = []
-    session.declare_subscriber(key, lambda sample: received.append(sample.payload.to_bytes()))
-    return received
+# --------------------------------------------------------------------------- traffic for a window
+
+
+class Inbox:
+    """Every sample one subscriber received on one key, as (sender, seq) from ``sender:seq`` payloads.
+    ``owner``: the sender name of the subscriber's own session, whose puts zenoh delivers locally."""
+
+    def __init__(self, session, key: str, owner: str | None = None) -> None:
+        self.key, self.owner = key, owner
+        self.got: list[tuple[str, int]] = []
+        self.subscriber = session.declare_subscriber(key, self._on_sample)
+
+    def _on_sample(self, sample) -> None:
+        sender, _, seq = sample.payload.to_bytes().decode(errors="replace").partition(":")
+        self.got.append((sender, int(seq) if seq.isdigit() else -1))
+
+    def seqs(self, sender: str) -> set[int]:
+        return {seq for who, seq in list(self.got) if who == sender}
+
+    def __len__(self) -> int:
+        return len(self.got)
+
+
+@dataclass
+class Stream:
+    """One publisher, declared once, putting ``sender:seq`` at ``hz`` during a window."""
+
+    sender: str
+    publisher: object
+    hz: float
+    sent: list[tuple[int, float]] = field(default_factory=list)  # seq, seconds into the window
+
+    @classmethod
+    def on(cls, session, key: str, sender: str, hz: float) -> "Stream":
+        return cls(sender, session.declare_publisher(key), hz)
+
+
+def run_window(streams: list[Stream], seconds: float) -> None:
+    """Publish every stream at its rate for ``seconds``, then give the last messages DRAIN_S to arrive."""
+    start = time.monotonic()
+    due = [0.0] * len(streams)
+    while (now := time.monotonic() - start) < seconds:
+        for i, stream in enumerate(streams):
+            if now >= due[i]:
+                seq = len(stream.sent)
+                stream.publisher.put(f"{stream.sender}:{seq}".encode())
+                stream.sent.append((seq, now))
+                due[i] = max(due[i] + 1.0 / stream.hz, now)
+        time.sleep(0.004)
+    time.sleep(DRAIN_S)
+
+
+def delivered(stream: Stream, inbox: Inbox, window: float) -> str:
+    """Assert that most of ``stream`` reached ``inbox``, late in the window too; return the counts."""
+    got = inbox.seqs(stream.sender)
+    settled = [seq for seq, t in stream.sent if t >= SETTLE_S]
+    late = [seq for seq, t in stream.sent if t >= window - LATE_S]
+    n_settled, n_late = sum(s in got for s in settled), sum(s in got for s in late)
+    counts = (f"{stream.sender} -> {inbox.key}: {len(got)} of {len(stream.sent)} arrived, {n_settled} of "
+              f"{len(settled)} after {SETTLE_S} s, {n_late} of {len(late)} in the last {LATE_S} s")
+    assert settled and late, counts
+    assert n_settled >= MIN_FRACTION * len(settled) and n_late >= MIN_FRACTION * len(late), counts
+    return counts
+
+
+def refused(stream: Stream, *inboxes: Inbox) -> int:
+    """Assert that nothing of ``stream`` reached any of ``inboxes``; return how many were sent (and stopped)."""
+    for inbox in inboxes:
+        got = inbox.seqs(stream.sender)
+        assert not got, f"{stream.sender} -> {inbox.key}: {len(got)} of {len(stream.sent)} got through"
+    assert stream.sent
+    return len(stream.sent)
+
+
+def deaf(*inboxes: Inbox) -> None:
+    """Assert that the intruders' subscribers received nothing (but their own session's puts)."""
+    for inbox in inboxes:
+        foreign = [(who, seq) for who, seq in list(inbox.got) if who != inbox.owner]
+        assert not foreign, f"an intruder's subscriber on {inbox.key} received {len(foreign)} samples"
+
+
+# --------------------------------------------------------------------------- tests
 
 
 def test_make_certs_writes_a_verifiable_set(certs):
@@ -138,42 +229,88 @@ def test_make_certs_writes_a_verifiable_set(certs):
 
 
 def test_planner_and_controller_talk_through_the_tls_router(router, certs, sessions):
+    """Paths and status (30 and 20 Hz) one way, goals and odometry (10 Hz) the other, for 3 s, while a
+    role-less certificate, a second planner-certificate session and a second controller-certificate
+    session publish and subscribe what their role forbids, throughout the same window."""
+    robot, window = "talk", 3.0
+    path, status, goal, odom, alive = (f"s2p2/{robot}/{t}" for t in ("path", "status", "goal", "odom", "alive"))
     planner = sessions(tls_config("planner-tls", certs, router, "planner"))
     controller = sessions(tls_config("controller-tls", certs, router, "controller"))
-    goals = collect(planner, "s2p2/talk/goal")
-    paths = collect(controller, "s2p2/talk/path")
-    status = collect(controller, "s2p2/talk/status")
-    alive: list = []
-    controller.liveliness().declare_subscriber("s2p2/talk/alive", lambda sample: alive.append(str(sample.key_expr)))
-    token = planner.liveliness().declare_token("s2p2/talk/alive")
-    path_pub = planner.declare_publisher("s2p2/talk/path")
+    # The router's own certificate: signed by the CA, but no subject of the access control names it.
+    norole = sessions(tls_config("controller-tls", certs, router, "router"))
+    rogue_planner = sessions(tls_config("planner-tls", certs, router, "planner"))
+    rogue_controller = sessions(tls_config("controller-tls", certs, router, "controller"))
 
-    assert wait_for(lambda: paths, action=lambda: path_pub.put(b'{"seq": 1}')), "the controller got no path"
-    assert paths[0] == b'{"seq": 1}'
-    assert wait_for(lambda: status, action=lambda: planner.put("s2p2/talk/status", b"{}")), "no status"
-    assert wait_for(lambda: goals, action=lambda: controller.put("s2p2/talk/goal", b"4,0,0")), "no goal"
-    assert goals[0] == b"4,0,0"
-    assert wait_for(lambda: alive), "the controller did not see the planner's liveliness token"
-    replies = list(controller.liveliness().get("s2p2/talk/alive", timeout=WAIT_S))
-    assert [str(r.ok.key_expr) for r in replies if r.ok is not None] == ["s2p2/talk/alive"]
+    goals, odoms = Inbox(planner, goal), Inbox(planner, odom)
+    paths, statuses = Inbox(controller, path), Inbox(controller, status)
+    stolen = [Inbox(norole, key, owner="norole") for key in (path, status, goal, odom)]
+    stolen += [Inbox(rogue_planner, path), Inbox(rogue_planner, status)]
+    stolen += [Inbox(rogue_controller, goal), Inbox(rogue_controller, odom)]
+
+    # Liveliness: only the planner's token reaches the controller, only the controller sees it.
+    seen: list[tuple[str, str]] = []
+    spied: list[str] = []
+    controller.liveliness().declare_subscriber(alive, lambda s: seen.append((str(s.kind), str(s.key_expr))),
+                                               history=True)
+    norole.liveliness().declare_subscriber(alive, lambda s: spied.append(str(s.key_expr)), history=True)
+    fake_tokens = [rogue_controller.liveliness().declare_token(alive)]
+    time.sleep(SETTLE_S)
+    assert not seen, f"a token from a session without the planner's role reached the controller: {seen}"
+    token = planner.liveliness().declare_token(alive)
+    assert wait_for(lambda: ("PUT", alive) in {(k.rpartition(".")[2], e) for k, e in seen}), \
+        f"the controller did not see the planner's liveliness token: {seen}"
+
+    legit = [Stream.on(planner, path, "planner", 30), Stream.on(planner, status, "planner", 20),
+             Stream.on(controller, goal, "controller", 10), Stream.on(controller, odom, "controller", 10)]
+    rogue = [Stream.on(norole, key, "norole", 10) for key in (goal, odom, path, status)]
+    rogue += [Stream.on(rogue_planner, goal, "rogue-planner", 10), Stream.on(rogue_planner, odom, "rogue-planner", 10),
+              Stream.on(rogue_controller, path, "rogue-controller", 10),
+              Stream.on(rogue_controller, status, "rogue-controller", 10)]
+    run_window(legit + rogue, window)
+
+    for stream, inbox in zip(legit, (paths, statuses, goals, odoms)):
+        delivered(stream, inbox, window)
+    stopped = sum(refused(stream, goals, odoms, paths, statuses) for stream in rogue)
+    assert stopped >= 8 * 10 * (window - SETTLE_S)
+    deaf(*stolen)
+
+    # A liveliness query, from a controller session with no liveliness subscriber (which would answer
+    # it from what it already knows).
+    asker = sessions(tls_config("controller-tls", certs, router, "controller"))
+    replies = list(asker.liveliness().get(alive, timeout=WAIT_S))
+    assert [str(r.ok.key_expr) for r in replies if r.ok is not None] == [alive]
+    assert not [r for r in norole.liveliness().get(alive, timeout=1.0) if r.ok is not None]
+    assert not spied, f"the role-less session saw liveliness tokens: {spied}"
+    puts = [k for k, _ in seen if k.endswith("PUT")]
+    assert len(puts) == 1, f"more than the planner's token reached the controller: {seen}"
+    for fake in fake_tokens:
+        fake.undeclare()
     token.undeclare()
+    assert wait_for(lambda: any(k.endswith("DELETE") for k, _ in seen)), \
+        "the controller did not see the planner's token go"
 
 
-def _assert_isolated(config, router, certs, sessions, robot: str) -> str:
+def _assert_isolated(config, router, certs, sessions, robot: str, window: float = 1.5) -> str:
     """A client with ``config`` can neither receive paths nor deliver goals: it cannot open a session at
-    all, or (checked too) what it opens is cut off. Returns which of the two it was."""
+    all, or (checked too) what it opens is cut off while the planner's and the controller's traffic flows
+    in the same window. Returns which of the two it was."""
+    path, goal = f"s2p2/{robot}/path", f"s2p2/{robot}/goal"
     planner = sessions(tls_config("planner-tls", certs, router, "planner"))
-    goals = collect(planner, f"s2p2/{robot}/goal")
-    path_pub = planner.declare_publisher(f"s2p2/{robot}/path")
+    controller = sessions(tls_config("controller-tls", certs, router, "controller"))
+    goals, paths = Inbox(planner, goal), Inbox(controller, path)
     try:
         intruder = zenoh.open(config)
     except zenoh.ZError:
         return "refused"
     with contextlib.closing(intruder):
-        paths = collect(intruder, f"s2p2/{robot}/path")
-        time.sleep(0.3)
-        assert not wait_for(lambda: paths or goals, timeout=1.5, poll=0.1,
-                            action=lambda: (path_pub.put(b"secret"), intruder.put(f"s2p2/{robot}/goal", b"9,9,0")))
+        stolen = Inbox(intruder, path)
+        legit = [Stream.on(planner, path, "planner", 30), Stream.on(controller, goal, "controller", 10)]
+        rogue = Stream.on(intruder, goal, "intruder", 20)
+        run_window([*legit, rogue], window)
+        delivered(legit[0], paths, window)
+        delivered(legit[1], goals, window)
+        refused(rogue, goals)
+        deaf(stolen)
     return "cut off"
 
 
@@ -210,29 +347,106 @@ def test_acl_the_planner_certificate_cannot_publish_goals(router, certs, session
     serve = sessions(tls_config("planner-tls", certs, router, "planner"))
     rogue = sessions(tls_config("planner-tls", certs, router, "planner"))
     controller = sessions(tls_config("controller-tls", certs, router, "controller"))
-    key = f"s2p2/acl-{topic}/{topic}"
-    received = collect(serve, key)
-    time.sleep(0.3)
-    for _ in range(10):
-        rogue.put(key, b"rogue")
-    # The subscriber works: the controller's message arrives, after the rogue ones were sent.
-    assert wait_for(lambda: b"ctl" in received, action=lambda: controller.put(key, b"ctl"))
-    time.sleep(0.3)
-    assert b"rogue" not in received
+    key, window = f"s2p2/acl-{topic}/{topic}", 1.5
+    received = Inbox(serve, key)
+    streams = [Stream.on(controller, key, "controller", 10), Stream.on(rogue, key, "rogue", 20)]
+    run_window(streams, window)
+    delivered(streams[0], received, window)  # the subscriber works, all along the window
+    refused(streams[1], received)
 
 
 def test_acl_the_controller_certificate_cannot_publish_paths(router, certs, sessions):
     planner = sessions(tls_config("planner-tls", certs, router, "planner"))
     rogue = sessions(tls_config("controller-tls", certs, router, "controller"))
     controller = sessions(tls_config("controller-tls", certs, router, "controller"))
-    paths = collect(controller, "s2p2/acl2/path")
-    time.sleep(0.3)
-    for _ in range(10):
-        rogue.put("s2p2/acl2/path", b"rogue")
-        rogue.put("s2p2/acl2/status", b"rogue")
-    assert wait_for(lambda: b"real" in paths, action=lambda: planner.put("s2p2/acl2/path", b"real"))
-    time.sleep(0.3)
-    assert b"rogue" not in paths
+    window = 1.5
+    paths, statuses = Inbox(controller, "s2p2/acl2/path"), Inbox(controller, "s2p2/acl2/status")
+    legit = [Stream.on(planner, "s2p2/acl2/path", "planner", 30), Stream.on(planner, "s2p2/acl2/status", "planner", 10)]
+    rogues = [Stream.on(rogue, "s2p2/acl2/path", "rogue", 20), Stream.on(rogue, "s2p2/acl2/status", "rogue", 20)]
+    run_window(legit + rogues, window)
+    delivered(legit[0], paths, window)
+    delivered(legit[1], statuses, window)
+    for stream in rogues:
+        refused(stream, paths, statuses)
+
+
+def test_serve_plans_on_the_controllers_goals_through_the_tls_router(router, certs, sessions, tmp_path):
+    """The real ``s2p2-edge serve`` as the planner, through planner-tls.json5: the controller's goals reach
+    it and its paths and status reach the controller for seconds; a second planner-certificate session
+    sending another goal moves nothing, and a role-less session hears nothing."""
+    from s2p2_edge.messages import STOP_SEQ, MessageError, decode_json
+
+    topics = {t: f"s2p2/tlschair/{t}" for t in ("path", "status", "goal", "alive")}
+    config_file = tmp_path / "planner-tls.json5"
+    # The shipped file, with the test's certificates and endpoint, as zenoh itself serialises it.
+    config_file.write_text(str(tls_config("planner-tls", certs, router, "planner")))
+    controller = sessions(tls_config("controller-tls", certs, router, "controller"))
+    rogue = sessions(tls_config("planner-tls", certs, router, "planner"))
+    norole = sessions(tls_config("controller-tls", certs, router, "router"))
+
+    paths: list[tuple[float, object]] = []
+    statuses: list[dict] = []
+    alive: list[str] = []
+    bad: list[str] = []
+    stolen: list[bytes] = []
+
+    def on_path(sample) -> None:
+        try:
+            paths.append((time.monotonic(), decode_json(sample.payload.to_bytes())))
+        except MessageError as err:
+            bad.append(str(err))
+
+    controller.declare_subscriber(topics["path"], on_path)
+    controller.declare_subscriber(topics["status"], lambda s: statuses.append(json.loads(s.payload.to_bytes())))
+    controller.liveliness().declare_subscriber(topics["alive"], lambda s: alive.append(str(s.kind)), history=True)
+    for key in (topics["path"], topics["status"]):
+        norole.declare_subscriber(key, lambda s: stolen.append(s.payload.to_bytes()))
+    goal_pub = controller.declare_publisher(topics["goal"], encoding=zenoh.Encoding.APPLICATION_JSON)
+    rogue_pub = rogue.declare_publisher(topics["goal"], encoding=zenoh.Encoding.APPLICATION_JSON)
+
+    out, err = tmp_path / "serve.out", tmp_path / "serve.err"
+    cmd = [sys.executable, "-m", "s2p2_edge", "serve", "--camera", "synthetic:3", "--frames", "300", "--realtime",
+           "--fps", "15", "--robot", "tlschair", "--zenoh-config", str(config_file), "--mode", "client",
+           "--deadline", "1"]
+    with out.open("w") as stdout, err.open("w") as stderr:
+        proc = subprocess.Popen(cmd, cwd=REPO, stdout=stdout, stderr=stderr, text=True)
+    try:
+        started = wait_for(lambda: proc.poll() is not None or any(s.get("state") == "no goal" for s in statuses), 40)
+        assert proc.poll() is None, (f"serve exited with {proc.returncode} and the controller got {len(statuses)} "
+                                     f"status messages: {err.read_text()[-2000:]}")
+        assert started, f"no 'no goal' status from serve within 40 s: {statuses[-3:]}; {err.read_text()[-2000:]}"
+        assert not paths, "serve published paths before any goal"
+        window, start = 4.0, time.monotonic()
+        n_status = len(statuses)
+        goal, other = {"x": 3.0, "y": 0.0, "theta": 0.0}, {"x": 2.0, "y": -1.0, "theta": 0.0}
+        while time.monotonic() - start < window:
+            goal_pub.put(json.dumps(goal).encode())
+            rogue_pub.put(json.dumps(other).encode())
+            time.sleep(0.1)
+        time.sleep(DRAIN_S)
+        assert proc.poll() is None, f"serve exited with {proc.returncode} in the window: {err.read_text()[-2000:]}"
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            proc.wait(timeout=20)
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=10)
+    assert proc.returncode == 0, f"serve exited with {proc.returncode}: {err.read_text()[-2000:]}"
+
+    assert not bad, f"undecodable paths: {bad[:3]}"
+    planned = [m for _, m in paths if m.seq != STOP_SEQ]
+    goals = {tuple(round(v, 3) for v in m.goal) for m in planned}
+    assert goals == {(3.0, 0.0, 0.0)}, f"the paths carry goals {goals}, not only the controller's"
+    # Paths all along the window, its second half included (the broken set-up let the first through only).
+    late = [m for t, m in paths if t >= start + window / 2 and m.seq != STOP_SEQ]
+    counts = f"{len(planned)} paths ({len(late)} in the second half), {len(statuses) - n_status} status in the window"
+    assert len(planned) >= 20 and len(late) >= 8, counts  # ~60 and ~30 at 15 fps
+    assert len(statuses) - n_status >= 3, counts
+    assert all(math.isfinite(v) for m in planned for v in m.goal)
+    assert "PUT" in "".join(alive), f"the controller never saw serve's liveliness token: {alive}"
+    assert wait_for(lambda: "DELETE" in "".join(alive)), "serve's liveliness token did not go when serve stopped"
+    assert not stolen, f"the role-less session received {len(stolen)} of serve's messages"
 
 
 def test_plain_router_planner_and_controller_configs(sessions):
@@ -247,7 +461,10 @@ def test_plain_router_planner_and_controller_configs(sessions):
         config.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
         clients.append(sessions(config))
     planner, controller = clients
-    paths = collect(controller, "s2p2/plain/path")
-    goals = collect(planner, "s2p2/plain/goal")
-    assert wait_for(lambda: paths, action=lambda: planner.put("s2p2/plain/path", b"p"))
-    assert wait_for(lambda: goals, action=lambda: controller.put("s2p2/plain/goal", b"g"))
+    window = 1.5
+    paths, goals = Inbox(controller, "s2p2/plain/path"), Inbox(planner, "s2p2/plain/goal")
+    streams = [Stream.on(planner, "s2p2/plain/path", "planner", 30),
+               Stream.on(controller, "s2p2/plain/goal", "controller", 10)]
+    run_window(streams, window)
+    delivered(streams[0], paths, window)
+    delivered(streams[1], goals, window)

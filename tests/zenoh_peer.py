@@ -11,7 +11,7 @@ from pathlib import Path
 
 import zenoh
 
-from s2p2_edge.messages import decode_binary, decode_json
+from s2p2_edge.messages import MessageError, decode_binary, decode_json
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -32,7 +32,7 @@ class Controller:
         config.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
         self.session = zenoh.open(config)
         self.prefix = f"s2p2/{robot}"
-        self.paths, self.status, self.alive, self.cdr = [], [], [], []
+        self.paths, self.status, self.alive, self.cdr, self.malformed = [], [], [], [], []
         self.lock = threading.Lock()
         self.subs = [
             self.session.declare_subscriber(f"{self.prefix}/path", self._on_path),
@@ -47,7 +47,12 @@ class Controller:
         if "cdr" in enc:
             self.cdr.append((enc, data))
             return
-        msg = decode_json(data) if "json" in enc else decode_binary(data)
+        try:
+            msg = decode_json(data) if "json" in enc else decode_binary(data)
+        except MessageError as err:  # recorded, so a test can assert there were none
+            with self.lock:
+                self.malformed.append((enc, str(err)))
+            return
         with self.lock:
             self.paths.append((enc, msg))
 

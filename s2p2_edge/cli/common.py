@@ -3,7 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import math
+import os
+from pathlib import Path
 
+from ..errors import UsageError
 from ..sources import CAMERA_HELP, SourceOptions, make_source
 from ..sources.realsense.config import FILTER_ORDER
 
@@ -16,6 +20,35 @@ def positive_int(text: str) -> int:
     if value <= 0:
         raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
     return value
+
+
+def positive_float(text: str) -> float:
+    """A finite number > 0 (``nan``, ``inf``, 0 and negatives are refused)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got '{text}'") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"expected a finite positive number, got {text.strip()}")
+    return value
+
+
+def check_output_file(path: str | os.PathLike | None, flag: str, prefix: bool = False) -> None:
+    """A UsageError unless a file can be created at ``path``: its directory exists, is a directory and is
+    writable, and ``path`` itself is not a directory (``prefix``: ``path`` starts file names, so only its
+    directory matters). None passes."""
+    if path is None:
+        return
+    target = Path(path)
+    folder = target.parent
+    if not prefix and (str(path).endswith(os.sep) or target.is_dir()):
+        raise UsageError(f"{flag} {path} is a directory; give a file name")
+    if not folder.exists():
+        raise UsageError(f"{flag} {path}: the directory {folder} does not exist")
+    if not folder.is_dir():
+        raise UsageError(f"{flag} {path}: {folder} is not a directory")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise UsageError(f"{flag} {path}: the directory {folder} is not writable")
 
 
 def filter_list(text: str) -> tuple[str, ...]:

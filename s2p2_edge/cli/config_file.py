@@ -53,6 +53,11 @@ def _load_toml(path: Path) -> dict:
         raise UsageError(f"config file {path} is not readable (permission denied)") from None
     except toml.TOMLDecodeError as err:
         raise UsageError(f"config file {path} is not valid TOML: {err}") from None
+    except UnicodeDecodeError as err:  # TOML is UTF-8: random bytes, UTF-16 text
+        raise UsageError(f"config file {path} is not UTF-8 text (TOML files are UTF-8): {err.reason} at byte "
+                         f"{err.start}") from None
+    except OSError as err:  # e.g. a device or a FIFO that cannot be read
+        raise UsageError(f"cannot read config file {path}: {err.strerror or err}") from None
 
 
 def config_options(parser: argparse.ArgumentParser) -> dict[str, argparse.Action]:
@@ -108,7 +113,7 @@ def _expected(action: argparse.Action) -> str:
         return "a boolean"
     if _takes_list(action):
         return "an array"
-    if action.type in (int, float) or getattr(action.type, "__name__", "") in ("positive_int",):
+    if action.type in (int, float) or getattr(action.type, "__name__", "") in ("positive_int", "positive_float"):
         return "a number"
     return "a string"
 

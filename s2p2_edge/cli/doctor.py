@@ -14,7 +14,12 @@ model         the model (``--model``, default the embedded I3RS) loads with the 
 camera        RealSense cameras: name, serial, firmware, USB type (``--serial`` wants that one);
               ``--wait-camera SECONDS`` first waits that long for one to appear (for systemd).
 zenoh         a zenoh endpoint (``--connect``, with ``--zenoh-config`` for TLS) accepts a client
-              session within ``--zenoh-timeout`` seconds; SKIP without ``--connect``.
+              session within ``--zenoh-timeout`` seconds (the line says when the endpoint is plain
+              TCP beyond loopback); SKIP without ``--connect``.
+zenoh-tls     serve's zenoh endpoints, as its config (``--serve-config``, default
+              ``/etc/s2p2-edge/serve.toml``) and the zenoh JSON5 file it names set them: OK when every
+              listen and connect endpoint is TLS/QUIC or on loopback, FAIL when one is not (serve
+              refuses to start), WARN when ``insecure = true`` allows it; SKIP without a serve config.
 jetson        on a Jetson: the L4T release, the board, the power mode (``nvpmodel -q``) and the CPU
               and GPU clocks; SKIP ("not a Jetson") elsewhere.
 ============  ==================================================================================
@@ -24,9 +29,9 @@ Each check prints one line: ``OK``, ``WARN`` (works, but not as it should on the
 ``--json`` prints one JSON object instead.
 
 Required checks: onnxruntime, model, camera (unless ``--no-camera``), trt-cache when TensorRT is
-available, gpu on a Jetson, and zenoh when ``--connect`` is given. Exit code: 0 when every required
-check passed (WARN counts as passed), 1 when a required check failed, 2 for a usage error (unknown
-option, unreadable ``--zenoh-config``).
+available, gpu on a Jetson, zenoh when ``--connect`` is given, and zenoh-tls when there is a serve
+config. Exit code: 0 when every required check passed (WARN counts as passed), 1 when a required check
+failed, 2 for a usage error (unknown option, unreadable ``--zenoh-config``, missing ``--serve-config``).
 """
 
 from __future__ import annotations
@@ -46,7 +51,11 @@ from pathlib import Path
 from ..errors import MissingDependencyError
 
 DEFAULT_MODEL = str(Path(__file__).resolve().parents[2] / "models" / "i3rs_small.onnx")
-CHECKS = ("onnxruntime", "gpu", "trt-cache", "model", "camera", "zenoh", "jetson")
+CHECKS = ("onnxruntime", "gpu", "trt-cache", "model", "camera", "zenoh", "zenoh-tls", "jetson")
+#: The serve config that zenoh-tls reads when --serve-config is not given (where install-jetson.sh puts it).
+DEFAULT_SERVE_CONFIG = Path("/etc/s2p2-edge/serve.toml")
+TLS_HINT = ("use tls/ endpoints with certificates (deploy/zenoh/planner-tls.json5 with router-tls.json5, "
+            "deploy/zenoh/make-certs.sh) or loopback endpoints (tcp/127.0.0.1:7447) for a controller on this computer")
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 
 #: Where onnxruntime-gpu for JetPack 6 comes from (deploy/install-jetson.sh uses the same index).
@@ -315,8 +324,10 @@ def check_zenoh(connect: list[str], config_file: Path | None, timeout_s: float) 
         return Check("zenoh", "SKIP", "no endpoint to check (give --connect ENDPOINT)")
     from ..transport import ZenohOptions
 
-    options = ZenohOptions(mode="client", connect=list(connect), config_file=config_file)
+    # insecure: a short probe session that sends nothing; plain endpoints are reported, not refused.
+    options = ZenohOptions(mode="client", connect=list(connect), config_file=config_file, insecure=True)
     config = options.to_config()  # a UsageError (exit 2) for an unreadable --zenoh-config
+    plain = options.insecure_endpoints()
     target = ", ".join(connect) or f"the endpoints of {config_file}"
     result: dict = {}
 
@@ -339,7 +350,7 @@ def check_zenoh(connect: list[str], config_file: Path | None, timeout_s: float) 
     worker.join(timeout_s)
     elapsed = time.monotonic() - t0
     details = {"endpoints": list(connect), "config_file": str(config_file) if config_file else None,
-               "seconds": round(elapsed, 2)}
+               "seconds": round(elapsed, 2), "secure": not plain, "insecure_endpoints": plain}
     fix = ("check that the planner or router runs and listens there (serve's listen, or the router's "
            "listen endpoints), the address and port, a firewall, and for tls/ the certificates in --zenoh-config")
     if worker.is_alive():
@@ -350,7 +361,60 @@ def check_zenoh(connect: list[str], config_file: Path | None, timeout_s: float) 
                      details=details)
     details.update(result)
     return Check("zenoh", "OK", f"connected to {target} in {elapsed:.2f} s as a client"
-                 + (f" (router {result['routers'][0]})" if result.get("routers") else ""), required=True,
+                 + (f" (router {result['routers'][0]})" if result.get("routers") else "")
+                 + (f"; not secure: {', '.join(plain)} is plain beyond loopback" if plain else ""), required=True,
+                 details=details)
+
+
+def serve_zenoh_options(serve_config: Path):
+    """The ZenohOptions serve builds from the TOML file ``serve_config`` (its zenoh keys and defaults,
+    checked as serve checks them); a UsageError for a missing or invalid file."""
+    import argparse
+
+    from ..transport import ZenohOptions
+    from . import serve as serve_cli
+    from .config_file import apply_config_file
+
+    sub = argparse.ArgumentParser(prog="s2p2-edge").add_subparsers()
+    parser = serve_cli.add_parser(sub)
+    apply_config_file(parser, serve_config)
+    args = parser.parse_args([])  # the file's values are the defaults now; nothing on this command line
+    return ZenohOptions(mode=args.mode, connect=args.connect, listen=args.listen,
+                        multicast_scouting=args.multicast_scouting, config_file=args.zenoh_config,
+                        insecure=args.insecure)
+
+
+def check_zenoh_tls(serve_config: Path | None) -> Check:
+    """Whether serve, configured by ``serve_config`` (None: DEFAULT_SERVE_CONFIG if it exists), reaches
+    beyond loopback only over TLS/QUIC."""
+    from ..errors import UsageError
+
+    path = serve_config if serve_config is not None else DEFAULT_SERVE_CONFIG
+    if not path.exists():
+        if serve_config is not None:  # doctor's own option: a usage error, as an unreadable --zenoh-config
+            raise UsageError(f"--serve-config {path} does not exist")
+        return Check("zenoh-tls", "SKIP", f"no serve config to check ({path} does not exist; give --serve-config FILE)")
+    details: dict = {"serve_config": str(path)}
+    try:
+        options = serve_zenoh_options(path)
+        endpoints = options.endpoints()
+        plain = options.insecure_endpoints()
+    except UsageError as err:
+        return Check("zenoh-tls", "FAIL", f"serve cannot start with {path}: {err}",
+                     "fix the file (s2p2-edge serve --config FILE shows the same error)", required=True,
+                     details=details)
+    details.update(endpoints=endpoints, insecure_endpoints=plain, insecure=options.insecure,
+                   config_file=str(options.config_file) if options.config_file else None)
+    listed = "; ".join(f"{key} {', '.join(found)}" for key, found in endpoints.items() if found) or "no endpoints"
+    if not plain:
+        return Check("zenoh-tls", "OK", f"serve's zenoh endpoints are TLS or loopback ({listed})", required=True,
+                     details=details)
+    what = f"plain endpoints beyond loopback ({', '.join(plain)}): any host that reaches them can set goals and " \
+           "publish paths"
+    if options.insecure:
+        return Check("zenoh-tls", "WARN", f"insecure = true in {path}: {what}", TLS_HINT + ", then remove insecure",
+                     required=True, details=details)
+    return Check("zenoh-tls", "FAIL", f"serve will refuse to start with {path}: {what}", TLS_HINT, required=True,
                  details=details)
 
 
@@ -469,6 +533,8 @@ def run_checks(args) -> list[Check]:
         checks.append(check_camera(not args.no_camera, args.serial, args.wait_camera or 0.0))
     if "zenoh" in only:
         checks.append(check_zenoh(args.connect, args.zenoh_config, args.zenoh_timeout))
+    if "zenoh-tls" in only:
+        checks.append(check_zenoh_tls(args.serve_config))
     if "jetson" in only:
         checks.append(check_jetson())
     return checks
@@ -516,7 +582,7 @@ def add_parser(sub):
                     "endpoint and the Jetson's power mode and clocks; one line per check (OK, WARN, FAIL with "
                     "the fix, SKIP).",
         epilog="Required checks: onnxruntime, model, camera (unless --no-camera), trt-cache when TensorRT is "
-               "available, gpu on a Jetson, zenoh with --connect. Exit code: 0 every required check passed, "
+               "available, gpu on a Jetson, zenoh with --connect, zenoh-tls with a serve config. Exit code: 0 every required check passed, "
                "1 a required check failed, 2 usage error.",
         formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--model", default=DEFAULT_MODEL, help="the .onnx to load, or a classical planner name "
@@ -533,6 +599,8 @@ def add_parser(sub):
                    help="a zenoh JSON5 config for that session (TLS certificates, endpoints)")
     p.add_argument("--zenoh-timeout", type=_seconds, default=5.0, metavar="SECONDS",
                    help="how long to wait for the zenoh session (default: %(default)s)")
+    p.add_argument("--serve-config", type=Path, metavar="FILE",
+                   help=f"serve's TOML config for the zenoh-tls check (default: {DEFAULT_SERVE_CONFIG} if it exists)")
     p.add_argument("--only", type=_check_names, metavar="CHECKS",
                    help=f"comma-separated checks to run, from {', '.join(CHECKS)} (default: all)")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of lines")

@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import math
+import os
+import sys
+import threading
 import time
 from pathlib import Path
 
@@ -10,30 +13,53 @@ from ..bench import parse_providers
 from ..engine import EngineConfig
 from ..errors import UsageError
 from ..geometry import Extrinsics
+from ..goals import MIN_GOAL_DISTANCE_M, GoalError, check_local_goal, planning_window
 from ..messages import MessageError, decode_binary, decode_json
 from ..nav.maps import load_map
+from ..safety import SAFETY_COSTMAP
 from ..serve import ENCODINGS, ServeConfig, Server, install_signal_handlers, parse_goal_arg
-from ..transport import Topics, ZenohOptions, open_session
-from .common import add_source_arguments, positive_int, source_from_args
+from ..transport import DEFAULT_LEASE_MS, DEFAULT_PEER_LISTEN, NAME_RULE, Topics, ZenohOptions, open_session
+from . import raise_if_interrupted
+from .common import add_source_arguments, check_output_file, positive_float, positive_int, source_from_args
 from .config_file import add_config_argument
 
 DEFAULT_MODEL = str(Path(__file__).resolve().parents[2] / "models" / "i3rs_small.onnx")
 
 
 def _zenoh_arguments(p) -> None:
-    g = p.add_argument_group("zenoh")
-    g.add_argument("--robot", default="wheelchair", help="topics live under s2p2/ROBOT/ (default: %(default)s)")
-    g.add_argument("--prefix", help="another topic prefix instead of s2p2/ROBOT")
+    g = p.add_argument_group(
+        "zenoh", f"Secure by default: a peer listens on loopback only ({DEFAULT_PEER_LISTEN[0]}) unless --listen or "
+                 "--zenoh-config says otherwise, and listen or connect endpoints beyond loopback (0.0.0.0, [::], "
+                 "a host name, a LAN address) must be tls/ or quic/ (certificates in --zenoh-config, see "
+                 "deploy/zenoh/planner-tls.json5), else serve refuses to start without --insecure. The link "
+                 f"lease is {DEFAULT_LEASE_MS} ms: a hung planner's liveliness token goes within about a second.")
+    g.add_argument("--robot", default="wheelchair",
+                   help=f"topics live under s2p2/ROBOT/; ROBOT is {NAME_RULE} only (default: %(default)s)")
+    g.add_argument("--prefix", help="another topic prefix instead of s2p2/ROBOT: names of "
+                                    f"{NAME_RULE} joined by single '/', e.g. fleet/chair-7 (no wildcards)")
     g.add_argument("--mode", choices=["peer", "client"], default="peer")
-    g.add_argument("--connect", action="append", default=[], help="endpoint to connect to, e.g. tcp/10.0.0.2:7447")
-    g.add_argument("--listen", action="append", default=[], help="endpoint to listen on, e.g. tcp/0.0.0.0:7447")
-    g.add_argument("--multicast-scouting", action="store_true", help="find peers by multicast (off by default)")
-    g.add_argument("--zenoh-config", type=Path, help="a zenoh JSON5 config file, passed through as is")
+    g.add_argument("--connect", action="append", default=[],
+                   help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 or tls/192.168.10.2:7447")
+    g.add_argument("--listen", action="append", default=[],
+                   help=f"endpoint to listen on, e.g. tcp/127.0.0.1:7447 or tls/192.168.10.1:7447 (default for a "
+                        f"peer: {DEFAULT_PEER_LISTEN[0]}, or the --zenoh-config file's)")
+    g.add_argument("--multicast-scouting", action="store_true",
+                   help="find peers by multicast (off by default; needs --insecure: it connects to any peer found)")
+    g.add_argument("--zenoh-config", type=Path, help="a zenoh JSON5 config file, passed through as is (its "
+                                                     "listen and connect endpoints are checked as well)")
+    g.add_argument("--insecure", action="store_true",
+                   help="allow plain (non-TLS) endpoints beyond loopback and multicast scouting: any host that "
+                        "reaches them can set goals and publish paths")
 
 
 def _zenoh(args) -> ZenohOptions:
-    return ZenohOptions(mode=args.mode, connect=args.connect, listen=args.listen,
-                        multicast_scouting=args.multicast_scouting, config_file=args.zenoh_config)
+    """The zenoh options of ``args``; a UsageError naming the endpoints that are not secure (without
+    --insecure), or for an unreadable --zenoh-config."""
+    options = ZenohOptions(mode=args.mode, connect=args.connect, listen=args.listen,
+                           multicast_scouting=args.multicast_scouting, config_file=args.zenoh_config,
+                           insecure=args.insecure)
+    options.check_secure()
+    return options
 
 
 def add_parser(sub):
@@ -42,7 +68,9 @@ def add_parser(sub):
     p.add_argument("--model", default=DEFAULT_MODEL, help="an exported .onnx, or astar/jps/prm/rrtstar "
                                                           "(default: the embedded I3RS)")
     add_source_arguments(p, frames_default=None)
-    p.add_argument("--goal", help="a fixed goal x,y,theta in the projected body frame (else: the goal topic)")
+    p.add_argument("--goal", help="a fixed goal x,y,theta in the projected body frame, inside the planning window "
+                                  f"({planning_window(SAFETY_COSTMAP.grid)}) and at least {MIN_GOAL_DISTANCE_M:g} m "
+                                  "away (else: the goal topic)")
     r = p.add_argument_group("routes (world goals; the robot's pose comes on s2p2/ROBOT/odom)")
     r.add_argument("--goal-world", metavar="X,Y,THETA", help="a fixed goal in the world frame, reached through "
                                                              "intermediate goals (Algorithm 2)")
@@ -52,20 +80,22 @@ def add_parser(sub):
     r.add_argument("--map-origin", default="0,0", help="world x,y of a bare map's bottom-left pixel (default: %(default)s)")
     r.add_argument("--global-planner", choices=["prm", "astar", "jps"], default="prm",
                    help="global planner on the map (default: %(default)s, as the paper)")
-    r.add_argument("--range", type=float, default=10.0, dest="range_m",
+    r.add_argument("--range", type=positive_float, default=10.0, dest="range_m",
                    help="the camera's range r of Algorithm 2, metres (default: %(default)s)")
-    r.add_argument("--reach", type=float, default=0.5, help="metres within which a goal counts as reached "
-                                                            "(default: %(default)s)")
-    r.add_argument("--odom-timeout", type=float, default=0.5, help="seconds after which odometry is stale and "
-                                                                   "paths go out invalid (default: %(default)s)")
+    r.add_argument("--reach", type=positive_float, default=0.5,
+                   help="metres within which a goal counts as reached (default: %(default)s)")
+    r.add_argument("--odom-timeout", type=positive_float, default=0.5,
+                   help="seconds after which odometry is stale and paths go out invalid (default: %(default)s)")
+    r.add_argument("--max-world-goal", type=positive_float, default=200.0, metavar="METRES",
+                   help="world goals farther than this from the robot are refused (default: %(default)s)")
     p.add_argument("--mount", metavar="HEIGHT,PITCH[,ROLL]",
                    help="the camera's mounting: height above the ground in metres, pitch down and roll in degrees "
                         "(default: the source's own, else fitted to the ground in every frame)")
     p.add_argument("--encoding", choices=ENCODINGS, default="s2p2-json", help="path encoding (default: %(default)s)")
     p.add_argument("--fallback", default="astar", help="when a learned path fails the safety check: a PPG planner "
                                                        "or 'blocked' (default: %(default)s)")
-    p.add_argument("--deadline", type=float, help="seconds without a valid path before a stop is published "
-                                                  "(default: 3 frame periods)")
+    p.add_argument("--deadline", type=positive_float,
+                   help="seconds without a valid path before a stop is published (default: 3 frame periods)")
     p.add_argument("--provider", default="tensorrt,cuda,cpu",
                    help="execution providers in order of preference, comma-separated (default: %(default)s)")
     p.add_argument("--threads", type=positive_int, help="intra-op threads for the CPU provider")
@@ -103,35 +133,51 @@ def _route_map(args):
 
 def run(args) -> int:
     try:
-        goal = parse_goal_arg(args.goal) if args.goal else None
-        world_goal = parse_goal_arg(args.goal_world, "--goal-world") if args.goal_world else None
+        goal = parse_goal_arg(args.goal) if args.goal is not None else None
+        world_goal = parse_goal_arg(args.goal_world, "--goal-world") if args.goal_world is not None else None
     except ValueError as err:
         raise UsageError(str(err)) from None
     if goal is not None and world_goal is not None:
         raise UsageError("give --goal (projected body frame) or --goal-world (world frame), not both")
-    for name in ("range_m", "reach", "odom_timeout"):
-        if not getattr(args, name) > 0:
-            raise UsageError(f"--{name.replace('_m', '').replace('_', '-')} must be positive")
-    config = ServeConfig(model=args.model, robot=args.robot, prefix=args.prefix, encoding=args.encoding, goal=goal,
-                         world_goal=world_goal, route_map=_route_map(args), mount=parse_mount(args.mount), global_planner=args.global_planner,
-                         engine=EngineConfig(providers=parse_providers(args.provider), threads=args.threads,
-                                             trt_fp16=not args.no_trt_fp16),
-                         range_m=args.range_m, reach_m=args.reach, odom_timeout_s=args.odom_timeout,
-                         fallback=args.fallback, deadline_s=args.deadline, frames=args.frames,
-                         realtime=args.realtime, profile_out=args.profile_out, ort_profile=args.ort_profile,
-                         zenoh=_zenoh(args))
+    if goal is not None:
+        try:
+            check_local_goal(goal, SAFETY_COSTMAP.grid)  # the grid ServeConfig plans and checks on
+        except GoalError as err:
+            raise UsageError(f"--goal {args.goal}: {err}") from None
+    Topics.for_robot(args.robot, args.prefix)  # a UsageError for a robot name or prefix that is not valid
+    zenoh_options = _zenoh(args)  # a UsageError for endpoints that are not secure, before the model loads
+    check_output_file(args.profile_out, "--profile-out")
+    check_output_file(args.ort_profile, "--ort-profile", prefix=True)
+    route_map, mount = _route_map(args), parse_mount(args.mount)
+    engine = EngineConfig(providers=parse_providers(args.provider), threads=args.threads, trt_fp16=not args.no_trt_fp16)
+    try:
+        config = ServeConfig(model=args.model, robot=args.robot, prefix=args.prefix, encoding=args.encoding,
+                             goal=goal, world_goal=world_goal, route_map=route_map, mount=mount,
+                             global_planner=args.global_planner, engine=engine, range_m=args.range_m,
+                             reach_m=args.reach, odom_timeout_s=args.odom_timeout, fallback=args.fallback,
+                             deadline_s=args.deadline, frames=args.frames, realtime=args.realtime,
+                             profile_out=args.profile_out, ort_profile=args.ort_profile, zenoh=zenoh_options,
+                             insecure=args.insecure, max_world_goal_m=args.max_world_goal)
+    except ValueError as err:  # ServeConfig's own checks; the ones above name the flag first
+        raise UsageError(str(err)) from None
     with source_from_args(args) as source:
         server = Server(config, source)
         install_signal_handlers(server)
-        return server.run()
+        raise_if_interrupted()  # a Ctrl-C while the model loaded that a library's `except:` swallowed
+        code = server.run()
+    failure = server.failure_message()
+    if failure is not None:
+        print(f"s2p2-edge serve: error: {failure}", file=sys.stderr)
+    return code
 
 
 def add_echo_parser(sub):
     p = sub.add_parser("echo", help="print the paths and status a planner publishes (a reference controller side)",
                        description="Subscribe to a planner's path and status topics and print them; warns when no "
                                    "valid path arrived within --deadline, as a real controller must enforce itself.")
-    p.add_argument("--seconds", type=float, default=10.0, help="listen this long (default: %(default)s)")
-    p.add_argument("--deadline", type=float, default=0.5, help="seconds without a valid path before STOP is shown")
+    p.add_argument("--seconds", type=positive_float, default=10.0, help="listen this long (default: %(default)s)")
+    p.add_argument("--deadline", type=positive_float, default=0.5,
+                   help="seconds without a valid path before STOP is shown (default: %(default)s)")
     _zenoh_arguments(p)
     return p
 
@@ -140,34 +186,52 @@ def run_echo(args) -> int:
     topics = Topics.for_robot(args.robot, args.prefix)
     session = open_session(_zenoh(args))
     last_valid = [time.monotonic()]
+    closed = threading.Event()  # stdout went away (`echo | head`): stop quietly
+
+    def say(*parts) -> None:
+        if closed.is_set():
+            return
+        try:
+            print(*parts, flush=True)
+        except BrokenPipeError:
+            closed.set()
 
     def on_path(sample):
         data, encoding = sample.payload.to_bytes(), str(sample.encoding)
         try:
             msg = decode_json(data) if "json" in encoding else decode_binary(data) if "octet" in encoding else None
         except MessageError as err:
-            print(f"path: malformed ({err})")
+            say(f"path: malformed ({err})")
             return
         if msg is None:
-            print(f"path: {len(data)} bytes of {encoding}")
+            say(f"path: {len(data)} bytes of {encoding}")
             return
-        if msg.valid:
+        # As a controller must: a valid path counts only when its frame was younger than the deadline at
+        # publication (age_ns; -1: a publisher that did not say, not counted). No clocks are compared.
+        age_s = msg.age_ns / 1e9 if msg.age_ns >= 0 else None
+        fresh = msg.valid and age_s is not None and age_s <= args.deadline
+        if fresh:
             last_valid[0] = time.monotonic()
         end = f" -> ({msg.points[-1][0]:.2f}, {msg.points[-1][1]:.2f})" if msg.valid else ""
-        print(f"path {msg.seq}: {'VALID' if msg.valid else 'invalid'}{end} {msg.reason}".rstrip(), flush=True)
+        age = f" age {age_s * 1e3:.0f} ms" if age_s is not None else " age ?"
+        state = "VALID" if fresh else "STALE" if msg.valid else "invalid"
+        say(f"path {msg.seq}: {state}{end}{age} {msg.reason}".rstrip())
 
     subs = [session.declare_subscriber(topics.path, on_path),
-            session.declare_subscriber(topics.status, lambda s: print("status", s.payload.to_bytes().decode(),
-                                                                      flush=True))]
+            session.declare_subscriber(topics.status,
+                                       lambda s: say("status", s.payload.to_bytes().decode(errors="replace")))]
     end = time.monotonic() + args.seconds
     stopped = False
-    while time.monotonic() < end:
+    while time.monotonic() < end and not closed.is_set():
         time.sleep(0.05)
         late = time.monotonic() - last_valid[0] > args.deadline
         if late and not stopped:
-            print(f"STOP: no valid path for {args.deadline} s", flush=True)
+            say(f"STOP: no valid path for {args.deadline} s")
         stopped = late
     for s in subs:
         s.undeclare()
     session.close()
+    if closed.is_set():  # no "Exception ignored ... BrokenPipeError" when Python flushes stdout at exit
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
     return 0

@@ -16,7 +16,15 @@ Differences from the PPG's own fallbacks, for a global goal:
   that one segment). Every other segment is collision-free on the inflated costmap;
 * PRM's sample count scales with the map (see :class:`GlobalPlanner`);
 * the path is shortened (``smooth=True``) by greedy line-of-sight shortcuts on the
-  inflated costmap, which removes the grid planners' staircases.
+  inflated costmap, which removes the grid planners' staircases;
+* every planner is bounded in time by ``time_limit_s`` (2 s by default): A* and JPS check
+  it during the search, PRM between its sample batches. A plan cut short gives
+  ``ok=False`` with ``code`` 'timed_out'. Memory is bounded by the map (its costmap and the
+  search's per-cell arrays) and PRM's ``max_samples``, never by how far a goal lies: a start
+  or goal off the map is refused before anything is allocated for it.
+
+A failed plan says why twice: ``reason`` in words, ``code`` as one of :data:`CODES` (what
+:class:`~.navigator.Navigator` turns into typed :class:`~.navigator.RouteError` subclasses).
 
 Costmaps are cached per map object (maps compare by identity and are read-only).
 """
@@ -24,6 +32,7 @@ Costmaps are cached per map object (maps compare by identity and are read-only).
 from __future__ import annotations
 
 import math
+import numbers
 import time
 import weakref
 from dataclasses import dataclass, field
@@ -38,6 +47,16 @@ from ..ppg.planners import make_planner
 from .maps import OccupancyMap
 
 KINDS = ("prm", "astar", "jps")
+#: ``GlobalPath.code`` of a failed plan: what was wrong, in a word a program can test.
+CODES = ("invalid_start", "invalid_goal", "start_off_map", "start_occupied", "start_blocked", "goal_off_map",
+         "goal_occupied", "goal_unknown", "goal_near_obstacle", "no_path", "timed_out", "internal")
+#: The default time budget of one plan, seconds.
+DEFAULT_TIME_LIMIT_S = 2.0
+
+
+def format_xy(x: float, y: float) -> str:
+    """'(x, y)' for messages: centimetres for map-sized values, 3 significant digits for absurd ones."""
+    return "(" + ", ".join(f"{v:.2f}" if abs(v) < 1e6 else f"{v:.3g}" for v in (x, y)) + ")"
 
 
 @dataclass
@@ -47,6 +66,7 @@ class GlobalPath:
     ok: bool
     points: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     reason: str = ""  # why not ok; '' when ok
+    code: str = ""  # why not ok, one of CODES; '' when ok
     length: float = math.inf  # metres (inf when not ok)
     start_snapped: bool = False  # the first segment joins a start inside the inflated band
     planner: str = ""
@@ -72,14 +92,18 @@ class GlobalPlanner:
     area of the inflated costmap in square metres, clipped to [``min_samples``,
     ``max_batch``]; when that roadmap does not join start and goal, further batches are
     added up to ``max_samples`` in all or until ``time_limit_s`` (checked between batches).
-    The defaults (4 per m^2, 300..1500 per batch, 3000 in all, 5 s) keep about the PPG's
+    The defaults (4 per m^2, 300..1500 per batch, 3000 in all) keep about the PPG's
     roadmap density (300 samples on its 10 m x 10 m costmap) on a room and cap the memory
     (PRM's distance matrix is quadratic in the node count) and time on a 40 m plaza.
+
+    ``time_limit_s`` (default 2 s) bounds every kind: A* and JPS stop searching past it, PRM
+    adds no batch past it; the plan then fails with ``code`` 'timed_out'.
     """
 
     def __init__(self, kind: str = "prm", inflate_m: float = 0.5, seed: int = 0, max_start_snap_m: float = 0.5,
                  smooth: bool = True, samples_per_m2: float = 4.0, min_samples: int = 300, max_batch: int = 1500,
-                 max_samples: int = 3000, time_limit_s: float = 5.0, k: int = 10, max_edge_m: float = 3.0) -> None:
+                 max_samples: int = 3000, time_limit_s: float = DEFAULT_TIME_LIMIT_S, k: int = 10,
+                 max_edge_m: float = 3.0) -> None:
         if kind not in KINDS:
             raise UsageError(f"unknown global planner {kind!r}; expected one of {', '.join(KINDS)}")
         if not (inflate_m >= 0 and math.isfinite(inflate_m)):
@@ -88,6 +112,8 @@ class GlobalPlanner:
             raise UsageError(f"max_start_snap_m must be finite and >= 0, got {max_start_snap_m}")
         if not (samples_per_m2 > 0 and 1 <= min_samples <= max_batch <= max_samples):
             raise UsageError("PRM sampling needs samples_per_m2 > 0 and 1 <= min_samples <= max_batch <= max_samples")
+        if not (isinstance(time_limit_s, numbers.Real) and 0 < time_limit_s < math.inf):
+            raise UsageError(f"time_limit_s must be a positive, finite number of seconds, got {time_limit_s!r}")
         self.kind, self.inflate_m, self.seed = kind, float(inflate_m), int(seed)
         self.max_start_snap_m, self.smooth = float(max_start_snap_m), bool(smooth)
         self.samples_per_m2, self.min_samples, self.max_batch = float(samples_per_m2), int(min_samples), int(max_batch)
@@ -121,7 +147,7 @@ class GlobalPlanner:
 
     def _make_planner(self, occupancy_map: OccupancyMap):
         if self.kind != "prm":
-            return make_planner(self.kind, max_start_snap_m=self.max_start_snap_m)
+            return make_planner(self.kind, max_start_snap_m=self.max_start_snap_m, time_limit_s=self.time_limit_s)
         batch = self.prm_samples(occupancy_map)
         return make_planner("prm", samples=batch, max_samples=max(batch, self.max_samples), seed=self.seed,
                             time_limit_s=self.time_limit_s, k=self.k, max_edge_m=self.max_edge_m,
@@ -141,19 +167,26 @@ class GlobalPlanner:
         costs = self._costs(occupancy_map)
         for name, pose in (("start", start), ("goal", goal)):
             if not isinstance(pose, Pose2D) or not all(math.isfinite(v) for v in (pose.x, pose.y, pose.theta)):
-                return GlobalPath(False, reason=f"invalid {name}: {pose!r} (a finite Pose2D is needed)")
-        goal_problem = self._point_problem(occupancy_map, costs.costmap, goal, "goal", check_inflated=True)
+                return GlobalPath(False, reason=f"invalid {name}: {pose!r} (a finite Pose2D is needed)",
+                                  code=f"invalid_{name}")
+        code, goal_problem = self._point_problem(occupancy_map, costs.costmap, goal, "goal", check_inflated=True)
         if goal_problem:
-            return GlobalPath(False, reason=goal_problem)
-        start_problem = self._point_problem(occupancy_map, costs.costmap, start, "start", check_inflated=False)
+            return GlobalPath(False, reason=goal_problem, code=code)
+        code, start_problem = self._point_problem(occupancy_map, costs.costmap, start, "start", check_inflated=False)
         if start_problem:
-            return GlobalPath(False, reason=start_problem)
+            return GlobalPath(False, reason=start_problem, code=code)
 
         result = costs.planner.plan(costs.planning, (start.x, start.y), (goal.x, goal.y))
         if not result.ok:
-            return GlobalPath(False, reason=result.reason, start_snapped=result.start_snapped)
+            if "time limit" in result.reason:
+                code = "timed_out"
+            elif result.reason.startswith("start not connected"):
+                code = "start_blocked"
+            else:
+                code = "no_path"
+            return GlobalPath(False, reason=result.reason, code=code, start_snapped=result.start_snapped)
         if result.goal_replaced:  # cannot happen after the goal checks; never hand out another goal
-            return GlobalPath(False, reason="no path (the planner replaced the goal)")
+            return GlobalPath(False, reason="no path (the planner replaced the goal)", code="internal")
         path = np.asarray(result.path, dtype=np.float64)
         if self.smooth:
             path = shortcut(path, costs.costmap, keep_first_segment=result.start_snapped)
@@ -164,27 +197,30 @@ class GlobalPlanner:
         else:
             valid = path_collision_free(costs.costmap, path)
         if not valid:  # a bug, not a situation: say so rather than hand out a colliding path
-            return GlobalPath(False, reason="internal error: the planned path is not collision-free")
+            return GlobalPath(False, reason="internal error: the planned path is not collision-free", code="internal")
         return GlobalPath(True, points=path, length=path_length(path), start_snapped=result.start_snapped)
 
     def _point_problem(self, occupancy_map: OccupancyMap, costmap: Costmap, pose: Pose2D, name: str,
-                       check_inflated: bool) -> str:
-        """Why ``pose`` cannot be a start / goal ('' when it can)."""
+                       check_inflated: bool) -> tuple[str, str]:
+        """(code, why) ``pose`` cannot be a start / goal; ('', '') when it can."""
         grid = occupancy_map.grid
-        where = f"{name} ({pose.x:.2f}, {pose.y:.2f})"
-        rows, cols = grid.to_cells(np.array([[pose.x, pose.y]]))
-        if not grid.contains(rows, cols)[0]:
-            return (f"{where} is off the map (x {grid.x_min:.2f}..{grid.x_max:.2f}, "
-                    f"y {grid.y_min:.2f}..{grid.y_max:.2f})")
-        raw = int(occupancy_map.cells[rows[0], cols[0]])
+        where = f"{name} {format_xy(pose.x, pose.y)}"
+        # in floats first: a far-off point must not reach an integer cast (1e300 m overflows int64)
+        u = (pose.x - grid.x_min) / grid.resolution
+        v = (pose.y - grid.y_min) / grid.resolution
+        if not (0.0 <= u < grid.rows and 0.0 <= v < grid.cols):
+            return (f"{name}_off_map", f"{where} is off the map (x {grid.x_min:.2f}..{grid.x_max:.2f}, "
+                                       f"y {grid.y_min:.2f}..{grid.y_max:.2f})")
+        row, col = min(int(math.floor(u)), grid.rows - 1), min(int(math.floor(v)), grid.cols - 1)
+        raw = int(occupancy_map.cells[row, col])
         if raw == OCCUPIED:
-            return f"{where} is inside an obstacle"
+            return (f"{name}_occupied", f"{where} is inside an obstacle")
         if raw == UNKNOWN and check_inflated:
-            return f"{where} is in unknown space"
-        if check_inflated and costmap.cells[rows[0], cols[0]] != FREE:
-            return (f"{where} is within the robot radius ({self.inflate_m:g} m) of an obstacle; "
-                    f"choose a goal farther from obstacles")
-        return ""
+            return (f"{name}_unknown", f"{where} is in unknown space")
+        if check_inflated and costmap.cells[row, col] != FREE:
+            return (f"{name}_near_obstacle", f"{where} is within the robot radius ({self.inflate_m:g} m) of an "
+                                             f"obstacle; choose a goal farther from obstacles")
+        return "", ""
 
 
 def shortcut(path: np.ndarray, costmap: Costmap, keep_first_segment: bool = False) -> np.ndarray:

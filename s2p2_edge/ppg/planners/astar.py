@@ -6,19 +6,43 @@ traversable. The octile heuristic ``res * (max(dr, dc) + (sqrt(2) - 1) * min(dr,
 is the exact cost on an obstacle-free grid, hence admissible and consistent, so
 the first time the goal is popped its cost is optimal. Paths run through cell
 centres in the projected body frame (metres).
+
+``time_limit_s`` (None: unbounded, the PPG's setting) bounds a search: past it the search gives
+up with no path and a reason that starts 'time limit' (checked every 1024 expansions).
 """
 
 from __future__ import annotations
 
 import heapq
 import math
+import numbers
+import time
 
 import numpy as np
 
+from ...errors import UsageError
 from ...geometry import GridSpec
 from .base import Planner, Search
 
 SQRT2 = math.sqrt(2.0)
+
+
+def check_time_limit(time_limit_s: float | None) -> float | None:
+    """A search time limit: None (unbounded) or a positive number of seconds."""
+    if time_limit_s is None:
+        return None
+    if not (isinstance(time_limit_s, numbers.Real) and time_limit_s > 0):
+        raise UsageError(f"time_limit_s must be None or > 0 seconds, got {time_limit_s!r}")
+    return float(time_limit_s)
+
+
+def deadline_of(time_limit_s: float | None) -> float:
+    """The perf_counter time a search started now must end by (inf when unbounded)."""
+    return math.inf if time_limit_s is None else time.perf_counter() + time_limit_s
+
+
+def timed_out(time_limit_s: float, expansions: int) -> Search:
+    return Search(None, expansions, f"time limit {time_limit_s:g} s reached after {expansions} expansions")
 
 
 def padded_grid(traversable: np.ndarray) -> tuple[list[bool], int]:
@@ -59,7 +83,12 @@ class AStar(Planner):
 
     name = "astar"
 
+    def __init__(self, time_limit_s: float | None = None, **base) -> None:
+        super().__init__(**base)
+        self.time_limit_s = check_time_limit(time_limit_s)
+
     def _search(self, traversable, start_cell, goal_cell, grid) -> Search:
+        deadline = deadline_of(self.time_limit_s)
         trav, width, start, goal, h = flat_problem(traversable, start_cell, goal_cell, grid)
         res, dres = grid.resolution, grid.resolution * SQRT2
         orth = (-width, width, -1, 1)
@@ -82,6 +111,8 @@ class AStar(Planner):
             expansions += 1
             if i == goal:
                 break
+            if not expansions & 1023 and time.perf_counter() > deadline:
+                return timed_out(self.time_limit_s, expansions)
             gi = g[i]
             for off in orth:
                 j = i + off

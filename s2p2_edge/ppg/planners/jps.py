@@ -15,14 +15,16 @@ the path cost equals A*'s. The pruning rules for this move set:
 
 Jump points are expanded with A* (octile heuristic) and the returned path is the
 full cell-centre sequence between them, in metres in the projected body frame.
+``time_limit_s`` as for :class:`~.astar.AStar` (checked at every jump point).
 """
 
 from __future__ import annotations
 
 import heapq
 import math
+import time
 
-from .astar import SQRT2, flat_problem, flat_to_centres
+from .astar import SQRT2, check_time_limit, deadline_of, flat_problem, flat_to_centres, timed_out
 from .base import Planner, Search
 
 
@@ -31,7 +33,12 @@ class JPS(Planner):
 
     name = "jps"
 
+    def __init__(self, time_limit_s: float | None = None, **base) -> None:
+        super().__init__(**base)
+        self.time_limit_s = check_time_limit(time_limit_s)
+
     def _search(self, traversable, start_cell, goal_cell, grid) -> Search:
+        deadline = deadline_of(self.time_limit_s)
         trav, width, start, goal, h = flat_problem(traversable, start_cell, goal_cell, grid)
         res = grid.resolution
         perps = {1: (width, -width), -1: (width, -width), width: (1, -1), -width: (1, -1)}
@@ -96,6 +103,8 @@ class JPS(Planner):
             expansions += 1
             if i == goal:
                 break
+            if time.perf_counter() > deadline:  # every jump point: each one scans whole lines
+                return timed_out(self.time_limit_s, expansions)
             ri, ci = divmod(i, width)
             for j in successors(i, came[i]):
                 if j in closed:

@@ -1,0 +1,154 @@
+"""Valid means seen: the safety check refuses paths off the grid, behind the robot, over ground the camera did
+not see free this frame (no depth, occluded, a drop, out of view), and allows only the blind zone ahead."""
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from s2p2_edge.frame import LABEL_DRIVABLE, LABEL_OBSTACLE, Frame
+from s2p2_edge.geometry import Extrinsics, Intrinsics, Pose2D, ground_under_pixels, project_body_points
+from s2p2_edge.planner import ClassicalPlanner
+from s2p2_edge.safety import MAX_BLIND_ZONE_M, GuardedPlanner, blind_zone_m, build_safety_map, check_path
+from s2p2_edge.sources import make_source
+
+from test_safety import Fixed
+
+MOUNT = Extrinsics(height=0.5, pitch=math.radians(10.0))
+INTR = Intrinsics.from_fov(320, 224, math.radians(69.0))
+
+
+def flat_ground(mount=MOUNT, intr=INTR) -> Frame:
+    """A frame of an endless flat floor, every pixel that sees it labelled drivable."""
+    _, depth = ground_under_pixels(intr, mount)
+    label = np.where(depth > 0, LABEL_DRIVABLE, 0).astype(np.uint8)
+    image = np.full((intr.height, intr.width, 3), 128, np.uint8)
+    return Frame(image=image, depth=depth.astype(np.float32), intrinsics=intr, timestamp_ns=0, seq=0, label=label,
+                 extrinsics=mount)
+
+
+def straight(x_end, y_end=0.0, n=25):
+    t = np.linspace(1.0 / n, 1.0, n)[:, None]
+    return np.hstack([t * x_end, t * y_end, np.zeros((n, 1))])
+
+
+def pixels_of(frame, x0, x1, y0, y1):
+    """The image mask of the ground patch x0..x1, y0..y1 (projected body frame, metres)."""
+    xs, ys = np.meshgrid(np.linspace(x0, x1, 40), np.linspace(y0, y1, 40))
+    pts = np.stack([xs.ravel(), ys.ravel(), np.zeros(xs.size)], axis=1)
+    u, v, _ = project_body_points(pts, frame.extrinsics, frame.intrinsics)
+    mask = np.zeros(frame.depth.shape, bool)
+    ok = np.isfinite(u) & (u >= 0) & (u < frame.width) & (v >= 0) & (v < frame.height)
+    mask[np.rint(v[ok]).astype(int).clip(0, frame.height - 1), np.rint(u[ok]).astype(int).clip(0, frame.width - 1)] = True
+    import cv2
+    return cv2.dilate(mask.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+
+
+def test_flat_floor_straight_ahead_is_valid_and_uses_only_the_blind_zone():
+    frame = flat_ground()
+    safety = build_safety_map(frame, MOUNT)
+    assert 0.5 < blind_zone_m(INTR, MOUNT) < 1.5 and safety.blind_m <= MAX_BLIND_ZONE_M
+    assert check_path(safety, straight(4.0)) == (True, "")
+
+
+@pytest.mark.parametrize("path, why", [
+    (straight(-2.0), "behind the robot"),
+    (straight(12.0), "outside the camera's planning window"),
+    (np.array([[1.0, 0.0, 0.0], [1.0, 4.5, 0.0]]), "unseen"),  # beside the robot, out of view
+    (straight(4.0, 3.5), "unseen"),  # out of the field of view
+])
+def test_paths_over_ground_not_in_view_are_refused(path, why):
+    safety = build_safety_map(flat_ground(), MOUNT)
+    ok, reason = check_path(safety, path)
+    assert not ok and why in reason, reason
+
+
+def test_a_path_entirely_behind_the_robot_is_refused_even_with_a_bare_costmap():
+    """The old check let off-grid cells pass: a path 2.5 m behind the robot went out valid."""
+    from s2p2_edge.geometry import FREE, GridSpec
+    from s2p2_edge.ppg.costmap import Costmap
+
+    grid = GridSpec.ahead()
+    costmap = Costmap(grid, np.full(grid.shape, FREE, np.int8))
+    ok, reason = check_path(costmap, straight(-2.53, -0.55))
+    assert not ok and "behind the robot" in reason
+
+
+def test_missing_depth_on_the_path_makes_it_unseen():
+    frame = flat_ground()
+    hole = pixels_of(frame, 2.5, 3.5, -0.6, 0.6)
+    frame = replace(frame, depth=np.where(hole, 0.0, frame.depth).astype(np.float32))
+    ok, reason = check_path(build_safety_map(frame, MOUNT), straight(4.0))
+    assert not ok and "unseen" in reason
+
+
+def test_a_drop_is_not_free_ground():
+    """Stairs down or a kerb: the depth there lies beyond the ground plane; drivable-looking, but not ground."""
+    frame = flat_ground()
+    pit = pixels_of(frame, 2.5, 3.5, -0.6, 0.6)
+    lower = ground_under_pixels(INTR, replace(MOUNT, height=MOUNT.height + 0.3))[1]  # the floor 30 cm lower
+    frame = replace(frame, depth=np.where(pit, lower, frame.depth).astype(np.float32))
+    ok, reason = check_path(build_safety_map(frame, MOUNT), straight(4.0))
+    assert not ok and "unseen" in reason
+
+
+def test_a_surface_the_segmentation_called_drivable_still_blocks_the_path():
+    """Defence in depth: a box 3 m ahead that the label missed (drivable) is a surface above the ground."""
+    frame = flat_ground()
+    box = pixels_of(frame, 2.8, 3.0, -0.4, 0.4)
+    rows = np.flatnonzero(box.any(axis=1))
+    cols = np.flatnonzero(box.any(axis=0))
+    depth = frame.depth.copy()
+    top = max(0, rows.min() - 25)  # the box's front face, 25 px tall above its foot
+    depth[top:rows.max() + 1, cols.min():cols.max() + 1] = np.minimum(depth[top:rows.max() + 1, cols.min():cols.max() + 1], 2.8)
+    frame = replace(frame, depth=depth)  # the label still says drivable everywhere
+    ok, reason = check_path(build_safety_map(frame, MOUNT), straight(4.0))
+    assert not ok, "a path through a box the segmentation missed went out valid"
+
+
+def test_the_fallback_plans_on_what_the_check_accepts():
+    """A fixed learned path through an obstacle is replaced by A* planned on the check's own traversable
+    cells; whatever is published passes the same check."""
+    frame = flat_ground()
+    label = frame.label.copy()
+    depth = frame.depth.copy()
+    wall = pixels_of(frame, 3.0, 3.3, -0.5, 0.5)
+    label[wall] = LABEL_OBSTACLE
+    frame = replace(frame, label=label, depth=depth)
+    guard = GuardedPlanner(Fixed(straight(5.0)), ClassicalPlanner("astar"), overlap=False)
+    try:
+        plan = guard.plan(frame, Pose2D(5.0, 0.0, 0.0))
+    finally:
+        guard.close()
+    safety = build_safety_map(frame, MOUNT)
+    assert not check_path(safety, straight(5.0))[0]
+    if plan.valid:
+        assert "fallback astar" in plan.reason and check_path(safety, plan.path.points)[0]
+    else:
+        assert "fallback astar:" in plan.reason
+
+
+@pytest.mark.parametrize("spec", ["synthetic:3", "gmrpd"])
+def test_valid_plans_on_camera_frames_lie_on_seen_ground(spec, request):
+    """On synthetic and real D415 frames, every path the guarded planner returns as valid stays on ground
+    seen free in that frame (the check itself), and none goes off the grid."""
+    if spec == "gmrpd":
+        spec = f"dir:{request.getfixturevalue('gmrpd')}"
+    guard = GuardedPlanner(ClassicalPlanner("astar"), ClassicalPlanner("astar"), overlap=False)
+    checked = 0
+    try:
+        with make_source(spec) as src:
+            for _ in range(3):
+                frame = src.read()
+                for goal in (Pose2D(3.0, 0.0, 0.0), Pose2D(5.0, 1.5, 0.0), Pose2D(6.0, -2.0, 0.0)):
+                    plan = guard.plan(frame, goal)
+                    assert plan.reason or plan.valid
+                    if plan.valid:
+                        safety = build_safety_map(frame, plan.extrinsics)
+                        assert check_path(safety, plan.path.points) == (True, "")
+                        assert (plan.path.points[:, 0] >= 0).all()
+                        checked += 1
+    finally:
+        guard.close()
+    assert checked or spec.startswith("dir:")  # real frames: obstacles close ahead may block every goal
