@@ -11,8 +11,8 @@ other two, and choosing them is configuration, not code.
 from __future__ import annotations
 
 import hashlib
+import logging
 import os
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -20,6 +20,8 @@ import numpy as np
 
 from .model_meta import (INPUT_TYPES, INPUTS, OUTPUT_MEANING, OUTPUT_TYPES, ModelError, ModelMeta, expected_shape,
                          parse_metadata, shape_mismatch, shape_text)
+
+log = logging.getLogger(__name__)
 
 PROVIDERS = {"tensorrt": "TensorrtExecutionProvider", "cuda": "CUDAExecutionProvider", "cpu": "CPUExecutionProvider"}
 
@@ -86,8 +88,7 @@ class InferenceEngine:
             if name == "tensorrt":
                 cache = self.config.trt_cache_dir / self.digest[:16]
                 cache.mkdir(parents=True, exist_ok=True)
-                print(f"s2p2-edge: building or loading the TensorRT engine in {cache}; a first build can take minutes",
-                      file=sys.stderr)
+                log.warning("building or loading the TensorRT engine in %s; a first build can take minutes", cache)
                 chosen.append((provider, {"trt_fp16_enable": self.config.trt_fp16, "trt_engine_cache_enable": True,
                                           "trt_engine_cache_path": str(cache), "trt_timing_cache_enable": True,
                                           "trt_timing_cache_path": str(cache)}))

@@ -45,6 +45,7 @@ projected body frame, from the robot at the origin through every node.
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -128,37 +129,64 @@ def blind_zone_m(intrinsics: Intrinsics, mount: Extrinsics) -> float:
     return float(max(0.0, mount.x + t * ray_b[0]))
 
 
+@dataclass(frozen=True)
+class _SeenGeometry:
+    """What :func:`seen_ground` needs that depends only on the camera, its mounting and the grid: for every
+    sample point of every cell that projects into the image, its pixel, its cell, and its ray in the body
+    frame per metre of depth (so a frame costs a gather and a few vector operations)."""
+
+    pixel: np.ndarray  # (S,) flat pixel index
+    cell: np.ndarray  # (S,) flat cell index
+    ray_z: np.ndarray  # (S,) body-frame height change per metre of camera depth
+    ray_r: np.ndarray  # (S,) horizontal distance from the camera per metre of camera depth
+    r_cell: np.ndarray  # (S,) the sample's horizontal distance from the camera
+    height_tol: np.ndarray  # (S,) how far off the ground plane a surface may be and still be the ground
+    range_tol: np.ndarray  # (S,)
+    in_view: np.ndarray  # (rows, cols) bool: enough of the cell's samples project into the image
+
+
+@functools.lru_cache(maxsize=8)
+def _seen_geometry(intr: Intrinsics, mount: Extrinsics, grid: GridSpec, config: SeenConfig) -> _SeenGeometry:
+    res = grid.resolution
+    offsets = np.array([[0.0, 0.0], [0.3, 0.3], [0.3, -0.3], [-0.3, 0.3], [-0.3, -0.3]])[:config.samples] * res
+    centres = grid.all_centres().reshape(-1, 2)
+    n_cells = len(centres)
+    pts = (offsets[:, None, :] + centres[None, :, :]).reshape(-1, 2)
+    u, v, _ = project_body_points(projected_to_body(pts), mount, intr)
+    with np.errstate(invalid="ignore"):
+        inside = np.isfinite(u) & (u >= 0) & (u <= intr.width - 1) & (v >= 0) & (v <= intr.height - 1)
+    ui = np.rint(u[inside]).astype(np.int64)
+    vi = np.rint(v[inside]).astype(np.int64)
+    ray = camera_to_body(pixels_to_points(ui, vi, np.ones(len(ui)), intr), mount) - mount.translation
+    cam = np.array([mount.x, mount.y])
+    r_cell = np.hypot(pts[inside, 0] - cam[0], pts[inside, 1] - cam[1])
+    cell = np.tile(np.arange(n_cells), len(offsets))[inside]
+    in_view = np.bincount(cell, minlength=n_cells) >= config.min_good
+    return _SeenGeometry(pixel=vi * intr.width + ui, cell=cell, ray_z=ray[:, 2], ray_r=np.hypot(ray[:, 0], ray[:, 1]),
+                         r_cell=r_cell, height_tol=config.height_tol_m + config.height_tol_per_m * r_cell,
+                         range_tol=np.maximum(config.range_tol_m, config.range_tol_rel * r_cell),
+                         in_view=in_view.reshape(grid.shape))
+
+
 def seen_ground(frame: Frame, label: np.ndarray, mount: Extrinsics, grid: GridSpec,
                 config: SeenConfig = SeenConfig()) -> tuple[np.ndarray, np.ndarray]:
     """Two (rows, cols) bool masks: the cells whose ground this frame's camera saw free (see the module
     docstring), and the cells in the camera's view at all (enough of their points project into the image)."""
-    intr = frame.intrinsics
-    res = grid.resolution
-    offsets = np.array([[0.0, 0.0], [0.3, 0.3], [0.3, -0.3], [-0.3, 0.3], [-0.3, -0.3]])[:config.samples] * res
-    centres = grid.all_centres().reshape(-1, 2)
-    pts = (centres[None, :, :] + offsets[:, None, :]).reshape(-1, 2)
-    u, v, z = project_body_points(projected_to_body(pts), mount, intr)
+    geo = _seen_geometry(frame.intrinsics, mount, grid, config)
+    d = np.asarray(frame.depth, dtype=np.float64).ravel()[geo.pixel]
     with np.errstate(invalid="ignore"):
-        inside = np.isfinite(u) & (u >= 0) & (u <= intr.width - 1) & (v >= 0) & (v <= intr.height - 1)
-    ui = np.where(inside, np.rint(np.nan_to_num(u)), 0).astype(np.int64)
-    vi = np.where(inside, np.rint(np.nan_to_num(v)), 0).astype(np.int64)
-    d = np.asarray(frame.depth, dtype=np.float64)[vi, ui]
-    measured = inside & np.isfinite(d) & (d > 0)
-    surface = camera_to_body(pixels_to_points(ui, vi, np.where(measured, d, 1.0), intr), mount)
-    cam = np.array([mount.x, mount.y])
-    r_cell = np.hypot(pts[:, 0] - cam[0], pts[:, 1] - cam[1])
-    r_seen = np.hypot(surface[:, 0] - cam[0], surface[:, 1] - cam[1])
-    on_ground = (np.abs(surface[:, 2]) <= config.height_tol_m + config.height_tol_per_m * r_cell) & \
-        (np.abs(r_seen - r_cell) <= np.maximum(config.range_tol_m, config.range_tol_rel * r_cell))
-    good = measured & on_ground & (np.asarray(label)[vi, ui] == LABEL_DRIVABLE)
+        measured = np.isfinite(d) & (d > 0)
+        on_ground = (np.abs(mount.height + d * geo.ray_z) <= geo.height_tol) & \
+            (np.abs(d * geo.ray_r - geo.r_cell) <= geo.range_tol)
+    good = measured & on_ground & (np.asarray(label).ravel()[geo.pixel] == LABEL_DRIVABLE)
     bad = measured & ~good  # a surface off the ground (an occluder, a drop) or not drivable
-    n = len(offsets)
-    good, bad = good.reshape(n, -1), bad.reshape(n, -1)
+    n_cells = grid.rows * grid.cols
     # Samples without depth (a D415 drops pixels) are tolerated when most of the cell is seen;
     # one sample that sees something other than drivable ground disqualifies the cell.
-    seen = (good.sum(axis=0) >= config.min_good) & ~bad.any(axis=0)
-    in_view = inside.reshape(n, -1).sum(axis=0) >= config.min_good  # enough of the cell can be seen at all
-    return seen.reshape(grid.shape), in_view.reshape(grid.shape)
+    n_good = np.bincount(geo.cell[good], minlength=n_cells)
+    any_bad = np.bincount(geo.cell[bad], minlength=n_cells) > 0
+    seen = (n_good >= config.min_good) & ~any_bad
+    return seen.reshape(grid.shape), geo.in_view
 
 
 def build_safety_map(frame: Frame, mount: Extrinsics, config: CostmapConfig = SAFETY_COSTMAP,
