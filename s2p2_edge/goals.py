@@ -15,6 +15,8 @@ from .messages import MessageError
 
 #: Goals closer to the robot than this (metres, in the ground plane) are refused.
 MIN_GOAL_DISTANCE_M = 0.3
+#: The largest goal heading accepted, radians (the goal topic's bound, s2p2_edge.messages).
+MAX_THETA_RAD = 4 * math.pi
 
 
 class GoalError(MessageError, ValueError):
@@ -31,6 +33,8 @@ def check_local_goal(goal: Pose2D, grid: GridSpec, min_distance_m: float = MIN_G
     planning window, edges included) and at least ``min_distance_m`` from the robot (the origin)."""
     if not all(math.isfinite(v) for v in (goal.x, goal.y, goal.theta)):
         raise GoalError(f"goal ({goal.x}, {goal.y}, {goal.theta}) is not finite")
+    if abs(goal.theta) > MAX_THETA_RAD:
+        raise GoalError(f"goal heading {goal.theta:g} rad is implausible (|theta| <= 4 pi, as on the goal topic)")
     if not (grid.x_min <= goal.x <= grid.x_max and grid.y_min <= goal.y <= grid.y_max):
         raise GoalError(f"goal ({goal.x:g}, {goal.y:g}) is outside the planning window ({planning_window(grid)})")
     distance = math.hypot(goal.x, goal.y)

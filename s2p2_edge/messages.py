@@ -99,8 +99,10 @@ MAX_TILT_RAD = 0.35
 MAX_FRAME_ID_BYTES = 256
 #: stamp_ns must lie in 0 .. 2100-01-01T00:00:00Z.
 MAX_STAMP_NS = 4_102_444_800 * 1_000_000_000
-#: CDR frame_ids that make a goal a world goal (a leading "/" is ignored); any other non-empty one: "pb".
+#: CDR frame_ids that make a goal a world goal, and those that make it a projected-body-frame goal (a
+#: leading "/" is ignored); any other frame_id is refused: serve cannot transform from frames it does not know.
 WORLD_FRAME_IDS = ("map", "odom", "world")
+BODY_FRAME_IDS = ("base_link", "base_footprint", FRAME_ID)
 _MAX_ENCODING_CHARS = 256
 _MAX_JSON_CONTAINERS = 16        # "[" and "{" in a goal / odometry payload (one object is enough)
 _MAX_INT_DIGITS = 20             # a JSON integer longer than this is rejected before int() sees it
@@ -640,6 +642,9 @@ def _parse_goal(data: bytes, encoding: str) -> GoalMessage:
         if not name:
             raise MessageError("goal frame_id is empty: say map, odom or world for a world goal, or the robot's "
                                "frame (e.g. base_link) for a pb goal")
+        if name not in WORLD_FRAME_IDS + BODY_FRAME_IDS:
+            raise MessageError(f"goal frame_id {_show(name)} is not one serve knows: {', '.join(WORLD_FRAME_IDS)} "
+                               f"(a world goal) or {', '.join(BODY_FRAME_IDS)} (the robot's frame)")
         frame = "world" if name in WORLD_FRAME_IDS else "pb"
         x, y, theta = _pose_xy_yaw(pose, *_goal_limit(frame), "goal")
         return GoalMessage(x, y, _heading(theta, "goal"), frame)

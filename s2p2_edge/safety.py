@@ -19,13 +19,16 @@ every node, stays
    none showing anything else (pixels without depth are tolerated). A cell behind a nearer surface
    (occluded), with no depth, outside the field of view, or above a drop (a kerb, stairs down:
    the surface lies below the plane) is not seen. The robot's whole footprint must be on seen
-   ground: the seen cells are shrunk by the robot's radius (``constrict_m``);
-4. with one exception, the **blind zone**: the ground right in front of the robot that lies below
-   the image's lower edge cannot be seen from where the robot is now. The path may begin with a
-   stretch of unseen (never occupied) cells no longer than the blind zone's depth plus the robot's
-   radius (:func:`blind_zone_m`, capped at :data:`MAX_BLIND_ZONE_M`); from its first seen cell on,
-   every point must be seen. The blind-zone ground was in view while the robot approached it; until
-   serve remembers it (the camera-perception issue), that is an assumption, stated here.
+   ground (:func:`_traversable`: the seen cells shrunk by the robot's radius, ``constrict_m``; the
+   robot's own footprint where it stands and the inflated obstacles count as known there);
+4. with one exception, the **blind zone**: the ground just ahead of the robot, out of the camera's
+   view (below the image's lower edge), no deeper than :func:`blind_zone_m` plus the robot's radius
+   (at most :data:`MAX_BLIND_ZONE_M`) and no wider than the robot plus the field of view's wedge. The
+   path may cross it (never an occupied cell of it) on its way onto seen ground, and may not go back
+   into it once it has reached seen ground. The blind-zone ground was in view while the robot drove
+   toward it; until serve remembers it (the camera-perception issue), that is an assumption, stated
+   here: something low placed there after the camera last saw it, or ground the chair turned onto in
+   place, is not checked.
 
 The costmap's obstacles (:data:`SAFETY_COSTMAP`) are PPG's Algorithm 1 without statistical outlier
 removal (``sor_k=0``): every obstacle point is kept, so the check sees at least the obstacles
@@ -200,7 +203,10 @@ def build_safety_map(frame: Frame, mount: Extrinsics, config: CostmapConfig = SA
     seen, in_view = seen_ground(small, label, mount, grid, seen_config)
     depth = min(MAX_BLIND_ZONE_M, blind_zone_m(small.intrinsics, mount) + config.constrict_m + grid.resolution)
     centres = grid.all_centres()
-    blind = ~in_view & (centres[..., 0] >= 0.0) & (centres[..., 0] <= depth) & (np.abs(centres[..., 1]) <= depth)
+    # The blind zone is what the robot drives into before the camera sees it: out of view, ahead of the robot
+    # and no wider than the robot plus the field of view's wedge (not the ground beside the robot).
+    wedge = config.constrict_m + grid.resolution + centres[..., 0] * math.tan(small.intrinsics.horizontal_fov / 2.0)
+    blind = ~in_view & (centres[..., 0] >= 0.0) & (centres[..., 0] <= depth) & (np.abs(centres[..., 1]) <= wedge)
     return SafetyMap(costmap, seen, _traversable(seen | blind, costmap, config.constrict_m), float(depth), blind)
 
 
@@ -209,7 +215,7 @@ def _traversable(ground: np.ndarray, costmap: Costmap, radius_m: float) -> np.nd
     footprint (the disk at the origin, and behind it) counts as ground; the rest of off-grid as unseen."""
     grid = costmap.grid
     centres = grid.all_centres()
-    here = np.hypot(centres[..., 0], centres[..., 1]) <= radius_m  # where the robot stands now
+    here = np.hypot(centres[..., 0], centres[..., 1]) <= radius_m + grid.resolution  # where the robot stands now
     occupied = costmap.cells == OCCUPIED
     ok = (ground | here) & ~occupied
     r = int(math.ceil(radius_m / grid.resolution))
@@ -270,10 +276,18 @@ def check_path(safety: SafetyMap | Costmap, nodes: np.ndarray) -> tuple[bool, st
         k = int(np.flatnonzero(occupied)[0])
         return False, f"{where(k)} crosses an obstacle"
     ok = safety.traversable[r, c]
+    seen = safety.seen[r, c]
+    if seen.any():  # from its first point on seen ground on, the path may not go back into the blind zone
+        after = np.arange(len(seen)) > int(np.flatnonzero(seen)[0])
+        back = after & ~seen & ok
+        if back.any():
+            k = int(np.flatnonzero(back)[0])
+            return False, f"{where(k)} goes back into the blind zone, which the camera cannot see now"
     if not ok.all():
         k = int(np.flatnonzero(~ok)[0])
-        what = "unseen ground (the camera did not see it free)" if not (safety.seen[r[k], c[k]] or (
-            safety.blind is not None and safety.blind[r[k], c[k]])) else "ground too near unseen ground for the robot's footprint"
+        known = safety.seen[r[k], c[k]] or (safety.blind is not None and safety.blind[r[k], c[k]])
+        what = "ground too near unseen ground for the robot's footprint" if known else \
+            "unseen ground (the camera did not see it free)"
         return False, f"{where(k)} crosses {what}"
     return True, ""
 

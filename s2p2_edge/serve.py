@@ -81,6 +81,13 @@ ENCODINGS = ("s2p2-json", "s2p2-binary", "ros2")
 #: which every obstacle is inflated. It is not derived from the pipeline's speed, because a slow
 #: pipeline must not buy itself a longer blind drive; a pipeline slower than the deadline is reported.
 MIN_DEFAULT_DEADLINE_S = 0.25
+#: The range each timing and distance of ServeConfig must lie in (a deadline of an hour, or odometry
+#: trusted for a day, would turn the safety net off as surely as infinity).
+BOUNDS = {"deadline_s": (0.02, 2.0), "odom_timeout_s": (0.01, 5.0), "range_m": (0.5, 30.0), "reach_m": (0.05, 5.0),
+          "status_period_s": (0.01, 60.0), "max_world_goal_m": (1.0, 10_000.0)}
+#: Odometry stamps within this of the host's clock are taken as on the same clock: the pose's age is then
+#: the older of its stamp's and its arrival's. Others (sim time, a clock never set) count by arrival only.
+SAME_CLOCK_S = 3600.0
 #: Exit codes of :meth:`Server.run` (as the command line documents them).
 EXIT_OK, EXIT_FAILED, EXIT_INTERRUPTED = 0, 1, 130
 #: The shortest interval between two status notes about rejected messages (a flood must not flood status).
@@ -115,18 +122,40 @@ class ServeConfig:
     costmap: CostmapConfig = SAFETY_COSTMAP  # what paths are checked against (see s2p2_edge.safety)
 
     def __post_init__(self) -> None:
-        for name in ("range_m", "reach_m", "odom_timeout_s", "status_period_s", "max_world_goal_m"):
+        for name, (low, high) in BOUNDS.items():
             value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be finite and positive, got {value!r}")
-        if self.deadline_s is not None and not (math.isfinite(self.deadline_s) and self.deadline_s > 0):
-            raise ValueError(f"deadline_s must be finite and positive, got {self.deadline_s!r}")
+            if value is None and name == "deadline_s":
+                continue
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not low <= value <= high:
+                raise ValueError(f"{name} must lie in {low:g}..{high:g}, got {value!r}")
         if self.encoding not in ENCODINGS:
             raise ValueError(f"encoding must be one of {', '.join(ENCODINGS)}")
         if self.goal is not None:
             check_local_goal(self.goal, self.costmap.grid)
         if self.insecure and not self.zenoh.insecure:  # one switch: the session allows what the config says
             self.zenoh = replace(self.zenoh, insecure=True)
+
+
+@dataclass(frozen=True)
+class Arrival:
+    """When serve read a frame: wall clock (ns since the epoch) and monotonic (s)."""
+
+    read_ns: int
+    read_mono: float
+    capture_clock: bool = False  # the frame's timestamp is this host's clock (a live camera, rendered frames)
+
+    def age_s(self, frame: Frame) -> float:
+        """How old ``frame`` is now: since it was queued for planning and, when its timestamp is this host's
+        clock, since it was captured (a live camera's stale buffer counts from its capture)."""
+        age = time.monotonic() - self.read_mono
+        if self.capture_clock:
+            age = max(age, (time.time_ns() - frame.timestamp_ns) / 1e9)
+        return age
+
+
+#: Source kinds whose frame timestamps are this host's clock at capture (recordings and folders keep the
+#: time they were recorded). To become a property sources declare (the registries issue).
+HOST_CLOCK_KINDS = ("realsense", "synthetic")
 
 
 class Server:
@@ -224,7 +253,15 @@ class Server:
             if due:
                 self._last_reject_note[topic] = now
         if due:
-            self._status_now(f"{topic} rejected: {why}")
+            self._note(f"{topic} rejected: {why}")
+
+    def _note(self, note: str) -> None:
+        """A status message with ``note`` from a callback or worker thread; a failure to send it is logged,
+        never raised into zenoh's or the route's thread."""
+        try:
+            self._status_now(note)
+        except Exception:  # noqa: BLE001 - the status topic is best effort; the path topic carries safety
+            log.exception("could not publish status")
 
     def _accept_goal(self, goal: GoalMessage) -> None:
         if goal.frame == "world":
@@ -238,26 +275,51 @@ class Server:
                                 f"{self.config.max_world_goal_m:g} m")
             if distance < self.config.reach_m:
                 raise GoalError(f"world goal is {distance:.2f} m from the robot: already reached")
-            self._set_goals(None, Pose2D(goal.x, goal.y, goal.theta))
-            self._status_now("world goal accepted")
+            target = Pose2D(goal.x, goal.y, goal.theta)
+            with self._lock:
+                same = self._world_goal == target
+            if not same:  # a controller re-sending its goal must not restart the route every time
+                self._set_goals(None, target)
+            self._accepted("world goal accepted" + (" (unchanged)" if same else ""))
             return
         local = Pose2D(goal.x, goal.y, goal.theta)
         check_local_goal(local, self.config.costmap.grid)
         self._set_goals(local, None)
-        self._status_now("goal accepted")
+        self._accepted("goal accepted")
+
+    def _accepted(self, note: str) -> None:
+        """A status note for an accepted goal, at most one per REJECT_NOTE_PERIOD_S (the goal itself takes
+        effect at once)."""
+        now = time.monotonic()
+        with self._lock:
+            due = now - self._last_reject_note.get("accepted", -math.inf) >= REJECT_NOTE_PERIOD_S
+            if due:
+                self._last_reject_note["accepted"] = now
+        if due:
+            self._note(note)
 
     def _set_goals(self, goal_pb: Pose2D | None, goal_world: Pose2D | None) -> None:
         """A new goal replaces the old one and any route to it (a route still being planned is dropped)."""
         with self._lock:
             self._goal, self._world_goal = goal_pb, goal_world
-            self._route, self._route_job, self._route_status = None, None, None
+            self._route, self._route_status = None, None  # a route job still running finishes, then is ignored
 
     def _fresh_odometry(self) -> Pose2D | None:
+        """The latest pose if it is younger than ``odom_timeout_s`` by its arrival and, when its stamp is on
+        this host's clock (:data:`SAME_CLOCK_S`), by its stamp (relayed or replayed poses are stale)."""
         with self._lock:
             odom = self._odom
-        if odom is None or time.monotonic() - odom[1] > self.config.odom_timeout_s:
+        if odom is None:
             return None
-        return Pose2D(odom[0].x, odom[0].y, odom[0].theta)
+        pose, arrived = odom
+        age = time.monotonic() - arrived
+        if pose.stamp_ns is not None:
+            stamp_age = (time.time_ns() - pose.stamp_ns) / 1e9
+            if abs(stamp_age) <= SAME_CLOCK_S:
+                age = max(age, stamp_age)
+        if age > self.config.odom_timeout_s:
+            return None
+        return Pose2D(pose.x, pose.y, pose.theta)
 
     def _set_state(self, state: str, reason: str | None = None) -> None:
         with self._lock:
@@ -292,6 +354,7 @@ class Server:
         """Reads the source; the newest frame wins (live, --realtime) or every frame waits its turn."""
         drop = self.config.realtime or self.source.kind == "realsense"
         pace = self.config.realtime and self.source.kind in ("synthetic", "dir")  # files pace themselves (SDK)
+        host_clock = self.source.kind in HOST_CLOCK_KINDS
         next_at = time.monotonic()
         count = 0
         try:
@@ -310,10 +373,12 @@ class Server:
                     break
                 if item is END_OF_STREAM:
                     break
-                entry = (item, time.time_ns(), time.monotonic())
                 while not self.stop_event.is_set():
                     try:
-                        self._frames.put(entry, timeout=0.1 if not drop else 0)
+                        # Stamped as it enters the queue: a recording's frame that waited for room (every frame
+                        # in turn) is as old as its wait for the planner, not as its read.
+                        self._frames.put((item, Arrival(time.time_ns(), time.monotonic(), host_clock)),
+                                         timeout=0.1 if not drop else 0)
                         break
                     except queue.Full:
                         if drop:
@@ -409,8 +474,8 @@ class Server:
                     continue
                 if item is None:
                     break
-                frame, read_ns, read_mono = item
-                self._step(frame, time.perf_counter() - t_wait, read_ns, read_mono)
+                frame, arrival = item
+                self._step(frame, time.perf_counter() - t_wait, arrival)
         except Exception as err:  # noqa: BLE001 - the planning loop itself: stop the chair, say why, exit 1
             log.exception("the planning loop failed")
             self._fail(f"the planning loop failed: {type(err).__name__}: {err}")
@@ -442,22 +507,22 @@ class Server:
             return f"the camera failed: {self.capture_error}"
         return None
 
-    def _step(self, frame: Frame, capture_wait_s: float, read_ns: int, read_mono: float) -> None:
+    def _step(self, frame: Frame, capture_wait_s: float, arrival: Arrival) -> None:
         with self._lock:
             goal, world_goal = self._goal, self._world_goal
         timer = FrameTimer()
         timer.add("capture_wait", capture_wait_s)
         deadline = self.deadline_s
-        age = time.monotonic() - read_mono
+        age = arrival.age_s(frame)
         if (goal is not None or world_goal is not None) and age > deadline:
-            # A frame that waited longer than the deadline (a frozen process, a stalled loop) is not what the
-            # camera sees now: never planned on as valid.
+            # A frame older than the deadline (a frozen process, a stalled loop, a camera's stale buffer) is
+            # not what the camera sees now: never planned on as valid.
             self._set_state("stale frame")
-            self._publish_invalid(frame, f"frame too old: {age:.2f} s > deadline {deadline:.2f} s", read_mono)
+            self._publish_invalid(frame, f"frame too old: {age:.2f} s > deadline {deadline:.2f} s", arrival)
             return
         if world_goal is not None:
             with timer.stage("route"):
-                goal = self._route_goal(frame, world_goal, read_mono)
+                goal = self._route_goal(frame, world_goal, arrival)
             if goal is None:
                 return
         if goal is None:
@@ -468,38 +533,45 @@ class Server:
             timer.add(stage, seconds)
         path, reason = plan.path, plan.reason
         valid = path is not None
-        age = time.monotonic() - read_mono
-        if valid and age > deadline:
-            valid, reason = False, f"frame too old after planning: {age:.2f} s > deadline {deadline:.2f} s"
-        self._set_state("planning" if valid else "blocked", reason)
-        points = path.points.astype(np.float32) if valid else np.zeros((0, 3), np.float32)
-        msg = PathMessage(seq=frame.seq, capture_ns=frame.timestamp_ns, publish_ns=time.time_ns(),
+        msg = PathMessage(seq=frame.seq, capture_ns=frame.timestamp_ns, publish_ns=0,
                           goal=(goal.x, goal.y, goal.theta), valid=valid, reason=reason, model=self.planner.name,
-                          points=points, age_ns=int(age * 1e9))
+                          points=path.points.astype(np.float32) if valid else np.zeros((0, 3), np.float32))
         with timer.stage("serialise"):
-            payload = self._encode(msg)
+            payload = self._stamp_and_encode(msg, frame, arrival, deadline)
         with timer.stage("publish"):
             self.path_pub.put(payload)
+        self._set_state("planning" if msg.valid else "blocked", msg.reason)
         with self._lock:
             self.published += 1
-            if valid:
+            if msg.valid:
                 self._last_valid = time.monotonic()
-        timer.add("end_to_end", max(0.0, (msg.publish_ns - latency_origin(frame.timestamp_ns, read_ns)) / 1e9))
-        self.profiler.record(timer.durations, seq=frame.seq, valid=valid)
+        origin = latency_origin(frame.timestamp_ns, arrival.read_ns)
+        timer.add("end_to_end", max(0.0, (msg.publish_ns - origin) / 1e9))
+        self.profiler.record(timer.durations, seq=frame.seq, valid=msg.valid)
 
-    def _route_goal(self, frame: Frame, world_goal: Pose2D, read_mono: float) -> Pose2D | None:
+    def _stamp_and_encode(self, msg: PathMessage, frame: Frame, arrival: Arrival, deadline: float) -> bytes:
+        """``msg`` with its publication time and frame age, encoded; taken as late as possible, just before the
+        put, and a valid path whose frame has grown older than the deadline goes out invalid."""
+        age = arrival.age_s(frame)
+        if msg.valid and age > deadline:
+            msg.valid, msg.points = False, np.zeros((0, 3), np.float32)
+            msg.reason = f"frame too old after planning: {age:.2f} s > deadline {deadline:.2f} s"
+        msg.age_ns, msg.publish_ns = int(age * 1e9), time.time_ns()
+        return self._encode(msg)
+
+    def _route_goal(self, frame: Frame, world_goal: Pose2D, arrival: Arrival) -> Pose2D | None:
         """This frame's local goal (projected body frame) on the route to ``world_goal``, or None after
         publishing this frame's path as invalid with the reason."""
         robot = self._fresh_odometry()
         if robot is None:
             self._set_state("no odometry")
             self._publish_invalid(frame, f"odometry stale: no pose on {self.topics.odom} newer than "
-                                         f"{self.config.odom_timeout_s:g} s", read_mono)
+                                         f"{self.config.odom_timeout_s:g} s", arrival)
             return None
         with self._lock:
             route, job = self._route, self._route_job
         if route is None:
-            if job is None or job[0] != world_goal:  # plan on a worker: a PRM on a big map takes seconds
+            if job is None:  # plan on a worker, one at a time: a PRM on a big map takes seconds
                 try:
                     mount = frame_mounting(frame, self.planner.extrinsics)
                 except GeometryError as err:
@@ -511,7 +583,7 @@ class Server:
                     self._route_job = (world_goal, worker)
                 worker.start()
             self._set_state("planning route")
-            self._publish_invalid(frame, "planning the route", read_mono)
+            self._publish_invalid(frame, "planning the route", arrival)
             return None
         state = route.update(robot)
         with self._lock:
@@ -520,14 +592,14 @@ class Server:
             with self._lock:
                 self._world_goal = None
             self._set_state("goal reached")
-            self._publish_invalid(frame, "goal reached", read_mono)
+            self._publish_invalid(frame, "goal reached", arrival)
             self._status_now("goal reached")
             return None
         goal = state.goal_pb
         if goal.x <= 0.0:  # behind or beside the robot: the controller turns toward it first
             self._set_state("turn toward the route")
             self._publish_invalid(frame, f"route's local goal not plannable: ({goal.x:.2f}, {goal.y:.2f}) is "
-                                         "behind the robot; turn toward it", read_mono)
+                                         "behind the robot; turn toward it", arrival)
             return None
         # A goal ahead but a little beyond the window (Algorithm 2 spaces goals by the camera's range) is
         # planned toward: the planner moves it to the nearest ground it saw, and the check still applies.
@@ -536,6 +608,14 @@ class Server:
     def _plan_route(self, robot: Pose2D, world_goal: Pose2D, intrinsics, mount) -> None:
         """The route thread: global path and Algorithm 2; the result counts only if the goal still holds.
         Whatever goes wrong is reported as a failed route, never a silent thread death."""
+        try:
+            self._plan_route_job(robot, world_goal, intrinsics, mount)
+        finally:
+            with self._lock:  # the next goal's route may start (the main thread starts it on its next frame)
+                if self._route_job is not None and self._route_job[1] is threading.current_thread():
+                    self._route_job = None
+
+    def _plan_route_job(self, robot: Pose2D, world_goal: Pose2D, intrinsics, mount) -> None:
         try:
             route = self.navigator.plan(robot, world_goal, intrinsics, mount)
         except RouteError as err:
@@ -546,10 +626,10 @@ class Server:
             self._route_failed(world_goal, f"internal error: {type(err).__name__}: {err}", "internal")
             return
         with self._lock:
-            if self._world_goal != world_goal:  # a new goal arrived meanwhile
+            if self._world_goal != world_goal:  # a new goal arrived meanwhile: the main thread plans for it next
                 return
             self._route = route  # from here on only the main thread touches it
-        self._status_now(f"route planned: {len(route.goals)} goals over {route.length_m:.1f} m")
+        self._note(f"route planned: {len(route.goals)} goals over {route.length_m:.1f} m")
 
     def _route_failed(self, world_goal: Pose2D, why: str, code: str = "internal") -> None:
         """The goal is dropped and status says why (``route.failed``: the typed outcome's code)."""
@@ -557,16 +637,15 @@ class Server:
             if self._world_goal != world_goal:
                 return
             self._world_goal = None
-            self._route_job = None
             self._route_status = {"done": False, "failed": code, "reason": why}
         self._set_state("route failed", f"route failed: {why}")
-        self._status_now(f"route failed: {why}")
+        self._note(f"route failed: {why}")
 
-    def _publish_invalid(self, frame: Frame, reason: str, read_mono: float | None = None) -> None:
+    def _publish_invalid(self, frame: Frame, reason: str, arrival: Arrival | None = None) -> None:
         """This frame's path message, invalid (the controller stops), with the reason."""
         with self._lock:
             self.last_reason = reason
-        age = int((time.monotonic() - read_mono) * 1e9) if read_mono is not None else 0
+        age = int(arrival.age_s(frame) * 1e9) if arrival is not None else 0
         self._publish(PathMessage(seq=frame.seq, capture_ns=frame.timestamp_ns, publish_ns=0,
                                   goal=(0.0, 0.0, 0.0), valid=False, reason=reason, model=self.planner.name,
                                   age_ns=age))

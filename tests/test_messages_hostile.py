@@ -189,8 +189,12 @@ def test_odometry_json_keys():
 def test_cdr_goal_frames():
     for frame_id in ("map", "odom", "world", "/map"):
         assert parse_goal(pose_stamped(frame_id=frame_id), CDR).frame == "world"
-    for frame_id in ("base_link", "base_footprint", "s2p2_projected_body", "Map"):
+    for frame_id in ("base_link", "base_footprint", "s2p2_projected_body", "/base_link"):
         assert parse_goal(pose_stamped(frame_id=frame_id), CDR).frame == "pb"
+    # a frame serve cannot transform from is refused, not read as the robot's own frame (a world goal in
+    # odom_combined would otherwise send the chair 3 m ahead)
+    for frame_id in ("Map", "earth", "utm", "odom_combined", "camera_link", "map ", "//map"):
+        rejected(parse_goal, pose_stamped(frame_id=frame_id), CDR, "not one serve knows")
     rejected(parse_goal, pose_stamped(frame_id=""), CDR, "frame_id is empty")
     rejected(parse_goal, pose_stamped(frame_id="/"), CDR, "frame_id is empty")
     assert parse_odometry(pose_stamped(frame_id=""), CDR).x == 1.0  # odometry ignores frame_id
@@ -228,9 +232,9 @@ def test_cdr_layout_rules():
     rejected(parse_goal, pose_stamped(raw_frame=b"ma\0p\0"), CDR, "NUL")
     rejected(parse_goal, pose_stamped(raw_frame=b"\xff\xfe\0"), CDR, "UTF-8")
     rejected(parse_goal, pose_stamped(frame_id="map\n"), CDR, "control")
-    assert parse_goal(pose_stamped(frame_id="b" * MAX_FRAME_ID_BYTES), CDR).frame == "pb"
+    rejected(parse_goal, pose_stamped(frame_id="b" * MAX_FRAME_ID_BYTES), CDR, "not one serve knows")
     rejected(parse_goal, pose_stamped(frame_id="b" * (MAX_FRAME_ID_BYTES + 1)), CDR, "long")
-    assert parse_goal(pose_stamped(frame_id="bäse"), CDR).frame == "pb"
+    rejected(parse_goal, pose_stamped(frame_id="bäse"), CDR, "not one serve knows")
     rejected(parse_goal, pose_stamped(nanosec=1_000_000_000), CDR, "stamp")
     rejected(parse_goal, pose_stamped(sec=-1), CDR, "stamp")
     rejected(parse_goal, good, "application/cdr;sensor_msgs/msg/Imu", "schema")

@@ -4,13 +4,15 @@ not see free this frame (no depth, occluded, a drop, out of view), and allows on
 import math
 from dataclasses import replace
 
+import cv2
 import numpy as np
 import pytest
 
 from s2p2_edge.frame import LABEL_DRIVABLE, LABEL_OBSTACLE, Frame
 from s2p2_edge.geometry import Extrinsics, Intrinsics, Pose2D, ground_under_pixels, project_body_points
 from s2p2_edge.planner import ClassicalPlanner
-from s2p2_edge.safety import MAX_BLIND_ZONE_M, GuardedPlanner, blind_zone_m, build_safety_map, check_path
+from s2p2_edge.safety import (MAX_BLIND_ZONE_M, SAFETY_COSTMAP, GuardedPlanner, blind_zone_m, build_safety_map,
+                              check_path)
 from s2p2_edge.sources import make_source
 
 from test_safety import Fixed
@@ -40,8 +42,8 @@ def pixels_of(frame, x0, x1, y0, y1):
     u, v, _ = project_body_points(pts, frame.extrinsics, frame.intrinsics)
     mask = np.zeros(frame.depth.shape, bool)
     ok = np.isfinite(u) & (u >= 0) & (u < frame.width) & (v >= 0) & (v < frame.height)
-    mask[np.rint(v[ok]).astype(int).clip(0, frame.height - 1), np.rint(u[ok]).astype(int).clip(0, frame.width - 1)] = True
-    import cv2
+    rows = np.rint(v[ok]).astype(int).clip(0, frame.height - 1)
+    mask[rows, np.rint(u[ok]).astype(int).clip(0, frame.width - 1)] = True
     return cv2.dilate(mask.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
 
 
@@ -101,7 +103,8 @@ def test_a_surface_the_segmentation_called_drivable_still_blocks_the_path():
     cols = np.flatnonzero(box.any(axis=0))
     depth = frame.depth.copy()
     top = max(0, rows.min() - 25)  # the box's front face, 25 px tall above its foot
-    depth[top:rows.max() + 1, cols.min():cols.max() + 1] = np.minimum(depth[top:rows.max() + 1, cols.min():cols.max() + 1], 2.8)
+    face = (slice(top, rows.max() + 1), slice(cols.min(), cols.max() + 1))
+    depth[face] = np.minimum(depth[face], 2.8)
     frame = replace(frame, depth=depth)  # the label still says drivable everywhere
     ok, reason = check_path(build_safety_map(frame, MOUNT), straight(4.0))
     assert not ok, "a path through a box the segmentation missed went out valid"
@@ -152,3 +155,25 @@ def test_valid_plans_on_camera_frames_lie_on_seen_ground(spec, request):
     finally:
         guard.close()
     assert checked or spec.startswith("dir:")  # real frames: obstacles close ahead may block every goal
+
+
+@pytest.mark.parametrize("nodes", [
+    [(1.5, 0.0), (0.6, 0.6)],  # forward onto seen ground, then back into the blind zone
+    [(1.5, 0.0), (0.6, -0.6), (0.6, 0.6), (1.5, 0.0)],  # forward, then sideways across the blind zone
+    [(1.0, 0.0), (0.3, 0.0), (1.0, 0.0), (0.3, 0.0)],  # back and forth
+])
+def test_a_path_may_not_return_into_the_blind_zone(nodes):
+    safety = build_safety_map(flat_ground(), MOUNT)
+    pts = np.array([[x, y, 0.0] for x, y in nodes])
+    ok, reason = check_path(safety, pts)
+    assert not ok and ("blind zone" in reason or "unseen" in reason), reason
+
+
+def test_the_blind_zone_lies_ahead_of_the_robot_not_beside_it():
+    safety = build_safety_map(flat_ground(), MOUNT)
+    centres = safety.grid.all_centres()[safety.blind]
+    assert len(centres)
+    half_fov = INTR.horizontal_fov / 2
+    wedge = SAFETY_COSTMAP.constrict_m + SAFETY_COSTMAP.resolution_m + centres[:, 0] * math.tan(half_fov)
+    assert (np.abs(centres[:, 1]) <= wedge + 1e-9).all()
+    assert centres[:, 0].max() <= safety.blind_m and centres[:, 0].min() >= 0.0

@@ -16,7 +16,7 @@ from zenoh_peer import REPO, Controller, free_port, serve  # noqa: E402
 
 def test_every_frame_gets_a_path_in_order(controller):
     proc = serve(controller.port, "--camera", "synthetic:3", "--frames", 15, "--goal", "3.5,0,0",
-                 "--encoding", "s2p2-binary", "--deadline", "5")
+                 "--encoding", "s2p2-binary", "--deadline", "2")
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 0, err
     assert controller.wait_for(lambda: len([m for _, m in controller.paths if m.seq < 2**31]) >= 15, 10)
@@ -87,7 +87,7 @@ def test_serve_from_a_recording_with_ros2_paths_and_profile(controller, tmp_path
     assert r.returncode == 0, r.stderr
     profile = tmp_path / "profile.jsonl"
     proc = serve(controller.port, "--camera", f"file:{rec}", "--goal", "3,0,0", "--encoding", "ros2",
-                 "--profile-out", profile, "--deadline", "5")
+                 "--profile-out", profile, "--deadline", "2")
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 0, err
     assert controller.wait_for(lambda: len(controller.cdr) >= 8, 10)

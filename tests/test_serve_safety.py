@@ -8,6 +8,7 @@ import signal
 import statistics
 import threading
 import time
+from dataclasses import replace
 
 import pytest
 
@@ -17,7 +18,7 @@ from zenoh_peer import Controller, free_port, serve  # noqa: E402
 
 from s2p2_edge.geometry import Pose2D  # noqa: E402
 from s2p2_edge.messages import STOP_SEQ  # noqa: E402
-from s2p2_edge.serve import MIN_DEFAULT_DEADLINE_S, ServeConfig, Server  # noqa: E402
+from s2p2_edge.serve import MIN_DEFAULT_DEADLINE_S, Arrival, ServeConfig, Server  # noqa: E402
 from s2p2_edge.sources import make_source  # noqa: E402
 from s2p2_edge.transport import ZenohOptions  # noqa: E402
 
@@ -67,13 +68,24 @@ def test_a_frame_older_than_the_deadline_goes_out_invalid_with_its_age():
     try:
         with make_source("synthetic:3") as src:
             frame = src.read()
-        server._step(frame, 0.0, time.time_ns(), time.monotonic() - 1.0)
-        assert c.wait_for(lambda: c.paths, 10)
+        now = time.time_ns()
+        fresh = replace(frame, timestamp_ns=now)
+        server._step(fresh, 0.0, Arrival(now, time.monotonic() - 1.0))  # read 1 s ago
+        assert c.wait_for(lambda: len(c.paths) >= 1, 10)
         msg = c.paths[-1][1]
         assert not msg.valid and "frame too old" in msg.reason and msg.age_ns >= 1e9
-        server._step(frame, 0.0, time.time_ns(), time.monotonic())  # a fresh one is planned on
+        # captured 2 s ago (a live camera's stale buffer), read just now: its age counts from the capture
+        server._step(replace(frame, timestamp_ns=now - 2_000_000_000), 0.0,
+                     Arrival(time.time_ns(), time.monotonic(), capture_clock=True))
         assert c.wait_for(lambda: len(c.paths) >= 2, 10)
-        assert "frame too old" not in c.paths[-1][1].reason and 0 <= c.paths[-1][1].age_ns < DEADLINE * 1e9
+        msg = c.paths[-1][1]
+        assert not msg.valid and "frame too old" in msg.reason and msg.age_ns >= 2e9
+        # a recording's frame (recorded seconds or days ago, read now) counts from when it was read
+        server._step(replace(frame, timestamp_ns=now - 3 * 10**9), 0.0, Arrival(time.time_ns(), time.monotonic()))
+        server._step(replace(frame, timestamp_ns=time.time_ns()), 0.0, Arrival(time.time_ns(), time.monotonic()))
+        assert c.wait_for(lambda: len(c.paths) >= 4, 10)
+        for _, msg in c.paths[2:4]:
+            assert "frame too old" not in msg.reason and 0 <= msg.age_ns < DEADLINE * 1e9
     finally:
         server.token.undeclare()
         server.session.close()
@@ -250,13 +262,71 @@ def test_the_default_deadline_leaves_room_for_the_fallback():
 
 
 @pytest.mark.parametrize("field, value", [("deadline_s", math.nan), ("deadline_s", math.inf), ("deadline_s", -1.0),
-                                          ("odom_timeout_s", math.inf), ("range_m", 0.0)])
+                                          ("deadline_s", 100_000.0), ("deadline_s", 1e-9), ("odom_timeout_s", 1e9),
+                                          ("odom_timeout_s", math.inf), ("range_m", 0.0), ("range_m", 1e300),
+                                          ("deadline_s", True)])
 def test_serve_config_refuses_values_that_would_turn_the_safety_net_off(field, value):
     with pytest.raises(ValueError, match=field):
         ServeConfig(model="astar", **{field: value})
 
 
-@pytest.mark.parametrize("goal", [Pose2D(100.0, 0.0, 0.0), Pose2D(-2.0, 0.0, 0.0), Pose2D(0.1, 0.0, 0.0)])
+@pytest.mark.parametrize("goal", [Pose2D(100.0, 0.0, 0.0), Pose2D(-2.0, 0.0, 0.0), Pose2D(0.1, 0.0, 0.0),
+                                  Pose2D(3.0, 0.0, 1e300)])
 def test_serve_config_refuses_goals_outside_the_planning_window(goal):
     with pytest.raises(Exception, match="goal"):
         ServeConfig(model="astar", goal=goal)
+
+
+def test_a_re_sent_world_goal_does_not_restart_its_route_and_one_route_job_runs_at_a_time():
+    """A controller that re-sends its goal at 10 Hz used to start a route thread per frame (35 threads,
+    1.5 GB in 8 s on a big map) and never got a route."""
+    from s2p2_edge.messages import GoalMessage, PoseMessage
+
+    source = _Source(10_000, RuntimeError("unused"))
+    c, server = _in_process(source)
+    server.config.goal = None
+    server._goal = None
+    calls, running, most = [0], [0], [0]
+    real_plan = server.navigator.plan
+
+    def slow_plan(*args):
+        calls[0] += 1
+        running[0] += 1
+        most[0] = max(most[0], running[0])
+        time.sleep(0.4)
+        running[0] -= 1
+        return real_plan(*args)
+
+    server.navigator.plan = slow_plan
+    server._open()
+    try:
+        with make_source("synthetic:3") as src:
+            frame = src.read()
+        for k in range(30):
+            server._odom = (PoseMessage(0.0, 0.0, 0.0), time.monotonic())
+            goal = (20.0, 0.0) if k < 20 else (25.0, 1.0)  # the same goal 20 times, then another 10 times
+            server._accept_goal(GoalMessage(*goal, 0.0, "world"))
+            server._step(replace(frame, timestamp_ns=time.time_ns()), 0.0, Arrival(time.time_ns(), time.monotonic()))
+            time.sleep(0.05)
+        assert c.wait_for(lambda: server._route is not None and server._route.goals[-1].x == 25.0, 10)
+        assert most[0] == 1 and calls[0] == 2, (most, calls)
+    finally:
+        server.token.undeclare()
+        server.session.close()
+        server.guard.close()
+        c.close()
+
+
+def test_odometry_with_an_old_stamp_on_this_clock_is_stale():
+    from s2p2_edge.messages import PoseMessage
+
+    source = _Source(10_000, RuntimeError("unused"))
+    server = Server(ServeConfig(model="astar", odom_timeout_s=0.5), source)
+    now = time.monotonic()
+    server._odom = (PoseMessage(1.0, 2.0, 0.0, stamp_ns=time.time_ns() - 2_000_000_000), now)  # relayed 2 s late
+    assert server._fresh_odometry() is None
+    server._odom = (PoseMessage(1.0, 2.0, 0.0, stamp_ns=time.time_ns()), now)
+    assert server._fresh_odometry() == Pose2D(1.0, 2.0, 0.0)
+    server._odom = (PoseMessage(1.0, 2.0, 0.0, stamp_ns=5_000_000_000), now)  # sim time: by arrival only
+    assert server._fresh_odometry() == Pose2D(1.0, 2.0, 0.0)
+    server.guard.close()

@@ -33,6 +33,17 @@ def positive_float(text: str) -> float:
     return value
 
 
+def bounded_float(low: float, high: float):
+    """An argparse type: a finite number in ``low..high`` (``nan``, ``inf`` and values outside refused)."""
+    def parse(text: str) -> float:
+        value = positive_float(text) if low > 0 else float(text)
+        if not low <= value <= high:
+            raise argparse.ArgumentTypeError(f"expected a number in {low:g}..{high:g}, got {text.strip()}")
+        return value
+    parse.__name__ = f"number in {low:g}..{high:g}"
+    return parse
+
+
 def check_output_file(path: str | os.PathLike | None, flag: str, prefix: bool = False) -> None:
     """A UsageError unless a file can be created at ``path``: its directory exists, is a directory and is
     writable, and ``path`` itself is not a directory (``prefix``: ``path`` starts file names, so only its

@@ -17,13 +17,19 @@ from ..goals import MIN_GOAL_DISTANCE_M, GoalError, check_local_goal, planning_w
 from ..messages import MessageError, decode_binary, decode_json
 from ..nav.maps import load_map
 from ..safety import SAFETY_COSTMAP
-from ..serve import ENCODINGS, ServeConfig, Server, install_signal_handlers, parse_goal_arg
+from ..serve import BOUNDS, ENCODINGS, ServeConfig, Server, install_signal_handlers, parse_goal_arg
 from ..transport import DEFAULT_LEASE_MS, DEFAULT_PEER_LISTEN, NAME_RULE, Topics, ZenohOptions, open_session
 from . import raise_if_interrupted
-from .common import add_source_arguments, check_output_file, positive_float, positive_int, source_from_args
+from .common import (add_source_arguments, bounded_float, check_output_file, positive_float, positive_int,
+                     source_from_args)
 from .config_file import add_config_argument
 
 DEFAULT_MODEL = str(Path(__file__).resolve().parents[2] / "models" / "i3rs_small.onnx")
+
+
+def _span(name: str) -> str:
+    low, high = BOUNDS[name]
+    return f"{low:g}..{high:g}"
 
 
 def _zenoh_arguments(p) -> None:
@@ -80,22 +86,25 @@ def add_parser(sub):
     r.add_argument("--map-origin", default="0,0", help="world x,y of a bare map's bottom-left pixel (default: %(default)s)")
     r.add_argument("--global-planner", choices=["prm", "astar", "jps"], default="prm",
                    help="global planner on the map (default: %(default)s, as the paper)")
-    r.add_argument("--range", type=positive_float, default=10.0, dest="range_m",
-                   help="the camera's range r of Algorithm 2, metres (default: %(default)s)")
-    r.add_argument("--reach", type=positive_float, default=0.5,
-                   help="metres within which a goal counts as reached (default: %(default)s)")
-    r.add_argument("--odom-timeout", type=positive_float, default=0.5,
-                   help="seconds after which odometry is stale and paths go out invalid (default: %(default)s)")
-    r.add_argument("--max-world-goal", type=positive_float, default=200.0, metavar="METRES",
-                   help="world goals farther than this from the robot are refused (default: %(default)s)")
+    r.add_argument("--range", type=bounded_float(*BOUNDS["range_m"]), default=10.0, dest="range_m",
+                   help="the camera's range r of Algorithm 2, metres, %s (default: %%(default)s)" % _span("range_m"))
+    r.add_argument("--reach", type=bounded_float(*BOUNDS["reach_m"]), default=0.5,
+                   help="metres within which a goal counts as reached, %s (default: %%(default)s)" % _span("reach_m"))
+    r.add_argument("--odom-timeout", type=bounded_float(*BOUNDS["odom_timeout_s"]), default=0.5,
+                   help="seconds after which odometry is stale and paths go out invalid, %s (default: %%(default)s)"
+                        % _span("odom_timeout_s"))
+    r.add_argument("--max-world-goal", type=bounded_float(*BOUNDS["max_world_goal_m"]), default=200.0, metavar="METRES",
+                   help="world goals farther than this from the robot are refused, %s (default: %%(default)s)"
+                        % _span("max_world_goal_m"))
     p.add_argument("--mount", metavar="HEIGHT,PITCH[,ROLL]",
                    help="the camera's mounting: height above the ground in metres, pitch down and roll in degrees "
                         "(default: the source's own, else fitted to the ground in every frame)")
     p.add_argument("--encoding", choices=ENCODINGS, default="s2p2-json", help="path encoding (default: %(default)s)")
     p.add_argument("--fallback", default="astar", help="when a learned path fails the safety check: a PPG planner "
                                                        "or 'blocked' (default: %(default)s)")
-    p.add_argument("--deadline", type=positive_float,
-                   help="seconds without a valid path before a stop is published (default: 3 frame periods)")
+    p.add_argument("--deadline", type=bounded_float(*BOUNDS["deadline_s"]),
+                   help="seconds without a valid path before a stop is published, and the oldest a frame may be to "
+                        "be planned on, %s (default: 3 frame periods, at least 0.25)" % _span("deadline_s"))
     p.add_argument("--provider", default="tensorrt,cuda,cpu",
                    help="execution providers in order of preference, comma-separated (default: %(default)s)")
     p.add_argument("--threads", type=positive_int, help="intra-op threads for the CPU provider")
