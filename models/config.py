@@ -29,6 +29,9 @@ class ModelConfig:
         head: I3RS head, 'many_to_many', 'one_to_many' or 'fc'.
         hidden: I3RS visual vector / LSTM state size.
         coord_dim: I3RS position and goal encoding size.
+        visual_relu: I3RS's visual vector ends in a ReLU (the first embedded model's layout, whose
+            visual ReLUs all died; configurations written before this field existed read as True).
+            False, the default, ends it in its Linear layer.
     """
 
     kind: str = "e3rs"
@@ -41,6 +44,7 @@ class ModelConfig:
     head: str = "many_to_many"
     hidden: int = 256
     coord_dim: int = 64
+    visual_relu: bool = False
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
@@ -58,12 +62,16 @@ class ModelConfig:
             raise ValueError(f"modality must be one of {MODALITIES}, got {self.modality!r}")
         if self.head not in HEADS:
             raise ValueError(f"head must be one of {HEADS}, got {self.head!r}")
+        if not isinstance(self.visual_relu, bool):
+            raise ValueError(f"visual_relu must be true or false, got {self.visual_relu!r}")
 
     def to_dict(self) -> dict:
         return asdict(self)
 
     @classmethod
     def from_dict(cls, data: dict) -> "ModelConfig":
+        if data.get("kind") == "i3rs" and "visual_relu" not in data:  # written before the field: the original layout
+            data = {**data, "visual_relu": True}
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(data) - known)
         if unknown:
@@ -76,4 +84,4 @@ def build_model(config: ModelConfig) -> nn.Module:
     if config.kind == "e3rs":
         return E3RS(depth=config.depth, width=config.width)
     return I3RS(depth=config.depth, width=config.width, modality=config.modality, head=config.head,
-                hidden=config.hidden, coord_dim=config.coord_dim, nodes=config.nodes)
+                hidden=config.hidden, coord_dim=config.coord_dim, nodes=config.nodes, visual_relu=config.visual_relu)

@@ -45,6 +45,20 @@ class PPGDataset(Dataset):
     def frame(self, index: int) -> ds.StoredFrame:
         return ds.read_frame(self.root, index)
 
+    def detour_weights(self, detour_weight: float, threshold_m: float = ds.DETOUR_THRESHOLD_M) -> torch.Tensor:
+        """Sampling weight of every item: ``detour_weight`` for a detour (the PPG path leaves the straight
+        line to its end by more than ``threshold_m``, :func:`s2p2_edge.ppg.dataset.path_deviation`), 1 otherwise."""
+        weights = torch.ones(len(self.items), dtype=torch.float64)
+        for i, (index, k) in enumerate(self.items):
+            sample = ds.read_sample(self.root, index, k)
+            if sample.ok and ds.path_deviation(sample.nodes) > threshold_m:
+                weights[i] = float(detour_weight)
+        return weights
+
+    def frame_tensors(self, index: int) -> dict:
+        """The network inputs and loss tensors of one stored frame (rgb, depth, inv_depth, valid, P)."""
+        return self._frame_tensors(index)
+
     def _frame_tensors(self, index: int) -> dict:
         if index in self._cache:
             self._cache.move_to_end(index)

@@ -15,6 +15,7 @@ from s2p2_edge.evaluation import table  # noqa: F401  (the one Table II layout)
 from s2p2_edge.progress import Progress
 
 from .data import PPGDataset
+from .diagnostics import ActivationProbe, activation_blocks, blind_batch
 
 
 def forward(model, kind: str, batch: dict):
@@ -40,16 +41,30 @@ class _Frames:
 
 @torch.no_grad()
 def evaluate(model, kind: str, dataset: PPGDataset, device, batch_size: int = 8, progress_job: str | None = "eval",
-             tolerance_m: float = 0.5) -> dict:
-    """SR/TC of the model and of its PPG teacher on every sample of ``dataset`` (scored on ground truth)."""
+             tolerance_m: float = 0.5, blind: dict | None = None, dead_units: bool = False) -> dict:
+    """SR/TC of the model and of its PPG teacher on every sample of ``dataset`` (scored on ground truth).
+
+    ``blind`` (the mean images of :func:`models.diagnostics.mean_images`) adds the image-blind ablation on
+    the same samples: ``blind_sr``, ``blind_tc`` and, for I3RS, ``blind_node_diff_m`` (mean distance between
+    the model's and the ablation's nodes, metres) or, for E3RS, ``blind_mask_iou`` (IoU of the two masks,
+    pooled over the samples). ``dead_units`` adds ``dead``: block -> fraction of units zero on every sample.
+    """
     model.eval()
     frames = _Frames(dataset)
-    learned, teacher, decoder_only = Tally(), Tally(), Tally()
+    learned, teacher, decoder_only, ablated = Tally(), Tally(), Tally(), Tally()
     iou_sum, iou_n = 0.0, 0
+    node_diff_sum, inter_sum, union_sum = 0.0, 0, 0
     loader = DataLoader(dataset, batch_size=batch_size, shuffle=False, num_workers=0)
     progress = Progress(progress_job, len(dataset), unit="samples") if progress_job else None
+    probe = ActivationProbe(activation_blocks(model)) if dead_units else None
     for batch in loader:
-        out = forward(model, kind, {k: v.to(device) for k, v in batch.items()}).cpu()
+        batch_dev = {k: v.to(device) for k, v in batch.items()}
+        if probe is not None:
+            with probe:
+                out = forward(model, kind, batch_dev).cpu()
+        else:
+            out = forward(model, kind, batch_dev).cpu()
+        out_blind = forward(model, kind, blind_batch(batch_dev, blind)).cpu() if blind is not None else None
         for i in range(len(batch["goal"])):
             frame = frames(int(batch["frame_index"][i]))
             truth = frame.truth if frame.truth is not None else frame.reference
@@ -67,8 +82,18 @@ def evaluate(model, kind: str, dataset: PPGDataset, device, batch_size: int = 8,
                     target = batch["path_label"][i].numpy().astype(bool)
                     iou_sum += (mask & target).sum() / max((mask | target).sum(), 1)
                     iou_n += 1
+                if out_blind is not None:
+                    mask_blind = out_blind[i].argmax(0).numpy().astype(bool)
+                    inter_sum += int((mask & mask_blind).sum())
+                    union_sum += int((mask | mask_blind).sum())
+                    dec = mask_to_path(mask_blind, frame.depth, frame.intrinsics, frame.extrinsics, Pose2D(*goal))
+                    ablated.add(score_path(dec.nodes, goal, truth, tolerance_m) if dec.ok else None)
             else:
                 nodes = out[i].numpy().astype(np.float64)
+                if out_blind is not None:
+                    nodes_blind = out_blind[i].numpy().astype(np.float64)
+                    node_diff_sum += float(np.linalg.norm(nodes - nodes_blind, axis=1).mean())
+                    ablated.add(score_path(nodes_blind, goal, truth, tolerance_m))
             learned.add(score_path(nodes, goal, truth, tolerance_m) if nodes is not None else None)
             teacher.add(score_path(batch["nodes"][i].numpy().astype(np.float64), goal, truth, tolerance_m)
                         if bool(batch["planned"][i]) else None)
@@ -81,4 +106,12 @@ def evaluate(model, kind: str, dataset: PPGDataset, device, batch_size: int = 8,
     if kind == "e3rs":
         result.update({"mask_iou": iou_sum / iou_n if iou_n else float("nan"),
                        "decoder_only_sr": decoder_only.success_rate, "decoder_only_tc": decoder_only.mean_turning_cost})
+    if blind is not None:
+        result.update({"blind_sr": ablated.success_rate, "blind_tc": ablated.mean_turning_cost})
+        if kind == "e3rs":
+            result["blind_mask_iou"] = inter_sum / union_sum if union_sum else 1.0
+        else:
+            result["blind_node_diff_m"] = node_diff_sum / learned.total if learned.total else float("nan")
+    if probe is not None:
+        result["dead"] = probe.dead_fraction()
     return result

@@ -5,9 +5,15 @@ frame (x forward, y left, metres):
 
 1. Visual vector: the RTFNet encoder on (RGB, depth) (modality 'rgbd'; 'rgb' and
    'depth' use a single ResNet on that input), global average pooling of the top
-   feature, then Linear + ReLU to ``hidden``.
+   feature, then a Linear layer to ``hidden``.
 2. Goal encoding: the goal (x, y, theta) becomes (x/s, y/s, cos theta, sin theta),
    s = ``position_scale`` (10 m), lifted by an MLP to ``coord_dim``.
+
+   With ``visual_relu`` (the first embedded model's layout) the visual vector is Linear + ReLU.
+   That ReLU dies: the pooled feature is non-negative with a large common offset, so about
+   half of the units are negative on every image at initialisation, and SGD at lr 0.01 pushed
+   the rest below zero within the first epoch (docs/training.md). The default leaves the
+   ReLU out: the LSTM's gates are the nonlinearity that follows.
 3. Heads:
 
    * ``many_to_many`` (the paper's): ``nodes`` LSTMCell steps; step k's input is
@@ -56,6 +62,8 @@ class I3RS(nn.Module):
         coord_dim: size of the position and goal encodings.
         nodes: number of output nodes (25 in the paper, the last one is the goal).
         position_scale: metres per internal unit.
+        visual_relu: end the visual vector in a ReLU (the first embedded model's layout, kept to
+            load its checkpoints and for comparison; see the module doc).
 
     ``forward(rgb, depth, goal)``:
         rgb: (B, 3, H, W) float, normalised (ignored, may be None, for 'depth').
@@ -67,7 +75,7 @@ class I3RS(nn.Module):
 
     def __init__(self, depth: int = 50, width: float = 1.0, modality: str = "rgbd",
                  head: str = "many_to_many", hidden: int = 256, coord_dim: int = 64,
-                 nodes: int = 25, position_scale: float = POSITION_SCALE_M):
+                 nodes: int = 25, position_scale: float = POSITION_SCALE_M, visual_relu: bool = False):
         super().__init__()
         if modality not in MODALITIES:
             raise ValueError(f"modality must be one of {MODALITIES}, got {modality!r}")
@@ -75,11 +83,13 @@ class I3RS(nn.Module):
             raise ValueError(f"head must be one of {HEADS}, got {head!r}")
         self.modality, self.head, self.nodes = modality, head, int(nodes)
         self.position_scale = float(position_scale)
+        self.visual_relu = bool(visual_relu)
         if modality == "rgbd":
             self.backbone = RTFNetEncoder(depth, width, in_channels_a=3, in_channels_b=1)
         else:
             self.backbone = ResNetEncoder(depth, width, in_channels=3 if modality == "rgb" else 1)
-        self.visual = nn.Sequential(nn.Linear(self.backbone.out_channels, hidden), nn.ReLU(inplace=True))
+        self.visual = nn.Sequential(nn.Linear(self.backbone.out_channels, hidden),
+                                    nn.ReLU(inplace=True) if visual_relu else nn.Identity())
         self.goal_encoder = mlp(4, coord_dim, coord_dim)
         if head == "fc":
             self.fc = mlp(hidden + coord_dim, hidden, self.nodes * 2, final_relu=False)

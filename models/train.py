@@ -1,4 +1,4 @@
-"""Training E3RS or I3RS on a PPG dataset: SGD, checkpoints and resume, validation SR/TC every epoch.
+"""Training E3RS or I3RS on a PPG dataset: AdamW or SGD, checkpoints and resume, validation every epoch.
 
 One process trains on the CPU (the default here) or one GPU. Several GPUs or machines use
 PyTorch's own DistributedDataParallel: launch the same command under ``torchrun``
@@ -6,8 +6,14 @@ PyTorch's own DistributedDataParallel: launch the same command under ``torchrun`
 every rank trains on its share of each epoch, rank 0 validates, logs and writes checkpoints.
 
 A run folder holds ``config.json``, ``metrics.jsonl`` (one line per epoch: loss terms,
-validation SR/TC), ``last.pt`` (to resume) and ``best.pt`` (highest validation SR, then
-lowest validation loss).
+validation SR/TC, and the instruments of :mod:`models.diagnostics`: ``dead`` units and
+``grad_norm`` per block, the image-blind ablation in ``val``, the ``visual_dead`` and
+``image_blind`` flags and their ``warnings``), ``last.pt`` (to resume) and ``best.pt`` (highest
+validation SR, then lowest validation loss). Checkpoints also keep ``input_mean``, the mean
+images the ablation used.
+
+``detour_weight`` > 1 draws detour samples (:func:`s2p2_edge.ppg.dataset.path_deviation` above
+``detour_threshold_m``) that many times as often as straight ones.
 """
 
 from __future__ import annotations
@@ -22,14 +28,18 @@ from pathlib import Path
 
 import torch
 import torch.distributed as dist
-from torch.utils.data import DataLoader, DistributedSampler, RandomSampler
+from torch.utils.data import DataLoader, DistributedSampler, RandomSampler, WeightedRandomSampler
 
 from s2p2_edge.progress import Progress
 
 from .config import ModelConfig, build_model
 from .data import PPGDataset
+from .diagnostics import GradientMeter, gradient_blocks, mean_images, verdict, visual_block_names
 from .evaluate import evaluate, forward
 from .losses import e3rs_loss, i3rs_loss
+
+
+OPTIMIZERS = ("adamw", "sgd")
 
 
 @dataclass
@@ -39,9 +49,14 @@ class TrainConfig:
     out: str
     epochs: int = 10
     batch_size: int = 8
-    lr: float = 1e-4  # the paper's SGD learning rate
-    momentum: float = 0.9
+    lr: float = 1e-3  # for AdamW (the paper's SGD used 1e-4)
+    momentum: float = 0.9  # SGD only
     weight_decay: float = 0.0
+    optimizer: str = "adamw"  # or 'sgd' (the paper's)
+    warmup_steps: int = 0  # linear learning-rate warm-up from 0 over this many steps
+    grad_clip: float | None = None  # clip the gradients' total L2 norm to this
+    detour_weight: float = 1.0  # sampling weight of detour samples (1 = uniform sampling)
+    detour_threshold_m: float = 0.3  # a PPG path this far off the straight line to its end is a detour
     workers: int = 0
     seed: int = 0
     lambda_er: float = 0.10  # the paper's
@@ -52,6 +67,12 @@ class TrainConfig:
     threads: int | None = None
     extra: dict = field(default_factory=dict)
 
+    def __post_init__(self) -> None:
+        if self.optimizer not in OPTIMIZERS:
+            raise ValueError(f"optimizer must be one of {OPTIMIZERS}, got {self.optimizer!r}")
+        if not self.detour_weight > 0 or not self.detour_threshold_m >= 0 or self.warmup_steps < 0:
+            raise ValueError("detour_weight must be > 0, detour_threshold_m >= 0 and warmup_steps >= 0")
+
     def to_dict(self) -> dict:
         data = asdict(self)
         data["model"] = self.model.to_dict()
@@ -59,9 +80,12 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, data: dict) -> "TrainConfig":
-        data = dict(data)
+        data = {**cls.BEFORE_FIELDS, **data}
         data["model"] = ModelConfig.from_dict(data["model"])
         return cls(**data)
+
+    #: What a configuration written before these fields existed trained with.
+    BEFORE_FIELDS = {"optimizer": "sgd"}
 
     #: Fields that do not shape the weights, or may change when a run is resumed.
     RUNTIME_FIELDS = ("out", "epochs", "workers", "device", "threads", "val_samples")
@@ -97,6 +121,27 @@ def _bare(model):
     return model.module if hasattr(model, "module") else model
 
 
+def make_optimizer(model, cfg: TrainConfig) -> torch.optim.Optimizer:
+    if cfg.optimizer == "sgd":
+        return torch.optim.SGD(model.parameters(), lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay)
+    if cfg.optimizer == "adamw":
+        return torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    raise ValueError(f"optimizer must be one of {OPTIMIZERS}, got {cfg.optimizer!r}")
+
+
+def _sampler(train_set: PPGDataset, cfg: TrainConfig, epoch: int, rank: int, world: int, weights):
+    """This epoch's order of training samples: seeded per epoch, so a resumed run sees the same batches."""
+    generator = torch.Generator().manual_seed(cfg.seed * 100003 + epoch)
+    if weights is not None:  # detour oversampling: with replacement; under DDP every rank draws alike, takes its share
+        sampler = WeightedRandomSampler(weights, len(train_set), replacement=True, generator=generator)
+        return list(sampler)[rank::world] if world > 1 else sampler
+    if world > 1:
+        sampler = DistributedSampler(train_set, num_replicas=world, rank=rank, shuffle=True, seed=cfg.seed)
+        sampler.set_epoch(epoch)
+        return sampler
+    return RandomSampler(train_set, generator=generator)
+
+
 def train(cfg: TrainConfig, resume: bool = False) -> dict:
     """Train; returns the last epoch's metrics. With ``resume``, continue from ``out/last.pt``."""
     rank, world = _distributed()
@@ -109,7 +154,7 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict:
     out = Path(cfg.out)
     torch.manual_seed(cfg.seed)
     model = build_model(cfg.model).to(device)
-    optimizer = torch.optim.SGD(model.parameters(), lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay)
+    optimizer = make_optimizer(model, cfg)
     start_epoch, best = 0, {"sr": -1.0, "loss": math.inf, "epoch": -1}
     if resume:
         state = torch.load(out / "last.pt", map_location=device, weights_only=False)
@@ -123,6 +168,8 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict:
         out.mkdir(parents=True, exist_ok=True)
         (out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2) + "\n")
         (out / "metrics.jsonl").write_text("")
+    grads = GradientMeter(gradient_blocks(model))
+    visual_blocks = visual_block_names(model)
     if world > 1:
         model = torch.nn.parallel.DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda"
                                                           else None)
@@ -132,28 +179,34 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict:
     if len(train_set) == 0:
         raise ValueError(f"{cfg.dataset} has no planned samples in its train split")
     kind = cfg.model.kind
+    weights = train_set.detour_weights(cfg.detour_weight, cfg.detour_threshold_m) if cfg.detour_weight != 1.0 else None
+    # the image-blind ablation's inputs: the per-pixel mean images of the training split
+    blind = mean_images(train_set, kind) if rank == 0 and len(val_set) else None
     metrics: dict = {}
     for epoch in range(start_epoch, cfg.epochs):
-        if world > 1:
-            sampler = DistributedSampler(train_set, num_replicas=world, rank=rank, shuffle=True, seed=cfg.seed)
-            sampler.set_epoch(epoch)
-        else:  # seeded per epoch, so a resumed run sees the same batches as an uninterrupted one
-            sampler = RandomSampler(train_set, generator=torch.Generator().manual_seed(cfg.seed * 100003 + epoch))
-        loader = DataLoader(train_set, batch_size=cfg.batch_size, sampler=sampler, num_workers=cfg.workers,
+        loader = DataLoader(train_set, batch_size=cfg.batch_size, num_workers=cfg.workers,
+                            sampler=_sampler(train_set, cfg, epoch, rank, world, weights),
                             drop_last=len(train_set) >= 2 * cfg.batch_size)
         steps = len(loader) if cfg.max_steps_per_epoch is None else min(len(loader), cfg.max_steps_per_epoch)
         model.train()
         sums: dict = {}
+        grads.reset()
         t0 = time.perf_counter()
         progress = Progress(f"train {kind} epoch {epoch + 1}/{cfg.epochs}", steps, unit="batches") \
             if rank == 0 else None
         for step, batch in enumerate(loader):
             if step >= steps:
                 break
+            if cfg.warmup_steps:
+                for group in optimizer.param_groups:
+                    group["lr"] = cfg.lr * min(1.0, (epoch * steps + step + 1) / cfg.warmup_steps)
             batch = {k: v.to(device) for k, v in batch.items()}
             total, terms = loss_for(kind, forward(model, kind, batch), batch, cfg)
             optimizer.zero_grad(set_to_none=True)
             total.backward()
+            grads.step()
+            if cfg.grad_clip:
+                torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
             optimizer.step()
             for name, value in {"loss": total, **terms}.items():
                 sums[name] = sums.get(name, 0.0) + float(value.detach())
@@ -164,28 +217,60 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict:
         if rank != 0:
             continue
         metrics = {"epoch": epoch, "train": {k: v / max(steps, 1) for k, v in sums.items()},
-                   "train_time_s": time.perf_counter() - t0}
-        metrics["val"] = evaluate(_bare(model), kind, val_set, device, cfg.batch_size, progress_job="validate") \
-            if len(val_set) else {}
+                   "train_time_s": time.perf_counter() - t0, "grad_norm": grads.means()}
+        t1 = time.perf_counter()
+        metrics["val"] = evaluate(_bare(model), kind, val_set, device, cfg.batch_size, progress_job="validate",
+                                  blind=blind, dead_units=True) if len(val_set) else {}
+        metrics["dead"] = metrics["val"].pop("dead", {})
         metrics["val"]["loss"] = _val_loss(_bare(model), kind, val_set, device, cfg)
+        metrics["val_time_s"] = time.perf_counter() - t1
+        metrics.update(verdict(kind, metrics["dead"], metrics["val"], visual_blocks))
         sr = metrics["val"].get("sr", float("nan"))
         improved = (sr > best["sr"]) or (sr == best["sr"] and metrics["val"]["loss"] < best["loss"])
         if improved or best["epoch"] < 0:
             best = {"sr": sr if sr == sr else -1.0, "loss": metrics["val"]["loss"], "epoch": epoch}
         state = {"model": _bare(model).state_dict(), "optimizer": optimizer.state_dict(), "epoch": epoch,
-                 "config": cfg.to_dict(), "best": best, "metrics": metrics}
+                 "config": cfg.to_dict(), "best": best, "metrics": metrics, "input_mean": blind}
         _save(state, out / "last.pt")
         if best["epoch"] == epoch:
             _save(state, out / "best.pt")
         with open(out / "metrics.jsonl", "a") as fh:
             fh.write(json.dumps(metrics) + "\n")
-        print(f"epoch {epoch + 1}/{cfg.epochs}: loss {metrics['train'].get('loss', float('nan')):.4f}, "
-              f"val loss {metrics['val']['loss']:.4f}, val SR {100 * sr:.1f}% "
-              f"(PPG {100 * metrics['val'].get('teacher_sr', float('nan')):.1f}%), "
-              f"TC {metrics['val'].get('tc', float('nan')):.3f}" + (", best" if best["epoch"] == epoch else ""))
+        print(epoch_line(metrics, cfg, best["epoch"] == epoch, visual_blocks))
     if world > 1:
         dist.barrier()
     return metrics
+
+
+def _group(name: str) -> str:
+    return name.split(".")[0]
+
+
+def epoch_line(metrics: dict, cfg: TrainConfig, is_best: bool, visual_blocks: list[str]) -> str:
+    """The epoch's summary line (and a WARNING line when the visual features are dead or ignored)."""
+    val, sr = metrics["val"], metrics["val"].get("sr", float("nan"))
+    text = (f"epoch {metrics['epoch'] + 1}/{cfg.epochs}: loss {metrics['train'].get('loss', float('nan')):.4f}, "
+            f"val loss {val['loss']:.4f}, val SR {100 * sr:.1f}% "
+            f"(PPG {100 * val.get('teacher_sr', float('nan')):.1f}%), "
+            f"TC {val.get('tc', float('nan')):.3f}" + (", best" if is_best else ""))
+    if "blind_sr" in val:
+        moved = (f"nodes move {val['blind_node_diff_m']:.3f} m" if "blind_node_diff_m" in val
+                 else f"mask IoU {val['blind_mask_iou']:.2f}")
+        text += f"; image-blind SR {100 * val['blind_sr']:.1f}%, {moved}"
+    dead = metrics.get("dead", {})
+    if dead:
+        groups: dict = {}
+        for name, frac in dead.items():
+            groups[_group(name)] = max(groups.get(_group(name), 0.0), frac)
+        text += "; dead units (worst block) " + " ".join(f"{g} {100 * f:.0f}%" for g, f in groups.items())
+    norms: dict = {}
+    for name, value in metrics.get("grad_norm", {}).items():
+        norms[_group(name)] = norms.get(_group(name), 0.0) + value * value
+    if norms:
+        text += "; |grad| " + " ".join(f"{g} {v ** 0.5:.2g}" for g, v in norms.items())
+    for warning in metrics.get("warnings", []):
+        text += f"\nWARNING: {warning}"
+    return text
 
 
 @torch.no_grad()

@@ -109,6 +109,26 @@ def test_config_roundtrip_and_validation():
     with pytest.raises(ValueError, match="unknown ModelConfig keys"):
         ModelConfig.from_dict({"kind": "e3rs", "colour": True})
     assert isinstance(build_model(ModelConfig(kind="i3rs", depth=18, width=TINY, head="fc")), I3RS)
+    # a configuration written before visual_relu existed was trained with the ReLU
+    old = {k: v for k, v in ModelConfig(kind="i3rs").to_dict().items() if k != "visual_relu"}
+    assert ModelConfig.from_dict(old).visual_relu is True and ModelConfig().visual_relu is False
+    with pytest.raises(ValueError):
+        ModelConfig(visual_relu=1)
+
+
+def test_visual_vector_cannot_die():
+    """The pooled top feature is a mean of ReLU outputs: non-negative, with an offset far larger than its
+    variation across images. Behind Linear + ReLU (the first embedded I3RS) about half the units are then
+    zero on every image from the start; the default visual vector ends in the Linear layer."""
+    torch.manual_seed(0)
+    pooled = 2.0 + 0.3 * torch.randn(64, 64).abs()     # 64 "images" x 64 channels, as measured: mean ~2, std ~0.3
+    old = I3RS(18, TINY, hidden=256, visual_relu=True)
+    new = I3RS(18, TINY, hidden=256)
+    assert old.visual[0].in_features == 64 and isinstance(new.visual[1], torch.nn.Identity)
+    with torch.no_grad():
+        dead_old = (old.visual(pooled) == 0).all(dim=0).float().mean()
+        dead_new = (new.visual(pooled) == 0).all(dim=0).float().mean()
+    assert 0.3 < dead_old < 0.7 and dead_new == 0
 
 
 def test_resnet_stages_channels_and_strides():

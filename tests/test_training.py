@@ -6,12 +6,15 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 torch = pytest.importorskip("torch", reason="the training extra (torch) is not installed")
 
-from models.config import ModelConfig  # noqa: E402
+from models.config import ModelConfig, build_model  # noqa: E402
 from models.data import PPGDataset  # noqa: E402
+from models.diagnostics import IMAGE_INPUTS, mean_images, verdict, visual_block_names  # noqa: E402
+from models.evaluate import evaluate  # noqa: E402
 from models.train import TrainConfig, load_checkpoint, train  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
@@ -28,13 +31,26 @@ def tiny_dataset(tmp_path_factory):
     r = cli("ppg", "--camera", "synthetic:21", "--frames", 24, "--goals-per-frame", 2, "--input-size", "64x96",
             "--workers", 1, "--out", out)
     assert r.returncode == 0, r.stderr
+    assert "mix (all):" in r.stdout and "straight" in r.stdout and "detours" in r.stdout
     return out
 
 
 def _config(dataset, out, kind, epochs, **kw):
     model = ModelConfig(kind=kind, depth=18, width=0.125, input_height=64, input_width=96, hidden=32, coord_dim=16)
-    return TrainConfig(model=model, dataset=str(dataset), out=str(out), epochs=epochs, batch_size=4, lr=0.01,
+    return TrainConfig(model=model, dataset=str(dataset), out=str(out), epochs=epochs, batch_size=4, lr=1e-3,
                        max_steps_per_epoch=3, val_samples=6, threads=2, **kw)
+
+
+def test_old_run_configs_read_as_what_they_trained_with(tmp_path):
+    cfg = _config(tmp_path, tmp_path / "run", "i3rs", epochs=1)
+    assert cfg.optimizer == "adamw" and TrainConfig.from_dict(cfg.to_dict()) == cfg
+    old = {k: v for k, v in cfg.to_dict().items() if k not in ("optimizer", "warmup_steps", "grad_clip",
+                                                               "detour_weight", "detour_threshold_m")}
+    old["model"] = {k: v for k, v in old["model"].items() if k != "visual_relu"}
+    back = TrainConfig.from_dict(old)
+    assert back.optimizer == "sgd" and back.model.visual_relu is True and back.detour_weight == 1.0
+    with pytest.raises(ValueError, match="optimizer"):
+        _config(tmp_path, tmp_path / "run", "i3rs", epochs=1, optimizer="adam")
 
 
 def test_dataset_tensors(tiny_dataset):
@@ -60,7 +76,15 @@ def test_resume_gives_identical_weights(tiny_dataset, tmp_path, kind):
         assert torch.equal(a[key], b[key]), key
     lines = [json.loads(x) for x in (halves / "metrics.jsonl").read_text().splitlines()]
     assert [m["epoch"] for m in lines] == [0, 1]
-    assert {"sr", "tc", "teacher_sr", "loss"} <= set(lines[-1]["val"])
+    assert {"sr", "tc", "teacher_sr", "loss", "blind_sr", "blind_tc"} <= set(lines[-1]["val"])
+    # the instruments: dead units and gradient norms per block, the image-blind ablation, the flags
+    last = lines[-1]
+    assert {"rgb.stem", "rgb.layer4"} <= set(last["dead"]) and all(0.0 <= v <= 1.0 for v in last["dead"].values())
+    assert ("visual" in last["dead"]) == (kind == "i3rs") and ("decoder.0" in last["dead"]) == (kind == "e3rs")
+    assert {"rgb.layer4"} <= set(last["grad_norm"]) and last["grad_norm"]["rgb.layer4"] > 0
+    assert ("blind_node_diff_m" if kind == "i3rs" else "blind_mask_iou") in last["val"]
+    assert isinstance(last["visual_dead"], bool) and isinstance(last["image_blind"], bool)
+    assert isinstance(last["warnings"], list)
     model, cfg, _ = load_checkpoint(halves)
     assert cfg.model.kind == kind and not model.training
 
@@ -111,3 +135,127 @@ def test_distributed_data_parallel_under_torchrun(tiny_dataset, tmp_path):
     assert r.returncode == 0, r.stderr[-2000:]
     lines = (run / "metrics.jsonl").read_text().splitlines()
     assert len(lines) == 1 and (run / "best.pt").is_file()
+
+
+# --------------------------------------------------------------------------- instruments (issue 13)
+
+def _lines(run):
+    return [json.loads(x) for x in (Path(run) / "metrics.jsonl").read_text().splitlines()]
+
+
+def test_dead_visual_branch_is_flagged(tiny_dataset, tmp_path, monkeypatch, capsys):
+    """A model whose visual vector is zero on every input is reported dead, in metrics and loudly in the epoch line."""
+    import models.train as train_module
+
+    def dead_model(config):
+        model = build_model(config)
+        with torch.no_grad():  # the visual vector is 0 whatever the image, and stays so
+            model.visual[0].weight.zero_()
+            model.visual[0].bias.zero_()
+        model.visual.requires_grad_(False)
+        return model
+
+    monkeypatch.setattr(train_module, "build_model", dead_model)
+    cfg = _config(tiny_dataset, tmp_path / "dead", "i3rs", epochs=1)
+    cfg.max_steps_per_epoch = 1
+    train(cfg)
+    line = _lines(tmp_path / "dead")[0]
+    assert line["dead"]["visual"] == 1.0 and line["visual_dead"] is True
+    assert line["val"]["blind_node_diff_m"] == 0.0 and line["image_blind"] is True
+    assert line["grad_norm"]["visual"] == 0.0
+    out = capsys.readouterr().out
+    assert "WARNING: visual features dead: visual 100%" in out and "WARNING: image-blind" in out
+
+
+@pytest.mark.parametrize("kind", ["e3rs", "i3rs"])
+def test_image_blind_ablation_differs_when_the_model_uses_the_image(tiny_dataset, kind):
+    """The ablation replaces the image inputs by the training split's mean: a model that reads the image
+    gives other outputs, one that cannot see it (its image streams zeroed) gives the same."""
+    torch.manual_seed(0)
+    model = build_model(ModelConfig(kind=kind, depth=18, width=0.125, input_height=64, input_width=96, hidden=32,
+                                    coord_dim=16))
+    train_set = PPGDataset(tiny_dataset, "train")
+    val = PPGDataset(tiny_dataset, "val", planned_only=False, max_samples=6)
+    mean = mean_images(train_set, kind)
+    assert set(mean) == set(IMAGE_INPUTS[kind]) and mean["rgb"].shape == (3, 64, 96)
+    frames = {index for index, _ in train_set.items}
+    want = sum(train_set.frame_tensors(i)["rgb"] for i in frames) / len(frames)
+    assert torch.allclose(mean["rgb"], want, atol=1e-5)
+    seeing = evaluate(model, kind, val, "cpu", progress_job=None, blind=mean, dead_units=True)
+    assert {"blind_sr", "blind_tc"} <= set(seeing) and "rgb.layer4" in seeing["dead"]
+    if kind == "i3rs":
+        assert seeing["blind_node_diff_m"] > 1e-3
+    else:  # E3RS at initialisation paints by the image; some pixels change with the mean RGB
+        assert seeing["blind_mask_iou"] < 1.0
+    streams = [model.backbone.stream_a, model.backbone.stream_b] if kind == "i3rs" else [model.net.encoder.stream_a]
+    with torch.no_grad():  # image streams blind: the last BN of every block outputs 0, so the stream outputs 0
+        for stream in streams:
+            for m in stream.modules():
+                if isinstance(m, torch.nn.BatchNorm2d):
+                    m.weight.zero_()
+                    m.bias.zero_()
+    blind = evaluate(model, kind, val, "cpu", progress_job=None, blind=mean, dead_units=True)
+    if kind == "i3rs":
+        assert blind["blind_node_diff_m"] == 0.0 and blind["blind_sr"] == blind["sr"]
+    else:
+        assert blind["blind_mask_iou"] == 1.0 and blind["blind_sr"] == blind["sr"]
+    assert blind["dead"]["rgb.layer4"] == 1.0
+    flags = verdict(kind, blind["dead"], blind, visual_block_names(model))
+    assert flags["visual_dead"] and flags["image_blind"] and len(flags["warnings"]) >= 2
+
+
+def _write_fake_dataset(root):
+    """One frame, an obstacle 2 m ahead, two planned samples: a straight path to (3, 2) and a detour to (4, 0)."""
+    from s2p2_edge.geometry import FREE, OCCUPIED, GridSpec
+    from s2p2_edge.ppg import dataset as ds
+
+    grid = GridSpec.ahead()
+    cells = np.full(grid.shape, FREE, np.int8)
+    rows, cols = grid.to_cells(np.array([[1.8, -0.4], [2.2, 0.4]]))
+    cells[rows[0]:rows[1] + 1, cols[0]:cols[1] + 1] = OCCUPIED
+    (root / "frames").mkdir(parents=True)
+    (root / "samples").mkdir()
+    np.savez(ds.frame_path(root, 0), cells=cells, truth_cells=cells, grid=json.dumps(grid.__dict__))
+    (root / "frames" / "000000.json").write_text(json.dumps({"planned": [True, True]}))
+    t = np.linspace(0, 1, 26)[1:, None]
+    straight = t * np.array([3.0, 2.0])
+    via = np.array([2.0, 1.0])
+    detour = np.where(t < 0.5, 2 * t * via, via + (2 * t - 1) * (np.array([4.0, 0.0]) - via))
+    shape = np.array([8, 8])
+    for k, (goal, nodes) in enumerate([((3.0, 2.0, 0.6), straight), ((4.0, 0.0, 0.0), detour)]):
+        np.savez(ds.sample_path(root, 0, k), goal=np.array(goal), nodes=nodes.astype(np.float32), ok=True, reason="",
+                 goal_used=np.array(goal[:2]), goal_replaced=False, path_label=np.packbits(np.zeros(64, np.uint8)),
+                 goal_label=np.packbits(np.zeros(64, np.uint8)), shape=shape)
+    (root / "manifest.json").write_text(json.dumps({"format": ds.FORMAT_VERSION, "frames": [
+        {"index": 0, "split": "train", "samples": 2, "planned": 2}]}))
+    return root
+
+
+def test_mix_counts_straight_and_detour_paths(tmp_path):
+    from s2p2_edge.ppg import dataset as ds
+
+    root = _write_fake_dataset(tmp_path / "fake")
+    mix = ds.path_mix(root)
+    assert (mix["planned"], mix["straight"], mix["detour"], mix["straight_blocked"]) == (2, 1, 1, 1)
+    assert mix["straight_line_sr"] == 0.5 and mix["teacher_sr"] == 1.0  # the straight line to (4, 0) hits the box
+    (_, _, d0), (_, _, d1) = mix["deviations"]
+    assert d0 < 1e-6 and 0.9 < d1 <= 1.0  # the nodes nearest the corner (2, 1), 1 m off the line
+    text = ds.format_mix(mix)
+    assert "1 straight, 1 detours (50%" in text and "SR of a straight line" in text
+
+
+def test_detour_oversampling_changes_the_sampling_weights(tmp_path):
+    from models.train import _sampler
+
+    root = _write_fake_dataset(tmp_path / "fake")
+    data = PPGDataset(root, "train")
+    assert data.detour_weights(4.0).tolist() == [1.0, 4.0]
+    assert data.detour_weights(4.0, threshold_m=1.5).tolist() == [1.0, 1.0]
+    cfg = _config(root, tmp_path / "run", "i3rs", epochs=1, detour_weight=4.0)
+    sampler = _sampler(data, cfg, epoch=0, rank=0, world=1, weights=data.detour_weights(cfg.detour_weight))
+    assert isinstance(sampler, torch.utils.data.WeightedRandomSampler)
+    assert sampler.weights.tolist() == [1.0, 4.0]
+    uniform = _sampler(data, _config(root, tmp_path / "run", "i3rs", epochs=1), epoch=0, rank=0, world=1, weights=None)
+    assert not isinstance(uniform, torch.utils.data.WeightedRandomSampler)
+    draws = [i for e in range(200) for i in _sampler(data, cfg, e, 0, 1, data.detour_weights(4.0))]
+    assert 0.7 < sum(draws) / len(draws) < 0.9  # the detour (index 1) drawn about 4 times in 5

@@ -127,6 +127,8 @@ def run(args) -> int:
           f"plane; dataset now {manifest['total_samples']} samples {manifest['samples']}")
     if share:
         print(f"time per stage: {share}")
+    if manifest["total_samples"]:
+        print(ds.format_mix(ds.path_mix(out)))
     return 0
 
 

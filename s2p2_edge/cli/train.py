@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 from ..errors import MissingDependencyError, UsageError
+from ..ppg import dataset as ds
 from .common import positive_int
 
 
@@ -19,8 +21,22 @@ def add_parser(sub):
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its last.pt")
     p.add_argument("--epochs", type=positive_int, default=10)
     p.add_argument("--batch-size", type=positive_int, default=8)
-    p.add_argument("--lr", type=float, default=1e-4, help="SGD learning rate (default: the paper's 1e-4)")
-    p.add_argument("--momentum", type=float, default=0.9)
+    p.add_argument("--optimizer", choices=["adamw", "sgd"], default="adamw",
+                   help="adamw (default) or sgd (the paper's; with momentum)")
+    p.add_argument("--lr", type=float, default=1e-3,
+                   help="learning rate (default 1e-3, for adamw; the paper's SGD used 1e-4; SGD at 0.01 killed the "
+                        "first embedded I3RS's visual features, see docs/training.md)")
+    p.add_argument("--momentum", type=float, default=0.9, help="SGD momentum")
+    p.add_argument("--weight-decay", type=float, default=0.0)
+    p.add_argument("--warmup-steps", type=int, default=0, help="linear learning-rate warm-up over this many steps")
+    p.add_argument("--grad-clip", type=float, help="clip the gradients' total L2 norm to this")
+    p.add_argument("--detour-weight", type=float, default=1.0,
+                   help="draw detour samples (PPG path > --detour-threshold off the straight line) this many times "
+                        "as often as straight ones (default 1: uniform)")
+    p.add_argument("--detour-threshold", type=float, default=0.3, help="metres (default: %(default)s)")
+    p.add_argument("--visual-relu", action="store_true",
+                   help="I3RS: end the visual vector in a ReLU, as the first embedded model did (its visual ReLUs "
+                        "died; for comparison only)")
     p.add_argument("--workers", type=int, default=0, help="data-loading processes")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--depth", type=int, choices=[18, 34, 50], default=18, help="ResNet depth (the paper: 50)")
@@ -56,14 +72,20 @@ def run(args) -> int:
     try:
         model = config.ModelConfig(kind=args.model, depth=args.depth, width=args.width,
                                    input_height=manifest_cfg["height"], input_width=manifest_cfg["width"],
-                                   modality=args.modality, head=args.head)
+                                   modality=args.modality, head=args.head, visual_relu=args.visual_relu)
     except ValueError as err:
         raise UsageError(str(err)) from None
+    if args.detour_weight <= 0 or args.detour_threshold < 0:
+        raise UsageError("--detour-weight must be > 0 and --detour-threshold >= 0")
     cfg = train.TrainConfig(model=model, dataset=str(args.dataset), out=str(args.out), epochs=args.epochs,
                             batch_size=args.batch_size, lr=args.lr, momentum=args.momentum, workers=args.workers,
                             seed=args.seed, lambda_er=args.lambda_er, lambda_ir=args.lambda_ir,
                             val_samples=args.val_samples, max_steps_per_epoch=args.max_steps_per_epoch,
-                            device=args.device, threads=args.threads)
+                            device=args.device, threads=args.threads, optimizer=args.optimizer,
+                            weight_decay=args.weight_decay, warmup_steps=args.warmup_steps, grad_clip=args.grad_clip,
+                            detour_weight=args.detour_weight, detour_threshold_m=args.detour_threshold)
+    if os.environ.get("RANK", "0") == "0":
+        print(ds.format_mix(ds.path_mix(Path(args.dataset), "train", threshold_m=args.detour_threshold)))
     try:
         train.train(cfg, resume=args.resume)
     except ValueError as err:

@@ -211,3 +211,87 @@ def merge(out: Path, parts: list[Path]) -> dict:
                     shutil.copy2(f, target.with_name(f.name + ".tmp"))
                     os.replace(target.with_name(f.name + ".tmp"), target)
     return write_manifest(out, first["config"], first["source"], first["seed"])
+
+
+#: A PPG path whose nodes leave the straight line from the robot to the path's end by more than this
+#: (metres) is a **detour**; the others are **straight**.
+DETOUR_THRESHOLD_M = 0.3
+
+
+def path_deviation(nodes: np.ndarray, start=(0.0, 0.0)) -> float:
+    """Largest distance (metres) of the path's nodes from the straight segment start -> last node."""
+    pts = np.asarray(nodes, dtype=np.float64).reshape(-1, 2)
+    if len(pts) == 0 or not np.all(np.isfinite(pts)):
+        return float("nan")
+    a = np.asarray(start, dtype=np.float64)[:2]
+    d = pts[-1] - a
+    t = np.clip((pts - a) @ d / max(float(d @ d), 1e-12), 0.0, 1.0)
+    return float(np.linalg.norm(pts - (a + t[:, None] * d), axis=1).max())
+
+
+def path_mix(root: Path, split: str = "all", threshold_m: float = DETOUR_THRESHOLD_M) -> dict:
+    """The dataset's mix of straight and detour paths, and how far a straight line gets.
+
+    Over the planned samples of ``split`` ('train', 'val', 'test' or 'all'): how many PPG paths are
+    straight or detours (:func:`path_deviation` above ``threshold_m``), and on how many the straight
+    segment from the robot to the path's end crosses an occupied cell of the costmap the label was
+    planned on (``straight_blocked``). With ground truth (synthetic or labelled frames), over every
+    sample of the split: the SR of the straight line to the goal (25 nodes) and of the PPG teacher,
+    scored as ``eval`` scores (``straight_line_sr``, ``teacher_sr``). Where the straight line does about
+    as well as the teacher, a planner can do well without looking at the image.
+
+    ``deviations`` lists (frame index, sample k, deviation m) of every planned sample, for sampling weights.
+    """
+    from ..geometry import OCCUPIED
+    from .metrics import Tally, score_path
+    from .path import pad_mask, segments_free
+
+    root = Path(root)
+    manifest = read_manifest(root)
+    deviations: list[tuple[int, int, float]] = []
+    samples = blocked = 0
+    line, teacher = Tally(), Tally()
+    has_truth = True
+    for entry in manifest["frames"]:
+        if split != "all" and entry["split"] != split:
+            continue
+        with np.load(frame_path(root, entry["index"])) as z:
+            grid = GridSpec(**json.loads(str(z["grid"])))
+            clear = pad_mask(z["cells"] != OCCUPIED, outside=True)
+            truth = Costmap(grid, z["truth_cells"]) if "truth_cells" in z else None
+        has_truth = has_truth and truth is not None
+        for k in range(entry["samples"]):
+            with np.load(sample_path(root, entry["index"], k)) as z:
+                goal, nodes, ok = z["goal"].astype(np.float64), z["nodes"].astype(np.float64), bool(z["ok"])
+            samples += 1
+            if truth is not None:
+                straight = np.linspace(0.0, 1.0, len(nodes) + 1)[1:, None] * goal[None, :2]
+                line.add(score_path(straight, goal, truth))
+                teacher.add(score_path(nodes, goal, truth) if ok else None)
+            if not ok:
+                continue
+            deviations.append((entry["index"], k, path_deviation(nodes)))
+            blocked += not bool(segments_free(clear, grid, np.zeros((1, 2)), nodes[-1:, :2]).all())
+    planned = len(deviations)
+    detour = sum(d > threshold_m for _, _, d in deviations)
+    mix = {"split": split, "samples": samples, "planned": planned, "straight": planned - detour, "detour": detour,
+           "detour_share": detour / planned if planned else float("nan"), "threshold_m": threshold_m,
+           "straight_blocked": blocked, "straight_blocked_share": blocked / planned if planned else float("nan"),
+           "deviations": deviations}
+    if has_truth and samples:
+        mix.update({"straight_line_sr": line.success_rate, "teacher_sr": teacher.success_rate})
+    return mix
+
+
+def format_mix(mix: dict) -> str:
+    """One line for a person: the straight/detour mix and, with ground truth, straight line vs teacher."""
+    if not mix["planned"]:
+        return f"mix ({mix['split']}): no planned samples"
+    text = (f"mix ({mix['split']}): {mix['planned']} planned paths, {mix['straight']} straight, "
+            f"{mix['detour']} detours ({100 * mix['detour_share']:.0f}%, > {mix['threshold_m']:g} m off the straight "
+            f"line); the straight line to the goal is blocked on the labelled costmap for "
+            f"{100 * mix['straight_blocked_share']:.0f}%")
+    if "straight_line_sr" in mix:
+        text += (f"; SR of a straight line to the goal {100 * mix['straight_line_sr']:.1f}% vs the teacher's "
+                 f"{100 * mix['teacher_sr']:.1f}% over {mix['samples']} samples")
+    return text
