@@ -20,6 +20,7 @@ from s2p2_edge.ppg.planners import make_planner
 from s2p2_edge.ppg.rcm import RCMConfig, rcm_costmap
 from s2p2_edge.ppg.segmentation import SegmentationConfig, segment
 from s2p2_edge.sources import SourceOptions, make_source, read_frames
+from s2p2_edge.sources.synthetic import SyntheticConfig
 
 
 def _disk_mask(shape, centre, radius):
@@ -267,3 +268,34 @@ def test_rcm_keeps_more_distance_for_a_smaller_risk_bound():
     assert not (strict.traversable & ~loose.traversable).any()
     deterministic = inflate_and_constrict(free_raw & ~occupied_raw, occupied_raw, 0.1, 0.5, 0.5) == FREE
     assert not (strict.traversable & ~deterministic).any()  # never riskier than Algorithm 1's inflation
+
+
+def test_detour_goals_lie_behind_obstacles_and_their_paths_bend():
+    """Data that needs the image: with detour_fraction 1, every feasible goal's straight line from the robot
+    is blocked, and the PPG paths to them leave that line; with 0, most goals are in plain sight."""
+    from s2p2_edge.ppg.dataset import path_deviation
+    from s2p2_edge.ppg.path import pad_mask, segments_free
+
+    grid = GridSpec.ahead()
+    occ = np.full(grid.shape, FREE, np.int8)
+    occ[40:45, 40:60] = OCCUPIED  # a wall 4 m ahead, 2 m wide
+    costmap = truth_costmap(occ, grid)
+    intr = SyntheticConfig().intrinsics()
+    mount = Extrinsics(height=0.5, pitch=math.radians(10.0))
+    clear = pad_mask(costmap.cells != OCCUPIED, outside=True)
+
+    def blocked(goals):
+        ends = np.array([[g.x, g.y] for g in goals])
+        return ~segments_free(clear, grid, np.zeros_like(ends), ends)
+
+    hidden = sample_goals(costmap, intr, mount, 40, GoalSampling(infeasible_fraction=0.0, detour_fraction=1.0),
+                          np.random.default_rng(0))
+    plain = sample_goals(costmap, intr, mount, 40, GoalSampling(infeasible_fraction=0.0), np.random.default_rng(0))
+    # (a goal is jittered within its cell, so a rare one lands where the line just clears the wall)
+    assert blocked(hidden).mean() >= 0.9 and blocked(plain).mean() < 0.5
+    planner = make_planner("astar")
+    bends = [path_deviation(resample_path(r.path)) for r in (planner.plan(costmap, (0.0, 0.0), g) for g in hidden[:10])
+             if r.ok]
+    assert len(bends) >= 8 and min(bends) > 0.3
+    with pytest.raises(ValueError, match="detour_fraction"):
+        GoalSampling(detour_fraction=1.5)

@@ -15,7 +15,7 @@ from ..errors import UsageError
 from ..geometry import GeometryError
 from ..ppg import dataset as ds
 from ..ppg.build import CostmapConfig
-from ..ppg.pipeline import PPGConfig, parse_shard, run_ppg
+from ..ppg.pipeline import GoalSampling, PPGConfig, parse_shard, run_ppg
 from ..ppg.planners import PLANNERS
 from ..ppg.segmentation import SegmentationConfig
 from ..progress import Progress
@@ -32,6 +32,9 @@ def add_parser(sub):
     p.add_argument("--out", required=True, help="dataset folder (created; an existing one is resumed)")
     p.add_argument("--planner", choices=sorted(PLANNERS), default="astar", help="planner (default: %(default)s)")
     p.add_argument("--goals-per-frame", type=positive_int, default=4, help="random goals per frame (default: 4)")
+    p.add_argument("--detour-goals", type=float, default=0.0, metavar="FRACTION",
+                   help="share of feasible goals drawn behind or beside obstacles, where a straight line from the "
+                        "robot is blocked and the path must bend: data that needs the image (0..1, default: 0)")
     p.add_argument("--segmentation", default="label",
                    help="drivable/obstacle pixels from: label (the source's), geometric (depth only) or "
                         "folder:PATH (label PNGs NNNNNN.png by frame number) (default: %(default)s)")
@@ -54,7 +57,14 @@ def _config(args) -> PPGConfig:
                              noise_seed=args.seed)
     return PPGConfig(width=w, height=h, planner=args.planner, planner_options={"seed": args.seed}
                      if args.planner in ("prm", "rrtstar") else {}, goals_per_frame=args.goals_per_frame,
-                     seed=args.seed, costmap=CostmapConfig(), segmentation=seg)
+                     seed=args.seed, costmap=CostmapConfig(), segmentation=seg, goals=_goals(args))
+
+
+def _goals(args) -> GoalSampling:
+    try:
+        return GoalSampling(detour_fraction=args.detour_goals)
+    except ValueError as err:
+        raise UsageError(f"--detour-goals: {err}") from None
 
 
 def _work(item):

@@ -10,11 +10,11 @@ import numpy as np
 
 from ..errors import UsageError
 from ..frame import LABEL_DRIVABLE, Frame
-from ..geometry import Extrinsics, GeometryError, Pose2D, estimate_ground_plane, ground_under_pixels
+from ..geometry import OCCUPIED, Extrinsics, GeometryError, Pose2D, estimate_ground_plane, ground_under_pixels
 from .build import CostmapBuild, CostmapConfig, build_costmap, truth_costmap
 from .costmap import Costmap
 from .labels import Footprint, LabelProjector
-from .path import resample_path
+from .path import pad_mask, resample_path, segments_free
 from .planners import make_planner
 from .segmentation import SegmentationConfig, segment
 
@@ -27,12 +27,23 @@ class GoalSampling:
     (occupied or unknown) to exercise the paper's nearest-free-cell fallback. Headings point
     roughly away from the robot: the bearing to the goal plus a uniform offset of at most
     ``heading_spread_deg``.
+
+    ``detour_fraction`` of the feasible goals are drawn, where there are any, from the traversable cells
+    that a straight line from the robot cannot reach (it crosses an occupied cell): goals behind and
+    beside obstacles, whose path must bend, so that a planner has to look at the scene to reach them.
     """
 
     min_distance_m: float = 1.5
     max_distance_m: float = 9.5
     infeasible_fraction: float = 0.2
     heading_spread_deg: float = 60.0
+    detour_fraction: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("infeasible_fraction", "detour_fraction"):
+            value = getattr(self, name)
+            if not 0.0 <= value <= 1.0:
+                raise ValueError(f"{name} must lie in 0..1, got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -96,6 +107,18 @@ def frame_extrinsics(frame: Frame) -> Extrinsics:
         raise GeometryError(f"frame {frame.seq}: no extrinsics and no ground plane in its depth ({err})") from None
 
 
+def hidden_goal_cells(costmap: Costmap, cells: np.ndarray) -> np.ndarray:
+    """The flat cell indices among ``cells`` whose straight line from the robot (the origin) crosses an
+    occupied cell: reachable, if at all, only by a path that bends around something."""
+    if not len(cells):
+        return cells
+    grid = costmap.grid
+    rows, cols = np.unravel_index(cells, grid.shape)
+    ends = grid.cell_centres(rows, cols)
+    clear = pad_mask(costmap.cells != OCCUPIED, outside=True)
+    return cells[~segments_free(clear, grid, np.zeros_like(ends), ends)]
+
+
 def sample_goals(costmap: Costmap, intrinsics, extrinsics: Extrinsics, count: int, config: GoalSampling,
                  rng: np.random.Generator) -> list[Pose2D]:
     """``count`` goal poses in the camera's view (see :class:`GoalSampling`)."""
@@ -110,10 +133,13 @@ def sample_goals(costmap: Costmap, intrinsics, extrinsics: Extrinsics, count: in
     ring = in_view & (dist >= config.min_distance_m) & (dist <= config.max_distance_m)
     feasible = np.flatnonzero((ring & costmap.traversable).ravel())
     infeasible = np.flatnonzero((ring & ~costmap.traversable).ravel())
+    hidden = hidden_goal_cells(costmap, feasible) if config.detour_fraction > 0 else feasible[:0]
     goals = []
     for _ in range(count):
         pool = infeasible if (rng.random() < config.infeasible_fraction and len(infeasible)) or not len(feasible) \
             else feasible
+        if pool is feasible and len(hidden) and rng.random() < config.detour_fraction:
+            pool = hidden
         if not len(pool):
             pool = np.flatnonzero(ring.ravel()) if ring.any() else np.arange(grid.rows * grid.cols)
         r, c = np.unravel_index(int(rng.choice(pool)), grid.shape)
