@@ -36,7 +36,7 @@ from .planner import ClassicalPlanner, LearnedPlanner, PathPlanner, frame_mounti
 from .ppg.planners import PLANNERS
 from .profiling import FrameProfiler
 from .progress import Progress
-from .safety import GuardedPlanner, safety_costmap
+from .safety import GuardedPlanner, build_safety_map
 from .sources import SourceOptions, make_source, read_frames
 
 DEFAULT_MODEL = "models/i3rs_small.onnx"
@@ -250,7 +250,7 @@ def _prepare(guard: GuardedPlanner, frame, goal: Pose2D):
         mount = frame_mounting(frame, planner.extrinsics)
     except GeometryError:
         return None
-    costmap = safety_costmap(frame, mount, guard.costmap_config)
+    costmap = build_safety_map(frame, mount, guard.costmap_config)
     if isinstance(planner, LearnedPlanner):
         small, feeds = planner.preprocess(frame, goal, mount)
         return frame, small, feeds, mount, costmap

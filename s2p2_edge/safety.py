@@ -65,7 +65,7 @@ from .planner import ClassicalPlanner, PathPlanner, frame_mounting, processing_f
 from .ppg.build import CostmapConfig, build_costmap, disk
 from .ppg.costmap import Costmap
 from .ppg.path import resample_path
-from .ppg.planners import make_planner
+from .ppg.planners import Planner, make_planner
 from .ppg.segmentation import SegmentationConfig, segment
 
 #: The run-time safety costmap: every obstacle point kept (see the module docstring).
@@ -233,11 +233,6 @@ def _traversable(ground: np.ndarray, costmap: Costmap, radius_m: float) -> np.nd
     return (eroded[r:-r, r:-r] > 0) & ok
 
 
-def safety_costmap(frame: Frame, mount: Extrinsics, config: CostmapConfig = SAFETY_COSTMAP) -> SafetyMap:
-    """What a path is checked against: :func:`build_safety_map` (kept under this name for bench)."""
-    return build_safety_map(frame, mount, config)
-
-
 def check_path(safety: SafetyMap | Costmap, nodes: np.ndarray) -> tuple[bool, str]:
     """Whether the path from the robot (the origin) through ``nodes`` (N >= 1; x, y in metres, projected body
     frame) is safe by the rules of the module docstring; the reason when it is not.
@@ -312,6 +307,9 @@ class GuardedPlanner:
     def __init__(self, planner: PathPlanner, fallback: ClassicalPlanner | None = None,
                  costmap: CostmapConfig = SAFETY_COSTMAP, overlap: bool = True) -> None:
         self.planner, self.fallback, self.costmap_config = planner, fallback, costmap
+        # The fallback's search runs on the safety map's traversable cells (see fallback_path).
+        self._fallback_search = None if fallback is None else make_planner(
+            fallback.name, max_start_snap_m=MAX_BLIND_ZONE_M, reachable_goal=True)
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="safety") if overlap else None
 
     @property
@@ -335,7 +333,7 @@ class GuardedPlanner:
 
         def build() -> tuple[SafetyMap, float]:
             t0 = time.perf_counter()
-            return safety_costmap(frame, mount, self.costmap_config), time.perf_counter() - t0
+            return build_safety_map(frame, mount, self.costmap_config), time.perf_counter() - t0
 
         pending = self._pool.submit(build) if self._pool is not None else None
         path = self.planner.plan_mounted(frame, goal, mount, timings)
@@ -359,7 +357,7 @@ class GuardedPlanner:
         if self.fallback is None:
             return GuardedPlan(None, reason, timings, mount)
         with _Stage(timings, "fallback"):
-            backup = fallback_path(self.fallback, costmap, goal)
+            backup = fallback_path(self._fallback_search, costmap, goal)
             safe, why = check_path(costmap, backup.points) if backup.ok else (False, backup.reason)
         if safe:
             note = f" ({backup.reason})" if backup.reason else ""
@@ -367,17 +365,17 @@ class GuardedPlanner:
         return GuardedPlan(None, f"{reason}; fallback {self.fallback.name}: {why}", timings, mount)
 
 
-def fallback_path(fallback: ClassicalPlanner, safety: SafetyMap, goal: Pose2D) -> DecodedPath:
-    """The fallback planner's path on the safety map's own traversable cells, as 25 nodes.
+def fallback_path(search: Planner, safety: SafetyMap, goal: Pose2D) -> DecodedPath:
+    """The PPG planner ``search``'s path on the safety map's own traversable cells, as 25 nodes.
 
-    Its start may be snapped across the blind zone (never through an obstacle); a goal in unseen ground
-    or cut off from the robot is replaced by the nearest traversable cell the robot can reach
-    (``reachable_goal``): the chair moves toward the goal over what it saw and replans as it sees more.
-    The path message keeps the requested goal; the reason says it was shortened."""
-    planner = make_planner(fallback.name, max_start_snap_m=MAX_BLIND_ZONE_M, reachable_goal=True)
-    result = planner.plan(safety.planning_costmap(), (0.0, 0.0), goal)
+    Made with ``max_start_snap_m`` = :data:`MAX_BLIND_ZONE_M` and ``reachable_goal`` (as
+    :class:`GuardedPlanner` makes it), its start may be snapped across the blind zone (never through an
+    obstacle), and a goal in unseen ground or cut off from the robot is replaced by the nearest
+    traversable cell the robot can reach: the chair moves toward the goal over what it saw and replans
+    as it sees more. The path message keeps the requested goal; the reason says it was shortened."""
+    result = search.plan(safety.planning_costmap(), (0.0, 0.0), goal)
     if not result.ok:
-        return DecodedPath.invalid(f"{fallback.name}: {result.reason}")
+        return DecodedPath.invalid(f"{search.name}: {result.reason}")
     path = nodes_to_path(resample_path(result.path))
     if result.goal_replaced:
         path = DecodedPath(path.points, path.ok, f"goal moved to ({result.goal[0]:.2f}, {result.goal[1]:.2f}), "

@@ -178,7 +178,7 @@ class Server:
         self.state = "starting"
         self.last_reason = ""
         self.rejected: Counter = Counter()  # rejected messages by topic and reason
-        self._last_reject_note: dict[str, float] = {}  # per topic
+        self._last_note: dict[str, float] = {}  # when a rate-limited status note of each kind last went out
         self._goal: Pose2D | None = config.goal
         self._world_goal: Pose2D | None = config.world_goal if config.goal is None else None
         self._route: Route | None = None
@@ -244,16 +244,22 @@ class Server:
     def _reject(self, topic: str, why: str) -> None:
         """Counts a rejected message; at most one status note per topic and REJECT_NOTE_PERIOD_S."""
         key = f"{topic}: {why.split(':')[0][:80]}"
-        now = time.monotonic()
         with self._lock:
             self.rejected[key] += 1
             if len(self.rejected) > 64:  # bounded, whatever the reasons
                 self.rejected = Counter(dict(self.rejected.most_common(32)))
-            due = now - self._last_reject_note.get(topic, -math.inf) >= REJECT_NOTE_PERIOD_S
-            if due:
-                self._last_reject_note[topic] = now
+            due = self._note_due(topic)
         if due:
             self._note(f"{topic} rejected: {why}")
+
+    def _note_due(self, kind: str) -> bool:
+        """Whether a status note of this kind may go out now (at most one per REJECT_NOTE_PERIOD_S); the
+        caller holds the lock."""
+        now = time.monotonic()
+        if now - self._last_note.get(kind, -math.inf) < REJECT_NOTE_PERIOD_S:
+            return False
+        self._last_note[kind] = now
+        return True
 
     def _note(self, note: str) -> None:
         """A status message with ``note`` from a callback or worker thread; a failure to send it is logged,
@@ -290,11 +296,8 @@ class Server:
     def _accepted(self, note: str) -> None:
         """A status note for an accepted goal, at most one per REJECT_NOTE_PERIOD_S (the goal itself takes
         effect at once)."""
-        now = time.monotonic()
         with self._lock:
-            due = now - self._last_reject_note.get("accepted", -math.inf) >= REJECT_NOTE_PERIOD_S
-            if due:
-                self._last_reject_note["accepted"] = now
+            due = self._note_due("accepted")
         if due:
             self._note(note)
 

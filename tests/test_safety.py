@@ -7,7 +7,7 @@ from s2p2_edge.decode import DecodedPath
 from s2p2_edge.geometry import FREE, OCCUPIED, GridSpec, Pose2D
 from s2p2_edge.planner import ClassicalPlanner, PathPlanner
 from s2p2_edge.ppg.costmap import Costmap
-from s2p2_edge.safety import SAFETY_COSTMAP, GuardedPlanner, check_path, safety_costmap
+from s2p2_edge.safety import SAFETY_COSTMAP, GuardedPlanner, build_safety_map, check_path
 from s2p2_edge.sources import make_source
 
 
@@ -47,7 +47,7 @@ def frame_and_blocked_path():
     with make_source("synthetic:3") as src:
         for _ in range(40):
             frame = src.read()
-            costmap = safety_costmap(frame, frame.extrinsics, SAFETY_COSTMAP)
+            costmap = build_safety_map(frame, frame.extrinsics, SAFETY_COSTMAP)
             occ = np.argwhere(costmap.cells == OCCUPIED)
             if len(occ):
                 centres = costmap.grid.cell_centres(occ[:, 0], occ[:, 1])
@@ -77,7 +77,7 @@ def test_a_path_through_an_obstacle_is_rejected_and_replaced(frame_and_blocked_p
         guarded.close()
     if plan.valid:  # A* found a way round: it is what goes out, and it passes the same check
         assert "fallback astar" in plan.reason
-        costmap = safety_costmap(frame, frame.extrinsics)
+        costmap = build_safety_map(frame, frame.extrinsics)
         assert check_path(costmap, plan.path.points)[0]
         assert not np.allclose(plan.path.points, through)
     else:
