@@ -11,12 +11,13 @@ import numpy as np
 from .errors import UsageError
 from .frame import Frame
 from .geometry import Pose2D
-from .planner import PathPlanner
+from .planner import LearnedPlanner, PathPlanner
 from .ppg import dataset as ds
 from .ppg.metrics import Tally, costmap_distance, score_path
 from .ppg.path import resample_path
 from .ppg.planners import make_planner
 from .ppg.rcm import RCMConfig, rcm_costmap
+from .preprocess import depth_tensor, rgb_tensor
 from .progress import Progress
 
 TITLES = {"astar": "A*", "jps": "JPS", "rrtstar": "RRT*", "prm": "PRM"}
@@ -139,48 +140,213 @@ def quality_curve(per_sample, columns, bins: int) -> dict:
     return {"text": "\n".join(lines), "data": data}
 
 
-def evaluate_planner(planner: PathPlanner, root: str | Path, split: str = "test", max_samples: int | None = None,
-                     tolerance_m: float = 0.5) -> dict:
+#: The image inputs the image-blind ablation replaces by their dataset mean (the goal inputs stay).
+BLIND_INPUTS = {"e3rs": ("rgb",), "i3rs": ("rgb", "depth")}
+#: At most this many distinct frames (evenly spaced) make the mean images.
+MEAN_FRAMES = 128
+
+
+def split_frames(manifest: dict, split: str) -> list[dict]:
+    return [f for f in manifest["frames"] if split == "all" or f["split"] == split]
+
+
+def mean_inputs(planner, root: str | Path, split: str, max_frames: int = MEAN_FRAMES) -> dict[str, np.ndarray]:
+    """Per-pixel mean of a learned planner's image inputs (its preprocessing, its input size) over up to
+    ``max_frames`` evenly spaced frames of ``split``: {"rgb": (1, 3, H, W)} for E3RS, plus "depth" for I3RS."""
+    root = Path(root)
+    meta = planner.engine.meta
+    names = [n for n in BLIND_INPUTS[meta.kind] if n in meta.inputs]
+    entries = split_frames(ds.read_manifest(root), split)
+    if not entries:
+        raise UsageError(f"the {split} split of {root} holds no frames to average for the image-blind ablation")
+    picked = entries[::max(1, len(entries) // max_frames)][:max_frames]
+    sums = {n: np.zeros((1, 3 if n == "rgb" else 1, meta.input_height, meta.input_width)) for n in names}
+    for entry in picked:
+        small = _runtime_frame(ds.read_frame(root, entry["index"]), entry["index"]).resized(
+            meta.input_width, meta.input_height)
+        if "rgb" in sums:
+            sums["rgb"] += rgb_tensor(small.image)[None]
+        if "depth" in sums:
+            sums["depth"] += depth_tensor(small.depth)[None]
+    return {n: (s / len(picked)).astype(np.float32) for n, s in sums.items()}
+
+
+def oracle_on_samples(root: str | Path, items: list[tuple[int, int]], planner: str | None = None,
+                      tolerance_m: float = 0.5) -> dict:
+    """The oracle: the PPG planner that made the labels (the manifest's, unless ``planner``) planning on the
+    ground-truth costmap, scored on it, over the samples ``items`` ((frame index, k) pairs).
+
+    Returns ``oracle_sr``, ``oracle_tc``, ``oracle_samples``, or ``{"oracle_unavailable": reason}``
+    when a frame has no ground truth.
+    """
     root = Path(root)
     manifest = ds.read_manifest(root)
-    learned, teacher, latency = Tally(), Tally(), []
-    frames = [f for f in manifest["frames"] if split == "all" or f["split"] == split]
+    name = planner or manifest["config"]["planner"]
+    instance = make_planner(name, max_start_snap_m=manifest["config"].get("start_snap_m", 3.0),
+                            **({"seed": manifest["seed"]} if name in ("prm", "rrtstar") else {}))
+    tally, truth, current = Tally(), None, None
+    for index, k in items:
+        if index != current:
+            current, truth = index, ds.read_frame(root, index).truth
+            if truth is None:
+                return {"oracle_unavailable": "no ground-truth costmaps (make the dataset from a synthetic source, "
+                                              "or from labelled frames with --segmentation geometric or --noise)"}
+        goal = ds.read_sample(root, index, k).goal
+        result = instance.plan(truth, (0.0, 0.0), goal)
+        tally.add(score_path(resample_path(result.path), goal, truth, tolerance_m) if result.ok else None)
+    return {"oracle_sr": tally.success_rate, "oracle_tc": tally.mean_turning_cost, "oracle_samples": tally.total}
+
+
+def evaluate_planner(planner: PathPlanner, root: str | Path, split: str = "test", max_samples: int | None = None,
+                     tolerance_m: float = 0.5, ablation: bool = True, oracle: bool = True) -> dict:
+    """SR/TC of ``planner`` and of the PPG teacher (its stored labels) on the samples of ``split``.
+
+    For a learned planner, on the same samples: with ``oracle``, the labelling PPG planner on the ground
+    truth (:func:`oracle_on_samples`); with ``ablation``, the image-blind ablation (the model with its
+    image inputs, :data:`BLIND_INPUTS`, replaced by :func:`mean_inputs`): ``blind_sr``, ``blind_tc``,
+    ``blind_samples`` and ``blind_node_diff_m`` (I3RS: mean distance between the model's and the
+    ablation's raw nodes, metres) or ``blind_mask_iou`` (E3RS: IoU of the two masks, pooled), and
+    ``ablation_s`` (seconds it took, the mean images included). ``ground_truth`` says whether SR was
+    scored on ground truth (else on the stored reference costmap, and SR says little).
+    """
+    root = Path(root)
+    manifest = ds.read_manifest(root)
+    learned, teacher, blind, latency = Tally(), Tally(), Tally(), []
+    frames = split_frames(manifest, split)
     total = sum(f["samples"] for f in frames)
     total = min(total, max_samples) if max_samples else total
+    is_learned = isinstance(planner, LearnedPlanner)
+    ablation = ablation and is_learned
+    blind_cost, node_diff, inter, union = 0.0, 0.0, 0, 0
+    mean = None
+    if ablation and total:
+        t = time.perf_counter()
+        mean = mean_inputs(planner, root, split)
+        blind_cost += time.perf_counter() - t
+    items, has_truth = [], True
     with Progress("eval", total, unit="samples") as progress:
         for entry in frames:
             if learned.total >= total:
                 break
             stored = ds.read_frame(root, entry["index"])
+            has_truth = has_truth and stored.truth is not None
             truth = stored.truth if stored.truth is not None else stored.reference
             frame = _runtime_frame(stored, entry["index"])
             for k in range(entry["samples"]):
                 if learned.total >= total:
                     break
                 sample = ds.read_sample(root, entry["index"], k)
+                items.append((entry["index"], k))
+                goal = Pose2D(*sample.goal)
                 t = time.perf_counter()
-                plan = planner.plan(frame, Pose2D(*sample.goal))
+                plan = planner.plan(frame, goal)
                 latency.append(time.perf_counter() - t)
                 learned.add(score_path(plan.path.nodes, sample.goal, truth, tolerance_m) if plan.path.ok else None)
                 teacher.add(score_path(sample.nodes, sample.goal, truth, tolerance_m) if sample.ok else None)
+                if mean is not None:
+                    t = time.perf_counter()
+                    if plan.extrinsics is None:  # no mounting: neither the model nor the ablation plans
+                        blind.add(None)
+                    else:
+                        small, feeds = planner.preprocess(frame, goal, plan.extrinsics)
+                        out = planner.engine.run(feeds)[0]
+                        out_blind = planner.engine.run({**feeds, **mean})[0]
+                        if planner.engine.meta.kind == "e3rs":
+                            a, b = out.argmax(0).astype(bool), out_blind.argmax(0).astype(bool)
+                            inter += int((a & b).sum())
+                            union += int((a | b).sum())
+                        else:
+                            node_diff += float(np.linalg.norm(out - out_blind, axis=-1).mean())
+                        path = planner.decode(out_blind, small, plan.extrinsics, goal)
+                        blind.add(score_path(path.nodes, sample.goal, truth, tolerance_m) if path.ok else None)
+                    blind_cost += time.perf_counter() - t
                 progress.update()
-    return {"samples": learned.total, "sr": learned.success_rate, "tc": learned.mean_turning_cost,
-            "teacher_sr": teacher.success_rate, "teacher_tc": teacher.mean_turning_cost,
-            "latency_ms_median": 1000 * float(np.median(latency)) if latency else float("nan")}
+    result = {"samples": learned.total, "sr": learned.success_rate, "tc": learned.mean_turning_cost,
+              "teacher_sr": teacher.success_rate, "teacher_tc": teacher.mean_turning_cost,
+              "latency_ms_median": 1000 * float(np.median(latency)) if latency else float("nan"),
+              "ground_truth": has_truth}
+    if is_learned and oracle and items:
+        t = time.perf_counter()
+        result.update(oracle_on_samples(root, items, tolerance_m=tolerance_m))
+        result["oracle_s"] = time.perf_counter() - t
+    if mean is not None:
+        result.update({"blind_sr": blind.success_rate, "blind_tc": blind.mean_turning_cost,
+                       "blind_samples": blind.total, "ablation_s": blind_cost, "model_s": float(np.sum(latency))})
+        if planner.engine.meta.kind == "e3rs":
+            result["blind_mask_iou"] = inter / union if union else 1.0
+        else:
+            result["blind_node_diff_m"] = node_diff / blind.total if blind.total else float("nan")
+    return result
+
+
+def result_rows(result: dict) -> list[dict]:
+    """The rows of :func:`table` for JSON: oracle, teacher, model, ablation (those present), each with
+    SR (None without ground truth), TC and samples."""
+    truth = result.get("ground_truth", True)
+    rows = []
+    if "oracle_sr" in result:
+        rows.append({"row": "oracle", "sr": result["oracle_sr"], "tc": result["oracle_tc"],
+                     "samples": result["oracle_samples"]})
+    elif "oracle_unavailable" in result:
+        rows.append({"row": "oracle", "sr": None, "tc": None, "samples": 0, "note": result["oracle_unavailable"]})
+    rows.append({"row": "teacher", "sr": result["teacher_sr"] if truth else None, "tc": result["teacher_tc"],
+                 "samples": result["samples"]})
+    rows.append({"row": "model", "sr": result["sr"] if truth else None, "tc": result["tc"],
+                 "samples": result["samples"]})
+    if "blind_sr" in result:
+        row = {"row": "ablation", "sr": result["blind_sr"] if truth else None, "tc": result["blind_tc"],
+               "samples": result["blind_samples"]}
+        for key in ("blind_node_diff_m", "blind_mask_iou"):
+            if key in result:
+                row[key[len("blind_"):]] = result[key]
+        rows.append(row)
+    return rows
+
+
+def _rate(value: float, truth: bool) -> str:
+    return f"{100 * value:8.1f}%" if truth else f"{'n/a':>9}"
 
 
 def table(name: str, planner: str, result: dict) -> str:
-    """The Table II columns for one planner: 'Traditional (PPG)' next to the evaluated one."""
+    """The Table II columns for one planner: 'Traditional (PPG)' next to the evaluated one; for a learned
+    model (a result with an oracle or an ablation), four rows on the same samples: oracle, teacher, model
+    and the image-blind ablation."""
     title = TITLES.get(planner, planner)
-    lines = [
-        f"{'':8}{'PPG ' + title:>14}{name + ' ' + title:>14}   ({result['samples']} samples)",
-        f"{'SR':8}{100 * result['teacher_sr']:13.1f}%{100 * result['sr']:13.1f}%",
-        f"{'TC':8}{result['teacher_tc']:14.3f}{result['tc']:14.3f}",
-    ]
+    if not any(k in result for k in ("oracle_sr", "oracle_unavailable", "blind_sr")):
+        lines = [
+            f"{'':8}{'PPG ' + title:>14}{name + ' ' + title:>14}   ({result['samples']} samples)",
+            f"{'SR':8}{100 * result['teacher_sr']:13.1f}%{100 * result['sr']:13.1f}%",
+            f"{'TC':8}{result['teacher_tc']:14.3f}{result['tc']:14.3f}",
+        ]
+    else:
+        truth = result.get("ground_truth", True)
+        lines = [f"{'':9}{'':26}{'SR':>9}{'TC':>9}{'samples':>9}  vs model"]
+        if "oracle_sr" in result:
+            lines.append(f"{'oracle':9}{'PPG ' + title + ' on ground truth':26}{_rate(result['oracle_sr'], True)}"
+                         f"{result['oracle_tc']:9.3f}{result['oracle_samples']:9d}")
+        elif "oracle_unavailable" in result:
+            lines.append(f"{'oracle':9}{'PPG ' + title + ' on ground truth':26}{'n/a':>9}{'n/a':>9}{'':9}  "
+                         "cannot be computed without ground truth")
+        lines += [f"{'teacher':9}{'PPG ' + title + ' (its labels)':26}{_rate(result['teacher_sr'], truth)}"
+                  f"{result['teacher_tc']:9.3f}{result['samples']:9d}",
+                  f"{'model':9}{name + ' ' + title:26}{_rate(result['sr'], truth)}"
+                  f"{result['tc']:9.3f}{result['samples']:9d}"]
+        if "blind_sr" in result:
+            diff = (f"nodes move {result['blind_node_diff_m']:.3f} m" if "blind_node_diff_m" in result
+                    else f"mask IoU {result['blind_mask_iou']:.3f}")
+            means = "RGB+depth" if "blind_node_diff_m" in result else "RGB"
+            lines.append(f"{'ablation':9}{name + ' ' + title + ', mean ' + means:26}{_rate(result['blind_sr'], truth)}"
+                         f"{result['blind_tc']:9.3f}{result['blind_samples']:9d}  {diff}")
+        if not truth:
+            lines.append("SR cannot be computed: the dataset has no ground-truth costmaps (make it from a synthetic "
+                         "source, or from labelled frames with --segmentation geometric or --noise)")
     if "decoder_only_sr" in result:
         lines.append(f"E3RS path-mask IoU against the PPG labels {result['mask_iou']:.3f}; the depth decoder alone "
                      f"(whole image as mask) reaches SR {100 * result['decoder_only_sr']:.1f}%, "
                      f"TC {result['decoder_only_tc']:.3f}")
     if "latency_ms_median" in result:
         lines.append(f"median planning time {result['latency_ms_median']:.1f} ms per sample")
+    if "ablation_s" in result:
+        lines.append(f"the image-blind ablation took {result['ablation_s']:.1f} s (the model "
+                     f"{result['model_s']:.1f} s; --no-ablation skips it)")
     return "\n".join(lines)

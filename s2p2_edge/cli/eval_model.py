@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 
 from ..errors import UsageError
@@ -23,6 +24,9 @@ def add_parser(sub):
     p.add_argument("--split", default="test", choices=["train", "val", "test", "all"])
     p.add_argument("--max-samples", type=positive_int)
     p.add_argument("--batch-size", type=positive_int, default=8)
+    p.add_argument("--no-ablation", action="store_true",
+                   help="skip the image-blind ablation of a learned model (it runs the model a second time on "
+                        "every sample, with its image inputs replaced by the split's mean image)")
     p.add_argument("--json", help="also write the result to this JSON file")
     return p
 
@@ -31,6 +35,8 @@ def run(args) -> int:
     if args.model.endswith(".onnx") or args.model in PLANNERS:
         return _run_runtime(args)
     _, train = import_training()
+    from ..evaluation import oracle_on_samples
+    from ..ppg import dataset as ds
     from models.data import PPGDataset
     from models.evaluate import evaluate
 
@@ -41,7 +47,19 @@ def run(args) -> int:
     data = PPGDataset(args.dataset, args.split, planned_only=False, max_samples=args.max_samples)
     if len(data) == 0:
         raise UsageError(f"the {args.split} split of {args.dataset} holds no samples")
-    result = evaluate(model, cfg.model.kind, data, "cpu", args.batch_size)
+    blind, mean_s = None, 0.0
+    if not args.no_ablation:
+        from models.diagnostics import mean_images
+
+        t = time.perf_counter()
+        blind = mean_images(PPGDataset(args.dataset, args.split, planned_only=False), cfg.model.kind)
+        mean_s = time.perf_counter() - t
+    result = evaluate(model, cfg.model.kind, data, "cpu", args.batch_size, blind=blind)
+    if blind is not None:
+        result.update({"blind_samples": result["samples"], "mean_images_s": mean_s})
+    result["ground_truth"] = all(ds.read_frame(Path(args.dataset), index).truth is not None
+                                 for index in dict.fromkeys(index for index, _ in data.items))
+    result.update(oracle_on_samples(args.dataset, data.items))
     _print(args, cfg.model.kind.upper(), data.manifest["config"]["planner"], result)
     return 0
 
@@ -56,7 +74,7 @@ def _run_runtime(args) -> int:
     if args.model.endswith(".onnx") and not Path(args.model).is_file():
         raise UsageError(f"{args.model} does not exist")
     planner = make_path_planner(args.model)
-    result = evaluate_planner(planner, args.dataset, args.split, args.max_samples)
+    result = evaluate_planner(planner, args.dataset, args.split, args.max_samples, ablation=not args.no_ablation)
     if result["samples"] == 0:
         raise UsageError(f"the {args.split} split of {args.dataset} holds no samples")
     name = planner.engine.meta.kind.upper() if hasattr(planner, "engine") else args.model
@@ -65,9 +83,10 @@ def _run_runtime(args) -> int:
 
 
 def _print(args, name: str, teacher: str, result: dict) -> None:
-    from ..evaluation import table
+    from ..evaluation import result_rows, table
 
     print(table(name, teacher, result))
     if args.json:
+        rows = {"rows": result_rows(result)} if any(k in result for k in ("oracle_sr", "oracle_unavailable")) else {}
         Path(args.json).write_text(json.dumps({"model": args.model, "dataset": args.dataset, "split": args.split,
-                                               "planner": teacher, **result}, indent=2) + "\n")
+                                               "planner": teacher, **result, **rows}, indent=2) + "\n")
