@@ -11,12 +11,10 @@ from __future__ import annotations
 import math
 
 from .geometry import GridSpec, Pose2D
-from .messages import MessageError
+from .messages import MAX_ABS_THETA, MessageError
 
 #: Goals closer to the robot than this (metres, in the ground plane) are refused.
 MIN_GOAL_DISTANCE_M = 0.3
-#: The largest goal heading accepted, radians (the goal topic's bound, s2p2_edge.messages).
-MAX_THETA_RAD = 4 * math.pi
 
 
 class GoalError(MessageError, ValueError):
@@ -33,7 +31,7 @@ def check_local_goal(goal: Pose2D, grid: GridSpec, min_distance_m: float = MIN_G
     planning window, edges included) and at least ``min_distance_m`` from the robot (the origin)."""
     if not all(math.isfinite(v) for v in (goal.x, goal.y, goal.theta)):
         raise GoalError(f"goal ({goal.x}, {goal.y}, {goal.theta}) is not finite")
-    if abs(goal.theta) > MAX_THETA_RAD:
+    if abs(goal.theta) > MAX_ABS_THETA:  # the goal topic's bound
         raise GoalError(f"goal heading {goal.theta:g} rad is implausible (|theta| <= 4 pi, as on the goal topic)")
     if not (grid.x_min <= goal.x <= grid.x_max and grid.y_min <= goal.y <= grid.y_max):
         raise GoalError(f"goal ({goal.x:g}, {goal.y:g}) is outside the planning window ({planning_window(grid)})")

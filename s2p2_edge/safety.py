@@ -102,7 +102,13 @@ class SafetyMap:
     seen: np.ndarray
     traversable: np.ndarray
     blind_m: float
-    blind: np.ndarray | None = None  # the blind-zone cells (out of view, just ahead)
+    blind: np.ndarray  # the blind-zone cells (out of view, just ahead)
+
+    @classmethod
+    def from_costmap(cls, costmap: Costmap) -> "SafetyMap":
+        """A map whose FREE cells are the seen, traversable ones and which has no blind zone (tests, tools)."""
+        free = costmap.cells == FREE
+        return cls(costmap, free, free.copy(), 0.0, np.zeros_like(free))
 
     @property
     def grid(self) -> GridSpec:
@@ -233,14 +239,9 @@ def _traversable(ground: np.ndarray, costmap: Costmap, radius_m: float) -> np.nd
     return (eroded[r:-r, r:-r] > 0) & ok
 
 
-def check_path(safety: SafetyMap | Costmap, nodes: np.ndarray) -> tuple[bool, str]:
+def check_path(safety: SafetyMap, nodes: np.ndarray) -> tuple[bool, str]:
     """Whether the path from the robot (the origin) through ``nodes`` (N >= 1; x, y in metres, projected body
-    frame) is safe by the rules of the module docstring; the reason when it is not.
-
-    A bare :class:`Costmap` (tests, tools) is checked as if its FREE cells were the traversable ones."""
-    if isinstance(safety, Costmap):
-        free = safety.cells == FREE
-        safety = SafetyMap(safety, free, free & (safety.cells != OCCUPIED), 0.0)
+    frame) is safe by the rules of the module docstring; the reason when it is not."""
     pts = np.asarray(nodes, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[0] < 1 or pts.shape[1] < 2:
         return False, f"the path has the wrong shape {pts.shape}"
@@ -280,7 +281,7 @@ def check_path(safety: SafetyMap | Costmap, nodes: np.ndarray) -> tuple[bool, st
             return False, f"{where(k)} goes back into the blind zone, which the camera cannot see now"
     if not ok.all():
         k = int(np.flatnonzero(~ok)[0])
-        known = safety.seen[r[k], c[k]] or (safety.blind is not None and safety.blind[r[k], c[k]])
+        known = safety.seen[r[k], c[k]] or safety.blind[r[k], c[k]]
         what = "ground too near unseen ground for the robot's footprint" if known else \
             "unseen ground (the camera did not see it free)"
         return False, f"{where(k)} crosses {what}"

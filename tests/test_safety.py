@@ -7,7 +7,7 @@ from s2p2_edge.decode import DecodedPath
 from s2p2_edge.geometry import FREE, OCCUPIED, GridSpec, Pose2D
 from s2p2_edge.planner import ClassicalPlanner, PathPlanner
 from s2p2_edge.ppg.costmap import Costmap
-from s2p2_edge.safety import SAFETY_COSTMAP, GuardedPlanner, build_safety_map, check_path
+from s2p2_edge.safety import SAFETY_COSTMAP, GuardedPlanner, SafetyMap, build_safety_map, check_path
 from s2p2_edge.sources import make_source
 
 
@@ -34,7 +34,7 @@ def test_check_path_sees_a_wall_between_nodes():
     cells = np.full(grid.shape, FREE, np.int8)
     rows, _ = grid.to_cells(np.array([[3.0, 0.0]]))
     cells[rows[0], :] = OCCUPIED  # a wall across at x = 3 m
-    costmap = Costmap(grid, cells)
+    costmap = SafetyMap.from_costmap(Costmap(grid, cells))
     assert check_path(costmap, _line(2.5)[:, :2]) == (True, "")
     ok, why = check_path(costmap, np.array([[2.0, 0.0], [4.0, 0.0]]))  # the wall lies between two nodes
     assert not ok and "segment 2" in why

@@ -70,9 +70,10 @@ def test_a_path_entirely_behind_the_robot_is_refused_even_with_a_bare_costmap():
     """The old check let off-grid cells pass: a path 2.5 m behind the robot went out valid."""
     from s2p2_edge.geometry import FREE, GridSpec
     from s2p2_edge.ppg.costmap import Costmap
+    from s2p2_edge.safety import SafetyMap
 
     grid = GridSpec.ahead()
-    costmap = Costmap(grid, np.full(grid.shape, FREE, np.int8))
+    costmap = SafetyMap.from_costmap(Costmap(grid, np.full(grid.shape, FREE, np.int8)))
     ok, reason = check_path(costmap, straight(-2.53, -0.55))
     assert not ok and "behind the robot" in reason
 
