@@ -32,6 +32,10 @@ class ModelConfig:
         visual_relu: I3RS's visual vector ends in a ReLU (the first embedded model's layout, whose
             visual ReLUs all died; configurations written before this field existed read as True).
             False, the default, ends it in its Linear layer.
+        coord_relu: I3RS's goal and position encoders end in a ReLU (the first layout: on their
+            low-dimensional inputs 30-45 % of those units are zero on every sample from the start;
+            configurations written before this field existed read as True). False, the default,
+            ends them in their Linear layer.
     """
 
     kind: str = "e3rs"
@@ -45,6 +49,7 @@ class ModelConfig:
     hidden: int = 256
     coord_dim: int = 64
     visual_relu: bool = False
+    coord_relu: bool = False
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
@@ -62,16 +67,17 @@ class ModelConfig:
             raise ValueError(f"modality must be one of {MODALITIES}, got {self.modality!r}")
         if self.head not in HEADS:
             raise ValueError(f"head must be one of {HEADS}, got {self.head!r}")
-        if not isinstance(self.visual_relu, bool):
-            raise ValueError(f"visual_relu must be true or false, got {self.visual_relu!r}")
+        for name in ("visual_relu", "coord_relu"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
 
     def to_dict(self) -> dict:
         return asdict(self)
 
     @classmethod
     def from_dict(cls, data: dict) -> "ModelConfig":
-        if data.get("kind") == "i3rs" and "visual_relu" not in data:  # written before the field: the original layout
-            data = {**data, "visual_relu": True}
+        if data.get("kind") == "i3rs":  # written before these fields: the original layout
+            data = {"visual_relu": True, "coord_relu": True, **data}
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(data) - known)
         if unknown:
@@ -84,4 +90,5 @@ def build_model(config: ModelConfig) -> nn.Module:
     if config.kind == "e3rs":
         return E3RS(depth=config.depth, width=config.width)
     return I3RS(depth=config.depth, width=config.width, modality=config.modality, head=config.head,
-                hidden=config.hidden, coord_dim=config.coord_dim, nodes=config.nodes, visual_relu=config.visual_relu)
+                hidden=config.hidden, coord_dim=config.coord_dim, nodes=config.nodes, visual_relu=config.visual_relu,
+                    coord_relu=config.coord_relu)

@@ -64,6 +64,8 @@ class I3RS(nn.Module):
         position_scale: metres per internal unit.
         visual_relu: end the visual vector in a ReLU (the first embedded model's layout, kept to
             load its checkpoints and for comparison; see the module doc).
+        coord_relu: end the goal and position encoders in a ReLU (the first layout too; on their
+            2- and 4-dimensional inputs a third or more of those units never fire).
 
     ``forward(rgb, depth, goal)``:
         rgb: (B, 3, H, W) float, normalised (ignored, may be None, for 'depth').
@@ -75,7 +77,8 @@ class I3RS(nn.Module):
 
     def __init__(self, depth: int = 50, width: float = 1.0, modality: str = "rgbd",
                  head: str = "many_to_many", hidden: int = 256, coord_dim: int = 64,
-                 nodes: int = 25, position_scale: float = POSITION_SCALE_M, visual_relu: bool = False):
+                 nodes: int = 25, position_scale: float = POSITION_SCALE_M, visual_relu: bool = False,
+                 coord_relu: bool = False):
         super().__init__()
         if modality not in MODALITIES:
             raise ValueError(f"modality must be one of {MODALITIES}, got {modality!r}")
@@ -90,11 +93,11 @@ class I3RS(nn.Module):
             self.backbone = ResNetEncoder(depth, width, in_channels=3 if modality == "rgb" else 1)
         self.visual = nn.Sequential(nn.Linear(self.backbone.out_channels, hidden),
                                     nn.ReLU(inplace=True) if visual_relu else nn.Identity())
-        self.goal_encoder = mlp(4, coord_dim, coord_dim)
+        self.goal_encoder = mlp(4, coord_dim, coord_dim, final_relu=coord_relu)
         if head == "fc":
             self.fc = mlp(hidden + coord_dim, hidden, self.nodes * 2, final_relu=False)
         else:
-            self.position_encoder = mlp(2, coord_dim, coord_dim)
+            self.position_encoder = mlp(2, coord_dim, coord_dim, final_relu=coord_relu)
             self.cell = nn.LSTMCell(hidden + 2 * coord_dim, hidden)
             self.position_decoder = nn.Linear(hidden, 2)
             # Start near "stay at the origin": small outputs keep the fed-back loop stable early on.

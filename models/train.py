@@ -40,6 +40,9 @@ from .losses import e3rs_loss, i3rs_loss
 
 
 OPTIMIZERS = ("adamw", "sgd")
+LR_SCHEDULES = ("cosine", "constant")
+#: The cosine schedule ends at this fraction of the initial learning rate.
+COSINE_FLOOR = 0.05
 
 
 @dataclass
@@ -54,6 +57,7 @@ class TrainConfig:
     weight_decay: float = 0.0
     optimizer: str = "adamw"  # or 'sgd' (the paper's)
     warmup_steps: int = 0  # linear learning-rate warm-up from 0 over this many steps
+    lr_schedule: str = "cosine"  # or 'constant': cosine decays the rate to 1/20 of lr over the epochs
     grad_clip: float | None = None  # clip the gradients' total L2 norm to this
     detour_weight: float = 1.0  # sampling weight of detour samples (1 = uniform sampling)
     detour_threshold_m: float = 0.3  # a PPG path this far off the straight line to its end is a detour
@@ -65,11 +69,14 @@ class TrainConfig:
     max_steps_per_epoch: int | None = None
     device: str = "auto"
     threads: int | None = None
+    init: str | None = None  # start from these weights (fine-tuning): a checkpoint or a run folder
     extra: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.optimizer not in OPTIMIZERS:
             raise ValueError(f"optimizer must be one of {OPTIMIZERS}, got {self.optimizer!r}")
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ValueError(f"lr_schedule must be one of {LR_SCHEDULES}, got {self.lr_schedule!r}")
         if not self.detour_weight > 0 or not self.detour_threshold_m >= 0 or self.warmup_steps < 0:
             raise ValueError("detour_weight must be > 0, detour_threshold_m >= 0 and warmup_steps >= 0")
 
@@ -85,7 +92,7 @@ class TrainConfig:
         return cls(**data)
 
     #: What a configuration written before these fields existed trained with.
-    BEFORE_FIELDS = {"optimizer": "sgd"}
+    BEFORE_FIELDS = {"optimizer": "sgd", "lr_schedule": "constant"}
 
     #: Fields that do not shape the weights, or may change when a run is resumed.
     RUNTIME_FIELDS = ("out", "epochs", "workers", "device", "threads", "val_samples")
@@ -156,6 +163,8 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict:
     model = build_model(cfg.model).to(device)
     optimizer = make_optimizer(model, cfg)
     start_epoch, best = 0, {"sr": -1.0, "loss": math.inf, "epoch": -1}
+    if cfg.init and not resume:
+        load_weights(model, cfg.init, cfg.model, device)
     if resume:
         state = torch.load(out / "last.pt", map_location=device, weights_only=False)
         if TrainConfig.from_dict(state["config"]).digest() != cfg.digest():
@@ -197,9 +206,9 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict:
         for step, batch in enumerate(loader):
             if step >= steps:
                 break
-            if cfg.warmup_steps:
-                for group in optimizer.param_groups:
-                    group["lr"] = cfg.lr * min(1.0, (epoch * steps + step + 1) / cfg.warmup_steps)
+            rate = learning_rate(cfg, epoch * steps + step, cfg.epochs * steps)
+            for group in optimizer.param_groups:
+                group["lr"] = rate
             batch = {k: v.to(device) for k, v in batch.items()}
             total, terms = loss_for(kind, forward(model, kind, batch), batch, cfg)
             optimizer.zero_grad(set_to_none=True)
@@ -288,6 +297,58 @@ def _val_loss(model, kind: str, dataset: PPGDataset, device, cfg: TrainConfig) -
     return total / n if n else float("nan")
 
 
+def learning_rate(cfg: TrainConfig, step: int, total_steps: int) -> float:
+    """The rate at global ``step`` of ``total_steps``: linear warm-up, then constant or cosine down to the floor."""
+    rate = cfg.lr
+    if cfg.lr_schedule == "cosine" and total_steps > 1:
+        progress = min(1.0, step / (total_steps - 1))
+        rate = cfg.lr * (COSINE_FLOOR + (1.0 - COSINE_FLOOR) * 0.5 * (1.0 + math.cos(math.pi * progress)))
+    if cfg.warmup_steps:
+        rate *= min(1.0, (step + 1) / cfg.warmup_steps)
+    return rate
+
+
+def load_weights(model, path: str | Path, model_config: ModelConfig, device="cpu") -> dict:
+    """Put the weights of checkpoint ``path`` into ``model`` (fine-tuning); they must be of the same network."""
+    state = _read_checkpoint(path, device)
+    theirs = ModelConfig.from_dict(TrainConfig.from_dict(state["config"]).model.to_dict())
+    mine, other = model_config.to_dict(), theirs.to_dict()
+    for size in ("input_height", "input_width"):
+        mine.pop(size), other.pop(size)
+    if mine != other:
+        diff = {k: (other[k], mine[k]) for k in mine if mine[k] != other[k]}
+        raise ValueError(f"{path} holds another network than the one asked for (checkpoint vs asked: {diff})")
+    model.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in state["model"].items()})
+    return state
+
+
+def save_release(path_or_state, out: str | Path) -> Path:
+    """A checkpoint to ship: the weights in fp16, the configuration, the last metrics and the training split's
+    mean images (for the image-blind ablation); no optimiser state. Loads with :func:`load_checkpoint` and
+    fine-tunes with ``train --init``."""
+    state = path_or_state if isinstance(path_or_state, dict) else _read_checkpoint(path_or_state)
+    half = lambda t: t.half() if torch.is_tensor(t) and t.is_floating_point() else t  # noqa: E731
+    slim = {"model": {k: half(v) for k, v in state["model"].items()}, "config": state["config"],
+            "epoch": state.get("epoch"), "metrics": state.get("metrics"), "best": state.get("best"),
+            "input_mean": None if state.get("input_mean") is None
+            else {k: half(v) for k, v in state["input_mean"].items()}, "release": True}
+    out = Path(out)
+    _save(slim, out)
+    return out
+
+
+def _read_checkpoint(path: str | Path, device="cpu") -> dict:
+    path = Path(path)
+    if path.is_dir():
+        path = path / "best.pt" if (path / "best.pt").is_file() else path / "last.pt"
+    if not path.is_file():
+        raise ValueError(f"no checkpoint at {path}")
+    try:
+        return torch.load(path, map_location=device, weights_only=False)
+    except Exception as err:  # a truncated or foreign file: say which and why
+        raise ValueError(f"{path} is not a readable checkpoint ({type(err).__name__}: {err})") from None
+
+
 def _save(state: dict, path: Path) -> None:
     tmp = path.with_name(path.name + ".tmp")
     torch.save(state, tmp)
@@ -296,11 +357,10 @@ def _save(state: dict, path: Path) -> None:
 
 def load_checkpoint(path: str | Path, device="cpu"):
     """(model in eval mode, TrainConfig, checkpoint dict) from a run folder or a .pt file."""
-    path = Path(path)
-    if path.is_dir():
-        path = path / "best.pt" if (path / "best.pt").is_file() else path / "last.pt"
-    state = torch.load(path, map_location=device, weights_only=False)
+    state = _read_checkpoint(path, device)
     cfg = TrainConfig.from_dict(state["config"])
     model = build_model(cfg.model)
-    model.load_state_dict(state["model"])
+    model.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in state["model"].items()})
+    if state.get("input_mean") is not None:
+        state["input_mean"] = {k: v.float() if torch.is_tensor(v) else v for k, v in state["input_mean"].items()}
     return model.eval(), cfg, state

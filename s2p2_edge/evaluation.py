@@ -11,13 +11,14 @@ import numpy as np
 from .errors import UsageError
 from .frame import Frame
 from .geometry import Pose2D
-from .planner import LearnedPlanner, PathPlanner
+from .planner import ClassicalPlanner, LearnedPlanner, PathPlanner
 from .ppg import dataset as ds
 from .ppg.metrics import Tally, costmap_distance, score_path
 from .ppg.path import resample_path
 from .ppg.planners import make_planner
 from .ppg.rcm import RCMConfig, rcm_costmap
 from .preprocess import depth_tensor, rgb_tensor
+from .safety import GuardedPlanner, build_safety_map
 from .progress import Progress
 
 TITLES = {"astar": "A*", "jps": "JPS", "rrtstar": "RRT*", "prm": "PRM"}
@@ -198,7 +199,8 @@ def oracle_on_samples(root: str | Path, items: list[tuple[int, int]], planner: s
 
 
 def evaluate_planner(planner: PathPlanner, root: str | Path, split: str = "test", max_samples: int | None = None,
-                     tolerance_m: float = 0.5, ablation: bool = True, oracle: bool = True) -> dict:
+                     tolerance_m: float = 0.5, ablation: bool = True, oracle: bool = True,
+                     guarded: bool = True) -> dict:
     """SR/TC of ``planner`` and of the PPG teacher (its stored labels) on the samples of ``split``.
 
     For a learned planner, on the same samples: with ``oracle``, the labelling PPG planner on the ground
@@ -206,17 +208,23 @@ def evaluate_planner(planner: PathPlanner, root: str | Path, split: str = "test"
     image inputs, :data:`BLIND_INPUTS`, replaced by :func:`mean_inputs`): ``blind_sr``, ``blind_tc``,
     ``blind_samples`` and ``blind_node_diff_m`` (I3RS: mean distance between the model's and the
     ablation's raw nodes, metres) or ``blind_mask_iou`` (E3RS: IoU of the two masks, pooled), and
-    ``ablation_s`` (seconds it took, the mean images included). ``ground_truth`` says whether SR was
-    scored on ground truth (else on the stored reference costmap, and SR says little).
+    ``ablation_s`` (seconds it took, the mean images included). With ``guarded``, the model as serve
+    runs it: its path checked against the frame's safety map (the dataset's segmentation, as PPG saw
+    the frame) and replaced by the A* fallback when it fails: ``guarded_sr``, ``guarded_tc`` and
+    ``learned_published`` (the share of samples whose learned path passed the check and would be
+    published). ``ground_truth`` says whether SR was scored on ground truth (else on the stored
+    reference costmap, and SR says little).
     """
     root = Path(root)
     manifest = ds.read_manifest(root)
     learned, teacher, blind, latency = Tally(), Tally(), Tally(), []
+    shielded, published = Tally(), 0
     frames = split_frames(manifest, split)
     total = sum(f["samples"] for f in frames)
     total = min(total, max_samples) if max_samples else total
     is_learned = isinstance(planner, LearnedPlanner)
     ablation = ablation and is_learned
+    guard = GuardedPlanner(planner, ClassicalPlanner("astar"), overlap=False) if guarded and is_learned else None
     blind_cost, node_diff, inter, union = 0.0, 0.0, 0, 0
     mean = None
     if ablation and total:
@@ -232,6 +240,7 @@ def evaluate_planner(planner: PathPlanner, root: str | Path, split: str = "test"
             has_truth = has_truth and stored.truth is not None
             truth = stored.truth if stored.truth is not None else stored.reference
             frame = _runtime_frame(stored, entry["index"])
+            safety = None
             for k in range(entry["samples"]):
                 if learned.total >= total:
                     break
@@ -243,6 +252,16 @@ def evaluate_planner(planner: PathPlanner, root: str | Path, split: str = "test"
                 latency.append(time.perf_counter() - t)
                 learned.add(score_path(plan.path.nodes, sample.goal, truth, tolerance_m) if plan.path.ok else None)
                 teacher.add(score_path(sample.nodes, sample.goal, truth, tolerance_m) if sample.ok else None)
+                if guard is not None:
+                    if plan.extrinsics is None:
+                        shielded.add(None)
+                    else:
+                        if safety is None:
+                            safety = build_safety_map(frame, plan.extrinsics)
+                        checked = guard.check(frame, goal, plan.extrinsics, safety, plan.path)
+                        published += int(checked.path is plan.path)
+                        shielded.add(score_path(checked.path.nodes, sample.goal, truth, tolerance_m)
+                                     if checked.valid else None)
                 if mean is not None:
                     t = time.perf_counter()
                     if plan.extrinsics is None:  # no mounting: neither the model nor the ablation plans
@@ -269,6 +288,10 @@ def evaluate_planner(planner: PathPlanner, root: str | Path, split: str = "test"
         t = time.perf_counter()
         result.update(oracle_on_samples(root, items, tolerance_m=tolerance_m))
         result["oracle_s"] = time.perf_counter() - t
+    if guard is not None:
+        guard.close()
+        result.update({"guarded_sr": shielded.success_rate, "guarded_tc": shielded.mean_turning_cost,
+                       "learned_published": published / shielded.total if shielded.total else float("nan")})
     if mean is not None:
         result.update({"blind_sr": blind.success_rate, "blind_tc": blind.mean_turning_cost,
                        "blind_samples": blind.total, "ablation_s": blind_cost, "model_s": float(np.sum(latency))})
@@ -300,6 +323,9 @@ def result_rows(result: dict) -> list[dict]:
             if key in result:
                 row[key[len("blind_"):]] = result[key]
         rows.append(row)
+    if "guarded_sr" in result:
+        rows.append({"row": "guarded", "sr": result["guarded_sr"] if truth else None, "tc": result["guarded_tc"],
+                     "samples": result["samples"], "learned_published": result["learned_published"]})
     return rows
 
 
@@ -337,6 +363,10 @@ def table(name: str, planner: str, result: dict) -> str:
             means = "RGB+depth" if "blind_node_diff_m" in result else "RGB"
             lines.append(f"{'ablation':9}{name + ' ' + title + ', mean ' + means:26}{_rate(result['blind_sr'], truth)}"
                          f"{result['blind_tc']:9.3f}{result['blind_samples']:9d}  {diff}")
+        if "guarded_sr" in result:
+            lines.append(f"{'guarded':9}{name + ' as serve runs it':26}{_rate(result['guarded_sr'], truth)}"
+                         f"{result['guarded_tc']:9.3f}{result['samples']:9d}  learned path published on "
+                         f"{100 * result['learned_published']:.0f}% (the rest: A* fallback or stop)")
         if not truth:
             lines.append("SR cannot be computed: the dataset has no ground-truth costmaps (make it from a synthetic "
                          "source, or from labelled frames with --segmentation geometric or --noise)")

@@ -16,13 +16,15 @@ every node, stays
    when its point on the ground plane projects into the image onto a pixel that is segmented
    drivable and whose depth puts the surface on the ground plane there (height within the D415's
    noise at that range, range consistent with the cell's), at most of five points of the cell and
-   none showing anything else (pixels without depth are tolerated). A cell behind a nearer surface
+   none showing anything else (pixels without depth are tolerated; so are holes of at most two cells
+   without depth whose every neighbour is seen, :attr:`SeenConfig.fill_hole_cells`). A cell behind a nearer surface
    (occluded), with no depth, outside the field of view, or above a drop (a kerb, stairs down:
    the surface lies below the plane) is not seen. The robot's whole footprint must be on seen
    ground (:func:`_traversable`: the seen cells shrunk by the robot's radius, ``constrict_m``; the
    robot's own footprint where it stands and the inflated obstacles count as known there);
 4. with one exception, the **blind zone**: the ground just ahead of the robot, out of the camera's
-   view (below the image's lower edge), no deeper than :func:`blind_zone_m` plus the robot's radius
+   view (below the lower edge of the depth's view: the image's, raised by the bottom rows a registered
+   D415 depth stream lacks), no deeper than :func:`blind_zone_m` plus the robot's radius
    (at most :data:`MAX_BLIND_ZONE_M`) and no wider than the robot plus the field of view's wedge. The
    path may cross it (never an occupied cell of it) on its way onto seen ground, and may not go back
    into it once it has reached seen ground. The blind-zone ground was in view while the robot drove
@@ -86,6 +88,18 @@ class SeenConfig:
     range_tol_rel: float = 0.15  # ... or this fraction of the range, whichever is larger
     samples: int = 5  # points looked at per cell (its centre and four around it) ...
     min_good: int = 3  # ... of which this many must show drivable ground, and none anything else
+    #: The bottom rows of the image where the depth stream sees nothing: a D415's depth registered to
+    #: its colour image lacks the bottom 3.2-3.3 % of rows (all three real frames), as the colour camera's
+    #: vertical field of view is the wider. Ground there is as unobservable as below the image: blind zone.
+    depth_bottom_band: float = 0.035
+    #: Holes of at most this many cells (4-connected) with no usable depth (no sample showing anything but
+    #: ground), whose every neighbour is seen ground or blind zone, count as seen: a D415's dropouts leave
+    #: such holes everywhere, and each would cost a footprint-sized disk of the traversable map. Something
+    #: standing there taller than the height tolerance shows on the hole's own samples (its faces) or shades
+    #: the ground behind it (by a cell at 0.8 m for 6 cm, by two at 1.5 m), unless it yields no depth at
+    #: all: a black or mirror-like object, which depth alone cannot see (the camera-perception issue).
+    #: 0 turns this off.
+    fill_hole_cells: int = 2
 
 
 @dataclass
@@ -126,10 +140,11 @@ class SafetyMap:
         return Costmap(self.grid, cells)
 
 
-def blind_zone_m(intrinsics: Intrinsics, mount: Extrinsics) -> float:
-    """How far ahead of the robot the image's lower edge meets the ground (metres; inf if it never does)."""
+def blind_zone_m(intrinsics: Intrinsics, mount: Extrinsics, bottom_band: float = 0.0) -> float:
+    """How far ahead of the robot the lower edge of the depth's view meets the ground (metres; inf if it
+    never does): the image's lower edge, raised by ``bottom_band`` (a fraction of the height without depth)."""
     u = np.array([intrinsics.cx])
-    v = np.array([intrinsics.height - 0.5])
+    v = np.array([intrinsics.height * (1.0 - bottom_band) - 0.5])
     ray_c = pixels_to_points(u, v, np.ones(1), intrinsics)[0]
     ray_b = mount.rotation @ ray_c
     if ray_b[2] >= -1e-9:
@@ -163,7 +178,8 @@ def _seen_geometry(intr: Intrinsics, mount: Extrinsics, grid: GridSpec, config: 
     pts = (offsets[:, None, :] + centres[None, :, :]).reshape(-1, 2)
     u, v, _ = project_body_points(projected_to_body(pts), mount, intr)
     with np.errstate(invalid="ignore"):
-        inside = np.isfinite(u) & (u >= 0) & (u <= intr.width - 1) & (v >= 0) & (v <= intr.height - 1)
+        inside = np.isfinite(u) & (u >= 0) & (u <= intr.width - 1) & (v >= 0) & \
+            (v <= intr.height * (1.0 - config.depth_bottom_band) - 1)
     ui = np.rint(u[inside]).astype(np.int64)
     vi = np.rint(v[inside]).astype(np.int64)
     ray = camera_to_body(pixels_to_points(ui, vi, np.ones(len(ui)), intr), mount) - mount.translation
@@ -180,7 +196,8 @@ def _seen_geometry(intr: Intrinsics, mount: Extrinsics, grid: GridSpec, config: 
 def seen_ground(frame: Frame, label: np.ndarray, mount: Extrinsics, grid: GridSpec,
                 config: SeenConfig = SeenConfig()) -> tuple[np.ndarray, np.ndarray]:
     """Two (rows, cols) bool masks: the cells whose ground this frame's camera saw free (see the module
-    docstring), and the cells in the camera's view at all (enough of their points project into the image)."""
+    docstring), and the cells in the camera's view (enough of their points project into the image) where
+    no point shows anything but drivable ground (seen, or without depth)."""
     geo = _seen_geometry(frame.intrinsics, mount, grid, config)
     d = np.asarray(frame.depth, dtype=np.float64).ravel()[geo.pixel]
     with np.errstate(invalid="ignore"):
@@ -194,8 +211,8 @@ def seen_ground(frame: Frame, label: np.ndarray, mount: Extrinsics, grid: GridSp
     # one sample that sees something other than drivable ground disqualifies the cell.
     n_good = np.bincount(geo.cell[good], minlength=n_cells)
     any_bad = np.bincount(geo.cell[bad], minlength=n_cells) > 0
-    seen = (n_good >= config.min_good) & ~any_bad
-    return seen.reshape(grid.shape), geo.in_view
+    seen = ((n_good >= config.min_good) & ~any_bad).reshape(grid.shape)
+    return seen, geo.in_view & ~any_bad.reshape(grid.shape)
 
 
 def build_safety_map(frame: Frame, mount: Extrinsics, config: CostmapConfig = SAFETY_COSTMAP,
@@ -206,14 +223,36 @@ def build_safety_map(frame: Frame, mount: Extrinsics, config: CostmapConfig = SA
     label = segment(small, SegmentationConfig(origin=origin), mount)
     costmap = build_costmap(small, label, mount, config).costmap
     grid = costmap.grid
-    seen, in_view = seen_ground(small, label, mount, grid, seen_config)
-    depth = min(MAX_BLIND_ZONE_M, blind_zone_m(small.intrinsics, mount) + config.constrict_m + grid.resolution)
+    seen, clear = seen_ground(small, label, mount, grid, seen_config)
+    in_view = _seen_geometry(small.intrinsics, mount, grid, seen_config).in_view
+    depth = min(MAX_BLIND_ZONE_M, blind_zone_m(small.intrinsics, mount, seen_config.depth_bottom_band)
+                + config.constrict_m + grid.resolution)
     centres = grid.all_centres()
     # The blind zone is what the robot drives into before the camera sees it: out of view, ahead of the robot
     # and no wider than the robot plus the field of view's wedge (not the ground beside the robot).
     wedge = config.constrict_m + grid.resolution + centres[..., 0] * math.tan(small.intrinsics.horizontal_fov / 2.0)
     blind = ~in_view & (centres[..., 0] >= 0.0) & (centres[..., 0] <= depth) & (np.abs(centres[..., 1]) <= wedge)
+    if seen_config.fill_hole_cells > 0:
+        seen = seen | _small_holes(clear & ~seen, seen | blind, seen_config.fill_hole_cells)
     return SafetyMap(costmap, seen, _traversable(seen | blind, costmap, config.constrict_m), float(depth), blind)
+
+
+def _small_holes(candidates: np.ndarray, known: np.ndarray, max_cells: int) -> np.ndarray:
+    """The 4-connected components of ``candidates`` of at most ``max_cells`` cells whose 8-neighbourhood ring
+    lies entirely on ``known`` cells (inside the grid)."""
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(candidates.astype(np.uint8), connectivity=4)
+    out = np.zeros_like(candidates)
+    rows, cols = candidates.shape
+    for k in np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] <= max_cells) + 1:
+        x, y, w, h = (int(stats[k, i]) for i in (cv2.CC_STAT_LEFT, cv2.CC_STAT_TOP, cv2.CC_STAT_WIDTH,
+                                                  cv2.CC_STAT_HEIGHT))
+        if x == 0 or y == 0 or x + w >= cols or y + h >= rows:
+            continue
+        window = (slice(y - 1, y + h + 1), slice(x - 1, x + w + 1))
+        hole = labels[window] == k
+        if known[window][~hole].all():
+            out[window] |= hole
+    return out
 
 
 def _traversable(ground: np.ndarray, costmap: Costmap, radius_m: float) -> np.ndarray:

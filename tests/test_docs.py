@@ -165,6 +165,10 @@ OTHER_PROGRAMS: dict[str, Exercised] = {
     "python benchmarks/pipeline_overhead.py": Exercised(
         "its arguments parse with the script's own parser (a run exports full-size models: minutes)",
         ("tests/test_docs.py::test_benchmark_commands_parse",)),
+    "python benchmarks/realism.py": Exercised(
+        "its arguments parse; the same statistics and bounds run in test_realism (on the real frames when present)",
+        ("tests/test_docs.py::test_benchmark_commands_parse",
+         "tests/test_realism.py::test_synthetic_statistics_match_the_real_d415_frames")),
 }
 
 

@@ -1,8 +1,9 @@
 """`s2p2-edge eval`'s four rows on the same samples (issue 13): oracle (PPG on the ground truth), teacher
 (the stored labels), the model and its image-blind ablation (image inputs replaced by the split's mean).
 
-The embedded I3RS is known to ignore its images: the ablation's node difference must say so; a hand-made
-ONNX model whose nodes depend on the RGB must show a clearly larger one. No torch involved.
+The embedded I3RS plans from its images: the ablation's node difference must say so; of two hand-made ONNX
+models, the one whose nodes depend on the RGB must show a clearly larger one than the one that ignores it.
+No torch involved.
 """
 
 import json
@@ -41,9 +42,9 @@ def dataset(tmp_path_factory):
     return out
 
 
-def rgb_i3rs(path):
-    """An "I3RS" whose nodes lie on the straight line to the goal, shifted by the mean squared RGB input:
-    it looks at its image, so the mean image moves its nodes."""
+def rgb_i3rs(path, gain: float = 1.0):
+    """An "I3RS" whose nodes lie on the straight line to the goal, shifted by ``gain`` times the mean squared
+    RGB input: it looks at its image (gain 0: it does not), so the mean image moves its nodes."""
     k = (np.arange(1, 26) / 25.0).astype(np.float32)
     weights = np.zeros((3, 50), np.float32)
     weights[0, 0::2] = k
@@ -54,7 +55,8 @@ def rgb_i3rs(path):
              helper.make_node("ReduceMean", ["sq"], ["m_rgb"], axes=[1, 2, 3], keepdims=0),
              helper.make_node("ReduceMean", ["depth"], ["m_depth"], axes=[1, 2, 3], keepdims=0),
              helper.make_node("Mul", ["m_depth", "zero"], ["z"]),
-             helper.make_node("Add", ["m_rgb", "z"], ["m"]),
+             helper.make_node("Mul", ["m_rgb", "gain"], ["g_rgb"]),
+             helper.make_node("Add", ["g_rgb", "z"], ["m"]),
              helper.make_node("Reshape", ["m", "bshape"], ["mb"]),
              helper.make_node("Add", ["raw_nodes", "mb"], ["path_nodes"])]
     graph = helper.make_graph(
@@ -66,7 +68,8 @@ def rgb_i3rs(path):
         [helper.make_tensor("W", TensorProto.FLOAT, [3, 50], weights.ravel()),
          helper.make_tensor("shape", TensorProto.INT64, [3], [-1, 25, 2]),
          helper.make_tensor("bshape", TensorProto.INT64, [3], [-1, 1, 1]),
-         helper.make_tensor("zero", TensorProto.FLOAT, [], [0.0])])
+         helper.make_tensor("zero", TensorProto.FLOAT, [], [0.0]),
+         helper.make_tensor("gain", TensorProto.FLOAT, [], [gain])])
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
     helper.set_model_props(model, build_metadata("i3rs", ["rgb", "depth", "goal"], ["path_nodes"], H, W,
                                                  config_hash="abc123", package_version="test", git_commit="deadbeef"))
@@ -83,16 +86,18 @@ def test_eval_prints_and_writes_the_four_rows_for_the_embedded_i3rs(dataset, tmp
     out = tmp_path / "r.json"
     r = cli("eval", "--model", EMBEDDED / "i3rs_small.onnx", "--dataset", dataset, "--split", "all", "--json", out)
     assert r.returncode == 0, r.stderr
-    for row in ("oracle", "teacher", "model", "ablation"):
+    for row in ("oracle", "teacher", "model", "ablation", "guarded"):
         assert row in r.stdout
-    assert "PPG A* on ground truth" in r.stdout and "nodes move" in r.stdout
+    assert "PPG A* on ground truth" in r.stdout and "nodes move" in r.stdout and "published on" in r.stdout
     result = json.loads(out.read_text())
     rows = {row["row"]: row for row in result["rows"]}
-    assert list(rows) == ["oracle", "teacher", "model", "ablation"]
+    assert list(rows) == ["oracle", "teacher", "model", "ablation", "guarded"]
+    # serve's check passes the learned path or replaces it: never a worse-than-the-check path
+    assert 0.0 <= rows["guarded"]["learned_published"] <= 1.0
     assert {row["samples"] for row in rows.values()} == {8}
     assert rows["oracle"]["sr"] >= rows["teacher"]["sr"] - 0.15  # PPG on the truth vs on perception
-    # the embedded I3RS ignores its images: the ablation column reveals it
-    assert rows["ablation"]["node_diff_m"] < 0.05
+    # the embedded I3RS plans from its images: the ablation column shows it
+    assert rows["ablation"]["node_diff_m"] > 0.05
     assert result["ground_truth"] is True and result["ablation_s"] >= 0.0
     r = cli("eval", "--model", EMBEDDED / "i3rs_small.onnx", "--dataset", dataset, "--split", "all", "--no-ablation")
     assert r.returncode == 0, r.stderr
@@ -107,7 +112,7 @@ def test_embedded_e3rs_reports_the_ablations_mask_iou(dataset):
 
 
 def test_a_model_that_uses_its_image_moves_under_the_ablation(dataset, tmp_path):
-    blind = evaluate_planner(_planner(EMBEDDED / "i3rs_small.onnx"), dataset, "all", max_samples=4)
+    blind = evaluate_planner(_planner(rgb_i3rs(tmp_path / "blind.onnx", gain=0.0)), dataset, "all", max_samples=4)
     seeing = evaluate_planner(_planner(rgb_i3rs(tmp_path / "rgb.onnx")), dataset, "all", max_samples=4)
     assert seeing["blind_samples"] == seeing["oracle_samples"] == 4
     assert seeing["blind_node_diff_m"] > 0.1
@@ -127,4 +132,4 @@ def test_a_dataset_without_ground_truth_says_so_and_still_reports_the_ablation(t
     assert "cannot be computed" in r.stdout and "nodes move" in r.stdout
     rows = {row["row"]: row for row in json.loads(out.read_text())["rows"]}
     assert rows["oracle"]["sr"] is None and rows["model"]["sr"] is None
-    assert rows["ablation"]["node_diff_m"] < 0.05
+    assert rows["ablation"]["node_diff_m"] > 0.05

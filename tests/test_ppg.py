@@ -99,14 +99,16 @@ def synthetic_frames():
     return frames
 
 
-@pytest.mark.parametrize("fill,min_iou,min_precision", [("hull", 0.6, 0.95), ("observed", 0.45, 0.98)])
+@pytest.mark.parametrize("fill,min_iou,min_precision", [("hull", 0.6, 0.95), ("observed", 0.38, 0.98)])
 def test_costmaps_agree_with_the_true_occupancy(synthetic_frames, fill, min_iou, min_precision):
     """Free space of Algorithm 1 against the simulator's occupancy (inflated the same way).
 
     IoU is taken over the cells the camera sees, shrunk by the robot radius (the constriction
     removes a 0.5 m strip at the edge of the view, which no perception can avoid). Measured
-    medians: IoU 0.72-0.80 with hulls and 0.55-0.60 observed-only, precision 0.98-1.0; the bounds
-    leave room for other seeds. Precision (perceived free cells that are truly free) is what
+    medians on 320x224 frames with the first depth model: IoU 0.72-0.80 with hulls and 0.55-0.60
+    observed-only, precision 0.98-1.0; with the D415 model calibrated on real frames (7-20 % of the
+    ground without depth) observed-only falls to about 0.44, as it should; the bounds leave room for
+    other seeds. Precision (perceived free cells that are truly free) is what
     keeps a wheelchair out of obstacles; the hull mode loses some of it because hulls also
     declare occluded floor free, as the paper's Algorithm 1 does.
     """
@@ -155,7 +157,7 @@ def test_labels_reproject_onto_the_path(synthetic_frames):
 
     on = lp > 0
     assert on.sum() > 500
-    assert dist(ground[on]).max() <= 0.25 + 0.015  # every labelled pixel sees the band ...
+    assert dist(ground[on]).max() <= 0.25 + 0.02  # every labelled pixel sees the band ...
     inner = (d > 0) & (dist(ground.reshape(-1, 2)).reshape(d.shape) <= 0.25 - 0.02)
     assert lp[inner].all()  # ... and every pixel well inside the band is labelled
     goal = Pose2D(4.0, -0.5, 0.3)

@@ -14,6 +14,7 @@ from s2p2_edge.geometry import OCCUPIED, GridSpec, camera_to_body, depth_to_poin
 from s2p2_edge.sources.base import END_OF_STREAM, SourceNotOpenError
 from s2p2_edge.sources.synthetic import SyntheticConfig, SyntheticSource, build_scene_run
 from s2p2_edge.world import SCENE_KINDS, WorldTruth
+from s2p2_edge.world.noise import DepthNoise
 
 SMALL = dict(width=160, height=112, frames_per_scene=12)
 
@@ -44,7 +45,7 @@ def test_info_describes_an_endless_labelled_stream():
     assert info.kind == "synthetic" and info.frames is None and info.fps == 15.0 and info.has_label
     assert (info.width, info.height) == (160, 112) and info.intrinsics == config.intrinsics()
     assert info.depth_scale == 0.001
-    assert math.isclose(math.degrees(info.intrinsics.horizontal_fov), 69.0)
+    assert math.isclose(info.intrinsics.fx / info.width * 1280, 911.777, rel_tol=1e-6)  # the D415 at 1280x720
     assert info.extra["seed"] == 4
     assert info.to_dict()["intrinsics"]["width"] == 160
 
@@ -153,4 +154,5 @@ def test_depth_noise_switch_and_true_geometry():
             other = noisy.frame_at(index)
             assert np.array_equal(other.label, frame.label) and other.extrinsics == frame.extrinsics
             assert not np.array_equal(other.depth, frame.depth)
-            assert (other.depth[:, :10] == 0).all() and (frame.depth[:, 20:] > 0).any()
+            left = DepthNoise().left_band_px(frame.width)
+            assert (other.depth[:, :left] == 0).all() and (frame.depth[:, 20:] > 0).any()

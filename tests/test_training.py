@@ -37,7 +37,8 @@ def tiny_dataset(tmp_path_factory):
 
 def _config(dataset, out, kind, epochs, **kw):
     model = ModelConfig(kind=kind, depth=18, width=0.125, input_height=64, input_width=96, hidden=32, coord_dim=16)
-    return TrainConfig(model=model, dataset=str(dataset), out=str(out), epochs=epochs, batch_size=4, lr=1e-3,
+    kw = {"lr": 1e-3, **kw}
+    return TrainConfig(model=model, dataset=str(dataset), out=str(out), epochs=epochs, batch_size=4,
                        max_steps_per_epoch=3, val_samples=6, threads=2, **kw)
 
 
@@ -47,10 +48,72 @@ def test_old_run_configs_read_as_what_they_trained_with(tmp_path):
     old = {k: v for k, v in cfg.to_dict().items() if k not in ("optimizer", "warmup_steps", "grad_clip",
                                                                "detour_weight", "detour_threshold_m")}
     old["model"] = {k: v for k, v in old["model"].items() if k != "visual_relu"}
+    old = {k: v for k, v in old.items() if k not in ("lr_schedule", "init")}
+    old["model"] = {k: v for k, v in old["model"].items() if k != "coord_relu"}
     back = TrainConfig.from_dict(old)
     assert back.optimizer == "sgd" and back.model.visual_relu is True and back.detour_weight == 1.0
+    assert back.lr_schedule == "constant" and back.model.coord_relu is True and back.init is None
     with pytest.raises(ValueError, match="optimizer"):
         _config(tmp_path, tmp_path / "run", "i3rs", epochs=1, optimizer="adam")
+
+
+def test_learning_rate_warms_up_then_follows_a_cosine_to_a_floor(tmp_path):
+    from models.train import COSINE_FLOOR, learning_rate
+
+    cfg = _config(tmp_path, tmp_path / "run", "i3rs", epochs=1, warmup_steps=10)
+    rates = [learning_rate(cfg, step, 100) for step in range(100)]
+    assert rates[0] == pytest.approx(1e-4, rel=0.01) and rates[9] == pytest.approx(1e-3, rel=0.03)
+    assert all(a >= b for a, b in zip(rates[9:], rates[10:]))
+    assert rates[-1] == pytest.approx(COSINE_FLOOR * 1e-3)
+    flat = _config(tmp_path, tmp_path / "run", "i3rs", epochs=1, lr_schedule="constant")
+    assert {learning_rate(flat, step, 100) for step in range(100)} == {1e-3}
+    with pytest.raises(ValueError, match="lr_schedule"):
+        _config(tmp_path, tmp_path / "run", "i3rs", epochs=1, lr_schedule="step")
+
+
+@pytest.mark.parametrize("kind", ["e3rs", "i3rs"])
+def test_release_checkpoint_is_fp16_and_fine_tuning_starts_from_it(tiny_dataset, tmp_path, kind):
+    from models.train import save_release
+
+    train(_config(tiny_dataset, tmp_path / "run", kind, epochs=1))
+    full = tmp_path / "run" / "best.pt"
+    release = save_release(tmp_path / "run", tmp_path / "release.pt")
+    assert release.stat().st_size < 0.6 * full.stat().st_size  # fp16, no optimiser state
+    state = torch.load(release, weights_only=False)
+    assert all(v.dtype == torch.float16 for v in state["model"].values() if v.is_floating_point())
+    model, cfg, loaded = load_checkpoint(release)
+    assert all(p.dtype == torch.float32 for p in model.parameters()) and loaded["input_mean"] is not None
+    # lr 0: the fine-tuned run holds exactly the released weights (BatchNorm statistics move, so compare params).
+    tuned = _config(tiny_dataset, tmp_path / "tuned", kind, epochs=1, lr=0.0, init=str(release))
+    train(tuned)
+    after, _, _ = load_checkpoint(tmp_path / "tuned" / "last.pt")
+    for (name, a), b in zip(after.named_parameters(), model.parameters()):
+        assert torch.equal(a, b), name
+    other = _config(tiny_dataset, tmp_path / "wide", kind, epochs=1, init=str(release))
+    other.model = ModelConfig(**{**other.model.to_dict(), "width": 0.25})
+    with pytest.raises(ValueError, match="another network"):
+        train(other)
+    with pytest.raises(ValueError, match="not a readable checkpoint"):
+        (tmp_path / "broken.pt").write_bytes(b"not a checkpoint")
+        load_checkpoint(tmp_path / "broken.pt")
+
+
+def test_train_init_from_the_command_line(tiny_dataset, tmp_path):
+    run = tmp_path / "base"
+    r = cli("train", "--model", "i3rs", "--dataset", tiny_dataset, "--out", run, "--epochs", 1, "--width", 0.125,
+            "--max-steps-per-epoch", 2, "--val-samples", 4, "--batch-size", 2)
+    assert r.returncode == 0, r.stderr
+    r = cli("train", "--model", "i3rs", "--dataset", tiny_dataset, "--out", tmp_path / "tuned", "--epochs", 1,
+            "--init", run, "--max-steps-per-epoch", 2, "--val-samples", 4, "--batch-size", 2)
+    assert r.returncode == 0, r.stderr
+    assert "fine-tuning from" in r.stdout and "width 0.125" in r.stdout
+    assert json.loads((tmp_path / "tuned" / "config.json").read_text())["init"] == str(run)
+    for args, message in ((("--model", "e3rs"), "is an I3RS checkpoint"), (("--model", "i3rs", "--width", 0.5),
+                                                                           "leave out the flags"),
+                          (("--model", "i3rs", "--init", tmp_path / "nothing.pt"), "no checkpoint at")):
+        init = () if "--init" in args else ("--init", run)
+        r = cli("train", *args, *init, "--dataset", tiny_dataset, "--out", tmp_path / "x", "--epochs", 1)
+        assert r.returncode == 2 and message in r.stderr and "Traceback" not in r.stderr, r.stderr
 
 
 def test_dataset_tensors(tiny_dataset):
@@ -64,11 +127,13 @@ def test_dataset_tensors(tiny_dataset):
 
 @pytest.mark.parametrize("kind", ["e3rs", "i3rs"])
 def test_resume_gives_identical_weights(tiny_dataset, tmp_path, kind):
+    # A constant rate: the cosine schedule spans each invocation's --epochs, so 1 + 1 epochs follow another
+    # curve than 2 (a run interrupted and resumed with the same --epochs follows the same one).
     straight = tmp_path / "straight"
-    train(_config(tiny_dataset, straight, kind, epochs=2))
+    train(_config(tiny_dataset, straight, kind, epochs=2, lr_schedule="constant"))
     halves = tmp_path / "halves"
-    train(_config(tiny_dataset, halves, kind, epochs=1))
-    train(_config(tiny_dataset, halves, kind, epochs=2), resume=True)
+    train(_config(tiny_dataset, halves, kind, epochs=1, lr_schedule="constant"))
+    train(_config(tiny_dataset, halves, kind, epochs=2, lr_schedule="constant"), resume=True)
     a = torch.load(straight / "last.pt", weights_only=False)["model"]
     b = torch.load(halves / "last.pt", weights_only=False)["model"]
     assert a.keys() == b.keys()

@@ -239,20 +239,56 @@ def test_depth_noise_grows_with_the_square_of_distance(renderer):
 def test_depth_has_the_d415_invalid_bands_holes_and_range_limit(scenes, renderer):
     noise = DepthNoise()
     settings = RenderSettings(depth_noise=noise)
-    band = noise.left_band_px(INTR.width)
-    assert band >= 8
+    left, right = noise.left_band_px(INTR.width), noise.right_band_px(INTR.width)
+    bottom = int(round(noise.bottom_band_fraction * INTR.height))
+    assert left >= 2 and right >= 8 and bottom >= 5
     seen_far = False
     for kind, _, _, out in _frames(scenes, renderer, settings, kinds=("plaza", "sidewalk", "corridor")):
-        assert (out.depth[:, :band] == 0).all() and (out.depth[:, -noise.right_invalid_cols:] == 0).all()
-        assert (out.depth[:, band:-noise.right_invalid_cols] > 0).any()
+        assert (out.depth[:, :left] == 0).all() and (out.depth[:, -right:] == 0).all()
+        assert (out.depth[-bottom:] == 0).all()
+        assert (out.depth[:-bottom, left:-right] > 0).any()
         assert out.depth.max() <= 10.0
         assert (out.depth_true <= 10.0).all()
         holes = (out.depth == 0) & (out.depth_true > 0)
-        holes[:, :band] = False
-        holes[:, -noise.right_invalid_cols:] = False
-        assert 0.0005 < holes.mean() < 0.05, kind
+        holes[:, :left] = False
+        holes[:, -right:] = False
+        holes[-bottom:] = False
+        assert 0.01 < holes.mean() < 0.25, (kind, holes.mean())
         seen_far |= bool((out.label != LABEL_OTHER).sum() > (out.depth_true > 0).sum())
     assert seen_far, "some surfaces beyond 10 m are in view (and have no depth)"
+
+
+def test_depth_has_the_stereo_shadow_left_of_near_objects_and_a_wider_band_up_close():
+    noise = DepthNoise(hole_fraction=0.0, big_hole_fraction=0.0, far_dropout=0.0, flying_fraction=0.0,
+                       right_band_fraction=0.0, bottom_band_fraction=0.0, left_band_fraction=0.0)
+    z = np.full((40, 320), 4.0, np.float32)
+    z[:, 200:220] = 1.0  # a post 1 m away in front of a wall 4 m away
+    out = noise.apply(z, np.random.default_rng(0))
+    shadow = noise.disparity_px(1.0, 320) - noise.disparity_px(4.0, 320)  # about 10 px
+    assert 8 < shadow < 12
+    assert (out[:, 200 - int(shadow) + 1:200] == 0).all()  # hidden from the right imager
+    assert (out[:, 200 - int(shadow) - 3:200 - int(shadow) - 1] > 0).all()
+    assert (out[:, 200:220] > 0).all() and (out[:, 221:] > 0).all()  # nothing hidden right of it
+    # The left edge: a surface at 1 m needs a match about 14 px further left than exists.
+    near = noise.apply(np.full((10, 320), 1.0, np.float32), np.random.default_rng(0))
+    far = noise.apply(np.full((10, 320), 5.0, np.float32), np.random.default_rng(0))
+    band_near, band_far = int((near[0] == 0).sum()), int((far[0] == 0).sum())
+    assert band_near > 3 * band_far and band_near == pytest.approx(noise.disparity_px(1.0, 320), abs=1.5)
+
+
+def test_depth_has_flying_pixels_between_surfaces_and_glare_dropouts():
+    noise = DepthNoise(hole_fraction=0.0, big_hole_fraction=0.0, far_dropout=0.0, stereo_occlusion=False,
+                       right_band_fraction=0.0, bottom_band_fraction=0.0, left_band_fraction=0.0, subpixel=0.0)
+    z = np.full((40, 320), 4.0, np.float32)
+    z[:, 100:] = 2.0
+    out = noise.apply(z, np.random.default_rng(1))
+    between = (out > 2.05) & (out < 3.95)
+    assert between[:, 98:102].mean() > 0.2 and not between[:, :97].any() and not between[:, 103:].any()
+    image = np.full((40, 320, 3), 128, np.uint8)
+    image[:, :50] = 255  # saturated
+    image[:, 50:100] = 5  # dark
+    out = noise.apply(z, np.random.default_rng(1), image=image)
+    assert (out[:, :95] == 0).mean() > 0.5 and (out[:, 110:] == 0).mean() < 0.01
 
 
 def test_ground_plane_is_recovered_from_noisy_frames(scenes, renderer):

@@ -8,9 +8,8 @@ from pathlib import Path
 
 from ..bench import DEFAULT_MODEL, BenchConfig, format_table, parse_goal, parse_providers, render_plot, run_benchmark
 from ..errors import UsageError
-from ..sources import SourceOptions
 from ..viz import write_png
-from .common import add_source_arguments, positive_int
+from .common import add_source_arguments, positive_int, source_options
 
 
 def add_parser(sub):
@@ -60,8 +59,7 @@ def _check_output(path: str | None, suffix: str) -> Path | None:
 def config_from_args(args) -> BenchConfig:
     if args.warmup < 0:
         raise UsageError(f"--warmup must be 0 or more, got {args.warmup}")
-    options = SourceOptions(width=args.width, height=args.height, fps=args.fps, realtime=args.realtime,
-                            loop=args.loop, filters=args.filters)
+    options = source_options(args)
     return BenchConfig(model=args.model, camera=args.camera, frames=args.frames, warmup=args.warmup,
                        providers=parse_providers(args.provider), threads=args.threads, goal=parse_goal(args.goal),
                        queue_depth=args.queue_depth, pool=args.pool, source=options, fallback=args.fallback,

@@ -84,12 +84,19 @@ def add_source_arguments(parser: argparse.ArgumentParser, *, frames_default: int
     group.add_argument("--realtime", action="store_true",
                        help="recordings: play at the recorded pace and drop frames like a live camera")
     group.add_argument("--loop", action="store_true", help="recordings and folders: start again at the end")
+    group.add_argument("--scene-frames", type=positive_int, default=None,
+                       help="synthetic frames: frames per scene (default 150, five seconds of driving); "
+                            "fewer gives a dataset more scenes")
     group.add_argument("--filters", type=filter_list, default=(),
                        help=f"RealSense depth filters, comma-separated, from {', '.join(FILTER_ORDER)} "
                             "(run in the SDK's order)")
 
 
 def source_from_args(args: argparse.Namespace):
-    options = SourceOptions(width=args.width, height=args.height, fps=args.fps, realtime=args.realtime,
-                            loop=args.loop, filters=args.filters)
-    return make_source(args.camera, options)
+    return make_source(args.camera, source_options(args))
+
+
+def source_options(args: argparse.Namespace) -> SourceOptions:
+    """The :class:`SourceOptions` of :func:`add_source_arguments`' flags."""
+    return SourceOptions(width=args.width, height=args.height, fps=args.fps, realtime=args.realtime,
+                         loop=args.loop, filters=args.filters, scene_frames=getattr(args, "scene_frames", None))

@@ -34,6 +34,9 @@ def add_parser(sub):
                    help="int8: calibrate on the dataset's first N samples (default: %(default)s)")
     p.add_argument("--opset", type=int, default=DEFAULT_OPSET, help="ONNX opset, 13..20 (default: %(default)s)")
     p.add_argument("--threads", type=positive_int, help="CPU threads for torch and onnxruntime")
+    p.add_argument("--release", metavar="PATH.pt",
+                   help="also write the checkpoint to ship beside the model: fp16 weights and the configuration, "
+                        "no optimiser state; `s2p2-edge train --init PATH.pt` fine-tunes from it")
     return p
 
 
@@ -71,4 +74,13 @@ def run(args) -> int:
     print(f"wrote {result.path}: {result.kind} {result.precision}, inputs {', '.join(result.inputs)} -> "
           f"{', '.join(result.outputs)}, {result.size_bytes / 1e6:.2f} MB, {diff}, config "
           f"{result.metadata.get('s2p2.config_hash', '')}")
+    if args.release:
+        from models.train import save_release
+
+        try:
+            path = save_release(args.run_folder if args.run_folder is not None else args.checkpoint, args.release)
+        except ValueError as err:
+            raise UsageError(str(err)) from None
+        print(f"wrote {path}: fp16 checkpoint, {path.stat().st_size / 1e6:.2f} MB (fine-tune with "
+              f"s2p2-edge train --init {path})")
     return 0

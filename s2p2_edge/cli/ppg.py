@@ -35,6 +35,10 @@ def add_parser(sub):
     p.add_argument("--detour-goals", type=float, default=0.0, metavar="FRACTION",
                    help="share of feasible goals drawn behind or beside obstacles, where a straight line from the "
                         "robot is blocked and the path must bend: data that needs the image (0..1, default: 0)")
+    p.add_argument("--safe-labels", action="store_true",
+                   help="plan on the runtime safety check's traversable cells (ground seen free in the frame, the "
+                        "robot's footprint on it, the blind zone ahead) instead of Algorithm 1's free cells: every "
+                        "label is then a path serve publishes")
     p.add_argument("--segmentation", default="label",
                    help="drivable/obstacle pixels from: label (the source's), geometric (depth only) or "
                         "folder:PATH (label PNGs NNNNNN.png by frame number) (default: %(default)s)")
@@ -57,7 +61,8 @@ def _config(args) -> PPGConfig:
                              noise_seed=args.seed)
     return PPGConfig(width=w, height=h, planner=args.planner, planner_options={"seed": args.seed}
                      if args.planner in ("prm", "rrtstar") else {}, goals_per_frame=args.goals_per_frame,
-                     seed=args.seed, costmap=CostmapConfig(), segmentation=seg, goals=_goals(args))
+                     seed=args.seed, costmap=CostmapConfig(), segmentation=seg, goals=_goals(args),
+                     safe_labels=args.safe_labels)
 
 
 def _goals(args) -> GoalSampling:
@@ -86,7 +91,7 @@ def run(args) -> int:
         return 0
     config = _config(args)
     shard_i, shard_n = parse_shard(args.shard)
-    source_name = str(args.camera)
+    source_name = str(args.camera) + (f" (scene frames {args.scene_frames})" if args.scene_frames else "")
     config_dict = config.to_dict()
     ds.check_compatible(out, config_dict, source_name)
     out.mkdir(parents=True, exist_ok=True)

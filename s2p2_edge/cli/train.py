@@ -29,6 +29,11 @@ def add_parser(sub):
     p.add_argument("--momentum", type=float, default=0.9, help="SGD momentum")
     p.add_argument("--weight-decay", type=float, default=0.0)
     p.add_argument("--warmup-steps", type=int, default=0, help="linear learning-rate warm-up over this many steps")
+    p.add_argument("--lr-schedule", choices=["cosine", "constant"], default="cosine",
+                   help="cosine (default: down to 1/20 of --lr by the last epoch) or constant")
+    p.add_argument("--init", metavar="CHECKPOINT",
+                   help="fine-tune: start from these weights (a shipped models/*.pt or a run folder); the network's "
+                        "shape (depth, width, modality, head) comes from the checkpoint")
     p.add_argument("--grad-clip", type=float, help="clip the gradients' total L2 norm to this")
     p.add_argument("--detour-weight", type=float, default=1.0,
                    help="draw detour samples (PPG path > --detour-threshold off the straight line) this many times "
@@ -39,11 +44,11 @@ def add_parser(sub):
                         "died; for comparison only)")
     p.add_argument("--workers", type=int, default=0, help="data-loading processes")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--depth", type=int, choices=[18, 34, 50], default=18, help="ResNet depth (the paper: 50)")
-    p.add_argument("--width", type=float, default=0.25, help="channel width multiplier (1.0 = RTFNet)")
-    p.add_argument("--modality", choices=["rgbd", "rgb", "depth"], default="rgbd", help="I3RS inputs (ablation)")
-    p.add_argument("--head", choices=["many_to_many", "one_to_many", "fc"], default="many_to_many",
-                   help="I3RS path head (ablation)")
+    p.add_argument("--depth", type=int, choices=[18, 34, 50], help="ResNet depth (default 18; the paper: 50)")
+    p.add_argument("--width", type=float, help="channel width multiplier (default 0.25; 1.0 = RTFNet)")
+    p.add_argument("--modality", choices=["rgbd", "rgb", "depth"], help="I3RS inputs (default rgbd; ablation)")
+    p.add_argument("--head", choices=["many_to_many", "one_to_many", "fc"],
+                   help="I3RS path head (default many_to_many; ablation)")
     p.add_argument("--lambda-er", type=float, default=0.10)
     p.add_argument("--lambda-ir", type=float, default=0.15)
     p.add_argument("--val-samples", type=positive_int, default=200)
@@ -51,6 +56,21 @@ def add_parser(sub):
     p.add_argument("--device", default="auto", help="auto, cpu, cuda or cuda:N")
     p.add_argument("--threads", type=positive_int, help="CPU threads for torch")
     return p
+
+
+def _init_shape(train, args) -> dict:
+    """The network shape of the --init checkpoint, which must be of the --model kind."""
+    try:
+        _, init_cfg, _ = train.load_checkpoint(args.init)
+    except ValueError as err:
+        raise UsageError(f"--init: {err}") from None
+    m = init_cfg.model
+    if m.kind != args.model:
+        raise UsageError(f"--init {args.init} is an {m.kind.upper()} checkpoint, not {args.model.upper()}")
+    print(f"fine-tuning from {args.init}: {m.kind} depth {m.depth} width {m.width} {m.modality} {m.head}, "
+          f"trained {m.input_height}x{m.input_width}")
+    return {"depth": m.depth, "width": m.width, "modality": m.modality, "head": m.head, "visual_relu": m.visual_relu,
+            "coord_relu": m.coord_relu, "hidden": m.hidden, "coord_dim": m.coord_dim, "nodes": m.nodes}
 
 
 def import_training():
@@ -69,10 +89,17 @@ def run(args) -> int:
     if args.resume and not (Path(args.out) / "last.pt").is_file():
         raise UsageError(f"nothing to resume: {args.out} has no last.pt")
     manifest_cfg = json.loads((Path(args.dataset) / "manifest.json").read_text())["config"]
+    shape = {"depth": 18, "width": 0.25, "modality": "rgbd", "head": "many_to_many", "visual_relu": args.visual_relu}
+    if args.init:
+        shape = _init_shape(train, args)
+    asked = {k: getattr(args, k) for k in ("depth", "width", "modality", "head") if getattr(args, k) is not None}
+    if args.init and any(shape[k] != v for k, v in asked.items()):
+        raise UsageError(f"--init {args.init} is a {shape} network; leave out the flags that differ from it "
+                         f"(asked: {asked})")
+    shape.update(asked)
     try:
-        model = config.ModelConfig(kind=args.model, depth=args.depth, width=args.width,
-                                   input_height=manifest_cfg["height"], input_width=manifest_cfg["width"],
-                                   modality=args.modality, head=args.head, visual_relu=args.visual_relu)
+        model = config.ModelConfig(kind=args.model, input_height=manifest_cfg["height"],
+                                   input_width=manifest_cfg["width"], **shape)
     except ValueError as err:
         raise UsageError(str(err)) from None
     if args.detour_weight <= 0 or args.detour_threshold < 0:
@@ -83,7 +110,8 @@ def run(args) -> int:
                             val_samples=args.val_samples, max_steps_per_epoch=args.max_steps_per_epoch,
                             device=args.device, threads=args.threads, optimizer=args.optimizer,
                             weight_decay=args.weight_decay, warmup_steps=args.warmup_steps, grad_clip=args.grad_clip,
-                            detour_weight=args.detour_weight, detour_threshold_m=args.detour_threshold)
+                            detour_weight=args.detour_weight, detour_threshold_m=args.detour_threshold,
+                            lr_schedule=args.lr_schedule, init=str(args.init) if args.init else None)
     if os.environ.get("RANK", "0") == "0":
         print(ds.format_mix(ds.path_mix(Path(args.dataset), "train", threshold_m=args.detour_threshold)))
     try:

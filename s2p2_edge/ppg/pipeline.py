@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import math
 import time
 from dataclasses import asdict, dataclass, field
@@ -62,6 +64,10 @@ class PPGConfig:
     segmentation: SegmentationConfig = SegmentationConfig()
     goals: GoalSampling = GoalSampling()
     footprint: Footprint = Footprint()
+    #: Plan on the runtime safety check's traversable cells (ground seen free this frame, the robot's
+    #: footprint on it, the blind zone ahead; :mod:`s2p2_edge.safety`) instead of Algorithm 1's free
+    #: cells, so that every label is a path serve's check accepts and a model learns paths it will publish.
+    safe_labels: bool = False
 
     def to_dict(self) -> dict:
         data = asdict(self)
@@ -178,11 +184,16 @@ def run_ppg(frame: Frame, config: PPGConfig, truth_occupancy: np.ndarray | None 
     rng = np.random.default_rng([config.seed, frame.seq if index is None else index])
     goals = sample_goals(build.costmap, frame.intrinsics, extrinsics, config.goals_per_frame, config.goals, rng)
     planner = make_planner(config.planner, max_start_snap_m=config.start_snap_m, **config.planner_options)
+    plan_on = build.costmap
+    if config.safe_labels:
+        from ..safety import build_safety_map  # safety builds on the planners, which build on this module
+
+        plan_on = build_safety_map(dataclasses.replace(frame, label=label), extrinsics).planning_costmap()
     projector = LabelProjector(frame.intrinsics, extrinsics, config.footprint)
     samples, plan_time, label_time = [], 0.0, 0.0
     for goal in goals:
         t = time.perf_counter()
-        result = planner.plan(build.costmap, (0.0, 0.0), goal)
+        result = planner.plan(plan_on, (0.0, 0.0), goal)
         t_plan = time.perf_counter()
         goal_arr = goal.as_array()
         if result.ok:

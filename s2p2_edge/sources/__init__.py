@@ -53,6 +53,7 @@ class SourceOptions:
     realtime: bool = False  # recordings: pace like a camera and drop frames
     loop: bool = False  # recordings and folders: start again at the end
     filters: tuple[str, ...] = ()  # RealSense post-processing filters
+    scene_frames: int | None = None  # synthetic: frames per scene
 
 
 def parse_camera(text: str) -> SourceSpec:
@@ -96,7 +97,8 @@ def make_source(camera: str | SourceSpec, options: SourceOptions | None = None) 
                                                **({"fps": opts.fps} if opts.fps else {})))
     from .synthetic import SyntheticConfig, SyntheticSource
 
-    sized = {k: v for k, v in (("width", opts.width), ("height", opts.height), ("fps", opts.fps)) if v is not None}
+    sized = {k: v for k, v in (("width", opts.width), ("height", opts.height), ("fps", opts.fps),
+                               ("frames_per_scene", opts.scene_frames)) if v is not None}
     return SyntheticSource(SyntheticConfig(seed=int(spec.argument or 0), **sized))
 
 

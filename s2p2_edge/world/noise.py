@@ -56,35 +56,57 @@ def _blobs(shape: tuple[int, int], fraction: float, size: float, rng: np.random.
 class DepthNoise:
     """An Intel RealSense D415-like depth error model, applied to a true depth image in metres.
 
+    Calibrated against the real D415 frames of a wheelchair (GMRPD; see
+    :mod:`s2p2_edge.world.realism` and ``tests/test_realism.py``):
+
     * Gaussian error with ``sigma = z**2 * subpixel / (f_native * baseline)``
       (Intel's RMS-error formula), ``f_native`` the focal length in pixels of the
-      native ``native_width``-wide depth imager with ``native_hfov_deg``;
+      native ``native_width``-wide depth imager with ``native_hfov_deg``. The
+      ``subpixel`` of 0.28 is what the real frames' ground shows outdoors (Intel
+      quotes 0.08 for well-textured scenes indoors);
     * quantisation to ``quantum_m`` (the 1 mm depth unit);
     * no reading nearer than ``min_range_m`` or beyond ``max_range_m``;
+    * stereo occlusion: depth comes from the left imager, so a pixel whose match
+      in the right imager (``f_native * baseline / z`` native pixels to its left)
+      falls off the image or behind a nearer surface has none: the left band,
+      wider for near surfaces, and a shadow left of every near object;
+    * ``right_band_fraction`` of the width at the right and ``bottom_band_fraction``
+      of the height at the bottom without depth (the colour camera sees more than
+      the depth imagers once depth is registered to it);
+    * flying pixels: at depth edges, ``flying_fraction`` of the edge pixels take a
+      depth between the two surfaces;
     * holes: blobs of zeros of two sizes, about ``hole_size_px`` and
       ``big_hole_size_px`` across, covering about ``hole_fraction`` and
-      ``big_hole_fraction`` of the image, plus speckle dropouts that grow with
-      range (probability ``far_dropout * (z / max_range_m)**2`` per pixel);
-    * the D415's invalid band at the left (``left_band_fraction`` of the width)
-      and ``right_invalid_cols`` columns at the right.
+      ``big_hole_fraction`` of the image (glare, textureless patches);
+    * with the colour image: dark (luminance < ``dark_level``) and saturated
+      (> ``bright_level``) pixels lose their depth with probability ``glare_dropout``;
+    * speckle dropouts that grow with range (probability
+      ``far_dropout * (z / max_range_m)**2`` per pixel).
 
     Pixel sizes are for a 320-wide image and scale with the width.
     """
 
     baseline_m: float = 0.055
-    subpixel: float = 0.08
+    subpixel: float = 0.28
     native_width: int = 1280
     native_hfov_deg: float = 65.0
     quantum_m: float = 0.001
     min_range_m: float = 0.3
     max_range_m: float = DEFAULT_MAX_RANGE_M
-    hole_fraction: float = 0.006
+    hole_fraction: float = 0.015
     hole_size_px: float = 5.0
-    big_hole_fraction: float = 0.004
+    big_hole_fraction: float = 0.02
     big_hole_size_px: float = 16.0
-    far_dropout: float = 0.08
-    left_band_fraction: float = 0.04
-    right_invalid_cols: int = 2
+    far_dropout: float = 0.5
+    left_band_fraction: float = 0.008
+    right_band_fraction: float = 0.028
+    bottom_band_fraction: float = 0.033
+    stereo_occlusion: bool = True
+    flying_fraction: float = 0.5
+    flying_edge_ratio: float = 1.15
+    dark_level: float = 0.06
+    bright_level: float = 0.97
+    glare_dropout: float = 0.7
 
     @property
     def native_focal_px(self) -> float:
@@ -94,29 +116,80 @@ class DepthNoise:
         """Standard deviation in metres of a reading at true depth ``z`` metres."""
         return np.square(z) * (self.subpixel / (self.native_focal_px * self.baseline_m))
 
-    def left_band_px(self, width: int) -> int:
-        return int(round(self.left_band_fraction * width))
+    def disparity_px(self, z: np.ndarray | float, width: int) -> np.ndarray | float:
+        """The stereo disparity of depth ``z`` in pixels of a ``width``-wide image."""
+        with np.errstate(divide="ignore"):
+            return self.native_focal_px * self.baseline_m / np.maximum(z, 1e-6) * (width / self.native_width)
 
-    def apply(self, depth: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        """Noisy float32 depth in metres (0 = none) from a true depth image (0 = nothing there)."""
+    def left_band_px(self, width: int) -> int:
+        """Columns at the left that never have depth (surfaces at the far range also need a match)."""
+        far = float(self.disparity_px(self.max_range_m, width))
+        return int(math.ceil(max(self.left_band_fraction * width, far)))
+
+    def right_band_px(self, width: int) -> int:
+        return int(round(self.right_band_fraction * width))
+
+    def apply(self, depth: np.ndarray, rng: np.random.Generator, image: np.ndarray | None = None) -> np.ndarray:
+        """Noisy float32 depth in metres (0 = none) from a true depth image (0 = nothing there).
+
+        ``image`` (the (H, W, 3) BGR colour image, uint8 or 0..255 floats) adds the
+        dark and glare dropouts.
+        """
         z = np.asarray(depth, dtype=np.float32)
         h, w = z.shape
         valid = z > 0
         noise = rng.standard_normal(z.shape, dtype=np.float32)
         out = z + noise * self.sigma(z).astype(np.float32)
+        if self.flying_fraction > 0:
+            out = self._flying(z, valid, out, rng)
         if self.quantum_m > 0:
             out = np.round(out * np.float32(1.0 / self.quantum_m)) * np.float32(self.quantum_m)
         valid &= (out >= self.min_range_m) & (out <= self.max_range_m)
         for fraction, size_px in ((self.hole_fraction, self.hole_size_px),
                                   (self.big_hole_fraction, self.big_hole_size_px)):
-            valid &= ~_blobs((h, w), fraction, size_px * w / REFERENCE_WIDTH, rng)
+            if fraction > 0:
+                valid &= ~_blobs((h, w), fraction, size_px * w / REFERENCE_WIDTH, rng)
         if self.far_dropout > 0:
             p_drop = np.float32(self.far_dropout / self.max_range_m ** 2) * z * z
             valid &= rng.random(z.shape, dtype=np.float32) >= p_drop
+        if image is not None and self.glare_dropout > 0:
+            grey = cv2.cvtColor(np.clip(np.asarray(image, dtype=np.float32), 0, 255), cv2.COLOR_BGR2GRAY) / 255.0
+            glare = (grey < self.dark_level) | (grey > self.bright_level)
+            valid &= ~(glare & (rng.random(z.shape, dtype=np.float32) < self.glare_dropout))
+        if self.stereo_occlusion:
+            valid &= ~self._occluded(z, w)
         valid[:, : self.left_band_px(w)] = False
-        if self.right_invalid_cols > 0:
-            valid[:, w - self.right_invalid_cols:] = False
+        right = self.right_band_px(w)
+        if right > 0:
+            valid[:, w - right:] = False
+        bottom = int(round(self.bottom_band_fraction * h))
+        if bottom > 0:
+            valid[h - bottom:, :] = False
         return np.where(valid, out, np.float32(0.0)).astype(np.float32)
+
+    def _flying(self, z: np.ndarray, valid: np.ndarray, out: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """Edge pixels that read a depth between the near and the far surface around them."""
+        big = np.float32(1e6)
+        zz = np.where(valid, z, big)
+        kernel = np.ones((3, 3), np.uint8)
+        near = cv2.erode(zz, kernel)
+        far = cv2.dilate(np.where(valid, z, np.float32(0.0)), kernel)
+        edge = valid & (far > near * np.float32(self.flying_edge_ratio)) & (near < big)
+        edge &= rng.random(z.shape, dtype=np.float32) < self.flying_fraction
+        mix = rng.random(z.shape, dtype=np.float32)
+        return np.where(edge, near + mix * (far - near), out)
+
+    def _occluded(self, z: np.ndarray, width: int) -> np.ndarray:
+        """Pixels the right imager cannot see: their match lies left of its image (u < d(z)), or a nearer
+        surface lies within the disparity difference to their right: some u + s (s > 0) holds a
+        surface at z_f with ``s < d(z_f) - d(z_b)``, ``d`` the disparity in pixels.
+        """
+        d = np.where(z > 0, self.disparity_px(z, width), np.float32(0.0)).astype(np.float32)
+        max_shift = int(math.ceil(float(self.disparity_px(self.min_range_m, width))))
+        hidden = np.arange(width, dtype=np.float32)[None, :] < d  # the match would lie left of the image
+        for s in range(1, min(max_shift, width - 1) + 1):
+            hidden[:, :-s] |= d[:, s:] - d[:, :-s] > s
+        return hidden
 
 
 # --------------------------------------------------------------------------- colour

@@ -174,7 +174,7 @@ class Renderer:
 
         depth_true = np.where(t <= settings.max_range_m, t, np.float32(0.0)).astype(np.float32)
         if settings.depth_noise is not None:
-            depth = settings.depth_noise.apply(depth_true, rng)
+            depth = settings.depth_noise.apply(depth_true, rng, image=image)
         else:
             depth = depth_true.copy()
         return Rendering(image=image, depth=depth, depth_true=depth_true, label=label.reshape(h, w),

@@ -17,7 +17,7 @@ import numpy as np
 from .scene import World
 from .shapes import Box, Cylinder, FloorRegion, Obstacle
 
-SCENE_KINDS = ("indoor_room", "corridor", "plaza", "sidewalk")
+SCENE_KINDS = ("indoor_room", "corridor", "plaza", "sidewalk", "clutter")
 
 WALL_COLOURS = [(0.80, 0.86, 0.90), (0.88, 0.88, 0.86), (0.70, 0.80, 0.85), (0.86, 0.80, 0.72),
                 (0.78, 0.78, 0.78), (0.72, 0.84, 0.80)]
@@ -114,6 +114,24 @@ class _Builder:
             return Cylinder(x, y, float(self.rng.uniform(0.05, 0.25)), h, col, "anomaly")
         return Box(x, y, float(self.rng.uniform(0.12, 0.6)), float(self.rng.uniform(0.08, 0.4)), h,
                    float(self.rng.uniform(-math.pi, math.pi)), col, "anomaly")
+
+
+    def person(self, x: float, y: float) -> Cylinder:
+        """A standing person: 0.2-0.3 m radius, 1.5-1.9 m tall, in clothing colours."""
+        col = self.pick([(0.15, 0.15, 0.18), (0.45, 0.25, 0.20), (0.20, 0.30, 0.55), (0.70, 0.70, 0.72),
+                         (0.25, 0.45, 0.30), (0.15, 0.20, 0.60)])
+        return Cylinder(x, y, float(self.rng.uniform(0.2, 0.3)), float(self.rng.uniform(1.5, 1.9)), col, "person")
+
+    def cone(self, x: float, y: float) -> Cylinder:
+        """A traffic cone or a bollard cover: 0.3-0.75 m high, orange or red."""
+        col = self.pick([(0.10, 0.40, 0.95), (0.15, 0.25, 0.85), (0.10, 0.55, 0.95)])
+        return Cylinder(x, y, float(self.rng.uniform(0.12, 0.2)), float(self.rng.uniform(0.3, 0.75)), col, "cone")
+
+    def brick_row(self, x: float, y: float) -> Box:
+        """A row of bricks or a low barrier across the way: 0.6-2.5 m long, 6-15 cm high."""
+        col = self.pick([(0.25, 0.30, 0.65), (0.30, 0.35, 0.55), (0.55, 0.55, 0.52), (0.20, 0.25, 0.45)])
+        return Box(x, y, float(self.rng.uniform(0.6, 2.5)), float(self.rng.uniform(0.1, 0.25)),
+                   float(self.rng.uniform(0.06, 0.15)), float(self.rng.uniform(-math.pi, math.pi)), col, "anomaly")
 
 
 def _region_point(region: FloorRegion, lx: float, ly: float) -> tuple[float, float]:
@@ -406,6 +424,8 @@ def plaza(rng: np.random.Generator) -> World:
     b.scatter(lambda x, y: Cylinder(x, y, float(rng.uniform(0.2, 0.3)), float(rng.uniform(0.8, 1.0)),
                                     (0.2, 0.4, 0.2), "bin"), int(rng.integers(0, 3)), 1.0, inner)
     b.scatter(b.anomaly, int(rng.integers(3, 9)), 0.8, inner, drivable_only=True)
+    b.scatter(b.person, int(rng.integers(0, 4)), 0.9, inner)
+    b.scatter(b.cone, int(rng.integers(0, 3)), 0.85, inner, drivable_only=True)
 
     base = FloorRegion(0.0, 0.0, math.inf, math.inf, False, "asphalt", ASPHALT, 1.0)
     m = road_w + 0.5
@@ -467,6 +487,8 @@ def sidewalk(rng: np.random.Generator) -> World:
                   wall_gap=0.0)
     inner = FloorRegion(0.0, w / 2, length - 1.0, w - 0.2, True)
     b.scatter(b.anomaly, int(rng.integers(2, 7)), 0.8, inner, drivable_only=True)
+    b.scatter(b.person, int(rng.integers(0, 3)), 0.9, inner)
+    b.scatter(b.cone, int(rng.integers(0, 2)), 0.85, inner, drivable_only=True)
 
     base = FloorRegion(0.0, 0.0, math.inf, math.inf, False, "asphalt", ASPHALT, 1.0)
     bounds = (-length / 2, -0.3 - road_w - w - 0.5, length / 2, w + verge + 1.5)
@@ -474,7 +496,45 @@ def sidewalk(rng: np.random.Generator) -> World:
                  sky_colour=b.pick(SKIES), light_direction=_sun(rng), spawn=(walk,))
 
 
-GENERATORS = {"indoor_room": indoor_room, "corridor": corridor, "plaza": plaza, "sidewalk": sidewalk}
+def clutter(rng: np.random.Generator) -> World:
+    """A paved campus walkway like the wheelchair's real frames: pillars, benches and a dense scatter of people,
+    cones, bags, boxes, bottles and rows of bricks, spaced so that a wheelchair can always pass between them."""
+    b = _Builder(rng)
+    sx, sy = float(rng.uniform(14.0, 24.0)), float(rng.uniform(8.0, 16.0))
+    tex, col, scale = b.pick(PAVING)
+    walk = FloorRegion(0.0, 0.0, sx, sy, True, tex, col, scale)
+    b.regions.append(walk)
+    side = FloorRegion(0.0, sy / 2 + 2.0, sx, 4.0, False, "grass", GRASS, 0.3)
+    b.regions.append(side)
+    _buildings_along(b, -sx / 2, -sy / 2 - 0.3, sx / 2, -sy / 2 - 0.3, (0, -1))
+    if rng.random() < 0.6:
+        b.add(Box(0.0, sy / 2 + 4.3, sx, 0.6, float(rng.uniform(1.0, 1.6)), 0.0, (0.15, 0.38, 0.2), "hedge"))
+    else:
+        _buildings_along(b, -sx / 2, sy / 2 + 4.0, sx / 2, sy / 2 + 4.0, (0, 1))
+    inner = FloorRegion(0.0, 0.0, sx - 1.0, sy - 1.0, True)
+    if rng.random() < 0.6:  # a colonnade: square pillars in a row
+        px, step = float(rng.uniform(-sx / 2 + 1.5, -sx / 2 + 4.0)), float(rng.uniform(3.0, 5.0))
+        py, w = float(rng.uniform(-sy / 4, sy / 4)), float(rng.uniform(0.4, 0.8))
+        pcol = b.pick([(0.85, 0.86, 0.86), (0.7, 0.72, 0.74)])
+        while px < sx / 2 - 1.5:
+            b.try_add(Box(px, py, w, w, float(rng.uniform(3.0, 4.5)), 0.0, pcol, "post"), 1.0, inner)
+            px += step
+    b.scatter(lambda x, y: Box(x, y, float(rng.uniform(1.4, 2.4)), float(rng.uniform(0.5, 0.8)), 0.45,
+                               float(rng.choice([0.0, math.pi / 2])), b.pick([(0.75, 0.76, 0.76), (0.3, 0.3, 0.3)]),
+                               "furniture"), int(rng.integers(0, 3)), 1.0, inner)
+    b.scatter(b.person, int(rng.integers(0, 4)), 0.9, inner)
+    b.scatter(b.cone, int(rng.integers(1, 6)), 0.85, inner, drivable_only=True)
+    b.scatter(b.brick_row, int(rng.integers(1, 4)), 0.9, inner, drivable_only=True)
+    b.scatter(b.anomaly, int(rng.integers(4, 12)), 0.85, inner, drivable_only=True)
+
+    base = FloorRegion(0.0, 0.0, math.inf, math.inf, False, "asphalt", ASPHALT, 1.0)
+    return World("clutter", (-sx / 2 - 1.0, -sy / 2 - 1.0, sx / 2 + 1.0, sy / 2 + 6.0), base, tuple(b.regions),
+                 tuple(b.objects), ceiling_height=None, sky_colour=b.pick(SKIES), light_direction=_sun(rng),
+                 spawn=(walk,))
+
+
+GENERATORS = {"indoor_room": indoor_room, "corridor": corridor, "plaza": plaza, "sidewalk": sidewalk,
+              "clutter": clutter}
 
 
 def make_scene(kind: str, rng: np.random.Generator | int) -> World:

@@ -9,13 +9,17 @@ from ...errors import UsageError
 from ...geometry import Intrinsics
 from ...world.scenes import SCENE_KINDS
 
+#: The D415 colour camera at 1280x720 (fx = fy = 911.8 px): 2 atan(640 / 911.8).
+D415_HFOV_DEG = math.degrees(2.0 * math.atan(640.0 / 911.777))
+
 
 @dataclass(frozen=True)
 class SyntheticConfig:
     """What :class:`~s2p2_edge.sources.synthetic.SyntheticSource` renders.
 
     Frame ``i`` is fully determined by ``(seed, i)`` and these fields. Scenes
-    change every ``frames_per_scene`` frames; each scene draws its kind from
+    change every ``frames_per_scene`` frames. The defaults are the wheelchair's
+    D415 (16:9, fx = fy = 912 px at 1280x720) on the mounts its real frames show; each scene draws its kind from
     ``scene_kinds``, a camera mount (height, pitch, roll within the ranges) and a
     cruise speed; each frame adds a small mount wobble (``mount_jitter_deg``,
     standard deviation of pitch and roll) and its own lighting and noise.
@@ -25,14 +29,14 @@ class SyntheticConfig:
 
     seed: int = 0
     width: int = 320
-    height: int = 224
+    height: int = 180  # the D415's 16:9 (1280x720 scaled by 1/4); the runtime resizes it as a camera frame
     fps: float = 30.0
     frames_per_scene: int = 150
     scene_kinds: tuple[str, ...] = SCENE_KINDS
-    hfov_deg: float = 69.0  # D415 colour camera
-    camera_height_m: tuple[float, float] = (0.45, 0.55)
-    camera_pitch_deg: tuple[float, float] = (5.0, 15.0)  # positive looks down
-    camera_roll_deg: float = 2.0  # roll drawn uniformly in +-this
+    hfov_deg: float = D415_HFOV_DEG  # fx = fy = 912 px at 1280x720
+    camera_height_m: tuple[float, float] = (0.50, 0.55)  # the wheelchair's real frames: 0.51-0.54 m
+    camera_pitch_deg: tuple[float, float] = (5.0, 15.0)  # positive looks down; real frames: 5.4-14.4
+    camera_roll_deg: float = 1.5  # roll drawn uniformly in +-this
     mount_jitter_deg: float = 0.2
     speed_mps: tuple[float, float] = (0.4, 1.2)
     robot_radius_m: float = 0.35

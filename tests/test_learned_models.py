@@ -1,0 +1,102 @@
+"""The embedded learned planners plan from their images: outputs that follow the scene, an image-blind
+ablation that changes them, and no block of units dead."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from s2p2_edge.engine import EngineConfig
+from s2p2_edge.geometry import Pose2D
+from s2p2_edge.planner import LearnedPlanner
+from s2p2_edge.sources import make_source, read_frames
+from s2p2_edge.sources.synthetic import SyntheticConfig, SyntheticSource
+
+REPO = Path(__file__).resolve().parents[1]
+MODELS = REPO / "models"
+GOAL = Pose2D(4.0, 0.0, 0.0)
+
+
+def _planner(kind: str) -> LearnedPlanner:
+    return LearnedPlanner(str(MODELS / f"{kind}_small.onnx"), engine=EngineConfig(providers=("cpu",), threads=1))
+
+
+@pytest.fixture(scope="module")
+def scenes():
+    """Eight synthetic frames, each of another scene (other obstacles, mounts and light)."""
+    with SyntheticSource(SyntheticConfig(seed=5, frames_per_scene=1)) as source:
+        return [source.frame_at(k) for k in range(8)]
+
+
+def _raw(planner: LearnedPlanner, frame, goal: Pose2D = GOAL, blind: dict | None = None) -> np.ndarray:
+    mount = frame.extrinsics
+    _, feeds = planner.preprocess(frame, goal, mount)
+    if blind:
+        feeds = {**feeds, **{k: np.broadcast_to(v, feeds[k].shape).astype(np.float32) for k, v in blind.items()}}
+    return planner.engine.run(feeds)[0][0]
+
+
+def test_i3rs_nodes_for_one_goal_follow_the_scene(scenes):
+    planner = _planner("i3rs")
+    nodes = np.stack([_raw(planner, f) for f in scenes])  # (8, 25, 2)
+    pair = [float(np.linalg.norm(nodes[i] - nodes[j], axis=-1).mean()) for i in range(8) for j in range(i + 1, 8)]
+    assert max(pair) > 0.3 and np.median(pair) > 0.1, pair
+    # the ablation: the same frames with RGB and depth replaced by a mean-grey image and no depth
+    grey = {"rgb": np.zeros((1, 3, 1, 1), np.float32), "depth": np.zeros((1, 1, 1, 1), np.float32)}
+    moved = [float(np.linalg.norm(_raw(planner, f) - _raw(planner, f, blind=grey), axis=-1).mean()) for f in scenes]
+    assert np.median(moved) > 0.1, moved
+    # and the goal still steers it: nodes end near the goal they are asked for
+    for goal in (Pose2D(4.0, 1.5, 0.3), Pose2D(3.0, -1.5, -0.5)):
+        end = _raw(planner, scenes[0], goal)[-1]
+        assert np.hypot(end[0] - goal.x, end[1] - goal.y) < 1.0, (goal, end)
+
+
+def test_e3rs_mask_depends_on_the_rgb(scenes):
+    planner = _planner("e3rs")
+    ious = []
+    for frame in scenes:
+        mask = _raw(planner, frame).argmax(0).astype(bool)
+        blind = _raw(planner, frame, blind={"rgb": np.zeros((1, 3, 1, 1), np.float32)}).argmax(0).astype(bool)
+        ious.append((mask & blind).sum() / max((mask | blind).sum(), 1))
+    assert np.median(ious) < 0.85, ious
+
+
+@pytest.mark.parametrize("kind", ["e3rs", "i3rs"])
+def test_no_block_is_more_than_half_dead(kind, tmp_path):
+    torch = pytest.importorskip("torch", reason="the training extra (torch) is not installed")
+    from models.data import PPGDataset
+    from models.evaluate import evaluate
+    from models.train import load_checkpoint
+
+    data = tmp_path / "ds"
+    r = subprocess.run([sys.executable, "-m", "s2p2_edge", "ppg", "--camera", "synthetic:9", "--scene-frames", 2,
+                        "--frames", 12, "--goals-per-frame", 2, "--input-size", "128x192", "--workers", 1,
+                        "--out", data], capture_output=True, text=True, cwd=REPO, env=dict(os.environ), timeout=300)
+    assert r.returncode == 0, r.stderr
+    model, cfg, _ = load_checkpoint(MODELS / f"{kind}_small.pt")
+    torch.set_num_threads(1)
+    result = evaluate(model, kind, PPGDataset(data, "all", planned_only=False), "cpu", progress_job=None,
+                      dead_units=True)
+    worst = max(result["dead"].items(), key=lambda kv: kv[1])
+    assert worst[1] <= 0.5, worst
+
+
+def test_i3rs_plans_on_real_d415_frames(gmrpd):
+    """On the real frames the nodes differ from frame to frame and from the image-blind ablation."""
+    planner = _planner("i3rs")
+    with make_source(f"dir:{gmrpd}") as source:
+        frames = list(read_frames(source))
+    from s2p2_edge.planner import frame_mounting
+
+    nodes = []
+    for frame in frames:
+        mount = frame_mounting(frame)
+        _, feeds = planner.preprocess(frame, GOAL, mount)
+        nodes.append(planner.engine.run(feeds)[0][0])
+    pair = [float(np.linalg.norm(nodes[i] - nodes[j], axis=-1).mean()) for i in range(3) for j in range(i + 1, 3)]
+    assert max(pair) > 0.1, pair
