@@ -191,12 +191,13 @@ def guarded(planner: PathPlanner, config: BenchConfig) -> GuardedPlanner:
 
 
 def single_stream(planner: GuardedPlanner, frames: list, config: BenchConfig, jsonl: IO[str] | None,
-                  stream: IO[str] | None) -> tuple[FrameProfiler, int, float]:
-    """Untimed warm-up, then ``config.frames`` plans one after another; returns (profiler, valid paths, wall s)."""
+                  stream: IO[str] | None) -> tuple[FrameProfiler, int, int, float]:
+    """Untimed warm-up, then ``config.frames`` plans one after another; returns (profiler, valid paths, the
+    planner's own valid paths (not the fallback's), wall s)."""
     for i in range(config.warmup):
         planner.plan(frames[i % len(frames)], config.goal)
     prof = FrameProfiler(capacity=config.frames, jsonl_stream=jsonl, extra={"run": "single_stream"})
-    valid = 0
+    valid = own = 0
     with Progress("bench: single-stream", config.frames, stream=stream) as bar:
         start = time.perf_counter()
         for i in range(config.frames):
@@ -204,10 +205,11 @@ def single_stream(planner: GuardedPlanner, frames: list, config: BenchConfig, js
             plan = planner.plan(frames[i % len(frames)], config.goal)
             elapsed = time.perf_counter() - t
             valid += plan.valid
+            own += plan.valid and not plan.reason  # a reason on a valid plan names the fallback
             prof.record({**plan.timings, "end_to_end": elapsed}, valid=plan.valid)
             bar.update()
         wall = time.perf_counter() - start
-    return prof, valid, wall
+    return prof, valid, own, wall
 
 
 def bare_feeds(planner: LearnedPlanner, frames: list, goal: Pose2D) -> list[dict]:
@@ -330,7 +332,7 @@ def run_benchmark(config: BenchConfig, stream: IO[str] | None = None, jsonl: IO[
     frames, capture, source = capture_frames(config, stream)
     source["capture"] = capture.summary()["capture"]
     try:
-        prof, valid, wall = single_stream(guard, frames, config, jsonl, stream)
+        prof, valid, own, wall = single_stream(guard, frames, config, jsonl, stream)
     finally:
         guard.close()
     stages = prof.summary()
@@ -352,7 +354,7 @@ def run_benchmark(config: BenchConfig, stream: IO[str] | None = None, jsonl: IO[
         "machine": machine_info(), "versions": versions(), "source": source, "stages": stages,
         "single_stream_fps": config.frames / wall if wall > 0 else None, "bare_inference": bare,
         "overhead_ratio": ratio, "tail_ratio": stages["end_to_end"]["p99_ms"] / stages["end_to_end"]["p50_ms"],
-        "pipelined": piped, "paths": {"valid": valid, "frames": config.frames},
+        "pipelined": piped, "paths": {"valid": valid, "planner": own, "frames": config.frames},
         "per_frame": {"end_to_end_ms": (prof.values("end_to_end") * 1e3).round(4).tolist(),
                       "bare_inference_ms": bare_ms},
     }
@@ -385,7 +387,8 @@ def format_table(result: dict) -> str:
     lines.append(f"Ratio: end-to-end p50 / bare inference p50; pipelined FPS / (1 / bare inference p50); "
                  f"end-to-end p99 / p50 = {result['tail_ratio']:.2f}. "
                  f"{cfg['frames']} frames after {cfg['warmup']} warm-up, camera {src['camera']} "
-                 f"{src['width']}x{src['height']}, valid paths {result['paths']['valid']}/{result['paths']['frames']}")
+                 f"{src['width']}x{src['height']}, valid paths {result['paths']['valid']}/{result['paths']['frames']} "
+                 f"({result['paths'].get('planner', 0)} the planner's own, the rest the fallback's)")
     lines.append("")
     head = ["Stage", "p50 (ms)", "p90 (ms)", "p95 (ms)", "p99 (ms)", "max (ms)", "mean (ms)", "FPS"]
     named = [("capture", src["capture"])] + list(stages.items())

@@ -132,10 +132,19 @@ class SafetyMap:
     def cells(self) -> np.ndarray:
         return self.costmap.cells
 
-    def planning_costmap(self) -> Costmap:
-        """The traversable cells as FREE, obstacles OCCUPIED, the rest UNKNOWN: what the fallback plans on."""
+    def planning_costmap(self, margin_m: float = 0.0) -> Costmap:
+        """The traversable cells as FREE, obstacles OCCUPIED, the rest UNKNOWN: what the fallback plans on.
+
+        ``margin_m`` > 0 keeps, beyond the blind zone's depth, only the traversable cells at least that far
+        inside the traversable area: paths planned there leave room to the check's limits (the blind zone's
+        corridor is about as narrow as the robot and stays whole)."""
         cells = np.full(self.grid.shape, UNKNOWN, np.int8)
-        cells[self.traversable] = FREE
+        free = self.traversable
+        if margin_m > 0:
+            r = margin_m / self.grid.resolution
+            inner = cv2.erode(free.astype(np.uint8), disk(r), borderType=cv2.BORDER_CONSTANT, borderValue=0) > 0
+            free = free & (inner | (self.grid.all_centres()[..., 0] <= self.blind_m))
+        cells[free] = FREE
         cells[self.costmap.cells == OCCUPIED] = OCCUPIED
         return Costmap(self.grid, cells)
 

@@ -36,8 +36,8 @@ def cli(*args):
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory):
     out = tmp_path_factory.mktemp("cols") / "ds"
-    r = cli("ppg", "--camera", "synthetic:8", "--frames", 4, "--goals-per-frame", 2, "--input-size", f"{H}x{W}",
-            "--workers", 1, "--out", out)
+    r = cli("ppg", "--camera", "synthetic:8", "--scene-frames", 1, "--frames", 4, "--goals-per-frame", 2,
+            "--input-size", f"{H}x{W}", "--workers", 1, "--out", out)  # four scenes: a mean image unlike each
     assert r.returncode == 0, r.stderr
     return out
 
@@ -121,7 +121,7 @@ def test_a_model_that_uses_its_image_moves_under_the_ablation(dataset, tmp_path)
 
 def test_a_dataset_without_ground_truth_says_so_and_still_reports_the_ablation(tmp_path):
     rec = tmp_path / "run.db3"
-    assert cli("record", "--camera", "synthetic:2", "--frames", 2, "--out", rec).returncode == 0
+    assert cli("record", "--camera", "synthetic:2", "--scene-frames", 1, "--frames", 3, "--out", rec).returncode == 0
     data = tmp_path / "ds"
     r = cli("ppg", "--camera", f"file:{rec}", "--segmentation", "geometric", "--goals-per-frame", 2,
             "--input-size", f"{H}x{W}", "--out", data)

@@ -47,7 +47,7 @@ def test_fine_tuning_on_a_users_own_recording(tmp_path):
     r = cli("ppg", "--camera", f"file:{rec}", "--segmentation", "geometric", "--goals-per-frame", 3,
             "--input-size", "128x192", "--workers", 1, "--out", data)
     assert r.returncode == 0, r.stderr
-    assert "ppg: 8/8 frames" in r.stderr  # progress
+    assert "ppg: 8 frames" in r.stderr  # progress (a recording's length is known only at its end)
     run = tmp_path / "my_i3rs"
     r = cli("train", "--model", "i3rs", "--dataset", data, "--out", run, "--init", SHIPPED["i3rs"], "--epochs", 1,
             "--max-steps-per-epoch", 3, "--batch-size", 2, "--val-samples", 4, "--threads", 1)

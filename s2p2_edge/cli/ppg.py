@@ -39,6 +39,10 @@ def add_parser(sub):
                    help="plan on the runtime safety check's traversable cells (ground seen free in the frame, the "
                         "robot's footprint on it, the blind zone ahead) instead of Algorithm 1's free cells: every "
                         "label is then a path serve publishes")
+    p.add_argument("--label-margin", type=float, default=0.2, metavar="M",
+                   help="with --safe-labels: plan first M metres inside the traversable cells (beyond the blind "
+                        "zone), then, where that finds no path the check accepts, on all of them: labels with room "
+                        "to the check's limits (default: %(default)s; 0: none)")
     p.add_argument("--segmentation", default="label",
                    help="drivable/obstacle pixels from: label (the source's), geometric (depth only) or "
                         "folder:PATH (label PNGs NNNNNN.png by frame number) (default: %(default)s)")
@@ -62,7 +66,13 @@ def _config(args) -> PPGConfig:
     return PPGConfig(width=w, height=h, planner=args.planner, planner_options={"seed": args.seed}
                      if args.planner in ("prm", "rrtstar") else {}, goals_per_frame=args.goals_per_frame,
                      seed=args.seed, costmap=CostmapConfig(), segmentation=seg, goals=_goals(args),
-                     safe_labels=args.safe_labels)
+                     safe_labels=args.safe_labels, label_margin_m=_margin(args))
+
+
+def _margin(args) -> float:
+    if not 0.0 <= args.label_margin <= 1.0:
+        raise UsageError(f"--label-margin takes 0..1 metres, got {args.label_margin}")
+    return args.label_margin
 
 
 def _goals(args) -> GoalSampling:

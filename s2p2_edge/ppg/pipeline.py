@@ -68,6 +68,10 @@ class PPGConfig:
     #: footprint on it, the blind zone ahead; :mod:`s2p2_edge.safety`) instead of Algorithm 1's free
     #: cells, so that every label is a path serve's check accepts and a model learns paths it will publish.
     safe_labels: bool = False
+    #: With ``safe_labels``: plan first this far inside the traversable cells (then, where that finds no
+    #: path the check accepts, on all of them), so that a model's small deviations from a label stay
+    #: inside what the check accepts; A*'s shortest paths otherwise run along the very edge.
+    label_margin_m: float = 0.2
 
     def to_dict(self) -> dict:
         data = asdict(self)
@@ -184,16 +188,21 @@ def run_ppg(frame: Frame, config: PPGConfig, truth_occupancy: np.ndarray | None 
     rng = np.random.default_rng([config.seed, frame.seq if index is None else index])
     goals = sample_goals(build.costmap, frame.intrinsics, extrinsics, config.goals_per_frame, config.goals, rng)
     planner = make_planner(config.planner, max_start_snap_m=config.start_snap_m, **config.planner_options)
-    plan_on = build.costmap
+    plan_on, safety = [build.costmap], None
     if config.safe_labels:
         from ..safety import build_safety_map  # safety builds on the planners, which build on this module
 
-        plan_on = build_safety_map(dataclasses.replace(frame, label=label), extrinsics).planning_costmap()
+        safety = build_safety_map(dataclasses.replace(frame, label=label), extrinsics)
+        margins = (config.label_margin_m, 0.0) if config.label_margin_m > 0 else (0.0,)
+        plan_on = [safety.planning_costmap(m) for m in margins]
     projector = LabelProjector(frame.intrinsics, extrinsics, config.footprint)
     samples, plan_time, label_time = [], 0.0, 0.0
     for goal in goals:
         t = time.perf_counter()
-        result = planner.plan(plan_on, (0.0, 0.0), goal)
+        for costmap in plan_on:
+            result = planner.plan(costmap, (0.0, 0.0), goal)
+            if result.ok and (safety is None or costmap is plan_on[-1] or _passes(safety, result.path)):
+                break
         t_plan = time.perf_counter()
         goal_arr = goal.as_array()
         if result.ok:
@@ -211,6 +220,14 @@ def run_ppg(frame: Frame, config: PPGConfig, truth_occupancy: np.ndarray | None 
     timings = {"segmentation": t1 - t0, **build.timings, "planning": plan_time, "labels": label_time}
     return FrameResult(frame=frame, label=label, extrinsics=extrinsics, build=build, truth=truth, reference=reference, samples=samples,
                        timings=timings)
+
+
+def _passes(safety, path: np.ndarray) -> bool:
+    """Whether a planned path, as its 25 nodes, passes the runtime safety check on ``safety``."""
+    from ..geometry import projected_to_body
+    from ..safety import check_path
+
+    return check_path(safety, projected_to_body(resample_path(path)))[0]
 
 
 def parse_shard(text: str) -> tuple[int, int]:
