@@ -364,9 +364,11 @@ def table(name: str, planner: str, result: dict) -> str:
             lines.append(f"{'ablation':9}{name + ' ' + title + ', mean ' + means:26}{_rate(result['blind_sr'], truth)}"
                          f"{result['blind_tc']:9.3f}{result['blind_samples']:9d}  {diff}")
         if "guarded_sr" in result:
+            published = result["learned_published"]
             lines.append(f"{'guarded':9}{name + ' as serve runs it':26}{_rate(result['guarded_sr'], truth)}"
                          f"{result['guarded_tc']:9.3f}{result['samples']:9d}  learned path published on "
-                         f"{100 * result['learned_published']:.0f}% (the rest: A* fallback or stop)")
+                         + (f"{100 * published:.0f}%" if published == published else "n/a")
+                         + " (the rest: A* fallback or stop)")
         if not truth:
             lines.append("SR cannot be computed: the dataset has no ground-truth costmaps (make it from a synthetic "
                          "source, or from labelled frames with --segmentation geometric or --noise)")

@@ -16,17 +16,18 @@ every node, stays
    when its point on the ground plane projects into the image onto a pixel that is segmented
    drivable and whose depth puts the surface on the ground plane there (height within the D415's
    noise at that range, range consistent with the cell's), at most of five points of the cell and
-   none showing anything else (pixels without depth are tolerated; so are holes of at most two cells
-   without depth whose every neighbour is seen, :attr:`SeenConfig.fill_hole_cells`). A cell behind a nearer surface
+   none showing anything else (pixels without depth are tolerated). A cell behind a nearer surface
    (occluded), with no depth, outside the field of view, or above a drop (a kerb, stairs down:
-   the surface lies below the plane) is not seen. The robot's whole footprint must be on seen
-   ground (:func:`_traversable`: the seen cells shrunk by the robot's radius, ``constrict_m``; the
+   the surface lies below the plane) is not seen, with one exception: a hole of at most two cells
+   that lacks only depth, whose every point is segmented drivable and whose neighbours are all seen
+   (:attr:`SeenConfig.fill_hole_cells`, which says what that accepts). The robot's whole footprint
+   must be on seen ground (:func:`_traversable`: the seen cells shrunk by the robot's radius, ``constrict_m``; the
    robot's own footprint where it stands and the inflated obstacles count as known there);
 4. with one exception, the **blind zone**: the ground just ahead of the robot, out of the camera's
-   view (below the lower edge of the depth's view: the image's, raised by the bottom rows a registered
-   D415 depth stream lacks), no deeper than :func:`blind_zone_m` plus the robot's radius
-   (at most :data:`MAX_BLIND_ZONE_M`) and no wider than the robot plus the field of view's wedge. The
-   path may cross it (never an occupied cell of it) on its way onto seen ground, and may not go back
+   view (below the lower edge of the depth's view: the image's, raised by the bottom rows without any
+   depth, as a registered D415 stream has, up to 3.5 % of the height), no deeper than
+   :func:`blind_zone_m` plus the robot's radius (at most :data:`MAX_BLIND_ZONE_M`) and no wider than
+   the robot plus the field of view's wedge. The path may cross it (never an occupied cell of it) on its way onto seen ground, and may not go back
    into it once it has reached seen ground. The blind-zone ground was in view while the robot drove
    toward it; until serve remembers it (the camera-perception issue), that is an assumption, stated
    here: something low placed there after the camera last saw it, or ground the chair turned onto in
@@ -88,16 +89,20 @@ class SeenConfig:
     range_tol_rel: float = 0.15  # ... or this fraction of the range, whichever is larger
     samples: int = 5  # points looked at per cell (its centre and four around it) ...
     min_good: int = 3  # ... of which this many must show drivable ground, and none anything else
-    #: The bottom rows of the image where the depth stream sees nothing: a D415's depth registered to
-    #: its colour image lacks the bottom 3.2-3.3 % of rows (all three real frames), as the colour camera's
-    #: vertical field of view is the wider. Ground there is as unobservable as below the image: blind zone.
+    #: At most this fraction of the image's rows may count as the depth's bottom band: the bottom rows
+    #: where the depth stream sees nothing (fewer than 2 % of a row's pixels with depth), measured on each
+    #: frame. A D415's depth registered to its colour image lacks the bottom 3.2-3.3 % of rows (all three
+    #: real frames): the colour camera's vertical field of view is the wider. Ground there is as
+    #: unobservable as below the image, so it is blind zone; a source without the band has none.
     depth_bottom_band: float = 0.035
-    #: Holes of at most this many cells (4-connected) with no usable depth (no sample showing anything but
-    #: ground), whose every neighbour is seen ground or blind zone, count as seen: a D415's dropouts leave
-    #: such holes everywhere, and each would cost a footprint-sized disk of the traversable map. Something
-    #: standing there taller than the height tolerance shows on the hole's own samples (its faces) or shades
-    #: the ground behind it (by a cell at 0.8 m for 6 cm, by two at 1.5 m), unless it yields no depth at
-    #: all: a black or mirror-like object, which depth alone cannot see (the camera-perception issue).
+    #: Holes of at most this many cells (4-connected) that are not seen only for want of depth count as
+    #: seen when every neighbour is seen ground or blind zone: every point of the hole is segmented
+    #: drivable (the colour image shows ground there) and none with depth shows anything but ground. A
+    #: D415 drops pixels everywhere (20 % of the near ground on the real frames), and each such hole
+    #: would cost a footprint-sized disk of the traversable map. What this accepts that depth alone
+    #: would refuse: a surface of at most about 0.3 x 0.2 m that returns no depth at all (water, glass,
+    #: a black or mirror-like object or gap) and that the segmentation calls drivable. With depth-only
+    #: (geometric) segmentation, pixels without depth are never drivable, so nothing is filled.
     #: 0 turns this off.
     fill_hole_cells: int = 2
 
@@ -178,8 +183,19 @@ class _SeenGeometry:
     in_view: np.ndarray  # (rows, cols) bool: enough of the cell's samples project into the image
 
 
-@functools.lru_cache(maxsize=8)
-def _seen_geometry(intr: Intrinsics, mount: Extrinsics, grid: GridSpec, config: SeenConfig) -> _SeenGeometry:
+def bottom_band_rows(depth: np.ndarray, config: SeenConfig = SeenConfig()) -> int:
+    """The bottom rows of ``depth`` without depth (< 2 % of each row valid), at most ``config.depth_bottom_band``
+    of the height."""
+    cap = int(math.floor(config.depth_bottom_band * depth.shape[0]))
+    rows = 0
+    while rows < cap and np.count_nonzero(depth[-1 - rows] > 0) < 0.02 * depth.shape[1]:
+        rows += 1
+    return rows
+
+
+@functools.lru_cache(maxsize=16)
+def _seen_geometry(intr: Intrinsics, mount: Extrinsics, grid: GridSpec, config: SeenConfig,
+                   band_rows: int = 0) -> _SeenGeometry:
     res = grid.resolution
     offsets = np.array([[0.0, 0.0], [0.3, 0.3], [0.3, -0.3], [-0.3, 0.3], [-0.3, -0.3]])[:config.samples] * res
     centres = grid.all_centres().reshape(-1, 2)
@@ -187,8 +203,7 @@ def _seen_geometry(intr: Intrinsics, mount: Extrinsics, grid: GridSpec, config: 
     pts = (offsets[:, None, :] + centres[None, :, :]).reshape(-1, 2)
     u, v, _ = project_body_points(projected_to_body(pts), mount, intr)
     with np.errstate(invalid="ignore"):
-        inside = np.isfinite(u) & (u >= 0) & (u <= intr.width - 1) & (v >= 0) & \
-            (v <= intr.height * (1.0 - config.depth_bottom_band) - 1)
+        inside = np.isfinite(u) & (u >= 0) & (u <= intr.width - 1) & (v >= 0) & (v <= intr.height - band_rows - 1)
     ui = np.rint(u[inside]).astype(np.int64)
     vi = np.rint(v[inside]).astype(np.int64)
     ray = camera_to_body(pixels_to_points(ui, vi, np.ones(len(ui)), intr), mount) - mount.translation
@@ -205,23 +220,26 @@ def _seen_geometry(intr: Intrinsics, mount: Extrinsics, grid: GridSpec, config: 
 def seen_ground(frame: Frame, label: np.ndarray, mount: Extrinsics, grid: GridSpec,
                 config: SeenConfig = SeenConfig()) -> tuple[np.ndarray, np.ndarray]:
     """Two (rows, cols) bool masks: the cells whose ground this frame's camera saw free (see the module
-    docstring), and the cells in the camera's view (enough of their points project into the image) where
-    no point shows anything but drivable ground (seen, or without depth)."""
-    geo = _seen_geometry(frame.intrinsics, mount, grid, config)
+    docstring), and the cells in the depth's view (enough of their points project into it) whose every
+    point is segmented drivable and, where it has depth, lies on the ground: the candidates for
+    :attr:`SeenConfig.fill_hole_cells`."""
+    geo = _seen_geometry(frame.intrinsics, mount, grid, config, bottom_band_rows(frame.depth, config))
     d = np.asarray(frame.depth, dtype=np.float64).ravel()[geo.pixel]
     with np.errstate(invalid="ignore"):
         measured = np.isfinite(d) & (d > 0)
         on_ground = (np.abs(mount.height + d * geo.ray_z) <= geo.height_tol) & \
             (np.abs(d * geo.ray_r - geo.r_cell) <= geo.range_tol)
-    good = measured & on_ground & (np.asarray(label).ravel()[geo.pixel] == LABEL_DRIVABLE)
+    drivable = np.asarray(label).ravel()[geo.pixel] == LABEL_DRIVABLE
+    good = measured & on_ground & drivable
     bad = measured & ~good  # a surface off the ground (an occluder, a drop) or not drivable
     n_cells = grid.rows * grid.cols
     # Samples without depth (a D415 drops pixels) are tolerated when most of the cell is seen;
     # one sample that sees something other than drivable ground disqualifies the cell.
     n_good = np.bincount(geo.cell[good], minlength=n_cells)
     any_bad = np.bincount(geo.cell[bad], minlength=n_cells) > 0
+    any_undrivable = np.bincount(geo.cell[~drivable], minlength=n_cells) > 0
     seen = ((n_good >= config.min_good) & ~any_bad).reshape(grid.shape)
-    return seen, geo.in_view & ~any_bad.reshape(grid.shape)
+    return seen, (geo.in_view & ~(any_bad | any_undrivable).reshape(grid.shape))
 
 
 def build_safety_map(frame: Frame, mount: Extrinsics, config: CostmapConfig = SAFETY_COSTMAP,
@@ -233,8 +251,9 @@ def build_safety_map(frame: Frame, mount: Extrinsics, config: CostmapConfig = SA
     costmap = build_costmap(small, label, mount, config).costmap
     grid = costmap.grid
     seen, clear = seen_ground(small, label, mount, grid, seen_config)
-    in_view = _seen_geometry(small.intrinsics, mount, grid, seen_config).in_view
-    depth = min(MAX_BLIND_ZONE_M, blind_zone_m(small.intrinsics, mount, seen_config.depth_bottom_band)
+    band = bottom_band_rows(small.depth, seen_config)
+    in_view = _seen_geometry(small.intrinsics, mount, grid, seen_config, band).in_view
+    depth = min(MAX_BLIND_ZONE_M, blind_zone_m(small.intrinsics, mount, band / small.height)
                 + config.constrict_m + grid.resolution)
     centres = grid.all_centres()
     # The blind zone is what the robot drives into before the camera sees it: out of view, ahead of the robot

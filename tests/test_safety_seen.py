@@ -178,3 +178,83 @@ def test_the_blind_zone_lies_ahead_of_the_robot_not_beside_it():
     wedge = SAFETY_COSTMAP.constrict_m + SAFETY_COSTMAP.resolution_m + centres[:, 0] * math.tan(half_fov)
     assert (np.abs(centres[:, 1]) <= wedge + 1e-9).all()
     assert centres[:, 0].max() <= safety.blind_m and centres[:, 0].min() >= 0.0
+
+
+# ----------------------------------------------------------------- D415 dropouts: small holes, the bottom band
+
+
+def _cell_hole(frame, x0, x1, y0, y1, label=None):
+    """Frame with no depth on the ground patch (and ``label`` there, when given)."""
+    hole = pixels_of(frame, x0, x1, y0, y1)
+    out = replace(frame, depth=np.where(hole, 0.0, frame.depth).astype(np.float32))
+    if label is not None:
+        out = replace(out, label=np.where(hole, label, out.label).astype(np.uint8))
+    return out
+
+
+def test_a_one_cell_dropout_on_drivable_ground_is_filled_and_nothing_more():
+    from s2p2_edge.safety import SeenConfig
+
+    # one 0.1 m cell (2.0-2.1 m ahead, 0-0.1 m left: under the path) without depth, its pixels segmented drivable
+    frame = _cell_hole(flat_ground(), 2.025, 2.075, 0.025, 0.075)
+    assert check_path(build_safety_map(frame, MOUNT), straight(4.0)) == (True, "")
+    off = build_safety_map(frame, MOUNT, seen_config=SeenConfig(fill_hole_cells=0))
+    assert not check_path(off, straight(4.0))[0]
+    # the same hole segmented as an obstacle (colour saw something, depth did not): never filled
+    marked = _cell_hole(flat_ground(), 2.025, 2.075, 0.025, 0.075, label=LABEL_OBSTACLE)
+    ok, reason = check_path(build_safety_map(marked, MOUNT), straight(4.0))
+    assert not ok and "unseen" in reason
+    # nor segmented as anything but drivable ground (depth-only segmentation calls pixels without depth 'other')
+    other = _cell_hole(flat_ground(), 2.025, 2.075, 0.025, 0.075, label=0)
+    assert not check_path(build_safety_map(other, MOUNT), straight(4.0))[0]
+    # three cells in a row are more than a dropout
+    wide = _cell_hole(flat_ground(), 2.025, 2.075, -0.075, 0.175)
+    assert not check_path(build_safety_map(wide, MOUNT), straight(4.0))[0]
+
+
+def test_the_depths_empty_bottom_rows_are_blind_zone_but_only_where_there_is_no_depth():
+    from s2p2_edge.safety import SeenConfig, bottom_band_rows
+
+    frame = flat_ground()
+    assert bottom_band_rows(frame.depth) == 0
+    rows = 7  # 3.1 % of 224, as a registered D415 stream lacks
+    banded = replace(frame, depth=np.concatenate([frame.depth[:-rows], np.zeros((rows, frame.width), np.float32)]))
+    assert bottom_band_rows(banded.depth) == rows
+    deep = build_safety_map(banded, MOUNT)
+    assert deep.blind_m > build_safety_map(frame, MOUNT).blind_m + 0.02  # 7 rows: about 4 cm of ground
+    assert check_path(deep, straight(4.0)) == (True, "")
+    # an empty band taller than a D415's is not blind zone beyond the cap: the rows above it are unseen
+    tall = replace(frame, depth=np.concatenate([frame.depth[:-30], np.zeros((30, frame.width), np.float32)]))
+    assert bottom_band_rows(tall.depth) == int(SeenConfig().depth_bottom_band * frame.height)
+    assert not check_path(build_safety_map(tall, MOUNT), straight(4.0))[0]
+
+
+def test_the_label_margin_keeps_planned_paths_inside_the_traversable_cells():
+    safety = build_safety_map(flat_ground(), MOUNT)
+    plain, inner = safety.planning_costmap(), safety.planning_costmap(0.2)
+    centres = safety.grid.all_centres()
+    beyond = centres[..., 0] > safety.blind_m
+    assert (inner.cells == 0).sum() < (plain.cells == 0).sum()
+    assert not ((inner.cells == 0) & ~(plain.cells == 0)).any()
+    # beyond the blind zone, every margin cell lies 0.2 m inside the traversable area
+    dist = cv2.distanceTransform(np.pad(safety.traversable.astype(np.uint8), 1), cv2.DIST_L2, 5)[1:-1, 1:-1]
+    assert (dist[(inner.cells == 0) & beyond] * safety.grid.resolution >= 0.2 - 1e-6).all()
+
+
+def test_safe_labels_are_paths_the_check_accepts():
+    from s2p2_edge.geometry import projected_to_body
+    from s2p2_edge.ppg.pipeline import PPGConfig, run_ppg
+    from s2p2_edge.sources.synthetic import SyntheticConfig, SyntheticSource
+
+    checked = 0
+    with SyntheticSource(SyntheticConfig(seed=12, frames_per_scene=1)) as source:
+        for k in range(4):
+            result = run_ppg(source.frame_at(k), PPGConfig(width=192, height=128, safe_labels=True, goals_per_frame=4))
+            safety = build_safety_map(replace(result.frame, label=result.label), result.extrinsics)
+            for sample in result.samples:
+                if sample.ok:
+                    assert check_path(safety, projected_to_body(sample.nodes))[0]
+                    checked += 1
+                else:
+                    assert sample.reason
+    assert checked >= 4

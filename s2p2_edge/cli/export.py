@@ -63,6 +63,8 @@ def run(args) -> int:
                          "s2p2-edge ppg at the model's input size)")
     if args.run_folder is not None and Path(args.run_folder).is_file():
         raise UsageError(f"--run takes a run folder; {args.run_folder} is a file (pass it with --checkpoint)")
+    if args.release and not Path(args.release).parent.is_dir():
+        raise UsageError(f"--release: folder {Path(args.release).parent} does not exist")
     onnx_export = import_export()
     result = onnx_export.export_checkpoint(
         args.run_folder if args.run_folder is not None else args.checkpoint, args.out, precision=args.precision,

@@ -93,6 +93,8 @@ def run(args) -> int:
     if args.init:
         shape = _init_shape(train, args)
     asked = {k: getattr(args, k) for k in ("depth", "width", "modality", "head") if getattr(args, k) is not None}
+    if args.init and args.visual_relu and not shape["visual_relu"]:
+        asked["visual_relu"] = True
     if args.init and any(shape[k] != v for k, v in asked.items()):
         raise UsageError(f"--init {args.init} is a {shape} network; leave out the flags that differ from it "
                          f"(asked: {asked})")

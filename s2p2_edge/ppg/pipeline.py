@@ -201,8 +201,12 @@ def run_ppg(frame: Frame, config: PPGConfig, truth_occupancy: np.ndarray | None 
         t = time.perf_counter()
         for costmap in plan_on:
             result = planner.plan(costmap, (0.0, 0.0), goal)
-            if result.ok and (safety is None or costmap is plan_on[-1] or _passes(safety, result.path)):
+            passed = result.ok and (safety is None or _passes(safety, result.path))
+            if passed:
                 break
+        if result.ok and not passed:  # never a label serve's check refuses
+            result = dataclasses.replace(result, ok=False, path=np.zeros((0, 2)), cost=math.inf,
+                                         reason="the path fails the safety check")
         t_plan = time.perf_counter()
         goal_arr = goal.as_array()
         if result.ok:
