@@ -92,7 +92,6 @@ def test_eval_prints_and_writes_the_four_rows_for_the_embedded_i3rs(dataset, tmp
     result = json.loads(out.read_text())
     rows = {row["row"]: row for row in result["rows"]}
     assert list(rows) == ["oracle", "teacher", "model", "ablation", "guarded"]
-    # serve's check passes the learned path or replaces it: never a worse-than-the-check path
     assert 0.0 <= rows["guarded"]["learned_published"] <= 1.0
     assert {row["samples"] for row in rows.values()} == {8}
     assert rows["oracle"]["sr"] >= rows["teacher"]["sr"] - 0.15  # PPG on the truth vs on perception
@@ -133,3 +132,28 @@ def test_a_dataset_without_ground_truth_says_so_and_still_reports_the_ablation(t
     rows = {row["row"]: row for row in json.loads(out.read_text())["rows"]}
     assert rows["oracle"]["sr"] is None and rows["model"]["sr"] is None
     assert rows["ablation"]["node_diff_m"] > 0.05
+
+
+def test_published_means_the_learned_path_passed_this_frames_check(dataset, tmp_path):
+    """A model that drives straight at every goal: the guarded row counts as published exactly the samples
+    whose straight path the frame's safety check accepts, recomputed here from the dataset."""
+    from s2p2_edge.evaluation import _runtime_frame, split_frames
+    from s2p2_edge.geometry import Pose2D
+    from s2p2_edge.ppg import dataset as ds
+    from s2p2_edge.safety import build_safety_map, check_path
+
+    planner = _planner(rgb_i3rs(tmp_path / "straight.onnx", gain=0.0))
+    result = evaluate_planner(planner, dataset, "all", ablation=False)
+    passed = total = 0
+    for entry in split_frames(ds.read_manifest(dataset), "all"):
+        stored = ds.read_frame(dataset, entry["index"])
+        frame = _runtime_frame(stored, entry["index"])
+        safety = build_safety_map(frame, stored.extrinsics)
+        for k in range(entry["samples"]):
+            goal = Pose2D(*ds.read_sample(dataset, entry["index"], k).goal)
+            path = planner.plan(frame, goal).path
+            passed += bool(path.ok and check_path(safety, path.points)[0])
+            total += 1
+    assert total == result["samples"] == 8
+    assert result["learned_published"] == pytest.approx(passed / total)
+    assert 0 < passed < total  # some straight paths cross obstacles or unseen ground on these four scenes

@@ -100,6 +100,17 @@ def test_split_proportions():
         assert abs(splits.count(name) / len(splits) - share) < 0.02
 
 
+def test_split_groups_keep_a_scene_on_one_side():
+    """--split-group N: every N consecutive frames (a synthetic scene, seconds of a recording) share a split,
+    in the same proportions, so near-duplicates are never both trained on and tested on."""
+    splits = [ds.split_of(i, 0, 10) for i in range(50000)]
+    for g in range(0, 50000, 10):
+        assert len(set(splits[g:g + 10])) == 1
+    for name, share in ds.SPLITS:
+        assert abs(splits.count(name) / len(splits) - share) < 0.03
+    assert [ds.split_of(i, 0, 1) for i in range(100)] == [ds.split_of(i, 0) for i in range(100)]
+
+
 def test_eval_ppg_prints_table_ii(dataset, tmp_path):
     out = tmp_path / "eval.json"
     r = cli("eval-ppg", "--dataset", dataset, "--split", "all", "--planners", "astar,jps", "--json", out)

@@ -43,6 +43,10 @@ def add_parser(sub):
                    help="with --safe-labels: plan first M metres inside the traversable cells (beyond the blind "
                         "zone), then, where that finds no path the check accepts, on all of them: labels with room "
                         "to the check's limits (default: %(default)s; 0: none)")
+    p.add_argument("--split-group", type=positive_int, default=1, metavar="N",
+                   help="every N consecutive frames share a split: a synthetic source's --scene-frames, or about 150 "
+                        "(five seconds) for a recording, so that near-duplicate frames are never both trained on "
+                        "and tested on (default: 1, by frame)")
     p.add_argument("--segmentation", default="label",
                    help="drivable/obstacle pixels from: label (the source's), geometric (depth only) or "
                         "folder:PATH (label PNGs NNNNNN.png by frame number) (default: %(default)s)")
@@ -66,7 +70,7 @@ def _config(args) -> PPGConfig:
     return PPGConfig(width=w, height=h, planner=args.planner, planner_options={"seed": args.seed}
                      if args.planner in ("prm", "rrtstar") else {}, goals_per_frame=args.goals_per_frame,
                      seed=args.seed, costmap=CostmapConfig(), segmentation=seg, goals=_goals(args),
-                     safe_labels=args.safe_labels, label_margin_m=_margin(args))
+                     safe_labels=args.safe_labels, label_margin_m=_margin(args), split_group=args.split_group)
 
 
 def _margin(args) -> float:

@@ -30,7 +30,8 @@ def add_parser(sub):
     p.add_argument("--weight-decay", type=float, default=0.0)
     p.add_argument("--warmup-steps", type=int, default=0, help="linear learning-rate warm-up over this many steps")
     p.add_argument("--lr-schedule", choices=["cosine", "constant"], default="cosine",
-                   help="cosine (default: down to 1/20 of --lr by the last epoch) or constant")
+                   help="cosine (default: down to 1/20 of --lr by the last epoch; it spans --epochs, so resume with "
+                        "the same --epochs) or constant")
     p.add_argument("--init", metavar="CHECKPOINT",
                    help="fine-tune: start from these weights (a shipped models/*.pt or a run folder); the network's "
                         "shape (depth, width, modality, head) comes from the checkpoint")

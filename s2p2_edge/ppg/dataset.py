@@ -39,8 +39,11 @@ SPLITS = (("train", 0.6), ("val", 0.2), ("test", 0.2))
 FORMAT_VERSION = 1
 
 
-def split_of(index: int, seed: int) -> str:
-    h = int.from_bytes(hashlib.sha256(f"{seed}:{index}".encode()).digest()[:8], "little") / 2.0**64
+def split_of(index: int, seed: int, group: int = 1) -> str:
+    """The split of frame ``index``: every ``group`` consecutive frames share one (near-duplicate frames of
+    one scene or a few seconds of a recording then never sit on both sides of train and test)."""
+    key = f"{seed}:{index}" if group <= 1 else f"{seed}:g{group}:{index // group}"
+    h = int.from_bytes(hashlib.sha256(key.encode()).digest()[:8], "little") / 2.0**64
     edge = 0.0
     for name, share in SPLITS:
         edge += share
@@ -152,10 +155,11 @@ def read_sample(root: Path, index: int, k: int) -> StoredSample:
 def write_manifest(root: Path, config: dict, source: str, seed: int) -> dict:
     """Rebuild the manifest from the files on disk (so shards and resumed runs all count)."""
     frames, camera = [], None
+    group = int(config.get("split_group", 1) or 1)
     for path in sorted((root / "frames").glob("*.npz")):
         index = int(path.stem)
         meta = json.loads(path.with_suffix(".json").read_text())
-        frames.append({"index": index, "split": split_of(index, seed), "samples": len(meta["planned"]),
+        frames.append({"index": index, "split": split_of(index, seed, group), "samples": len(meta["planned"]),
                        "planned": sum(meta["planned"]), "seq": meta["seq"], "extrinsics": meta["extrinsics"]})
         camera = meta["intrinsics"]
     counts = {name: sum(f["samples"] for f in frames if f["split"] == name) for name, _ in SPLITS}

@@ -72,6 +72,8 @@ class PPGConfig:
     #: path the check accepts, on all of them), so that a model's small deviations from a label stay
     #: inside what the check accepts; A*'s shortest paths otherwise run along the very edge.
     label_margin_m: float = 0.2
+    #: Consecutive frames that share a split (train/val/test); see :func:`~s2p2_edge.ppg.dataset.split_of`.
+    split_group: int = 1
 
     def to_dict(self) -> dict:
         data = asdict(self)
