@@ -18,8 +18,8 @@ from .ppg.path import resample_path
 from .ppg.planners import make_planner
 from .ppg.rcm import RCMConfig, rcm_costmap
 from .preprocess import depth_tensor, rgb_tensor
-from .safety import GuardedPlanner, build_safety_map
 from .progress import Progress
+from .safety import GuardedPlanner, build_safety_map
 
 TITLES = {"astar": "A*", "jps": "JPS", "rrtstar": "RRT*", "prm": "PRM"}
 #: The paper's column order of planners in Table II.

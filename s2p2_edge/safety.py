@@ -21,15 +21,16 @@ every node, stays
    the surface lies below the plane) is not seen, with one exception: a hole of at most two cells
    that lacks only depth, whose every point is segmented drivable and whose neighbours are all seen
    (:attr:`SeenConfig.fill_hole_cells`, which says what that accepts). The robot's whole footprint
-   must be on seen ground (:func:`_traversable`: the seen cells shrunk by the robot's radius, ``constrict_m``; the
-   robot's own footprint where it stands and the inflated obstacles count as known there);
+   must be on seen ground (:func:`_traversable`: the seen cells shrunk by the robot's radius,
+   ``constrict_m``; the robot's own footprint where it stands and the inflated obstacles count as
+   known there);
 4. with one exception, the **blind zone**: the ground just ahead of the robot, out of the camera's
    view (below the lower edge of the depth's view: the image's, raised by the bottom rows without any
    depth, as a registered D415 stream has, up to 3.5 % of the height), no deeper than
    :func:`blind_zone_m` plus the robot's radius (at most :data:`MAX_BLIND_ZONE_M`) and no wider than
-   the robot plus the field of view's wedge. The path may cross it (never an occupied cell of it) on its way onto seen ground, and may not go back
-   into it once it has reached seen ground. The blind-zone ground was in view while the robot drove
-   toward it; until serve remembers it (the camera-perception issue), that is an assumption, stated
+   the robot plus the field of view's wedge. The path may cross it (never an occupied cell of it) on
+   its way onto seen ground, and may not go back into it once it has reached seen ground. The
+   blind-zone ground was in view while the robot drove toward it; until serve remembers it (the camera-perception issue), that is an assumption, stated
    here: something low placed there after the camera last saw it, or ground the chair turned onto in
    place, is not checked.
 

@@ -76,7 +76,8 @@ def test_no_block_is_more_than_half_dead(kind, tmp_path):
     data = tmp_path / "ds"
     args = ["ppg", "--camera", "synthetic:9", "--scene-frames", 2, "--frames", 12, "--goals-per-frame", 2,
             "--input-size", "128x192", "--workers", 1, "--out", data]
-    r = subprocess.run([sys.executable, "-m", "s2p2_edge", *map(str, args)], capture_output=True, text=True, cwd=REPO, env=dict(os.environ), timeout=300)
+    r = subprocess.run([sys.executable, "-m", "s2p2_edge", *map(str, args)], capture_output=True, text=True,
+                       cwd=REPO, env=dict(os.environ), timeout=300)
     assert r.returncode == 0, r.stderr
     model, cfg, _ = load_checkpoint(MODELS / f"{kind}_small.pt")
     torch.set_num_threads(1)

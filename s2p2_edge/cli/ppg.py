@@ -38,7 +38,7 @@ def add_parser(sub):
     p.add_argument("--safe-labels", action="store_true",
                    help="plan on the runtime safety check's traversable cells (ground seen free in the frame, the "
                         "robot's footprint on it, the blind zone ahead) instead of Algorithm 1's free cells: every "
-                        "label is then a path serve publishes")
+                        "label is then a path serve's check accepts on the frame as PPG saw it (others are dropped)")
     p.add_argument("--label-margin", type=float, default=0.2, metavar="M",
                    help="with --safe-labels: plan first M metres inside the traversable cells (beyond the blind "
                         "zone), then, where that finds no path the check accepts, on all of them: labels with room "

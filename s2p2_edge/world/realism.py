@@ -73,7 +73,8 @@ def frame_stats(frame: Frame, min_points: int = 200) -> FrameStats:
     valid = valid_depth(depth)
     drivable = frame.label == LABEL_DRIVABLE
     if int((drivable & valid).sum()) < min_points:
-        raise GeometryError(f"frame {frame.seq}: too little drivable ground with depth ({int((drivable & valid).sum())})")
+        count = int((drivable & valid).sum())
+        raise GeometryError(f"frame {frame.seq}: too little drivable ground with depth ({count})")
     plane = estimate_ground_plane(depth, frame.intrinsics, mask=drivable, max_range=7.0)
     invalid_cols = (~valid).mean(axis=0)
     w = frame.width
@@ -100,7 +101,7 @@ def frame_stats(frame: Frame, min_points: int = 200) -> FrameStats:
         zc = float(np.median(z[sel]))
         sigmas.append(sigma_h * zc / plane.height)
         zs.append((zc, sigmas[-1]))
-    # Least squares through the origin of sigma = k z^2, weighting the bins alike in relative terms.
+    # sigma = k z^2: the median over the bins of sigma / z^2 (each bin counts alike, in relative terms).
     noise_k = float(np.median([s / zc ** 2 for zc, s in zs])) if zs else float("nan")
     return FrameStats(
         invalid_fraction=float((~valid).mean()),
