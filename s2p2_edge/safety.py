@@ -219,12 +219,15 @@ def _seen_geometry(intr: Intrinsics, mount: Extrinsics, grid: GridSpec, config: 
 
 
 def seen_ground(frame: Frame, label: np.ndarray, mount: Extrinsics, grid: GridSpec,
-                config: SeenConfig = SeenConfig()) -> tuple[np.ndarray, np.ndarray]:
-    """Two (rows, cols) bool masks: the cells whose ground this frame's camera saw free (see the module
-    docstring), and the cells in the depth's view (enough of their points project into it) whose every
-    point is segmented drivable and, where it has depth, lies on the ground: the candidates for
-    :attr:`SeenConfig.fill_hole_cells`."""
-    geo = _seen_geometry(frame.intrinsics, mount, grid, config, bottom_band_rows(frame.depth, config))
+                config: SeenConfig = SeenConfig(), band_rows: int | None = None
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Three (rows, cols) bool masks: the cells whose ground this frame's camera saw free (see the module
+    docstring); the cells in the depth's view (enough of their points project into it, above the depth's
+    empty bottom rows); and those of them whose every point is segmented drivable and, where it has depth,
+    lies on the ground: the candidates for :attr:`SeenConfig.fill_hole_cells`. ``band_rows``: the depth's
+    empty bottom rows (:func:`bottom_band_rows` of the frame when left out)."""
+    band_rows = bottom_band_rows(frame.depth, config) if band_rows is None else band_rows
+    geo = _seen_geometry(frame.intrinsics, mount, grid, config, band_rows)
     d = np.asarray(frame.depth, dtype=np.float64).ravel()[geo.pixel]
     with np.errstate(invalid="ignore"):
         measured = np.isfinite(d) & (d > 0)
@@ -240,7 +243,7 @@ def seen_ground(frame: Frame, label: np.ndarray, mount: Extrinsics, grid: GridSp
     any_bad = np.bincount(geo.cell[bad], minlength=n_cells) > 0
     any_undrivable = np.bincount(geo.cell[~drivable], minlength=n_cells) > 0
     seen = ((n_good >= config.min_good) & ~any_bad).reshape(grid.shape)
-    return seen, (geo.in_view & ~(any_bad | any_undrivable).reshape(grid.shape))
+    return seen, geo.in_view, geo.in_view & ~(any_bad | any_undrivable).reshape(grid.shape)
 
 
 def build_safety_map(frame: Frame, mount: Extrinsics, config: CostmapConfig = SAFETY_COSTMAP,
@@ -251,9 +254,8 @@ def build_safety_map(frame: Frame, mount: Extrinsics, config: CostmapConfig = SA
     label = segment(small, SegmentationConfig(origin=origin), mount)
     costmap = build_costmap(small, label, mount, config).costmap
     grid = costmap.grid
-    seen, clear = seen_ground(small, label, mount, grid, seen_config)
     band = bottom_band_rows(small.depth, seen_config)
-    in_view = _seen_geometry(small.intrinsics, mount, grid, seen_config, band).in_view
+    seen, in_view, clear = seen_ground(small, label, mount, grid, seen_config, band)
     depth = min(MAX_BLIND_ZONE_M, blind_zone_m(small.intrinsics, mount, band / small.height)
                 + config.constrict_m + grid.resolution)
     centres = grid.all_centres()

@@ -26,7 +26,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from ..frame import LABEL_DRIVABLE, Frame
-from ..geometry import GeometryError, depth_to_point_cloud, estimate_ground_plane, valid_depth
+from ..geometry import GeometryError, depth_to_point_cloud, estimate_ground_plane, ground_under_pixels, valid_depth
 
 #: Distance bins (metres along the optical axis) of the noise and invalid-ground measures.
 RANGE_BINS = ((0.5, 1.5), (1.5, 2.5), (2.5, 3.5), (3.5, 5.0), (5.0, 7.0))
@@ -72,20 +72,18 @@ def frame_stats(frame: Frame, min_points: int = 200) -> FrameStats:
     depth = frame.depth
     valid = valid_depth(depth)
     drivable = frame.label == LABEL_DRIVABLE
-    if int((drivable & valid).sum()) < min_points:
-        count = int((drivable & valid).sum())
+    count = int((drivable & valid).sum())
+    if count < min_points:
         raise GeometryError(f"frame {frame.seq}: too little drivable ground with depth ({count})")
     plane = estimate_ground_plane(depth, frame.intrinsics, mask=drivable, max_range=7.0)
     invalid_cols = (~valid).mean(axis=0)
     w = frame.width
 
-    # Where each drivable pixel's ray meets the plane: n . (t r) = -height.
-    rays = frame.intrinsics.rays()
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t_plane = -plane.height / (rays @ plane.normal)
-    hits = drivable & np.isfinite(t_plane) & (t_plane > 0)
+    # Where each drivable pixel's ray meets the fitted plane (camera depth; 0 beyond the last bin).
+    _, t_plane = ground_under_pixels(frame.intrinsics, plane.to_extrinsics(), max_range=RANGE_BINS[-1][1])
+    hits = drivable & (t_plane > 0)
     near = hits & (t_plane < NEAR_GROUND_M)
-    far = hits & (t_plane >= NEAR_GROUND_M) & (t_plane < RANGE_BINS[-1][1])
+    far = hits & (t_plane >= NEAR_GROUND_M)
 
     cloud = depth_to_point_cloud(depth, frame.intrinsics, mask=drivable, max_range=RANGE_BINS[-1][1])
     heights = plane.signed_height(cloud.points)
