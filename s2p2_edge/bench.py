@@ -205,7 +205,7 @@ def single_stream(planner: GuardedPlanner, frames: list, config: BenchConfig, js
             plan = planner.plan(frames[i % len(frames)], config.goal)
             elapsed = time.perf_counter() - t
             valid += plan.valid
-            own += plan.valid and not plan.reason  # a reason on a valid plan names the fallback
+            own += plan.valid and plan.source == "planner" and not plan.shortened
             prof.record({**plan.timings, "end_to_end": elapsed}, valid=plan.valid)
             bar.update()
         wall = time.perf_counter() - start

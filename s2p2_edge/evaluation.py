@@ -259,7 +259,7 @@ def evaluate_planner(planner: PathPlanner, root: str | Path, split: str = "test"
                         if safety is None:
                             safety = build_safety_map(frame, plan.extrinsics)
                         checked = guard.check(frame, goal, plan.extrinsics, safety, plan.path)
-                        published += int(checked.path is plan.path)
+                        published += int(checked.source == "planner" and not checked.shortened)
                         shielded.add(score_path(checked.path.nodes, sample.goal, truth, tolerance_m)
                                      if checked.valid else None)
                 if mean is not None:

@@ -26,13 +26,25 @@ every node, stays
    known there);
 4. with one exception, the **blind zone**: the ground just ahead of the robot, out of the camera's
    view (below the lower edge of the depth's view: the image's, raised by the bottom rows without any
-   depth, as a registered D415 stream has, up to 3.5 % of the height), no deeper than
-   :func:`blind_zone_m` plus the robot's radius (at most :data:`MAX_BLIND_ZONE_M`) and no wider than
-   the robot plus the field of view's wedge. The path may cross it (never an occupied cell of it) on
-   its way onto seen ground, and may not go back into it once it has reached seen ground. The
-   blind-zone ground was in view while the robot drove toward it; until serve remembers it (the camera-perception issue), that is an assumption, stated
-   here: something low placed there after the camera last saw it, or ground the chair turned onto in
-   place, is not checked.
+   depth, as a registered D415 stream has, up to 3.5 % of the height; a cell at the view's edge counts
+   when none of its points with depth shows anything but drivable ground), no deeper than
+   :func:`blind_zone_m` plus the robot's reach (its radius or its body's, whichever is larger; at most
+   :data:`MAX_BLIND_ZONE_M`) and no wider than that reach plus the field of view's wedge, and the
+   out-of-view ground within one cell beyond that reach of where the robot stands (what its body
+   sweeps turning there). The path may cross it (never an occupied cell of it) on its way onto seen
+   ground, and may not go back into it once it has reached seen ground. The blind-zone ground was in
+   view while the robot drove toward it; until serve remembers it (the camera-perception issue), that
+   is an assumption, stated here: something low placed there after the camera last saw it, or ground
+   the chair turned onto in place, is not checked;
+5. with the wheelchair's whole body on that ground and off every obstacle at every pose it takes
+   driving the path (:mod:`~s2p2_edge.footprint`): its 1 m x 0.5 m rectangle grown by the tracking
+   contract's margin (0.05 m) and turned up to 10 degrees either way from the path's direction, along
+   every segment, and turning in place at the start and at every node from one direction to the next.
+   Rules 2 and 3 keep the reference point 0.5 m (Algorithm 1's radius) from obstacles and unseen
+   ground; this one covers what sticks out of that disk: the front and back ends (0.55 m with the
+   margin) and the corners (0.63 m), which sweep the furthest when the chair turns. The ground the
+   body sweeps turning in place where it stands now (the disk of that reach) counts as known, the same
+   assumption as the blind zone's.
 
 The costmap's obstacles (:data:`SAFETY_COSTMAP`) are PPG's Algorithm 1 without statistical outlier
 removal (``sor_k=0``): every obstacle point is kept, so the check sees at least the obstacles
@@ -57,11 +69,13 @@ import math
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import cv2
 import numpy as np
 
 from .decode import DecodedPath, nodes_to_path
+from .footprint import Footprint, footprint_table, standing_area
 from .frame import LABEL_DRIVABLE, Frame
 from .geometry import (FREE, OCCUPIED, UNKNOWN, Extrinsics, GeometryError, GridSpec, Intrinsics, Pose2D,
                        camera_to_body, pixels_to_points, project_body_points, projected_to_body)
@@ -123,12 +137,24 @@ class SafetyMap:
     traversable: np.ndarray
     blind_m: float
     blind: np.ndarray  # the blind-zone cells (out of view, just ahead)
+    footprint: Footprint = Footprint()
+    #: The grid padded by the footprint table's ``pad`` cells: where the chair's body may be (seen ground,
+    #: blind zone, what it sweeps turning where it stands; never an obstacle cell) and where obstacles are.
+    body_allowed: np.ndarray | None = None
+    body_obstacle: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.body_allowed is None:
+            obstacle = self.costmap.cells == OCCUPIED
+            self.body_allowed, self.body_obstacle = body_masks(self.costmap.grid, self.footprint,
+                                                               self.seen | self.blind, obstacle)
 
     @classmethod
-    def from_costmap(cls, costmap: Costmap) -> "SafetyMap":
-        """A map whose FREE cells are the seen, traversable ones and which has no blind zone (tests, tools)."""
+    def from_costmap(cls, costmap: Costmap, footprint: Footprint = Footprint()) -> "SafetyMap":
+        """A map whose FREE cells are the seen, traversable ones and which has no blind zone (tests, tools); the
+        body may not touch its OCCUPIED cells (which are inflated, so this is stricter than a frame's map)."""
         free = costmap.cells == FREE
-        return cls(costmap, free, free.copy(), 0.0, np.zeros_like(free))
+        return cls(costmap, free, free.copy(), 0.0, np.zeros_like(free), footprint)
 
     @property
     def grid(self) -> GridSpec:
@@ -168,6 +194,20 @@ def blind_zone_m(intrinsics: Intrinsics, mount: Extrinsics, bottom_band: float =
     return float(max(0.0, mount.x + t * ray_b[0]))
 
 
+def body_masks(grid: GridSpec, footprint: Footprint, ground: np.ndarray, obstacle: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """The padded masks :func:`check_path` tests the chair's body on: where it may be (``ground``, and what it
+    sweeps turning in place where it stands now, never an ``obstacle`` cell; off the grid is unseen) and the
+    obstacle cells themselves (for the reason)."""
+    pad = footprint_table(footprint, grid.resolution).pad
+    allowed = np.zeros((grid.rows + 2 * pad, grid.cols + 2 * pad), bool)
+    allowed[pad:-pad, pad:-pad] = ground
+    allowed |= standing_area(footprint, grid, pad)
+    blocked = np.zeros_like(allowed)
+    blocked[pad:-pad, pad:-pad] = obstacle
+    return allowed & ~blocked, blocked
+
+
 @dataclass(frozen=True)
 class _SeenGeometry:
     """What :func:`seen_ground` needs that depends only on the camera, its mounting and the grid: for every
@@ -182,6 +222,7 @@ class _SeenGeometry:
     height_tol: np.ndarray  # (S,) how far off the ground plane a surface may be and still be the ground
     range_tol: np.ndarray  # (S,)
     in_view: np.ndarray  # (rows, cols) bool: enough of the cell's samples project into the image
+    whole_view: np.ndarray  # (rows, cols) bool: all of them do
 
 
 def bottom_band_rows(depth: np.ndarray, config: SeenConfig = SeenConfig()) -> int:
@@ -211,21 +252,28 @@ def _seen_geometry(intr: Intrinsics, mount: Extrinsics, grid: GridSpec, config: 
     cam = np.array([mount.x, mount.y])
     r_cell = np.hypot(pts[inside, 0] - cam[0], pts[inside, 1] - cam[1])
     cell = np.tile(np.arange(n_cells), len(offsets))[inside]
-    in_view = np.bincount(cell, minlength=n_cells) >= config.min_good
+    in_count = np.bincount(cell, minlength=n_cells)
+    in_view = in_count >= config.min_good
     return _SeenGeometry(pixel=vi * intr.width + ui, cell=cell, ray_z=ray[:, 2], ray_r=np.hypot(ray[:, 0], ray[:, 1]),
                          r_cell=r_cell, height_tol=config.height_tol_m + config.height_tol_per_m * r_cell,
                          range_tol=np.maximum(config.range_tol_m, config.range_tol_rel * r_cell),
-                         in_view=in_view.reshape(grid.shape))
+                         in_view=in_view.reshape(grid.shape), whole_view=(in_count == len(offsets)).reshape(grid.shape))
+
+
+class SeenCells(NamedTuple):
+    """What :func:`seen_ground` finds, as (rows, cols) bool masks."""
+
+    seen: np.ndarray  # the cells whose ground this frame's camera saw free (see the module docstring)
+    in_view: np.ndarray  # enough of the cell's points project into the depth's view (above its empty bottom rows)
+    whole_view: np.ndarray  # all of them do
+    contradicted: np.ndarray  # a point in view with depth shows something other than drivable ground
+    undrivable: np.ndarray  # a point in view is not segmented drivable (with or without depth)
 
 
 def seen_ground(frame: Frame, label: np.ndarray, mount: Extrinsics, grid: GridSpec,
-                config: SeenConfig = SeenConfig(), band_rows: int | None = None
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Three (rows, cols) bool masks: the cells whose ground this frame's camera saw free (see the module
-    docstring); the cells in the depth's view (enough of their points project into it, above the depth's
-    empty bottom rows); and those of them whose every point is segmented drivable and, where it has depth,
-    lies on the ground: the candidates for :attr:`SeenConfig.fill_hole_cells`. ``band_rows``: the depth's
-    empty bottom rows (:func:`bottom_band_rows` of the frame when left out)."""
+                config: SeenConfig = SeenConfig(), band_rows: int | None = None) -> SeenCells:
+    """Which cells this frame's camera saw free, and which it saw at all (:class:`SeenCells`). ``band_rows``:
+    the depth's empty bottom rows (:func:`bottom_band_rows` of the frame when left out)."""
     band_rows = bottom_band_rows(frame.depth, config) if band_rows is None else band_rows
     geo = _seen_geometry(frame.intrinsics, mount, grid, config, band_rows)
     d = np.asarray(frame.depth, dtype=np.float64).ravel()[geo.pixel]
@@ -243,29 +291,41 @@ def seen_ground(frame: Frame, label: np.ndarray, mount: Extrinsics, grid: GridSp
     any_bad = np.bincount(geo.cell[bad], minlength=n_cells) > 0
     any_undrivable = np.bincount(geo.cell[~drivable], minlength=n_cells) > 0
     seen = ((n_good >= config.min_good) & ~any_bad).reshape(grid.shape)
-    return seen, geo.in_view, geo.in_view & ~(any_bad | any_undrivable).reshape(grid.shape)
+    return SeenCells(seen, geo.in_view, geo.whole_view, any_bad.reshape(grid.shape),
+                     any_undrivable.reshape(grid.shape))
 
 
 def build_safety_map(frame: Frame, mount: Extrinsics, config: CostmapConfig = SAFETY_COSTMAP,
-                     seen_config: SeenConfig = SeenConfig()) -> SafetyMap:
+                     seen_config: SeenConfig = SeenConfig(), footprint: Footprint = Footprint()) -> SafetyMap:
     """The frame's safety map, at processing width, segmented by its own label, else from depth alone."""
     small = processing_frame(frame)
     origin = "label" if small.label is not None else "geometric"
     label = segment(small, SegmentationConfig(origin=origin), mount)
-    costmap = build_costmap(small, label, mount, config).costmap
+    built = build_costmap(small, label, mount, config)
+    costmap = built.costmap
     grid = costmap.grid
     band = bottom_band_rows(small.depth, seen_config)
-    seen, in_view, clear = seen_ground(small, label, mount, grid, seen_config, band)
-    depth = min(MAX_BLIND_ZONE_M, blind_zone_m(small.intrinsics, mount, band / small.height)
-                + config.constrict_m + grid.resolution)
+    cells = seen_ground(small, label, mount, grid, seen_config, band)
+    seen = cells.seen
+    body = max(config.constrict_m, footprint.reach_m) + grid.resolution  # how far the robot reaches, at most
+    depth = min(MAX_BLIND_ZONE_M, blind_zone_m(small.intrinsics, mount, band / small.height) + body)
     centres = grid.all_centres()
-    # The blind zone is what the robot drives into before the camera sees it: out of view, ahead of the robot
-    # and no wider than the robot plus the field of view's wedge (not the ground beside the robot).
-    wedge = config.constrict_m + grid.resolution + centres[..., 0] * math.tan(small.intrinsics.horizontal_fov / 2.0)
-    blind = ~in_view & (centres[..., 0] >= 0.0) & (centres[..., 0] <= depth) & (np.abs(centres[..., 1]) <= wedge)
+    # The blind zone is what the robot drives into before the camera sees it: not wholly in view (a cell
+    # at the view's edge is partly out of it), ahead of the robot and no wider than the robot's reach plus
+    # the field of view's wedge (not the ground beside the robot).
+    wedge = body + centres[..., 0] * math.tan(small.intrinsics.horizontal_fov / 2.0)
+    # (A cell partly in view counts when none of its points with depth shows anything but drivable ground.)
+    # Beside the robot, out of view, the ground its body may sweep turning near where it stands counts too.
+    near = np.hypot(centres[..., 0], centres[..., 1]) <= body + grid.resolution
+    ahead = (centres[..., 0] <= depth) & (np.abs(centres[..., 1]) <= wedge)
+    out_of_view = ~cells.in_view | (~cells.whole_view & ~cells.contradicted)
+    blind = out_of_view & ~seen & (centres[..., 0] >= 0.0) & (ahead | near)
     if seen_config.fill_hole_cells > 0:
-        seen = seen | _small_holes(clear & ~seen, seen | blind, seen_config.fill_hole_cells)
-    return SafetyMap(costmap, seen, _traversable(seen | blind, costmap, config.constrict_m), float(depth), blind)
+        holes = cells.in_view & ~cells.contradicted & ~cells.undrivable & ~seen & ~blind
+        seen = seen | _small_holes(holes, seen | blind, seen_config.fill_hole_cells)
+    allowed, obstacle = body_masks(grid, footprint, seen | blind, built.occupied_raw)
+    return SafetyMap(costmap, seen, _traversable(seen | blind, costmap, config.constrict_m), float(depth), blind,
+                     footprint, allowed, obstacle)
 
 
 def _small_holes(candidates: np.ndarray, known: np.ndarray, max_cells: int) -> np.ndarray:
@@ -312,60 +372,160 @@ def _traversable(ground: np.ndarray, costmap: Costmap, radius_m: float) -> np.nd
 def check_path(safety: SafetyMap, nodes: np.ndarray) -> tuple[bool, str]:
     """Whether the path from the robot (the origin) through ``nodes`` (N >= 1; x, y in metres, projected body
     frame) is safe by the rules of the module docstring; the reason when it is not."""
+    ok, reason, _ = _check(safety, nodes)
+    return ok, reason
+
+
+def _check(safety: SafetyMap, nodes: np.ndarray) -> tuple[bool, str, float]:
+    """:func:`check_path`, and how far along the path (metres from the robot) its first unsafe point lies (0
+    when the path is malformed as a whole, inf when it is safe)."""
     pts = np.asarray(nodes, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[0] < 1 or pts.shape[1] < 2:
-        return False, f"the path has the wrong shape {pts.shape}"
+        return False, f"the path has the wrong shape {pts.shape}", 0.0
     chain = np.vstack([[0.0, 0.0], pts[:, :2]])
     if not np.isfinite(chain).all():
-        return False, "the path has non-finite points"
+        return False, "the path has non-finite points", 0.0
     grid = safety.grid
     seg = np.diff(chain, axis=0)
     seg_len = np.hypot(seg[:, 0], seg[:, 1])
     if seg_len.sum() > 4.0 * math.hypot(grid.x_max - grid.x_min, grid.y_max - grid.y_min):
-        return False, "the path is far longer than the planning window"
+        return False, "the path is far longer than the planning window", 0.0
     step = _STEP_CELLS * grid.resolution
     counts = np.maximum(1, np.ceil(seg_len / step).astype(np.int64))
     owner = np.repeat(np.arange(len(seg)), counts)
     frac = (np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts) + 1) / counts[owner]
     samples = chain[owner] + seg[owner] * frac[:, None]
-    arc = np.concatenate([[0.0], np.cumsum(seg_len)])[owner] + seg_len[owner] * frac
+    node_arc = np.concatenate([[0.0], np.cumsum(seg_len)])
+    arc = node_arc[owner] + seg_len[owner] * frac
     rows, cols = grid.to_cells(samples)
     on_grid = grid.contains(rows, cols)
     where = lambda k: f"segment {int(owner[k]) + 1} at ({samples[k, 0]:.2f}, {samples[k, 1]:.2f})"  # noqa: E731
-    if not on_grid.all():
+    reason, first = "", math.inf
+    if not on_grid.all():  # the other rules judge the part before the path first leaves the grid
         k = int(np.flatnonzero(~on_grid)[0])
         side = "behind the robot" if samples[k, 0] < grid.x_min else "outside the camera's planning window"
-        return False, f"{where(k)} lies {side}"
+        reason, first = f"{where(k)} lies {side}", float(arc[k])
+        if k == 0:
+            return False, reason, first
+        samples, owner, arc, rows, cols = samples[:k], owner[:k], arc[:k], rows[:k], cols[:k]
+        last = int(owner[-1])
+        chain, seg, seg_len = chain[:last + 2], seg[:last + 1], seg_len[:last + 1]
     r, c = rows, cols
     occupied = safety.cells[r, c] == OCCUPIED
-    if occupied.any():
-        k = int(np.flatnonzero(occupied)[0])
-        return False, f"{where(k)} crosses an obstacle"
     ok = safety.traversable[r, c]
     seen = safety.seen[r, c]
+    back = np.zeros_like(ok)
     if seen.any():  # from its first point on seen ground on, the path may not go back into the blind zone
         after = np.arange(len(seen)) > int(np.flatnonzero(seen)[0])
         back = after & ~seen & ok
-        if back.any():
-            k = int(np.flatnonzero(back)[0])
-            return False, f"{where(k)} goes back into the blind zone, which the camera cannot see now"
-    if not ok.all():
+    if not reason and occupied.any():
+        k = int(np.flatnonzero(occupied)[0])
+        reason = f"{where(k)} crosses an obstacle"
+    if not reason and back.any():
+        k = int(np.flatnonzero(back)[0])
+        reason = f"{where(k)} goes back into the blind zone, which the camera cannot see now"
+    if not reason and not ok.all():
         k = int(np.flatnonzero(~ok)[0])
         known = safety.seen[r[k], c[k]] or safety.blind[r[k], c[k]]
         what = "ground too near unseen ground for the robot's footprint" if known else \
             "unseen ground (the camera did not see it free)"
-        return False, f"{where(k)} crosses {what}"
-    return True, ""
+        reason = f"{where(k)} crosses {what}"
+    bad = occupied | back | ~ok
+    if bad.any():
+        first = min(first, float(arc[np.flatnonzero(bad)[0]]))
+    body_reason, body_first = _check_body(safety, chain, seg, seg_len, samples, owner, arc, node_arc)
+    reason = reason or body_reason
+    return not reason, reason, (min(first, body_first) if reason else math.inf)
+
+
+def _path_poses(chain: np.ndarray, seg: np.ndarray, seg_len: np.ndarray, samples: np.ndarray, owner: np.ndarray,
+                arc: np.ndarray, node_arc: np.ndarray, step_rad: float, min_len: float
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The poses the chair takes driving the path as its tracking contract says, and how far along the path
+    each lies: ``samples`` along each segment at the segment's heading, and at the start and at every node
+    the turn in place from one heading to the next, every ``step_rad`` at most. Segments shorter than
+    ``min_len`` (a grid cell: a planner's hop to its start cell's centre, say) keep the heading before them."""
+    heading = np.zeros(len(seg))
+    last = 0.0  # the robot faces +x at the start
+    for i in range(len(seg)):
+        if seg_len[i] >= min_len:
+            last = math.atan2(seg[i, 1], seg[i, 0])
+        heading[i] = last
+    points, angles, arcs = [samples], [heading[owner]], [arc]
+    before = 0.0
+    for i in range(len(seg)):
+        turn = math.remainder(heading[i] - before, math.tau)
+        n = int(math.ceil(abs(turn) / step_rad))
+        if n > 0:
+            angles.append(before + turn * np.arange(n + 1) / n)
+            points.append(np.repeat(chain[i][None, :], n + 1, axis=0))
+            arcs.append(np.full(n + 1, node_arc[i]))
+        before = heading[i]
+    return np.vstack(points), np.concatenate(angles), np.concatenate(arcs)
+
+
+def _check_body(safety: SafetyMap, chain: np.ndarray, seg: np.ndarray, seg_len: np.ndarray, samples: np.ndarray,
+                owner: np.ndarray, arc: np.ndarray, node_arc: np.ndarray) -> tuple[str, float]:
+    """Rule 5 of the module docstring: why the chair's whole body (its footprint grown by the tracking contract)
+    leaves the allowed cells at some pose of the path, and how far along the path the first such pose lies
+    ('' and inf when it never does)."""
+    fp = safety.footprint
+    table = footprint_table(fp, safety.grid.resolution)
+    points, heading, where = _path_poses(chain, seg, seg_len, samples, owner, arc, node_arc, fp.bin_width / 2.0,
+                                         safety.grid.resolution)
+    ok = table.clear(safety.body_allowed, points, heading, safety.grid)
+    if ok.all():
+        return "", math.inf
+    k = int(np.flatnonzero(~ok)[0])
+    hits_obstacle = not table.clear(~safety.body_obstacle, points[k:k + 1], heading[k:k + 1], safety.grid)[0]
+    what = "an obstacle" if hits_obstacle else "ground the camera did not see free"
+    return (f"the wheelchair's body ({fp.length_m:g} x {fp.width_m:g} m, {fp.margin_m:g} m margin) at "
+            f"({points[k, 0]:.2f}, {points[k, 1]:.2f}) facing {math.degrees(heading[k]):.0f} deg would touch "
+            f"{what}", float(where[~ok].min()))
+
+
+#: The fallback plans first this far inside the traversable cells (metres), where the chair's corners
+#: (0.63 m from its centre with the margin) clear what the 0.5 m disk leaves, then on all of them.
+FALLBACK_MARGINS_M = (0.15, 0.0)
+#: A path that fails the check is cut short before its first unsafe point (by :data:`PREFIX_BACKOFF_M`) and
+#: published when at least this much of it is left and the cut path passes the check (metres): the chair
+#: drives as far as it saw it may and plans again on the next frame.
+MIN_PREFIX_M = 0.6
+PREFIX_BACKOFF_M = 0.1
+
+
+def safe_prefix(safety: SafetyMap, points: np.ndarray, first_bad_m: float) -> tuple[np.ndarray, float] | None:
+    """The path ``points`` (N, 2 or 3; the robot at the origin before them) cut short before ``first_bad_m`` and
+    resampled to as many nodes, with its length, when that passes the check; else None."""
+    pts = np.asarray(points, dtype=np.float64)
+    chain = np.vstack([np.zeros((1, pts.shape[1])), pts])
+    arc = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(chain[:, :2], axis=0).T))])
+    length = first_bad_m - PREFIX_BACKOFF_M
+    for _ in range(3):
+        if not (length >= MIN_PREFIX_M):
+            return None
+        s = np.linspace(length / len(pts), length, len(pts))
+        cut = np.stack([np.interp(s, arc, chain[:, k]) for k in range(chain.shape[1])], axis=1)
+        ok, _, first = _check(safety, cut)
+        if ok:
+            return cut.astype(np.asarray(points).dtype), float(length)
+        length = min(length, first) - PREFIX_BACKOFF_M
+    return None
 
 
 @dataclass
 class GuardedPlan:
-    """One frame's outcome: ``path`` is set only when it passed the safety check (``valid``)."""
+    """One frame's outcome: ``path`` is set only when it passed the safety check (``valid``).
+
+    ``source``: whose path it is (``"planner"``, ``"fallback"``; ``""`` with no path); ``shortened``: the path
+    was cut short before the point where it first failed the check (:func:`safe_prefix`)."""
 
     path: DecodedPath | None
     reason: str  # why the planner's path was rejected or there is none; '' for a clean valid path
     timings: dict = field(default_factory=dict)  # seconds per stage
     extrinsics: Extrinsics | None = None
+    source: str = ""
+    shortened: bool = False
 
     @property
     def valid(self) -> bool:
@@ -376,8 +536,11 @@ class GuardedPlanner:
     """A path planner, the safety check on the same frame, and a fallback (a PPG planner or none)."""
 
     def __init__(self, planner: PathPlanner, fallback: ClassicalPlanner | None = None,
-                 costmap: CostmapConfig = SAFETY_COSTMAP, overlap: bool = True) -> None:
+                 costmap: CostmapConfig = SAFETY_COSTMAP, overlap: bool = True,
+                 footprint: Footprint = Footprint()) -> None:
         self.planner, self.fallback, self.costmap_config = planner, fallback, costmap
+        self.footprint = footprint
+        footprint_table(footprint, costmap.resolution_m)  # built once here (0.3 s), not on the first frame
         # The fallback's search runs on the safety map's traversable cells (see fallback_path).
         self._fallback_search = None if fallback is None else make_planner(
             fallback.name, max_start_snap_m=MAX_BLIND_ZONE_M, reachable_goal=True)
@@ -404,7 +567,8 @@ class GuardedPlanner:
 
         def build() -> tuple[SafetyMap, float]:
             t0 = time.perf_counter()
-            return build_safety_map(frame, mount, self.costmap_config), time.perf_counter() - t0
+            return build_safety_map(frame, mount, self.costmap_config, footprint=self.footprint), \
+                time.perf_counter() - t0
 
         pending = self._pool.submit(build) if self._pool is not None else None
         path = self.planner.plan_mounted(frame, goal, mount, timings)
@@ -417,34 +581,49 @@ class GuardedPlanner:
 
     def check(self, frame: Frame, goal: Pose2D, mount: Extrinsics, costmap: SafetyMap, path: DecodedPath,
               timings: dict | None = None) -> GuardedPlan:
-        """The second half of :meth:`plan`: the planner's ``path`` against this frame's ``costmap``, and the
-        fallback when it fails (bench's pipelined run calls it with a costmap built on another thread)."""
+        """The second half of :meth:`plan`: the planner's ``path`` against this frame's ``costmap``, then the
+        fallback's, then the longer of their safe prefixes (bench's pipelined run calls it with a costmap built
+        on another thread)."""
         timings = {} if timings is None else timings
         with _Stage(timings, "safety_check"):
-            safe, why = check_path(costmap, path.points) if path.ok else (False, path.reason)
+            safe, why, first = _check(costmap, path.points) if path.ok else (False, path.reason, 0.0)
         if safe:
-            return GuardedPlan(path, "", timings, mount)
+            return GuardedPlan(path, "", timings, mount, "planner")
         reason = f"path rejected: {why}" if path.ok else why
-        if self.fallback is None:
-            return GuardedPlan(None, reason, timings, mount)
-        with _Stage(timings, "fallback"):
-            backup = fallback_path(self._fallback_search, costmap, goal)
-            safe, why = check_path(costmap, backup.points) if backup.ok else (False, backup.reason)
-        if safe:
+        candidates = [("planner", path, first, f"{self.planner.name} path ")]
+        for margin in (FALLBACK_MARGINS_M if self.fallback is not None else ()):
+            with _Stage(timings, "fallback"):
+                backup = fallback_path(self._fallback_search, costmap, goal, margin)
+                safe_b, why_b, first_b = _check(costmap, backup.points) if backup.ok else (False, backup.reason, 0.0)
             note = f" ({backup.reason})" if backup.reason else ""
-            return GuardedPlan(backup, f"{reason}; fallback {self.fallback.name}{note}", timings, mount)
-        return GuardedPlan(None, f"{reason}; fallback {self.fallback.name}: {why}", timings, mount)
+            if safe_b:
+                return GuardedPlan(backup, f"{reason}; fallback {self.fallback.name}{note}", timings, mount,
+                                   "fallback")
+            candidates.append(("fallback", backup, first_b, f"fallback {self.fallback.name}{note} "))
+        if self.fallback is not None:
+            reason = f"{reason}; fallback {self.fallback.name}: {why_b}"
+        with _Stage(timings, "safety_check"):
+            for source, candidate, first_bad, label in sorted(candidates, key=lambda c: -c[2]):
+                if not candidate.ok:
+                    continue
+                cut = safe_prefix(costmap, candidate.points, first_bad)
+                if cut is not None:
+                    shortened = DecodedPath(cut[0], True, candidate.reason)
+                    return GuardedPlan(shortened, f"{reason}; {label}shortened to {cut[1]:.2f} m", timings, mount,
+                                       source, True)
+        return GuardedPlan(None, reason, timings, mount)
 
 
-def fallback_path(search: Planner, safety: SafetyMap, goal: Pose2D) -> DecodedPath:
-    """The PPG planner ``search``'s path on the safety map's own traversable cells, as 25 nodes.
+def fallback_path(search: Planner, safety: SafetyMap, goal: Pose2D, margin_m: float = 0.0) -> DecodedPath:
+    """The PPG planner ``search``'s path on the safety map's own traversable cells (``margin_m`` inside them
+    beyond the blind zone, :meth:`SafetyMap.planning_costmap`), as 25 nodes.
 
     Made with ``max_start_snap_m`` = :data:`MAX_BLIND_ZONE_M` and ``reachable_goal`` (as
     :class:`GuardedPlanner` makes it), its start may be snapped across the blind zone (never through an
     obstacle), and a goal in unseen ground or cut off from the robot is replaced by the nearest
     traversable cell the robot can reach: the chair moves toward the goal over what it saw and replans
     as it sees more. The path message keeps the requested goal; the reason says it was shortened."""
-    result = search.plan(safety.planning_costmap(), (0.0, 0.0), goal)
+    result = search.plan(safety.planning_costmap(margin_m), (0.0, 0.0), goal)
     if not result.ok:
         return DecodedPath.invalid(f"{search.name}: {result.reason}")
     path = nodes_to_path(resample_path(result.path))

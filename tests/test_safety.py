@@ -35,7 +35,10 @@ def test_check_path_sees_a_wall_between_nodes():
     rows, _ = grid.to_cells(np.array([[3.0, 0.0]]))
     cells[rows[0], :] = OCCUPIED  # a wall across at x = 3 m
     costmap = SafetyMap.from_costmap(Costmap(grid, cells))
-    assert check_path(costmap, _line(2.5)[:, :2]) == (True, "")
+    assert check_path(costmap, _line(2.3)[:, :2]) == (True, "")
+    # Stopping 0.5 m from the wall keeps the reference point out of it, but not the chair's front end.
+    ok, why = check_path(costmap, _line(2.5)[:, :2])
+    assert not ok and "body" in why and "obstacle" in why, why
     ok, why = check_path(costmap, np.array([[2.0, 0.0], [4.0, 0.0]]))  # the wall lies between two nodes
     assert not ok and "segment 2" in why
     assert not check_path(costmap, np.array([[np.nan, 0.0]]))[0]

@@ -175,8 +175,11 @@ def test_the_blind_zone_lies_ahead_of_the_robot_not_beside_it():
     centres = safety.grid.all_centres()[safety.blind]
     assert len(centres)
     half_fov = INTR.horizontal_fov / 2
-    wedge = SAFETY_COSTMAP.constrict_m + SAFETY_COSTMAP.resolution_m + centres[:, 0] * math.tan(half_fov)
-    assert (np.abs(centres[:, 1]) <= wedge + 1e-9).all()
+    body = max(SAFETY_COSTMAP.constrict_m, safety.footprint.reach_m) + SAFETY_COSTMAP.resolution_m
+    wedge = body + centres[:, 0] * math.tan(half_fov)
+    near = np.hypot(centres[:, 0], centres[:, 1]) <= body + SAFETY_COSTMAP.resolution_m  # what turning sweeps
+    assert (near | (np.abs(centres[:, 1]) <= wedge + 1e-9)).all()
+    assert body < 0.8 and not (np.abs(centres[:, 1]) > 3.0).any()
     assert centres[:, 0].max() <= safety.blind_m and centres[:, 0].min() >= 0.0
 
 

@@ -99,3 +99,34 @@ def test_sim_cli_writes_json_and_pictures(tmp_path):
     assert frames > 10
     assert (tmp_path / "png" / "episode_0003.png").is_file()
     assert "SR 100.0%" in r.stdout
+
+
+def test_the_simulator_sees_through_the_cameras_the_models_were_trained_on():
+    from s2p2_edge.sources.synthetic.config import SyntheticConfig
+
+    cfg, cam = SimConfig(), SyntheticConfig()
+    assert cfg.intrinsics() == cam.intrinsics()
+    assert cam.camera_height_m[0] <= cfg.camera_height_m <= cam.camera_height_m[1]
+    assert cam.camera_pitch_deg[0] <= cfg.camera_pitch_deg <= cam.camera_pitch_deg[1]
+
+
+def test_tracking_error_measures_the_contract():
+    from s2p2_edge.nav.sim import tracking_error
+
+    path = np.array([[0.0, 0.1], [2.0, 0.1]])
+    offset, heading = tracking_error(path)
+    assert offset == pytest.approx(0.1) and heading == pytest.approx(0.0)
+    offset, heading = tracking_error(np.array([[0.0, 0.0], [1.0, 1.0]]))
+    assert offset == pytest.approx(0.0) and heading == pytest.approx(math.pi / 4)
+    # At a node any heading between the directions before and after it is on the contract.
+    corner = np.array([[-1.0, -1.0], [0.0, 0.0], [1.0, 0.0]])
+    assert tracking_error(corner) == (pytest.approx(0.0), pytest.approx(0.0))
+
+
+@pytest.mark.parametrize("index", [1, 5, 6])
+def test_the_guarded_learned_planner_does_not_collide_where_the_disk_check_let_it(index):
+    """Indoor episodes where the guarded I3RS drove into walls while the check tested a 0.5 m disk per path
+    point (the chair is a 1 m x 0.5 m rectangle): with the body checked it stops or gets through instead."""
+    result = run_episode(make_local_planner("i3rs+guard"), SimConfig(scene="indoor", label_noise=0.05), index)
+    assert result.outcome != "collision", result
+    assert 0.0 <= result.off_contract <= 1.0 and result.max_offset_m >= 0.0

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import UsageError
+from ..footprint import Footprint
 from ..geometry import Pose2D
 
 _W_EPS = 1e-9  # rad/s: below this a yaw rate counts as zero (a straight line)
@@ -49,8 +50,8 @@ class RobotModel:
     point. ``max_reverse`` is the largest backward speed (0: the model never reverses).
     """
 
-    length: float = 1.0
-    width: float = 0.5
+    length: float = Footprint.length_m  # the footprint the safety check tests
+    width: float = Footprint.width_m
     max_speed: float = 1.0
     max_reverse: float = 0.0
     max_yaw_rate: float = 1.2

@@ -38,7 +38,9 @@ import numpy as np
 from ..errors import UsageError
 from ..frame import Frame
 from ..geometry import DEFAULT_DEPTH_SCALE_M, Extrinsics, Intrinsics, Pose2D, wrap_angle
+from ..footprint import Footprint
 from ..ppg.path import turning_cost
+from ..sources.synthetic.config import SyntheticConfig
 from ..world import Renderer, RenderSettings, World, make_scene, perturb_labels
 from .global_planner import GlobalPlanner
 from .local import LocalPlan
@@ -48,6 +50,9 @@ from .navigator import Navigator, Route, RouteError
 from .robot import DiffDrive, PurePursuit, RobotModel
 
 SCENES = {"indoor": ("indoor_room", "corridor"), "outdoor": ("plaza", "sidewalk")}
+#: The simulator's camera is the synthetic source's: the wheelchair's D415 the models were trained on,
+#: mounted in the middle of the ranges its real frames show.
+_CAMERA = SyntheticConfig()
 
 
 @dataclass(frozen=True)
@@ -62,17 +67,18 @@ class SimConfig:
     min_distance_m: float = 6.0
     label_noise: float = 0.0  # perception noise on the segmentation (the PPG's --noise)
     depth_noise: bool = True
-    width: int = 320
-    height: int = 224
-    hfov_deg: float = 69.0
-    camera_height_m: float = 0.5
-    camera_pitch_deg: float = 10.0
+    width: int = _CAMERA.width
+    height: int = _CAMERA.height
+    hfov_deg: float = _CAMERA.hfov_deg
+    camera_height_m: float = sum(_CAMERA.camera_height_m) / 2.0
+    camera_pitch_deg: float = sum(_CAMERA.camera_pitch_deg) / 2.0
     global_planner: str = "prm"
     range_m: float = 10.0
     reach_m: float = 0.6
     final_reach_m: float = 0.5
     speed: float = 0.8
     turn_in_place_rad: float = 0.5  # a goal farther off the heading than this is turned to first
+    lookahead_m: float = 0.8  # pure pursuit's
     stuck_s: float = 20.0
     recovery_after_s: float = 1.0
 
@@ -118,6 +124,13 @@ class EpisodeResult:
     goals: int
     plans: int
     failed_plans: int
+    #: How well the controller kept the tracking contract the safety check assumes (while following a path):
+    #: the largest distance of the reference point from the path, the largest heading error, and the
+    #: share of steps outside the contract (:class:`~s2p2_edge.footprint.Footprint`).
+    max_offset_m: float = 0.0
+    max_heading_error_deg: float = 0.0
+    off_contract: float = 0.0
+    collided_while: str = ""  # what the robot was doing when it collided
     trace: dict | None = field(default=None, repr=False)  # with record=True: what the pictures need
 
     def to_dict(self) -> dict:
@@ -168,7 +181,8 @@ def run_episode(planner: FramePlanner, config: SimConfig, index: int, record: bo
     """One closed-loop episode with ``planner`` as the local planner (see the module docstring)."""
     ep = make_episode(config, index)
     model = RobotModel()
-    drive, follow = DiffDrive(model), PurePursuit(speed=config.speed, max_yaw_rate=model.max_yaw_rate)
+    drive, follow = DiffDrive(model), PurePursuit(lookahead_m=config.lookahead_m, speed=config.speed,
+                                                     max_yaw_rate=model.max_yaw_rate)
     renderer = Renderer(config.intrinsics())
     rng = np.random.default_rng([config.seed, index, 1])
     global_length = ep.route.length_m
@@ -181,10 +195,13 @@ def run_episode(planner: FramePlanner, config: SimConfig, index: int, record: bo
     failing_since: float | None = None
     recovery: float | None = None  # the heading a rotate recovery turns to
     trajectory = [(pose.x, pose.y)]
+    contract = Footprint(length_m=model.length, width_m=model.width)
+    tracked = off = 0
+    max_offset = max_heading = 0.0
     trace = {"poses": [], "local_paths": [], "plan_times": [], "images": [], "reasons": [], "goals_pb": []} \
         if record else None
     progress_at, progress_pose = 0.0, pose
-    outcome = "timeout"
+    outcome, collided_while = "timeout", ""
     while t < limit:
         state = ep.route.update(pose)
         if state.done:
@@ -216,6 +233,8 @@ def run_episode(planner: FramePlanner, config: SimConfig, index: int, record: bo
             failing_since = None
         if recovery is not None and abs(wrap_angle(recovery - pose.theta)) < 0.05:
             recovery = None
+        phase = "recovery" if recovery is not None else "turning to the goal" if turning else \
+            "reactive" if planner.reactive else "following a path" if path_w is not None else "stopped"
         if recovery is not None:
             error = float(wrap_angle(recovery - pose.theta))
             command = (0.0, math.copysign(min(model.max_yaw_rate, 2.0 * abs(error)), error))
@@ -224,7 +243,12 @@ def run_episode(planner: FramePlanner, config: SimConfig, index: int, record: bo
         elif planner.reactive:
             command = chosen if chosen is not None else (0.0, 0.0)
         elif path_w is not None:
-            command = follow.command(pose.to_local(path_w), final=final)
+            local = pose.to_local(path_w)
+            offset, heading_error = tracking_error(local)
+            command = follow.command(local, final=final)
+            tracked += 1
+            off += offset > contract.margin_m or heading_error > math.radians(contract.heading_tol_deg)
+            max_offset, max_heading = max(max_offset, offset), max(max_heading, heading_error)
         else:
             command = (0.0, 0.0)
         pose, velocity = drive.step(pose, velocity, command, config.dt)
@@ -234,6 +258,7 @@ def run_episode(planner: FramePlanner, config: SimConfig, index: int, record: bo
             trace["poses"].append(pose)
         if ep.world.footprint_in_collision(pose, model.footprint()):
             outcome = "collision"
+            collided_while = phase
             break
         if math.hypot(pose.x - progress_pose.x, pose.y - progress_pose.y) > 0.3:
             progress_at, progress_pose = t, pose
@@ -248,7 +273,56 @@ def run_episode(planner: FramePlanner, config: SimConfig, index: int, record: bo
                          outcome=outcome, time_s=round(t, 3), path_length_m=round(length, 3),
                          turning_cost=round(trajectory_turning_cost(traj, ep.start.theta), 4),
                          global_length_m=round(global_length, 3), goals=len(ep.route.goals), plans=plans,
-                         failed_plans=failed, trace=trace)
+                         failed_plans=failed, max_offset_m=round(max_offset, 3),
+                         max_heading_error_deg=round(math.degrees(max_heading), 1),
+                         off_contract=round(off / tracked, 4) if tracked else 0.0, collided_while=collided_while,
+                         trace=trace)
+
+
+def _coarse(path_pb: np.ndarray, min_len: float = 0.1) -> np.ndarray:
+    """The path without the points closer than ``min_len`` to the previous kept one (the end is kept): hops
+    shorter than a grid cell do not give the path a direction, as in the safety check."""
+    pts = np.asarray(path_pb, dtype=np.float64)
+    if len(pts) < 3:
+        return pts
+    kept = [pts[0]]
+    for p in pts[1:-1]:
+        if np.hypot(*(p - kept[-1])) >= min_len:
+            kept.append(p)
+    if len(kept) > 1 and np.hypot(*(pts[-1] - kept[-1])) < min_len:
+        kept[-1] = pts[-1]
+    else:
+        kept.append(pts[-1])
+    return np.array(kept)
+
+
+def tracking_error(path_pb: np.ndarray) -> tuple[float, float]:
+    """How far the robot (the origin, facing +x) is from the (N, 2) path, and its heading error (radians) to the
+    path's direction there: at a node, to the nearer of the directions before and after it (the contract turns
+    in place there, so any heading between them is on it)."""
+    pts = _coarse(path_pb)
+    d = np.diff(pts, axis=0)
+    length = np.hypot(d[:, 0], d[:, 1])
+    keep = length > 1e-6
+    if not keep.any():
+        return float(np.hypot(*pts[0])) if len(pts) else 0.0, 0.0
+    a, d, length = pts[:-1][keep], d[keep], length[keep]
+    u = np.clip(-np.einsum("ij,ij->i", a, d) / length ** 2, 0.0, 1.0)
+    near = a + u[:, None] * d
+    dist = np.hypot(near[:, 0], near[:, 1])
+    k = int(np.argmin(dist))
+    heading = np.arctan2(d[:, 1], d[:, 0])
+    if 0.0 < u[k] < 1.0 or len(d) == 1:
+        return float(dist[k]), abs(float(wrap_angle(heading[k])))
+    j = k - 1 if u[k] == 0.0 else k + 1
+    if not 0 <= j < len(d):
+        return float(dist[k]), abs(float(wrap_angle(heading[k])))
+    lo, hi = heading[min(j, k)], heading[max(j, k)]
+    turn = float(wrap_angle(hi - lo))
+    rel = float(wrap_angle(0.0 - lo))
+    if (turn >= 0 and 0.0 <= rel <= turn) or (turn < 0 and turn <= rel <= 0.0):
+        return float(dist[k]), 0.0
+    return float(dist[k]), min(abs(rel), abs(float(wrap_angle(0.0 - hi))))
 
 
 def recovery_heading(global_path: np.ndarray, pose: Pose2D, goal_bearing: float, ahead_m: float = 3.0) -> float:
@@ -288,4 +362,5 @@ def summarise(results: list[EpisodeResult]) -> dict:
     return {"episodes": n, "sr": len(ok) / n if n else float("nan"),
             "collision_rate": sum(r.outcome == "collision" for r in results) / n if n else float("nan"),
             "timeouts": sum(r.outcome in ("timeout", "stuck") for r in results),
-            "time_s": mean("time_s"), "path_length_m": mean("path_length_m"), "turning_cost": mean("turning_cost")}
+            "time_s": mean("time_s"), "path_length_m": mean("path_length_m"), "turning_cost": mean("turning_cost"),
+            "off_contract": float(np.mean([r.off_contract for r in results])) if n else float("nan")}
