@@ -57,6 +57,17 @@ class Footprint:
         if not (isinstance(self.bins, int) and 1 <= self.bins <= 64):
             raise UsageError(f"footprint bins must be an integer in [1, 64], got {self.bins!r}")
 
+    @classmethod
+    def parse(cls, text: str) -> "Footprint":
+        """'LENGTH,WIDTH[,MARGIN]' in metres (the rest of the contract at its defaults); UsageError when bad."""
+        try:
+            values = [float(v) for v in str(text).split(",")]
+        except ValueError:
+            values = []
+        if len(values) not in (2, 3):
+            raise UsageError(f"a footprint is LENGTH,WIDTH[,MARGIN] in metres, e.g. 1.0,0.5; got '{text}'")
+        return cls(*values)
+
     @property
     def reach_m(self) -> float:
         """How far the grown footprint reaches from the reference point (what turning in place sweeps)."""

@@ -57,6 +57,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from .footprint import Footprint
 from .frame import Frame
 from .geometry import Extrinsics, GeometryError, Pose2D
 from .goals import GoalError, check_local_goal
@@ -120,6 +121,7 @@ class ServeConfig:
     insecure: bool = False  # the operator allowed plain (non-TLS) endpoints beyond loopback; status says so
     max_world_goal_m: float = 200.0  # world goals farther than this from the robot are refused
     costmap: CostmapConfig = SAFETY_COSTMAP  # what paths are checked against (see s2p2_edge.safety)
+    footprint: Footprint = Footprint()  # the chair's body and the tracking contract the check assumes
 
     def __post_init__(self) -> None:
         for name, (low, high) in BOUNDS.items():
@@ -165,7 +167,7 @@ class Server:
         self.planner = make_path_planner(config.model, extrinsics=config.mount, engine=engine)
         self.profiler = FrameProfiler(capacity=1024, jsonl_path=config.profile_out)
         fallback = ClassicalPlanner(config.fallback) if config.fallback != "blocked" else None
-        self.guard = GuardedPlanner(self.planner, fallback, config.costmap)
+        self.guard = GuardedPlanner(self.planner, fallback, config.costmap, footprint=config.footprint)
         self.topics = Topics.for_robot(config.robot, config.prefix)
         self.stop_event = threading.Event()
         self.signal: int | None = None  # the signal that stopped serve (SIGINT -> exit 130)

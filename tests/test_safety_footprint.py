@@ -101,3 +101,16 @@ def test_a_path_that_fails_further_on_is_published_cut_short():
     assert plan.valid and plan.shortened and plan.source == "planner" and "shortened to" in plan.reason
     assert check_path(safety, plan.path.points) == (True, "")
     assert np.hypot(*plan.path.points[-1, :2]) < 2.45
+
+
+def test_serve_takes_the_chairs_footprint_and_refuses_a_bad_one():
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    assert Footprint.parse("1.2,0.6,0.1") == Footprint(1.2, 0.6, 0.1)
+    repo = Path(__file__).resolve().parents[1]
+    for bad in ("1.0", "1.0,x", "1.0,-0.5", "nan,0.5"):
+        r = subprocess.run([sys.executable, "-m", "s2p2_edge", "serve", "--camera", "synthetic", "--goal", "3,0,0",
+                            "--footprint", bad], capture_output=True, text=True, cwd=repo, timeout=60)
+        assert r.returncode == 2 and "footprint" in r.stderr and "Traceback" not in r.stderr, r.stderr

@@ -12,6 +12,7 @@ from pathlib import Path
 from ..bench import parse_providers
 from ..engine import EngineConfig
 from ..errors import UsageError
+from ..footprint import Footprint
 from ..geometry import Extrinsics
 from ..goals import MIN_GOAL_DISTANCE_M, GoalError, check_local_goal, planning_window
 from ..messages import MessageError, decode_binary, decode_json
@@ -102,6 +103,9 @@ def add_parser(sub):
     p.add_argument("--encoding", choices=ENCODINGS, default="s2p2-json", help="path encoding (default: %(default)s)")
     p.add_argument("--fallback", default="astar", help="when a learned path fails the safety check: a PPG planner "
                                                        "or 'blocked' (default: %(default)s)")
+    p.add_argument("--footprint", metavar="LENGTH,WIDTH[,MARGIN]", default="1.0,0.5,0.05",
+                   help="the wheelchair's rectangle centred on its turning point and the tracking margin the "
+                        "controller keeps, in metres; every path is checked for it (default: %(default)s)")
     p.add_argument("--deadline", type=bounded_float(*BOUNDS["deadline_s"]),
                    help="seconds without a valid path before a stop is published, and the oldest a frame may be to "
                         "be planned on, %s (default: 3 frame periods, at least 0.25)" % _span("deadline_s"))
@@ -166,7 +170,8 @@ def run(args) -> int:
                              reach_m=args.reach, odom_timeout_s=args.odom_timeout, fallback=args.fallback,
                              deadline_s=args.deadline, frames=args.frames, realtime=args.realtime,
                              profile_out=args.profile_out, ort_profile=args.ort_profile, zenoh=zenoh_options,
-                             insecure=args.insecure, max_world_goal_m=args.max_world_goal)
+                             insecure=args.insecure, max_world_goal_m=args.max_world_goal,
+                             footprint=Footprint.parse(args.footprint))
     except ValueError as err:  # ServeConfig's own checks; the ones above name the flag first
         raise UsageError(str(err)) from None
     with source_from_args(args) as source:
