@@ -160,11 +160,13 @@ def footprint_table(footprint: Footprint, resolution: float) -> FootprintTable:
     return FootprintTable(footprint, float(resolution), n, offsets)
 
 
+@functools.lru_cache(maxsize=8)
 def standing_area(footprint: Footprint, grid: GridSpec, pad: int) -> np.ndarray:
     """(rows + 2 pad, cols + 2 pad) bool on the padded grid: the ground around the chair where it stands that
     no forward camera sees but that its body may cover: every cell whose square comes within the grown
     footprint's reach plus one cell of the reference point (the origin) and lies behind it (centre x < 0),
-    and what turning in place sweeps (reach plus a quarter cell's diagonal), in front of it as well."""
+    and what turning in place sweeps (reach plus a quarter cell's diagonal), in front of it as well. Computed
+    once per footprint and grid (read-only)."""
     res = grid.resolution
     cx = grid.x_min + (np.arange(-pad, grid.rows + pad) + 0.5) * res
     cy = grid.y_min + (np.arange(-pad, grid.cols + pad) + 0.5) * res
@@ -172,4 +174,6 @@ def standing_area(footprint: Footprint, grid: GridSpec, pad: int) -> np.ndarray:
     dy = np.maximum(np.abs(cy) - res / 2.0, 0.0)[None, :]
     dist = np.hypot(dx, dy)
     behind = (cx < 0.0)[:, None] & (dist <= footprint.reach_m + res)
-    return behind | (dist <= footprint.reach_m + math.sqrt(2.0) * res / _SUB)
+    area = behind | (dist <= footprint.reach_m + math.sqrt(2.0) * res / _SUB)
+    area.flags.writeable = False  # cached: one per (footprint, grid), shared by every frame
+    return area

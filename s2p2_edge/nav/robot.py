@@ -65,8 +65,7 @@ class RobotModel:
 
     def footprint(self) -> np.ndarray:
         """The (4, 2) footprint polygon in ``pb`` metres, counter-clockwise from the rear right corner."""
-        hl, hw = self.length / 2.0, self.width / 2.0
-        return np.array([[-hl, -hw], [hl, -hw], [hl, hw], [-hl, hw]])
+        return Footprint(self.length, self.width, margin_m=0.0).corners()
 
     @property
     def circumradius(self) -> float:
