@@ -58,6 +58,7 @@ class BenchConfig:
     queue_depth: int = 2
     pool: int = DEFAULT_POOL
     fallback: str = "astar"  # as serve's --fallback: a PPG planner, or 'blocked'
+    seg_model: str | None = None  # as serve's --seg-model: the camera's segmentation network
     overlap: bool = True  # build the safety costmap while the planner runs, as serve does
     source: SourceOptions = field(default_factory=SourceOptions)
 
@@ -96,7 +97,8 @@ def load_planner(config: BenchConfig) -> PathPlanner:
         raise UsageError(f"model {config.model} does not exist; give an .onnx file or one of "
                          f"{', '.join(sorted(PLANNERS))}")
     engine = EngineConfig(providers=config.providers, threads=config.threads, warmup_runs=0)
-    return make_path_planner(config.model, engine=engine)
+    return make_path_planner(config.model, engine=engine,
+                             seg_net=None if config.seg_model is None else Path(config.seg_model))
 
 
 # -- machine and model ---------------------------------------------------------
@@ -186,7 +188,7 @@ def capture_frames(config: BenchConfig, stream: IO[str] | None) -> tuple[list, F
 
 def guarded(planner: PathPlanner, config: BenchConfig) -> GuardedPlanner:
     """The planner as serve runs it: safety check and fallback included."""
-    fallback = ClassicalPlanner(config.fallback) if config.fallback != "blocked" else None
+    fallback = ClassicalPlanner(config.fallback, seg_net=planner.seg_net) if config.fallback != "blocked" else None
     return GuardedPlanner(planner, fallback, overlap=config.overlap)
 
 
@@ -252,7 +254,7 @@ def _prepare(guard: GuardedPlanner, frame, goal: Pose2D):
         mount = frame_mounting(frame, planner.extrinsics)
     except GeometryError:
         return None
-    costmap = build_safety_map(frame, mount, guard.costmap_config)
+    costmap = build_safety_map(frame, mount, guard.costmap_config, seg_net=guard.planner.seg_net)
     if isinstance(planner, LearnedPlanner):
         small, feeds = planner.preprocess(frame, goal, mount)
         return frame, small, feeds, mount, costmap

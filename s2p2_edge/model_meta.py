@@ -5,11 +5,12 @@ Every key is prefixed ``s2p2.`` and stored in the ONNX model's ``metadata_props`
 
 ================  ==========================================================================
 format            this schema's version (``FORMAT``)
-kind              ``e3rs`` or ``i3rs``
+kind              ``e3rs`` or ``i3rs`` (path planners), ``segnet`` (the RGB-D obstacle segmentation)
 inputs / outputs  JSON lists of tensor names, in order (a subset of :data:`INPUTS` / :data:`OUTPUTS`)
 input_height/-width  the image size the model was trained at
 channel_order     ``RGB``; rgb_mean / rgb_std JSON lists; depth_scale_m (see ``preprocess``)
-nodes             25: path nodes (I3RS output rows; E3RS paths are resampled to it)
+nodes             25: path nodes (I3RS output rows; E3RS paths are resampled to it); planners only
+classes           segnet only: JSON list of its output classes, in order (``SEG_CLASSES``)
 frames            the frame conventions of the outputs, in words
 precision         fp32, fp16 or int8
 model_config      the model's configuration (JSON); config_hash: the training configuration's hash
@@ -27,21 +28,28 @@ from .errors import S2P2Error
 
 FORMAT = "1"
 PREFIX = "s2p2."
-KINDS = ("e3rs", "i3rs")
+KINDS = ("e3rs", "i3rs", "segnet")
+#: The kinds that plan a path (the others feed a planner).
+PLANNER_KINDS = ("e3rs", "i3rs")
+#: The segmentation network's output classes, in order: its labels mean what the frame labels mean.
+SEG_CLASSES = ("other", "drivable", "obstacle")
 #: Input tensor names and shapes (B is the dynamic batch axis).
 INPUTS = {
     "e3rs": {"rgb": ("B", 3, "H", "W"), "goal_mask": ("B", 1, "H", "W")},
     "i3rs": {"rgb": ("B", 3, "H", "W"), "depth": ("B", 1, "H", "W"), "goal": ("B", 3)},
+    "segnet": {"rgb": ("B", 3, "H", "W"), "depth": ("B", 1, "H", "W")},
 }
 #: The path nodes this runtime decodes (``decode.N_POINTS``): I3RS outputs this many rows, E3RS paths are
 #: resampled to it.
 NODES = 25
 #: Output tensor names and shapes: E3RS gives two-class (not path / path) logits at the input
 #: resolution, whose argmax is the path mask; I3RS gives NODES (x, y) nodes in metres.
-OUTPUTS = {"e3rs": {"path_logits": ("B", 2, "H", "W")}, "i3rs": {"path_nodes": ("B", NODES, 2)}}
+OUTPUTS = {"e3rs": {"path_logits": ("B", 2, "H", "W")}, "i3rs": {"path_nodes": ("B", NODES, 2)},
+           "segnet": {"seg_logits": ("B", len(SEG_CLASSES), "H", "W")}}
 #: What each output means, for messages.
 OUTPUT_MEANING = {"path_logits": "two-class path logits at the input resolution",
-                  "path_nodes": f"{NODES} path nodes of (x, y) metres"}
+                  "path_nodes": f"{NODES} path nodes of (x, y) metres",
+                  "seg_logits": f"{len(SEG_CLASSES)}-class ({', '.join(SEG_CLASSES)}) logits at the input resolution"}
 #: Element types: the runtime feeds float32 inputs and decodes any floating-point output.
 INPUT_TYPES = ("tensor(float)",)
 OUTPUT_TYPES = ("tensor(float)", "tensor(float16)", "tensor(double)")
@@ -49,7 +57,9 @@ FRAMES = ("path_nodes: metres in the projected body frame (x forward, y left, or
           "robot); goal: (x, y, theta) in that frame; images: camera optical frame (x right, y down, z forward)")
 PRECISIONS = ("fp32", "fp16", "int8")
 REQUIRED = ("format", "kind", "inputs", "outputs", "input_height", "input_width", "channel_order", "rgb_mean",
-            "rgb_std", "depth_scale_m", "nodes", "precision")
+            "rgb_std", "depth_scale_m", "precision")
+#: What each kind needs besides.
+KIND_REQUIRED = {"e3rs": ("nodes",), "i3rs": ("nodes",), "segnet": ("classes",)}
 
 
 class ModelError(S2P2Error):
@@ -63,9 +73,14 @@ class ModelMeta:
     outputs: tuple[str, ...]
     input_height: int
     input_width: int
-    nodes: int
+    nodes: int  # 0 for a segnet
     precision: str
     raw: dict
+
+    @property
+    def plans(self) -> bool:
+        """Whether the model is a path planner (E3RS, I3RS), not a segmentation."""
+        return self.kind in PLANNER_KINDS
 
     @property
     def output(self) -> str:
@@ -81,10 +96,14 @@ def build_metadata(kind: str, inputs: list[str], outputs: list[str], input_heigh
         "input_height": str(input_height), "input_width": str(input_width),
         "channel_order": preprocess.CHANNEL_ORDER, "rgb_mean": json.dumps(list(preprocess.RGB_MEAN)),
         "rgb_std": json.dumps(list(preprocess.RGB_STD)), "depth_scale_m": repr(preprocess.DEPTH_SCALE_M),
-        "nodes": str(nodes), "frames": FRAMES, "precision": precision,
+        "frames": FRAMES, "precision": precision,
         "model_config": json.dumps(model_config or {}, sort_keys=True), "config_hash": config_hash,
         "package_version": package_version, "git_commit": git_commit,
     }
+    if kind in PLANNER_KINDS:
+        values["nodes"] = str(nodes)
+    else:
+        values["classes"] = json.dumps(list(SEG_CLASSES))
     return {PREFIX + k: v for k, v in values.items()}
 
 
@@ -101,9 +120,14 @@ def parse_metadata(props: dict[str, str], source: str = "model") -> ModelMeta:
     kind = values["kind"]
     if kind not in KINDS:
         raise ModelError(f"{source} is of unknown kind '{kind}'")
+    missing = [k for k in KIND_REQUIRED[kind] if k not in values]
+    if missing:
+        raise ModelError(f"{source} lacks the metadata {', '.join(PREFIX + k for k in missing)}")
     try:
         inputs, outputs = tuple(json.loads(values["inputs"])), tuple(json.loads(values["outputs"]))
-        height, width, nodes = int(values["input_height"]), int(values["input_width"]), int(values["nodes"])
+        height, width = int(values["input_height"]), int(values["input_width"])
+        nodes = int(values["nodes"]) if kind in PLANNER_KINDS else 0
+        classes = json.loads(values["classes"]) if kind not in PLANNER_KINDS else None
         mean, std = json.loads(values["rgb_mean"]), json.loads(values["rgb_std"])
         depth_scale = float(values["depth_scale_m"])
     except (ValueError, TypeError) as err:
@@ -121,8 +145,10 @@ def parse_metadata(props: dict[str, str], source: str = "model") -> ModelMeta:
                          "scale) than this runtime applies")
     if height % 32 or width % 32 or height <= 0 or width <= 0:
         raise ModelError(f"{source} has input size {height}x{width}, not multiples of 32")
-    if nodes != NODES:
+    if kind in PLANNER_KINDS and nodes != NODES:
         raise ModelError(f"{source} has {nodes} path nodes; this runtime decodes {NODES}")
+    if kind not in PLANNER_KINDS and classes != list(SEG_CLASSES):
+        raise ModelError(f"{source} segments into {classes}; this runtime reads {list(SEG_CLASSES)}")
     if values["precision"] not in PRECISIONS:
         raise ModelError(f"{source} has unknown precision '{values['precision']}'")
     return ModelMeta(kind=kind, inputs=inputs, outputs=outputs, input_height=height, input_width=width,

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -18,12 +19,13 @@ from .decode import DecodedPath, mask_to_path, nodes_to_path
 from .engine import EngineConfig, InferenceEngine
 from .frame import Frame
 from .geometry import Extrinsics, GeometryError, Pose2D, project_body_points
+from .model_meta import ModelError
 from .ppg.build import CostmapBuild, CostmapConfig, build_costmap
 from .ppg.labels import LabelProjector
 from .ppg.path import resample_path
 from .ppg.pipeline import frame_extrinsics
 from .ppg.planners import PLANNERS, make_planner
-from .ppg.segmentation import SegmentationConfig, camera_segmentation, segment
+from .ppg.segmentation import camera_segmentation, segment
 from .preprocess import depth_tensor, rgb_tensor
 
 
@@ -46,10 +48,12 @@ def processing_frame(frame: Frame, width: int = PROCESSING_WIDTH) -> Frame:
     return frame.resized(width, max(1, int(round(frame.height * width / frame.width))))
 
 
-def frame_costmap(frame: Frame, mount: Extrinsics, config: CostmapConfig = CostmapConfig()) -> CostmapBuild:
-    """Algorithm 1 on the frame at processing width, segmented by its own label, else from depth alone."""
+def frame_costmap(frame: Frame, mount: Extrinsics, config: CostmapConfig = CostmapConfig(),
+                  seg_net: Path | None = None) -> CostmapBuild:
+    """Algorithm 1 on the frame at processing width, segmented by its own label, else from depth (fused with the
+    segmentation network ``seg_net`` when given)."""
     frame = processing_frame(frame)
-    seg = segment(frame, SegmentationConfig(origin=camera_segmentation(frame)), mount)
+    seg = segment(frame, camera_segmentation(frame, seg_net), mount)
     return build_costmap(frame, seg.label, mount, config, depth=seg.depth)
 
 
@@ -65,8 +69,11 @@ class PathPlanner:
     kind = "planner"
     name = ""
 
-    def __init__(self, extrinsics: Extrinsics | None = None) -> None:
+    def __init__(self, extrinsics: Extrinsics | None = None, seg_net: Path | None = None) -> None:
         self.extrinsics = extrinsics
+        #: The camera's segmentation network (a segnet model), fused with depth on unlabelled frames, by this
+        #: planner's costmap and by the safety check that guards it; None: depth alone.
+        self.seg_net = seg_net
 
     def plan(self, frame: Frame, goal: Pose2D) -> Plan:
         t0 = time.perf_counter()
@@ -89,8 +96,8 @@ class ClassicalPlanner(PathPlanner):
     kind = "classical"
 
     def __init__(self, name: str, extrinsics: Extrinsics | None = None, costmap: CostmapConfig = CostmapConfig(),
-                 start_snap_m: float = 3.0, **options) -> None:
-        super().__init__(extrinsics)
+                 start_snap_m: float = 3.0, seg_net: Path | None = None, **options) -> None:
+        super().__init__(extrinsics, seg_net)
         self.name = name
         self.costmap_config = costmap
         self.planner = make_planner(name, max_start_snap_m=start_snap_m, **options)
@@ -98,7 +105,7 @@ class ClassicalPlanner(PathPlanner):
     def plan_mounted(self, frame, goal, mount, timings=None):
         timings = {} if timings is None else timings
         t = time.perf_counter()
-        costmap = frame_costmap(frame, mount, self.costmap_config).costmap
+        costmap = frame_costmap(frame, mount, self.costmap_config, self.seg_net).costmap
         timings["costmap"] = time.perf_counter() - t
         t = time.perf_counter()
         result = self.planner.plan(costmap, (0.0, 0.0), goal)
@@ -114,9 +121,12 @@ class LearnedPlanner(PathPlanner):
     kind = "learned"
 
     def __init__(self, model: str, extrinsics: Extrinsics | None = None, engine: EngineConfig | None = None,
-                 depth_tolerance: float = 0.1) -> None:
-        super().__init__(extrinsics)
+                 depth_tolerance: float = 0.1, seg_net: Path | None = None) -> None:
+        super().__init__(extrinsics, seg_net)
         self.engine = InferenceEngine(model, engine)
+        if not self.engine.meta.plans:
+            raise ModelError(f"{model} is a {self.engine.meta.kind} model (it segments, it does not plan); give it "
+                             "as --seg-model, and an E3RS or I3RS model as --model")
         self.name = f"{self.engine.meta.kind}:{model}"
         self.depth_tolerance = depth_tolerance
         self._projectors: dict = {}
@@ -177,8 +187,13 @@ class LearnedPlanner(PathPlanner):
 
 
 def make_path_planner(model: str, extrinsics: Extrinsics | None = None, engine: EngineConfig | None = None,
-                      **options) -> PathPlanner:
-    """A classical planner by name (astar, jps, prm, rrtstar) or a learned one from an ONNX file."""
+                      seg_net: Path | None = None, **options) -> PathPlanner:
+    """A classical planner by name (astar, jps, prm, rrtstar) or a learned one from an ONNX file; ``seg_net``:
+    the camera's segmentation network (checked here: a missing or wrong model fails now, not on a frame)."""
+    if seg_net is not None:
+        from .ppg.learned_segmentation import load_segnet
+
+        load_segnet(seg_net)
     if model in PLANNERS:
-        return ClassicalPlanner(model, extrinsics, **options)
-    return LearnedPlanner(model, extrinsics, engine)
+        return ClassicalPlanner(model, extrinsics, seg_net=seg_net, **options)
+    return LearnedPlanner(model, extrinsics, engine, seg_net=seg_net)

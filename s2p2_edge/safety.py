@@ -8,8 +8,9 @@ serve's pipeline minus serialising and publishing.
 **Valid means seen.** A path passes :func:`check_path` only when the robot, from the origin through
 every node, stays
 
-1. on the grid, in front of the robot (``x >= 0``): off-grid cells and cells behind the robot were
-   never seen by a forward camera, so they are never allowed;
+1. on the grid: off-grid cells were never seen, so they are never allowed. The grid reaches
+   :data:`STANDING_GRID_M` behind the robot, where no frame of a forward camera sees; there only what
+   the memory remembers (below) is known;
 2. out of every OCCUPIED cell of the frame's costmap (PPG's Algorithm 1, obstacles inflated by the
    body's inscribed disk, see below);
 3. on ground the camera saw free in this frame (:func:`seen_ground`): a ground cell counts as seen
@@ -47,7 +48,8 @@ every node, stays
    from obstacles and unseen ground; this one covers what sticks out of that disk: the front and back
    ends (0.55 m with the margin) and the corners (0.63 m), which sweep the furthest when the chair turns. The ground the
    body sweeps turning in place where it stands now (the disk of that reach) counts as known, the same
-   assumption as the blind zone's.
+   assumption as the blind zone's, except where the memory remembers an obstacle (which is why the grid
+   reaches behind the chair: the box it drove past stays on it).
 
 The costmap's obstacles (:data:`SAFETY_COSTMAP`) are PPG's Algorithm 1 without statistical outlier
 removal (``sor_k=0``): every obstacle point is kept, so the check sees at least the obstacles
@@ -72,6 +74,7 @@ import math
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 from typing import NamedTuple
 
 import cv2
@@ -89,13 +92,17 @@ from .ppg.build import CostmapConfig, build_costmap, disk, inflate_and_constrict
 from .ppg.costmap import Costmap
 from .ppg.path import resample_path
 from .ppg.planners import Planner, make_planner
-from .ppg.segmentation import SegmentationConfig, camera_segmentation, segment
+from .ppg.segmentation import camera_segmentation, segment
 
+#: The check's grid reaches this far behind the robot (metres): beyond the body's reach (its corners, 0.63 m
+#: with the contract). No camera frame sees there; with odometry the memory carries onto it what earlier
+#: frames saw, so the ground the chair turns on in place is checked against the obstacles it drove past.
+STANDING_GRID_M = 1.0
 #: The run-time safety costmap: every obstacle point kept (see the module docstring).
 #: Its radii are the default footprint's inscribed disk (0.3 m): :func:`build_safety_map` sets them from the
 #: footprint it checks. Algorithm 1's own 0.5 m radii are the paper's, for PPG's labels.
 SAFETY_COSTMAP = CostmapConfig(free_fill="observed", sor_k=0, constrict_m=Footprint().inscribed_m,
-                               inflate_m=Footprint().inscribed_m)
+                               inflate_m=Footprint().inscribed_m, behind_m=STANDING_GRID_M)
 #: The longest unseen stretch a path may begin with, whatever the mounting says (metres).
 MAX_BLIND_ZONE_M = 2.0
 #: Sample spacing along a path for the check, as a fraction of a cell.
@@ -167,9 +174,9 @@ class SafetyMap:
     def turn_in_place_clear(self) -> bool:
         """Whether the chair may turn a full circle where it stands, on its own (a controller's recovery spin,
         not a path): its body (grown by the contract) at every heading touches no obstacle of this map (seen
-        now or remembered). The ground it sweeps is not asked to be seen (behind and beside a forward camera
-        nothing is, and this grid does not reach behind the chair): the standing-area assumption of rule 5,
-        as for a path's turn at its start."""
+        now or remembered: the grid reaches :data:`STANDING_GRID_M` behind the chair, so the obstacles it drove
+        past are on it). The ground it sweeps is not asked to be seen (behind and beside a forward camera
+        nothing is): the standing-area assumption of rule 5, as for a path's turn at its start."""
         fine = self.body_grid
         table = footprint_table(self.footprint, fine.resolution)
         headings = np.arange(0.0, math.tau, self.footprint.bin_width / 2.0)
@@ -346,15 +353,16 @@ def seen_ground(frame: Frame, label: np.ndarray, mount: Extrinsics, grid: GridSp
 
 def build_safety_map(frame: Frame, mount: Extrinsics, config: CostmapConfig = SAFETY_COSTMAP,
                      seen_config: SeenConfig = SeenConfig(), footprint: Footprint = Footprint(),
-                     memory: Recalled | None = None) -> SafetyMap:
-    """The frame's safety map, at processing width, segmented by its own label, else from depth alone. The
+                     memory: Recalled | None = None, seg_net: Path | None = None) -> SafetyMap:
+    """The frame's safety map, at processing width, segmented by its own label, else from depth (fused with the
+    segmentation network ``seg_net`` when one is given). The
     costmap's disk (constriction and inflation) is the footprint's inscribed disk: the body itself is tested
     at every pose (rule 5), so the disk needs to cover only what the body covers sideways. ``memory``: what
     earlier frames saw (:mod:`s2p2_edge.memory`): on cells out of view now, remembered obstacles are
     obstacles and remembered ground seen free is seen."""
     config = replace(config, constrict_m=footprint.inscribed_m, inflate_m=footprint.inscribed_m)
     small = processing_frame(frame)
-    label, depth = segment(small, SegmentationConfig(origin=camera_segmentation(small)), mount)
+    label, depth = segment(small, camera_segmentation(small, seg_net), mount)
     small = replace(small, depth=depth)
     built = build_costmap(small, label, mount, config)
     costmap = built.costmap
@@ -651,7 +659,7 @@ class GuardedPlanner:
         def build() -> tuple[SafetyMap, float]:
             t0 = time.perf_counter()
             return build_safety_map(frame, mount, self.costmap_config, footprint=self.footprint,
-                                    memory=recalled), time.perf_counter() - t0
+                                    memory=recalled, seg_net=self.planner.seg_net), time.perf_counter() - t0
 
         pending = self._pool.submit(build) if self._pool is not None else None
         path = self.planner.plan_mounted(frame, goal, mount, timings)

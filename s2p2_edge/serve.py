@@ -54,6 +54,7 @@ import threading
 import time
 from collections import Counter
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 
 import numpy as np
 
@@ -111,6 +112,7 @@ class ServeConfig:
     odom_timeout_s: float = 0.5  # older odometry stops route planning
     mount: Extrinsics | None = None  # the camera's mounting; None: the frame's own, else fitted to the ground
     fallback: str = "astar"  # a PPG planner name, or 'blocked'
+    seg_model: Path | None = None  # the camera's segmentation network, fused with depth (None: depth alone)
     deadline_s: float | None = None  # default: 3 frame periods, at least MIN_DEFAULT_DEADLINE_S
     frames: int | None = None
     realtime: bool = False  # drop frames like a live camera (live sources always do)
@@ -165,9 +167,11 @@ class Server:
     def __init__(self, config: ServeConfig, source: FrameSource) -> None:
         self.config, self.source = config, source
         engine = replace(config.engine, profile_prefix=config.ort_profile) if config.ort_profile else config.engine
-        self.planner = make_path_planner(config.model, extrinsics=config.mount, engine=engine)
+        self.planner = make_path_planner(config.model, extrinsics=config.mount, engine=engine,
+                                         seg_net=config.seg_model)
         self.profiler = FrameProfiler(capacity=1024, jsonl_path=config.profile_out)
-        fallback = ClassicalPlanner(config.fallback) if config.fallback != "blocked" else None
+        fallback = ClassicalPlanner(config.fallback, seg_net=config.seg_model) if config.fallback != "blocked" \
+            else None
         # With odometry on the odom topic, the check remembers what the camera saw (s2p2_edge.memory).
         self.guard = GuardedPlanner(self.planner, fallback, config.costmap, footprint=config.footprint,
                                     memory=GroundMemory())

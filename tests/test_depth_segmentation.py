@@ -143,11 +143,11 @@ def test_a_drop_below_the_road_is_not_drivable_and_bad_depth_gives_no_drivable_p
 
 def test_a_camera_without_labels_is_segmented_from_depth():
     f = _synthetic(1)[0]
-    assert camera_segmentation(f) == "label"
+    assert camera_segmentation(f).origin == "label"
     from dataclasses import replace
 
     unlabelled = replace(f, label=None)
-    assert camera_segmentation(unlabelled) == "depth"
+    assert camera_segmentation(unlabelled).origin == "depth"
     seg = segment(unlabelled, SegmentationConfig(origin="depth"), None)  # mounting fitted to the depth
     assert (seg.label == LABEL_DRIVABLE).mean() > 0.2
 

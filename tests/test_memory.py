@@ -132,3 +132,22 @@ def test_a_turn_in_place_is_clear_only_without_an_obstacle_within_the_bodys_reac
     r, c = grid.to_cells(np.array([[0.2, 0.55]]))  # beside the chair, within its corners' 0.63 m reach
     cells[r, c] = OCCUPIED
     assert not SafetyMap.from_costmap(Costmap(grid, cells)).turn_in_place_clear()
+
+
+def test_an_obstacle_the_chair_drove_past_blocks_its_turn_in_place():
+    """The check's grid reaches 1 m behind the chair, so the memory keeps a box it passed: a turn in place
+    that would swing the chair's rear corner into it is no longer assumed clear."""
+    box = (1.0, 1.25, 0.35, 0.55, 0.10)  # in the world; the chair stops at x = 1.6 with it behind-left
+    guard = GuardedPlanner(Straight(), None, overlap=False, memory=GroundMemory())
+    guard.plan(frame_at(0.0, 0.0, box), Pose2D(3.0, 0.0), odom=Pose2D(0.0, 0.0, 0.0))
+    assert guard.last_map.costmap.grid.x_min == pytest.approx(-1.0)
+    guard.plan(frame_at(1.6, 1.6, box), Pose2D(3.0, 0.0), odom=Pose2D(1.6, 0.0, 0.0))
+    assert not guard.last_map.turn_in_place_clear()
+    # a path that starts with a turn to the right swings the rear-left corner over the box
+    right = np.stack([np.zeros(25), -np.linspace(0.1, 2.0, 25)], axis=1)
+    ok, why = check_path(guard.last_map, right)
+    assert not ok, why
+    # the same frame without the memory: nothing behind the chair is known, the standing area is assumed
+    alone = GuardedPlanner(Straight(), None, overlap=False)
+    alone.plan(frame_at(1.6, 1.6, box), Pose2D(3.0, 0.0))
+    assert alone.last_map.turn_in_place_clear()

@@ -9,7 +9,7 @@ from pathlib import Path
 from ..bench import DEFAULT_MODEL, BenchConfig, format_table, parse_goal, parse_providers, render_plot, run_benchmark
 from ..errors import UsageError
 from ..viz import write_png
-from .common import add_source_arguments, positive_int, source_options
+from .common import add_seg_model_argument, add_source_arguments, positive_int, seg_model_path, source_options
 
 
 def add_parser(sub):
@@ -32,6 +32,7 @@ def add_parser(sub):
                                                    "(default: %(default)s)")
     p.add_argument("--fallback", default="astar", help="as serve's: the PPG planner run when a path fails the "
                                                        "safety check, or 'blocked' (default: %(default)s)")
+    add_seg_model_argument(p)
     p.add_argument("--no-overlap", action="store_true", help="build the safety costmap after the planner instead "
                                                              "of beside it on a worker thread")
     p.add_argument("--queue-depth", type=int, choices=(1, 2), default=2,
@@ -63,7 +64,8 @@ def config_from_args(args) -> BenchConfig:
     return BenchConfig(model=args.model, camera=args.camera, frames=args.frames, warmup=args.warmup,
                        providers=parse_providers(args.provider), threads=args.threads, goal=parse_goal(args.goal),
                        queue_depth=args.queue_depth, pool=args.pool, source=options, fallback=args.fallback,
-                       overlap=not args.no_overlap)
+                       overlap=not args.no_overlap,
+                       seg_model=None if seg_model_path(args) is None else str(seg_model_path(args)))
 
 
 def run(args) -> int:

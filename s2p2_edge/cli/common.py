@@ -100,3 +100,26 @@ def source_options(args: argparse.Namespace) -> SourceOptions:
     """The :class:`SourceOptions` of :func:`add_source_arguments`' flags."""
     return SourceOptions(width=args.width, height=args.height, fps=args.fps, realtime=args.realtime,
                          loop=args.loop, filters=args.filters, scene_frames=getattr(args, "scene_frames", None))
+
+
+def add_seg_model_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--seg-model", metavar="SEGNET.onnx",
+                        help="the camera's learned RGB-D segmentation (an exported segnet model, e.g. "
+                             "models/segnet_small.onnx): what it calls an obstacle is added to the depth "
+                             "segmentation on unlabelled frames, in the planners' costmaps and the safety check "
+                             "(default: depth alone)")
+
+
+def seg_model_path(args: argparse.Namespace):
+    """``--seg-model`` as a Path, or None; a one-line UsageError for a file that is not there."""
+    from pathlib import Path
+
+    from ..errors import UsageError
+
+    value = getattr(args, "seg_model", None)
+    if value is None:
+        return None
+    path = Path(value)
+    if not path.is_file():
+        raise UsageError(f"--seg-model: {path} does not exist")
+    return path

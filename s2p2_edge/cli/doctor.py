@@ -232,6 +232,10 @@ def check_model(model: str) -> Check:
         return Check("model", "FAIL", f"{model} loads but does not run: {' '.join(str(err).split())[:160]}",
                      "re-export the model with this s2p2-edge version", required=True, details={"model": model})
     meta = engine.meta
+    if not meta.plans:
+        return Check("model", "FAIL", f"{model} is a {meta.kind} model: it segments, it does not plan",
+                     "give serve an E3RS or I3RS model as --model, and this one as --seg-model", required=True,
+                     details={"model": model, "kind": meta.kind})
     details = {"model": model, "kind": meta.kind, "input": [meta.input_height, meta.input_width],
                "precision": meta.precision, "nodes": meta.nodes, "digest": engine.digest[:16],
                "package_version": meta.raw.get("package_version", ""), "cpu_run_ms": round(ms, 1)}

@@ -22,15 +22,18 @@ from ..ppg.segmentation import ORIGINS, SegmentationConfig
 from ..progress import Progress
 from ..sources import read_frames
 from ..viz import write_png
-from .common import add_source_arguments, check_output_file, positive_int, source_from_args
+from .common import (add_seg_model_argument, add_source_arguments, check_output_file, positive_int, seg_model_path,
+                     source_from_args)
 
 
 def add_parser(sub):
     p = sub.add_parser("eval-seg", help="obstacle and ground detection of the depth segmentations on labelled frames",
                        description=__doc__)
     add_source_arguments(p, frames_default=None, camera_default=None)
-    p.add_argument("--segmentation", default="depth,geometric",
-                   help="comma-separated origins to compare (default: %(default)s)")
+    p.add_argument("--segmentation", default=None,
+                   help="comma-separated origins to compare (default: depth,geometric, and fused first when "
+                        "--seg-model is given)")
+    add_seg_model_argument(p)
     p.add_argument("--every", type=positive_int, default=1, help="score every N-th frame (default: 1)")
     p.add_argument("--png", metavar="DIR", help="write a picture per frame and segmentation into this folder")
     p.add_argument("--json", help="also write the results to this JSON file")
@@ -38,11 +41,19 @@ def add_parser(sub):
 
 
 def run(args) -> int:
-    origins = [o.strip() for o in args.segmentation.split(",") if o.strip()]
+    net = seg_model_path(args)
+    text = args.segmentation or ("fused,depth,geometric" if net is not None else "depth,geometric")
+    origins = [o.strip() for o in text.split(",") if o.strip()]
     bad = [o for o in origins if o not in ORIGINS or o == "folder"]
     if bad or not origins:
         raise UsageError(f"--segmentation takes origins from {', '.join(o for o in ORIGINS if o != 'folder')}, "
-                         f"got '{args.segmentation}'")
+                         f"got '{text}'")
+    if "fused" in origins and net is None:
+        raise UsageError("--segmentation fused needs --seg-model SEGNET.onnx")
+    if net is not None:
+        from ..ppg.learned_segmentation import load_segnet
+
+        load_segnet(net)  # a wrong model fails now, with one line
     if args.png and not Path(args.png).is_dir():
         raise UsageError(f"--png: folder {args.png} does not exist")
     check_output_file(args.json, "--json")
@@ -58,7 +69,8 @@ def run(args) -> int:
             truth_mount = frame.extrinsics or frame_extrinsics(small)
             name = f"{frame.seq:06d}"
             for origin in origins:
-                score = score_frame(small, truth_mount, SegmentationConfig(origin=origin), name=name)
+                seg = SegmentationConfig(origin=origin, net=net if origin == "fused" else None)
+                score = score_frame(small, truth_mount, seg, name=name)
                 scores[origin].append(score)
                 if args.png:
                     write_png(Path(args.png) / f"{name}_{origin}.png", score_picture(small, score))

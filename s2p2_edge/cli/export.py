@@ -1,4 +1,5 @@
-"""``s2p2-edge export``: a trained E3RS / I3RS checkpoint to an ONNX model for the runtime (needs torch, onnx)."""
+"""``s2p2-edge export``: a trained E3RS / I3RS checkpoint, or a segmentation network of ``train-seg``, to an ONNX
+model for the runtime (needs torch, onnx)."""
 
 from __future__ import annotations
 
@@ -66,10 +67,20 @@ def run(args) -> int:
     if args.release and not Path(args.release).parent.is_dir():
         raise UsageError(f"--release: folder {Path(args.release).parent} does not exist")
     onnx_export = import_export()
-    result = onnx_export.export_checkpoint(
-        args.run_folder if args.run_folder is not None else args.checkpoint, args.out, precision=args.precision,
-        calibration=args.calibration, calibration_samples=args.calibration_samples, opset=args.opset,
-        threads=args.threads, log=_progress)
+    source = args.run_folder if args.run_folder is not None else args.checkpoint
+    from export import seg_export
+
+    segmentation = Path(source).exists() and seg_export.is_segnet_checkpoint(source)
+    if segmentation:  # a network of s2p2-edge train-seg
+        if args.calibration:
+            raise UsageError("--calibration is for E3RS / I3RS; a segmentation network is verified on synthetic "
+                             "frames")
+        result = seg_export.export_segnet(source, args.out, precision=args.precision, opset=args.opset,
+                                          threads=args.threads, log=_progress)
+    else:
+        result = onnx_export.export_checkpoint(
+            source, args.out, precision=args.precision, calibration=args.calibration,
+            calibration_samples=args.calibration_samples, opset=args.opset, threads=args.threads, log=_progress)
     diff = f"max |onnx - torch| {result.max_abs_diff:.3g}"
     if result.precision != "fp32":
         diff += f" (fp32 {result.fp32_max_abs_diff:.3g})"
@@ -77,12 +88,16 @@ def run(args) -> int:
           f"{', '.join(result.outputs)}, {result.size_bytes / 1e6:.2f} MB, {diff}, config "
           f"{result.metadata.get('s2p2.config_hash', '')}")
     if args.release:
-        from models.train import save_release
+        if segmentation:
+            from models.segnet import save_release
+        else:
+            from models.train import save_release
 
         try:
-            path = save_release(args.run_folder if args.run_folder is not None else args.checkpoint, args.release)
+            path = save_release(source, args.release)
         except ValueError as err:
             raise UsageError(str(err)) from None
+        command = "train-seg" if segmentation else "train"
         print(f"wrote {path}: fp16 checkpoint, {path.stat().st_size / 1e6:.2f} MB (fine-tune with "
-              f"s2p2-edge train --init {path})")
+              f"s2p2-edge {command} --init {path})")
     return 0

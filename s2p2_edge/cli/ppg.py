@@ -21,7 +21,7 @@ from ..ppg.segmentation import SegmentationConfig
 from ..progress import Progress
 from ..sources import read_frames
 from ..viz import costmap_image, draw_path_on_costmap, write_png
-from .common import add_source_arguments, positive_int, source_from_args
+from .common import add_seg_model_argument, add_source_arguments, positive_int, seg_model_path, source_from_args
 
 
 def add_parser(sub):
@@ -49,8 +49,9 @@ def add_parser(sub):
                         "and tested on (default: 1, by frame)")
     p.add_argument("--segmentation", default="label",
                    help="drivable/obstacle pixels from: label (the source's), depth (depth only, as SSLG: what a "
-                        "camera uses), geometric (the first depth heuristic, for comparison) or folder:PATH (label "
+                        "camera uses), fused (depth plus --seg-model's obstacles), geometric (the first depth heuristic, for comparison) or folder:PATH (label "
                         "PNGs NNNNNN.png by frame number) (default: %(default)s)")
+    add_seg_model_argument(p)
     p.add_argument("--noise", type=float, default=0.0, help="perception-noise strength in [0, 1] on the segmentation")
     p.add_argument("--input-size", default="224x320", help="HxW the labels are made at (the model's input)")
     p.add_argument("--seed", type=int, default=0, help="seed of goals, planners, noise and split (default: 0)")
@@ -66,8 +67,11 @@ def _config(args) -> PPGConfig:
     except ValueError:
         raise UsageError(f"--input-size takes HxW, e.g. 224x320, got '{args.input_size}'") from None
     origin, _, folder = args.segmentation.partition(":")
+    net = seg_model_path(args)
+    if net is not None and origin != "fused":
+        raise UsageError("--seg-model is used by --segmentation fused only")
     seg = SegmentationConfig(origin=origin, folder=Path(folder) if folder else None, noise=args.noise,
-                             noise_seed=args.seed)
+                             noise_seed=args.seed, net=net)
     return PPGConfig(width=w, height=h, planner=args.planner, planner_options={"seed": args.seed}
                      if args.planner in ("prm", "rrtstar") else {}, goals_per_frame=args.goals_per_frame,
                      seed=args.seed, costmap=CostmapConfig(), segmentation=seg, goals=_goals(args),

@@ -21,8 +21,8 @@ from ..safety import SAFETY_COSTMAP
 from ..serve import BOUNDS, ENCODINGS, ServeConfig, Server, install_signal_handlers, parse_goal_arg
 from ..transport import DEFAULT_LEASE_MS, DEFAULT_PEER_LISTEN, NAME_RULE, Topics, ZenohOptions, open_session
 from . import raise_if_interrupted
-from .common import (add_source_arguments, bounded_float, check_output_file, positive_float, positive_int,
-                     source_from_args)
+from .common import (add_seg_model_argument, add_source_arguments, bounded_float, check_output_file, positive_float,
+                     positive_int, seg_model_path, source_from_args)
 from .config_file import add_config_argument
 
 DEFAULT_MODEL = str(Path(__file__).resolve().parents[2] / "models" / "i3rs_small.onnx")
@@ -103,6 +103,7 @@ def add_parser(sub):
     p.add_argument("--encoding", choices=ENCODINGS, default="s2p2-json", help="path encoding (default: %(default)s)")
     p.add_argument("--fallback", default="astar", help="when a learned path fails the safety check: a PPG planner "
                                                        "or 'blocked' (default: %(default)s)")
+    add_seg_model_argument(p)
     p.add_argument("--footprint", metavar="LENGTH,WIDTH[,MARGIN]", default="1.0,0.5,0.05",
                    help="the wheelchair's rectangle centred on its turning point and the tracking margin the "
                         "controller keeps, in metres; every path is checked for it (default: %(default)s)")
@@ -171,7 +172,7 @@ def run(args) -> int:
                              deadline_s=args.deadline, frames=args.frames, realtime=args.realtime,
                              profile_out=args.profile_out, ort_profile=args.ort_profile, zenoh=zenoh_options,
                              insecure=args.insecure, max_world_goal_m=args.max_world_goal,
-                             footprint=Footprint.parse(args.footprint))
+                             footprint=Footprint.parse(args.footprint), seg_model=seg_model_path(args))
     except ValueError as err:  # ServeConfig's own checks; the ones above name the flag first
         raise UsageError(str(err)) from None
     with source_from_args(args) as source:

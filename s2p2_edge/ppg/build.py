@@ -37,6 +37,9 @@ from .costmap import Costmap
 class CostmapConfig:
     forward_m: float = 10.0
     side_m: float = 5.0
+    #: The grid also reaches this far behind the robot (the camera sees nothing there; the safety check's
+    #: memory carries what earlier frames saw onto it, see s2p2_edge.safety). PPG's labels: 0, the paper's.
+    behind_m: float = 0.0
     resolution_m: float = 0.1
     constrict_m: float = 0.5  # free area shrinks by this (robot radius)
     inflate_m: float = 0.5  # occupied area grows by this (robot radius)
@@ -63,7 +66,8 @@ class CostmapConfig:
 
     @property
     def grid(self) -> GridSpec:
-        return GridSpec.ahead(forward=self.forward_m, side=self.side_m, resolution=self.resolution_m)
+        return GridSpec.ahead(forward=self.forward_m, side=self.side_m, resolution=self.resolution_m,
+                              behind=self.behind_m)
 
 
 @dataclass

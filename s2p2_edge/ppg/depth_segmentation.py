@@ -152,10 +152,16 @@ def _pixel_grid(width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
     return u, v
 
 
-def depth_segmentation(frame: Frame, mount: Extrinsics, config: DepthSegConfig = DepthSegConfig()
-                       ) -> tuple[np.ndarray, np.ndarray]:
+def depth_segmentation(frame: Frame, mount: Extrinsics, config: DepthSegConfig = DepthSegConfig(),
+                       learned: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The (H, W) uint8 label (0 other, 1 drivable, 2 obstacle) and the depth Algorithm 1 should use with it
-    (the frame's, plus the road's depth under road anomalies that have none)."""
+    (the frame's, plus the road's depth under road anomalies that have none).
+
+    ``learned``: (H, W) bool, the pixels a learned segmentation calls obstacles. Each is an obstacle too
+    (never drivable), unless its depth puts it above ``obstacle_max_height_m``. They are added after step 5,
+    so that everything depth alone marks stays marked (a learned obstacle can open an enclosed region to the
+    image's border); those without depth inside the road are already road anomalies, placed where they meet
+    the road."""
     intr = frame.intrinsics
     depth = np.asarray(frame.depth, dtype=np.float32)
     hgt, wid = depth.shape
@@ -177,7 +183,11 @@ def depth_segmentation(frame: Frame, mount: Extrinsics, config: DepthSegConfig =
             valid &= ~small[comp]
     label = np.full(depth.shape, LABEL_OTHER, dtype=np.uint8)
     out_depth = np.where(valid, depth, 0.0).astype(np.float32)
+    if learned is not None and learned.shape != depth.shape:
+        raise ValueError(f"learned obstacles of shape {learned.shape} for a {depth.shape} frame")
     if not valid.any():
+        if learned is not None:
+            label[learned] = LABEL_OBSTACLE
         return label, out_depth
     # Disparity over the whole image (0 without depth), float32: dense arithmetic beats gathering pixels.
     with np.errstate(divide="ignore"):
@@ -205,6 +215,8 @@ def depth_segmentation(frame: Frame, mount: Extrinsics, config: DepthSegConfig =
     label[drivable] = LABEL_DRIVABLE
     label[obstacle] = LABEL_OBSTACLE
     _mark_anomalies(label, out_depth, model, intr, fb, config)
+    if learned is not None:  # after the anomalies: what depth alone marks stays marked
+        label[learned & ~(valid & (h > config.obstacle_max_height_m))] = LABEL_OBSTACLE
     return label, out_depth
 
 

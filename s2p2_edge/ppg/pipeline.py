@@ -77,6 +77,7 @@ class PPGConfig:
     def to_dict(self) -> dict:
         data = asdict(self)
         data["segmentation"]["folder"] = str(self.segmentation.folder) if self.segmentation.folder else None
+        data["segmentation"]["net"] = str(self.segmentation.net) if self.segmentation.net else None
         return data
 
 

@@ -157,7 +157,14 @@ def score_frame(frame: Frame, truth_mount: Extrinsics, segmentation: Segmentatio
     # (origin 'label' scores Algorithm 1 on the label itself: the best the costmap can do)
     source = frame if segmentation.origin == "label" else unlabelled
     times = []
+    net = None
+    if segmentation.origin == "fused":
+        from .learned_segmentation import load_segnet
+
+        net = load_segnet(segmentation.net)
     for _ in range(TIMING_RUNS):  # the median of a few runs: the first pays for caches and imports
+        if net is not None:
+            net.forget()  # each run pays for the network (serve's second caller on a frame does not)
         t = time.perf_counter()
         predicted = segment(source, segmentation, mount)
         times.append(time.perf_counter() - t)

@@ -1,6 +1,6 @@
 """Where PPG's drivable-area and obstacle pixels come from.
 
-Four origins, chosen by :class:`SegmentationConfig.origin`:
+Five origins, chosen by :class:`SegmentationConfig.origin`:
 
 * ``label``: the frame's own label (a dataset's hand labels, the synthetic ground truth);
 * ``folder``: label PNGs made by any segmentation model, one per frame, named like the
@@ -8,6 +8,9 @@ Four origins, chosen by :class:`SegmentationConfig.origin`:
 * ``depth``: no network at all, from depth alone, as S2P2's reference SSLG makes its labels: the road's
   disparity model, thresholds from the D415's error model, and every region enclosed by the road that
   is not road an obstacle (:mod:`.depth_segmentation`). What a camera without labels uses;
+* ``fused``: ``depth``, plus every pixel a learned RGB-D segmentation network (``net``, an exported
+  ``segnet`` model) calls an obstacle (:mod:`.learned_segmentation`): what colour sees and depth cannot.
+  What a camera uses when serve, bench or PPG is given ``--seg-model``;
 * ``geometric``: the first depth heuristic, kept for comparison: points near the ground plane
   (within 4 cm plus 0.002 z^2) are drivable, points above it obstacles.
 
@@ -29,14 +32,10 @@ from ..frame import LABEL_DRIVABLE, LABEL_OBSTACLE, LABEL_OTHER, Frame
 from ..geometry import (Extrinsics, GeometryError, depth_to_point_cloud, estimate_ground_plane,
                         ground_normal_from_extrinsics)
 
-ORIGINS = ("label", "folder", "depth", "geometric")
-#: What a frame without a label is segmented by: on a camera, in serve, bench and the safety check.
+ORIGINS = ("label", "folder", "depth", "fused", "geometric")
+#: What a frame without a label is segmented by: on a camera, in serve, bench and the safety check (``fused``
+#: when a segmentation network is given).
 CAMERA_ORIGIN = "depth"
-
-
-def camera_segmentation(frame: Frame) -> str:
-    """The origin the runtime segments ``frame`` by: its own label when its source has one, else depth."""
-    return "label" if frame.label is not None else CAMERA_ORIGIN
 
 
 class Segmented(NamedTuple):
@@ -54,6 +53,7 @@ class SegmentationConfig:
     folder: Path | None = None  # for origin 'folder'
     noise: float = 0.0  # perception-noise strength in [0, 1]
     noise_seed: int = 0
+    net: Path | None = None  # for origin 'fused': the segnet model
     # geometric segmentation
     ground_tolerance_m: float = 0.04  # |height| below this (plus the range term) is ground
     ground_tolerance_per_m2: float = 0.002  # grows with range squared, as stereo depth noise does
@@ -64,8 +64,18 @@ class SegmentationConfig:
             raise UsageError(f"unknown segmentation origin '{self.origin}'; choose from {', '.join(ORIGINS)}")
         if self.origin == "folder" and self.folder is None:
             raise UsageError("segmentation origin 'folder' needs a folder of label PNGs")
+        if self.origin == "fused" and self.net is None:
+            raise UsageError("segmentation origin 'fused' needs a segmentation model (--seg-model PATH)")
         if not 0.0 <= self.noise <= 1.0:
             raise UsageError(f"perception noise must be in [0, 1], got {self.noise}")
+
+
+def camera_segmentation(frame: Frame, net: Path | None = None) -> SegmentationConfig:
+    """How the runtime segments ``frame``: by its own label when its source has one, else from depth, fused
+    with the segmentation network ``net`` when one is given."""
+    if frame.label is not None:
+        return SegmentationConfig(origin="label")
+    return SegmentationConfig(origin="fused", net=net) if net is not None else SegmentationConfig(origin=CAMERA_ORIGIN)
 
 
 def segment(frame: Frame, config: SegmentationConfig, extrinsics: Extrinsics | None = None,
@@ -78,16 +88,24 @@ def segment(frame: Frame, config: SegmentationConfig, extrinsics: Extrinsics | N
         label = frame.label
     elif config.origin == "folder":
         label = _read_label(config.folder, name or f"{frame.seq:06d}", frame.depth.shape)
-    elif config.origin == "depth":
+    elif config.origin in ("depth", "fused"):
         from .depth_segmentation import depth_segmentation
 
+        learned = None
+        if config.origin == "fused":
+            from .learned_segmentation import load_segnet
+
+            learned = load_segnet(config.net).obstacles(frame.image, frame.depth)
         mount = extrinsics or frame.extrinsics
         if mount is None:
             try:
                 mount = estimate_ground_plane(frame.depth, frame.intrinsics).to_extrinsics()
             except GeometryError:  # no ground visible: nothing is known to be drivable
-                return Segmented(np.full(frame.depth.shape, LABEL_OTHER, np.uint8), depth)
-        label, depth = depth_segmentation(frame, mount)
+                label = np.full(frame.depth.shape, LABEL_OTHER, np.uint8)
+                if learned is not None:
+                    label[learned] = LABEL_OBSTACLE
+                return Segmented(label, depth)
+        label, depth = depth_segmentation(frame, mount, learned=learned)
     else:
         label = geometric_segmentation(frame, extrinsics or frame.extrinsics, config)
     if config.noise > 0:
