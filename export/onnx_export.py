@@ -239,6 +239,23 @@ def set_metadata(model: onnx.ModelProto, props: dict[str, str]) -> None:
         model.metadata_props.add(key=key, value=value)
 
 
+def write_model(graph: Path, props: dict[str, str], doc: str, out: Path) -> None:
+    """The verified ``graph`` with the metadata ``props`` (checked by the runtime's own parser) and ``doc`` as
+    ``out``: written beside it, checked by onnx.checker, then moved into place (never a half-written model)."""
+    final = onnx.load(str(graph))
+    set_metadata(final, props)
+    final.doc_string = doc
+    model_meta.parse_metadata({p.key: p.value for p in final.metadata_props}, str(out))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    partial = out.with_name(out.name + ".tmp")
+    try:
+        onnx.save(final, str(partial))
+        onnx.checker.check_model(str(partial))
+        os.replace(partial, out)
+    finally:
+        partial.unlink(missing_ok=True)
+
+
 def read_metadata(path: str | Path) -> dict[str, str]:
     """An ONNX file's metadata_props as a dict."""
     return {p.key: p.value for p in onnx.load(str(path), load_external_data=False).metadata_props}
@@ -396,20 +413,9 @@ def export_checkpoint(source: str | Path, out: str | Path, *, precision: str = "
             say(f"{precision} onnxruntime vs PyTorch: max |diff| {diff:.3g} (max |output| {scale:.3g}; "
                 f"fp32 was {fp32_diff:.3g})" + (f", {qdq} QDQ nodes" if qdq else ""))
 
-        final = onnx.load(str(final_path))
         props = metadata_for(cfg, inputs, precision, git_commit())
-        set_metadata(final, props)
-        final.doc_string = (f"S2P2 {m.kind.upper()} exported by s2p2-edge {__version__} from {ckpt.name} "
-                            f"(config {cfg.digest()})")
-        model_meta.parse_metadata({p.key: p.value for p in final.metadata_props}, str(out))
-        out.parent.mkdir(parents=True, exist_ok=True)
-        partial = out.with_name(out.name + ".tmp")
-        try:
-            onnx.save(final, str(partial))
-            onnx.checker.check_model(str(partial))
-            os.replace(partial, out)
-        finally:
-            partial.unlink(missing_ok=True)
+        write_model(final_path, props, f"S2P2 {m.kind.upper()} exported by s2p2-edge {__version__} from "
+                    f"{ckpt.name} (config {cfg.digest()})", out)
     return ExportResult(path=out, kind=m.kind, precision=precision, inputs=inputs,
                         outputs=tuple(model_meta.OUTPUTS[m.kind]), size_bytes=out.stat().st_size,
                         max_abs_diff=diff, reference_max_abs=scale, fp32_max_abs_diff=fp32_diff, bound=bound,

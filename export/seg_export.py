@@ -12,7 +12,6 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import os
 import tempfile
 from pathlib import Path
 from typing import Callable
@@ -28,7 +27,7 @@ from s2p2_edge.ppg.learned_segmentation import DEFAULT_THRESHOLD, net_inputs
 
 from . import quantize
 from .onnx_export import (DEFAULT_OPSET, DEFAULT_TOLERANCE, OPSETS, ExportError, ExportResult, _array, git_commit,
-                          session, set_metadata)
+                          session, write_model)
 
 PRECISIONS = ("fp32", "fp16")
 
@@ -123,23 +122,12 @@ def export_segnet(source: str | Path, out: str | Path, *, precision: str = "fp32
             if not math.isfinite(diff):
                 raise ExportError("the fp16 graph gives non-finite outputs; nothing written")
             say(f"fp16 onnxruntime vs PyTorch: max |diff| {diff:.3g} (fp32 was {fp32_diff:.3g})")
-        final = onnx.load(str(final_path))
         props = model_meta.build_metadata("segnet", names, outputs, m.input_height, m.input_width,
                                           precision=precision, model_config=m.to_dict(), config_hash=_digest(cfg),
                                           package_version=__version__, git_commit=git_commit())
         props[model_meta.PREFIX + "obstacle_threshold"] = repr(float(threshold))
         props[model_meta.PREFIX + "labels"] = cfg.labels
-        set_metadata(final, props)
-        final.doc_string = f"S2P2 RGB-D segmentation network exported by s2p2-edge {__version__}"
-        model_meta.parse_metadata({p.key: p.value for p in final.metadata_props}, str(out))
-        out.parent.mkdir(parents=True, exist_ok=True)
-        partial = out.with_name(out.name + ".tmp")
-        try:
-            onnx.save(final, str(partial))
-            onnx.checker.check_model(str(partial))
-            os.replace(partial, out)
-        finally:
-            partial.unlink(missing_ok=True)
+        write_model(final_path, props, f"S2P2 RGB-D segmentation network exported by s2p2-edge {__version__}", out)
     return ExportResult(path=out, kind="segnet", precision=precision, inputs=tuple(names), outputs=tuple(outputs),
                         size_bytes=out.stat().st_size, max_abs_diff=diff, reference_max_abs=scale,
                         fp32_max_abs_diff=fp32_diff, bound=bound, verified_on="synthetic frames", metadata=props)
