@@ -33,6 +33,7 @@ import time
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
+import cv2
 import numpy as np
 import torch
 import torch.nn.functional as F
@@ -162,8 +163,6 @@ def collect(frames, labels: str, height: int, width: int, progress: Progress | N
     if labels not in LABEL_SOURCES:
         raise ValueError(f"labels must be one of {LABEL_SOURCES}, got {labels!r}")
     images, depths, targets, depth_labels, grounds = [], [], [], [], []
-    import cv2
-
     for frame in frames:
         unlabelled = dataclasses.replace(frame, label=None)
         try:
@@ -198,8 +197,6 @@ def _flatten(depth: np.ndarray, target: np.ndarray, ground: np.ndarray, rng: np.
     get the ground's depth along their rays, with the camera's noise (none where the ray meets no ground).
     ``grounded_only``: only objects whose every pixel's ray meets the ground (no object-shaped hole left in
     the depth to give them away)."""
-    import cv2
-
     n, comp = cv2.connectedComponents((target == LABEL_OBSTACLE).astype(np.uint8), connectivity=8)
     if n <= 1:
         return depth
@@ -317,8 +314,8 @@ def mean_rgb(data: SegData) -> torch.Tensor:
 
 
 @torch.no_grad()
-def evaluate(model: SegNet, data: SegData, threshold: float = ls.DEFAULT_THRESHOLD, blind_rgb: torch.Tensor | None = None,
-             batch_size: int = 16, probe: ActivationProbe | None = None) -> dict:
+def evaluate(model: SegNet, data: SegData, threshold: float = ls.DEFAULT_THRESHOLD,
+             blind_rgb: torch.Tensor | None = None, batch_size: int = 16) -> dict:
     """Pixel scores on ``data``: the network alone, fused with the depth segmentation, and the depth alone."""
     model.eval()
     counts = {k: 0 for k in ("obst", "net_hit", "fused_hit", "depth_hit", "missed", "missed_hit", "missed_blind",
@@ -368,7 +365,8 @@ def evaluate(model: SegNet, data: SegData, threshold: float = ls.DEFAULT_THRESHO
     ratio = lambda a, b: counts[a] / counts[b] if counts[b] else float("nan")  # noqa: E731
     out = {"obstacle_recall_net": ratio("net_hit", "obst"), "obstacle_precision_net": ratio("net_obst_ok", "net_obst"),
            "obstacle_recall_depth": ratio("depth_hit", "obst"), "obstacle_recall_fused": ratio("fused_hit", "obst"),
-           "missed_recall": ratio("missed_hit", "missed"), "drivable_precision_depth": ratio("depth_drv_ok", "depth_drv"),
+           "missed_recall": ratio("missed_hit", "missed"),
+           "drivable_precision_depth": ratio("depth_drv_ok", "depth_drv"),
            "drivable_precision_fused": ratio("fused_drv_ok", "fused_drv"),
            "drivable_recall_depth": ratio("depth_drv_ok", "drv"), "drivable_recall_fused": ratio("fused_drv_ok", "drv"),
            "missed_pixels": counts["missed"], "flat_recall": ratio("flat_hit", "flat"), "flat_pixels": counts["flat"]}
@@ -483,7 +481,8 @@ def epoch_line(record: dict) -> str:
     return (f"epoch {record['epoch']}: loss {record['loss']:.4f} | val obstacle recall net "
             f"{record['obstacle_recall_net']:.3f}, fused {record['obstacle_recall_fused']:.3f} (depth "
             f"{record['obstacle_recall_depth']:.3f}) | on depth's misses {record['missed_recall']:.3f} (mean RGB "
-            f"{record.get('missed_recall_blind', float('nan')):.3f}) | depth-flat obstacles {record['flat_recall']:.3f} "
+            f"{record.get('missed_recall_blind', float('nan')):.3f}) | depth-flat obstacles "
+            f"{record['flat_recall']:.3f} "
             f"(mean RGB {record.get('flat_recall_blind', float('nan')):.3f}) | drivable precision fused "
             f"{record['drivable_precision_fused']:.3f} (depth {record['drivable_precision_depth']:.3f}), recall "
             f"{record['drivable_recall_fused']:.3f} ({record['drivable_recall_depth']:.3f}) | dead max "

@@ -3,8 +3,9 @@
 A goal in the projected body frame must lie inside the planning window, the part ahead of the robot of
 the costmap grid the path is planned and checked on (x 0..10 m ahead, y -5..5 m to the sides by default:
 :data:`s2p2_edge.safety.SAFETY_COSTMAP`, whose grid also reaches 1 m behind the robot for what the memory
-remembers there; no camera frame shows a goal there), and at least :data:`MIN_GOAL_DISTANCE_M` from the robot: a goal farther out has no
-path the planner can check, and a goal at the robot's own position has no path worth driving.
+remembers there; no camera frame shows a goal there), and at least :data:`MIN_GOAL_DISTANCE_M` from the
+robot: a goal farther out has no path the planner can check, and a goal at the robot's own position has no
+path worth driving.
 """
 
 from __future__ import annotations
@@ -29,7 +30,8 @@ def planning_window(grid: GridSpec) -> str:
 
 def check_local_goal(goal: Pose2D, grid: GridSpec, min_distance_m: float = MIN_GOAL_DISTANCE_M) -> None:
     """Raise :class:`GoalError` unless ``goal`` (projected body frame) is finite, inside the part of ``grid``
-    ahead of the robot (the planning window, edges included) and at least ``min_distance_m`` from the robot (the origin)."""
+    ahead of the robot (the planning window, edges included) and at least ``min_distance_m`` from the robot
+    (the origin)."""
     if not all(math.isfinite(v) for v in (goal.x, goal.y, goal.theta)):
         raise GoalError(f"goal ({goal.x}, {goal.y}, {goal.theta}) is not finite")
     if abs(goal.theta) > MAX_ABS_THETA:  # the goal topic's bound

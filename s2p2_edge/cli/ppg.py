@@ -49,8 +49,9 @@ def add_parser(sub):
                         "and tested on (default: 1, by frame)")
     p.add_argument("--segmentation", default="label",
                    help="drivable/obstacle pixels from: label (the source's), depth (depth only, as SSLG: what a "
-                        "camera uses), fused (depth plus --seg-model's obstacles), geometric (the first depth heuristic, for comparison) or folder:PATH (label "
-                        "PNGs NNNNNN.png by frame number) (default: %(default)s)")
+                        "camera uses), fused (depth plus --seg-model's obstacles), geometric (the first depth "
+                        "heuristic, for comparison) or folder:PATH (label PNGs NNNNNN.png by frame number) "
+                        "(default: %(default)s)")
     add_seg_model_argument(p)
     p.add_argument("--noise", type=float, default=0.0, help="perception-noise strength in [0, 1] on the segmentation")
     p.add_argument("--input-size", default="224x320", help="HxW the labels are made at (the model's input)")
