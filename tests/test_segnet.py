@@ -224,3 +224,50 @@ def test_the_shipped_network_fused_on_the_real_d415_frames(gmrpd):
     t, d = summary(fused), summary(depth)
     assert t["drivable_precision"] >= 0.95, t
     assert t["obstacle_recall"] >= d["obstacle_recall"], (t, d)
+
+
+def test_the_guard_checks_paths_against_what_the_network_marks(tiny_segnet, tmp_path, monkeypatch):
+    """End to end on unlabelled frames (a folder written without labels, as a camera gives them): the
+    planner's costmap and the safety check both take the network's obstacles. With a network that marks
+    nothing, depth's verdict stands and paths reach a metre and more; with one that marks every pixel an
+    obstacle, no ground in view is seen and a valid path is at most a creep into the blind zone (the ground
+    under the view's lower edge, assumed free: see s2p2_edge.safety)."""
+    from s2p2_edge.geometry import Pose2D
+    from s2p2_edge.planner import ClassicalPlanner
+    from s2p2_edge.ppg import learned_segmentation as ls
+    from s2p2_edge.safety import GuardedPlanner
+    from s2p2_edge.sources.directory.source import DirectoryWriter
+
+    with DirectoryWriter(tmp_path / "rec") as out:
+        for f in frames("synthetic:2", 3):
+            out.write(replace(f, label=None))
+    with make_source(f"dir:{tmp_path / 'rec'}") as src:
+        unlabelled = [processing_frame(f) for f in read_frames(src)]
+    assert unlabelled and all(f.label is None for f in unlabelled)
+
+    def guard():
+        return GuardedPlanner(ClassicalPlanner("astar", seg_net=tiny_segnet),
+                              ClassicalPlanner("astar", seg_net=tiny_segnet), overlap=True)
+
+    net = ls.load_segnet(tiny_segnet)
+    reach, seen = {}, {}
+    for marks in (False, True):
+        monkeypatch.setattr(net, "obstacles", lambda image, depth, m=marks: np.full(depth.shape, m))
+        g = guard()
+        plans = [g.plan(f, Pose2D(3.0, 0.0)) for f in unlabelled]
+        seen[marks] = int(g.last_map.seen.sum())
+        g.close()
+        reach[marks] = max((float(np.hypot(*p.path.points[-1, :2])) for p in plans if p.valid), default=0.0)
+    assert seen[False] > 100 and seen[True] == 0, seen  # the check's seen ground is the fused segmentation's
+    assert reach[False] >= 1.0 and reach[True] <= 0.5, reach  # at most a creep into the blind zone
+
+
+def test_serve_hands_the_network_to_the_planner_the_check_and_the_fallback(tiny_segnet):
+    from s2p2_edge.serve import Server, ServeConfig
+
+    server = Server(ServeConfig(model="astar", seg_model=tiny_segnet), make_source("synthetic:1"))
+    try:
+        assert server.planner.seg_net == tiny_segnet  # the planner's costmap and the safety check's map
+        assert server.guard.planner is server.planner and server.guard.fallback.seg_net == tiny_segnet
+    finally:
+        server.guard.close()
