@@ -39,7 +39,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from s2p2_edge.frame import LABEL_DRIVABLE, LABEL_OBSTACLE
+from s2p2_edge.frame import LABEL_DRIVABLE, LABEL_OBSTACLE, LABEL_OTHER
 from s2p2_edge.geometry import GeometryError, ground_under_pixels
 from s2p2_edge.model_meta import SEG_CLASSES
 from s2p2_edge.preprocess import DEPTH_SCALE_M
@@ -304,7 +304,11 @@ def loss_fn(logits: torch.Tensor, batch: dict, cfg: SegTrainConfig) -> torch.Ten
     weight = torch.ones_like(per_pixel)
     weight[obstacle] = cfg.obstacle_weight
     weight[obstacle & (batch["depth_label"] != LABEL_OBSTACLE)] *= cfg.missed_weight
-    return (per_pixel * weight).sum() / weight.sum()
+    if cfg.labels == "depth":
+        # The depth segmentation's "other" is unknown (no depth, a flying pixel, beyond its range), not "no
+        # obstacle": it must not teach the network to drop an obstacle it sees there.
+        weight[target == LABEL_OTHER] = 0.0
+    return (per_pixel * weight).sum() / weight.sum().clamp_min(1.0)
 
 
 def mean_rgb(data: SegData) -> torch.Tensor:
@@ -387,8 +391,9 @@ def frames_for(cfg: SegTrainConfig):
             yield processing_frame(frame)
 
 
-def train(cfg: SegTrainConfig, out: str | Path, threads: int | None = None) -> dict:
-    """Train into run folder ``out`` (config.json, metrics.jsonl, last.pt, best.pt); returns the best metrics."""
+def train(cfg: SegTrainConfig, out: str | Path, threads: int | None = None, data: SegData | None = None) -> dict:
+    """Train into run folder ``out`` (config.json, metrics.jsonl, last.pt, best.pt); returns the best metrics.
+    ``data``: frames already collected (:func:`collect`; benchmarks), instead of ``cfg.source``'s."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     if threads:
@@ -397,8 +402,9 @@ def train(cfg: SegTrainConfig, out: str | Path, threads: int | None = None) -> d
     rng = np.random.default_rng(cfg.seed)
     (out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2) + "\n")
     m = cfg.model
-    with Progress("train-seg: frames", cfg.frames) as progress:
-        data = collect(frames_for(cfg), cfg.labels, m.input_height, m.input_width, progress)
+    if data is None:
+        with Progress("train-seg: frames", cfg.frames) as progress:
+            data = collect(frames_for(cfg), cfg.labels, m.input_height, m.input_width, progress)
     # Whole scenes go to one split (frames of a scene are alike).
     scene = np.arange(len(data)) // max(1, cfg.scene_frames)
     n_scenes = int(scene.max()) + 1

@@ -165,6 +165,11 @@ OTHER_PROGRAMS: dict[str, Exercised] = {
     "python benchmarks/pipeline_overhead.py": Exercised(
         "its arguments parse with the script's own parser (a run exports full-size models: minutes)",
         ("tests/test_docs.py::test_benchmark_commands_parse",)),
+    "python benchmarks/seg_domain_shift.py": Exercised(
+        "its arguments parse (a run trains two networks: about 10 minutes); the network's own training, export "
+        "and fine-tuning from a release with depth labels run in test_segnet",
+        ("tests/test_docs.py::test_benchmark_commands_parse",
+         "tests/test_segnet.py::test_fine_tuning_from_the_release_on_depth_labels")),
     "python benchmarks/realism.py": Exercised(
         "its arguments parse; the same statistics and bounds run in test_realism (on the real frames when present)",
         ("tests/test_docs.py::test_benchmark_commands_parse",
