@@ -111,17 +111,18 @@ class GraphModule(nn.Module):
 
 
 def torch_output(model: nn.Module, inputs: dict) -> np.ndarray:
-    """PyTorch's output for one batch; ``model`` is a :class:`GraphModule`, an E3RS or an I3RS."""
+    """PyTorch's output for one batch; ``model`` is an E3RS, an I3RS, or a module that names its positional
+    inputs in ``input_names`` (a :class:`GraphModule`, the segmentation network)."""
     x = {k: torch.as_tensor(_array(v)) for k, v in inputs.items()}
     with torch.no_grad():
-        if isinstance(model, GraphModule):
+        if getattr(model, "input_names", None) is not None:
             out = model(*(x[n] for n in model.input_names))
         elif isinstance(model, E3RS):
             out = model(x["rgb"], x["goal_mask"])
         elif isinstance(model, I3RS):
             out = model(x.get("rgb"), x.get("depth"), x["goal"])
         else:
-            raise TypeError(f"expected an E3RS, an I3RS or a GraphModule, got {type(model).__name__}")
+            raise TypeError(f"expected an E3RS, an I3RS or a module with input_names, got {type(model).__name__}")
     return out.detach().cpu().numpy()
 
 
@@ -239,6 +240,19 @@ def set_metadata(model: onnx.ModelProto, props: dict[str, str]) -> None:
         model.metadata_props.add(key=key, value=value)
 
 
+def check_target(opset: int, out: str | Path, threads: int | None) -> Path:
+    """The checks every export makes before it loads anything: a supported opset, ``out`` a file path (returned
+    as a Path); and torch's CPU threads set."""
+    if opset not in OPSETS:
+        raise UsageError(f"opset {opset} is not supported; use {OPSETS.start}..{OPSETS.stop - 1}")
+    out = Path(out)
+    if out.is_dir():
+        raise UsageError(f"{out} is a folder; --out names the .onnx file to write")
+    if threads:
+        torch.set_num_threads(threads)
+    return out
+
+
 def write_model(graph: Path, props: dict[str, str], doc: str, out: Path) -> None:
     """The verified ``graph`` with the metadata ``props`` (checked by the runtime's own parser) and ``doc`` as
     ``out``: written beside it, checked by onnx.checker, then moved into place (never a half-written model)."""
@@ -351,15 +365,9 @@ def export_checkpoint(source: str | Path, out: str | Path, *, precision: str = "
     if precision == "int8" and calibration is None:
         raise UsageError("int8 needs calibration data: pass --calibration DATASET (a folder written by "
                          "s2p2-edge ppg at the model's input size)")
-    if opset not in OPSETS:
-        raise UsageError(f"opset {opset} is not supported; use {OPSETS.start}..{OPSETS.stop - 1}")
     if calibration_samples < 1:
         raise UsageError(f"calibration samples must be a positive number, got {calibration_samples}")
-    out = Path(out)
-    if out.is_dir():
-        raise UsageError(f"{out} is a folder; --out names the .onnx file to write")
-    if threads:
-        torch.set_num_threads(threads)
+    out = check_target(opset, out, threads)
 
     model, cfg, ckpt = load_model(source)
     m = cfg.model

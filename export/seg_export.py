@@ -26,8 +26,8 @@ from s2p2_edge.errors import UsageError
 from s2p2_edge.ppg.learned_segmentation import DEFAULT_THRESHOLD, net_inputs
 
 from . import quantize
-from .onnx_export import (DEFAULT_OPSET, DEFAULT_TOLERANCE, OPSETS, ExportError, ExportResult, _array, git_commit,
-                          session, write_model)
+from .onnx_export import (DEFAULT_OPSET, DEFAULT_TOLERANCE, ExportError, ExportResult, check_target, compare,
+                          git_commit, session, write_model)
 
 PRECISIONS = ("fp32", "fp16")
 
@@ -65,13 +65,7 @@ def export_segnet(source: str | Path, out: str | Path, *, precision: str = "fp32
     say = log or (lambda _message: None)
     if precision not in PRECISIONS:
         raise UsageError(f"a segmentation network exports at {' or '.join(PRECISIONS)}, not {precision}")
-    if opset not in OPSETS:
-        raise UsageError(f"opset {opset} is not supported; use {OPSETS.start}..{OPSETS.stop - 1}")
-    out = Path(out)
-    if out.is_dir():
-        raise UsageError(f"{out} is a folder; --out names the .onnx file to write")
-    if threads:
-        torch.set_num_threads(threads)
+    out = check_target(opset, out, threads)
     try:
         model, cfg, _ = segnet.load(source)
     except ValueError as err:
@@ -80,24 +74,8 @@ def export_segnet(source: str | Path, out: str | Path, *, precision: str = "fp32
     say(f"loaded {source}: segnet channels {list(m.channels)}, {m.input_height}x{m.input_width}, "
         f"{cfg.labels} labels from {cfg.source}")
     batches = example_batches(m.input_height, m.input_width)
-    names = list(model_meta.INPUTS["segnet"])
+    names = list(model.input_names)
     outputs = list(model_meta.OUTPUTS["segnet"])
-
-    def reference(batch):
-        with torch.no_grad():
-            return model(*(torch.from_numpy(batch[n]) for n in names)).numpy()
-
-    def parity(path: Path) -> tuple[float, float]:
-        sess = session(path, threads)
-        diff, scale = 0.0, 0.0
-        for batch in batches:
-            ref, got = reference(batch), sess.run(None, {n: _array(batch[n]) for n in names})[0]
-            if got.shape != ref.shape:
-                raise ExportError(f"onnxruntime output has shape {got.shape}, PyTorch {ref.shape}")
-            delta = np.abs(got.astype(np.float64) - ref)
-            diff = max(diff, float(delta.max()) if np.isfinite(delta).all() else math.inf)
-            scale = max(scale, float(np.abs(ref).max()))
-        return diff, scale
 
     with tempfile.TemporaryDirectory(prefix="s2p2-export-") as tmp:
         fp32 = Path(tmp) / "fp32.onnx"
@@ -106,7 +84,7 @@ def export_segnet(source: str | Path, out: str | Path, *, precision: str = "fp32
                           output_names=outputs, opset_version=opset, do_constant_folding=True, dynamo=False,
                           dynamic_axes={n: {0: "B"} for n in names + outputs})
         onnx.checker.check_model(str(fp32))
-        fp32_diff, scale = parity(fp32)
+        fp32_diff, scale = compare(session(fp32, threads), model, batches)
         bound = tolerance * max(1.0, scale)
         say(f"onnx.checker passed; fp32 onnxruntime vs PyTorch on synthetic frames (batches 1+2): max |diff| "
             f"{fp32_diff:.3g} (bound {bound:.3g})")
@@ -118,7 +96,7 @@ def export_segnet(source: str | Path, out: str | Path, *, precision: str = "fp32
             final_path = Path(tmp) / "fp16.onnx"
             onnx.save(quantize.to_fp16(onnx.load(str(fp32))), str(final_path))
             onnx.checker.check_model(str(final_path))
-            diff, _ = parity(final_path)
+            diff, _ = compare(session(final_path, threads), model, batches)
             if not math.isfinite(diff):
                 raise ExportError("the fp16 graph gives non-finite outputs; nothing written")
             say(f"fp16 onnxruntime vs PyTorch: max |diff| {diff:.3g} (fp32 was {fp32_diff:.3g})")

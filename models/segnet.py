@@ -41,7 +41,7 @@ from torch import nn
 
 from s2p2_edge.frame import LABEL_DRIVABLE, LABEL_OBSTACLE, LABEL_OTHER
 from s2p2_edge.geometry import GeometryError, ground_under_pixels
-from s2p2_edge.model_meta import SEG_CLASSES
+from s2p2_edge.model_meta import INPUTS, SEG_CLASSES
 from s2p2_edge.preprocess import DEPTH_SCALE_M
 from s2p2_edge.ppg import learned_segmentation as ls
 from s2p2_edge.ppg.pipeline import frame_extrinsics
@@ -101,6 +101,8 @@ class _Stage(nn.Sequential):
 
 class SegNet(nn.Module):
     """``forward(rgb (B,3,H,W), depth (B,1,H,W))`` -> logits (B, 3, H, W)."""
+
+    input_names = tuple(INPUTS["segnet"])  # the positional inputs, by their ONNX names
 
     def __init__(self, config: SegNetConfig = SegNetConfig()) -> None:
         super().__init__()
@@ -210,12 +212,6 @@ def _flatten(depth: np.ndarray, target: np.ndarray, ground: np.ndarray, rng: np.
     # with the camera's noise, so that a flattened object is not told by its too-smooth depth
     out[flat] = np.where(z > 0, z + rng.normal(0.0, 1.0, z.shape) * D415.sigma(z), 0.0)
     return out
-
-
-def batch_depth(data: SegData, idx: np.ndarray) -> torch.Tensor:
-    """The network's depth input for frames ``idx`` without augmentation, (B, H, W)."""
-    return torch.from_numpy(np.stack([ls.net_inputs(data.image[i], data.depth[i].astype(np.float32),
-                                                    *data.depth[i].shape)["depth"][0, 0] for i in idx]))
 
 
 def tensors(data: SegData, idx: np.ndarray, rng: np.random.Generator | None = None, flatten_p: float = 0.0,
@@ -329,9 +325,10 @@ def evaluate(model: SegNet, data: SegData, threshold: float = ls.DEFAULT_THRESHO
         idx = np.arange(start, min(len(data), start + batch_size))
         # The depth-flat test: every obstacle standing wholly on the ground in the image pressed into the
         # ground's depth; only colour can show them (the pixels scored: those flattened, within NEAR_M).
+        batch = tensors(data, idx)
         flat = tensors(data, idx, flat=True)
         ground = torch.from_numpy(data.ground[idx].astype(np.float32))
-        pressed = (flat["depth"][:, 0] != batch_depth(data, idx)) & (ground > 0) & (ground <= NEAR_M)
+        pressed = (flat["depth"][:, 0] != batch["depth"][:, 0]) & (ground > 0) & (ground <= NEAR_M)
         near = (flat["target"] == LABEL_OBSTACLE) & pressed
         counts["flat"] += int(near.sum())
         counts["flat_hit"] += int(((torch.softmax(model(flat["rgb"], flat["depth"]), 1)[:, LABEL_OBSTACLE]
@@ -339,7 +336,6 @@ def evaluate(model: SegNet, data: SegData, threshold: float = ls.DEFAULT_THRESHO
         if blind_rgb is not None:
             blind = model(blind_rgb.unsqueeze(0).expand_as(flat["rgb"]).contiguous(), flat["depth"])
             counts["flat_blind"] += int(((torch.softmax(blind, 1)[:, LABEL_OBSTACLE] >= threshold) & near).sum())
-        batch = tensors(data, idx)
         logits = model(batch["rgb"], batch["depth"])
         net = torch.softmax(logits, 1)[:, LABEL_OBSTACLE] >= threshold
         target, dl = batch["target"], batch["depth_label"]

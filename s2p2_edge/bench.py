@@ -188,7 +188,7 @@ def capture_frames(config: BenchConfig, stream: IO[str] | None) -> tuple[list, F
 
 def guarded(planner: PathPlanner, config: BenchConfig) -> GuardedPlanner:
     """The planner as serve runs it: safety check and fallback included."""
-    fallback = ClassicalPlanner(config.fallback, seg_net=planner.seg_net) if config.fallback != "blocked" else None
+    fallback = ClassicalPlanner(config.fallback) if config.fallback != "blocked" else None
     return GuardedPlanner(planner, fallback, overlap=config.overlap)
 
 

@@ -170,8 +170,7 @@ class Server:
         self.planner = make_path_planner(config.model, extrinsics=config.mount, engine=engine,
                                          seg_net=config.seg_model)
         self.profiler = FrameProfiler(capacity=1024, jsonl_path=config.profile_out)
-        fallback = ClassicalPlanner(config.fallback, seg_net=config.seg_model) if config.fallback != "blocked" \
-            else None
+        fallback = ClassicalPlanner(config.fallback) if config.fallback != "blocked" else None
         # With odometry on the odom topic, the check remembers what the camera saw (s2p2_edge.memory).
         self.guard = GuardedPlanner(self.planner, fallback, config.costmap, footprint=config.footprint,
                                     memory=GroundMemory())

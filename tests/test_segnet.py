@@ -262,12 +262,13 @@ def test_the_guard_checks_paths_against_what_the_network_marks(tiny_segnet, tmp_
     assert reach[False] >= 1.0 and reach[True] <= 0.5, reach  # at most a creep into the blind zone
 
 
-def test_serve_hands_the_network_to_the_planner_the_check_and_the_fallback(tiny_segnet):
+def test_serve_hands_the_network_to_the_planner_and_the_check(tiny_segnet):
     from s2p2_edge.serve import Server, ServeConfig
 
     server = Server(ServeConfig(model="astar", seg_model=tiny_segnet), make_source("synthetic:1"))
     try:
         assert server.planner.seg_net == tiny_segnet  # the planner's costmap and the safety check's map
-        assert server.guard.planner is server.planner and server.guard.fallback.seg_net == tiny_segnet
+        # (the fallback searches the check's own map: it builds no costmap, so it needs no network)
+        assert server.guard.planner is server.planner
     finally:
         server.guard.close()
