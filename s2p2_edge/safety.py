@@ -171,6 +171,22 @@ class SafetyMap:
     def body_grid(self) -> GridSpec:
         return body_grid(self.grid)
 
+    def with_footprint(self, footprint: Footprint) -> "SafetyMap":
+        """This map for another body or tracking contract: its body masks re-padded for that footprint's table,
+        and the ground that body sweeps turning where it stands allowed (unless an obstacle is there)."""
+        fine = self.body_grid
+        old = footprint_table(self.footprint, fine.resolution).pad
+        new = footprint_table(footprint, fine.resolution).pad
+
+        def repad(mask: np.ndarray) -> np.ndarray:  # the grid's own cells kept, the padding (off the grid) False
+            out = np.zeros((fine.rows + 2 * new, fine.cols + 2 * new), bool)
+            out[new:new + fine.rows, new:new + fine.cols] = mask[old:old + fine.rows, old:old + fine.cols]
+            return out
+
+        blocked = repad(self.body_obstacle)
+        allowed = (repad(self.body_allowed) | standing_area(footprint, fine, new)) & ~blocked
+        return replace(self, footprint=footprint, body_allowed=allowed, body_obstacle=blocked)
+
     def turn_in_place_clear(self) -> bool:
         """Whether the chair may turn a full circle where it stands, on its own (a controller's recovery spin,
         not a path): its body (grown by the contract) at every heading touches no obstacle of this map (seen
@@ -520,13 +536,21 @@ def _path_poses(chain: np.ndarray, seg: np.ndarray, seg_len: np.ndarray, samples
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The poses the chair takes driving the path as its tracking contract says, and how far along the path
     each lies: ``samples`` along each segment at the segment's heading, and at the start and at every node
-    the turn in place from one heading to the next, every ``step_rad`` at most. Segments shorter than
-    ``min_len`` (a grid cell: a planner's hop to its start cell's centre, say) keep the heading before them."""
+    the turn in place from one heading to the next, every ``step_rad`` at most. A segment faces the first
+    later node at least ``min_len`` (a grid cell) from its start: a hop shorter than a cell (a planner's hop to
+    its start cell's centre, say) gives no direction of its own, while the 25 nodes of a path shorter than
+    2.5 m, all closer than a cell, still face the way the path goes. Where no later node lies that far, the
+    heading before is kept (the robot faces +x at the start)."""
     heading = np.zeros(len(seg))
-    last = 0.0  # the robot faces +x at the start
+    last = 0.0
+    ahead = np.hypot(chain[None, :, 0] - chain[:-1, None, 0], chain[None, :, 1] - chain[:-1, None, 1])  # (S, S+1)
+    later = np.arange(len(chain))[None, :] > np.arange(len(seg))[:, None]
+    far = later & (ahead >= min_len)
+    first = np.where(far.any(axis=1), far.argmax(axis=1), -1)
     for i in range(len(seg)):
-        if seg_len[i] >= min_len:
-            last = math.atan2(seg[i, 1], seg[i, 0])
+        j = int(first[i])
+        if j > 0:
+            last = math.atan2(chain[j, 1] - chain[i, 1], chain[j, 0] - chain[i, 0])
         heading[i] = last
     points, angles, arcs = [samples], [heading[owner]], [arc]
     before = 0.0
@@ -747,6 +771,64 @@ def body_fallback_path(safety: SafetyMap, goal: Pose2D) -> DecodedPath:
         path = DecodedPath(path.points, path.ok, f"{GOAL_MOVED} ({end[0]:.2f}, {end[1]:.2f}), the nearest ground the "
                                                  "body can reach")
     return path
+
+
+def shortcut_path(safety: SafetyMap, points: np.ndarray) -> np.ndarray:
+    """A grid path's corners cut wherever the check allows: from each kept point, the farthest later point of
+    ``points`` (M, 2; projected body frame, the robot's origin first) that the path so far can run straight to
+    and still pass :func:`check_path` on ``safety`` (found by bisection, so a nearer one may be taken where a
+    farther one would also pass). A grid path's staircase of 45-degree moves becomes a few straight
+    segments, so its resampled nodes no longer cut the staircase's corners (which the body check refuses
+    near an obstacle) and the chair turns at a few nodes instead of at every step. Where even the next point
+    fails, it is kept as it is: the caller checks the result."""
+    pts = np.asarray(points, dtype=np.float64)[:, :2]
+    kept, i = [pts[0]], 0
+    passes = lambda j: _check(safety, np.array(kept[1:] + [pts[j]]))[0]  # noqa: E731
+    while i < len(pts) - 1:
+        lo, hi = i + 1, len(pts) - 1  # ``lo`` is taken if nothing farther passes
+        if passes(hi):
+            lo = hi
+        while hi - lo > 1:
+            mid = (lo + hi) // 2
+            if passes(mid):
+                lo = mid
+            else:
+                hi = mid
+        kept.append(pts[lo])
+        i = lo
+    return np.array(kept)
+
+
+#: :func:`body_label_path` first straightens a path on this much more tracking margin than the check's
+#: (metres), so that a model's small deviations from its label stay inside what the check accepts.
+LABEL_ROOM_M = 0.07
+
+
+def body_label_path(safety: SafetyMap, goal: Pose2D, room_m: float = LABEL_ROOM_M
+                    ) -> tuple[np.ndarray | None, bool, str]:
+    """A path label for the chair's body: A* for the body (:mod:`s2p2_edge.body_planner`) on the safety map's
+    allowed cells, straightened by :func:`shortcut_path` (first with ``room_m`` more margin, then with the
+    check's own), and kept only when its 25 nodes pass the check. Returns the path (M, 2; projected body
+    frame, the robot's origin first), whether the goal was replaced by the nearest cell the body can reach,
+    and why not when the path is None. For PPG's ``--safe-labels``: PPG's point planners rarely give a path
+    that the body check accepts (a path turning close to an obstacle swings the body's end into it)."""
+    grid, fp = safety.grid, safety.footprint
+    fine_pad = footprint_table(fp, safety.body_grid.resolution).pad
+    pad = kernel_pad(fp, grid.resolution)
+    allowed = coarse_allowed(safety.body_allowed, fine_pad, grid, pad, BODY_SUBDIVISION)
+    cells, moved, why = plan_for_body(allowed, fp, grid, goal)
+    if cells is None:
+        return None, moved, f"body A*: {why}"
+    roomy = safety.with_footprint(replace(fp, margin_m=fp.margin_m + room_m)) if room_m > 0 else None
+    reason = ""
+    for check_on in (roomy, safety):
+        if check_on is None:
+            continue
+        path = shortcut_path(check_on, cells)
+        ok, reason = check_path(safety, resample_path(path))
+        if ok:
+            return path, moved, ""
+    return None, moved, f"body A*'s path fails the check: {reason}"
 
 
 def fallback_path(search: Planner, safety: SafetyMap, goal: Pose2D, margin_m: float = 0.0) -> DecodedPath:

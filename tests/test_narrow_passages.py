@@ -59,13 +59,34 @@ def test_an_obstacle_close_ahead_with_room_beside_it_gives_a_path_that_keeps_off
     Passing the box in one frame needs a turn the grid fallback does not plan for the body (its path is cut
     where the body would come near the box); the next frames, nearer and turned, go on."""
     box = (1.5, 1.8, -0.3, 0.3, 0.4)
+    assert body_meets_box(np.array([[0.0, 0.0], [4.0, 0.0]]), box)  # the straight line would hit it
+    assert body_meets_box(np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 0.5]]), box)  # and so would a turn at 1 m
     for goal in (Pose2D(3.0, 0.9, 0.0), Pose2D(4.0, 0.0, 0.0)):
         frame, result = plan([box], goal)
         assert result.valid, result.reason
         pts = np.vstack([[0.0, 0.0], result.path.points[:, :2]])
         assert np.hypot(*np.diff(pts, axis=0).T).sum() >= 0.6  # it moves (at least MIN_PREFIX_M)
-        near = (pts[:, 0] > box[0] - 0.6) & (np.abs(pts[:, 1]) < box[3] + 0.3)
-        assert not near.any(), pts  # and keeps the body off the box
+        assert not body_meets_box(pts, box), pts  # and keeps the body, facing the way it drives, off the box
+
+
+def body_meets_box(pts, box, length=1.0, width=0.5):
+    """Whether the chair's rectangle, facing each straight piece of the path (over at least 0.1 m) at points
+    every 2 cm along it, covers any point of the box (x0, x1, y0, y1): the geometry itself, not the check."""
+    x0, x1, y0, y1 = box[:4]
+    u, v = np.meshgrid(np.linspace(-length / 2, length / 2, 41), np.linspace(-width / 2, width / 2, 21))
+    body = np.stack([u.ravel(), v.ravel()], axis=1)
+    kept = [pts[0]]
+    for p in pts[1:]:
+        if np.hypot(*(p - kept[-1])) >= 0.1 or p is pts[-1]:
+            kept.append(p)
+    for a, b in zip(kept[:-1], kept[1:]):
+        heading = np.arctan2(b[1] - a[1], b[0] - a[0])
+        c, s = np.cos(heading), np.sin(heading)
+        for t in np.linspace(0.0, 1.0, max(2, int(np.hypot(*(b - a)) / 0.02))):
+            at = a + t * (b - a) + body @ np.array([[c, s], [-s, c]])
+            if ((at[:, 0] >= x0) & (at[:, 0] <= x1) & (at[:, 1] >= y0) & (at[:, 1] <= y1)).any():
+                return True
+    return False
 
 
 def test_a_gap_narrower_than_the_chair_is_not_passed():

@@ -44,8 +44,8 @@ def test_a_bad_footprint_is_a_usage_error():
             Footprint(**bad)
 
 
-def _map_with(cells_at):
-    grid = GridSpec.ahead()
+def _map_with(cells_at, grid=None):
+    grid = grid or GridSpec.ahead()
     cells = np.full(grid.shape, FREE, np.int8)
     for x, y in cells_at:
         r, c = grid.to_cells(np.array([[x, y]]))
@@ -114,3 +114,19 @@ def test_serve_takes_the_chairs_footprint_and_refuses_a_bad_one():
         r = subprocess.run([sys.executable, "-m", "s2p2_edge", "serve", "--camera", "synthetic", "--goal", "3,0,0",
                             "--footprint", bad], capture_output=True, text=True, cwd=repo, timeout=60)
         assert r.returncode == 2 and "footprint" in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+
+def test_a_short_path_is_checked_facing_the_way_it_goes():
+    """25 nodes of a path shorter than 2.5 m lie closer than a cell apart; the body is still checked facing the
+    path's direction, not the robot's heading at the start (a chair drives forward, never sideways)."""
+    from s2p2_edge.ppg.path import resample_path
+
+    grid = GridSpec(x_min=-1.0, y_min=-5.0, rows=110, cols=100, resolution=0.1)  # seen behind the chair too
+    path = resample_path(np.array([[0.0, 0.0], [0.3, 1.9]]))  # 1.92 m to the left, 81 deg
+    assert np.hypot(*np.diff(path, axis=0).T).max() < grid.resolution
+    assert check_path(_map_with([], grid), path) == (True, "")
+    # 0.5 m beyond its end, in line: the chair's front reaches it (facing 0 deg it would not)
+    ok, why = check_path(_map_with([(0.35, 2.40)], grid), path)
+    assert not ok and "facing 8" in why, why
+    # 0.45 m to its right at mid-path: the chair's side is clear (a body facing 0 deg would reach it)
+    assert check_path(_map_with([(0.75, 1.0)], grid), path) == (True, "")

@@ -79,7 +79,7 @@ def write_frame(root: Path, index: int, result: FrameResult) -> None:
     f = result.frame
     for k, s in enumerate(result.samples):
         _atomic_savez(sample_path(root, index, k), goal=s.goal, nodes=s.nodes.astype(np.float32), ok=s.ok,
-                      reason=s.reason, goal_used=s.goal_used, goal_replaced=s.goal_replaced,
+                      reason=s.reason, goal_used=s.goal_used, goal_replaced=s.goal_replaced, planner=s.planner,
                       path_label=np.packbits(s.path_label if s.path_label is not None
                                              else np.zeros(f.depth.shape, np.uint8)),
                       goal_label=np.packbits(s.goal_label), shape=np.array(f.depth.shape))
@@ -128,6 +128,7 @@ class StoredSample:
     goal_replaced: bool
     path_label: np.ndarray
     goal_label: np.ndarray
+    planner: str = ""  # who planned the label ('' in datasets made before it was recorded)
 
 
 def read_frame(root: Path, index: int) -> StoredFrame:
@@ -149,7 +150,8 @@ def read_sample(root: Path, index: int, k: int) -> StoredSample:
         return StoredSample(index=index, k=k, goal=z["goal"], nodes=z["nodes"].astype(np.float64), ok=bool(z["ok"]),
                             reason=str(z["reason"]), goal_used=z["goal_used"], goal_replaced=bool(z["goal_replaced"]),
                             path_label=np.unpackbits(z["path_label"])[:n].reshape(shape),
-                            goal_label=np.unpackbits(z["goal_label"])[:n].reshape(shape))
+                            goal_label=np.unpackbits(z["goal_label"])[:n].reshape(shape),
+                            planner=str(z["planner"]) if "planner" in z else "")
 
 
 def write_manifest(root: Path, config: dict, source: str, seed: int) -> dict:

@@ -16,7 +16,7 @@ from .build import CostmapBuild, CostmapConfig, build_costmap, truth_costmap
 from .costmap import Costmap
 from .labels import Footprint, LabelProjector
 from .path import pad_mask, resample_path, segments_free
-from .planners import make_planner
+from .planners import PlanResult, make_planner
 from .segmentation import SegmentationConfig, segment
 
 
@@ -93,6 +93,7 @@ class Sample:
     goal_label: np.ndarray  # (H, W) uint8 0/1
     plan_time_s: float
     path: np.ndarray  # (M, 2) the planner's own path before resampling (empty when not ok)
+    planner: str = ""  # who planned the label: PPG's planner, or "body astar" (``safe_labels``); '' when not ok
 
 
 @dataclass
@@ -206,9 +207,8 @@ def run_ppg(frame: Frame, config: PPGConfig, truth_occupancy: np.ndarray | None 
             passed = result.ok and (safety is None or _passes(safety, result.path))
             if passed:
                 break
-        if result.ok and not passed:  # never a label serve's check refuses
-            result = dataclasses.replace(result, ok=False, path=np.zeros((0, 2)), cost=math.inf,
-                                         reason="the path fails the safety check")
+        if safety is not None and not passed:  # the body's own planner, then never a label the check refuses
+            result = _body_label(safety, goal, result)
         t_plan = time.perf_counter()
         goal_arr = goal.as_array()
         if result.ok:
@@ -222,10 +222,24 @@ def run_ppg(frame: Frame, config: PPGConfig, truth_occupancy: np.ndarray | None 
         samples.append(Sample(goal=goal_arr, ok=result.ok, reason=result.reason, nodes=nodes,
                               goal_used=np.asarray(result.goal, dtype=np.float64), goal_replaced=result.goal_replaced,
                               path_label=path_label, goal_label=goal_label, plan_time_s=t_plan - t,
-                              path=result.path))
+                              path=result.path, planner=result.planner if result.ok else ""))
     timings = {"segmentation": t1 - t0, **build.timings, "planning": plan_time, "labels": label_time}
     return FrameResult(frame=frame, label=label, extrinsics=extrinsics, build=build, truth=truth, reference=reference, samples=samples,
                        timings=timings)
+
+
+def _body_label(safety, goal: Pose2D, point: PlanResult) -> PlanResult:
+    """With ``safe_labels``, where the point planner's path fails the check: A* for the chair's body
+    (:func:`~s2p2_edge.safety.body_label_path`), or no label."""
+    from ..safety import body_label_path
+
+    path, moved, why = body_label_path(safety, goal)
+    if path is None:
+        reason = "the path fails the safety check" if point.ok else point.reason
+        return dataclasses.replace(point, ok=False, path=np.zeros((0, 2)), cost=math.inf, reason=f"{reason}; {why}")
+    length = float(np.hypot(*np.diff(path, axis=0).T).sum())
+    return PlanResult(True, path, cost=length, goal=path[-1].copy(), goal_replaced=moved, planner="body astar",
+                      goal_theta=point.goal_theta)
 
 
 def _passes(safety, path: np.ndarray) -> bool:
