@@ -7,7 +7,7 @@ import time
 from pathlib import Path
 
 from ..errors import UsageError
-from .common import positive_int
+from .common import check_output_file, positive_int
 from ..ppg.planners import PLANNERS
 from .train import import_training
 
@@ -32,6 +32,7 @@ def add_parser(sub):
 
 
 def run(args) -> int:
+    check_output_file(args.json, "--json")  # before the work, not after it
     if args.model.endswith(".onnx") or args.model in PLANNERS:
         return _run_runtime(args)
     _, train = import_training()

@@ -15,7 +15,7 @@ from ..errors import UsageError
 from ..evaluation import PAPER_ORDER, compare_on_dataset, format_table_ii, quality_curve
 from ..ppg import dataset as ds
 from ..ppg.planners import PLANNERS
-from .common import positive_int
+from .common import check_output_file, positive_int
 
 
 def add_parser(sub):
@@ -33,6 +33,7 @@ def add_parser(sub):
 
 
 def run(args) -> int:
+    check_output_file(args.json, "--json")  # before the work, not after it
     root = Path(args.dataset)
     planners = [p.strip() for p in args.planners.split(",") if p.strip()]
     unknown = [p for p in planners if p not in PLANNERS]
