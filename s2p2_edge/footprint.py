@@ -98,6 +98,34 @@ class Footprint:
         return local @ np.array([[c, s], [-s, c]])
 
 
+#: A hop shorter than this (a costmap cell, metres) gives a path no direction of its own (:func:`segment_headings`).
+DIRECTION_HOP_M = 0.1
+
+
+def segment_headings(chain: np.ndarray, min_len: float = DIRECTION_HOP_M, start: float = 0.0) -> np.ndarray:
+    """The direction (radians) of each segment of the polyline ``chain`` (N >= 1, 2+) under the tracking
+    contract: toward the first later point at least ``min_len`` (a grid cell) from the segment's start. A hop
+    shorter than that (a grid planner's hop to its start cell's centre) gives no direction of its own, while
+    the 25 nodes of a path shorter than 25 cells, all closer than a cell, still face the way the path goes.
+    Where no later point lies that far, the heading before is kept (``start`` before the first segment).
+    (N - 1,); the safety check tests the body at these headings and a controller keeps to them."""
+    pts = np.asarray(chain, dtype=np.float64)[:, :2]
+    n = len(pts) - 1
+    heading = np.zeros(max(n, 0))
+    if n <= 0:
+        return heading
+    ahead = np.hypot(pts[None, :, 0] - pts[:-1, None, 0], pts[None, :, 1] - pts[:-1, None, 1])  # (n, n + 1)
+    far = (np.arange(n + 1)[None, :] > np.arange(n)[:, None]) & (ahead >= min_len)
+    first = np.where(far.any(axis=1), far.argmax(axis=1), -1)
+    last = start
+    for i in range(n):
+        j = int(first[i])
+        if j > 0:
+            last = math.atan2(pts[j, 1] - pts[i, 1], pts[j, 0] - pts[i, 0])
+        heading[i] = last
+    return heading
+
+
 @dataclass(frozen=True)
 class FootprintTable:
     """Cell offsets per (heading bin, quarter cell); see the module docstring."""

@@ -82,7 +82,7 @@ import numpy as np
 
 from .body_planner import coarse_allowed, kernel_pad, move_kernels, plan_for_body
 from .decode import DecodedPath, nodes_to_path
-from .footprint import Footprint, footprint_table, standing_area
+from .footprint import Footprint, footprint_table, segment_headings, standing_area
 from .frame import LABEL_DRIVABLE, Frame
 from .geometry import (FREE, OCCUPIED, UNKNOWN, Extrinsics, GeometryError, GridSpec, Intrinsics, Pose2D,
                        camera_to_body, pixels_to_points, project_body_points, projected_to_body)
@@ -541,17 +541,7 @@ def _path_poses(chain: np.ndarray, seg: np.ndarray, seg_len: np.ndarray, samples
     its start cell's centre, say) gives no direction of its own, while the 25 nodes of a path shorter than
     2.5 m, all closer than a cell, still face the way the path goes. Where no later node lies that far, the
     heading before is kept (the robot faces +x at the start)."""
-    heading = np.zeros(len(seg))
-    last = 0.0
-    ahead = np.hypot(chain[None, :, 0] - chain[:-1, None, 0], chain[None, :, 1] - chain[:-1, None, 1])  # (S, S+1)
-    later = np.arange(len(chain))[None, :] > np.arange(len(seg))[:, None]
-    far = later & (ahead >= min_len)
-    first = np.where(far.any(axis=1), far.argmax(axis=1), -1)
-    for i in range(len(seg)):
-        j = int(first[i])
-        if j > 0:
-            last = math.atan2(chain[j, 1] - chain[i, 1], chain[j, 0] - chain[i, 0])
-        heading[i] = last
+    heading = segment_headings(chain, min_len)
     points, angles, arcs = [samples], [heading[owner]], [arc]
     before = 0.0
     for i in range(len(seg)):
@@ -704,6 +694,9 @@ class GuardedPlanner:
         on another thread)."""
         timings = {} if timings is None else timings
         with _Stage(timings, "safety_check"):
+            smooth = simplified(path)
+            if smooth is not None and _check(costmap, smooth.points)[0]:
+                return GuardedPlan(smooth, "", timings, mount, "planner")
             safe, why, first = _check(costmap, path.points) if path.ok else (False, path.reason, 0.0)
         if safe:
             return GuardedPlan(path, "", timings, mount, "planner")
@@ -748,6 +741,24 @@ class GuardedPlanner:
         if len(options) == 1:
             return options[0]
         return min(options, key=lambda p: math.hypot(p.path.points[-1, 0] - goal.x, p.path.points[-1, 1] - goal.y))
+
+
+#: A planner's path is published straightened within this distance (metres) where that passes the check.
+SIMPLIFY_M = 0.04
+
+
+def simplified(path: DecodedPath, tolerance_m: float = SIMPLIFY_M) -> DecodedPath | None:
+    """``path`` (from the robot at the origin) with the wiggles of at most ``tolerance_m`` taken out (Douglas-
+    Peucker) and resampled to its 25 nodes; None when it is not ok or nothing changes. A learned path's first
+    nodes lie a few centimetres either side of its line; a hop of 0.1 m with a 4 cm wiggle is a direction 20-30
+    degrees off, which the tracking contract would have the chair turn in place to, on every new path."""
+    if not path.ok:
+        return None
+    chain = np.vstack([[0.0, 0.0], path.points[:, :2]]).astype(np.float32)
+    kept = cv2.approxPolyDP(chain.reshape(-1, 1, 2), tolerance_m, False).reshape(-1, 2).astype(np.float64)
+    if len(kept) >= len(chain) - 1:
+        return None
+    return DecodedPath(projected_to_body(resample_path(kept)), True, path.reason)
 
 
 #: How a fallback path's reason starts when it leads to the nearest reachable ground instead of the goal.

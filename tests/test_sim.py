@@ -121,6 +121,54 @@ def test_tracking_error_measures_the_contract():
     # At a node any heading between the directions before and after it is on the contract.
     corner = np.array([[-1.0, -1.0], [0.0, 0.0], [1.0, 0.0]])
     assert tracking_error(corner) == (pytest.approx(0.0), pytest.approx(0.0))
+    # ... and within the contract's margin of the node, where the check tested that turn
+    offset, heading = tracking_error(corner + [0.0, 0.03])
+    assert offset < 0.05 and heading == pytest.approx(0.0)
+    assert tracking_error(corner + [0.0, 0.08])[1] > 0.5
+    # At the path's start, any heading between the one it was planned from and its first direction.
+    assert tracking_error(np.array([[0.0, 0.0], [1.0, 1.0]]), start_heading=0.0) == (0.0, 0.0)
+    assert tracking_error(np.array([[0.0, 0.0], [1.0, 1.0]]), start_heading=1.2)[1] == pytest.approx(math.pi / 4)
+    # A short path's 25 nodes, all closer than a cell, give its direction (as the check takes it).
+    from s2p2_edge.ppg.path import resample_path
+
+    short = np.vstack([[0.0, 0.0], resample_path(np.array([[0.0, 0.0], [1.0, 1.0]]))]) + [0.0, -0.3]
+    assert tracking_error(short)[1] == pytest.approx(math.pi / 4, abs=0.02)
+
+
+def _follow(follower, path, steps=400):
+    """Drive ``path`` (world = the start's pb frame) with ``follower``: (steps taken, steps off the contract,
+    where the robot ended)."""
+    from s2p2_edge.geometry import Pose2D
+    from s2p2_edge.nav.robot import DiffDrive, RobotModel
+    from s2p2_edge.nav.sim import tracking_error
+
+    drive, pose, velocity, off = DiffDrive(RobotModel()), Pose2D(0.0, 0.0, 0.0), (0.0, 0.0), 0
+    for step in range(steps):
+        local = pose.to_local(path)
+        offset, heading = tracking_error(local, start_heading=-pose.theta)
+        off += offset > 0.05 or heading > math.radians(10.0)
+        command = follower.command(local, final=True)
+        if command == (0.0, 0.0):
+            break
+        pose, velocity = drive.step(pose, velocity, command, 0.1)
+    return step, off, np.array([pose.x, pose.y])
+
+
+@pytest.mark.parametrize("shape", ["corner", "diagonal", "curve"])
+def test_the_contract_follower_keeps_the_contract_that_pure_pursuit_breaks(shape):
+    from s2p2_edge.nav.robot import ContractFollower, PurePursuit
+    from s2p2_edge.ppg.path import resample_path
+
+    xs = np.linspace(0.0, 3.0, 40)
+    raw = {"corner": np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 1.5], [3.5, 1.5]]),
+           "diagonal": np.array([[0.0, 0.0], [1.5, 1.5]]),
+           "curve": np.column_stack([xs, 0.5 * np.sin(xs)])}[shape]
+    path = np.vstack([[0.0, 0.0], resample_path(raw)])  # 25 nodes, as a planner publishes them
+    steps, off, end = _follow(ContractFollower(), path)
+    assert off == 0, (shape, off, steps)
+    assert np.hypot(*(end - path[-1])) <= 0.35  # it gets there (within the goal tolerance)
+    _, off_pursuit, _ = _follow(PurePursuit(), path)
+    assert off_pursuit >= 10, off_pursuit
 
 
 @pytest.mark.parametrize("index", [1, 5, 6])

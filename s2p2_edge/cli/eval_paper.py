@@ -11,7 +11,7 @@ from pathlib import Path
 from ..errors import UsageError
 from ..evaluation import PAPER_ORDER, compare_on_dataset, format_table_ii, quality_curve
 from ..nav.local_planners import EMBEDDED, make_local_planner
-from ..nav.sim import SimConfig, run_episode, summarise
+from ..nav.sim import FOLLOWERS, SimConfig, run_episode, summarise
 from ..paper import column_name, draw_quality_curve, table_ii_markdown, table_iii_markdown
 from ..planner import make_path_planner
 from ..ppg import dataset as ds
@@ -38,6 +38,8 @@ def add_parser(sub):
     p.add_argument("--scenes", default="indoor,outdoor")
     p.add_argument("--noise", type=float, default=0.05, help="perception noise in the closed-loop runs")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--follower", choices=sorted(FOLLOWERS), default=SimConfig.follower,
+                   help="the closed-loop runs' path follower, as in `s2p2-edge sim` (default: %(default)s)")
     p.add_argument("--out", required=True, help="folder for results.md, fig5.png and results.json")
     return p
 
@@ -78,7 +80,7 @@ def run(args) -> int:
                 planner = make_local_planner(name)
                 try:
                     for scene in scenes:
-                        cfg = SimConfig(scene=scene, seed=args.seed, label_noise=args.noise)
+                        cfg = SimConfig(scene=scene, seed=args.seed, label_noise=args.noise, follower=args.follower)
                         results = []
                         for i in range(args.episodes):
                             results.append(run_episode(planner, cfg, i))
@@ -89,7 +91,7 @@ def run(args) -> int:
         table = table_iii_markdown(rows, scenes)
         print(table)
         md += [f"## Table III: closed-loop SR ({args.episodes} episodes per cell, perception noise {args.noise:g}, "
-               f"seed {args.seed})\n", table, ""]
+               f"seed {args.seed}, follower {args.follower})\n", table, ""]
         data["table_iii"] = rows
     (out / "results.md").write_text("\n".join(md) + "\n")
     (out / "results.json").write_text(json.dumps(data, indent=2, default=str) + "\n")

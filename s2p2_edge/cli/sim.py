@@ -7,7 +7,7 @@ from pathlib import Path
 
 from ..errors import UsageError
 from ..nav.local_planners import make_local_planner
-from ..nav.sim import SCENES, SimConfig, run_episode, summarise
+from ..nav.sim import FOLLOWERS, SCENES, SimConfig, run_episode, summarise
 from ..progress import Progress
 from .common import positive_int
 
@@ -17,7 +17,7 @@ def add_parser(sub):
         "sim", help="closed-loop navigation episodes: global PRM + Algorithm 2 + a local planner",
         description="Runs episodes in the synthetic world: random start and goal far apart, a global path on the "
                     "world map, intermediate goals by Algorithm 2, the local planner on what the camera renders, "
-                    "pure pursuit on a differential-drive wheelchair with its 1 m x 0.5 m footprint. Reports "
+                    "a path follower (--follower) on a differential-drive wheelchair with its 1 m x 0.5 m footprint. Reports "
                     "success (the goal reached without collision in time), collisions, time, length and turning "
                     "cost. Deterministic from --seed.")
     p.add_argument("--planner", default="i3rs",
@@ -29,6 +29,9 @@ def add_parser(sub):
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--noise", type=float, default=0.0, help="perception noise on the segmentation, 0..1")
     p.add_argument("--global-planner", choices=["prm", "astar", "jps"], default="prm")
+    p.add_argument("--follower", choices=sorted(FOLLOWERS), default=SimConfig.follower,
+                   help="contract: keeps the tracking contract the safety check assumes (turns in place where the "
+                        "path turns); pursuit: pure pursuit, which cuts corners (default: %(default)s)")
     p.add_argument("--guarded", action="store_true", help="run the planner as serve does: safety check and A* "
                                                           "fallback on every plan")
     p.add_argument("--video", help="draw the first episode: an .mp4 file, or a folder for PNG frames")
@@ -40,7 +43,8 @@ def add_parser(sub):
 def run(args) -> int:
     if args.first < 0 or args.seed < 0:
         raise UsageError("--first and --seed must be 0 or more")
-    config = SimConfig(scene=args.scene, seed=args.seed, label_noise=args.noise, global_planner=args.global_planner)
+    config = SimConfig(scene=args.scene, seed=args.seed, label_noise=args.noise, global_planner=args.global_planner,
+                       follower=args.follower)
     planner = make_local_planner(args.planner, guarded=args.guarded)
     png_dir = Path(args.png) if args.png else None
     if png_dir is not None:

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import UsageError
-from ..footprint import Footprint
+from ..footprint import DIRECTION_HOP_M, Footprint, segment_headings
 from ..geometry import Pose2D
 
 _W_EPS = 1e-9  # rad/s: below this a yaw rate counts as zero (a straight line)
@@ -216,6 +216,10 @@ class PurePursuit:
             v, w = self.max_yaw_rate / abs(curvature), math.copysign(self.max_yaw_rate, curvature)
         return float(v), float(w)
 
+    def turns_first(self, path_pb) -> bool:
+        """Pure pursuit curves onto any path: it never turns in place first (see :class:`ContractFollower`)."""
+        return False
+
     def target(self, pts: np.ndarray) -> np.ndarray:
         """The lookahead point (2,) on the (N >= 2, 2) polyline ``pts`` (see :meth:`command`)."""
         a, d = pts[:-1], np.diff(pts, axis=0)
@@ -238,3 +242,94 @@ class PurePursuit:
                 return a[j] + s * d[j]
         return pts[-1]
 
+
+
+@dataclass(frozen=True)
+class ContractFollower:
+    """A path follower that keeps the safety check's tracking contract (:class:`~s2p2_edge.footprint.Footprint`):
+    the reference point near the path, the heading near the direction of the segment it is on, and turning in
+    place where the path turns (the check tested exactly those poses, so a controller that keeps them drives
+    only where the check looked). Pure pursuit cuts corners and curves onto a path that starts off its
+    heading; this one does not.
+
+    Each command: the point of the path nearest the robot and the direction of its segment
+    (:func:`~s2p2_edge.footprint.segment_headings`, the check's rule); off that direction by more than
+    ``turn_above_rad``, it turns in place; otherwise it drives, steering onto the path's direction and
+    its line (``k_heading``, ``k_offset``), and slows so that it stops at the next node where the path turns
+    by more than ``turn_above_rad`` (there it turns in place) and, on a final path, at the end. Paths in the
+    robot's ``pb`` frame, metres, radians, seconds, as :class:`PurePursuit`."""
+
+    speed: float = 0.8
+    max_yaw_rate: float = 1.2
+    max_accel: float = 0.8  # m/s^2: the braking it plans its stops with
+    dt: float = 0.1  # the control period: it never plans to cover more than the distance left in one
+    goal_tolerance_m: float = 0.3
+    turn_above_rad: float = math.radians(6.0)  # inside the contract's 10 degrees, for the steering's lag
+    k_heading: float = 2.0  # 1/s
+    k_offset: float = 4.0  # rad/s per metre off the path's line
+    min_len: float = DIRECTION_HOP_M  # hops shorter than a cell give no direction (the check's rule)
+    at_node_m: float = 0.03  # this near a node where the path turns, the robot turns there
+
+    def __post_init__(self) -> None:
+        for name in ("speed", "max_yaw_rate", "max_accel", "dt", "goal_tolerance_m", "turn_above_rad",
+                     "k_heading", "k_offset", "min_len", "at_node_m"):
+            _positive(name, getattr(self, name))
+
+    def turns_first(self, path_pb) -> bool:
+        """Whether following ``path_pb`` starts with a turn in place (its first direction is more than
+        ``turn_above_rad`` off the robot's heading)."""
+        pts = np.asarray(path_pb, dtype=np.float64)
+        if pts.ndim != 2 or len(pts) < 2 or not np.all(np.isfinite(pts)):
+            return False
+        return abs(math.remainder(float(segment_headings(pts, self.min_len)[0]), math.tau)) > self.turn_above_rad
+
+    def command(self, path_pb, final: bool = False) -> tuple[float, float]:
+        """The velocity (v, w) that follows ``path_pb`` ((N, 2) metres in ``pb``, starting near the robot);
+        (0, 0) for an empty, non-finite or zero-length path and, with ``final``, at its end."""
+        pts = np.asarray(path_pb, dtype=np.float64)
+        if pts.size == 0:
+            return 0.0, 0.0
+        if pts.ndim != 2 or pts.shape[1] != 2:
+            raise UsageError(f"path must have shape (N, 2), got {pts.shape}")
+        if not np.all(np.isfinite(pts)):
+            return 0.0, 0.0
+        keep = np.concatenate([[True], np.any(np.diff(pts, axis=0) != 0.0, axis=1)])
+        pts = pts[keep]
+        if len(pts) < 2:
+            return 0.0, 0.0
+        if final and float(np.hypot(*pts[-1])) <= self.goal_tolerance_m:
+            return 0.0, 0.0
+        a, d = pts[:-1], np.diff(pts, axis=0)
+        length = np.hypot(d[:, 0], d[:, 1])
+        u = np.clip(-np.einsum("ij,ij->i", a, d) / length ** 2, 0.0, 1.0)
+        near = a + u[:, None] * d
+        k = int(np.argmin(np.hypot(near[:, 0], near[:, 1])))
+        heading = segment_headings(pts, self.min_len)
+        # (the along-path distance from the nearest point to each later node)
+        left = np.concatenate([[length[k] * (1.0 - u[k])], length[k + 1:]]).cumsum()  # to nodes k+1, k+2, ...
+        turns = np.abs([math.remainder(heading[j + 1] - heading[j], math.tau) for j in range(k, len(d) - 1)])
+        sharp = np.flatnonzero(turns > self.turn_above_rad)
+        if left[0] <= self.at_node_m and k + 1 < len(d):  # at the node ending its segment: the next one's heading
+            k, left, sharp = k + 1, left[1:] - left[0], sharp[1:] - 1 if len(sharp) and sharp[0] == 0 else sharp - 1
+        error = math.remainder(float(heading[k]), math.tau)  # the robot faces +x
+        if abs(error) > self.turn_above_rad:
+            return 0.0, math.copysign(min(self.max_yaw_rate, max(0.3, 2.0 * abs(error))), error)
+        stop = [float(left[sharp[0]])] if len(sharp) and sharp[0] >= 0 else []
+        if final:
+            stop.append(float(left[-1]))
+        v = self.speed
+        if stop:
+            gap = max(0.0, min(stop))
+            v = min(v, math.sqrt(2.0 * self.max_accel * gap), gap / self.dt)
+        # the path's own turn rate there (a gentle curve of nodes, each turning less than ``turn_above_rad``)
+        curvature = 0.0
+        if k + 1 < len(d):
+            span = 0.5 * (length[k] + length[k + 1])
+            curvature = math.remainder(float(heading[k + 1] - heading[k]), math.tau) / span if span > 0 else 0.0
+        if curvature:
+            v = min(v, 0.8 * self.max_yaw_rate / abs(curvature))
+        t = np.array([math.cos(heading[k]), math.sin(heading[k])])
+        offset = float(t[0] * -near[k][1] - t[1] * -near[k][0])  # > 0: the robot is left of the path
+        w = v * curvature + self.k_heading * error - self.k_offset * offset
+        w = max(-self.max_yaw_rate, min(self.max_yaw_rate, w))
+        return float(v), float(w)

@@ -38,7 +38,7 @@ import numpy as np
 from ..errors import UsageError
 from ..frame import Frame
 from ..geometry import DEFAULT_DEPTH_SCALE_M, Extrinsics, Intrinsics, Pose2D, wrap_angle
-from ..footprint import Footprint
+from ..footprint import DIRECTION_HOP_M, Footprint, segment_headings
 from ..ppg.path import turning_cost
 from ..sources.synthetic.config import SyntheticConfig
 from ..world import Renderer, RenderSettings, World, make_scene, perturb_labels
@@ -47,9 +47,16 @@ from .local import LocalPlan
 from .local_planners import FramePlanner
 from .maps import OccupancyMap
 from .navigator import Navigator, Route, RouteError
-from .robot import DiffDrive, PurePursuit, RobotModel
+from .robot import ContractFollower, DiffDrive, PurePursuit, RobotModel
 
 SCENES = {"indoor": ("indoor_room", "corridor"), "outdoor": ("plaza", "sidewalk")}
+#: Path followers by name: (config, robot model) -> an object with ``command(path_pb, final) -> (v, w)``.
+FOLLOWERS = {
+    "contract": lambda config, model: ContractFollower(speed=config.speed, max_yaw_rate=model.max_yaw_rate,
+                                                       max_accel=model.max_accel, dt=config.dt),
+    "pursuit": lambda config, model: PurePursuit(lookahead_m=config.lookahead_m, speed=config.speed,
+                                                 max_yaw_rate=model.max_yaw_rate),
+}
 #: The simulator's camera is the synthetic source's: the wheelchair's D415 the models were trained on,
 #: mounted in the middle of the ranges its real frames show.
 _CAMERA = SyntheticConfig()
@@ -79,6 +86,11 @@ class SimConfig:
     speed: float = 0.8
     turn_in_place_rad: float = 0.5  # a goal farther off the heading than this is turned to first
     lookahead_m: float = 0.8  # pure pursuit's
+    #: How the robot follows a path: "contract" (:class:`~.robot.ContractFollower`: keeps the tracking contract
+    #: the safety check assumes) or "pursuit" (pure pursuit, which cuts corners).
+    follower: str = "contract"
+    #: A new path that starts with a turn in place waits this long at most while the last one is followed.
+    hold_path_s: float = 1.0
     stuck_s: float = 20.0
     recovery_after_s: float = 1.0
 
@@ -89,6 +101,8 @@ class SimConfig:
                      "stuck_s"):
             if not getattr(self, name) > 0:
                 raise UsageError(f"{name} must be positive, got {getattr(self, name)}")
+        if self.follower not in FOLLOWERS:
+            raise UsageError(f"unknown follower '{self.follower}'; choose from {', '.join(FOLLOWERS)}")
         if not 0.0 <= self.label_noise <= 1.0:
             raise UsageError(f"label_noise must lie in [0, 1], got {self.label_noise}")
 
@@ -182,14 +196,14 @@ def run_episode(planner: FramePlanner, config: SimConfig, index: int, record: bo
     """One closed-loop episode with ``planner`` as the local planner (see the module docstring)."""
     ep = make_episode(config, index)
     model = RobotModel()
-    drive, follow = DiffDrive(model), PurePursuit(lookahead_m=config.lookahead_m, speed=config.speed,
-                                                     max_yaw_rate=model.max_yaw_rate)
+    drive, follow = DiffDrive(model), FOLLOWERS[config.follower](config, model)
     renderer = Renderer(config.intrinsics())
     rng = np.random.default_rng([config.seed, index, 1])
     global_length = ep.route.length_m
     limit = config.time_limit_s or 30.0 + 2.5 * global_length / config.speed
     pose, velocity = ep.start, (0.0, 0.0)
     path_w: np.ndarray | None = None
+    planned_theta, path_since = pose.theta, 0.0
     chosen: tuple[float, float] | None = None  # a reactive planner's velocity for this step
     plans = failed = 0
     t, next_plan = 0.0, 0.0
@@ -223,7 +237,17 @@ def run_episode(planner: FramePlanner, config: SimConfig, index: int, record: bo
                 plans += 1
                 failed += not plan.ok
                 failing_since = None if plan.ok else (t if failing_since is None else failing_since)
-                path_w = pose.to_world(plan.path) if plan.ok and len(plan.path) >= 2 else None
+                new_w = pose.to_world(plan.path) if plan.ok and len(plan.path) >= 2 else None
+                # A follower keeping the contract turns in place where a path starts off its heading; a new
+                # path every plan period that starts off again would keep it turning on the spot. So a valid
+                # new path that starts with a turn waits while the robot follows the last one (checked on an
+                # earlier frame) for at most ``hold_path_s``; a stop (no valid path) always takes effect.
+                hold = (new_w is not None and path_w is not None and t - path_since < config.hold_path_s
+                        and follow.turns_first(plan.path) and not follow.turns_first(pose.to_local(path_w))
+                        and _length(pose.to_local(path_w)) > 0.3)
+                if not hold:
+                    path_w, path_since = new_w, t
+                    planned_theta = pose.theta  # the heading the check tested the path's start turn from
                 chosen = plan.command if planner.reactive else None
                 if trace is not None:
                     trace["local_paths"].append(path_w)
@@ -248,7 +272,7 @@ def run_episode(planner: FramePlanner, config: SimConfig, index: int, record: bo
             command = chosen if chosen is not None else (0.0, 0.0)
         elif path_w is not None:
             local = pose.to_local(path_w)
-            offset, heading_error = tracking_error(local)
+            offset, heading_error = tracking_error(local, float(wrap_angle(planned_theta - pose.theta)))
             command = follow.command(local, final=final)
             tracked += 1
             off += offset > contract.margin_m or heading_error > math.radians(contract.heading_tol_deg)
@@ -283,45 +307,52 @@ def run_episode(planner: FramePlanner, config: SimConfig, index: int, record: bo
                          trace=trace)
 
 
-def _coarse(path_pb: np.ndarray, min_len: float = 0.1) -> np.ndarray:
-    """The path without the points closer than ``min_len`` to the previous kept one (the end is kept): hops
-    shorter than a grid cell do not give the path a direction, as in the safety check."""
+def _length(path_pb: np.ndarray) -> float:
+    """What is left of a path ahead of the robot, roughly: its length from its point nearest the robot."""
     pts = np.asarray(path_pb, dtype=np.float64)
-    if len(pts) < 3:
-        return pts
-    kept = [pts[0]]
-    for p in pts[1:-1]:
-        if np.hypot(*(p - kept[-1])) >= min_len:
-            kept.append(p)
-    if len(kept) > 1 and np.hypot(*(pts[-1] - kept[-1])) < min_len:
-        kept[-1] = pts[-1]
-    else:
-        kept.append(pts[-1])
-    return np.array(kept)
+    if len(pts) < 2:
+        return 0.0
+    seg = np.hypot(*np.diff(pts, axis=0).T)
+    k = int(np.argmin(np.hypot(pts[:, 0], pts[:, 1])))
+    return float(seg[k:].sum())
 
 
-def tracking_error(path_pb: np.ndarray) -> tuple[float, float]:
+def tracking_error(path_pb: np.ndarray, start_heading: float | None = None, node_m: float = Footprint.margin_m
+                   ) -> tuple[float, float]:
     """How far the robot (the origin, facing +x) is from the (N, 2) path, and its heading error (radians) to the
-    path's direction there: at a node, to the nearer of the directions before and after it (the contract turns
-    in place there, so any heading between them is on it)."""
-    pts = _coarse(path_pb)
+    direction of the path's segment there, as the safety check takes it (:func:`~s2p2_edge.footprint.
+    segment_headings`). At a node any heading between the directions before and after it is on the contract
+    (it turns in place there), and so is, at the path's start, any heading between ``start_heading`` (the
+    robot's when the path was planned, in this frame; None: none) and the first segment's. A robot within
+    ``node_m`` (the contract's margin) of a node is at it: the check tested the turn there."""
+    pts = np.asarray(path_pb, dtype=np.float64)
+    if len(pts) < 2:
+        return (float(np.hypot(*pts[0])) if len(pts) else 0.0), 0.0
+    heading = segment_headings(pts, DIRECTION_HOP_M, 0.0 if start_heading is None else start_heading)
     d = np.diff(pts, axis=0)
     length = np.hypot(d[:, 0], d[:, 1])
-    keep = length > 1e-6
-    if not keep.any():
-        return float(np.hypot(*pts[0])) if len(pts) else 0.0, 0.0
-    a, d, length = pts[:-1][keep], d[keep], length[keep]
-    u = np.clip(-np.einsum("ij,ij->i", a, d) / length ** 2, 0.0, 1.0)
-    near = a + u[:, None] * d
+    keep = np.flatnonzero(length > 1e-6)
+    if not len(keep):
+        return float(np.hypot(*pts[0])), 0.0
+    a, dk, lk = pts[:-1][keep], d[keep], length[keep]
+    u = np.clip(-np.einsum("ij,ij->i", a, dk) / lk ** 2, 0.0, 1.0)
+    near = a + u[:, None] * dk
     dist = np.hypot(near[:, 0], near[:, 1])
     k = int(np.argmin(dist))
-    heading = np.arctan2(d[:, 1], d[:, 0])
-    if 0.0 < u[k] < 1.0 or len(d) == 1:
-        return float(dist[k]), abs(float(wrap_angle(heading[k])))
-    j = k - 1 if u[k] == 0.0 else k + 1
-    if not 0 <= j < len(d):
-        return float(dist[k]), abs(float(wrap_angle(heading[k])))
-    lo, hi = heading[min(j, k)], heading[max(j, k)]
+    here = float(heading[keep[k]])
+    to_start, to_end = float(np.hypot(*a[k])), float(np.hypot(*(a[k] + dk[k])))
+    if min(to_start, to_end) <= node_m:  # at the segment's nearer node
+        u = u.copy()
+        u[k] = 0.0 if to_start <= to_end else 1.0
+    if 0.0 < u[k] < 1.0:
+        return float(dist[k]), abs(float(wrap_angle(here)))
+    # at a node: between the headings before and after it (at the start, the robot's when it was planned)
+    if u[k] == 0.0:
+        before = heading[keep[k - 1]] if k > 0 else start_heading
+        lo, hi = (here, here) if before is None else (float(before), here)
+    else:
+        after = heading[keep[k + 1]] if k + 1 < len(keep) else here
+        lo, hi = here, float(after)
     turn = float(wrap_angle(hi - lo))
     rel = float(wrap_angle(0.0 - lo))
     if (turn >= 0 and 0.0 <= rel <= turn) or (turn < 0 and turn <= rel <= 0.0):
