@@ -756,7 +756,7 @@ def simplified(path: DecodedPath, tolerance_m: float = SIMPLIFY_M) -> DecodedPat
         return None
     chain = np.vstack([[0.0, 0.0], path.points[:, :2]]).astype(np.float32)
     kept = cv2.approxPolyDP(chain.reshape(-1, 1, 2), tolerance_m, False).reshape(-1, 2).astype(np.float64)
-    if len(kept) >= len(chain) - 1:
+    if len(kept) == len(chain):
         return None
     return DecodedPath(projected_to_body(resample_path(kept)), True, path.reason)
 

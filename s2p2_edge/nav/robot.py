@@ -305,18 +305,19 @@ class ContractFollower:
         near = a + u[:, None] * d
         k = int(np.argmin(np.hypot(near[:, 0], near[:, 1])))
         heading = segment_headings(pts, self.min_len)
-        # (the along-path distance from the nearest point to each later node)
-        left = np.concatenate([[length[k] * (1.0 - u[k])], length[k + 1:]]).cumsum()  # to nodes k+1, k+2, ...
-        turns = np.abs([math.remainder(heading[j + 1] - heading[j], math.tau) for j in range(k, len(d) - 1)])
-        sharp = np.flatnonzero(turns > self.turn_above_rad)
-        if left[0] <= self.at_node_m and k + 1 < len(d):  # at the node ending its segment: the next one's heading
-            k, left, sharp = k + 1, left[1:] - left[0], sharp[1:] - 1 if len(sharp) and sharp[0] == 0 else sharp - 1
+        to_end = length[k] * (1.0 - u[k])
+        if to_end <= self.at_node_m and k + 1 < len(d):  # at the node ending its segment: on to the next one
+            k, to_end = k + 1, length[k + 1]
         error = math.remainder(float(heading[k]), math.tau)  # the robot faces +x
         if abs(error) > self.turn_above_rad:
             return 0.0, math.copysign(min(self.max_yaw_rate, max(0.3, 2.0 * abs(error))), error)
-        stop = [float(left[sharp[0]])] if len(sharp) and sharp[0] >= 0 else []
+        # the distance along the path to the next node where it turns by more than turn_above_rad (node j + 1
+        # ends segment j), where the robot must stop to turn in place
+        left = to_end + np.concatenate([[0.0], np.cumsum(length[k + 1:])])  # to the nodes ending k, k+1, ...
+        stop = [float(left[j - k]) for j in range(k, len(d) - 1)
+                if abs(math.remainder(float(heading[j + 1] - heading[j]), math.tau)) > self.turn_above_rad][:1]
         if final:
-            stop.append(float(left[-1]))
+            stop.append(float(left[-1]))  # the path's end
         v = self.speed
         if stop:
             gap = max(0.0, min(stop))
