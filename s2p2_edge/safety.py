@@ -765,15 +765,20 @@ def simplified(path: DecodedPath, tolerance_m: float = SIMPLIFY_M) -> DecodedPat
 GOAL_MOVED = "goal moved to"
 
 
+def _plan_body(safety: SafetyMap, goal: Pose2D) -> tuple[np.ndarray | None, bool, str]:
+    """:func:`~s2p2_edge.body_planner.plan_for_body` on the safety map's allowed body cells, coarsened to its
+    costmap's cells."""
+    grid, fp = safety.grid, safety.footprint
+    fine_pad = footprint_table(fp, safety.body_grid.resolution).pad
+    allowed = coarse_allowed(safety.body_allowed, fine_pad, grid, kernel_pad(fp, grid.resolution), BODY_SUBDIVISION)
+    return plan_for_body(allowed, fp, grid, goal)
+
+
 def body_fallback_path(safety: SafetyMap, goal: Pose2D) -> DecodedPath:
     """A* for the chair's body (:mod:`s2p2_edge.body_planner`) on the safety map's allowed body cells, as 25
     nodes (nudged as :func:`nudge_path` does); a goal the body cannot reach is replaced by the nearest cell it
     can, and the reason says so."""
-    grid, fp = safety.grid, safety.footprint
-    fine_pad = footprint_table(fp, safety.body_grid.resolution).pad
-    pad = kernel_pad(fp, grid.resolution)
-    allowed = coarse_allowed(safety.body_allowed, fine_pad, grid, pad, BODY_SUBDIVISION)
-    cells, moved, why = plan_for_body(allowed, fp, grid, goal)
+    cells, moved, why = _plan_body(safety, goal)
     if cells is None:
         return DecodedPath.invalid(f"body A*: {why}")
     path = nodes_to_path(nudge_path(safety, resample_path(cells)))
@@ -823,13 +828,10 @@ def body_label_path(safety: SafetyMap, goal: Pose2D, room_m: float = LABEL_ROOM_
     frame, the robot's origin first), whether the goal was replaced by the nearest cell the body can reach,
     and why not when the path is None. For PPG's ``--safe-labels``: PPG's point planners rarely give a path
     that the body check accepts (a path turning close to an obstacle swings the body's end into it)."""
-    grid, fp = safety.grid, safety.footprint
-    fine_pad = footprint_table(fp, safety.body_grid.resolution).pad
-    pad = kernel_pad(fp, grid.resolution)
-    allowed = coarse_allowed(safety.body_allowed, fine_pad, grid, pad, BODY_SUBDIVISION)
-    cells, moved, why = plan_for_body(allowed, fp, grid, goal)
+    cells, moved, why = _plan_body(safety, goal)
     if cells is None:
         return None, moved, f"body A*: {why}"
+    fp = safety.footprint
     roomy = safety.with_footprint(replace(fp, margin_m=fp.margin_m + room_m)) if room_m > 0 else None
     reason = ""
     for check_on in (roomy, safety):

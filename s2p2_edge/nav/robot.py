@@ -147,6 +147,20 @@ class DiffDrive:
         return integrate(pose, v, w, dt), (v, w)
 
 
+def _followable(path_pb) -> np.ndarray | None:
+    """A path for a follower: (N >= 2, 2) float metres without repeated points, or None when there is nothing
+    to follow (empty, non-finite, one point); UsageError for the wrong shape."""
+    pts = np.asarray(path_pb, dtype=np.float64)
+    if pts.size == 0:
+        return None
+    if pts.ndim != 2 or pts.shape[1] != 2:
+        raise UsageError(f"path must have shape (N, 2), got {pts.shape}")
+    if not np.all(np.isfinite(pts)):
+        return None
+    pts = pts[np.concatenate([[True], np.any(np.diff(pts, axis=0) != 0.0, axis=1)])]
+    return pts if len(pts) >= 2 else None
+
+
 @dataclass(frozen=True)
 class PurePursuit:
     """Pure-pursuit path tracking (Coulter 1992) for a path in the robot's ``pb`` frame.
@@ -188,16 +202,8 @@ class PurePursuit:
         stops (0, 0) within ``goal_tolerance_m`` of the end. Empty, non-finite or
         zero-length paths give (0, 0).
         """
-        pts = np.asarray(path_pb, dtype=np.float64)
-        if pts.size == 0:
-            return 0.0, 0.0
-        if pts.ndim != 2 or pts.shape[1] != 2:
-            raise UsageError(f"path must have shape (N, 2), got {pts.shape}")
-        if not np.all(np.isfinite(pts)):
-            return 0.0, 0.0
-        keep = np.concatenate([[True], np.any(np.diff(pts, axis=0) != 0.0, axis=1)])
-        pts = pts[keep]
-        if len(pts) < 2:
+        pts = _followable(path_pb)
+        if pts is None:
             return 0.0, 0.0
         dist_end = float(np.hypot(*pts[-1]))
         if final and dist_end <= self.goal_tolerance_m:
@@ -243,7 +249,6 @@ class PurePursuit:
         return pts[-1]
 
 
-
 @dataclass(frozen=True)
 class ContractFollower:
     """A path follower that keeps the safety check's tracking contract (:class:`~s2p2_edge.footprint.Footprint`):
@@ -286,16 +291,8 @@ class ContractFollower:
     def command(self, path_pb, final: bool = False) -> tuple[float, float]:
         """The velocity (v, w) that follows ``path_pb`` ((N, 2) metres in ``pb``, starting near the robot);
         (0, 0) for an empty, non-finite or zero-length path and, with ``final``, at its end."""
-        pts = np.asarray(path_pb, dtype=np.float64)
-        if pts.size == 0:
-            return 0.0, 0.0
-        if pts.ndim != 2 or pts.shape[1] != 2:
-            raise UsageError(f"path must have shape (N, 2), got {pts.shape}")
-        if not np.all(np.isfinite(pts)):
-            return 0.0, 0.0
-        keep = np.concatenate([[True], np.any(np.diff(pts, axis=0) != 0.0, axis=1)])
-        pts = pts[keep]
-        if len(pts) < 2:
+        pts = _followable(path_pb)
+        if pts is None:
             return 0.0, 0.0
         if final and float(np.hypot(*pts[-1])) <= self.goal_tolerance_m:
             return 0.0, 0.0
