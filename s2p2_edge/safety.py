@@ -749,16 +749,19 @@ SIMPLIFY_M = 0.04
 
 def simplified(path: DecodedPath, tolerance_m: float = SIMPLIFY_M) -> DecodedPath | None:
     """``path`` (from the robot at the origin) with the wiggles of at most ``tolerance_m`` taken out (Douglas-
-    Peucker) and resampled to its 25 nodes; None when it is not ok or nothing changes. A learned path's first
+    Peucker) and resampled to its 25 nodes; None when it is not ok or that changes nothing. A learned path's first
     nodes lie a few centimetres either side of its line; a hop of 0.1 m with a 4 cm wiggle is a direction 20-30
     degrees off, which the tracking contract would have the chair turn in place to, on every new path."""
     if not path.ok:
         return None
-    chain = np.vstack([[0.0, 0.0], path.points[:, :2]]).astype(np.float32)
-    kept = cv2.approxPolyDP(chain.reshape(-1, 1, 2), tolerance_m, False).reshape(-1, 2).astype(np.float64)
-    if len(kept) == len(chain):
+    chain = np.vstack([[0.0, 0.0], path.points[:, :2]])
+    kept = cv2.approxPolyDP(chain.astype(np.float32).reshape(-1, 1, 2), tolerance_m, False).reshape(-1, 2)
+    # (the path's own points, not their float32 copies)
+    kept = chain[np.argmin(np.hypot(*(chain[None, :, :] - kept[:, None, :]).transpose(2, 0, 1)), axis=1)]
+    nodes = resample_path(kept)
+    if np.abs(nodes - path.points[:, :2]).max() < 1e-6:
         return None
-    return DecodedPath(projected_to_body(resample_path(kept)), True, path.reason)
+    return DecodedPath(projected_to_body(nodes), True, path.reason)
 
 
 #: How a fallback path's reason starts when it leads to the nearest reachable ground instead of the goal.

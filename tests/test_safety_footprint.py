@@ -130,3 +130,26 @@ def test_a_short_path_is_checked_facing_the_way_it_goes():
     assert not ok and "facing 8" in why, why
     # 0.45 m to its right at mid-path: the chair's side is clear (a body facing 0 deg would reach it)
     assert check_path(_map_with([(0.75, 1.0)], grid), path) == (True, "")
+
+
+def test_a_planners_wiggles_are_straightened_before_the_check():
+    """A learned path's first nodes lie a few cm either side of its line: published straightened (within
+    4 cm), so its first direction is the line's, not a 20-30 degree hook the contract would turn to."""
+    from s2p2_edge.decode import nodes_to_path
+    from s2p2_edge.footprint import segment_headings
+    from s2p2_edge.safety import SIMPLIFY_M, simplified
+
+    xs = np.linspace(0.1, 2.5, 25)
+    wiggly = nodes_to_path(np.column_stack([xs, 0.03 * np.cos(3.0 * np.arange(25))]))
+    assert abs(math.degrees(segment_headings(np.vstack([[0.0, 0.0], wiggly.nodes]))[0])) > 10.0
+    smooth = simplified(wiggly)
+    assert smooth is not None and smooth.ok
+    assert abs(math.degrees(segment_headings(np.vstack([[0.0, 0.0], smooth.nodes]))[0])) < 2.0
+    assert np.abs(smooth.nodes[:, 1]).max() <= SIMPLIFY_M  # never further from the model's path than that
+    assert np.allclose(smooth.nodes[-1], wiggly.nodes[-1])  # to the same end
+    assert simplified(nodes_to_path(np.column_stack([xs, np.zeros(25)]))) is None  # nothing to take out
+    # a real bend (0.5 m) is kept
+    bent = nodes_to_path(np.column_stack([xs, np.where(xs > 1.2, 0.5 * (xs - 1.2), 0.0)]))
+    kept = simplified(bent)
+    assert kept is not None and np.array_equal(kept.nodes[-1], bent.nodes[-1])
+    assert abs(kept.nodes[-1, 1] - 0.65) < 1e-9 and kept.nodes[np.abs(kept.nodes[:, 0] - 1.0).argmin(), 1] < 0.01
