@@ -749,9 +749,9 @@ SIMPLIFY_M = 0.04
 
 def simplified(path: DecodedPath, tolerance_m: float = SIMPLIFY_M) -> DecodedPath | None:
     """``path`` (from the robot at the origin) with the wiggles of at most ``tolerance_m`` taken out (Douglas-
-    Peucker) and resampled to its 25 nodes; None when it is not ok or that changes nothing. A learned path's first
-    nodes lie a few centimetres either side of its line; a hop of 0.1 m with a 4 cm wiggle is a direction 20-30
-    degrees off, which the tracking contract would have the chair turn in place to, on every new path."""
+    Peucker) and resampled to its 25 nodes; None when it is not ok or that changes nothing. A learned path's
+    first nodes lie a few centimetres either side of its line; a hop of 0.1 m with a 4 cm wiggle is a direction
+    20-30 degrees off, which the tracking contract would have the chair turn in place to, on every new path."""
     if not path.ok:
         return None
     chain = np.vstack([[0.0, 0.0], path.points[:, :2]])
@@ -773,7 +773,8 @@ def _plan_body(safety: SafetyMap, goal: Pose2D) -> tuple[np.ndarray | None, bool
     costmap's cells."""
     grid, fp = safety.grid, safety.footprint
     fine_pad = footprint_table(fp, safety.body_grid.resolution).pad
-    allowed = coarse_allowed(safety.body_allowed, fine_pad, grid, kernel_pad(fp, grid.resolution), BODY_SUBDIVISION)
+    pad = kernel_pad(fp, grid.resolution)
+    allowed = coarse_allowed(safety.body_allowed, fine_pad, grid, pad, BODY_SUBDIVISION)
     return plan_for_body(allowed, fp, grid, goal)
 
 

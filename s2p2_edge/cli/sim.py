@@ -18,8 +18,8 @@ def add_parser(sub):
         description="Runs episodes in the synthetic world: random start and goal far apart, a global path on the "
                     "world map, intermediate goals by Algorithm 2, the local planner on what the camera renders, "
                     "a path follower (--follower) on a differential-drive wheelchair with its 1 m x 0.5 m "
-                    "footprint. Reports success (the goal reached without collision in time), collisions, time, length and turning "
-                    "cost. Deterministic from --seed.")
+                    "footprint. Reports success (the goal reached without collision in time), collisions, "
+                    "time, length and turning cost. Deterministic from --seed.")
     p.add_argument("--planner", default="i3rs",
                    help="e3rs, i3rs (the embedded models), an .onnx file, astar, jps, prm, rrtstar, rcm-0.01, "
                         "rcm-0.1, apf or dwa (default: %(default)s)")

@@ -243,7 +243,7 @@ def run_episode(planner: FramePlanner, config: SimConfig, index: int, record: bo
                 # new path that starts with a turn waits while the robot follows the last one (checked on an
                 # earlier frame) for at most ``hold_path_s``; a stop (no valid path) always takes effect.
                 hold = (new_w is not None and path_w is not None and t - path_since < config.hold_path_s
-                        and follow.turns_first(plan.path) and _length(pose.to_local(path_w)) > 0.3)
+                        and follow.turns_first(plan.path) and _remaining_m(pose.to_local(path_w)) > 0.3)
                 if not hold:
                     path_w, path_since = new_w, t
                     planned_theta = pose.theta  # the heading the check tested the path's start turn from
@@ -306,7 +306,7 @@ def run_episode(planner: FramePlanner, config: SimConfig, index: int, record: bo
                          trace=trace)
 
 
-def _length(path_pb: np.ndarray) -> float:
+def _remaining_m(path_pb: np.ndarray) -> float:
     """What is left of a path ahead of the robot, roughly: its length from its point nearest the robot."""
     pts = np.asarray(path_pb, dtype=np.float64)
     if len(pts) < 2:
