@@ -7,7 +7,7 @@ from dataclasses import asdict, dataclass, fields
 from torch import nn
 
 from .e3rs import E3RS
-from .i3rs import HEADS, MODALITIES, I3RS
+from .i3rs import HEADS, MODALITIES, VISUAL_POOLS, I3RS
 from .resnet import RESNET_LAYOUTS
 from .rtfnet import check_image_size
 
@@ -36,6 +36,10 @@ class ModelConfig:
             low-dimensional inputs 30-45 % of those units are zero on every sample from the start;
             configurations written before this field existed read as True). False, the default,
             ends them in their Linear layer.
+        visual_pool: how I3RS makes its visual vector from the encoder's top feature: 'mean' (global
+            average pooling, the layout of the models shipped before it existed) or 'spatial' (the
+            cells flattened in place, so the vector says where things are; the model then takes only
+            ``input_height`` x ``input_width`` images). See :mod:`models.i3rs`.
     """
 
     kind: str = "e3rs"
@@ -50,6 +54,7 @@ class ModelConfig:
     coord_dim: int = 64
     visual_relu: bool = False
     coord_relu: bool = False
+    visual_pool: str = "mean"
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
@@ -67,6 +72,10 @@ class ModelConfig:
             raise ValueError(f"modality must be one of {MODALITIES}, got {self.modality!r}")
         if self.head not in HEADS:
             raise ValueError(f"head must be one of {HEADS}, got {self.head!r}")
+        if self.visual_pool not in VISUAL_POOLS:
+            raise ValueError(f"visual_pool must be one of {VISUAL_POOLS}, got {self.visual_pool!r}")
+        if self.kind == "e3rs" and self.visual_pool != "mean":
+            raise ValueError("visual_pool is an I3RS setting (E3RS has no visual vector)")
         for name in ("visual_relu", "coord_relu"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
@@ -91,4 +100,5 @@ def build_model(config: ModelConfig) -> nn.Module:
         return E3RS(depth=config.depth, width=config.width)
     return I3RS(depth=config.depth, width=config.width, modality=config.modality, head=config.head,
                 hidden=config.hidden, coord_dim=config.coord_dim, nodes=config.nodes, visual_relu=config.visual_relu,
-                    coord_relu=config.coord_relu)
+                coord_relu=config.coord_relu, visual_pool=config.visual_pool,
+                image_size=(config.input_height, config.input_width))

@@ -4,8 +4,15 @@ A CNN-LSTM that outputs the planned path directly as nodes in the projected body
 frame (x forward, y left, metres):
 
 1. Visual vector: the RTFNet encoder on (RGB, depth) (modality 'rgbd'; 'rgb' and
-   'depth' use a single ResNet on that input), global average pooling of the top
-   feature, then a Linear layer to ``hidden``.
+   'depth' use a single ResNet on that input), then, with ``visual_pool``:
+
+   * ``mean`` (the embedded models so far): global average pooling of the top feature, then a
+     Linear layer to ``hidden``. Pooling keeps what the image holds but not where: the vector
+     tells that an obstacle is there, hardly whether it lies left or right of the goal.
+   * ``spatial``: a 1x1 convolution to ``SPATIAL_CHANNELS`` channels, the top feature's
+     (H/32) x (W/32) cells flattened in order, then a Linear layer to ``hidden``: every cell keeps
+     its place, so the vector says where things are. Its size fixes the input image size
+     (``image_size``).
 2. Goal encoding: the goal (x, y, theta) becomes (x/s, y/s, cos theta, sin theta),
    s = ``position_scale`` (10 m), lifted by an MLP to ``coord_dim``.
 
@@ -40,6 +47,11 @@ from .rtfnet import RTFNetEncoder, check_image
 
 MODALITIES = ("rgbd", "rgb", "depth")
 HEADS = ("many_to_many", "one_to_many", "fc")
+VISUAL_POOLS = ("mean", "spatial")
+#: Channels per cell of the ``spatial`` visual vector's reduced top feature.
+SPATIAL_CHANNELS = 16
+#: The encoders' total stride: the top feature is (H / 32) x (W / 32).
+ENCODER_STRIDE = 32
 #: Metres per unit of the network's internal position coordinates.
 POSITION_SCALE_M = 10.0
 
@@ -66,6 +78,8 @@ class I3RS(nn.Module):
             load its checkpoints and for comparison; see the module doc).
         coord_relu: end the goal and position encoders in a ReLU (the first layout too; on their
             2- and 4-dimensional inputs a third or more of those units never fire).
+        visual_pool: 'mean' or 'spatial' (see module doc).
+        image_size: (H, W) of the input images; needed, and then fixed, by ``visual_pool='spatial'``.
 
     ``forward(rgb, depth, goal)``:
         rgb: (B, 3, H, W) float, normalised (ignored, may be None, for 'depth').
@@ -78,12 +92,18 @@ class I3RS(nn.Module):
     def __init__(self, depth: int = 50, width: float = 1.0, modality: str = "rgbd",
                  head: str = "many_to_many", hidden: int = 256, coord_dim: int = 64,
                  nodes: int = 25, position_scale: float = POSITION_SCALE_M, visual_relu: bool = False,
-                 coord_relu: bool = False):
+                 coord_relu: bool = False, visual_pool: str = "mean", image_size: tuple[int, int] | None = None):
         super().__init__()
         if modality not in MODALITIES:
             raise ValueError(f"modality must be one of {MODALITIES}, got {modality!r}")
         if head not in HEADS:
             raise ValueError(f"head must be one of {HEADS}, got {head!r}")
+        if visual_pool not in VISUAL_POOLS:
+            raise ValueError(f"visual_pool must be one of {VISUAL_POOLS}, got {visual_pool!r}")
+        if visual_pool == "spatial" and image_size is None:
+            raise ValueError("visual_pool 'spatial' needs the input image_size (H, W)")
+        self.visual_pool = visual_pool
+        self.image_size = None if image_size is None else (int(image_size[0]), int(image_size[1]))
         self.modality, self.head, self.nodes = modality, head, int(nodes)
         self.position_scale = float(position_scale)
         self.visual_relu = bool(visual_relu)
@@ -91,8 +111,14 @@ class I3RS(nn.Module):
             self.backbone = RTFNetEncoder(depth, width, in_channels_a=3, in_channels_b=1)
         else:
             self.backbone = ResNetEncoder(depth, width, in_channels=3 if modality == "rgb" else 1)
-        self.visual = nn.Sequential(nn.Linear(self.backbone.out_channels, hidden),
-                                    nn.ReLU(inplace=True) if visual_relu else nn.Identity())
+        if visual_pool == "spatial":
+            cells = (self.image_size[0] // ENCODER_STRIDE) * (self.image_size[1] // ENCODER_STRIDE)
+            self.visual = nn.Sequential(nn.Conv2d(self.backbone.out_channels, SPATIAL_CHANNELS, 1), nn.Flatten(),
+                                        nn.Linear(SPATIAL_CHANNELS * cells, hidden),
+                                        nn.ReLU(inplace=True) if visual_relu else nn.Identity())
+        else:
+            self.visual = nn.Sequential(nn.Linear(self.backbone.out_channels, hidden),
+                                        nn.ReLU(inplace=True) if visual_relu else nn.Identity())
         self.goal_encoder = mlp(4, coord_dim, coord_dim, final_relu=coord_relu)
         if head == "fc":
             self.fc = mlp(hidden + coord_dim, hidden, self.nodes * 2, final_relu=False)
@@ -114,7 +140,15 @@ class I3RS(nn.Module):
                 raise ValueError(f"modality {self.modality!r} needs its input, got None")
             check_image("rgb" if self.modality == "rgb" else "depth", x, self.backbone.in_channels)
             top = self.backbone(x)
-        return self.visual(top.mean(dim=(2, 3)))
+        if self.visual_pool == "mean":
+            return self.visual(top.mean(dim=(2, 3)))
+        if not torch.jit.is_tracing():
+            h, w = self.image_size
+            if tuple(top.shape[2:]) != (h // ENCODER_STRIDE, w // ENCODER_STRIDE):
+                shape = (rgb if rgb is not None else depth).shape[2:]
+                raise ValueError(f"this I3RS was built for {h}x{w} images (its spatial visual vector), "
+                                 f"got {tuple(shape)}")
+        return self.visual(top)
 
     def encode_goal(self, goal: torch.Tensor) -> torch.Tensor:
         """goal (B, 3) (x, y, theta) -> (B, coord_dim) via (x/s, y/s, cos, sin)."""

@@ -164,7 +164,10 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict:
     optimizer = make_optimizer(model, cfg)
     start_epoch, best = 0, {"sr": -1.0, "loss": math.inf, "epoch": -1}
     if cfg.init and not resume:
-        load_weights(model, cfg.init, cfg.model, device)
+        fresh = load_weights(model, cfg.init, cfg.model, device)["fresh_layers"]
+        if fresh and rank == 0:
+            print(f"from {cfg.init}: every weight but {', '.join(fresh)} (new: another "
+                  f"{'/'.join(RESHAPING_FIELDS)})")
     if resume:
         state = torch.load(out / "last.pt", map_location=device, weights_only=False)
         if TrainConfig.from_dict(state["config"]).digest() != cfg.digest():
@@ -308,17 +311,37 @@ def learning_rate(cfg: TrainConfig, step: int, total_steps: int) -> float:
     return rate
 
 
+#: Fields a fine-tune may change from its ``--init`` checkpoint: the layers they shape start new,
+#: every other weight is loaded.
+RESHAPING_FIELDS = ("visual_pool",)
+
+
 def load_weights(model, path: str | Path, model_config: ModelConfig, device="cpu") -> dict:
-    """Put the weights of checkpoint ``path`` into ``model`` (fine-tuning); they must be of the same network."""
+    """Put the weights of checkpoint ``path`` into ``model`` (fine-tuning); they must be of the same network,
+    but for :data:`RESHAPING_FIELDS`. The returned checkpoint's ``fresh_layers`` names the parameters that
+    did not come from it (empty when the networks are the same)."""
     state = _read_checkpoint(path, device)
     theirs = ModelConfig.from_dict(TrainConfig.from_dict(state["config"]).model.to_dict())
     mine, other = model_config.to_dict(), theirs.to_dict()
-    for size in ("input_height", "input_width"):
-        mine.pop(size), other.pop(size)
+    sized = mine["kind"] == "i3rs" and mine["visual_pool"] == other["visual_pool"] == "spatial"
+    if sized and (mine["input_height"], mine["input_width"]) != (other["input_height"], other["input_width"]):
+        raise ValueError(f"{path} is a spatial-pooling I3RS for {other['input_height']}x{other['input_width']} "
+                         f"images; it cannot fine-tune at {mine['input_height']}x{mine['input_width']}")
+    reshaped = [k for k in RESHAPING_FIELDS if mine[k] != other[k]]
+    for name in ("input_height", "input_width", *RESHAPING_FIELDS):
+        mine.pop(name), other.pop(name)
     if mine != other:
         diff = {k: (other[k], mine[k]) for k in mine if mine[k] != other[k]}
         raise ValueError(f"{path} holds another network than the one asked for (checkpoint vs asked: {diff})")
-    model.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in state["model"].items()})
+    weights = {k: v.float() if v.is_floating_point() else v for k, v in state["model"].items()}
+    state["fresh_layers"] = []
+    if not reshaped:
+        model.load_state_dict(weights)
+        return state
+    own = model.state_dict()
+    kept = {k: v for k, v in weights.items() if k in own and own[k].shape == v.shape}
+    model.load_state_dict(kept, strict=False)
+    state["fresh_layers"] = sorted(set(own) - set(kept))
     return state
 
 

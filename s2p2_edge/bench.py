@@ -32,6 +32,7 @@ from . import __version__
 from .engine import PROVIDERS, EngineConfig
 from .errors import S2P2Error, UsageError
 from .geometry import GeometryError, Pose2D
+from .calibration import MountTracker
 from .planner import ClassicalPlanner, LearnedPlanner, PathPlanner, frame_mounting, make_path_planner
 from .ppg.planners import PLANNERS
 from .profiling import FrameProfiler
@@ -189,7 +190,7 @@ def capture_frames(config: BenchConfig, stream: IO[str] | None) -> tuple[list, F
 def guarded(planner: PathPlanner, config: BenchConfig) -> GuardedPlanner:
     """The planner as serve runs it: safety check and fallback included."""
     fallback = ClassicalPlanner(config.fallback) if config.fallback != "blocked" else None
-    return GuardedPlanner(planner, fallback, overlap=config.overlap)
+    return GuardedPlanner(planner, fallback, overlap=config.overlap, mounts=MountTracker())
 
 
 def single_stream(planner: GuardedPlanner, frames: list, config: BenchConfig, jsonl: IO[str] | None,
@@ -251,7 +252,7 @@ def _prepare(guard: GuardedPlanner, frame, goal: Pose2D):
     """Producer half of a guarded plan: calibration, (learned) preprocessing and the safety costmap."""
     planner = guard.planner
     try:
-        mount = frame_mounting(frame, planner.extrinsics)
+        mount = guard.mounting(frame)
     except GeometryError:
         return None
     costmap = build_safety_map(frame, mount, guard.costmap_config, seg_net=guard.planner.seg_net)

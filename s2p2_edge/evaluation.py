@@ -198,6 +198,17 @@ def oracle_on_samples(root: str | Path, items: list[tuple[int, int]], planner: s
     return {"oracle_sr": tally.success_rate, "oracle_tc": tally.mean_turning_cost, "oracle_samples": tally.total}
 
 
+#: The samples :func:`evaluate_planner` splits its SR by: whether the straight line to the goal collides.
+LINE_GROUPS = ("blocked", "clear")
+
+
+def straight_line_blocked(goal, truth, tolerance_m: float = 0.5) -> bool:
+    """Whether the straight line from the start to ``goal`` collides on the costmap ``truth`` (a planner must
+    bend there: the samples that show whether a learned planner sees obstacles or draws a line to the goal)."""
+    line = np.linspace((0.0, 0.0), np.asarray(goal, dtype=np.float64)[:2], 26)[1:]
+    return score_path(line, goal, truth, tolerance_m).collision
+
+
 def evaluate_planner(planner: PathPlanner, root: str | Path, split: str = "test", max_samples: int | None = None,
                      tolerance_m: float = 0.5, ablation: bool = True, oracle: bool = True,
                      guarded: bool = True) -> dict:
@@ -212,12 +223,15 @@ def evaluate_planner(planner: PathPlanner, root: str | Path, split: str = "test"
     runs it: its path checked against the frame's safety map (the dataset's segmentation, as PPG saw
     the frame) and replaced by the A* fallback when it fails: ``guarded_sr``, ``guarded_tc`` and
     ``learned_published`` (the share of samples whose learned path passed the check and would be
-    published). ``ground_truth`` says whether SR was scored on ground truth (else on the stored
+    published). ``by_line`` splits the model's, the teacher's and the ablation's SR by
+    :func:`straight_line_blocked`: ``{"blocked": {"samples", "sr", "teacher_sr"[, "blind_sr"]}, "clear": ...}``.
+    ``ground_truth`` says whether SR was scored on ground truth (else on the stored
     reference costmap, and SR says little).
     """
     root = Path(root)
     manifest = ds.read_manifest(root)
     learned, teacher, blind, latency = Tally(), Tally(), Tally(), []
+    by_line = {group: {"model": Tally(), "teacher": Tally(), "blind": Tally()} for group in LINE_GROUPS}
     shielded, published = Tally(), 0
     frames = split_frames(manifest, split)
     total = sum(f["samples"] for f in frames)
@@ -250,8 +264,11 @@ def evaluate_planner(planner: PathPlanner, root: str | Path, split: str = "test"
                 t = time.perf_counter()
                 plan = planner.plan(frame, goal)
                 latency.append(time.perf_counter() - t)
-                learned.add(score_path(plan.path.nodes, sample.goal, truth, tolerance_m) if plan.path.ok else None)
-                teacher.add(score_path(sample.nodes, sample.goal, truth, tolerance_m) if sample.ok else None)
+                group = by_line["blocked" if straight_line_blocked(sample.goal, truth, tolerance_m) else "clear"]
+                for tally in (learned, group["model"]):
+                    tally.add(score_path(plan.path.nodes, sample.goal, truth, tolerance_m) if plan.path.ok else None)
+                for tally in (teacher, group["teacher"]):
+                    tally.add(score_path(sample.nodes, sample.goal, truth, tolerance_m) if sample.ok else None)
                 if guard is not None:
                     if plan.extrinsics is None:
                         shielded.add(None)
@@ -266,6 +283,7 @@ def evaluate_planner(planner: PathPlanner, root: str | Path, split: str = "test"
                     t = time.perf_counter()
                     if plan.extrinsics is None:  # no mounting: neither the model nor the ablation plans
                         blind.add(None)
+                        group["blind"].add(None)
                     else:
                         small, feeds = planner.preprocess(frame, goal, plan.extrinsics)
                         out = planner.engine.run(feeds)[0]
@@ -277,13 +295,18 @@ def evaluate_planner(planner: PathPlanner, root: str | Path, split: str = "test"
                         else:
                             node_diff += float(np.linalg.norm(out - out_blind, axis=-1).mean())
                         path = planner.decode(out_blind, small, plan.extrinsics, goal)
-                        blind.add(score_path(path.nodes, sample.goal, truth, tolerance_m) if path.ok else None)
+                        for tally in (blind, group["blind"]):
+                            tally.add(score_path(path.nodes, sample.goal, truth, tolerance_m) if path.ok else None)
                     blind_cost += time.perf_counter() - t
                 progress.update()
     result = {"samples": learned.total, "sr": learned.success_rate, "tc": learned.mean_turning_cost,
               "teacher_sr": teacher.success_rate, "teacher_tc": teacher.mean_turning_cost,
               "latency_ms_median": 1000 * float(np.median(latency)) if latency else float("nan"),
-              "ground_truth": has_truth}
+              "ground_truth": has_truth,
+              "by_line": {name: {"samples": g["model"].total, "sr": g["model"].success_rate,
+                                 "teacher_sr": g["teacher"].success_rate,
+                                 **({"blind_sr": g["blind"].success_rate} if mean is not None else {})}
+                          for name, g in by_line.items()}}
     if is_learned and oracle and items:
         t = time.perf_counter()
         result.update(oracle_on_samples(root, items, tolerance_m=tolerance_m))
@@ -329,6 +352,21 @@ def result_rows(result: dict) -> list[dict]:
     return rows
 
 
+def line_split(by_line: dict) -> str:
+    """One line: SR of the model, the teacher and the ablation where the straight line to the goal is blocked
+    and where it is clear."""
+    parts = []
+    for name in LINE_GROUPS:
+        g = by_line[name]
+        if not g["samples"]:
+            continue
+        text = f"{name} {g['samples']}: model {100 * g['sr']:.1f}%, teacher {100 * g['teacher_sr']:.1f}%"
+        if "blind_sr" in g:
+            text += f", ablation {100 * g['blind_sr']:.1f}%"
+        parts.append(text)
+    return "straight line to the goal " + "; ".join(parts)
+
+
 def _rate(value: float, truth: bool) -> str:
     return f"{100 * value:8.1f}%" if truth else f"{'n/a':>9}"
 
@@ -369,6 +407,8 @@ def table(name: str, planner: str, result: dict) -> str:
                          f"{result['guarded_tc']:9.3f}{result['samples']:9d}  learned path published on "
                          + (f"{100 * published:.0f}%" if published == published else "n/a")
                          + " (the rest: A* fallback or stop)")
+        if truth and "by_line" in result:
+            lines.append(line_split(result["by_line"]))
         if not truth:
             lines.append("SR cannot be computed: the dataset has no ground-truth costmaps (make it from a synthetic "
                          "source, or from labelled frames with --segmentation depth or --noise)")

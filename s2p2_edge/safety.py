@@ -81,6 +81,7 @@ import cv2
 import numpy as np
 
 from .body_planner import coarse_allowed, kernel_pad, move_kernels, plan_for_body
+from .calibration import MountTracker
 from .decode import DecodedPath, nodes_to_path
 from .footprint import Footprint, footprint_table, segment_headings, standing_area
 from .frame import LABEL_DRIVABLE, Frame
@@ -629,8 +630,12 @@ class GuardedPlanner:
 
     def __init__(self, planner: PathPlanner, fallback: ClassicalPlanner | None = None,
                  costmap: CostmapConfig = SAFETY_COSTMAP, overlap: bool = True,
-                 footprint: Footprint = Footprint(), memory: GroundMemory | None = None) -> None:
+                 footprint: Footprint = Footprint(), memory: GroundMemory | None = None,
+                 mounts: MountTracker | None = None) -> None:
         self.planner, self.fallback, self.costmap_config = planner, fallback, costmap
+        # the camera's mounting when the planner has none configured and a frame carries none: tracked
+        # (s2p2_edge.calibration); without a tracker, fitted to every frame's ground
+        self.mounts = mounts
         self.footprint = footprint
         self.memory = memory  # used on frames planned with an odometry pose
         self.last_map: SafetyMap | None = None  # the latest frame's safety map
@@ -651,6 +656,15 @@ class GuardedPlanner:
         if self._pool is not None:
             self._pool.shutdown(wait=True)
             self._pool = None
+        if self.mounts is not None:
+            self.mounts.close()
+
+    def mounting(self, frame: Frame) -> Extrinsics:
+        """The camera mounting to plan ``frame`` with: the planner's configured one, the frame's, else the
+        tracker's (or, without one, this frame's ground). A :class:`GeometryError` when there is none."""
+        if self.mounts is None or self.planner.extrinsics is not None:
+            return frame_mounting(frame, self.planner.extrinsics)
+        return self.mounts.mounting(frame)
 
     def plan(self, frame: Frame, goal: Pose2D, odom: Pose2D | None = None) -> GuardedPlan:
         """Plan on ``frame`` toward ``goal`` (projected body frame) and check the path. ``odom``: the robot's
@@ -659,7 +673,7 @@ class GuardedPlanner:
         timings: dict = {}
         t = time.perf_counter()
         try:
-            mount = frame_mounting(frame, self.planner.extrinsics)
+            mount = self.mounting(frame)
         except GeometryError as err:
             timings["calibration"] = time.perf_counter() - t
             return GuardedPlan(None, f"no camera mounting: {err}", timings)

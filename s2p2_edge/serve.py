@@ -68,7 +68,8 @@ from .engine import EngineConfig
 from .nav.global_planner import GlobalPlanner
 from .nav.maps import OccupancyMap
 from .nav.navigator import Navigator, Route, RouteError
-from .planner import ClassicalPlanner, frame_mounting, make_path_planner
+from .calibration import MountTracker
+from .planner import ClassicalPlanner, make_path_planner
 from .profiling import FrameProfiler, FrameTimer
 from .ppg.build import CostmapConfig
 from .memory import GroundMemory
@@ -172,8 +173,9 @@ class Server:
         self.profiler = FrameProfiler(capacity=1024, jsonl_path=config.profile_out)
         fallback = ClassicalPlanner(config.fallback) if config.fallback != "blocked" else None
         # With odometry on the odom topic, the check remembers what the camera saw (s2p2_edge.memory).
+        # Without --mount, the mounting is fitted to the first frame's ground and tracked (s2p2_edge.calibration).
         self.guard = GuardedPlanner(self.planner, fallback, config.costmap, footprint=config.footprint,
-                                    memory=GroundMemory())
+                                    memory=GroundMemory(), mounts=MountTracker() if config.mount is None else None)
         self.topics = Topics.for_robot(config.robot, config.prefix)
         self.stop_event = threading.Event()
         self.signal: int | None = None  # the signal that stopped serve (SIGINT -> exit 130)
@@ -584,7 +586,7 @@ class Server:
         if route is None:
             if job is None:  # plan on a worker, one at a time: a PRM on a big map takes seconds
                 try:
-                    mount = frame_mounting(frame, self.planner.extrinsics)
+                    mount = self.guard.mounting(frame)
                 except GeometryError as err:
                     self._route_failed(world_goal, f"no camera mounting: {err}", "no_mounting")
                     return None

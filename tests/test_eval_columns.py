@@ -157,3 +157,18 @@ def test_published_means_the_learned_path_passed_this_frames_check(dataset, tmp_
     assert total == result["samples"] == 8
     assert result["learned_published"] == pytest.approx(passed / total)
     assert 0 < passed < total  # some straight paths cross obstacles or unseen ground on these four scenes
+
+
+def test_sr_is_split_by_whether_the_straight_line_to_the_goal_is_blocked(dataset, tmp_path):
+    """A planner that draws the straight line to the goal succeeds on every clear sample and on no blocked one;
+    the split says so, and `eval` prints it."""
+    line = evaluate_planner(_planner(rgb_i3rs(tmp_path / "line.onnx", gain=0.0)), dataset, "all")
+    split = line["by_line"]
+    assert split["blocked"]["samples"] + split["clear"]["samples"] == line["samples"] == 8
+    assert split["blocked"]["samples"] >= 1 and split["clear"]["samples"] >= 1
+    assert split["blocked"]["sr"] == 0.0 and split["clear"]["sr"] == 1.0
+    assert split["clear"]["blind_sr"] == 1.0  # its ablation is the same line
+    r = cli("eval", "--model", tmp_path / "line.onnx", "--dataset", dataset, "--split", "all", "--no-ablation")
+    assert r.returncode == 0, r.stderr
+    assert (f"straight line to the goal blocked {split['blocked']['samples']}: model 0.0%" in r.stdout
+            and f"clear {split['clear']['samples']}: model 100.0%" in r.stdout)

@@ -339,8 +339,53 @@ def test_rtfnet50_parameter_counts():
     assert 47e6 < count(i3rs) < 50e6 and count(i3rs) == I3RS_50_PARAMS
 
 
+def test_spatial_visual_vector_keeps_the_cells_and_the_image_size():
+    """visual_pool='spatial' flattens the top feature's cells in place: its vector changes when a cell's
+    content moves to another cell, and it takes only the image size it was built for."""
+    torch.manual_seed(0)
+    rgb, depth, _, goal = inputs()
+    m = I3RS(18, TINY, visual_pool="spatial", image_size=(H, W)).eval()
+    with torch.no_grad():
+        assert m(rgb, depth, goal).shape == (2, 25, 2)
+        top = m.backbone(rgb, depth)
+        swapped = top.flip(dims=(3,))  # the same cells, left and right exchanged
+        assert not torch.allclose(m.visual(top), m.visual(swapped), atol=1e-4)
+        pooled = I3RS(18, TINY, image_size=(H, W)).eval()  # mean pooling cannot tell them apart
+        assert torch.allclose(pooled.visual(top.mean(dim=(2, 3))), pooled.visual(swapped.mean(dim=(2, 3))),
+                              atol=1e-5)
+    with pytest.raises(ValueError, match="built for 64x96"):
+        m(torch.zeros(1, 3, H + 32, W), torch.zeros(1, 1, H + 32, W), goal[:1])
+    with pytest.raises(ValueError, match="image_size"):
+        I3RS(18, TINY, visual_pool="spatial")
+    with pytest.raises(ValueError, match="visual_pool"):
+        ModelConfig(kind="e3rs", depth=18, input_height=H, input_width=W, visual_pool="spatial")
+    cfg = ModelConfig(kind="i3rs", depth=18, width=TINY, input_height=H, input_width=W, visual_pool="spatial")
+    assert ModelConfig.from_dict(cfg.to_dict()) == cfg
+    assert ModelConfig.from_dict({k: v for k, v in cfg.to_dict().items() if k != "visual_pool"}).visual_pool == "mean"
+
+
+def test_fine_tuning_into_spatial_pooling_loads_every_other_weight(tmp_path):
+    from models.train import TrainConfig, _save, load_weights
+
+    torch.manual_seed(0)
+    base = ModelConfig(kind="i3rs", depth=18, width=TINY, input_height=H, input_width=W)
+    source = build_model(base)
+    ckpt = tmp_path / "mean.pt"
+    _save({"model": source.state_dict(), "config": TrainConfig(model=base, dataset="d", out="o").to_dict()}, ckpt)
+    spatial = ModelConfig(**{**base.to_dict(), "visual_pool": "spatial"})
+    model = build_model(spatial)
+    state = load_weights(model, ckpt, spatial)
+    assert state["fresh_layers"] == ["visual.0.bias", "visual.0.weight", "visual.2.bias", "visual.2.weight"]
+    mine, theirs = model.state_dict(), source.state_dict()
+    assert all(torch.equal(mine[k], theirs[k]) for k in mine if not k.startswith("visual."))
+    assert load_weights(build_model(base), ckpt, base)["fresh_layers"] == []
+    with pytest.raises(ValueError, match="another network"):  # other differences still refuse
+        load_weights(build_model(ModelConfig(**{**base.to_dict(), "head": "fc"})), ckpt,
+                     ModelConfig(**{**base.to_dict(), "head": "fc"}))
+
+
 @pytest.mark.filterwarnings("ignore::DeprecationWarning")   # the legacy exporter announces its removal
-@pytest.mark.parametrize("kind", ["e3rs", "i3rs"])
+@pytest.mark.parametrize("kind", ["e3rs", "i3rs", "i3rs_spatial"])
 def test_onnx_export_matches_torch(kind, tmp_path):
     onnx = pytest.importorskip("onnx")
     ort = pytest.importorskip("onnxruntime")
@@ -349,7 +394,9 @@ def test_onnx_export_matches_torch(kind, tmp_path):
     if kind == "e3rs":
         model, args, names = E3RS(18, TINY).eval(), (rgb, goal_mask), ["rgb", "goal_mask"]
     else:
-        model, args, names = I3RS(18, TINY).eval(), (rgb, depth, goal[:1]), ["rgb", "depth", "goal"]
+        pool = "spatial" if kind == "i3rs_spatial" else "mean"
+        model = I3RS(18, TINY, visual_pool=pool, image_size=(H, W)).eval()
+        args, names = (rgb, depth, goal[:1]), ["rgb", "depth", "goal"]
     path = tmp_path / f"{kind}.onnx"
     torch.onnx.export(model, args, str(path), dynamo=False, opset_version=17, input_names=names,
                       output_names=["out"], dynamic_axes={n: {0: "batch"} for n in names + ["out"]})

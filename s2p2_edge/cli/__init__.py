@@ -23,7 +23,7 @@ from ..errors import S2P2Error
 
 #: The subcommand modules under s2p2_edge.cli, in the order ``--help`` lists them.
 COMMAND_NAMES = ("info", "preview", "record", "ppg", "eval_ppg", "eval_seg", "train", "train_seg", "eval_model",
-                 "export", "serve", "echo", "bench", "sim", "eval_paper", "doctor")
+                 "export", "calibrate", "serve", "echo", "bench", "sim", "eval_paper", "doctor")
 
 #: Exit codes: 0 success, 1 the job ran but failed its goal, 2 a user or input error, 130 interrupted.
 EXIT_USAGE = 2

@@ -43,6 +43,11 @@ def add_parser(sub):
     p.add_argument("--visual-relu", action="store_true",
                    help="I3RS: end the visual vector in a ReLU, as the first embedded model did (its visual ReLUs "
                         "died; for comparison only)")
+    p.add_argument("--visual-pool", choices=["mean", "spatial"],
+                   help="I3RS: how the visual vector comes from the encoder's top feature: mean (global average "
+                        "pooling; the default, and the shipped models') or spatial (every cell in its place, so "
+                        "the model knows where obstacles are; with --init the other layers are loaded and this "
+                        "one starts new)")
     p.add_argument("--workers", type=int, default=0, help="data-loading processes")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--depth", type=int, choices=[18, 34, 50], help="ResNet depth (default 18; the paper: 50)")
@@ -71,7 +76,8 @@ def _init_shape(train, args) -> dict:
     print(f"fine-tuning from {args.init}: {m.kind} depth {m.depth} width {m.width} {m.modality} {m.head}, "
           f"trained {m.input_height}x{m.input_width}")
     return {"depth": m.depth, "width": m.width, "modality": m.modality, "head": m.head, "visual_relu": m.visual_relu,
-            "coord_relu": m.coord_relu, "hidden": m.hidden, "coord_dim": m.coord_dim, "nodes": m.nodes}
+            "coord_relu": m.coord_relu, "hidden": m.hidden, "coord_dim": m.coord_dim, "nodes": m.nodes,
+            "visual_pool": m.visual_pool}
 
 
 def import_training():
@@ -100,6 +106,8 @@ def run(args) -> int:
         raise UsageError(f"--init {args.init} is a {shape} network; leave out the flags that differ from it "
                          f"(asked: {asked})")
     shape.update(asked)
+    if args.visual_pool is not None:  # may differ from --init's: that layer then starts new
+        shape["visual_pool"] = args.visual_pool
     try:
         model = config.ModelConfig(kind=args.model, input_height=manifest_cfg["height"],
                                    input_width=manifest_cfg["width"], **shape)

@@ -1,0 +1,267 @@
+"""The camera's mounting above the ground (height, pitch, roll): calibrated once, or tracked cheaply.
+
+A camera fixed to a wheelchair keeps its mounting; fitting the ground plane to every frame (what a frame
+without a known mounting otherwise costs: tens of milliseconds on a 1280x720 frame) re-measures a
+constant. Two ways not to:
+
+* :func:`calibrate` fits the ground on many frames and takes the median, with its spread: what
+  ``s2p2-edge calibrate`` writes as ``mount = "HEIGHT,PITCH,ROLL"`` into serve's TOML file, after which
+  serve fits nothing.
+* :class:`MountTracker` is what serve and bench use when no mounting is given: one full fit on the first
+  frame that shows ground, then, on every frame, a check of a few hundred of its pixels against that
+  estimate (a plane fitted to those near it must lie within 0.6 degrees and 1 cm of it). A frame the
+  estimate fits is planned with it; one it does not fit (a ramp, a knock, another camera) is planned with
+  its own ground, fitted on a few thousand pixels there and then, and a few such frames in a row replace
+  the estimate. Every ``refit_every`` frames a refit on a worker thread refines the estimate.
+
+Angles are radians in code, degrees only where people read them (the CLI, the TOML line).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
+
+import numpy as np
+
+from .frame import Frame
+from .geometry import (Extrinsics, GeometryError, GroundPlane, fit_ground_plane, ground_normal_from_extrinsics, pixels_to_points,
+                       valid_depth)
+from .planner import frame_mounting, processing_frame
+
+log = logging.getLogger(__name__)
+
+#: Ground farther than this (metres) is left out of the check and the refits, as the full fit leaves it out:
+#: the D415's depth error grows with the square of the distance.
+GROUND_RANGE_M = 6.0
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    """How :class:`MountTracker` follows the ground (frames, pixels, metres, degrees)."""
+
+    check_pixels: int = 300  # lower-half pixels of every frame tested against the estimate
+    band_m: float = 0.08  # the check fits a plane to the tested points within this of the estimate
+    min_band_points: int = 40  # fewer of them: the estimate does not fit this frame
+    max_tilt_deg: float = 0.6  # the check's plane tilted further from the estimate: it does not fit ...
+    max_offset_m: float = 0.01  # ... nor offset further (300 points on a D415's ground: 0.4 deg, 0.5 cm at p95)
+    refit_pixels: int = 4000  # pixels drawn from the lower half for a refit (those with depth are used)
+    refit_every: int = 30  # frames between refits that refine the estimate (one second at 30 fps)
+    smoothing: float = 0.3  # weight of one refining refit in the estimate
+    agree_frames: int = 3  # this many frames in a row that the estimate does not fit: their ground replaces it
+    threshold_m: float = 0.03  # a refit's inlier bound (the full fit's)
+
+    def __post_init__(self) -> None:
+        if min(self.check_pixels, self.min_band_points, self.refit_every, self.agree_frames) < 1 \
+                or self.refit_pixels < 50 or self.min_band_points > self.check_pixels:
+            raise ValueError("check_pixels, min_band_points (<= check_pixels), refit_every and agree_frames >= 1, "
+                             "refit_pixels >= 50")
+        if not (0.0 < self.smoothing <= 1.0 and min(self.band_m, self.max_tilt_deg, self.max_offset_m,
+                                                    self.threshold_m) > 0):
+            raise ValueError("smoothing in (0, 1]; band_m, max_tilt_deg, max_offset_m and threshold_m > 0")
+
+
+def _lower_half_points(frame: Frame, count: int, rng: np.random.Generator) -> np.ndarray:
+    """Camera-frame points of up to ``count`` random lower-half pixels with depth (the ground dominates there for
+    a camera pitched down; the region the full fit uses), at the frame's own resolution."""
+    h, w = frame.depth.shape
+    v = rng.integers(h // 2, h, count)
+    u = rng.integers(0, w, count)
+    z = frame.depth[v, u]
+    keep = valid_depth(z, GROUND_RANGE_M)
+    return pixels_to_points(u[keep], v[keep], z[keep], frame.intrinsics)
+
+
+def _tilt(a: np.ndarray, b: np.ndarray) -> float:
+    return math.acos(float(np.clip(a @ b, -1.0, 1.0)))
+
+
+class MountTracker:
+    """The mounting of one camera, followed from its frames (see the module doc).
+
+    ``mounting(frame)`` returns the source's own mounting when the frame carries one; else the estimate
+    when it fits the frame's ground (the check: a plane through a few hundred of the frame's points near
+    the estimate, within ``max_tilt_deg`` and ``max_offset_m`` of it), and when it does not, the frame's
+    own ground, fitted there and then (``agree_frames`` such frames in a row replace the estimate). When
+    a frame shows too little ground for its own fit the estimate is kept: a camera fixed to a chair does
+    not move, and the safety check still tests what the frame shows. It raises :class:`GeometryError`
+    only until a first fit succeeds. With ``background`` (serve's and bench's way) the refits that
+    refine the estimate run on a worker thread and their result is taken on a later frame. One planning
+    loop calls ``mounting``: it is not shared between threads (the worker only fits points handed to
+    it). ``close()`` stops the worker.
+    """
+
+    def __init__(self, config: TrackerConfig = TrackerConfig(), seed: int = 0, background: bool = True) -> None:
+        self.config = config
+        self._rng = np.random.default_rng(seed)
+        self._plane: GroundPlane | None = None
+        self._since_fit = 0
+        self._misfits = 0  # frames in a row that the estimate did not fit
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mount") if background else None
+        self._pending: Future | None = None
+        self.frames = 0  # frames without their own mounting
+        self.misfits = 0  # frames planned with their own ground because the estimate did not fit them
+        self.kept = 0  # of those, frames with too little ground of their own: planned with the estimate
+        self.refits = 0  # refining refits started
+        self.replaced = 0  # times the estimate was replaced (the ground changed)
+
+    @property
+    def extrinsics(self) -> Extrinsics | None:
+        """The current estimate (None before the first fit)."""
+        return None if self._plane is None else self._plane.to_extrinsics()
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
+
+    def mounting(self, frame: Frame) -> Extrinsics:
+        if frame.extrinsics is not None:
+            return frame.extrinsics
+        self.frames += 1
+        if self._plane is None:
+            # the full fit, once, as every frame without a mounting used to get (GeometryError until one
+            # frame shows ground)
+            first = frame_mounting(processing_frame(frame))
+            self._plane = GroundPlane(ground_normal_from_extrinsics(first), first.height, 1.0, 0.0, 0)
+            return self.extrinsics
+        if self._pending is not None and self._pending.done():
+            self._refine(self._pending.result())
+            self._pending = None
+        if not self._fits(frame):
+            return self._own_ground(frame)
+        self._misfits = 0
+        self._since_fit += 1
+        if self._since_fit >= self.config.refit_every and self._pending is None:
+            self.refits += 1
+            self._since_fit = 0
+            job = (_lower_half_points(frame, self.config.refit_pixels, self._rng), self._plane.normal.copy(),
+                   math.radians(20.0), self.refits)
+            if self._pool is None:
+                self._refine(self._fit(*job))
+            else:
+                self._pending = self._pool.submit(self._fit, *job)
+        return self.extrinsics
+
+    def _fits(self, frame: Frame) -> bool:
+        """Whether the estimate fits this frame's ground (the per-frame check; a few hundred points)."""
+        cfg, plane = self.config, self._plane
+        points = _lower_half_points(frame, cfg.check_pixels, self._rng)
+        band = points[np.abs(plane.signed_height(points)) < cfg.band_m]
+        if len(band) < cfg.min_band_points:
+            return False
+        centroid = band.mean(axis=0)
+        normal = np.linalg.svd(band - centroid, full_matrices=False)[2][-1]
+        normal = normal if normal @ plane.normal >= 0 else -normal
+        offset = -float(normal @ centroid) - plane.height
+        return _tilt(normal, plane.normal) <= math.radians(cfg.max_tilt_deg) and abs(offset) <= cfg.max_offset_m
+
+    def _own_ground(self, frame: Frame) -> Extrinsics:
+        """The mounting of a frame that the estimate does not fit: its own ground, else the estimate."""
+        self.misfits += 1
+        up = np.array([0.0, -1.0, 0.0])  # what the full fit expects: not the estimate, which does not fit
+        plane = self._fit(_lower_half_points(frame, self.config.refit_pixels, self._rng), up, math.radians(45.0),
+                          self.misfits)
+        if isinstance(plane, GeometryError):
+            self.kept += 1
+            log.debug("frame %d: too little ground to fit (%s); planned with the estimate", frame.seq, plane)
+            return self.extrinsics
+        self._misfits += 1
+        if self._misfits >= self.config.agree_frames:
+            self._plane, self._misfits, self._since_fit = plane, 0, 0
+            self.replaced += 1
+            log.info("camera mounting changed: now %s", format_mount(self.extrinsics))
+        return plane.to_extrinsics()
+
+    def _fit(self, points: np.ndarray, up: np.ndarray, max_tilt: float, seed: int) -> GroundPlane | GeometryError:
+        try:
+            return fit_ground_plane(points, threshold=self.config.threshold_m, iterations=100, seed=seed,
+                                    expected_up=up, max_tilt=max_tilt)
+        except GeometryError as err:
+            return err
+
+    def _refine(self, plane: GroundPlane | GeometryError) -> None:
+        """A refining refit's result, blended into the estimate when it agrees with it (a frame it does not fit
+        is the per-frame check's to find)."""
+        cfg = self.config
+        if isinstance(plane, GeometryError) or _tilt(plane.normal, self._plane.normal) > math.radians(cfg.max_tilt_deg) \
+                or abs(plane.height - self._plane.height) > cfg.max_offset_m:
+            return
+        a = cfg.smoothing
+        normal = (1.0 - a) * self._plane.normal + a * plane.normal
+        normal /= np.linalg.norm(normal)
+        height = (1.0 - a) * self._plane.height + a * plane.height
+        self._plane = GroundPlane(normal, height, plane.inlier_fraction, plane.rms_residual, plane.num_inliers)
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """The mounting from many frames: medians, their spread (standard deviations) and how many frames fitted."""
+
+    extrinsics: Extrinsics
+    height_sd_m: float
+    pitch_sd: float
+    roll_sd: float
+    frames: int
+    failed: int
+
+    def mount_text(self) -> str:
+        """``HEIGHT,PITCH,ROLL`` in metres and degrees, as ``--mount`` and serve's TOML take it."""
+        e = self.extrinsics
+        return f"{e.height:.3f},{math.degrees(e.pitch):.2f},{math.degrees(e.roll):.2f}"
+
+
+def calibrate(frames, max_frames: int | None = None, progress=None) -> Calibration:
+    """The camera's mounting over ``frames`` (an iterable of :class:`Frame`): the ground fitted to each, the
+    median of each of height, pitch and roll. Frames without enough ground are counted in ``failed``; a
+    :class:`GeometryError` when none fits."""
+    fits, failed = [], 0
+    for i, frame in enumerate(frames):
+        if max_frames is not None and i >= max_frames:
+            break
+        try:
+            e = frame_mounting(processing_frame(frame), None) if frame.extrinsics is None else frame.extrinsics
+        except GeometryError as err:
+            failed += 1
+            log.info("frame %d: no ground to fit (%s)", frame.seq, err)
+        else:
+            fits.append((e.height, e.pitch, e.roll))
+        if progress is not None:
+            progress.update()
+    if not fits:
+        raise GeometryError(f"no frame showed enough ground to fit ({failed} tried); point the camera at the "
+                            "floor in front of the chair")
+    values = np.array(fits)
+    med = np.median(values, axis=0)
+    sd = values.std(axis=0)
+    return Calibration(Extrinsics(height=float(med[0]), pitch=float(med[1]), roll=float(med[2])),
+                       float(sd[0]), float(sd[1]), float(sd[2]), len(fits), failed)
+
+
+def format_mount(e: Extrinsics) -> str:
+    return f"height {e.height:.3f} m, pitch {math.degrees(e.pitch):.2f} deg, roll {math.degrees(e.roll):.2f} deg"
+
+
+def write_mount(path, mount_text: str) -> str:
+    """Put ``mount = "..."`` into the TOML file ``path``: replace its ``mount`` line (set or commented out),
+    else append one; a file that does not exist is made. Returns what was done, for the user."""
+    from pathlib import Path
+
+    path = Path(path)
+    line = f'mount = "{mount_text}"'
+    if not path.exists():
+        path.write_text(f"# s2p2-edge serve options (see deploy/config/serve.toml)\n{line}\n")
+        return f"wrote {path}"
+    lines = path.read_text().splitlines()
+    # serve's keys are top-level: only the lines before the first [table] are its own
+    top = next((i for i, text in enumerate(lines) if text.strip().startswith("[")), len(lines))
+    for i, text in enumerate(lines[:top]):
+        key = text.lstrip("# ").split("=", 1)[0].strip()
+        if key == "mount" and "=" in text:
+            lines[i] = line
+            path.write_text("\n".join(lines) + "\n")
+            return f"set mount in {path} (line {i + 1})"
+    path.write_text("\n".join(lines[:top] + [line] + lines[top:]) + "\n")
+    return f"added mount to {path}"
