@@ -40,6 +40,8 @@ class ModelConfig:
             average pooling, the layout of the models shipped before it existed) or 'spatial' (the
             cells flattened in place, so the vector says where things are; the model then takes only
             ``input_height`` x ``input_width`` images). See :mod:`models.i3rs`.
+        modes: I3RS paths per goal, scored, the best one its output (1, the default: the paper's one path;
+            see :mod:`models.i3rs`).
     """
 
     kind: str = "e3rs"
@@ -55,6 +57,7 @@ class ModelConfig:
     visual_relu: bool = False
     coord_relu: bool = False
     visual_pool: str = "mean"
+    modes: int = 1
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
@@ -76,12 +79,24 @@ class ModelConfig:
             raise ValueError(f"visual_pool must be one of {VISUAL_POOLS}, got {self.visual_pool!r}")
         if self.kind == "e3rs" and self.visual_pool != "mean":
             raise ValueError("visual_pool is an I3RS setting (E3RS has no visual vector)")
+        if isinstance(self.modes, bool) or not isinstance(self.modes, int) or self.modes < 1:
+            raise ValueError(f"modes must be a positive integer, got {self.modes!r}")
+        if self.modes > 1 and (self.kind != "i3rs" or self.head == "fc"):
+            raise ValueError("modes > 1 is for I3RS with an LSTM head (many_to_many or one_to_many)")
         for name in ("visual_relu", "coord_relu"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
 
+    #: Fields added after models were shipped, with the value every earlier model has: at that value they are
+    #: left out of :meth:`shaping`, so an earlier configuration keeps its digest.
+    LATER_FIELDS = {"visual_pool": "mean", "modes": 1}
+
     def to_dict(self) -> dict:
         return asdict(self)
+
+    def shaping(self) -> dict:
+        """:meth:`to_dict` without the :data:`LATER_FIELDS` at their earlier value (what digests hash)."""
+        return {k: v for k, v in self.to_dict().items() if k not in self.LATER_FIELDS or v != self.LATER_FIELDS[k]}
 
     @classmethod
     def from_dict(cls, data: dict) -> "ModelConfig":
@@ -101,4 +116,4 @@ def build_model(config: ModelConfig) -> nn.Module:
     return I3RS(depth=config.depth, width=config.width, modality=config.modality, head=config.head,
                 hidden=config.hidden, coord_dim=config.coord_dim, nodes=config.nodes, visual_relu=config.visual_relu,
                 coord_relu=config.coord_relu, visual_pool=config.visual_pool,
-                image_size=(config.input_height, config.input_width))
+                image_size=(config.input_height, config.input_width), modes=config.modes)

@@ -32,6 +32,14 @@ frame (x forward, y left, metres):
      fed-back position, concat(0, enc(p_k), 0) (visual and goal slots zeroed).
    * ``fc``: an MLP from concat(visual, goal_enc) to nodes x 2.
 
+4. Modes (``modes`` > 1, the LSTM heads): the loop runs once per mode, each with the goal encoding
+   plus a learned mode vector, and a small MLP on (visual, goal encoding) scores the modes;
+   ``forward_all`` returns every mode's nodes and the scores, ``forward`` the best-scored mode's
+   nodes (so the exported model keeps one path per goal). Regression to one path averages the
+   teacher's ways round an obstacle straight ahead (left or right, about equally often) into a path
+   through it; trained winner-takes-all (:func:`models.losses.i3rs_modes_loss`), each mode can keep
+   one way.
+
 Positions inside the network are divided by ``position_scale``; outputs are
 multiplied back, so ``forward`` returns metres. The loop over steps is a fixed
 Python loop with no data-dependent control flow, so tracing (ONNX) unrolls it.
@@ -52,6 +60,8 @@ VISUAL_POOLS = ("mean", "spatial")
 SPATIAL_CHANNELS = 16
 #: The encoders' total stride: the top feature is (H / 32) x (W / 32).
 ENCODER_STRIDE = 32
+#: Standard deviation of the mode vectors at initialisation: different enough that the modes start apart.
+MODE_INIT_STD = 0.5
 #: Metres per unit of the network's internal position coordinates.
 POSITION_SCALE_M = 10.0
 
@@ -80,6 +90,7 @@ class I3RS(nn.Module):
             2- and 4-dimensional inputs a third or more of those units never fire).
         visual_pool: 'mean' or 'spatial' (see module doc).
         image_size: (H, W) of the input images; needed, and then fixed, by ``visual_pool='spatial'``.
+        modes: paths per goal (see module doc); 1 is the paper's layout.
 
     ``forward(rgb, depth, goal)``:
         rgb: (B, 3, H, W) float, normalised (ignored, may be None, for 'depth').
@@ -92,7 +103,8 @@ class I3RS(nn.Module):
     def __init__(self, depth: int = 50, width: float = 1.0, modality: str = "rgbd",
                  head: str = "many_to_many", hidden: int = 256, coord_dim: int = 64,
                  nodes: int = 25, position_scale: float = POSITION_SCALE_M, visual_relu: bool = False,
-                 coord_relu: bool = False, visual_pool: str = "mean", image_size: tuple[int, int] | None = None):
+                 coord_relu: bool = False, visual_pool: str = "mean", image_size: tuple[int, int] | None = None,
+                 modes: int = 1):
         super().__init__()
         if modality not in MODALITIES:
             raise ValueError(f"modality must be one of {MODALITIES}, got {modality!r}")
@@ -102,7 +114,10 @@ class I3RS(nn.Module):
             raise ValueError(f"visual_pool must be one of {VISUAL_POOLS}, got {visual_pool!r}")
         if visual_pool == "spatial" and image_size is None:
             raise ValueError("visual_pool 'spatial' needs the input image_size (H, W)")
+        if modes < 1 or (modes > 1 and head == "fc"):
+            raise ValueError(f"modes must be >= 1, and 1 with the fc head; got {modes} with {head!r}")
         self.visual_pool = visual_pool
+        self.modes = int(modes)
         self.image_size = None if image_size is None else (int(image_size[0]), int(image_size[1]))
         self.modality, self.head, self.nodes = modality, head, int(nodes)
         self.position_scale = float(position_scale)
@@ -129,6 +144,9 @@ class I3RS(nn.Module):
             # Start near "stay at the origin": small outputs keep the fed-back loop stable early on.
             nn.init.normal_(self.position_decoder.weight, std=0.01)
             nn.init.zeros_(self.position_decoder.bias)
+        if self.modes > 1:
+            self.mode_vectors = nn.Parameter(torch.randn(self.modes, coord_dim) * MODE_INIT_STD)
+            self.mode_score = mlp(hidden + coord_dim, hidden, self.modes, final_relu=False)
 
     def encode_image(self, rgb: torch.Tensor | None, depth: torch.Tensor | None) -> torch.Tensor:
         """The visual vector (B, hidden)."""
@@ -158,12 +176,38 @@ class I3RS(nn.Module):
         feats = torch.stack([goal[:, 0] / s, goal[:, 1] / s, torch.cos(goal[:, 2]), torch.sin(goal[:, 2])], dim=1)
         return self.goal_encoder(feats)
 
-    def forward(self, rgb: torch.Tensor | None, depth: torch.Tensor | None, goal: torch.Tensor) -> torch.Tensor:
-        visual = self.encode_image(rgb, depth)
-        goal_feat = self.encode_goal(goal)
-        if self.head == "fc":
-            out = self.fc(torch.cat([visual, goal_feat], dim=1)).view(-1, self.nodes, 2)
-            return out * self.position_scale
+    def forward(self, rgb: torch.Tensor | None, depth: torch.Tensor | None, goal: torch.Tensor,
+                all_modes: bool = False):
+        """Nodes (B, nodes, 2), metres: the path, or with several modes the best-scored mode's. ``all_modes``
+        (training) returns :meth:`forward_all`'s pair instead."""
+        if all_modes:
+            return self.forward_all(rgb, depth, goal)
+        if self.modes == 1:
+            visual, goal_feat = self.encode_image(rgb, depth), self.encode_goal(goal)
+            if self.head == "fc":
+                return self.fc(torch.cat([visual, goal_feat], dim=1)).view(-1, self.nodes, 2) * self.position_scale
+            return self._unroll(visual, goal_feat)
+        nodes, scores = self.forward_all(rgb, depth, goal)
+        best = scores.argmax(dim=1)
+        index = best.view(-1, 1, 1, 1).expand(-1, 1, self.nodes, 2)
+        return nodes.gather(1, index).squeeze(1)
+
+    def forward_all(self, rgb: torch.Tensor | None, depth: torch.Tensor | None,
+                    goal: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Every mode's nodes (B, modes, nodes, 2), metres, and the mode scores (B, modes), logits (a single
+        mode scores 0)."""
+        if self.modes == 1:
+            nodes = self.forward(rgb, depth, goal)
+            return nodes[:, None], torch.zeros_like(nodes[:, :1, 0])
+        visual, goal_feat = self.encode_image(rgb, depth), self.encode_goal(goal)
+        b, k = visual.shape[0], self.modes
+        scores = self.mode_score(torch.cat([visual, goal_feat], dim=1))
+        visual_k = visual[:, None].expand(b, k, visual.shape[1]).reshape(b * k, -1)
+        goal_k = (goal_feat[:, None] + self.mode_vectors[None]).reshape(b * k, -1)
+        return self._unroll(visual_k, goal_k).view(b, k, self.nodes, 2), scores
+
+    def _unroll(self, visual: torch.Tensor, goal_feat: torch.Tensor) -> torch.Tensor:
+        """The LSTM heads' loop: (B, nodes, 2) metres from the visual vector and the goal encoding."""
         h = torch.zeros_like(visual)
         c = torch.zeros_like(visual)
         pos = torch.zeros_like(visual[:, :2])          # p_0 = (0, 0), internal units

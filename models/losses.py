@@ -196,3 +196,36 @@ def i3rs_loss(nodes: torch.Tensor, target_nodes: torch.Tensor, inv_depth: torch.
     ip = node_l2_loss(nodes, target_nodes)
     ir = node_plane_loss(nodes, inv_depth, valid, P).mean()
     return ip + lambda_ir * ir, {"ip": ip, "ir": ir}
+
+
+#: Weight of every mode but the winner in :func:`i3rs_modes_loss`'s path term, shared among them: enough to
+#: keep a mode that never wins near the data (so it can start winning), too little to pull the modes together.
+OTHER_MODES_WEIGHT = 0.05
+#: Weight of the mode-score cross entropy.
+LAMBDA_MODE = 0.5
+
+
+def i3rs_modes_loss(nodes: torch.Tensor, scores: torch.Tensor, target_nodes: torch.Tensor, inv_depth: torch.Tensor,
+                    valid: torch.Tensor, P: torch.Tensor, lambda_ir: float = LAMBDA_IR,
+                    lambda_mode: float = LAMBDA_MODE) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """L_I for an I3RS with several modes, winner takes all: per sample the mode nearest the label (mean node
+    distance) carries L_IP and L_IR, the others share :data:`OTHER_MODES_WEIGHT` of L_IP, and the scores learn
+    to pick the winner (cross entropy).
+
+    Args:
+        nodes: (B, K, N, 2) every mode's nodes, metres; scores: (B, K) logits; the rest as :func:`i3rs_loss`.
+    """
+    if nodes.dim() != 4 or nodes.shape[:2] != scores.shape or nodes.shape[2:] != target_nodes.shape[1:]:
+        raise ValueError(f"nodes {tuple(nodes.shape)}, scores {tuple(scores.shape)} and target_nodes "
+                         f"{tuple(target_nodes.shape)} do not match")
+    dist = torch.sqrt((nodes - target_nodes[:, None]).square().sum(dim=-1) + 1e-12).mean(dim=-1)  # (B, K)
+    best = dist.detach().argmin(dim=1)
+    won = dist.gather(1, best[:, None]).squeeze(1)
+    k = nodes.shape[1]
+    others = (dist.sum(dim=1) - won) / max(k - 1, 1)
+    ip = won.mean()
+    chosen = nodes[torch.arange(nodes.shape[0]), best]
+    ir = node_plane_loss(chosen, inv_depth, valid, P).mean()
+    mode = F.cross_entropy(scores, best)
+    total = ip + OTHER_MODES_WEIGHT * others.mean() + lambda_ir * ir + lambda_mode * mode
+    return total, {"ip": ip, "ir": ir, "mode": mode}

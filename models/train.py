@@ -36,7 +36,7 @@ from .config import ModelConfig, build_model
 from .data import PPGDataset
 from .diagnostics import GradientMeter, gradient_blocks, mean_images, verdict, visual_block_names
 from .evaluate import evaluate, forward
-from .losses import e3rs_loss, i3rs_loss
+from .losses import e3rs_loss, i3rs_loss, i3rs_modes_loss
 
 
 OPTIMIZERS = ("adamw", "sgd")
@@ -98,7 +98,9 @@ class TrainConfig:
     RUNTIME_FIELDS = ("out", "epochs", "workers", "device", "threads", "val_samples")
 
     def shaping(self) -> dict:
-        return {k: v for k, v in self.to_dict().items() if k not in self.RUNTIME_FIELDS}
+        shape = {k: v for k, v in self.to_dict().items() if k not in self.RUNTIME_FIELDS}
+        shape["model"] = self.model.shaping()
+        return shape
 
     def digest(self) -> str:
         """A hash of everything that shapes the trained weights (written into exported models)."""
@@ -106,9 +108,21 @@ class TrainConfig:
 
 
 def loss_for(kind: str, out, batch: dict, cfg: TrainConfig):
+    """The loss of ``out`` (:func:`training_output`) on ``batch``: (total, terms)."""
     if kind == "e3rs":
         return e3rs_loss(out, batch["path_label"], batch["inv_depth"], batch["valid"], lambda_er=cfg.lambda_er)
+    if isinstance(out, tuple):  # every mode and the scores
+        return i3rs_modes_loss(*out, batch["nodes"], batch["inv_depth"], batch["valid"], batch["P"],
+                               lambda_ir=cfg.lambda_ir)
     return i3rs_loss(out, batch["nodes"], batch["inv_depth"], batch["valid"], batch["P"], lambda_ir=cfg.lambda_ir)
+
+
+def training_output(model, kind: str, batch: dict):
+    """What the loss is computed on: the model's output, or for an I3RS with several modes every mode and the
+    scores (:meth:`models.i3rs.I3RS.forward_all`)."""
+    if getattr(_bare(model), "modes", 1) > 1:  # through the module's own call, so DDP sees it
+        return model(batch["rgb"], batch["depth"], batch["goal"], all_modes=True)
+    return forward(model, kind, batch)
 
 
 def _device(name: str) -> torch.device:
@@ -213,7 +227,7 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict:
             for group in optimizer.param_groups:
                 group["lr"] = rate
             batch = {k: v.to(device) for k, v in batch.items()}
-            total, terms = loss_for(kind, forward(model, kind, batch), batch, cfg)
+            total, terms = loss_for(kind, training_output(model, kind, batch), batch, cfg)
             optimizer.zero_grad(set_to_none=True)
             total.backward()
             grads.step()
@@ -294,7 +308,7 @@ def _val_loss(model, kind: str, dataset: PPGDataset, device, cfg: TrainConfig) -
         if not keep.any():
             continue
         batch = {k: v[keep].to(device) for k, v in batch.items()}
-        loss, _ = loss_for(kind, forward(model, kind, batch), batch, cfg)
+        loss, _ = loss_for(kind, training_output(model, kind, batch), batch, cfg)
         total += float(loss) * int(keep.sum())
         n += int(keep.sum())
     return total / n if n else float("nan")
@@ -313,7 +327,7 @@ def learning_rate(cfg: TrainConfig, step: int, total_steps: int) -> float:
 
 #: Fields a fine-tune may change from its ``--init`` checkpoint: the layers they shape start new,
 #: every other weight is loaded.
-RESHAPING_FIELDS = ("visual_pool",)
+RESHAPING_FIELDS = ("visual_pool", "modes")
 
 
 def load_weights(model, path: str | Path, model_config: ModelConfig, device="cpu") -> dict:

@@ -364,6 +364,43 @@ def test_spatial_visual_vector_keeps_the_cells_and_the_image_size():
     assert ModelConfig.from_dict({k: v for k, v in cfg.to_dict().items() if k != "visual_pool"}).visual_pool == "mean"
 
 
+def test_i3rs_modes_score_their_paths_and_forward_returns_the_best_scored():
+    torch.manual_seed(0)
+    rgb, depth, _, goal = inputs()
+    m = I3RS(18, TINY, modes=3).eval()
+    with torch.no_grad():
+        nodes, scores = m.forward_all(rgb, depth, goal)
+        assert nodes.shape == (2, 3, 25, 2) and scores.shape == (2, 3)
+        assert (nodes[:, 0] - nodes[:, 1]).norm(dim=-1).mean() > 0.01  # the mode vectors start them apart
+        best = m(rgb, depth, goal)
+        assert torch.equal(best, nodes[torch.arange(2), scores.argmax(dim=1)])
+        one = I3RS(18, TINY).eval()
+        all_one, zero = one.forward_all(rgb, depth, goal)
+        assert torch.equal(all_one[:, 0], one(rgb, depth, goal)) and not zero.any()
+    for bad in ({"head": "fc", "modes": 2}, {"modes": 0}):
+        with pytest.raises(ValueError, match="modes"):
+            I3RS(18, TINY, **bad)
+    with pytest.raises(ValueError, match="modes"):
+        ModelConfig(kind="e3rs", depth=18, input_height=H, input_width=W, modes=2)
+
+
+def test_the_modes_loss_trains_the_mode_nearest_the_label_and_the_scores_to_pick_it():
+    from models.losses import OTHER_MODES_WEIGHT, i3rs_modes_loss
+
+    torch.manual_seed(0)
+    target = torch.cumsum(torch.full((2, 25, 2), 0.1), dim=1)
+    nodes = torch.stack([target + 1.0, target + 0.01, target - 2.0], dim=1).requires_grad_(True)
+    scores = torch.zeros(2, 3, requires_grad=True)
+    valid = torch.zeros(2, 1, H, W, dtype=torch.bool)  # no depth: the plane term is zero
+    total, terms = i3rs_modes_loss(nodes, scores, target, torch.zeros(2, 1, H, W), valid, torch.zeros(2, 3, 4))
+    assert abs(float(terms["ip"]) - 0.01 * 2 ** 0.5) < 1e-4  # mode 1 won
+    total.backward()
+    per_mode = nodes.grad.abs().sum(dim=(0, 2, 3))
+    assert per_mode[1] > 5 * per_mode[0] and per_mode[0] > 0  # the winner gets the pull; the others a little
+    assert scores.grad[:, 1].max() < 0 < scores.grad[:, 0].min()  # descending raises mode 1's score
+    assert OTHER_MODES_WEIGHT < 0.1
+
+
 def test_fine_tuning_into_spatial_pooling_loads_every_other_weight(tmp_path):
     from models.train import TrainConfig, _save, load_weights
 
@@ -385,7 +422,7 @@ def test_fine_tuning_into_spatial_pooling_loads_every_other_weight(tmp_path):
 
 
 @pytest.mark.filterwarnings("ignore::DeprecationWarning")   # the legacy exporter announces its removal
-@pytest.mark.parametrize("kind", ["e3rs", "i3rs", "i3rs_spatial"])
+@pytest.mark.parametrize("kind", ["e3rs", "i3rs", "i3rs_spatial", "i3rs_modes"])
 def test_onnx_export_matches_torch(kind, tmp_path):
     onnx = pytest.importorskip("onnx")
     ort = pytest.importorskip("onnxruntime")
@@ -395,7 +432,7 @@ def test_onnx_export_matches_torch(kind, tmp_path):
         model, args, names = E3RS(18, TINY).eval(), (rgb, goal_mask), ["rgb", "goal_mask"]
     else:
         pool = "spatial" if kind == "i3rs_spatial" else "mean"
-        model = I3RS(18, TINY, visual_pool=pool, image_size=(H, W)).eval()
+        model = I3RS(18, TINY, visual_pool=pool, image_size=(H, W), modes=3 if kind == "i3rs_modes" else 1).eval()
         args, names = (rgb, depth, goal[:1]), ["rgb", "depth", "goal"]
     path = tmp_path / f"{kind}.onnx"
     torch.onnx.export(model, args, str(path), dynamo=False, opset_version=17, input_names=names,

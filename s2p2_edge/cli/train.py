@@ -48,6 +48,11 @@ def add_parser(sub):
                         "pooling; the default, and the shipped models') or spatial (every cell in its place, so "
                         "the model knows where obstacles are; with --init the other layers are loaded and this "
                         "one starts new)")
+    p.add_argument("--modes", type=positive_int,
+                   help="I3RS: paths per goal, each with a learned mode vector, scored; the best-scored one is the "
+                        "output (default 1, the paper's; trained winner-takes-all, so an obstacle straight ahead is "
+                        "passed on one side instead of the average of both; with --init the other weights are "
+                        "loaded)")
     p.add_argument("--workers", type=int, default=0, help="data-loading processes")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--depth", type=int, choices=[18, 34, 50], help="ResNet depth (default 18; the paper: 50)")
@@ -77,7 +82,7 @@ def _init_shape(train, args) -> dict:
           f"trained {m.input_height}x{m.input_width}")
     return {"depth": m.depth, "width": m.width, "modality": m.modality, "head": m.head, "visual_relu": m.visual_relu,
             "coord_relu": m.coord_relu, "hidden": m.hidden, "coord_dim": m.coord_dim, "nodes": m.nodes,
-            "visual_pool": m.visual_pool}
+            "visual_pool": m.visual_pool, "modes": m.modes}
 
 
 def import_training():
@@ -106,8 +111,9 @@ def run(args) -> int:
         raise UsageError(f"--init {args.init} is a {shape} network; leave out the flags that differ from it "
                          f"(asked: {asked})")
     shape.update(asked)
-    if args.visual_pool is not None:  # may differ from --init's: that layer then starts new
-        shape["visual_pool"] = args.visual_pool
+    for name in ("visual_pool", "modes"):  # may differ from --init's: the layers they shape start new
+        if getattr(args, name) is not None:
+            shape[name] = getattr(args, name)
     try:
         model = config.ModelConfig(kind=args.model, input_height=manifest_cfg["height"],
                                    input_width=manifest_cfg["width"], **shape)
