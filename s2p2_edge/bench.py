@@ -339,6 +339,9 @@ def run_benchmark(config: BenchConfig, stream: IO[str] | None = None, jsonl: IO[
     finally:
         guard.close()
     stages = prof.summary()
+    # the safety work every frame needs whatever the planner: its costmap and the check (NaN-free frames only)
+    safety = np.nan_to_num(prof.values("safety_costmap")) + np.nan_to_num(prof.values("safety_check"))
+    safety_ms = float(np.median(safety)) * 1e3 if safety.size else None
     bare, bare_ms, ratio, ideal = None, [], None, None
     if isinstance(planner, LearnedPlanner):
         feeds = bare_feeds(planner, frames, config.goal)
@@ -348,6 +351,9 @@ def run_benchmark(config: BenchConfig, stream: IO[str] | None = None, jsonl: IO[
             bare_ms = (bare_prof.values("inference") * 1e3).round(4).tolist()
             ratio = stages["end_to_end"]["p50_ms"] / bare["p50_ms"]
             ideal = 1e3 / bare["p50_ms"]
+    floor_ms = max(v for v in (bare["p50_ms"] if bare else None, safety_ms) if v is not None) \
+        if (bare or safety_ms) else None
+    floor_ratio = stages["end_to_end"]["p50_ms"] / floor_ms if floor_ms else None
     piped = pipelined(guard, frames, config, stream)
     piped["ideal_fps"] = ideal  # 1 / bare inference p50: what perfect overlap would reach
     piped["efficiency"] = piped["fps"] / ideal if ideal and piped["fps"] else None
@@ -357,6 +363,7 @@ def run_benchmark(config: BenchConfig, stream: IO[str] | None = None, jsonl: IO[
         "machine": machine_info(), "versions": versions(), "source": source, "stages": stages,
         "single_stream_fps": config.frames / wall if wall > 0 else None, "bare_inference": bare,
         "overhead_ratio": ratio, "tail_ratio": stages["end_to_end"]["p99_ms"] / stages["end_to_end"]["p50_ms"],
+        "safety_p50_ms": safety_ms, "floor_ms": floor_ms, "floor_ratio": floor_ratio,
         "pipelined": piped, "paths": {"valid": valid, "planner": own, "frames": config.frames},
         "per_frame": {"end_to_end_ms": (prof.values("end_to_end") * 1e3).round(4).tolist(),
                       "bare_inference_ms": bare_ms},
@@ -387,7 +394,9 @@ def format_table(result: dict) -> str:
             for run, p50, p90, p99, fps, r in rows]
     lines = _columns(head, body)
     cfg, src = result["config"], result["source"]
-    lines.append(f"Ratio: end-to-end p50 / bare inference p50; pipelined FPS / (1 / bare inference p50); "
+    floor = (f"end-to-end p50 / max(bare inference p50, safety costmap + check p50 {_ms(result['safety_p50_ms'])} ms) "
+             f"= {result['floor_ratio']:.2f}; " if result.get("floor_ratio") else "")
+    lines.append(f"Ratio: end-to-end p50 / bare inference p50; pipelined FPS / (1 / bare inference p50); {floor}"
                  f"end-to-end p99 / p50 = {result['tail_ratio']:.2f}. "
                  f"{cfg['frames']} frames after {cfg['warmup']} warm-up, camera {src['camera']} "
                  f"{src['width']}x{src['height']}, valid paths {result['paths']['valid']}/{result['paths']['frames']} "

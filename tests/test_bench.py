@@ -133,6 +133,10 @@ def test_bench_json_has_every_figure(i3rs_run):
     bare = result["bare_inference"]
     assert set(bare) == SUMMARY_KEYS and bare["count"] == 8
     assert result["overhead_ratio"] == pytest.approx(result["stages"]["end_to_end"]["p50_ms"] / bare["p50_ms"])
+    # issue 15's floor: what the frame cannot do without, the model or the safety work (its costmap and check)
+    assert result["safety_p50_ms"] > 0
+    assert result["floor_ms"] == pytest.approx(max(bare["p50_ms"], result["safety_p50_ms"]))
+    assert result["floor_ratio"] == pytest.approx(result["stages"]["end_to_end"]["p50_ms"] / result["floor_ms"])
     piped = result["pipelined"]
     assert piped["frames"] == 8 and piped["fps"] > 0 and piped["queue_depth"] == 2
     assert piped["ideal_fps"] == pytest.approx(1e3 / bare["p50_ms"])
@@ -154,6 +158,7 @@ def test_bench_table_plot_profile_and_progress(i3rs_run):
     rows = [line for line in out.splitlines() if line.startswith("ok ")]
     assert len(rows) == 3 and all("i3rs_small.onnx" in r and " cpu " in r for r in rows)
     assert "bare inference" in out and "pipelined" in out and "end_to_end" in out
+    assert "end-to-end p50 / max(bare inference p50, safety costmap + check p50" in out
     assert "bench: single-stream" in err and "8/8" in err  # progress on stderr
     img = cv2.imread(str(tmp / "r.png"))
     assert img is not None and img.shape[0] >= 400 and img.shape[1] >= 600
