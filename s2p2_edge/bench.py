@@ -12,7 +12,7 @@ inference, decoding and the safety check (another), through a queue of depth 1 o
 its frame rate beside the ceiling 1 / bare inference time.
 
 The result is a JSON-ready dict (see :func:`run_benchmark`); :func:`format_table` prints it
-and :func:`render_plot` draws it. Timings are reported, never judged.
+and :func:`s2p2_edge.plots.bench_figure` draws it. Timings are reported, never judged.
 """
 
 from __future__ import annotations
@@ -366,7 +366,10 @@ def run_benchmark(config: BenchConfig, stream: IO[str] | None = None, jsonl: IO[
         "safety_p50_ms": safety_ms, "floor_ms": floor_ms, "floor_ratio": floor_ratio,
         "pipelined": piped, "paths": {"valid": valid, "planner": own, "frames": config.frames},
         "per_frame": {"end_to_end_ms": (prof.values("end_to_end") * 1e3).round(4).tolist(),
-                      "bare_inference_ms": bare_ms},
+                      "bare_inference_ms": bare_ms,
+                      # 0 where a frame did not pass the stage (the fallback on a frame whose path passed)
+                      "stages_ms": {name: (np.nan_to_num(prof.values(name)) * 1e3).round(4).tolist()
+                                    for name in stages if name != "end_to_end"}},
     }
 
 
@@ -416,61 +419,3 @@ def _columns(head: list[str], body: list[list[str]]) -> list[str]:
     numeric = [any(t in h for t in ("(ms)", "(MB)", "FPS", "Ratio")) for h in head]
     return ["  ".join(str(c).rjust(w) if num else str(c).ljust(w) for c, w, num in zip(row, widths, numeric)).rstrip()
             for row in [head] + body]
-
-
-def render_plot(result: dict, width: int = 960, height: int = 640) -> np.ndarray:
-    """A BGR picture: latency histogram (top) and per-frame timeline (bottom) of end-to-end
-    (blue) and bare inference (orange) latencies, in milliseconds."""
-    import cv2
-
-    series = [("end-to-end", np.asarray(result["per_frame"]["end_to_end_ms"], float), (200, 90, 30)),
-              ("bare inference", np.asarray(result["per_frame"]["bare_inference_ms"], float), (30, 140, 250))]
-    series = [s for s in series if s[1].size]
-    img = np.full((height, width, 3), 255, np.uint8)
-    font, grey, black = cv2.FONT_HERSHEY_SIMPLEX, (150, 150, 150), (30, 30, 30)
-    model = result["model"]
-    title = (f"{model['name']} on {model['provider'] or '-'}: {result['config']['frames']} frames, "
-             f"camera {result['source']['camera']}")
-    cv2.putText(img, title, (20, 28), font, 0.6, black, 1, cv2.LINE_AA)
-    lo = 0.0
-    hi = max(float(np.nanmax(s[1])) for s in series) * 1.05 if series else 1.0
-    hi = max(hi, 1e-3)
-    left, right = 70, width - 20
-    half = (height - 60) // 2
-    hist_box, time_box = (50, 50 + half - 40), (50 + half + 10, height - 40)
-
-    def axes(box, xlabel, ylabel, xmax, ymax):
-        top, bottom = box
-        cv2.rectangle(img, (left, top), (right, bottom), grey, 1)
-        cv2.putText(img, xlabel, (right - 8 * len(xlabel), bottom + 30), font, 0.45, black, 1, cv2.LINE_AA)
-        cv2.putText(img, ylabel, (5, top + 12), font, 0.45, black, 1, cv2.LINE_AA)
-        for k in range(5):
-            x = left + (right - left) * k // 4
-            cv2.putText(img, f"{xmax * k / 4:.3g}", (x - 10, bottom + 15), font, 0.4, black, 1, cv2.LINE_AA)
-        cv2.putText(img, f"{ymax:.3g}", (5, top + 30), font, 0.4, black, 1, cv2.LINE_AA)
-
-    bins = 50
-    edges = np.linspace(lo, hi, bins + 1)
-    counts = [np.histogram(s[1][np.isfinite(s[1])], edges)[0] for s in series]
-    cmax = max([int(c.max()) for c in counts] + [1])
-    top, bottom = hist_box
-    for (name, _, colour), c in zip(series, counts):
-        for b, n in enumerate(c):
-            if n:
-                x0 = left + int((right - left) * b / bins)
-                x1 = left + int((right - left) * (b + 1) / bins) - 1
-                y = bottom - int((bottom - top - 20) * n / cmax)
-                cv2.rectangle(img, (x0, y), (x1, bottom), colour, 1 if name == "bare inference" else -1)
-    axes(hist_box, "latency (ms)", "frames", hi, cmax)
-    top, bottom = time_box
-    nmax = max(s[1].size for s in series) if series else 1
-    for name, values, colour in series:
-        xs = left + (np.arange(values.size) * (right - left) / max(nmax - 1, 1))
-        ys = bottom - (np.nan_to_num(values) - lo) / (hi - lo) * (bottom - top - 10)
-        cv2.polylines(img, [np.stack([xs, ys], 1).round().astype(np.int32)], False, colour, 1, cv2.LINE_AA)
-    axes(time_box, "frame", "ms", nmax, hi)
-    for k, (name, _, colour) in enumerate(series):
-        x = right - 300 + 150 * k  # legend in the title row, clear of the data
-        cv2.rectangle(img, (x, 18), (x + 15, 30), colour, -1)
-        cv2.putText(img, name, (x + 22, 29), font, 0.45, black, 1, cv2.LINE_AA)
-    return img

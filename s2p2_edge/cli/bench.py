@@ -6,9 +6,8 @@ import json
 import sys
 from pathlib import Path
 
-from ..bench import DEFAULT_MODEL, BenchConfig, format_table, parse_goal, parse_providers, render_plot, run_benchmark
+from ..bench import DEFAULT_MODEL, BenchConfig, format_table, parse_goal, parse_providers, run_benchmark
 from ..errors import UsageError
-from ..viz import write_png
 from .common import add_seg_model_argument, add_source_arguments, positive_int, seg_model_path, source_options
 
 
@@ -40,7 +39,9 @@ def add_parser(sub):
     p.add_argument("--pool", type=positive_int, default=64,
                    help="distinct frames held in memory; longer runs cycle through them (default: %(default)s)")
     p.add_argument("--json", dest="json_out", metavar="OUT.json", help="write the full result as JSON")
-    p.add_argument("--plot", metavar="OUT.png", help="draw a latency histogram and per-frame timeline")
+    p.add_argument("--plot", metavar="OUT.png",
+                   help="draw the per-frame stage breakdown, the latency histogram (p50, p99) and the timeline "
+                        "(needs matplotlib: the plot extra)")
     p.add_argument("--profile-out", metavar="OUT.jsonl", help="write every timed frame's stages as a JSON line")
     return p
 
@@ -72,6 +73,10 @@ def run(args) -> int:
     config = config_from_args(args)
     json_out = _check_output(args.json_out, ".json")
     plot_out = _check_output(args.plot, ".png")
+    if plot_out is not None:
+        from ..plots import pyplot
+
+        pyplot()  # matplotlib missing: say so now, not after the run
     profile_out = _check_output(args.profile_out, ".jsonl")
     if profile_out is not None:
         with open(profile_out, "w", encoding="utf-8") as jsonl:
@@ -83,6 +88,7 @@ def run(args) -> int:
         json_out.write_text(json.dumps(result, indent=2, default=str) + "\n")
         print(f"wrote {json_out}")
     if plot_out is not None:
-        write_png(plot_out, render_plot(result))
-        print(f"wrote {plot_out}")
+        from ..plots import bench_figure
+
+        print(f"wrote {bench_figure(result, plot_out)}")
     return 0

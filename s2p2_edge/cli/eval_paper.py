@@ -12,11 +12,11 @@ from ..errors import UsageError
 from ..evaluation import PAPER_ORDER, compare_on_dataset, format_table_ii, quality_curve
 from ..nav.local_planners import EMBEDDED, make_local_planner
 from ..nav.sim import FOLLOWERS, SimConfig, run_episode, summarise
-from ..paper import column_name, draw_quality_curve, table_ii_markdown, table_iii_markdown
+from ..paper import column_name, table_ii_markdown, table_iii_markdown
+from ..plots import pyplot, quality_curve_figure
 from ..planner import make_path_planner
 from ..ppg import dataset as ds
 from ..progress import Progress
-from ..viz import write_png
 from .common import positive_int
 
 
@@ -54,6 +54,7 @@ def run(args) -> int:
     data: dict = {"command": command}
     if args.dataset is not None:
         ds.read_manifest(Path(args.dataset))
+        pyplot()  # Fig. 5 needs matplotlib: say so before the work, not after it
         learned = {("E3RS", "astar"): make_path_planner(args.e3rs), ("I3RS", "astar"): make_path_planner(args.i3rs)}
         res = compare_on_dataset(args.dataset, args.split, list(PAPER_ORDER), [0.01, 0.1], learned,
                                  max_samples=args.max_samples, job="eval-paper: Table II")
@@ -65,7 +66,7 @@ def run(args) -> int:
         fig_cols = [c for c in columns if c[2] is None and c[1] == "astar"]
         curve = quality_curve(res["per_sample"], fig_cols, 6)
         print(curve["text"])
-        write_png(out / "fig5.png", draw_quality_curve(curve["data"], [column_name(c) for c in fig_cols]))
+        quality_curve_figure(curve["data"], [column_name(c) for c in fig_cols], out / "fig5.png")
         md += ["## Fig. 5: SR against the perceived costmap's quality\n", "![Fig. 5](fig5.png)\n", "```",
                curve["text"], "```\n"]
         data["table_ii"] = {column_name(c): {"sr": tallies[c].success_rate, "tc": tallies[c].mean_turning_cost}
