@@ -5,6 +5,7 @@ import contextlib
 import hashlib
 import io
 import json
+import sys
 from pathlib import Path
 
 import cv2
@@ -223,3 +224,12 @@ def test_parsers():
         parse_goal("nan,0")
     with pytest.raises(UsageError):
         parse_providers(",")
+
+
+def test_plot_without_matplotlib_is_one_line_before_the_run(monkeypatch, tmp_path):
+    monkeypatch.setitem(sys.modules, "matplotlib", None)  # import matplotlib now raises ImportError
+    args = bench_args("--frames", 2, "--warmup", 0, "--provider", "cpu", "--plot", tmp_path / "p.png")
+    with pytest.raises(S2P2Error) as info:
+        args.run(args)
+    assert "pip install 's2p2-edge[plot]'" in str(info.value) and "\n" not in str(info.value)
+    assert not (tmp_path / "p.png").exists()
