@@ -55,6 +55,7 @@ class BenchConfig:
     warmup: int = 10
     providers: tuple[str, ...] = ("tensorrt", "cuda", "cpu")
     threads: int | None = None
+    ort_spin: bool = False  # onnxruntime's threads spin between runs (its default; EngineConfig.spin)
     goal: Pose2D = field(default_factory=lambda: Pose2D(4.0, 0.0, 0.0))
     queue_depth: int = 2
     pool: int = DEFAULT_POOL
@@ -97,7 +98,7 @@ def load_planner(config: BenchConfig) -> PathPlanner:
     if config.model not in PLANNERS and not Path(config.model).is_file():
         raise UsageError(f"model {config.model} does not exist; give an .onnx file or one of "
                          f"{', '.join(sorted(PLANNERS))}")
-    engine = EngineConfig(providers=config.providers, threads=config.threads, warmup_runs=0)
+    engine = EngineConfig(providers=config.providers, threads=config.threads, spin=config.ort_spin, warmup_runs=0)
     return make_path_planner(config.model, engine=engine,
                              seg_net=None if config.seg_model is None else Path(config.seg_model))
 

@@ -30,6 +30,10 @@ PROVIDERS = {"tensorrt": "TensorrtExecutionProvider", "cuda": "CUDAExecutionProv
 class EngineConfig:
     providers: tuple[str, ...] = ("tensorrt", "cuda", "cpu")
     threads: int | None = None  # intra-op threads for the CPU provider (None: onnxruntime's default)
+    # onnxruntime's intra-op threads spin-wait for the next run by default, holding their cores while this
+    # process preprocesses, builds the safety costmap and checks the path on the same cores: off, they sleep
+    # (bench on real frames here: end-to-end p50 -17 to -27 %, bare inference about 1 ms slower)
+    spin: bool = False
     trt_fp16: bool = True
     trt_cache_dir: Path = field(default_factory=lambda: Path(os.environ.get(
         "S2P2_TRT_CACHE", Path.home() / ".cache" / "s2p2-edge" / "tensorrt")))
@@ -65,6 +69,8 @@ class InferenceEngine:
         options = ort.SessionOptions()
         if self.config.threads:
             options.intra_op_num_threads = self.config.threads
+        if not self.config.spin:
+            options.add_session_config_entry("session.intra_op.allow_spinning", "0")
         if self.config.profile_prefix:
             options.enable_profiling = True
             options.profile_file_prefix = self.config.profile_prefix

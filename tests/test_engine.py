@@ -72,6 +72,18 @@ def test_engine_loads_checks_and_runs(model_file):
     np.testing.assert_allclose(out[0, -1], [5.0, 1.0], atol=1e-6)
 
 
+def test_onnxruntime_threads_sleep_between_runs_unless_asked_to_spin(model_file):
+    def spinning(config):
+        options = InferenceEngine(model_file, config).session.get_session_options()
+        try:
+            return options.get_session_config_entry("session.intra_op.allow_spinning")
+        except RuntimeError:  # not set: onnxruntime's default, which spins
+            return "default"
+
+    assert spinning(EngineConfig(providers=("cpu",))) == "0"
+    assert spinning(EngineConfig(providers=("cpu",), spin=True)) == "default"
+
+
 def test_bad_model_files_are_refused_with_a_reason(tmp_path, model_file):
     with pytest.raises(ModelError, match="does not exist"):
         InferenceEngine(tmp_path / "missing.onnx")

@@ -27,6 +27,9 @@ def add_parser(sub):
     p.add_argument("--provider", default="tensorrt,cuda,cpu",
                    help="execution providers in order of preference, comma-separated (default: %(default)s)")
     p.add_argument("--threads", type=positive_int, help="intra-op threads for the CPU provider")
+    p.add_argument("--ort-spin", action="store_true",
+                   help="let onnxruntime's CPU threads spin-wait between runs (its own default; off, they sleep and "
+                        "leave the cores to the rest of the pipeline)")
     p.add_argument("--goal", default="4,0,0", help="goal x,y,theta in the body frame, metres and radians "
                                                    "(default: %(default)s)")
     p.add_argument("--fallback", default="astar", help="as serve's: the PPG planner run when a path fails the "
@@ -63,7 +66,8 @@ def config_from_args(args) -> BenchConfig:
         raise UsageError(f"--warmup must be 0 or more, got {args.warmup}")
     options = source_options(args)
     return BenchConfig(model=args.model, camera=args.camera, frames=args.frames, warmup=args.warmup,
-                       providers=parse_providers(args.provider), threads=args.threads, goal=parse_goal(args.goal),
+                       providers=parse_providers(args.provider), threads=args.threads, ort_spin=args.ort_spin,
+                       goal=parse_goal(args.goal),
                        queue_depth=args.queue_depth, pool=args.pool, source=options, fallback=args.fallback,
                        overlap=not args.no_overlap,
                        seg_model=None if seg_model_path(args) is None else str(seg_model_path(args)))

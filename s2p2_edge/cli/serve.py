@@ -113,6 +113,9 @@ def add_parser(sub):
     p.add_argument("--provider", default="tensorrt,cuda,cpu",
                    help="execution providers in order of preference, comma-separated (default: %(default)s)")
     p.add_argument("--threads", type=positive_int, help="intra-op threads for the CPU provider")
+    p.add_argument("--ort-spin", action="store_true",
+                   help="let onnxruntime's CPU threads spin-wait between runs (its own default; off, they sleep and "
+                        "leave the cores to the rest of the pipeline)")
     p.add_argument("--no-trt-fp16", action="store_true", help="TensorRT in FP32 (default: FP16 where the GPU has it)")
     p.add_argument("--profile-out", help="write every frame's stage times as JSON lines to this file")
     p.add_argument("--ort-profile", metavar="PREFIX", help="onnxruntime's per-operator profile, written at exit")
@@ -163,7 +166,8 @@ def run(args) -> int:
     check_output_file(args.profile_out, "--profile-out")
     check_output_file(args.ort_profile, "--ort-profile", prefix=True)
     route_map, mount = _route_map(args), parse_mount(args.mount)
-    engine = EngineConfig(providers=parse_providers(args.provider), threads=args.threads, trt_fp16=not args.no_trt_fp16)
+    engine = EngineConfig(providers=parse_providers(args.provider), threads=args.threads, trt_fp16=not args.no_trt_fp16,
+                          spin=args.ort_spin)
     try:
         config = ServeConfig(model=args.model, robot=args.robot, prefix=args.prefix, encoding=args.encoding,
                              goal=goal, world_goal=world_goal, route_map=route_map, mount=mount,
