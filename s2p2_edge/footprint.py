@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
@@ -134,6 +134,8 @@ class FootprintTable:
     resolution: float
     pad: int  # the largest offset, in cells: a grid padded by this many cells holds every footprint
     offsets: np.ndarray  # (bins * _SUB * _SUB, M, 2) int64 (d_row, d_col); short lists padded with (0, 0)
+    # the offsets as flat indices into a padded grid of a given width (columns), made on first use per width
+    _flat: dict = field(default_factory=dict, compare=False, repr=False)
 
     def index(self, points: np.ndarray, heading: np.ndarray, grid: GridSpec) -> tuple[np.ndarray, np.ndarray,
                                                                                      np.ndarray]:
@@ -147,10 +149,15 @@ class FootprintTable:
 
     def _cells(self, mask_padded: np.ndarray, points: np.ndarray, heading: np.ndarray,
                grid: GridSpec) -> np.ndarray:
-        """(S, M): ``mask_padded`` at the cells each pose's grown footprint can touch."""
+        """(S, M): ``mask_padded`` at the cells each pose's grown footprint can touch (one gather from the flat
+        mask: the checks run this for every pose of every path)."""
         rows, cols, idx = self.index(points, heading, grid)
-        off = self.offsets[idx]  # (S, M, 2)
-        return mask_padded[rows[:, None] + off[..., 0] + self.pad, cols[:, None] + off[..., 1] + self.pad]
+        width = mask_padded.shape[1]
+        flat = self._flat.get(width)
+        if flat is None:  # a race makes it twice, alike: harmless
+            flat = self._flat[width] = self.offsets[..., 0] * width + self.offsets[..., 1]
+        base = (rows + self.pad) * width + (cols + self.pad)
+        return np.ravel(mask_padded).take(base[:, None] + flat[idx])
 
     def clear(self, allowed_padded: np.ndarray, points: np.ndarray, heading: np.ndarray,
               grid: GridSpec) -> np.ndarray:
