@@ -1,4 +1,6 @@
-"""A long serve run whose memory stays flat (`make test-long`; kept out of the default run, ~3 minutes)."""
+"""Long serve runs whose memory stays flat (`make test-long`; kept out of the default run): 20,000 small synthetic
+frames (~3 minutes), and 20,000 real 1280x720 D415 frames looped from a recording made at test time from the
+GMRPD frames (skipped without them; ~20 minutes here)."""
 
 import os
 import subprocess
@@ -22,12 +24,24 @@ def rss_mb(pid: int) -> float:
 @pytest.mark.long
 @pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="needs Linux /proc to read memory")
 def test_twenty_thousand_frames_with_flat_memory(tmp_path):
-    frames = 20000
+    flat_memory(tmp_path, ["--camera", "synthetic:1", "--width", "96", "--height", "64"])
+
+
+@pytest.mark.long
+@pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="needs Linux /proc to read memory")
+def test_twenty_thousand_real_frames_with_flat_memory(tmp_path, gmrpd):
+    recording = tmp_path / "real.db3"
+    made = subprocess.run([sys.executable, "-m", "s2p2_edge", "record", "--camera", f"dir:{gmrpd}", "--out",
+                           str(recording)], cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert made.returncode == 0, made.stderr
+    flat_memory(tmp_path, ["--camera", f"file:{recording}", "--loop"])
+
+
+def flat_memory(tmp_path, camera: list[str], frames: int = 20000) -> None:
     profile = tmp_path / "profile.jsonl"
-    proc = subprocess.Popen([sys.executable, "-m", "s2p2_edge", "serve", "--camera", "synthetic:1", "--width", "96",
-                             "--height", "64", "--frames", str(frames), "--goal", "3,0,0", "--robot", "longrun",
-                             "--profile-out", str(profile)], cwd=REPO, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, text=True, env=dict(os.environ))
+    proc = subprocess.Popen([sys.executable, "-m", "s2p2_edge", "serve", *camera, "--frames", str(frames),
+                             "--goal", "3,0,0", "--robot", "longrun", "--profile-out", str(profile)], cwd=REPO,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=dict(os.environ))
     samples = []  # (frames done, RSS MB)
     try:
         while proc.poll() is None:
