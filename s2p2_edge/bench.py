@@ -333,12 +333,17 @@ def run_benchmark(config: BenchConfig, stream: IO[str] | None = None, jsonl: IO[
     """
     planner = load_planner(config)
     guard = guarded(planner, config)
-    frames, capture, source = capture_frames(config, stream)
-    source["capture"] = capture.summary()["capture"]
-    try:
-        prof, valid, own, wall = single_stream(guard, frames, config, jsonl, stream)
+    try:  # closed after every run: the pipelined one uses its mounting tracker too
+        return _measure(planner, guard, config, stream, jsonl)
     finally:
         guard.close()
+
+
+def _measure(planner: PathPlanner, guard: GuardedPlanner, config: BenchConfig, stream: IO[str] | None,
+             jsonl: IO[str] | None) -> dict:
+    frames, capture, source = capture_frames(config, stream)
+    source["capture"] = capture.summary()["capture"]
+    prof, valid, own, wall = single_stream(guard, frames, config, jsonl, stream)
     stages = prof.summary()
     # the safety work every frame needs whatever the planner: its costmap and the check (NaN-free frames only)
     safety = np.nan_to_num(prof.values("safety_costmap")) + np.nan_to_num(prof.values("safety_check"))

@@ -11,8 +11,10 @@ constant. Two ways not to:
   frame that shows ground, then, on every frame, a check of a few hundred of its pixels against that
   estimate (a plane fitted to those near it must lie within 0.6 degrees and 1 cm of it). A frame the
   estimate fits is planned with it; one it does not fit (a ramp, a knock, another camera) is planned with
-  its own ground, fitted on a few thousand pixels there and then, and a few such frames in a row replace
-  the estimate. Every ``refit_every`` frames a refit on a worker thread refines the estimate.
+  its own ground, fitted on a few thousand pixels there and then, and a few such frames in a row whose
+  grounds agree replace the estimate. Every ``refit_every`` frames a refit on a worker thread refines
+  the estimate. A frame with almost no depth has no mounting (:class:`GeometryError`): serve publishes
+  no path for it.
 
 Angles are radians in code, degrees only where people read them (the CLI, the TOML line).
 """
@@ -26,6 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .errors import UsageError
 from .frame import Frame
 from .geometry import (Extrinsics, GeometryError, GroundPlane, fit_ground_plane, ground_normal_from_extrinsics, pixels_to_points,
                        valid_depth)
@@ -50,7 +53,9 @@ class TrackerConfig:
     refit_pixels: int = 4000  # pixels drawn from the lower half for a refit (those with depth are used)
     refit_every: int = 30  # frames between refits that refine the estimate (one second at 30 fps)
     smoothing: float = 0.3  # weight of one refining refit in the estimate
-    agree_frames: int = 3  # this many frames in a row that the estimate does not fit: their ground replaces it
+    agree_frames: int = 3  # this many frames in a row that the estimate does not fit, whose own grounds agree
+    #                        (within max_tilt_deg and max_offset_m of the last): that ground replaces it
+    min_depth_share: float = 0.2  # fewer of the check's lower-half pixels with depth: the frame has no mounting
     threshold_m: float = 0.03  # a refit's inlier bound (the full fit's)
 
     def __post_init__(self) -> None:
@@ -59,13 +64,15 @@ class TrackerConfig:
             raise ValueError("check_pixels, min_band_points (<= check_pixels), refit_every and agree_frames >= 1, "
                              "refit_pixels >= 50")
         if not (0.0 < self.smoothing <= 1.0 and min(self.band_m, self.max_tilt_deg, self.max_offset_m,
-                                                    self.threshold_m) > 0):
-            raise ValueError("smoothing in (0, 1]; band_m, max_tilt_deg, max_offset_m and threshold_m > 0")
+                                                    self.threshold_m) > 0 and 0.0 <= self.min_depth_share < 1.0):
+            raise ValueError("smoothing in (0, 1]; band_m, max_tilt_deg, max_offset_m and threshold_m > 0; "
+                             "min_depth_share in [0, 1)")
 
 
 def _lower_half_points(frame: Frame, count: int, rng: np.random.Generator) -> np.ndarray:
-    """Camera-frame points of up to ``count`` random lower-half pixels with depth (the ground dominates there for
-    a camera pitched down; the region the full fit uses), at the frame's own resolution."""
+    """Camera-frame points of up to ``count`` random lower-half pixels with depth within :data:`GROUND_RANGE_M`
+    (the ground dominates there for a camera pitched down; the region the full fit uses), at the frame's own
+    resolution."""
     h, w = frame.depth.shape
     v = rng.integers(h // 2, h, count)
     u = rng.integers(0, w, count)
@@ -83,11 +90,14 @@ class MountTracker:
 
     ``mounting(frame)`` returns the source's own mounting when the frame carries one; else the estimate
     when it fits the frame's ground (the check: a plane through a few hundred of the frame's points near
-    the estimate, within ``max_tilt_deg`` and ``max_offset_m`` of it), and when it does not, the frame's
-    own ground, fitted there and then (``agree_frames`` such frames in a row replace the estimate). When
-    a frame shows too little ground for its own fit the estimate is kept: a camera fixed to a chair does
-    not move, and the safety check still tests what the frame shows. It raises :class:`GeometryError`
-    only until a first fit succeeds. With ``background`` (serve's and bench's way) the refits that
+    the estimate must lie within ``max_tilt_deg`` and ``max_offset_m`` of it; that plane is noisy, so an
+    estimate off by 1 degree of roll or 1 cm of height still passes some checks, one off by 2 cm or 0.8
+    degrees of pitch almost none), and when it does not, the frame's own ground, fitted there and then
+    (``agree_frames`` such frames in a row whose grounds agree replace the estimate). When a frame with
+    depth shows too little ground for its own fit (a wall close ahead) the estimate is kept: a camera fixed
+    to a chair does not move, and the safety check still tests what the frame shows. It raises
+    :class:`GeometryError` before a first fit succeeds and for a frame with almost no depth in its lower
+    half (``min_depth_share``: a blinded or disconnected depth stream has no mounting to plan with). With ``background`` (serve's and bench's way) the refits that
     refine the estimate run on a worker thread and their result is taken on a later frame. One planning
     loop calls ``mounting``: it is not shared between threads (the worker only fits points handed to
     it). ``close()`` stops the worker.
@@ -98,7 +108,7 @@ class MountTracker:
         self._rng = np.random.default_rng(seed)
         self._plane: GroundPlane | None = None
         self._since_fit = 0
-        self._misfits = 0  # frames in a row that the estimate did not fit
+        self._misfits: list[GroundPlane] = []  # the own grounds of the frames in a row that the estimate did not fit
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mount") if background else None
         self._pending: Future | None = None
         self.frames = 0  # frames without their own mounting
@@ -106,6 +116,8 @@ class MountTracker:
         self.kept = 0  # of those, frames with too little ground of their own: planned with the estimate
         self.refits = 0  # refining refits started
         self.replaced = 0  # times the estimate was replaced (the ground changed)
+        self.refined = 0  # refining refits blended into the estimate
+        self.blind = 0  # frames refused for too little depth
 
     @property
     def extrinsics(self) -> Extrinsics | None:
@@ -132,7 +144,7 @@ class MountTracker:
             self._pending = None
         if not self._fits(frame):
             return self._own_ground(frame)
-        self._misfits = 0
+        self._misfits.clear()
         self._since_fit += 1
         if self._since_fit >= self.config.refit_every and self._pending is None:
             self.refits += 1
@@ -146,17 +158,26 @@ class MountTracker:
         return self.extrinsics
 
     def _fits(self, frame: Frame) -> bool:
-        """Whether the estimate fits this frame's ground (the per-frame check; a few hundred points)."""
+        """Whether the estimate fits this frame's ground (the per-frame check; a few hundred points). A
+        :class:`GeometryError` for a frame with almost no depth in its lower half."""
         cfg, plane = self.config, self._plane
         points = _lower_half_points(frame, cfg.check_pixels, self._rng)
+        if len(points) < cfg.min_depth_share * cfg.check_pixels:
+            self.blind += 1
+            self._misfits.clear()
+            raise GeometryError(f"frame {frame.seq}: {100 * len(points) / cfg.check_pixels:.0f} % of the lower half "
+                                f"has depth (fewer than {100 * cfg.min_depth_share:.0f} %): the camera sees no ground")
         band = points[np.abs(plane.signed_height(points)) < cfg.band_m]
         if len(band) < cfg.min_band_points:
             return False
         centroid = band.mean(axis=0)
         normal = np.linalg.svd(band - centroid, full_matrices=False)[2][-1]
         normal = normal if normal @ plane.normal >= 0 else -normal
-        offset = -float(normal @ centroid) - plane.height
-        return _tilt(normal, plane.normal) <= math.radians(cfg.max_tilt_deg) and abs(offset) <= cfg.max_offset_m
+        return self._close(GroundPlane(normal, -float(normal @ centroid), 0.0, 0.0, len(band)), plane)
+
+    def _close(self, a: GroundPlane, b: GroundPlane) -> bool:
+        cfg = self.config
+        return _tilt(a.normal, b.normal) <= math.radians(cfg.max_tilt_deg) and abs(a.height - b.height) <= cfg.max_offset_m
 
     def _own_ground(self, frame: Frame) -> Extrinsics:
         """The mounting of a frame that the estimate does not fit: its own ground, else the estimate."""
@@ -166,11 +187,17 @@ class MountTracker:
                           self.misfits)
         if isinstance(plane, GeometryError):
             self.kept += 1
-            log.debug("frame %d: too little ground to fit (%s); planned with the estimate", frame.seq, plane)
+            self._misfits.clear()
+            if self.kept == 1 or self.kept % 100 == 0:
+                log.warning("frame %d: too little ground to fit (%s); planned with the tracked mounting "
+                            "(%d such frames so far)", frame.seq, plane, self.kept)
             return self.extrinsics
-        self._misfits += 1
-        if self._misfits >= self.config.agree_frames:
-            self._plane, self._misfits, self._since_fit = plane, 0, 0
+        if self._misfits and not self._close(plane, self._misfits[-1]):
+            self._misfits.clear()  # the grounds of these frames disagree: none replaces the estimate yet
+        self._misfits.append(plane)
+        if len(self._misfits) >= self.config.agree_frames:
+            self._plane, self._since_fit = plane, 0
+            self._misfits.clear()
             self.replaced += 1
             log.info("camera mounting changed: now %s", format_mount(self.extrinsics))
         return plane.to_extrinsics()
@@ -185,15 +212,14 @@ class MountTracker:
     def _refine(self, plane: GroundPlane | GeometryError) -> None:
         """A refining refit's result, blended into the estimate when it agrees with it (a frame it does not fit
         is the per-frame check's to find)."""
-        cfg = self.config
-        if isinstance(plane, GeometryError) or _tilt(plane.normal, self._plane.normal) > math.radians(cfg.max_tilt_deg) \
-                or abs(plane.height - self._plane.height) > cfg.max_offset_m:
+        if isinstance(plane, GeometryError) or not self._close(plane, self._plane):
             return
-        a = cfg.smoothing
+        a = self.config.smoothing
         normal = (1.0 - a) * self._plane.normal + a * plane.normal
         normal /= np.linalg.norm(normal)
         height = (1.0 - a) * self._plane.height + a * plane.height
         self._plane = GroundPlane(normal, height, plane.inlier_fraction, plane.rms_residual, plane.num_inliers)
+        self.refined += 1
 
 
 @dataclass(frozen=True)
@@ -245,23 +271,52 @@ def format_mount(e: Extrinsics) -> str:
 
 
 def write_mount(path, mount_text: str) -> str:
-    """Put ``mount = "..."`` into the TOML file ``path``: replace its ``mount`` line (set or commented out),
-    else append one; a file that does not exist is made. Returns what was done, for the user."""
+    """Put ``mount = "..."`` into the TOML file ``path``: replace its ``mount`` line (the one set, else the first
+    commented out), else add one before the first table; a file that does not exist is made. The result must
+    still parse as TOML (when a TOML reader is installed) and is written whole or not at all. Returns what was
+    done, for the user; a :class:`UsageError` when the file cannot be read, parsed or written."""
+    import os
     from pathlib import Path
 
     path = Path(path)
     line = f'mount = "{mount_text}"'
-    if not path.exists():
-        path.write_text(f"# s2p2-edge serve options (see deploy/config/serve.toml)\n{line}\n")
-        return f"wrote {path}"
-    lines = path.read_text().splitlines()
-    # serve's keys are top-level: only the lines before the first [table] are its own
-    top = next((i for i, text in enumerate(lines) if text.strip().startswith("[")), len(lines))
-    for i, text in enumerate(lines[:top]):
-        key = text.lstrip("# ").split("=", 1)[0].strip()
-        if key == "mount" and "=" in text:
+    try:
+        lines = path.read_text().splitlines() if path.exists() else None
+    except (OSError, UnicodeDecodeError) as err:
+        raise UsageError(f"cannot read {path}: {err}") from None
+    if lines is None:
+        text, done = f"# s2p2-edge serve options (see deploy/config/serve.toml)\n{line}\n", f"wrote {path}"
+    else:
+        # serve's keys are top-level: only the lines before the first [table] are its own
+        top = next((i for i, t in enumerate(lines) if t.strip().startswith("[")), len(lines))
+        keyed = [i for i, t in enumerate(lines[:top]) if "=" in t and t.lstrip("# ").split("=", 1)[0].strip() == "mount"]
+        active = [i for i in keyed if not lines[i].lstrip().startswith("#")]
+        if active or keyed:
+            i = (active or keyed)[0]
             lines[i] = line
-            path.write_text("\n".join(lines) + "\n")
-            return f"set mount in {path} (line {i + 1})"
-    path.write_text("\n".join(lines[:top] + [line] + lines[top:]) + "\n")
-    return f"added mount to {path}"
+            done = f"set mount in {path} (line {i + 1})"
+        else:
+            lines[top:top] = [line]
+            done = f"added mount to {path}"
+        text = "\n".join(lines) + "\n"
+    try:
+        import tomllib
+    except ImportError:  # Python 3.10
+        try:
+            import tomli as tomllib
+        except ImportError:  # no reader: serve's own checks the file when it starts
+            tomllib = None
+    if tomllib is not None:
+        try:
+            tomllib.loads(text)
+        except tomllib.TOMLDecodeError as err:
+            raise UsageError(f"{path} would not be valid TOML with the new mount line ({err}); left as it was") \
+                from None
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    except OSError as err:
+        tmp.unlink(missing_ok=True)
+        raise UsageError(f"cannot write {path}: {err.strerror or err}") from None
+    return done

@@ -133,9 +133,14 @@ class FootprintTable:
     footprint: Footprint
     resolution: float
     pad: int  # the largest offset, in cells: a grid padded by this many cells holds every footprint
-    offsets: np.ndarray  # (bins * _SUB * _SUB, M, 2) int64 (d_row, d_col); short lists padded with (0, 0)
-    # the offsets as flat indices into a padded grid of a given width (columns), made on first use per width
-    _flat: dict = field(default_factory=dict, compare=False, repr=False)
+    offsets: np.ndarray  # (bins * _SUB * _SUB, M, 2) int64 (d_row, d_col); short lists padded with their first offset
+    # the offsets as flat indices into a padded grid of a given width (columns), made on first use per width;
+    # every table its own (not shared by dataclasses.replace), and the offsets read-only, so it cannot go stale
+    _flat: dict = field(init=False, compare=False, repr=False)
+
+    def __post_init__(self) -> None:
+        self.offsets.setflags(write=False)
+        object.__setattr__(self, "_flat", {})
 
     def index(self, points: np.ndarray, heading: np.ndarray, grid: GridSpec) -> tuple[np.ndarray, np.ndarray,
                                                                                      np.ndarray]:

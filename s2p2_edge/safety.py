@@ -707,6 +707,9 @@ class GuardedPlanner:
         fallback's, then the longer of their safe prefixes (bench's pipelined run calls it with a costmap built
         on another thread)."""
         timings = {} if timings is None else timings
+        if not costmap.seen.any():  # the blind zone is assumed free only beside ground the camera sees
+            return GuardedPlan(None, f"{NO_GROUND}: no ground seen free in this frame (or remembered); the blind "
+                                     "zone ahead is not assumed free without it", timings, mount)
         with _Stage(timings, "safety_check"):
             smooth = simplified(path)
             if smooth is not None and _check(costmap, smooth.points)[0]:
@@ -756,6 +759,9 @@ class GuardedPlanner:
             return options[0]
         return min(options, key=lambda p: math.hypot(p.path.points[-1, 0] - goal.x, p.path.points[-1, 1] - goal.y))
 
+
+#: The reason's start when a frame shows no ground at all (a blinded or failing depth stream): no path.
+NO_GROUND = "the camera sees no ground"
 
 #: A planner's path is published straightened within this distance (metres) where that passes the check.
 SIMPLIFY_M = 0.04

@@ -17,8 +17,10 @@ import numpy as np
 import pytest
 
 from s2p2_edge.calibration import MountTracker, TrackerConfig, calibrate, write_mount
-from s2p2_edge.geometry import GeometryError
-from s2p2_edge.planner import frame_mounting, processing_frame
+from s2p2_edge.errors import UsageError
+from s2p2_edge.geometry import GeometryError, Pose2D
+from s2p2_edge.planner import ClassicalPlanner, frame_mounting, processing_frame
+from s2p2_edge.safety import GuardedPlanner
 from s2p2_edge.sources import SourceOptions, make_source, read_frames
 
 REPO = Path(__file__).resolve().parents[1]
@@ -74,6 +76,7 @@ def test_frames_of_other_mountings_are_planned_with_their_own_ground(real):
     for i in range(30):
         assert close(tracker.mounting(real[i % 3]), own[i % 3])
     assert tracker.misfits >= 10
+    assert tracker.replaced == 0  # two other mountings taking turns never agree three frames in a row
 
 
 def test_a_hidden_synthetic_mounting_is_tracked_and_a_new_one_is_taken(two_scenes):
@@ -93,17 +96,37 @@ def test_a_hidden_synthetic_mounting_is_tracked_and_a_new_one_is_taken(two_scene
     assert tracker.misfits <= 12
 
 
-def test_frames_without_ground_keep_the_estimate_and_nothing_is_invented_before_a_fit(two_scenes):
+def test_a_frame_without_depth_has_no_mounting_and_one_facing_a_wall_keeps_the_estimate(two_scenes):
     frames, _ = two_scenes
     blank = replace(frames[0], depth=np.zeros_like(frames[0].depth))
     broken = replace(frames[0], depth=np.full_like(frames[0].depth, np.nan))
+    wall = replace(frames[0], depth=np.full_like(frames[0].depth, 1.5))  # a wall filling the view, 1.5 m ahead
     tracker = MountTracker(background=False)
     with pytest.raises(GeometryError):
         tracker.mounting(blank)  # no estimate yet, no ground: no mounting
     estimate = tracker.mounting(frames[0])
-    for frame in (blank, broken):
-        assert tracker.mounting(frame) == estimate
-    assert tracker.kept == 2
+    for frame in (blank, broken):  # a blinded or failing depth stream: no mounting to plan with, said so
+        with pytest.raises(GeometryError, match="sees no ground"):
+            tracker.mounting(frame)
+    assert tracker.blind == 2
+    assert tracker.mounting(wall) == estimate  # depth, but no ground: the fixed camera's mounting stays
+    assert tracker.kept == 1 and tracker.extrinsics == estimate
+
+
+def test_no_path_for_a_frame_without_depth_with_or_without_a_fixed_mounting(two_scenes):
+    """A blank depth frame once gave a valid fallback path into the blind zone (0.45 m ahead, nothing seen):
+    now it gives none, whether the mounting is tracked or fixed."""
+    frames, truth = two_scenes
+    blank = replace(frames[1], depth=np.zeros_like(frames[1].depth))
+    tracked = GuardedPlanner(ClassicalPlanner("astar"), ClassicalPlanner("astar"), overlap=False,
+                             mounts=MountTracker(background=False))
+    fixed = GuardedPlanner(ClassicalPlanner("astar", extrinsics=truth[0]), ClassicalPlanner("astar"), overlap=False)
+    for guard in (tracked, fixed):
+        assert guard.plan(frames[0], Pose2D(3.0, 0.0, 0.0)).valid  # a frame with ground plans
+        plan = guard.plan(blank, Pose2D(3.0, 0.0, 0.0))
+        assert not plan.valid and plan.path is None
+        assert "sees no ground" in plan.reason
+        guard.close()
 
 
 def test_refits_on_the_worker_thread_refine_the_estimate(two_scenes):
@@ -114,7 +137,7 @@ def test_refits_on_the_worker_thread_refine_the_estimate(two_scenes):
     try:
         for frame in frames[:20]:
             assert close(tracker.mounting(frame), full_fit(frame), math.radians(0.75))
-        assert tracker.refits >= 5
+        assert tracker.refits >= 5 and tracker.refined >= 1  # results taken from the worker and blended in
     finally:
         tracker.close()
 
@@ -152,6 +175,15 @@ def test_calibrate_refuses_to_write_frames_of_different_mountings(tmp_path, gmrp
 
 
 def test_write_mount_replaces_the_line_or_adds_one_before_any_table(tmp_path):
+    path = tmp_path / "both.toml"  # a commented example above the line in force: the one in force is replaced
+    path.write_text('# mount = "0.52,10.0"\nmount = "0.60,12.0"\n')
+    assert "line 2" in write_mount(path, "0.5,9,0")
+    assert tomllib.loads(path.read_text()) == {"mount": "0.5,9,0"}
+    broken = tmp_path / "broken.toml"
+    broken.write_text('model = "unterminated\n')
+    with pytest.raises(UsageError, match="would not be valid TOML"):
+        write_mount(broken, "0.5,9,0")
+    assert broken.read_text() == 'model = "unterminated\n'  # left as it was
     path = tmp_path / "a.toml"
     path.write_text('model = "m.onnx"\n# mount = "0.5,10"\ncamera = "realsense"\n')
     assert "line 2" in write_mount(path, "0.510,9.00,0.10")

@@ -153,3 +153,25 @@ def test_a_planners_wiggles_are_straightened_before_the_check():
     kept = simplified(bent)
     assert kept is not None and np.array_equal(kept.nodes[-1], bent.nodes[-1])
     assert abs(kept.nodes[-1, 1] - 0.65) < 1e-9 and kept.nodes[np.abs(kept.nodes[:, 0] - 1.0).argmin(), 1] < 0.01
+
+
+def test_the_flat_gather_reads_exactly_the_cells_of_the_two_dimensional_one():
+    """FootprintTable._cells gathers by flat index (for speed); it must read the very cells the 2-D indexing
+    of the padded mask reads, for poses anywhere on the grid, edges included."""
+    from s2p2_edge.footprint import footprint_table
+
+    rng = np.random.default_rng(0)
+    grid = GridSpec(x_min=-1.0, y_min=-5.0, rows=220, cols=200, resolution=0.05)
+    for footprint in (Footprint(), Footprint(1.2, 0.7, 0.1)):
+        table = footprint_table(footprint, grid.resolution)
+        mask = rng.random((grid.rows + 2 * table.pad, grid.cols + 2 * table.pad)) < 0.5
+        points = np.stack([rng.uniform(grid.x_min, grid.x_max - 1e-9, 4000),
+                           rng.uniform(grid.y_min, grid.y_max - 1e-9, 4000)], axis=1)
+        points[:4] = [[grid.x_min, grid.y_min], [grid.x_max - 1e-9, grid.y_max - 1e-9],
+                      [grid.x_min, grid.y_max - 1e-9], [grid.x_max - 1e-9, grid.y_min]]
+        heading = rng.uniform(-np.pi, np.pi, len(points))
+        rows, cols, idx = table.index(points, heading, grid)
+        off = table.offsets[idx]
+        two_d = mask[rows[:, None] + off[..., 0] + table.pad, cols[:, None] + off[..., 1] + table.pad]
+        assert np.array_equal(table._cells(mask, points, heading, grid), two_d)
+        assert np.array_equal(table._cells(np.asfortranarray(mask), points, heading, grid), two_d)
