@@ -30,8 +30,8 @@ import numpy as np
 
 from .errors import UsageError
 from .frame import Frame
-from .geometry import (Extrinsics, GeometryError, GroundPlane, fit_ground_plane, ground_normal_from_extrinsics, pixels_to_points,
-                       valid_depth)
+from .geometry import (Extrinsics, GeometryError, GroundPlane, fit_ground_plane, ground_normal_from_extrinsics,
+                       pixels_to_points, valid_depth)
 from .planner import frame_mounting, processing_frame
 
 log = logging.getLogger(__name__)
@@ -97,10 +97,10 @@ class MountTracker:
     depth shows too little ground for its own fit (a wall close ahead) the estimate is kept: a camera fixed
     to a chair does not move, and the safety check still tests what the frame shows. It raises
     :class:`GeometryError` before a first fit succeeds and for a frame with almost no depth in its lower
-    half (``min_depth_share``: a blinded or disconnected depth stream has no mounting to plan with). With ``background`` (serve's and bench's way) the refits that
-    refine the estimate run on a worker thread and their result is taken on a later frame. One planning
-    loop calls ``mounting``: it is not shared between threads (the worker only fits points handed to
-    it). ``close()`` stops the worker.
+    half (``min_depth_share``: a blinded or disconnected depth stream has no mounting to plan with). With
+    ``background`` (serve's and bench's way) the refits that refine the estimate run on a worker thread and
+    their result is taken on a later frame. One planning loop calls ``mounting``: it is not shared between
+    threads (the worker only fits points handed to it). ``close()`` stops the worker.
     """
 
     def __init__(self, config: TrackerConfig = TrackerConfig(), seed: int = 0, background: bool = True) -> None:
@@ -108,7 +108,7 @@ class MountTracker:
         self._rng = np.random.default_rng(seed)
         self._plane: GroundPlane | None = None
         self._since_fit = 0
-        self._misfits: list[GroundPlane] = []  # the own grounds of the frames in a row that the estimate did not fit
+        self._misfits: list[GroundPlane] = []  # own grounds of the frames in a row the estimate did not fit
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mount") if background else None
         self._pending: Future | None = None
         self.frames = 0  # frames without their own mounting
@@ -177,7 +177,8 @@ class MountTracker:
 
     def _close(self, a: GroundPlane, b: GroundPlane) -> bool:
         cfg = self.config
-        return _tilt(a.normal, b.normal) <= math.radians(cfg.max_tilt_deg) and abs(a.height - b.height) <= cfg.max_offset_m
+        return (_tilt(a.normal, b.normal) <= math.radians(cfg.max_tilt_deg)
+                and abs(a.height - b.height) <= cfg.max_offset_m)
 
     def _own_ground(self, frame: Frame) -> Extrinsics:
         """The mounting of a frame that the estimate does not fit: its own ground, else the estimate."""
@@ -289,7 +290,8 @@ def write_mount(path, mount_text: str) -> str:
     else:
         # serve's keys are top-level: only the lines before the first [table] are its own
         top = next((i for i, t in enumerate(lines) if t.strip().startswith("[")), len(lines))
-        keyed = [i for i, t in enumerate(lines[:top]) if "=" in t and t.lstrip("# ").split("=", 1)[0].strip() == "mount"]
+        keyed = [i for i, t in enumerate(lines[:top])
+                 if "=" in t and t.lstrip("# ").split("=", 1)[0].strip() == "mount"]
         active = [i for i in keyed if not lines[i].lstrip().startswith("#")]
         if active or keyed:
             i = (active or keyed)[0]
