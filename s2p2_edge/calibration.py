@@ -129,6 +129,15 @@ class MountTracker:
             self._pool.shutdown(wait=True)
             self._pool = None
 
+    def stats(self) -> dict:
+        """The estimate (height m, pitch and roll degrees; None before the first fit) and the counters, for a
+        status message (a snapshot: take it on the planning thread)."""
+        e = self.extrinsics
+        return {"estimate": None if e is None else [round(e.height, 4), round(math.degrees(e.pitch), 2),
+                                                     round(math.degrees(e.roll), 2)],
+                "frames": self.frames, "misfits": self.misfits, "kept": self.kept, "no_depth": self.blind,
+                "replaced": self.replaced, "refined": self.refined}
+
     def mounting(self, frame: Frame) -> Extrinsics:
         if frame.extrinsics is not None:
             return frame.extrinsics

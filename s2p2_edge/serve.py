@@ -194,6 +194,7 @@ class Server:
         self._route: Route | None = None
         self._route_job: tuple[Pose2D, threading.Thread] | None = None  # the goal being planned for
         self._route_status: dict | None = None
+        self._mounting: dict | None = None  # the mounting tracker's stats (None with --mount)
         self._odom: tuple[PoseMessage, float] | None = None  # the latest pose and its arrival (monotonic s)
         self.navigator = Navigator(config.route_map, GlobalPlanner(config.global_planner), config.range_m,
                                    config.reach_m, config.reach_m, max_distance_m=config.max_world_goal_m)
@@ -443,6 +444,11 @@ class Server:
                                   goal=tuple(map(float, goal)), valid=False, reason=reason,
                                   model=self.planner.name))
 
+    def _fixed_mount(self) -> dict:
+        e = self.config.mount
+        return {"estimate": None if e is None else [round(e.height, 4), round(math.degrees(e.pitch), 2),
+                                                     round(math.degrees(e.roll), 2)]}
+
     def _status_now(self, note: str | None = None) -> None:
         summary = self.profiler.summary()
         e2e = summary.get("end_to_end", {})
@@ -451,7 +457,9 @@ class Server:
             status = {"state": self.state, "note": note or "", "reason": self.last_reason,
                       "published": self.published, "dropped_frames": self.dropped,
                       "rejected": dict(self.rejected), "rejected_total": sum(self.rejected.values()),
-                      "failure": self.failure}
+                      "failure": self.failure,
+                      "mounting": {"source": "fixed", **self._fixed_mount()} if self.config.mount is not None
+                      else {"source": "tracked", **(self._mounting or {"estimate": None, "frames": 0})}}
             route = self._route_status
         deadline = self.deadline_s
         status.update({
@@ -542,6 +550,10 @@ class Server:
             self._set_state("no goal")
             return
         plan = self.guard.plan(frame, goal, self._fresh_odometry())
+        if self.guard.mounts is not None:
+            mounting = self.guard.mounts.stats()  # taken here, on the planning thread; read by the watchdog's status
+            with self._lock:
+                self._mounting = mounting
         for stage, seconds in plan.timings.items():
             timer.add(stage, seconds)
         path, reason = plan.path, plan.reason

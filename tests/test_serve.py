@@ -218,3 +218,24 @@ def test_latency_starts_at_capture_on_the_host_clock_else_at_reading():
     assert latency_origin(now - 20_000_000, now) == now - 20_000_000  # a live frame, 20 ms old
     assert latency_origin(now - 3600 * 10**9, now) == now  # a recording made an hour ago
     assert latency_origin(now + 10**9, now) == now  # a clock ahead of ours
+
+
+def test_status_says_which_mounting_serve_plans_with(controller, gmrpd):
+    """Real D415 frames carry no mounting: serve fits the first frame's ground and tracks it, and says so on
+    status; with --mount it says the fixed one."""
+    proc = serve(controller.port, "--camera", f"dir:{gmrpd}", "--frames", 3, "--goal", "3,0,0", "--deadline", "2")
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, err
+    assert controller.wait_for(lambda: any(s.get("mounting", {}).get("frames", 0) >= 3 for s in controller.status), 10)
+    mounting = [s["mounting"] for s in controller.status if s.get("mounting", {}).get("frames", 0) >= 3][-1]
+    assert mounting["source"] == "tracked" and mounting["no_depth"] == 0
+    height, pitch, roll = mounting["estimate"]
+    assert 0.45 < height < 0.6 and 3.0 < pitch < 16.0 and abs(roll) < 3.0  # the D415 on the wheelchair
+    assert mounting["misfits"] >= 1  # the three frames are three mountings: the others get their own ground
+    controller.status.clear()
+    proc = serve(controller.port, "--camera", f"dir:{gmrpd}", "--frames", 1, "--goal", "3,0,0", "--deadline", "2",
+                 "--mount", "0.52,10")
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, err
+    assert controller.wait_for(lambda: any("mounting" in s for s in controller.status), 10)
+    assert controller.status[-1]["mounting"] == {"source": "fixed", "estimate": [0.52, 10.0, 0.0]}
