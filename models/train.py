@@ -325,9 +325,9 @@ def learning_rate(cfg: TrainConfig, step: int, total_steps: int) -> float:
     return rate
 
 
-#: Fields a fine-tune may change from its ``--init`` checkpoint: the layers they shape start new,
-#: every other weight is loaded.
-RESHAPING_FIELDS = ("visual_pool", "modes")
+#: Fields a fine-tune may change from its ``--init`` checkpoint, with the parameters (name prefixes) they shape:
+#: those start new, every other weight is loaded.
+RESHAPING_FIELDS = {"visual_pool": ("visual.",), "modes": ("mode_vectors", "mode_score.")}
 
 
 def load_weights(model, path: str | Path, model_config: ModelConfig, device="cpu") -> dict:
@@ -353,7 +353,8 @@ def load_weights(model, path: str | Path, model_config: ModelConfig, device="cpu
         model.load_state_dict(weights)
         return state
     own = model.state_dict()
-    kept = {k: v for k, v in weights.items() if k in own and own[k].shape == v.shape}
+    fresh = tuple(prefix for name in reshaped for prefix in RESHAPING_FIELDS[name])
+    kept = {k: v for k, v in weights.items() if k in own and own[k].shape == v.shape and not k.startswith(fresh)}
     model.load_state_dict(kept, strict=False)
     state["fresh_layers"] = sorted(set(own) - set(kept))
     return state
