@@ -34,7 +34,9 @@ def test_twenty_thousand_real_frames_with_flat_memory(tmp_path, gmrpd):
     made = subprocess.run([sys.executable, "-m", "s2p2_edge", "record", "--camera", f"dir:{gmrpd}", "--out",
                            str(recording)], cwd=REPO, capture_output=True, text=True, timeout=300)
     assert made.returncode == 0, made.stderr
-    flat_memory(tmp_path, ["--camera", f"file:{recording}", "--loop"])
+    # a generous deadline: every frame is planned even when the machine is busy (memory is the subject here; a
+    # frame older than the deadline is published invalid without being planned, by design)
+    flat_memory(tmp_path, ["--camera", f"file:{recording}", "--loop", "--deadline", "2"])
 
 
 def flat_memory(tmp_path, camera: list[str], frames: int = 20000) -> None:
@@ -53,8 +55,8 @@ def flat_memory(tmp_path, camera: list[str], frames: int = 20000) -> None:
         if proc.poll() is None:
             proc.kill()
     assert proc.wait(timeout=30) == 0, proc.stderr.read()[-2000:]
-    assert sum(1 for _ in open(profile)) == frames
     (tmp_path / "rss.txt").write_text("\n".join(f"{d} {mb:.1f}" for d, mb in samples))
+    assert sum(1 for _ in open(profile)) == frames
     warm = np.array([(done, mb) for done, mb in samples if done >= frames // 4])
     assert len(warm) >= 10
     # After warm-up the memory may swing with the scenes the synthetic world builds (tens of MB), but it
