@@ -357,8 +357,7 @@ def _measure(planner: PathPlanner, guard: GuardedPlanner, config: BenchConfig, s
             bare_ms = (bare_prof.values("inference") * 1e3).round(4).tolist()
             ratio = stages["end_to_end"]["p50_ms"] / bare["p50_ms"]
             ideal = 1e3 / bare["p50_ms"]
-    floor_ms = max(v for v in (bare["p50_ms"] if bare else None, safety_ms) if v is not None) \
-        if (bare or safety_ms) else None
+    floor_ms = max((v for v in (bare["p50_ms"] if bare else None, safety_ms) if v), default=None)
     floor_ratio = stages["end_to_end"]["p50_ms"] / floor_ms if floor_ms else None
     piped = pipelined(guard, frames, config, stream)
     piped["ideal_fps"] = ideal  # 1 / bare inference p50: what perfect overlap would reach

@@ -132,10 +132,7 @@ class MountTracker:
     def stats(self) -> dict:
         """The estimate (height m, pitch and roll degrees; None before the first fit) and the counters, for a
         status message (a snapshot: take it on the planning thread)."""
-        e = self.extrinsics
-        return {"estimate": None if e is None else [round(e.height, 4), round(math.degrees(e.pitch), 2),
-                                                     round(math.degrees(e.roll), 2)],
-                "frames": self.frames, "misfits": self.misfits, "kept": self.kept, "no_depth": self.blind,
+        return {"estimate": mount_values(self.extrinsics), "frames": self.frames, "misfits": self.misfits, "kept": self.kept, "no_depth": self.blind,
                 "replaced": self.replaced, "refined": self.refined}
 
     def mounting(self, frame: Frame) -> Extrinsics:
@@ -232,6 +229,12 @@ class MountTracker:
         self.refined += 1
 
 
+#: A spread above these says the frames do not share one mounting (a fixed camera's fits agree to a few mm and
+#: a few tenths of a degree): ``calibrate --write`` then writes nothing.
+SPREAD_M = 0.02
+SPREAD_DEG = 1.0
+
+
 @dataclass(frozen=True)
 class Calibration:
     """The mounting from many frames: medians, their spread (standard deviations) and how many frames fitted."""
@@ -242,6 +245,10 @@ class Calibration:
     roll_sd: float
     frames: int
     failed: int
+
+    def consistent(self) -> bool:
+        """Whether the frames shared one mounting: spreads within :data:`SPREAD_M` and :data:`SPREAD_DEG`."""
+        return self.height_sd_m <= SPREAD_M and max(self.pitch_sd, self.roll_sd) <= math.radians(SPREAD_DEG)
 
     def mount_text(self) -> str:
         """``HEIGHT,PITCH,ROLL`` in metres and degrees, as ``--mount`` and serve's TOML take it."""
@@ -258,7 +265,7 @@ def calibrate(frames, max_frames: int | None = None, progress=None) -> Calibrati
         if max_frames is not None and i >= max_frames:
             break
         try:
-            e = frame_mounting(processing_frame(frame), None) if frame.extrinsics is None else frame.extrinsics
+            e = frame_mounting(processing_frame(frame))  # the source's own, else the frame's ground
         except GeometryError as err:
             failed += 1
             log.info("frame %d: no ground to fit (%s)", frame.seq, err)
@@ -274,6 +281,13 @@ def calibrate(frames, max_frames: int | None = None, progress=None) -> Calibrati
     sd = values.std(axis=0)
     return Calibration(Extrinsics(height=float(med[0]), pitch=float(med[1]), roll=float(med[2])),
                        float(sd[0]), float(sd[1]), float(sd[2]), len(fits), failed)
+
+
+def mount_values(e: Extrinsics | None) -> list[float] | None:
+    """``[height m, pitch deg, roll deg]`` as status messages carry a mounting (None for none)."""
+    if e is None:
+        return None
+    return [round(e.height, 4), round(math.degrees(e.pitch), 2), round(math.degrees(e.roll), 2)]
 
 
 def format_mount(e: Extrinsics) -> str:

@@ -68,7 +68,7 @@ from .engine import EngineConfig
 from .nav.global_planner import GlobalPlanner
 from .nav.maps import OccupancyMap
 from .nav.navigator import Navigator, Route, RouteError
-from .calibration import MountTracker
+from .calibration import MountTracker, mount_values
 from .planner import ClassicalPlanner, make_path_planner
 from .profiling import FrameProfiler, FrameTimer
 from .ppg.build import CostmapConfig
@@ -444,11 +444,6 @@ class Server:
                                   goal=tuple(map(float, goal)), valid=False, reason=reason,
                                   model=self.planner.name))
 
-    def _fixed_mount(self) -> dict:
-        e = self.config.mount
-        return {"estimate": None if e is None else [round(e.height, 4), round(math.degrees(e.pitch), 2),
-                                                     round(math.degrees(e.roll), 2)]}
-
     def _status_now(self, note: str | None = None) -> None:
         summary = self.profiler.summary()
         e2e = summary.get("end_to_end", {})
@@ -458,7 +453,8 @@ class Server:
                       "published": self.published, "dropped_frames": self.dropped,
                       "rejected": dict(self.rejected), "rejected_total": sum(self.rejected.values()),
                       "failure": self.failure,
-                      "mounting": {"source": "fixed", **self._fixed_mount()} if self.config.mount is not None
+                      "mounting": {"source": "fixed", "estimate": mount_values(self.config.mount)}
+                      if self.config.mount is not None
                       else {"source": "tracked", **(self._mounting or {"estimate": None, "frames": 0})}}
             route = self._route_status
         deadline = self.deadline_s

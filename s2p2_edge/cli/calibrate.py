@@ -5,18 +5,12 @@ from __future__ import annotations
 import math
 import sys
 
-from ..calibration import calibrate, format_mount, write_mount
+from ..calibration import SPREAD_DEG, SPREAD_M, calibrate, format_mount, write_mount
 from ..geometry import GeometryError
 from ..errors import UsageError
 from ..progress import Progress
 from ..sources import read_frames
 from .common import add_source_arguments, check_output_file, source_from_args
-
-
-#: A spread above these says the frames do not share one mounting (a fixed camera's fits agree to a few mm
-#: and a few tenths of a degree); --write then writes nothing.
-SPREAD_M = 0.02
-SPREAD_DEG = 1.0
 
 
 def add_parser(sub):
@@ -36,8 +30,7 @@ def run(args) -> int:
     check_output_file(args.write, "--write")
     with source_from_args(args) as source:
         info = source.info()
-        total = min(n for n in (args.frames, info.frames) if n is not None) \
-            if (args.frames, info.frames) != (None, None) else None
+        total = min((n for n in (args.frames, info.frames) if n is not None), default=None)
         with Progress("calibrate", total) as progress:
             try:
                 result = calibrate(read_frames(source, args.frames), progress=progress)
@@ -49,7 +42,7 @@ def run(args) -> int:
           f"{math.degrees(result.pitch_sd):.2f} deg, roll {math.degrees(result.roll_sd):.2f} deg")
     if result.frames < 10:
         print(f"note: {result.frames} frames; 30 or more give a steadier median")
-    spread = result.height_sd_m > SPREAD_M or max(result.pitch_sd, result.roll_sd) > math.radians(SPREAD_DEG)
+    spread = not result.consistent()
     if spread:
         print(f"warning: a spread above {100 * SPREAD_M:.0f} cm or {SPREAD_DEG:g} deg: these frames do not share one "
               "mounting, or some show little flat ground; check the camera and calibrate again before using this")
