@@ -370,3 +370,32 @@ def test_sigint_at_any_moment_is_one_line_and_130(delay, sigint_default, control
     lines = [line for line in err.splitlines() if line.strip() and "Warning" not in line]
     assert proc.returncode == 130, (proc.returncode, err[-3000:])
     assert lines[-1:] == ["s2p2-edge serve: interrupted"], err[-3000:]
+
+
+# A Ctrl-C that lands while Python runs a weakref callback (importlib's module-lock cleanup, as CI once hit
+# at 0.1 s) cannot propagate: Python prints it as "Exception ignored ... Traceback" and goes on. The command
+# line drops that print and still ends with one line and 130, because the interrupt is remembered.
+_INTERRUPT_IN_A_CALLBACK = """
+import argparse, sys, types, weakref
+from s2p2_edge import cli
+
+def run(args):
+    class Thing: pass
+    thing = Thing()
+    ref = weakref.ref(thing, lambda _: cli._on_sigint(2, None))  # the signal arrives inside the callback
+    del thing
+    cli.raise_if_interrupted()
+    return 0
+
+command = types.SimpleNamespace(add_parser=lambda sub: sub.add_parser("serve"), run=run)
+cli.COMMANDS = (command,)
+sys.exit(cli.main(["serve"]))
+"""
+
+
+def test_an_interrupt_inside_a_weakref_callback_is_one_line_and_130():
+    proc = subprocess.run([sys.executable, "-c", _INTERRUPT_IN_A_CALLBACK], capture_output=True, text=True,
+                          timeout=60)
+    assert "Traceback" not in proc.stderr and "Exception ignored" not in proc.stderr, proc.stderr
+    assert proc.returncode == 130, (proc.returncode, proc.stderr)
+    assert proc.stderr.splitlines() == ["s2p2-edge serve: interrupted"]

@@ -69,6 +69,18 @@ def _on_sigint(signum, frame):
     raise KeyboardInterrupt
 
 
+def _unraisable(previous):
+    """A ``sys.unraisablehook`` that drops the KeyboardInterrupt our handler raised where Python cannot
+    propagate it (a weakref callback, e.g. importlib's module-lock cleanup, or a ``__del__``): Python would
+    print it as "Exception ignored ... Traceback". The interrupt is not lost: ``_state`` remembers it and
+    :func:`raise_if_interrupted` (or main()'s checks) act on it. Anything else goes to ``previous``."""
+    def hook(unraisable):
+        if isinstance(unraisable.exc_value, KeyboardInterrupt) and _state["sigint"]:
+            return
+        previous(unraisable)
+    return hook
+
+
 def raise_if_interrupted() -> None:
     """KeyboardInterrupt if a SIGINT arrived since main() started (in case the first one was swallowed)."""
     if _state["sigint"]:
@@ -114,9 +126,11 @@ def main(argv: list[str] | None = None) -> int:
         logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     previous = signal.getsignal(signal.SIGINT)
     ours = threading.current_thread() is threading.main_thread() and previous is signal.default_int_handler
+    previous_unraisable = sys.unraisablehook
     if ours:
         _state["sigint"] = False
         signal.signal(signal.SIGINT, _on_sigint)
+        sys.unraisablehook = _unraisable(previous_unraisable)
     try:
         try:
             args = build_parser().parse_args(argv)
@@ -140,5 +154,7 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         if program:  # Ctrl-C during shutdown must not print a traceback
             _exit_on_sigint(prog, report=True)
-        elif ours and signal.getsignal(signal.SIGINT) is _on_sigint:
-            signal.signal(signal.SIGINT, previous)  # a caller in Python gets its own handling back
+        elif ours:  # a caller in Python gets its own handling back
+            sys.unraisablehook = previous_unraisable
+            if signal.getsignal(signal.SIGINT) is _on_sigint:
+                signal.signal(signal.SIGINT, previous)
