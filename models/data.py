@@ -56,7 +56,8 @@ class PPGDataset(Dataset):
         return weights
 
     def frame_tensors(self, index: int) -> dict:
-        """The network inputs and loss tensors of one stored frame (rgb, depth, inv_depth, valid, P)."""
+        """The network inputs and loss tensors of one stored frame (rgb, depth, inv_depth, valid, P, and the
+        clearance map of the costmap its labels were planned on with its grid: x_min, y_min, resolution)."""
         return self._frame_tensors(index)
 
     def _frame_tensors(self, index: int) -> dict:
@@ -71,6 +72,9 @@ class PPGDataset(Dataset):
             "inv_depth": torch.from_numpy(inv),
             "valid": torch.from_numpy(valid),
             "P": torch.from_numpy(projection_matrix(f.intrinsics, f.extrinsics).astype(np.float32)),
+            "clearance": torch.from_numpy(f.costmap.clearance()[None]),
+            "grid": torch.tensor([f.costmap.grid.x_min, f.costmap.grid.y_min, f.costmap.grid.resolution],
+                                 dtype=torch.float32),
         }
         self._cache[index] = tensors
         if len(self._cache) > self._cache_size:

@@ -181,6 +181,52 @@ def node_l2_loss(nodes: torch.Tensor, target_nodes: torch.Tensor) -> torch.Tenso
     return torch.sqrt((nodes - target_nodes).square().sum(dim=-1) + 1e-12).mean()
 
 
+#: Points sampled on each segment of a path (start -> node 1 -> ... -> node N) by :func:`path_clearance_loss`.
+CLEARANCE_SAMPLES = 4
+
+
+def sample_path(nodes: torch.Tensor, per_segment: int = CLEARANCE_SAMPLES) -> torch.Tensor:
+    """(B, N, 2) nodes -> (B, N * per_segment, 2) points along the polyline from the start (0, 0) through them,
+    ``per_segment`` evenly spaced on each segment, its far end included."""
+    start = torch.zeros_like(nodes[:, :1])
+    a, b = torch.cat([start, nodes[:, :-1]], dim=1), nodes
+    t = torch.arange(1, per_segment + 1, dtype=nodes.dtype, device=nodes.device) / per_segment
+    pts = a[:, :, None] + (b - a)[:, :, None] * t[None, None, :, None]          # (B, N, S, 2)
+    return pts.reshape(nodes.shape[0], -1, 2)
+
+
+def sample_clearance(points: torch.Tensor, clearance: torch.Tensor, grid: torch.Tensor) -> torch.Tensor:
+    """The clearance map (B, 1, rows, cols) (metres, :meth:`s2p2_edge.ppg.costmap.Costmap.clearance`) at
+    (B, M, 2) projected-body points, bilinear between cell centres, the border value off the grid. ``grid`` (B, 3)
+    is each map's (x_min, y_min, resolution); rows run along x, columns along y."""
+    rows, cols = clearance.shape[-2:]
+    x_min, y_min, res = (grid[:, i].to(points.dtype)[:, None] for i in range(3))
+    r = (points[..., 0] - x_min) / res - 0.5       # fractional row of the point (cell centres at integers)
+    c = (points[..., 1] - y_min) / res - 0.5
+    where = torch.stack([2.0 * c / max(cols - 1, 1) - 1.0, 2.0 * r / max(rows - 1, 1) - 1.0], dim=-1)
+    return F.grid_sample(clearance.to(points.dtype), where.unsqueeze(1), mode="bilinear", padding_mode="border",
+                         align_corners=True)[:, 0, 0]
+
+
+def path_clearance_loss(nodes: torch.Tensor, target_nodes: torch.Tensor, clearance: torch.Tensor,
+                        grid: torch.Tensor, margin_m: float) -> torch.Tensor:
+    """L_IC per sample: how much less clear of the labelled costmap's obstacles the path runs than its label.
+
+    Both paths are sampled alike (:func:`sample_path`); at each point the predicted path pays
+    ``relu(min(margin_m, label's clearance) - its clearance)`` metres, averaged over the points. A path at
+    least as clear as its label, or ``margin_m`` clear, pays nothing; one through an obstacle pays its depth
+    in it, and the gradient pushes it out along the clearance's slope. The label's own clearance caps the
+    demand, so the term never asks for more than the teacher achieved (a start beside an obstacle, a door).
+
+    Args:
+        nodes, target_nodes: (B, N, 2) predicted and label nodes, metres; clearance (B, 1, rows, cols) and
+        grid (B, 3) as :func:`sample_clearance`.
+    """
+    pred = sample_clearance(sample_path(nodes), clearance, grid)
+    label = sample_clearance(sample_path(target_nodes), clearance, grid)
+    return F.relu(torch.clamp(label, max=margin_m) - pred).mean(dim=1)
+
+
 def e3rs_loss(logits: torch.Tensor, target: torch.Tensor, inv_depth: torch.Tensor, valid: torch.Tensor,
               lambda_er: float = LAMBDA_ER) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """L_E = L_EP + lambda_ER L_ER; L_ER weighted by the softmax path probability, batch mean."""
@@ -191,11 +237,19 @@ def e3rs_loss(logits: torch.Tensor, target: torch.Tensor, inv_depth: torch.Tenso
 
 
 def i3rs_loss(nodes: torch.Tensor, target_nodes: torch.Tensor, inv_depth: torch.Tensor, valid: torch.Tensor,
-              P: torch.Tensor, lambda_ir: float = LAMBDA_IR) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-    """L_I = L_IP + lambda_IR L_IR (L_IR a batch mean)."""
+              P: torch.Tensor, lambda_ir: float = LAMBDA_IR, clearance: dict | None = None
+              ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """L_I = L_IP + lambda_IR L_IR (L_IR a batch mean), plus lambda_IC L_IC when ``clearance`` is given: a dict
+    with the batch's ``clearance`` and ``grid`` tensors, ``weight`` (lambda_IC) and ``margin_m``
+    (:func:`path_clearance_loss`; not the paper's, see docs/training.md)."""
     ip = node_l2_loss(nodes, target_nodes)
     ir = node_plane_loss(nodes, inv_depth, valid, P).mean()
-    return ip + lambda_ir * ir, {"ip": ip, "ir": ir}
+    total, terms = ip + lambda_ir * ir, {"ip": ip, "ir": ir}
+    if clearance is not None:
+        ic = path_clearance_loss(nodes, target_nodes, clearance["clearance"], clearance["grid"],
+                                 clearance["margin_m"]).mean()
+        total, terms["ic"] = total + clearance["weight"] * ic, ic
+    return total, terms
 
 
 #: Weight of every mode but the winner in :func:`i3rs_modes_loss`'s path term, shared among them: enough to

@@ -65,6 +65,8 @@ class TrainConfig:
     seed: int = 0
     lambda_er: float = 0.10  # the paper's
     lambda_ir: float = 0.15  # the paper's
+    lambda_ic: float = 0.0  # I3RS: weight of the clearance term (models.losses.path_clearance_loss; 0 = the paper's loss)
+    clearance_margin_m: float = 0.2  # ... which asks for this much clearance of the labelled costmap's obstacles
     val_samples: int = 200  # validation SR/TC on at most this many samples per epoch
     max_steps_per_epoch: int | None = None
     device: str = "auto"
@@ -79,6 +81,10 @@ class TrainConfig:
             raise ValueError(f"lr_schedule must be one of {LR_SCHEDULES}, got {self.lr_schedule!r}")
         if not self.detour_weight > 0 or not self.detour_threshold_m >= 0 or self.warmup_steps < 0:
             raise ValueError("detour_weight must be > 0, detour_threshold_m >= 0 and warmup_steps >= 0")
+        if not self.lambda_ic >= 0 or not self.clearance_margin_m >= 0:
+            raise ValueError("lambda_ic and clearance_margin_m must be >= 0")
+        if self.lambda_ic > 0 and self.model.kind != "i3rs":
+            raise ValueError("the clearance term (lambda_ic) is for I3RS, whose output is nodes")
 
     def to_dict(self) -> dict:
         data = asdict(self)
@@ -96,9 +102,13 @@ class TrainConfig:
 
     #: Fields that do not shape the weights, or may change when a run is resumed.
     RUNTIME_FIELDS = ("out", "epochs", "workers", "device", "threads", "val_samples")
+    #: Fields added later, with the value every earlier run had: left out of :meth:`shaping` at that value, so
+    #: an earlier run keeps its digest (and can be resumed).
+    LATER_FIELDS = {"lambda_ic": 0.0, "clearance_margin_m": 0.2}
 
     def shaping(self) -> dict:
-        shape = {k: v for k, v in self.to_dict().items() if k not in self.RUNTIME_FIELDS}
+        shape = {k: v for k, v in self.to_dict().items() if k not in self.RUNTIME_FIELDS
+                 and (k not in self.LATER_FIELDS or v != self.LATER_FIELDS[k])}
         shape["model"] = self.model.shaping()
         return shape
 
@@ -112,9 +122,16 @@ def loss_for(kind: str, out, batch: dict, cfg: TrainConfig):
     if kind == "e3rs":
         return e3rs_loss(out, batch["path_label"], batch["inv_depth"], batch["valid"], lambda_er=cfg.lambda_er)
     if isinstance(out, tuple):  # every mode and the scores
+        if cfg.lambda_ic > 0:
+            raise ValueError("the clearance term (lambda_ic) is for an I3RS with one mode")
         return i3rs_modes_loss(*out, batch["nodes"], batch["inv_depth"], batch["valid"], batch["P"],
                                lambda_ir=cfg.lambda_ir)
-    return i3rs_loss(out, batch["nodes"], batch["inv_depth"], batch["valid"], batch["P"], lambda_ir=cfg.lambda_ir)
+    clearance = None
+    if cfg.lambda_ic > 0:
+        clearance = {"clearance": batch["clearance"], "grid": batch["grid"], "weight": cfg.lambda_ic,
+                     "margin_m": cfg.clearance_margin_m}
+    return i3rs_loss(out, batch["nodes"], batch["inv_depth"], batch["valid"], batch["P"], lambda_ir=cfg.lambda_ir,
+                     clearance=clearance)
 
 
 def training_output(model, kind: str, batch: dict):

@@ -15,8 +15,11 @@ if str(REPO) not in sys.path:  # `models/` is a top-level folder, not an install
 
 from models.losses import (  # noqa: E402
     LAMBDA_ER, LAMBDA_IR, e3rs_loss, fit_plane, i3rs_loss, node_l2_loss, node_plane_loss, path_ce_loss,
-    plane_fit_coefficients, plane_fit_loss, project_nodes, sample_at_nodes,
+    path_clearance_loss, plane_fit_coefficients, plane_fit_loss, project_nodes, sample_at_nodes, sample_clearance,
+    sample_path,
 )
+from s2p2_edge.geometry import OCCUPIED, GridSpec  # noqa: E402
+from s2p2_edge.ppg.costmap import Costmap  # noqa: E402
 
 H, W = 64, 96
 
@@ -332,3 +335,63 @@ def test_shape_errors_are_clear():
         plane_fit_loss(inv, weights[..., :10], valid)
     with pytest.raises(ValueError, match=r"\(B, 3, 4\)"):
         node_plane_loss(_straight_nodes(), inv, valid, torch.zeros(1, 3, 3, dtype=torch.float64))
+
+
+# --------------------------------------------------------------------------- L_IC, the clearance term
+
+def _block_ahead():
+    """A 10 x 10 m grid with an (inflated) obstacle 3-4 m ahead across y in [-0.5, 0.5]."""
+    grid = GridSpec.ahead(10.0, 5.0, 0.1)
+    cells = np.zeros(grid.shape, np.int8)
+    cells[30:40, 45:55] = OCCUPIED
+    clearance = torch.from_numpy(Costmap(grid, cells).clearance())[None, None].double()
+    return clearance, torch.tensor([[grid.x_min, grid.y_min, grid.resolution]], dtype=torch.float64)
+
+
+def _line(y_mid, n=25, length=6.0):
+    """A path to (length, 0) that bends out to y_mid halfway."""
+    x = torch.linspace(length / n, length, n, dtype=torch.float64)
+    y = y_mid * (1 - (2 * x / length - 1).abs())
+    return torch.stack([x, y], dim=-1)[None]
+
+
+def test_clearance_is_signed_distance_to_the_occupied_cells():
+    clearance, grid = _block_ahead()
+    at = sample_clearance(torch.tensor([[[3.5, 0.0], [2.0, 0.0], [3.5, 1.5], [12.0, 0.0]]], dtype=torch.float64),
+                          clearance, grid)[0]
+    assert at[0] == pytest.approx(-0.5, abs=0.06)  # the block's middle: 0.5 m from its edge, inside
+    assert at[1] == pytest.approx(1.0, abs=0.06) and at[2] == pytest.approx(1.0, abs=0.06)
+    assert at[3] == pytest.approx(float(clearance[0, 0, -1, 50]), abs=1e-6)  # off the grid: its border
+    pts = sample_path(_line(0.0, n=2, length=2.0), per_segment=2)[0]
+    assert torch.allclose(pts, torch.tensor([[0.5, 0.0], [1.0, 0.0], [1.5, 0.0], [2.0, 0.0]], dtype=torch.float64))
+
+
+def test_a_path_through_an_obstacle_pays_and_is_pushed_out_one_way():
+    clearance, grid = _block_ahead()
+    label = _line(1.5)  # the teacher goes round on the left
+    assert path_clearance_loss(label, label, clearance, grid, 0.2).item() == 0.0
+    straight = _line(0.0).requires_grad_(True)
+    loss = path_clearance_loss(straight, label, clearance, grid, 0.2)
+    assert loss.item() > 0.05
+    loss.sum().backward()
+    inside = (straight.detach()[0, :, 0] > 3.0) & (straight.detach()[0, :, 0] < 4.0)
+    assert (straight.grad[0, inside, 0].abs() + straight.grad[0, inside, 1].abs()).min() > 0
+    # one step down the gradient makes the path clearer of the block
+    step = (straight - 0.5 * straight.grad / straight.grad.norm()).detach()
+    assert path_clearance_loss(step, label, clearance, grid, 0.2).item() < loss.item()
+    # a path well clear pays nothing, whichever side; the label's own clearance caps what is asked
+    assert path_clearance_loss(_line(-1.5), label, clearance, grid, 0.2).item() == 0.0
+    assert path_clearance_loss(straight.detach(), straight.detach(), clearance, grid, 0.2).item() == 0.0
+
+
+def test_the_clearance_term_is_added_to_l_i_only_when_asked():
+    inv, valid, _ = scene()
+    clearance, grid = _block_ahead()
+    nodes, label = _line(0.0), _line(1.5)
+    P = _ground_P()
+    plain, terms = i3rs_loss(nodes, label, inv, valid, P)
+    assert "ic" not in terms
+    total, terms = i3rs_loss(nodes, label, inv, valid, P,
+                             clearance={"clearance": clearance, "grid": grid, "weight": 2.0, "margin_m": 0.2})
+    assert terms["ic"].item() > 0
+    assert total.item() == pytest.approx(plain.item() + 2.0 * terms["ic"].item(), rel=1e-9)

@@ -122,6 +122,10 @@ def test_dataset_tensors(tiny_dataset):
     assert item["rgb"].shape == (3, 64, 96) and item["depth"].shape == (1, 64, 96)
     assert item["goal_mask"].shape == (1, 64, 96) and item["path_label"].shape == (64, 96)
     assert item["nodes"].shape == (25, 2) and item["P"].shape == (3, 4) and bool(item["planned"])
+    frame = data.frame(int(item["frame_index"]))
+    assert item["clearance"].shape == (1, *frame.costmap.grid.shape)
+    assert torch.equal(item["clearance"][0] < 0, torch.from_numpy(frame.costmap.occupied))
+    assert item["grid"].tolist() == pytest.approx([frame.costmap.grid.x_min, frame.costmap.grid.y_min, 0.1])
     assert 0.0 <= float(item["depth"].min()) and float(item["depth"].max()) <= 1.0
 
 
@@ -152,6 +156,20 @@ def test_resume_gives_identical_weights(tiny_dataset, tmp_path, kind):
     assert isinstance(last["warnings"], list)
     model, cfg, _ = load_checkpoint(halves)
     assert cfg.model.kind == kind and not model.training
+
+
+def test_the_clearance_term_trains_and_is_logged(tiny_dataset, tmp_path):
+    cfg = _config(tiny_dataset, tmp_path / "run", "i3rs", epochs=1, lambda_ic=2.0)
+    train(cfg)
+    line = json.loads((tmp_path / "run" / "metrics.jsonl").read_text().splitlines()[-1])
+    assert line["train"]["ic"] >= 0 and line["train"]["loss"] >= line["train"]["ip"]
+    # a run without the term keeps the digest it had before the term existed
+    before = _config(tiny_dataset, tmp_path / "run", "i3rs", epochs=1)
+    assert "lambda_ic" not in before.shaping() and "lambda_ic" in cfg.shaping()
+    with pytest.raises(ValueError, match="I3RS"):
+        _config(tiny_dataset, tmp_path / "e", "e3rs", epochs=1, lambda_ic=1.0)
+    r = cli("train", "--model", "i3rs", "--dataset", tiny_dataset, "--out", tmp_path / "x", "--lambda-ic", -1)
+    assert r.returncode == 2 and "lambda_ic" in r.stderr and "Traceback" not in r.stderr
 
 
 def test_training_lowers_the_loss(tiny_dataset, tmp_path):

@@ -62,6 +62,12 @@ def add_parser(sub):
                    help="I3RS path head (default many_to_many; ablation)")
     p.add_argument("--lambda-er", type=float, default=0.10)
     p.add_argument("--lambda-ir", type=float, default=0.15)
+    p.add_argument("--lambda-ic", type=float, default=0.0,
+                   help="I3RS: weight of the clearance term, not the paper's (default 0: off): a path pays where it "
+                        "runs less clear of the labelled costmap's obstacles than its label, so a path straight "
+                        "through an obstacle is pushed out to one side instead of averaging both (docs/training.md)")
+    p.add_argument("--clearance-margin", type=float, default=0.2,
+                   help="metres of clearance the term asks for, at most the label's own (default: %(default)s)")
     p.add_argument("--val-samples", type=positive_int, default=200)
     p.add_argument("--max-steps-per-epoch", type=positive_int)
     p.add_argument("--device", default="auto", help="auto, cpu, cuda or cuda:N")
@@ -119,16 +125,18 @@ def run(args) -> int:
                                    input_width=manifest_cfg["width"], **shape)
     except ValueError as err:
         raise UsageError(str(err)) from None
-    if args.detour_weight <= 0 or args.detour_threshold < 0:
-        raise UsageError("--detour-weight must be > 0 and --detour-threshold >= 0")
-    cfg = train.TrainConfig(model=model, dataset=str(args.dataset), out=str(args.out), epochs=args.epochs,
-                            batch_size=args.batch_size, lr=args.lr, momentum=args.momentum, workers=args.workers,
-                            seed=args.seed, lambda_er=args.lambda_er, lambda_ir=args.lambda_ir,
-                            val_samples=args.val_samples, max_steps_per_epoch=args.max_steps_per_epoch,
-                            device=args.device, threads=args.threads, optimizer=args.optimizer,
-                            weight_decay=args.weight_decay, warmup_steps=args.warmup_steps, grad_clip=args.grad_clip,
-                            detour_weight=args.detour_weight, detour_threshold_m=args.detour_threshold,
-                            lr_schedule=args.lr_schedule, init=str(args.init) if args.init else None)
+    try:
+        cfg = train.TrainConfig(model=model, dataset=str(args.dataset), out=str(args.out), epochs=args.epochs,
+                                batch_size=args.batch_size, lr=args.lr, momentum=args.momentum, workers=args.workers,
+                                seed=args.seed, lambda_er=args.lambda_er, lambda_ir=args.lambda_ir,
+                                lambda_ic=args.lambda_ic, clearance_margin_m=args.clearance_margin,
+                                val_samples=args.val_samples, max_steps_per_epoch=args.max_steps_per_epoch,
+                                device=args.device, threads=args.threads, optimizer=args.optimizer,
+                                weight_decay=args.weight_decay, warmup_steps=args.warmup_steps, grad_clip=args.grad_clip,
+                                detour_weight=args.detour_weight, detour_threshold_m=args.detour_threshold,
+                                lr_schedule=args.lr_schedule, init=str(args.init) if args.init else None)
+    except ValueError as err:
+        raise UsageError(str(err)) from None
     if os.environ.get("RANK", "0") == "0":
         print(ds.format_mix(ds.path_mix(Path(args.dataset), "train", threshold_m=args.detour_threshold)))
     try:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from ..geometry import FREE, OCCUPIED, UNKNOWN, GridSpec
@@ -46,6 +47,21 @@ class Costmap:
         out = np.zeros(rows.shape, dtype=bool)
         out[inside] = self.traversable[rows[inside], cols[inside]]
         return out
+
+    def clearance(self) -> np.ndarray:
+        """(rows, cols) float32 signed distance in metres from each cell centre to the occupied area's edge:
+        positive outside it (how far the nearest OCCUPIED cell is), negative inside (how far the nearest
+        cell that is not). Cells count by their centres; with no occupied cell, every cell is as far as
+        the grid's diagonal."""
+        occupied = self.occupied
+        res = self.grid.resolution
+        if not occupied.any():
+            return np.full(self.grid.shape, np.hypot(*self.grid.shape) * res, dtype=np.float32)
+        outside = cv2.distanceTransform((~occupied).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+        inside = cv2.distanceTransform(np.pad(occupied, 1).astype(np.uint8), cv2.DIST_L2,
+                                       cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
+        # a cell next to the edge is one cell (centre to centre) from it: half a cell from the edge itself
+        return (np.where(occupied, 0.5 - inside, outside - 0.5) * res).astype(np.float32)
 
     def free_fraction(self) -> float:
         return float(self.traversable.mean())
