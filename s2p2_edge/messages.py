@@ -589,6 +589,59 @@ def encode_ros_path(msg: PathMessage) -> bytes:
     return b"\x00\x01\x00\x00" + bytes(w.buf)
 
 
+def decode_ros_path(data: bytes) -> tuple[int, str, np.ndarray]:
+    """nav_msgs/msg/Path CDR (as :func:`encode_ros_path` writes it, or any ROS 2 node) -> (header.stamp in ns,
+    header.frame_id, (N, 3) positions), every byte accounted for; a MessageError saying why otherwise. At
+    most :data:`MAX_ROS_PATH_POSES` poses."""
+    try:
+        return _decode_ros_path(_payload(data, "Path", MAX_INPUT_BYTES * 64))
+    except _PARSE_ERRORS as err:
+        raise MessageError(f"malformed nav_msgs/msg/Path ({type(err).__name__})") from None
+
+
+#: The most poses :func:`decode_ros_path` reads (serve sends 25).
+MAX_ROS_PATH_POSES = 1024
+
+
+def _decode_ros_path(raw: bytes) -> tuple[int, str, np.ndarray]:
+    r = _CdrReader(raw, "nav_msgs/msg/Path")
+    sec, nanosec = r.unpack(_STAMP, 4)
+    frame_id = r.string("frame_id")
+    (n,) = r.unpack(_U32, 4)
+    if n > MAX_ROS_PATH_POSES:
+        raise MessageError(f"a nav_msgs/msg/Path of {n} poses (at most {MAX_ROS_PATH_POSES} are read)")
+    points = np.zeros((n, 3))
+    for i in range(n):
+        r.unpack(_STAMP, 4)
+        r.string("pose frame_id")
+        points[i] = r.unpack(_POSE, 8)[:3]
+    r.end()
+    if sec < 0 or nanosec >= 1_000_000_000:
+        raise MessageError(f"corrupt nav_msgs/msg/Path: header.stamp {sec} s {nanosec} ns is not a time")
+    return sec * 1_000_000_000 + nanosec, frame_id, points
+
+
+#: diagnostic_msgs/msg/DiagnosticStatus levels.
+DIAGNOSTIC_OK, DIAGNOSTIC_WARN, DIAGNOSTIC_ERROR, DIAGNOSTIC_STALE = 0, 1, 2, 3
+
+
+def encode_ros_diagnostics(stamp_ns: int, name: str, level: int, message: str, hardware_id: str,
+                           values: dict[str, str]) -> bytes:
+    """diagnostic_msgs/msg/DiagnosticArray CDR with one DiagnosticStatus (what ``ros2 topic echo
+    /diagnostics`` and rqt_robot_monitor read)."""
+    w = _CdrWriter()
+    w.header(stamp_ns, "")
+    w.put("I", 1)
+    w.put("B", level)
+    for text in (name, message, hardware_id):
+        w.string(text)
+    w.put("I", len(values))
+    for key, value in values.items():
+        w.string(str(key))
+        w.string(str(value))
+    return b"\x00\x01\x00\x00" + bytes(w.buf)
+
+
 def decode_ros_pose_stamped(data: bytes) -> tuple[float, float, float, str]:
     """geometry_msgs/msg/PoseStamped CDR -> (x, y, yaw, frame_id), checked as a world pose (finite, within
     MAX_WORLD_M, a unit and nearly level quaternion), or a MessageError saying why."""

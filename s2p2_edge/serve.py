@@ -62,8 +62,10 @@ from .footprint import Footprint
 from .frame import Frame
 from .geometry import Extrinsics, GeometryError, Pose2D
 from .goals import GoalError, check_local_goal
-from .messages import (STOP_SEQ, GoalMessage, MessageError, PathMessage, PoseMessage, encode_binary, encode_json,
-                       encode_ros_path, parse_goal, parse_odometry)
+from .messages import (DIAGNOSTIC_ERROR, DIAGNOSTIC_OK, DIAGNOSTIC_WARN, ODOMETRY, POSE_STAMPED, STOP_SEQ,
+                       GoalMessage, MessageError, PathMessage, PoseMessage, encode_binary, encode_json,
+                       encode_ros_diagnostics, encode_ros_path, parse_goal, parse_odometry)
+from .ros2 import QoS, Ros2Node, Ros2Options
 from .engine import EngineConfig
 from .nav.global_planner import GlobalPlanner
 from .nav.maps import OccupancyMap
@@ -126,6 +128,7 @@ class ServeConfig:
     max_world_goal_m: float = 200.0  # world goals farther than this from the robot are refused
     costmap: CostmapConfig = SAFETY_COSTMAP  # what paths are checked against (see s2p2_edge.safety)
     footprint: Footprint = Footprint()  # the chair's body and the tracking contract the check assumes
+    ros2: Ros2Options | None = None  # also speak rmw_zenoh (s2p2_edge.ros2), beside the s2p2 topics
 
     def __post_init__(self) -> None:
         for name, (low, high) in BOUNDS.items():
@@ -177,6 +180,7 @@ class Server:
         self.guard = GuardedPlanner(self.planner, fallback, config.costmap, footprint=config.footprint,
                                     memory=GroundMemory(), mounts=MountTracker() if config.mount is None else None)
         self.topics = Topics.for_robot(config.robot, config.prefix)
+        self.ros: Ros2Node | None = None  # the ROS 2 node, once the session is open (config.ros2)
         self.stop_event = threading.Event()
         self.signal: int | None = None  # the signal that stopped serve (SIGINT -> exit 130)
         self._frames: queue.Queue = queue.Queue(maxsize=1)
@@ -227,11 +231,26 @@ class Server:
         self.goal_sub = self.session.declare_subscriber(self.topics.goal, self._on_goal)
         self.odom_sub = self.session.declare_subscriber(self.topics.odom, self._on_odom)
         self.token = self.session.liveliness().declare_token(self.topics.alive)
+        self.ros = self._open_ros2(self.config.ros2) if self.config.ros2 is not None else None
 
-    def _on_goal(self, sample) -> None:
-        """zenoh's callback thread: never raises; every rejection is counted and (rate-limited) reported."""
+    def _open_ros2(self, options: Ros2Options) -> Ros2Node:
+        """The ROS 2 node: the path (keep last 1, as a controller wants only the newest), the diagnostics, and
+        goals and odometry whose type the key names (so they are read as CDR of that type, whatever encoding
+        the sample carries: rmw_zenoh and zenoh-bridge-ros2dds set none)."""
+        node = Ros2Node(self.session, options)
+        self.ros_path = node.publisher(options.path_topic, "nav_msgs/msg/Path", QoS(depth=1), express=True)
+        self.ros_status = node.publisher(options.status_topic, "diagnostic_msgs/msg/DiagnosticArray", QoS(depth=10))
+        cdr = "application/cdr;{}".format
+        node.subscriber(options.goal_topic, POSE_STAMPED,
+                        lambda sample: self._on_goal(sample, cdr(POSE_STAMPED)), QoS(depth=5))
+        node.subscriber(options.odom_topic, ODOMETRY, lambda sample: self._on_odom(sample, cdr(ODOMETRY)))
+        return node
+
+    def _on_goal(self, sample, encoding: str | None = None) -> None:
+        """zenoh's callback thread: never raises; every rejection is counted and (rate-limited) reported.
+        ``encoding``: what the topic says the payload is (the ROS 2 keys), else the sample's own."""
         try:
-            goal = parse_goal(sample.payload.to_bytes(), str(sample.encoding))
+            goal = parse_goal(sample.payload.to_bytes(), encoding or str(sample.encoding))
             self._accept_goal(goal)
         except (MessageError, GoalError) as err:
             self._reject("goal", str(err))
@@ -239,9 +258,9 @@ class Server:
             log.exception("goal handling failed")
             self._reject("goal", f"internal error: {type(err).__name__}: {err}")
 
-    def _on_odom(self, sample) -> None:
+    def _on_odom(self, sample, encoding: str | None = None) -> None:
         try:
-            pose = parse_odometry(sample.payload.to_bytes(), str(sample.encoding))
+            pose = parse_odometry(sample.payload.to_bytes(), encoding or str(sample.encoding))
         except MessageError as err:
             self._reject("odometry", str(err))
             return
@@ -430,9 +449,15 @@ class Server:
         return {"s2p2-json": encode_json, "s2p2-binary": encode_binary, "ros2": encode_ros_path}[
             self.config.encoding](msg)
 
+    def _put_path(self, msg: PathMessage, payload: bytes) -> None:
+        """Every path goes out here: on the s2p2 topic and, with the ROS 2 profile, as nav_msgs/Path."""
+        self.path_pub.put(payload)
+        if self.ros is not None:
+            self.ros_path.put(payload if self.config.encoding == "ros2" else encode_ros_path(msg))
+
     def _publish(self, msg: PathMessage) -> None:
         msg.publish_ns = time.time_ns()
-        self.path_pub.put(self._encode(msg))
+        self._put_path(msg, self._encode(msg))
         with self._lock:
             self.published += 1
 
@@ -469,6 +494,21 @@ class Server:
         if route is not None:
             status["route"] = route
         self.status_pub.put(json.dumps(status).encode())
+        if self.ros is not None:
+            self.ros_status.put(self._diagnostics(status))
+
+    #: States in which the chair gets no path to follow: a warning on ROS 2's diagnostics.
+    WARN_STATES = ("blocked", "stopped", "stale frame", "no odometry", "camera unavailable", "route failed")
+
+    def _diagnostics(self, status: dict) -> bytes:
+        """serve's status as one diagnostic_msgs/DiagnosticStatus: ERROR after a failure, WARN while the chair
+        gets no path, else OK; every status field a key-value (JSON for the nested ones)."""
+        level = (DIAGNOSTIC_ERROR if status["failure"] else DIAGNOSTIC_WARN if status["state"] in self.WARN_STATES
+                 else DIAGNOSTIC_OK)
+        message = status["state"] + (f": {status['reason']}" if status["reason"] else "")
+        values = {k: v if isinstance(v, str) else json.dumps(v) for k, v in status.items()}
+        return encode_ros_diagnostics(time.time_ns(), "s2p2_edge: planner", level, message[:200],
+                                      self.config.robot, values)
 
     # -- the loop ----------------------------------------------------------------------
 
@@ -504,6 +544,8 @@ class Server:
                 log.exception("could not publish the last status")
             for t in threads:
                 t.join(timeout=1.0)
+            if self.ros is not None:
+                self.ros.undeclare()
             self.token.undeclare()
             self.session.close()
             self.profiler.close()
@@ -560,7 +602,7 @@ class Server:
         with timer.stage("serialise"):
             payload = self._stamp_and_encode(msg, frame, arrival, deadline)
         with timer.stage("publish"):
-            self.path_pub.put(payload)
+            self._put_path(msg, payload)
         self._set_state("planning" if msg.valid else "blocked", msg.reason)
         with self._lock:
             self.published += 1

@@ -18,6 +18,7 @@ from ..goals import MIN_GOAL_DISTANCE_M, GoalError, check_local_goal, planning_w
 from ..messages import MessageError, decode_binary, decode_json
 from ..nav.maps import load_map
 from ..safety import SAFETY_COSTMAP
+from ..ros2 import ROUTER_ENDPOINT, Ros2Options
 from ..serve import BOUNDS, ENCODINGS, ServeConfig, Server, install_signal_handlers, parse_goal_arg
 from ..transport import DEFAULT_LEASE_MS, DEFAULT_PEER_LISTEN, NAME_RULE, Topics, ZenohOptions, open_session
 from . import raise_if_interrupted
@@ -59,10 +60,55 @@ def _zenoh_arguments(p) -> None:
                         "reaches them can set goals and publish paths")
 
 
+def _ros2_arguments(p, echo: bool = False) -> None:
+    g = p.add_argument_group(
+        "ROS 2 (rmw_zenoh)", "Also speak ROS 2's own zenoh middleware, beside the s2p2 topics: "
+        + ("read nav_msgs/Path from a planner's ROS 2 path topic, as a ROS node would (attachment and graph "
+           "checked)" if echo else
+           "publish nav_msgs/Path and diagnostic_msgs/DiagnosticArray, take geometry_msgs/PoseStamped goals (RViz's "
+           "2D Goal Pose) and nav_msgs/Odometry, with rmw_zenoh's keys, attachments and graph tokens")
+        + f"; connects to the rmw_zenohd router on {ROUTER_ENDPOINT} unless --connect says otherwise "
+          "(docs/messages.md).")
+    g.add_argument("--ros2", action="store_true", help="turn the ROS 2 profile on")
+    g.add_argument("--ros-domain-id", type=int, help="0..232 (default: $ROS_DOMAIN_ID, else 0)")
+    g.add_argument("--ros-path-topic", default=Ros2Options.path_topic, help="default: %(default)s")
+    if echo:
+        return
+    g.add_argument("--ros-node", default=Ros2Options.node, help="the node's name in the graph (default: %(default)s)")
+    g.add_argument("--ros-goal-topic", default=Ros2Options.goal_topic, help="default: %(default)s (RViz's)")
+    g.add_argument("--ros-odom-topic", default=Ros2Options.odom_topic, help="default: %(default)s")
+    g.add_argument("--ros-status-topic", default=Ros2Options.status_topic, help="default: %(default)s")
+
+
+def _domain_id(args) -> int:
+    if args.ros_domain_id is not None:
+        return args.ros_domain_id
+    text = os.environ.get("ROS_DOMAIN_ID", "").strip()
+    if not text:
+        return 0
+    if not text.isdigit():
+        raise UsageError(f"ROS_DOMAIN_ID={text!r} is not a domain id (0..232); set it right or give --ros-domain-id")
+    return int(text)
+
+
+def _ros2(args) -> Ros2Options | None:
+    if not args.ros2:
+        return None
+    return Ros2Options(domain_id=_domain_id(args), node=getattr(args, "ros_node", Ros2Options.node),
+                       path_topic=args.ros_path_topic,
+                       goal_topic=getattr(args, "ros_goal_topic", Ros2Options.goal_topic),
+                       odom_topic=getattr(args, "ros_odom_topic", Ros2Options.odom_topic),
+                       status_topic=getattr(args, "ros_status_topic", Ros2Options.status_topic))
+
+
 def _zenoh(args) -> ZenohOptions:
     """The zenoh options of ``args``; a UsageError naming the endpoints that are not secure (without
-    --insecure), or for an unreadable --zenoh-config."""
-    options = ZenohOptions(mode=args.mode, connect=args.connect, listen=args.listen,
+    --insecure), or for an unreadable --zenoh-config. With --ros2 and nothing to connect to, the rmw_zenohd
+    router on this host."""
+    connect = args.connect
+    if getattr(args, "ros2", False) and not connect and args.zenoh_config is None:
+        connect = [ROUTER_ENDPOINT]
+    options = ZenohOptions(mode=args.mode, connect=connect, listen=args.listen,
                            multicast_scouting=args.multicast_scouting, config_file=args.zenoh_config,
                            insecure=args.insecure)
     options.check_secure()
@@ -120,6 +166,7 @@ def add_parser(sub):
     p.add_argument("--profile-out", help="write every frame's stage times as JSON lines to this file")
     p.add_argument("--ort-profile", metavar="PREFIX", help="onnxruntime's per-operator profile, written at exit")
     _zenoh_arguments(p)
+    _ros2_arguments(p)
     add_config_argument(p)
     return p
 
@@ -162,6 +209,7 @@ def run(args) -> int:
         except GoalError as err:
             raise UsageError(f"--goal {args.goal}: {err}") from None
     Topics.for_robot(args.robot, args.prefix)  # a UsageError for a robot name or prefix that is not valid
+    ros2 = _ros2(args)  # a UsageError for a domain id or a ROS name that is not valid
     zenoh_options = _zenoh(args)  # a UsageError for endpoints that are not secure, before the model loads
     check_output_file(args.profile_out, "--profile-out")
     check_output_file(args.ort_profile, "--ort-profile", prefix=True)
@@ -176,7 +224,7 @@ def run(args) -> int:
                              deadline_s=args.deadline, frames=args.frames, realtime=args.realtime,
                              profile_out=args.profile_out, ort_profile=args.ort_profile, zenoh=zenoh_options,
                              insecure=args.insecure, max_world_goal_m=args.max_world_goal,
-                             footprint=Footprint.parse(args.footprint), seg_model=seg_model_path(args))
+                             footprint=Footprint.parse(args.footprint), seg_model=seg_model_path(args), ros2=ros2)
     except ValueError as err:  # ServeConfig's own checks; the ones above name the flag first
         raise UsageError(str(err)) from None
     with source_from_args(args) as source:
