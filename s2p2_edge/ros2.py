@@ -345,3 +345,53 @@ class Ros2Node:
             except Exception:  # noqa: BLE001 - a session already closed has undeclared everything
                 log.debug("undeclare failed", exc_info=True)
         self.entities = []
+
+
+class RosPathCheck:
+    """What a careful rmw_zenoh subscriber of a path topic checks on each sample: the attachment (rmw_zenoh
+    drops samples without it), the publisher in the graph (the attachment's GID is that of a live publisher
+    token of the topic), sequence numbers without gaps per publisher, and the payload a nav_msgs/Path. Feed it
+    the graph's liveliness samples (``on_token``) and the path samples (``on_sample``); thread-safe."""
+
+    def __init__(self, options: Ros2Options) -> None:
+        self.options = options
+        self._publishers: dict[bytes, str] = {}  # GID -> token, for the live publishers of the topic
+        self._last: dict[bytes, int] = {}
+        self._lock = threading.Lock()
+        self._marker = "/MP/"
+        self._topic = "/" + _mangle(options.path_topic) + "/" + dds_type_name("nav_msgs/msg/Path") + "/"
+
+    def on_token(self, sample) -> None:
+        token = str(sample.key_expr)
+        if self._marker not in token or self._topic not in token:
+            return
+        with self._lock:
+            if str(sample.kind).endswith("DELETE"):
+                self._publishers = {g: t for g, t in self._publishers.items() if t != token}
+            else:
+                self._publishers[gid(token)] = token
+
+    def on_sample(self, sample) -> tuple[str, tuple | None]:
+        """(a note, (header.stamp ns, (N, 3) points)) for a path; (why, None) for a sample a ROS node would
+        drop or that fails a check."""
+        from .messages import MessageError, decode_ros_path
+
+        try:
+            raw = sample.attachment.to_bytes() if sample.attachment is not None else None
+            attachment = Attachment.from_bytes(raw)
+        except ValueError as err:
+            return f"dropped: {err}", None
+        with self._lock:
+            known = attachment.gid in self._publishers
+            previous = self._last.get(attachment.gid)
+            self._last[attachment.gid] = attachment.sequence
+        try:
+            stamp_ns, _, points = decode_ros_path(sample.payload.to_bytes())
+        except MessageError as err:
+            return f"malformed ({err})", None
+        notes = []
+        if not known:
+            notes.append("publisher not in the graph")
+        if previous is not None and attachment.sequence != previous + 1:
+            notes.append(f"sequence {previous} -> {attachment.sequence}")
+        return " ".join([str(attachment.sequence), *(f"[{n}]" for n in notes)]), (stamp_ns, points)

@@ -209,6 +209,20 @@ def test_serve_speaks_rmw_zenoh_end_to_end():
         peer.send_goal(3.0, -0.5, 0.3)
         assert peer.wait_for(lambda: any(len(p) == 25 and np.hypot(*(p[-1, :2] - (3.0, -0.5))) < 0.6
                                          for _, _, p in list(peer.paths)), 30)
+        # zenoh-bridge-ros2dds's form (raw CDR, no encoding, no attachment) on the s2p2 goal topic steers it too
+        from test_serve import _ros_pose_stamped
+        peer.session.put("s2p2/testchair/goal", _ros_pose_stamped(2.5, 0.8, 0.0, "base_link"))
+        assert peer.wait_for(lambda: any(len(p) == 25 and np.hypot(*(p[-1, :2] - (2.5, 0.8))) < 0.6
+                                         for _, _, p in list(peer.paths)[-5:]), 30)
+        # echo --ros2 reads it as a ROS node would: in the graph, no gaps, fresh
+        echo = subprocess.run([sys.executable, "-m", "s2p2_edge", "echo", "--ros2", "--mode", "client", "--connect",
+                               f"tcp/127.0.0.1:{port}", "--seconds", "3", "--deadline", "1"], cwd=REPO,
+                              capture_output=True, text=True, timeout=60)
+        assert echo.returncode == 0, echo.stderr
+        lines = [x for x in echo.stdout.splitlines() if x.startswith("path")]
+        # (the first may have a gap: echo joined mid-stream); a blocked frame's stop is a Path with no poses
+        assert len(lines) >= 5 and all("[" not in x for x in lines[1:]), echo.stdout
+        assert sum("VALID -> (" in x for x in lines) >= len(lines) // 2, echo.stdout
         # the status as diagnostics
         assert peer.wait_for(lambda: len(peer.diagnostics) >= 2, 30)
         store = rosbags.get_typestore(rosbags.Stores.ROS2_JAZZY)
@@ -226,3 +240,30 @@ def test_serve_speaks_rmw_zenoh_end_to_end():
     # serve gone: its tokens go with it
     assert peer.wait_for(lambda: all(kind == "DELETE" for t, kind in peer.tokens.items() if "s2p2_edge" in t), 20)
     peer.close()
+
+
+def test_the_path_check_flags_what_a_ros_node_would_drop_or_distrust():
+    from types import SimpleNamespace as S
+
+    options = Ros2Options()
+    check = ros2.RosPathCheck(options)
+    token = NodeName(0, "abc", 0, "s2p2_edge").entity_token(1, "MP", options.path_topic, "nav_msgs/msg/Path", QoS(1))
+    msg = PathMessage(seq=1, capture_ns=1, publish_ns=0, goal=(3.0, 0.0, 0.0), valid=True, reason="", model="m",
+                      points=[(0.1 * i, 0.0, 0.0) for i in range(1, 26)])
+    payload = S(to_bytes=lambda: encode_ros_path(msg))
+
+    def sample(seq, gid):
+        att = None if seq is None else S(to_bytes=lambda: Attachment(seq, 0, gid).to_bytes())
+        return S(attachment=att, payload=payload)
+
+    assert check.on_sample(sample(None, b""))[0].startswith("dropped: no attachment")
+    note, got = check.on_sample(sample(1, ros2.gid(token)))
+    assert "not in the graph" in note and got is not None
+    check.on_token(S(key_expr=token, kind="SampleKind.PUT"))
+    assert check.on_sample(sample(2, ros2.gid(token)))[0] == "2"
+    assert "sequence 2 -> 5" in check.on_sample(sample(5, ros2.gid(token)))[0]
+    check.on_token(S(key_expr=token, kind="SampleKind.DELETE"))
+    assert "not in the graph" in check.on_sample(sample(6, ros2.gid(token)))[0]
+    bad = S(attachment=S(to_bytes=lambda: Attachment(7, 0, ros2.gid(token)).to_bytes()),
+            payload=S(to_bytes=lambda: b"\x00\x01\x00\x00\x01"))
+    assert check.on_sample(bad)[0].startswith("malformed")

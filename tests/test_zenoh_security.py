@@ -468,3 +468,79 @@ def test_plain_router_planner_and_controller_configs(sessions):
     run_window(streams, window)
     delivered(streams[0], paths, window)
     delivered(streams[1], goals, window)
+
+
+# --------------------------------------------------------------------------- ROS 2: rmw_zenohd's router
+
+
+def ros2_config(name: str, endpoint: str, *, credentials: Path | None = None, user: tuple[str, str] | None = None,
+                fail_fast: bool = False):
+    """deploy/zenoh/ros2-NAME.json5 on the test's endpoint (and for the router, its credentials file)."""
+    config = zenoh.Config.from_file(str(ZENOH_DIR / f"ros2-{name}.json5"))
+    if name == "router":
+        config.insert_json5("listen/endpoints", json.dumps([endpoint]))
+        config.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(str(credentials)))
+    else:
+        config.insert_json5("connect/endpoints", json.dumps([endpoint]))
+    if user is not None:
+        config.insert_json5("transport/auth/usrpwd", json.dumps({"user": user[0], "password": user[1]}))
+    if fail_fast:
+        config.insert_json5("connect/timeout_ms", "0")
+    return config
+
+
+def test_the_ros2_router_keeps_the_steering_to_the_controller(tmp_path, sessions):
+    """rmw_zenohd with ros2-router.json5 and the shipped credentials file (so the shipped client configs'
+    passwords are checked against it): the controller's goals and odometry reach serve's keys and the
+    planner's paths reach the controller, while another ROS node (user ros) publishes the same goals and
+    paths and a fake serve graph token in the same window and nothing of it arrives; a session without
+    credentials, or with a wrong password, cannot connect at all."""
+    from s2p2_edge import ros2
+
+    credentials = tmp_path / "ros2-credentials.txt"
+    shutil.copy(ZENOH_DIR / "ros2-credentials.txt", credentials)
+    users = dict(line.split(":", 1) for line in credentials.read_text().split())
+    port = free_port()
+    router_session = sessions(ros2_config("router", f"tcp/127.0.0.1:{port}", credentials=credentials))
+    endpoint = f"tcp/localhost:{port}"
+    planner = sessions(ros2_config("planner", endpoint))
+    controller = sessions(ros2_config("controller", endpoint))
+    other = sessions(ros2_config("controller", endpoint, user=("ros", users["ros"])))
+    second_planner = sessions(ros2_config("planner", endpoint))  # the planner's user does not steer either
+    assert router_session is not None
+
+    goal = ros2.topic_key(0, "/goal_pose", "geometry_msgs/msg/PoseStamped")
+    odom = ros2.topic_key(0, "/odom", "nav_msgs/msg/Odometry")
+    path = ros2.topic_key(0, "/s2p2/path", "nav_msgs/msg/Path")
+    chatter = "0/chatter/std_msgs::msg::dds_::String_/RIHS01_x"  # the rest of the graph is not touched
+    goals, odoms, paths = Inbox(planner, goal), Inbox(planner, odom), Inbox(controller, path)
+    chats = Inbox(controller, chatter)
+    node = ros2.NodeName(0, str(planner.info.zid()), 0, "s2p2_edge").token()
+    seen: list[str] = []
+    controller.liveliness().declare_subscriber("@ros2_lv/0/**", lambda s: seen.append(str(s.key_expr)), history=True)
+    fake = other.liveliness().declare_token(node.replace(str(planner.info.zid()), str(other.info.zid())))
+    token = planner.liveliness().declare_token(node)
+    time.sleep(SETTLE_S)
+
+    window = 2.5
+    legit = [Stream.on(controller, goal, "controller", 10), Stream.on(controller, odom, "controller", 10),
+             Stream.on(planner, path, "planner", 30), Stream.on(other, chatter, "other", 10)]
+    rogue = [Stream.on(other, goal, "other", 10), Stream.on(other, odom, "other", 10),
+             Stream.on(other, path, "other", 10), Stream.on(second_planner, goal, "planner-2", 10)]
+    run_window(legit + rogue, window)
+    for stream, inbox in zip(legit, (goals, odoms, paths, chats)):
+        delivered(stream, inbox, window)
+    for stream in rogue:
+        refused(stream, goals, odoms, paths)
+    assert seen == [node], f"the controller saw other tokens than the planner's node: {seen}"
+    fake.undeclare()
+    token.undeclare()
+
+    for user in (None, ("ros", "wrong"), ("intruder", "x")):
+        config = ros2_config("controller", endpoint, fail_fast=True)
+        if user is None:
+            config.insert_json5("transport/auth/usrpwd", json.dumps({}))
+        else:
+            config.insert_json5("transport/auth/usrpwd", json.dumps({"user": user[0], "password": user[1]}))
+        with pytest.raises(zenoh.ZError):
+            sessions(config)

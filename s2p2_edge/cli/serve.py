@@ -18,7 +18,7 @@ from ..goals import MIN_GOAL_DISTANCE_M, GoalError, check_local_goal, planning_w
 from ..messages import MessageError, decode_binary, decode_json
 from ..nav.maps import load_map
 from ..safety import SAFETY_COSTMAP
-from ..ros2 import ROUTER_ENDPOINT, Ros2Options
+from ..ros2 import ADMIN_SPACE, ROUTER_ENDPOINT, RosPathCheck, Ros2Options, topic_key
 from ..serve import BOUNDS, ENCODINGS, ServeConfig, Server, install_signal_handlers, parse_goal_arg
 from ..transport import DEFAULT_LEASE_MS, DEFAULT_PEER_LISTEN, NAME_RULE, Topics, ZenohOptions, open_session
 from . import raise_if_interrupted
@@ -246,7 +246,36 @@ def add_echo_parser(sub):
     p.add_argument("--deadline", type=positive_float, default=0.5,
                    help="seconds without a valid path before STOP is shown (default: %(default)s)")
     _zenoh_arguments(p)
+    _ros2_arguments(p, echo=True)
     return p
+
+
+def _echo_ros2(session, options: Ros2Options, deadline: float, say, last_valid: list) -> list:
+    """echo --ros2: nav_msgs/Path on the path topic's rmw_zenoh key, read as an rmw_zenoh subscriber reads it
+    (a sample without the attachment is dropped), and checked further: the publisher is in the graph (its
+    GID is that of a publisher token of the topic), its sequence numbers run on without gaps. A path counts
+    as valid while its header.stamp (the capture time) is younger than ``deadline`` on this host's clock."""
+    check = RosPathCheck(options)
+    subs = [session.liveliness().declare_subscriber(f"{ADMIN_SPACE}/{options.domain_id}/**", check.on_token,
+                                                    history=True)]
+
+    def on_path(sample):
+        note, msg = check.on_sample(sample)
+        if msg is None:
+            say(f"path: {note}")
+            return
+        stamp_ns, points = msg
+        age_s = (time.time_ns() - stamp_ns) / 1e9
+        fresh = len(points) > 0 and age_s <= deadline
+        if fresh:
+            last_valid[0] = time.monotonic()
+        end = f" -> ({points[-1][0]:.2f}, {points[-1][1]:.2f})" if len(points) else ""
+        state = "VALID" if fresh else "STALE" if len(points) else "stop (no poses)"
+        say(f"path {note}: {state}{end} age {age_s * 1e3:.0f} ms".rstrip())
+
+    subs.append(session.declare_subscriber(topic_key(options.domain_id, options.path_topic, "nav_msgs/msg/Path"),
+                                           on_path))
+    return subs
 
 
 def run_echo(args) -> int:
@@ -284,9 +313,12 @@ def run_echo(args) -> int:
         state = "VALID" if fresh else "STALE" if msg.valid else "invalid"
         say(f"path {msg.seq}: {state}{end}{age} {msg.reason}".rstrip())
 
-    subs = [session.declare_subscriber(topics.path, on_path),
-            session.declare_subscriber(topics.status,
-                                       lambda s: say("status", s.payload.to_bytes().decode(errors="replace")))]
+    if args.ros2:
+        subs = _echo_ros2(session, _ros2(args), args.deadline, say, last_valid)
+    else:
+        subs = [session.declare_subscriber(topics.path, on_path),
+                session.declare_subscriber(topics.status,
+                                           lambda s: say("status", s.payload.to_bytes().decode(errors="replace")))]
     end = time.monotonic() + args.seconds
     stopped = False
     while time.monotonic() < end and not closed.is_set():
