@@ -581,7 +581,7 @@ def test_every_serve_option_is_documented_in_serve_toml():
 def test_the_tls_block_of_serve_toml_applies(tmp_path):
     # The commented block at the end of serve.toml, uncommented in place of the zenoh block.
     text = SERVE_TOML.read_text()
-    block = text.split("# Replace the zenoh block above with:\n", 1)[1]
+    block = text.split("# Replace the zenoh block above with:\n", 1)[1].split("\n# ----", 1)[0]
     lines = [line[4:].split("#")[0] for line in block.splitlines() if line.startswith("#   ")]
     kept = [line for line in text.splitlines()
             if not re.match(r"(mode|connect|listen|multicast_scouting|zenoh_config) = ", line)]
@@ -590,6 +590,27 @@ def test_the_tls_block_of_serve_toml_applies(tmp_path):
     args = parser.parse_args(["serve", "--config", str(tmp_path / "serve.toml")])
     assert args.mode == "client" and args.listen == [] and args.connect == []
     assert args.zenoh_config == Path("/etc/s2p2-edge/zenoh/planner-tls.json5")
+
+
+def test_the_ros2_block_of_serve_toml_applies(tmp_path):
+    # The ROS 2 host block, uncommented in place of the zenoh block, with ros2 = true: serve --ros2 as a
+    # client of rmw_zenohd through ros2-planner.json5 (whose endpoint is loopback: secure).
+    text = SERVE_TOML.read_text()
+    block = text.split("# must not listen on it). In place of the zenoh block above, with ros2 = true:\n", 1)[1]
+    lines = [line[4:].split("#")[0] for line in block.splitlines() if line.startswith("#   ")]
+    kept = [line.replace("ros2 = false", "ros2 = true") for line in text.splitlines()
+            if not re.match(r"(mode|connect|listen|multicast_scouting|zenoh_config) = ", line)]
+    (tmp_path / "serve.toml").write_text("\n".join(kept + lines) + "\n")
+    parser, _ = serve_parser()
+    args = parser.parse_args(["serve", "--config", str(tmp_path / "serve.toml")])
+    assert args.ros2 and args.mode == "client" and args.listen == [] and args.connect == []
+    assert args.zenoh_config == Path("/etc/s2p2-edge/zenoh/ros2-planner.json5")
+    assert (args.ros_node, args.ros_path_topic, args.ros_goal_topic) == ("s2p2_edge", "/s2p2/path", "/goal_pose")
+    from s2p2_edge.cli.serve import _ros2, _zenoh
+
+    args.zenoh_config = REPO / "deploy" / "zenoh" / "ros2-planner.json5"
+    assert _ros2(args).goal_topic == "/goal_pose"
+    assert _zenoh(args).endpoints()["connect"] == ["tcp/localhost:7447"]
 
 
 def _serve() -> argparse.ArgumentParser:

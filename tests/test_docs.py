@@ -154,6 +154,20 @@ OTHER_PROGRAMS: dict[str, Exercised] = {
     "journalctl -u s2p2-edge": Exercised(
         "the unit logs to the journal under this name (checked in the unit); reading it needs the board",
         (f"{DEPLOY_TESTS}::test_systemd_unit_settings",)),
+    "ros2 run rmw_zenoh_cpp rmw_zenohd": Exercised(
+        "the router's file (deploy/zenoh/ros2-router.json5) runs as a router in-process with serve --ros2 and "
+        "intruders (ROS 2 is not installed here)",
+        ("tests/test_zenoh_security.py::test_the_ros2_router_keeps_the_steering_to_the_controller",
+         "tests/test_zenoh_security.py::test_serve_ros2_plans_on_the_controllers_goals_through_rmw_zenohd")),
+    "export": Exercised("sets the environment of the ros2 commands that follow it", ("tests/test_ros2.py",)),
+    "ros2 node list": Exercised("the node token serve declares is checked byte for byte and seen by a graph "
+                                "subscriber", ("tests/test_ros2.py::test_serve_speaks_rmw_zenoh_end_to_end",)),
+    "ros2 topic echo": Exercised(
+        "what it reads (the path and diagnostics keys, CDR, the attachment) is read by an rmw_zenoh-like "
+        "subscriber and by rosbags", ("tests/test_ros2.py::test_serve_speaks_rmw_zenoh_end_to_end",
+                                      "tests/test_ros2.py::test_ros_path_and_diagnostics_read_back")),
+    "rviz2": Exercised("its 2D Goal Pose (CDR PoseStamped with the attachment, no encoding, on /goal_pose) steers "
+                       "serve", ("tests/test_ros2.py::test_serve_speaks_rmw_zenoh_end_to_end",)),
     "sudo nvpmodel": Exercised("a Jetson tool; doctor's reading of the power mode is tested on a fake board",
                                ("tests/test_doctor.py::test_jetson_check_on_a_fake_board",)),
     "sudo jetson_clocks": Exercised("a Jetson tool; doctor's reading of the clocks is tested on a fake board",

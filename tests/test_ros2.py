@@ -267,3 +267,24 @@ def test_the_path_check_flags_what_a_ros_node_would_drop_or_distrust():
     bad = S(attachment=S(to_bytes=lambda: Attachment(7, 0, ros2.gid(token)).to_bytes()),
             payload=S(to_bytes=lambda: b"\x00\x01\x00\x00\x01"))
     assert check.on_sample(bad)[0].startswith("malformed")
+
+
+def _cli(*args, env=None):
+    import os
+
+    return subprocess.run([sys.executable, "-m", "s2p2_edge", *map(str, args)], capture_output=True, text=True,
+                          timeout=60, cwd=REPO, env={**os.environ, **(env or {})})
+
+
+@pytest.mark.parametrize("args, env, fragment", [
+    (["--ros-domain-id", 233], None, "domain id"),
+    ([], {"ROS_DOMAIN_ID": "seven"}, "ROS_DOMAIN_ID"),
+    (["--ros-goal-topic", "/goal pose"], None, "not a ROS 2 name"),
+    (["--ros-odom-topic", "/s2p2/path"], None, "must differ"),
+    (["--ros-node", "2fast"], None, "node name"),
+])
+def test_ros2_user_mistakes_are_one_line(args, env, fragment):
+    r = _cli("serve", "--camera", "synthetic", "--ros2", *args, env=env)
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr[-2000:]
+    lines = [x for x in r.stderr.splitlines() if x.strip()]
+    assert len(lines) == 1 and fragment in lines[0], r.stderr

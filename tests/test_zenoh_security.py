@@ -499,13 +499,12 @@ def test_the_ros2_router_keeps_the_steering_to_the_controller(tmp_path, sessions
 
     credentials = tmp_path / "ros2-credentials.txt"
     shutil.copy(ZENOH_DIR / "ros2-credentials.txt", credentials)
-    users = dict(line.split(":", 1) for line in credentials.read_text().split())
     port = free_port()
     router_session = sessions(ros2_config("router", f"tcp/127.0.0.1:{port}", credentials=credentials))
     endpoint = f"tcp/localhost:{port}"
     planner = sessions(ros2_config("planner", endpoint))
     controller = sessions(ros2_config("controller", endpoint))
-    other = sessions(ros2_config("controller", endpoint, user=("ros", users["ros"])))
+    other = sessions(ros2_config("node", endpoint))
     second_planner = sessions(ros2_config("planner", endpoint))  # the planner's user does not steer either
     assert router_session is not None
 
@@ -537,10 +536,69 @@ def test_the_ros2_router_keeps_the_steering_to_the_controller(tmp_path, sessions
     token.undeclare()
 
     for user in (None, ("ros", "wrong"), ("intruder", "x")):
-        config = ros2_config("controller", endpoint, fail_fast=True)
+        config = ros2_config("node", endpoint, fail_fast=True)
         if user is None:
             config.insert_json5("transport/auth/usrpwd", json.dumps({}))
         else:
             config.insert_json5("transport/auth/usrpwd", json.dumps({"user": user[0], "password": user[1]}))
         with pytest.raises(zenoh.ZError):
             sessions(config)
+
+
+def test_serve_ros2_plans_on_the_controllers_goals_through_rmw_zenohd(tmp_path, sessions):
+    """The real ``s2p2-edge serve --ros2`` through ros2-planner.json5 and the router of ros2-router.json5: the
+    controller's PoseStamped goal (as rmw_zenoh sends it) steers it and its nav_msgs/Path reaches the
+    controller with rmw_zenoh's attachment; a goal from another ROS node (user ros) moves nothing."""
+    from s2p2_edge import ros2
+    from s2p2_edge.messages import decode_ros_path
+    from test_serve import _ros_pose_stamped
+
+    credentials = tmp_path / "ros2-credentials.txt"
+    shutil.copy(ZENOH_DIR / "ros2-credentials.txt", credentials)
+    port = free_port()
+    sessions(ros2_config("router", f"tcp/127.0.0.1:{port}", credentials=credentials))
+    endpoint = f"tcp/localhost:{port}"
+    config_file = tmp_path / "ros2-planner.json5"
+    config_file.write_text(str(ros2_config("planner", endpoint)))
+    controller = sessions(ros2_config("controller", endpoint))
+    other = sessions(ros2_config("node", endpoint))
+    goal_key = ros2.topic_key(0, "/goal_pose", "geometry_msgs/msg/PoseStamped")
+    ends: list[tuple[float, float]] = []
+    missing: list[str] = []
+
+    def on_path(sample) -> None:
+        if sample.attachment is None:
+            missing.append("attachment")
+            return
+        _, _, points = decode_ros_path(sample.payload.to_bytes())
+        if len(points):
+            ends.append(tuple(points[-1, :2]))
+
+    controller.declare_subscriber(ros2.topic_key(0, "/s2p2/path", "nav_msgs/msg/Path"), on_path)
+    diagnostics: list[bytes] = []
+    controller.declare_subscriber(ros2.topic_key(0, "/diagnostics", "diagnostic_msgs/msg/DiagnosticArray"),
+                                  lambda s: diagnostics.append(s.payload.to_bytes()))
+    err = tmp_path / "serve.err"
+    cmd = [sys.executable, "-m", "s2p2_edge", "serve", "--camera", "synthetic:3", "--frames", "300", "--realtime",
+           "--fps", "15", "--ros2", "--zenoh-config", str(config_file), "--mode", "client", "--deadline", "1"]
+    with err.open("w") as stderr:
+        proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=stderr, text=True)
+    try:
+        assert wait_for(lambda: proc.poll() is not None or diagnostics, 40) and proc.poll() is None, \
+            err.read_text()[-2000:]
+        attach = ros2.Attachment(1, time.time_ns(), bytes(16)).to_bytes()
+        other_pub, goal_pub = other.declare_publisher(goal_key), controller.declare_publisher(goal_key)
+        for _ in range(20):  # another node's goal first, for a second: nothing moves
+            other_pub.put(_ros_pose_stamped(2.0, 1.0, 0.0, "base_link"), attachment=attach)
+            time.sleep(0.05)
+        assert not ends, f"a goal from another ROS node steered serve: {ends[:3]}"
+        for _ in range(10):
+            goal_pub.put(_ros_pose_stamped(3.0, -0.5, 0.0, "base_link"), attachment=attach)
+            time.sleep(0.05)
+        assert wait_for(lambda: len(ends) >= 10, 20), err.read_text()[-2000:]
+        assert all(math.hypot(x - 3.0, y + 0.5) < 1.5 for x, y in ends[-5:]), ends[-5:]
+        assert not missing
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=20)
+    assert proc.returncode == 0, err.read_text()[-2000:]
