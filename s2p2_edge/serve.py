@@ -129,6 +129,8 @@ class ServeConfig:
     costmap: CostmapConfig = SAFETY_COSTMAP  # what paths are checked against (see s2p2_edge.safety)
     footprint: Footprint = Footprint()  # the chair's body and the tracking contract the check assumes
     ros2: Ros2Options | None = None  # also speak rmw_zenoh (s2p2_edge.ros2), beside the s2p2 topics
+    foxglove_port: int | None = None  # a live view for the Foxglove app on 127.0.0.1:PORT (s2p2_edge.live_view)
+    record_mcap: str | None = None  # ... and/or the same channels in this MCAP file
 
     def __post_init__(self) -> None:
         for name, (low, high) in BOUNDS.items():
@@ -181,6 +183,7 @@ class Server:
                                     memory=GroundMemory(), mounts=MountTracker() if config.mount is None else None)
         self.topics = Topics.for_robot(config.robot, config.prefix)
         self.ros: Ros2Node | None = None  # the ROS 2 node, once the session is open (config.ros2)
+        self.live = None  # the Foxglove live view / MCAP recording (config.foxglove_port, record_mcap)
         self.stop_event = threading.Event()
         self.signal: int | None = None  # the signal that stopped serve (SIGINT -> exit 130)
         self._frames: queue.Queue = queue.Queue(maxsize=1)
@@ -515,6 +518,10 @@ class Server:
     def run(self) -> int:
         """Serves until the source ends or a signal arrives: 0, 1 when the camera or a thread failed (said in
         ``capture_error`` / ``failure`` and on status), 130 when stopped by SIGINT."""
+        if self.config.foxglove_port is not None or self.config.record_mcap is not None:
+            from .live_view import LiveView  # foxglove-sdk is optional: imported only when asked for
+
+            self.live = LiveView(self.config.foxglove_port, self.config.record_mcap)
         self._open()
         info = self.source.info()
         self._period = 1.0 / (info.fps or 30.0)
@@ -549,6 +556,8 @@ class Server:
             self.token.undeclare()
             self.session.close()
             self.profiler.close()
+            if self.live is not None:
+                self.live.close()
             self.guard.close()
             engine = getattr(self.planner, "engine", None)
             report = engine.close() if engine is not None else None
@@ -611,6 +620,9 @@ class Server:
         origin = latency_origin(frame.timestamp_ns, arrival.read_ns)
         timer.add("end_to_end", max(0.0, (msg.publish_ns - origin) / 1e9))
         self.profiler.record(timer.durations, seq=frame.seq, valid=msg.valid)
+        if self.live is not None:
+            self.live.offer(frame, msg, plan.extrinsics, self.guard.last_map,
+                            {k: round(v * 1e3, 3) for k, v in timer.durations.items()})
 
     def _stamp_and_encode(self, msg: PathMessage, frame: Frame, arrival: Arrival, deadline: float) -> bytes:
         """``msg`` with its publication time and frame age, encoded; taken as late as possible, just before the

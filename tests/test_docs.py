@@ -168,6 +168,8 @@ OTHER_PROGRAMS: dict[str, Exercised] = {
                                       "tests/test_ros2.py::test_ros_path_and_diagnostics_read_back")),
     "rviz2": Exercised("its 2D Goal Pose (CDR PoseStamped with the attachment, no encoding, on /goal_pose) steers "
                        "serve", ("tests/test_ros2.py::test_serve_speaks_rmw_zenoh_end_to_end",)),
+    "ssh -L": Exercised("forwards the Foxglove server's loopback port; the server itself is tested on loopback",
+                        ("tests/test_live_view.py::test_the_foxglove_server_streams_to_a_client_on_loopback",)),
     "sudo nvpmodel": Exercised("a Jetson tool; doctor's reading of the power mode is tested on a fake board",
                                ("tests/test_doctor.py::test_jetson_check_on_a_fake_board",)),
     "sudo jetson_clocks": Exercised("a Jetson tool; doctor's reading of the clocks is tested on a fake board",

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import math
 import os
 import sys
@@ -58,6 +59,16 @@ def _zenoh_arguments(p) -> None:
     g.add_argument("--insecure", action="store_true",
                    help="allow plain (non-TLS) endpoints beyond loopback and multicast scouting: any host that "
                         "reaches them can set goals and publish paths")
+
+
+def _port(text: str) -> int:
+    try:
+        port = int(text)
+    except ValueError:
+        port = -1
+    if not 1 <= port <= 65535:
+        raise argparse.ArgumentTypeError(f"a port is 1..65535, got {text!r}")
+    return port
 
 
 def _ros2_arguments(p, echo: bool = False) -> None:
@@ -165,6 +176,14 @@ def add_parser(sub):
     p.add_argument("--no-trt-fp16", action="store_true", help="TensorRT in FP32 (default: FP16 where the GPU has it)")
     p.add_argument("--profile-out", help="write every frame's stage times as JSON lines to this file")
     p.add_argument("--ort-profile", metavar="PREFIX", help="onnxruntime's per-operator profile, written at exit")
+    v = p.add_argument_group("live view (needs foxglove-sdk: pip install 's2p2-edge[viz]')",
+                             "The camera image with the path drawn, the path as CDR nav_msgs/Path and as poses, the "
+                             "safety costmap and every stage's latency, for the Foxglove app; drawn on a worker "
+                             "thread that drops frames rather than slow the planner.")
+    v.add_argument("--foxglove", nargs="?", const=8765, type=_port, metavar="PORT",
+                   help="serve them on ws://127.0.0.1:PORT (default port 8765; loopback only: from another "
+                        "computer, through an SSH tunnel)")
+    v.add_argument("--record-mcap", metavar="FILE", help="write them to this MCAP file (it must not exist)")
     _zenoh_arguments(p)
     _ros2_arguments(p)
     add_config_argument(p)
@@ -213,6 +232,9 @@ def run(args) -> int:
     zenoh_options = _zenoh(args)  # a UsageError for endpoints that are not secure, before the model loads
     check_output_file(args.profile_out, "--profile-out")
     check_output_file(args.ort_profile, "--ort-profile", prefix=True)
+    check_output_file(args.record_mcap, "--record-mcap")
+    if args.record_mcap is not None and Path(args.record_mcap).exists():
+        raise UsageError(f"--record-mcap {args.record_mcap} exists; remove it or choose another name")
     route_map, mount = _route_map(args), parse_mount(args.mount)
     engine = EngineConfig(providers=parse_providers(args.provider), threads=args.threads, trt_fp16=not args.no_trt_fp16,
                           spin=args.ort_spin)
@@ -224,7 +246,8 @@ def run(args) -> int:
                              deadline_s=args.deadline, frames=args.frames, realtime=args.realtime,
                              profile_out=args.profile_out, ort_profile=args.ort_profile, zenoh=zenoh_options,
                              insecure=args.insecure, max_world_goal_m=args.max_world_goal,
-                             footprint=Footprint.parse(args.footprint), seg_model=seg_model_path(args), ros2=ros2)
+                             footprint=Footprint.parse(args.footprint), seg_model=seg_model_path(args), ros2=ros2,
+                             foxglove_port=args.foxglove, record_mcap=args.record_mcap)
     except ValueError as err:  # ServeConfig's own checks; the ones above name the flag first
         raise UsageError(str(err)) from None
     with source_from_args(args) as source:
