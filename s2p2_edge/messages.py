@@ -50,11 +50,12 @@ epoch; kept for logs: serve judges freshness by the arrival time, since the cont
 planner's need not agree), CDR ``geometry_msgs/msg/PoseStamped`` or CDR ``nav_msgs/msg/Odometry``
 (its ``pose.pose``), e.g. from zenoh-bridge-ros2dds.
 
-JSON or CDR is told by the encoding: ``json`` in its MIME type means JSON, ``cdr`` means CDR, anything
-else (``zenoh/bytes`` or an empty encoding, as zenoh-bridge-ros2dds sends, ``application/octet-stream``,
-``text/plain``...) by the first byte (CDR starts with 00, JSON never does). Which CDR type is told by
-the encoding's schema (``application/cdr;nav_msgs/msg/Odometry``) and by the content's exact length;
-without a schema the content decides, and a schema that contradicts the content is rejected.
+JSON or CDR is told by the content: CDR starts with its encapsulation's 00, JSON never does. The
+encoding may say so too (``json`` or ``cdr`` in its MIME type); one that contradicts the content is
+rejected; any other (``zenoh/bytes`` or none, as rmw_zenoh and zenoh-bridge-ros2dds send,
+``application/octet-stream``, ``text/plain``...) says nothing. Which CDR type is told by the topic (the
+ROS 2 keys of ``s2p2_edge.ros2`` name it), the encoding's schema (``application/cdr;nav_msgs/msg/Odometry``)
+and the content's exact length; a schema that contradicts the content is rejected.
 """
 
 from __future__ import annotations
@@ -305,14 +306,19 @@ def _classify(encoding: object, raw: bytes) -> tuple[str, str | None]:
     mime, _, schema = encoding.partition(";")
     mime, schema = mime.strip().lower(), schema.strip()
     kind = _SCHEMAS.get(schema)
-    if "json" in mime:
+    # The content decides (CDR starts with its encapsulation's 00, JSON text never does); a label that says
+    # otherwise is refused rather than believed. zenoh/bytes or no encoding (rmw_zenoh, zenoh-bridge-ros2dds),
+    # octet-stream, text/plain...: the content alone.
+    form = "cdr" if raw[:1] == b"\x00" else "json"
+    labelled = "json" if "json" in mime else "cdr" if "cdr" in mime else None
+    if labelled is not None and labelled != form:
+        raise MessageError(f"labelled {mime} but the content is " + (
+            "CDR (it starts with 00)" if form == "cdr" else f"not CDR (it starts with {raw[:1].hex() or 'nothing'})"))
+    if form == "json":
         return "json", None
-    if "cdr" in mime:
-        if schema and kind is None:
-            raise MessageError(f"unsupported CDR schema {_show(schema)} (expected {POSE_STAMPED} or {ODOMETRY})")
-        return "cdr", kind
-    # zenoh/bytes or no encoding (zenoh-bridge-ros2dds), octet-stream, text/plain...: by the content.
-    return ("cdr" if kind is not None or raw[:1] == b"\x00" else "json"), kind
+    if schema and kind is None and labelled == "cdr":
+        raise MessageError(f"unsupported CDR schema {_show(schema)} (expected {POSE_STAMPED} or {ODOMETRY})")
+    return "cdr", kind
 
 
 # --------------------------------------------------------------------------- our schema

@@ -258,8 +258,9 @@ def test_json_framing_rules():
     rejected(parse_goal, b"\xef\xbb\xbf" + goal_json(), JSON, "JSON")
     rejected(parse_goal, b'{"x": Infinity, "y": 0}', JSON, "Infinity")
     rejected(parse_goal, b'{"x": -Infinity, "y": 0}', JSON, "Infinity")
-    rejected(parse_goal, goal_json(), CDR, "little-endian")  # JSON labelled CDR
-    rejected(parse_goal, pose_stamped(), JSON, "JSON")  # CDR labelled JSON
+    rejected(parse_goal, goal_json(), CDR, "not CDR")  # JSON labelled CDR: the content decides, the label lies
+    rejected(parse_goal, pose_stamped(), JSON, "content is CDR")  # and CDR labelled JSON
+    assert parse_goal(pose_stamped(), "zenoh/bytes;nav_msgs/msg/Path").frame == "world"  # a non-CDR label says nothing
     rejected(parse_goal, b" " * (MAX_INPUT_BYTES + 1), JSON, "bytes")
 
 
