@@ -162,12 +162,9 @@ class RosPeer:
         return found[0] if found else None
 
     def wait_for(self, predicate, timeout=60.0) -> bool:
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            if predicate():
-                return True
-            time.sleep(0.05)
-        return False
+        from zenoh_peer import wait_until
+
+        return wait_until(predicate, timeout)
 
     def send_goal(self, x: float, y: float, yaw: float, frame_id: str = "base_link", seq: int = 1) -> None:
         """As RViz's 2D Goal Pose over rmw_zenoh: CDR PoseStamped, no encoding, the attachment."""

@@ -22,6 +22,16 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def wait_until(predicate, timeout=60.0) -> bool:
+    """Poll ``predicate`` every 50 ms until it holds (True) or ``timeout`` seconds pass (False)."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if predicate():
+            return True
+        time.sleep(0.05)
+    return False
+
+
 class Controller:
     """A zenoh peer listening on a loopback port, recording what the planner publishes."""
 
@@ -67,12 +77,7 @@ class Controller:
         return " | ".join(s["note"] for s in list(self.status))
 
     def wait_for(self, predicate, timeout=60.0):
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            if predicate():
-                return True
-            time.sleep(0.05)
-        return False
+        return wait_until(predicate, timeout)
 
     def close(self):
         for s in self.subs:
