@@ -83,8 +83,8 @@ class TrainConfig:
             raise ValueError("detour_weight must be > 0, detour_threshold_m >= 0 and warmup_steps >= 0")
         if not self.lambda_ic >= 0 or not self.clearance_margin_m >= 0:
             raise ValueError("lambda_ic and clearance_margin_m must be >= 0")
-        if self.lambda_ic > 0 and self.model.kind != "i3rs":
-            raise ValueError("the clearance term (lambda_ic) is for I3RS, whose output is nodes")
+        if self.lambda_ic > 0 and (self.model.kind != "i3rs" or self.model.modes > 1):
+            raise ValueError("the clearance term (lambda_ic) is for an I3RS with one mode, whose output is nodes")
 
     def to_dict(self) -> dict:
         data = asdict(self)
@@ -109,6 +109,8 @@ class TrainConfig:
     def shaping(self) -> dict:
         shape = {k: v for k, v in self.to_dict().items() if k not in self.RUNTIME_FIELDS
                  and (k not in self.LATER_FIELDS or v != self.LATER_FIELDS[k])}
+        if self.lambda_ic == 0:  # the margin shapes nothing without the term
+            shape.pop("clearance_margin_m", None)
         shape["model"] = self.model.shaping()
         return shape
 
@@ -122,8 +124,6 @@ def loss_for(kind: str, out, batch: dict, cfg: TrainConfig):
     if kind == "e3rs":
         return e3rs_loss(out, batch["path_label"], batch["inv_depth"], batch["valid"], lambda_er=cfg.lambda_er)
     if isinstance(out, tuple):  # every mode and the scores
-        if cfg.lambda_ic > 0:
-            raise ValueError("the clearance term (lambda_ic) is for an I3RS with one mode")
         return i3rs_modes_loss(*out, batch["nodes"], batch["inv_depth"], batch["valid"], batch["P"],
                                lambda_ir=cfg.lambda_ir)
     clearance = None

@@ -6,7 +6,8 @@ channels, all in the projected body frame ``s2p2_projected_body`` except the ima
 
 =========================  ==========================================================================
 ``/s2p2/camera``           the camera image (JPEG, at most :data:`IMAGE_WIDTH` wide) with the path drawn
-``/s2p2/path``             the exact CDR nav_msgs/Path serve published (schema ``ros2msg``)
+``/s2p2/path``             every path and stop serve published, as CDR nav_msgs/Path (schema ``ros2msg``):
+                           byte for byte what ``--encoding ros2`` and ``--ros2`` send
 ``/s2p2/path_poses``       the path as foxglove.PosesInFrame
 ``/s2p2/costmap``          the safety costmap the path was checked against (foxglove.Grid, int8 cells:
                            0 free, 100 occupied, -1 unknown)
@@ -78,7 +79,6 @@ class _Item:
     extrinsics: object
     stamp_ns: int
     points: np.ndarray  # (N, 3) the published path, projected body frame (empty: a stop)
-    msg: object  # the PathMessage serve published
     cells: np.ndarray | None
     grid: object
     stages_ms: dict
@@ -136,7 +136,7 @@ class LiveView:
         costmap = getattr(safety_map, "costmap", None)
         points = msg.points if msg.valid else np.zeros((0, 3))
         item = _Item(frame.image, frame.intrinsics, extrinsics, msg.capture_ns,
-                     np.asarray(points, dtype=np.float64).reshape(-1, 3), msg,
+                     np.asarray(points, dtype=np.float64).reshape(-1, 3),
                      None if costmap is None else costmap.cells, None if costmap is None else costmap.grid,
                      dict(stages_ms))
         try:
@@ -144,6 +144,14 @@ class LiveView:
         except queue.Full:
             with self._lock:
                 self.dropped += 1
+
+    def record_path(self, msg, cdr: bytes | None = None) -> None:
+        """Log one published path or stop on ``/s2p2/path`` now (``cdr``: its nav_msgs/Path bytes when the
+        caller has them); cheap, so every one is kept, stops from the watchdog included."""
+        try:
+            self.path.log(cdr if cdr is not None else encode_ros_path(msg), log_time=msg.capture_ns)
+        except Exception:  # noqa: BLE001 - the view must never take serve down
+            log.exception("the live view could not log a path")
 
     def _run(self) -> None:
         while True:
@@ -161,7 +169,6 @@ class LiveView:
         from foxglove import messages as m
 
         stamp = m.Timestamp(sec=item.stamp_ns // 1_000_000_000, nsec=item.stamp_ns % 1_000_000_000)
-        self.path.log(encode_ros_path(item.msg), log_time=item.stamp_ns)
         self.camera.log(m.CompressedImage(timestamp=stamp, frame_id="s2p2_camera", format="jpeg",
                                           data=self._picture(item)), log_time=item.stamp_ns)
         poses = []

@@ -465,6 +465,12 @@ class _CdrWriter:
         self.put("I", len(raw))
         self.buf += raw
 
+    def payload(self) -> bytes:
+        """The message with its encapsulation header, padded to a multiple of 4 bytes as ROS 2 serialises it
+        (readers such as rosbags check the length)."""
+        self._align(4)
+        return b"\x00\x01\x00\x00" + bytes(self.buf)
+
     def header(self, stamp_ns: int, frame_id: str) -> None:
         self.put("i", stamp_ns // 1_000_000_000)
         self.put("I", stamp_ns % 1_000_000_000)
@@ -592,7 +598,7 @@ def encode_ros_path(msg: PathMessage) -> bytes:
         # orientation: along the path (towards the next node; the last node keeps the goal's heading)
         yaw = math.atan2(pts[i + 1][1] - y, pts[i + 1][0] - x) if i + 1 < len(pts) else msg.goal[2]
         w.put("dddd", 0.0, 0.0, math.sin(yaw / 2.0), math.cos(yaw / 2.0))
-    return b"\x00\x01\x00\x00" + bytes(w.buf)
+    return w.payload()
 
 
 def decode_ros_path(data: bytes) -> tuple[int, str, np.ndarray]:
@@ -645,7 +651,7 @@ def encode_ros_diagnostics(stamp_ns: int, name: str, level: int, message: str, h
     for key, value in values.items():
         w.string(str(key))
         w.string(str(value))
-    return b"\x00\x01\x00\x00" + bytes(w.buf)
+    return w.payload()
 
 
 def decode_ros_pose_stamped(data: bytes) -> tuple[float, float, float, str]:

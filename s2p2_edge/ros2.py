@@ -34,6 +34,8 @@ import threading
 import time
 from dataclasses import dataclass
 
+import numpy as np
+
 from .errors import MissingDependencyError, UsageError
 
 log = logging.getLogger(__name__)
@@ -348,22 +350,26 @@ class Ros2Node:
 
 
 class RosPathCheck:
-    """What a careful rmw_zenoh subscriber of a path topic checks on each sample: the attachment (rmw_zenoh
-    drops samples without it), the publisher in the graph (the attachment's GID is that of a live publisher
-    token of the topic), sequence numbers without gaps per publisher, and the payload a nav_msgs/Path. Feed it
-    the graph's liveliness samples (``on_token``) and the path samples (``on_sample``); thread-safe."""
+    """What a careful rmw_zenoh subscriber of a path topic checks on each sample: a put on exactly the topic's
+    key (no wildcard), the attachment (rmw_zenoh drops samples without it), the publisher in the graph (the
+    attachment's GID is that of a live publisher token of the topic), sequence numbers without gaps per
+    publisher, and the payload a nav_msgs/Path with finite points. Feed it the graph's liveliness samples
+    (``on_token``) and the path samples (``on_sample``); thread-safe."""
+
+    #: Publishers whose last sequence number is remembered (a flood of made-up GIDs cannot grow it further).
+    MAX_PUBLISHERS = 64
 
     def __init__(self, options: Ros2Options) -> None:
         self.options = options
+        self.key = topic_key(options.domain_id, options.path_topic, "nav_msgs/msg/Path")
         self._publishers: dict[bytes, str] = {}  # GID -> token, for the live publishers of the topic
         self._last: dict[bytes, int] = {}
         self._lock = threading.Lock()
-        self._marker = "/MP/"
         self._topic = "/" + _mangle(options.path_topic) + "/" + dds_type_name("nav_msgs/msg/Path") + "/"
 
     def on_token(self, sample) -> None:
         token = str(sample.key_expr)
-        if self._marker not in token or self._topic not in token:
+        if "/MP/" not in token or self._topic not in token or "*" in token:
             return
         with self._lock:
             if str(sample.kind).endswith("DELETE"):
@@ -371,27 +377,33 @@ class RosPathCheck:
             else:
                 self._publishers[gid(token)] = token
 
-    def on_sample(self, sample) -> tuple[str, tuple | None]:
-        """(a note, (header.stamp ns, (N, 3) points)) for a path; (why, None) for a sample a ROS node would
-        drop or that fails a check."""
+    def on_sample(self, sample) -> tuple[str, tuple | None, bool]:
+        """(a note, (header.stamp ns, (N, 3) points), trusted) for a path, trusted when every check passed;
+        (why, None, False) for a sample a ROS node would drop or that is not a path."""
         from .messages import MessageError, decode_ros_path
+        from .transport import sample_bytes
 
         try:
+            payload = sample_bytes(sample, self.key)
             raw = sample.attachment.to_bytes() if sample.attachment is not None else None
             attachment = Attachment.from_bytes(raw)
-        except ValueError as err:
-            return f"dropped: {err}", None
+        except (ValueError, MessageError) as err:
+            return f"dropped: {err}", None, False
+        try:
+            stamp_ns, _, points = decode_ros_path(payload)
+        except MessageError as err:
+            return f"malformed ({err})", None, False
+        if not np.isfinite(points).all():
+            return "malformed (points that are not finite)", None, False
         with self._lock:
             known = attachment.gid in self._publishers
             previous = self._last.get(attachment.gid)
-            self._last[attachment.gid] = attachment.sequence
-        try:
-            stamp_ns, _, points = decode_ros_path(sample.payload.to_bytes())
-        except MessageError as err:
-            return f"malformed ({err})", None
+            if known or len(self._last) < self.MAX_PUBLISHERS:
+                self._last[attachment.gid] = attachment.sequence
         notes = []
         if not known:
             notes.append("publisher not in the graph")
         if previous is not None and attachment.sequence != previous + 1:
             notes.append(f"sequence {previous} -> {attachment.sequence}")
-        return " ".join([str(attachment.sequence), *(f"[{n}]" for n in notes)]), (stamp_ns, points)
+        note = " ".join([str(attachment.sequence), *(f"[{n}]" for n in notes)])
+        return note, (stamp_ns, points), not notes

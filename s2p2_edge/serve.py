@@ -65,7 +65,7 @@ from .goals import GoalError, check_local_goal
 from .messages import (DIAGNOSTIC_ERROR, DIAGNOSTIC_OK, DIAGNOSTIC_WARN, ODOMETRY, POSE_STAMPED, STOP_SEQ,
                        GoalMessage, MessageError, PathMessage, PoseMessage, encode_binary, encode_json,
                        encode_ros_diagnostics, encode_ros_path, parse_goal, parse_odometry)
-from .ros2 import QoS, Ros2Node, Ros2Options
+from .ros2 import QoS, Ros2Node, Ros2Options, topic_key
 from .engine import EngineConfig
 from .nav.global_planner import GlobalPlanner
 from .nav.maps import OccupancyMap
@@ -77,7 +77,7 @@ from .ppg.build import CostmapConfig
 from .memory import GroundMemory
 from .safety import SAFETY_COSTMAP, GuardedPlanner
 from .sources import END_OF_STREAM, FrameSource, SourceError, SourceUnavailable
-from .transport import Topics, ZenohOptions, open_session
+from .transport import Topics, ZenohOptions, open_session, sample_bytes
 
 log = logging.getLogger(__name__)
 
@@ -184,6 +184,7 @@ class Server:
         self.topics = Topics.for_robot(config.robot, config.prefix)
         self.ros: Ros2Node | None = None  # the ROS 2 node, once the session is open (config.ros2)
         self.live = None  # the Foxglove live view / MCAP recording (config.foxglove_port, record_mcap)
+        self._put_lock = threading.Lock()  # one path at a time on every topic (_put_path)
         self.stop_event = threading.Event()
         self.signal: int | None = None  # the signal that stopped serve (SIGINT -> exit 130)
         self._frames: queue.Queue = queue.Queue(maxsize=1)
@@ -244,16 +245,20 @@ class Server:
         self.ros_path = node.publisher(options.path_topic, "nav_msgs/msg/Path", QoS(depth=1), express=True)
         self.ros_status = node.publisher(options.status_topic, "diagnostic_msgs/msg/DiagnosticArray", QoS(depth=10))
         cdr = "application/cdr;{}".format
+        goal_key = topic_key(options.domain_id, options.goal_topic, POSE_STAMPED)
+        odom_key = topic_key(options.domain_id, options.odom_topic, ODOMETRY)
         node.subscriber(options.goal_topic, POSE_STAMPED,
-                        lambda sample: self._on_goal(sample, cdr(POSE_STAMPED)), QoS(depth=5))
-        node.subscriber(options.odom_topic, ODOMETRY, lambda sample: self._on_odom(sample, cdr(ODOMETRY)))
+                        lambda sample: self._on_goal(sample, cdr(POSE_STAMPED), goal_key), QoS(depth=5))
+        node.subscriber(options.odom_topic, ODOMETRY, lambda sample: self._on_odom(sample, cdr(ODOMETRY), odom_key))
         return node
 
-    def _on_goal(self, sample, encoding: str | None = None) -> None:
+    def _on_goal(self, sample, encoding: str | None = None, key: str | None = None) -> None:
         """zenoh's callback thread: never raises; every rejection is counted and (rate-limited) reported.
-        ``encoding``: what the topic says the payload is (the ROS 2 keys), else the sample's own."""
+        ``encoding``: what the topic says the payload is (the ROS 2 keys), else the sample's own; ``key``: the
+        key the goal must have been put on (default: the goal topic; a wildcard put is refused)."""
         try:
-            goal = parse_goal(sample.payload.to_bytes(), encoding or str(sample.encoding))
+            data = sample_bytes(sample, key or self.topics.goal)
+            goal = parse_goal(data, encoding or str(sample.encoding))
             self._accept_goal(goal)
         except (MessageError, GoalError) as err:
             self._reject("goal", str(err))
@@ -261,9 +266,10 @@ class Server:
             log.exception("goal handling failed")
             self._reject("goal", f"internal error: {type(err).__name__}: {err}")
 
-    def _on_odom(self, sample, encoding: str | None = None) -> None:
+    def _on_odom(self, sample, encoding: str | None = None, key: str | None = None) -> None:
         try:
-            pose = parse_odometry(sample.payload.to_bytes(), encoding or str(sample.encoding))
+            data = sample_bytes(sample, key or self.topics.odom)
+            pose = parse_odometry(data, encoding or str(sample.encoding))
         except MessageError as err:
             self._reject("odometry", str(err))
             return
@@ -453,10 +459,16 @@ class Server:
             self.config.encoding](msg)
 
     def _put_path(self, msg: PathMessage, payload: bytes) -> None:
-        """Every path goes out here: on the s2p2 topic and, with the ROS 2 profile, as nav_msgs/Path."""
-        self.path_pub.put(payload)
-        if self.ros is not None:
-            self.ros_path.put(payload if self.config.encoding == "ros2" else encode_ros_path(msg))
+        """Every path and stop goes out here (the planning loop, the watchdog): on the s2p2 topic and, with the
+        ROS 2 profile, as nav_msgs/Path, in one order on both (one at a time); the live view records it."""
+        with self._put_lock:
+            self.path_pub.put(payload)
+            ros = payload if self.config.encoding == "ros2" else None
+            if self.ros is not None:
+                ros = ros or encode_ros_path(msg)
+                self.ros_path.put(ros)
+            if self.live is not None:
+                self.live.record_path(msg, ros)
 
     def _publish(self, msg: PathMessage) -> None:
         msg.publish_ns = time.time_ns()
@@ -522,7 +534,11 @@ class Server:
             from .live_view import LiveView  # foxglove-sdk is optional: imported only when asked for
 
             self.live = LiveView(self.config.foxglove_port, self.config.record_mcap)
-        self._open()
+        try:
+            self._open()
+        except BaseException:  # no session: the live view must not outlive this call (its server, its file)
+            self._close_live()
+            raise
         info = self.source.info()
         self._period = 1.0 / (info.fps or 30.0)
         threads = [self._thread(self._capture, "capture"), self._thread(self._watchdog, "watchdog")]
@@ -551,13 +567,12 @@ class Server:
                 log.exception("could not publish the last status")
             for t in threads:
                 t.join(timeout=1.0)
+            self._close_live()
             if self.ros is not None:
                 self.ros.undeclare()
             self.token.undeclare()
             self.session.close()
             self.profiler.close()
-            if self.live is not None:
-                self.live.close()
             self.guard.close()
             engine = getattr(self.planner, "engine", None)
             report = engine.close() if engine is not None else None
@@ -566,6 +581,16 @@ class Server:
         if self.failure is not None or self.capture_error is not None:
             return EXIT_FAILED  # the command line says why (failure_message)
         return EXIT_INTERRUPTED if self.signal == signal.SIGINT else EXIT_OK
+
+    def _close_live(self) -> None:
+        """Finish the live view (its MCAP file, its server); a failure there is logged, never raised."""
+        if self.live is None:
+            return
+        try:
+            self.live.close()
+        except Exception:  # noqa: BLE001 - the recording is best effort; shutting down the chair's planner is not
+            log.exception("could not close the live view")
+        self.live = None
 
     def failure_message(self) -> str | None:
         """Why :meth:`run` returned 1, in one line (None when it did not)."""

@@ -111,7 +111,7 @@ def _endpoints(value, mode: str) -> list[str]:
 
 @dataclass
 class ZenohOptions:
-    mode: str = "peer"  # peer or client
+    mode: str | None = "peer"  # peer or client; None: the config file's (a peer without one)
     connect: list[str] = field(default_factory=list)  # e.g. tls/192.168.1.10:7447
     #: Empty: the config file's listen endpoints, else for a peer DEFAULT_PEER_LISTEN (loopback).
     listen: list[str] = field(default_factory=list)
@@ -132,23 +132,28 @@ class ZenohOptions:
                 raise UsageError(f"cannot read zenoh config {self.config_file}: {err}") from None
         else:
             config = zenoh.Config()
-        if self.mode not in ("peer", "client"):
+        if self.mode not in (None, "peer", "client"):
             raise UsageError(f"zenoh mode must be peer or client, got '{self.mode}'")
         if self.lease_ms is not None and not (isinstance(self.lease_ms, int) and self.lease_ms > 0):
             raise UsageError(f"the zenoh lease must be a positive number of milliseconds, got {self.lease_ms!r}")
-        config.insert_json5("mode", json.dumps(self.mode))
+        mode = self.mode
+        if mode is None:  # the file's (zenoh's own default, a peer, when it says nothing)
+            mode = (_config_json(config, "mode") if self.config_file is not None else None) or "peer"
+        if mode not in ("peer", "client"):
+            raise UsageError(f"zenoh mode must be peer or client, got {mode!r} (from {self.config_file})")
+        config.insert_json5("mode", json.dumps(mode))
         config.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast_scouting))
         if self.connect:
             config.insert_json5("connect/endpoints", json.dumps(self.connect))
         if self.listen:
             config.insert_json5("listen/endpoints", json.dumps(self.listen))
-        elif self.mode == "peer" and (_config_json(config, "listen/endpoints")
+        elif mode == "peer" and (_config_json(config, "listen/endpoints")
                                       == _config_json(zenoh.Config(), "listen/endpoints")):
             # Neither we nor the file chose: zenoh would listen on tcp/[::]:0, every interface.
             config.insert_json5("listen/endpoints", json.dumps(list(DEFAULT_PEER_LISTEN)))
         if self.lease_ms is not None:
             config.insert_json5("transport/link/tx/lease", json.dumps(self.lease_ms))
-        if self.mode == "peer" and not self.insecure:
+        if mode == "peer" and not self.insecure:
             # Gossip would have a peer connect to every peer its neighbours know, plain TCP on the LAN
             # included: only the endpoints named here (and checked by check_secure) are connected.
             config.insert_json5("scouting/gossip/enabled", "false")
@@ -157,7 +162,8 @@ class ZenohOptions:
     def endpoints(self) -> dict[str, list[str]]:
         """The effective ``{"listen": [...], "connect": [...]}`` after the config file and the options."""
         config = self._build()
-        return {key: _endpoints(_config_json(config, f"{key}/endpoints"), self.mode)
+        mode = _config_json(config, "mode")
+        return {key: _endpoints(_config_json(config, f"{key}/endpoints"), mode)
                 for key in ("listen", "connect")}
 
     def insecure_endpoints(self) -> list[str]:
@@ -220,6 +226,22 @@ class Topics:
     @property
     def alive(self) -> str:
         return f"{self.prefix}/alive"
+
+
+def sample_bytes(sample, key: str) -> bytes:
+    """The payload of a sample a subscriber on ``key`` received, or a MessageError when it was not a put on
+    exactly ``key``. A subscriber also receives puts on key expressions that merely intersect its key: a put
+    on ``**`` or ``s2p2/*/goal`` from anyone reaches every goal subscriber, and a router's access control,
+    which matches a rule only when the rule's key expression includes the put's, lets such puts through.
+    A goal or a path must name its topic exactly."""
+    from .messages import MessageError
+
+    where = str(sample.key_expr)
+    if where != key:
+        raise MessageError(f"a sample on {where[:120]!r}, not on {key!r} (wildcard puts are refused)")
+    if not str(sample.kind).endswith("PUT"):
+        raise MessageError(f"a {str(sample.kind).rpartition('.')[2]} sample, not a PUT")
+    return sample.payload.to_bytes()
 
 
 def open_session(options: ZenohOptions):

@@ -751,3 +751,17 @@ def test_serve_runs_with_serve_toml(tmp_path):
     doctor_run = subprocess.run([sys.executable, "-c", REGISTERED_CLI, "doctor", "--no-camera", "--only", "model"],
                                 capture_output=True, text=True, timeout=120, cwd=REPO)
     assert doctor_run.returncode == 0 and doctor_run.stdout.startswith("OK   model"), doctor_run.stderr
+
+
+def test_a_zenoh_config_files_mode_is_kept_unless_mode_is_given():
+    """serve --zenoh-config ros2-planner.json5 without --mode is the router's client, as the file says (before,
+    --mode's default, peer, replaced it silently); --mode still wins."""
+    from s2p2_edge.cli.serve import _zenoh
+
+    parser, _ = serve_parser()
+    planner = REPO / "deploy" / "zenoh" / "ros2-planner.json5"
+    args = parser.parse_args(["serve", "--zenoh-config", str(planner)])
+    assert json.loads(_zenoh(args)._build().get_json("mode")) == "client"
+    args = parser.parse_args(["serve", "--zenoh-config", str(planner), "--mode", "peer"])
+    assert json.loads(_zenoh(args)._build().get_json("mode")) == "peer"
+    assert json.loads(_zenoh(parser.parse_args(["serve"]))._build().get_json("mode")) == "peer"

@@ -67,7 +67,7 @@ def test_serve_records_every_channel_to_mcap(tmp_path, controller):
     found = _read_mcap(mcap)
     assert set(TOPICS) <= set(found)
     paths = found["/s2p2/path"]
-    assert 20 <= len(paths) <= 25  # every planned frame, unless the view was busy with the last one
+    assert len(paths) >= 25  # every path of the 25 frames, and any stop the watchdog sent
     schema, channel, _ = paths[0]
     assert (channel.message_encoding, schema.name, schema.encoding) == ("cdr", "nav_msgs/msg/Path", "ros2msg")
     assert schema.data.decode() == ros2msg_definition("nav_msgs/msg/Path")
@@ -149,3 +149,37 @@ def test_an_existing_mcap_file_is_not_overwritten(tmp_path):
     r = subprocess.run([sys.executable, "-m", "s2p2_edge", "serve", "--camera", "synthetic", "--record-mcap",
                         str(target)], capture_output=True, text=True, timeout=60, cwd=REPO)
     assert r.returncode == 2 and "exists" in r.stderr and target.read_bytes() == b"precious"
+
+
+def test_the_costmap_grid_is_laid_out_as_foxglove_reads_it(tmp_path):
+    """Foxglove's Grid: columns along the grid's x (here: forward), rows along its y (left), origin the corner
+    cell; a cell occupied at (x index 5, y index 20) must come back there, and a stop is logged too."""
+    from types import SimpleNamespace as S
+
+    from s2p2_edge.geometry import OCCUPIED, Extrinsics, GridSpec, Intrinsics
+    from s2p2_edge.live_view import LiveView
+    from s2p2_edge.messages import PathMessage
+    from s2p2_edge.ppg.costmap import Costmap
+
+    grid = GridSpec(x_min=-1.0, y_min=-5.0, rows=110, cols=100, resolution=0.1)
+    cells = np.zeros(grid.shape, np.int8)
+    cells[5, 20] = OCCUPIED
+    costmap = Costmap(grid, cells)
+    intr = Intrinsics(width=64, height=48, fx=50.0, fy=50.0, cx=31.5, cy=23.5)
+    frame = S(image=np.zeros((48, 64, 3), np.uint8), intrinsics=intr)
+    msg = PathMessage(seq=1, capture_ns=5, publish_ns=0, goal=(3.0, 0.0, 0.0), valid=True, reason="", model="m",
+                      points=np.array([(0.2 * i, 0.0, 0.0) for i in range(1, 26)], np.float32))
+    stop = PathMessage(seq=2, capture_ns=6, publish_ns=0, goal=(3.0, 0.0, 0.0), valid=False, reason="stop", model="m")
+    view = LiveView(None, tmp_path / "g.mcap")
+    view.offer(frame, msg, Extrinsics(height=0.5, pitch=0.2, roll=0.0), S(costmap=costmap), {"inference": 1.0})
+    view.record_path(msg)
+    view.record_path(stop)
+    view.close()
+    found = _read_mcap(tmp_path / "g.mcap")
+    schema, _, message = found["/s2p2/costmap"][0]
+    g = _protobuf(schema, message.data)
+    assert g.column_count == grid.rows and g.row_stride == grid.rows and g.cell_stride == 1
+    back = np.frombuffer(g.data, np.int8).reshape(-1, g.column_count).T  # (x index, y index)
+    assert np.array_equal(back, cells)
+    assert (g.pose.position.x, g.pose.position.y) == pytest.approx((grid.x_min, grid.y_min))
+    assert [len(decode_ros_path(m.data)[2]) for _, _, m in found["/s2p2/path"]] == [25, 0]

@@ -129,12 +129,13 @@ class RosPeer:
         self.domain, self.lock = domain, threading.Lock()
         self.tokens: dict[str, str] = {}  # token -> PUT / DELETE
         self.paths, self.attachments, self.diagnostics, self.problems = [], [], [], []
-        path_key = ros2.topic_key(domain, "/s2p2/path", "nav_msgs/msg/Path")
+        path_key = self.path_key = ros2.topic_key(domain, "/s2p2/path", "nav_msgs/msg/Path")
         diag_key = ros2.topic_key(domain, "/diagnostics", "diagnostic_msgs/msg/DiagnosticArray")
         self.subs = [
             self.session.liveliness().declare_subscriber(f"@ros2_lv/{domain}/**", self._on_token, history=True),
             self.session.declare_subscriber(path_key, self._on_path),
-            self.session.declare_subscriber(diag_key, lambda s: self.diagnostics.append(s.payload.to_bytes())),
+            self.session.declare_subscriber(diag_key, lambda s: self.diagnostics.append(s.payload.to_bytes())
+                                            if str(s.key_expr) == diag_key else None),  # not our own wildcard puts
         ]
 
     def _on_token(self, sample) -> None:
@@ -142,6 +143,8 @@ class RosPeer:
             self.tokens[str(sample.key_expr)] = str(sample.kind).split(".")[-1]
 
     def _on_path(self, sample) -> None:
+        if str(sample.key_expr) != self.path_key:  # the test's own wildcard puts, delivered locally
+            return
         try:
             att = Attachment.from_bytes(sample.attachment.to_bytes() if sample.attachment is not None else None)
             stamp, frame_id, points = decode_ros_path(sample.payload.to_bytes())
@@ -198,16 +201,32 @@ def test_serve_speaks_rmw_zenoh_end_to_end():
         assert len(node) == 1 and node[0].endswith("/NN/%/%/s2p2_edge")
         token = peer.publisher_token("/s2p2/path")
         assert token.endswith(f"/MP/%/%/s2p2_edge/%s2p2%path/nav_msgs::msg::dds_::Path_/{PATH_HASH}/::,1:,:,:,,")
-        assert any("/MS/" in t and "%goal_pose/geometry_msgs::msg::dds_::PoseStamped_/" + POSE_STAMPED_HASH in t
-                   for t in peer.tokens)
-        assert any("/MS/" in t and "%odom/nav_msgs::msg::dds_::Odometry_/" + ODOMETRY_HASH in t for t in peer.tokens)
-        # no goal yet: no path; RViz's 2D Goal Pose steers serve: paths that end at the goal
+        assert peer.wait_for(lambda: any(
+            "/MS/" in t and "%goal_pose/geometry_msgs::msg::dds_::PoseStamped_/" + POSE_STAMPED_HASH in t
+            for t in list(peer.tokens)), 10), peer.tokens
+        assert peer.wait_for(lambda: any("/MS/" in t and "%odom/nav_msgs::msg::dds_::Odometry_/" + ODOMETRY_HASH in t
+                                         for t in list(peer.tokens)), 10), peer.tokens
+        # no goal yet: no path. Goals put on wildcards that cover serve's goal keys reach its subscribers
+        # (and pass a router's access control, which matches put keys by inclusion): they are refused.
         assert peer.wait_for(lambda: len(peer.diagnostics) >= 1, 30) and not peer.paths
+        from test_serve import _ros_pose_stamped
+        wild = _ros_pose_stamped(2.0, 1.0, 0.0, "base_link")
+        for key in ("**", "0/**", "0/*/geometry_msgs::msg::dds_::PoseStamped_/*", "s2p2/*/goal", "$*2p2/testchair/goal"):
+            peer.session.put(key, wild, attachment=Attachment(1, time.time_ns(), bytes(16)).to_bytes())
+        store = rosbags.get_typestore(rosbags.Stores.ROS2_JAZZY)
+
+        def rejected() -> str:
+            status = store.deserialize_cdr(peer.diagnostics[-1], "diagnostic_msgs/msg/DiagnosticArray").status[0]
+            return {v.key: v.value for v in status.values}.get("rejected", "")
+
+        assert peer.wait_for(lambda: "wildcard puts are refused" in rejected(), 20), rejected()
+        time.sleep(0.5)
+        assert not peer.paths, "a wildcard goal steered serve"
+        # RViz's 2D Goal Pose steers serve: paths that end at the goal
         peer.send_goal(3.0, -0.5, 0.3)
         assert peer.wait_for(lambda: any(len(p) == 25 and np.hypot(*(p[-1, :2] - (3.0, -0.5))) < 0.6
                                          for _, _, p in list(peer.paths)), 30)
         # zenoh-bridge-ros2dds's form (raw CDR, no encoding, no attachment) on the s2p2 goal topic steers it too
-        from test_serve import _ros_pose_stamped
         peer.session.put("s2p2/testchair/goal", _ros_pose_stamped(2.5, 0.8, 0.0, "base_link"))
         assert peer.wait_for(lambda: any(len(p) == 25 and np.hypot(*(p[-1, :2] - (2.5, 0.8))) < 0.6
                                          for _, _, p in list(peer.paths)[-5:]), 30)
@@ -222,7 +241,6 @@ def test_serve_speaks_rmw_zenoh_end_to_end():
         assert sum("VALID -> (" in x for x in lines) >= len(lines) // 2, echo.stdout
         # the status as diagnostics
         assert peer.wait_for(lambda: len(peer.diagnostics) >= 2, 30)
-        store = rosbags.get_typestore(rosbags.Stores.ROS2_JAZZY)
         status = store.deserialize_cdr(peer.diagnostics[-1], "diagnostic_msgs/msg/DiagnosticArray").status[0]
         values = {v.key: v.value for v in status.values}
         assert status.name == "s2p2_edge: planner" and status.hardware_id == "testchair" and "state" in values
@@ -249,21 +267,30 @@ def test_the_path_check_flags_what_a_ros_node_would_drop_or_distrust():
                       points=[(0.1 * i, 0.0, 0.0) for i in range(1, 26)])
     payload = S(to_bytes=lambda: encode_ros_path(msg))
 
-    def sample(seq, gid):
+    def sample(seq, gid, key=check.key, kind="SampleKind.PUT", data=payload):
         att = None if seq is None else S(to_bytes=lambda: Attachment(seq, 0, gid).to_bytes())
-        return S(attachment=att, payload=payload)
+        return S(attachment=att, payload=data, key_expr=key, kind=kind)
 
     assert check.on_sample(sample(None, b""))[0].startswith("dropped: no attachment")
-    note, got = check.on_sample(sample(1, ros2.gid(token)))
-    assert "not in the graph" in note and got is not None
+    note, got, trusted = check.on_sample(sample(1, ros2.gid(token)))
+    assert "not in the graph" in note and got is not None and not trusted
     check.on_token(S(key_expr=token, kind="SampleKind.PUT"))
-    assert check.on_sample(sample(2, ros2.gid(token)))[0] == "2"
-    assert "sequence 2 -> 5" in check.on_sample(sample(5, ros2.gid(token)))[0]
+    assert check.on_sample(sample(2, ros2.gid(token)))[::2] == ("2", True)
+    note, _, trusted = check.on_sample(sample(5, ros2.gid(token)))
+    assert "sequence 2 -> 5" in note and not trusted
+    # a put on a wildcard that covers the key, or a delete, is not a path, whatever it carries
+    for bad in (sample(6, ros2.gid(token), key="**"), sample(6, ros2.gid(token), key="0/s2p2/**"),
+                sample(6, ros2.gid(token), kind="SampleKind.DELETE")):
+        note, got, trusted = check.on_sample(bad)
+        assert note.startswith("dropped") and got is None and not trusted, note
+    check.on_token(S(key_expr=token.replace("/MP/", "/MP/").replace("s2p2_edge", "*"), kind="SampleKind.PUT"))
     check.on_token(S(key_expr=token, kind="SampleKind.DELETE"))
     assert "not in the graph" in check.on_sample(sample(6, ros2.gid(token)))[0]
-    bad = S(attachment=S(to_bytes=lambda: Attachment(7, 0, ros2.gid(token)).to_bytes()),
-            payload=S(to_bytes=lambda: b"\x00\x01\x00\x00\x01"))
-    assert check.on_sample(bad)[0].startswith("malformed")
+    assert check.on_sample(sample(7, ros2.gid(token), data=S(to_bytes=lambda: b"\x00\x01\x00\x00\x01")))[0] \
+        .startswith("malformed")
+    nan = PathMessage(seq=1, capture_ns=1, publish_ns=0, goal=(3.0, 0.0, 0.0), valid=True, reason="", model="m",
+                      points=[(float("nan"), 0.0, 0.0)] * 25)
+    assert "not finite" in check.on_sample(sample(8, ros2.gid(token), data=S(to_bytes=lambda: encode_ros_path(nan))))[0]
 
 
 def _cli(*args, env=None):

@@ -511,13 +511,14 @@ def test_the_ros2_router_keeps_the_steering_to_the_controller(tmp_path, sessions
     goal = ros2.topic_key(0, "/goal_pose", "geometry_msgs/msg/PoseStamped")
     odom = ros2.topic_key(0, "/odom", "nav_msgs/msg/Odometry")
     path = ros2.topic_key(0, "/s2p2/path", "nav_msgs/msg/Path")
-    chatter = "0/chatter/std_msgs::msg::dds_::String_/RIHS01_x"  # the rest of the graph is not touched
+    chatter = "0/rosout/rcl_interfaces::msg::dds_::Log_/RIHS01_x"  # the rest of the graph is not touched
     goals, odoms, paths = Inbox(planner, goal), Inbox(planner, odom), Inbox(controller, path)
     chats = Inbox(controller, chatter)
     node = ros2.NodeName(0, str(planner.info.zid()), 0, "s2p2_edge").token()
     seen: list[str] = []
     controller.liveliness().declare_subscriber("@ros2_lv/0/**", lambda s: seen.append(str(s.key_expr)), history=True)
     fake = other.liveliness().declare_token(node.replace(str(planner.info.zid()), str(other.info.zid())))
+    fake_wild = other.liveliness().declare_token("@ros2_lv/0/*/0/0/NN/%/%/s2p2_edge")
     token = planner.liveliness().declare_token(node)
     time.sleep(SETTLE_S)
 
@@ -526,6 +527,12 @@ def test_the_ros2_router_keeps_the_steering_to_the_controller(tmp_path, sessions
              Stream.on(planner, path, "planner", 30), Stream.on(other, chatter, "other", 10)]
     rogue = [Stream.on(other, goal, "other", 10), Stream.on(other, odom, "other", 10),
              Stream.on(other, path, "other", 10), Stream.on(second_planner, goal, "planner-2", 10)]
+    # puts on wildcards that cover the keys: with a default-allow ACL and deny rules these got through
+    wildcards = ("**", "0/**", "0/*/geometry_msgs::msg::dds_::PoseStamped_/*", "0/s2p2/**", "*/*/path/**", "s2p2/**")
+    rogue += [Stream.on(other, key, f"other{key}", 5) for key in wildcards]
+    rogue += [Stream.on(second_planner, key, f"planner-2{key}", 5) for key in wildcards[:3]]
+    second_controller = sessions(ros2_config("controller", endpoint))  # (a session's own puts reach it locally)
+    rogue += [Stream.on(second_controller, path, "controller-path", 10)]
     run_window(legit + rogue, window)
     for stream, inbox in zip(legit, (goals, odoms, paths, chats)):
         delivered(stream, inbox, window)
@@ -533,6 +540,7 @@ def test_the_ros2_router_keeps_the_steering_to_the_controller(tmp_path, sessions
         refused(stream, goals, odoms, paths)
     assert seen == [node], f"the controller saw other tokens than the planner's node: {seen}"
     fake.undeclare()
+    fake_wild.undeclare()
     token.undeclare()
 
     for user in (None, ("ros", "wrong"), ("intruder", "x")):

@@ -19,7 +19,7 @@ from ..goals import MIN_GOAL_DISTANCE_M, GoalError, check_local_goal, planning_w
 from ..messages import MessageError, decode_binary, decode_json
 from ..nav.maps import load_map
 from ..safety import SAFETY_COSTMAP
-from ..ros2 import ADMIN_SPACE, ROUTER_ENDPOINT, RosPathCheck, Ros2Options, topic_key
+from ..ros2 import ADMIN_SPACE, ROUTER_ENDPOINT, RosPathCheck, Ros2Options
 from ..serve import BOUNDS, ENCODINGS, ServeConfig, Server, install_signal_handlers, parse_goal_arg
 from ..transport import DEFAULT_LEASE_MS, DEFAULT_PEER_LISTEN, NAME_RULE, Topics, ZenohOptions, open_session
 from . import raise_if_interrupted
@@ -46,7 +46,9 @@ def _zenoh_arguments(p) -> None:
                    help=f"topics live under s2p2/ROBOT/; ROBOT is {NAME_RULE} only (default: %(default)s)")
     g.add_argument("--prefix", help="another topic prefix instead of s2p2/ROBOT: names of "
                                     f"{NAME_RULE} joined by single '/', e.g. fleet/chair-7 (no wildcards)")
-    g.add_argument("--mode", choices=["peer", "client"], default="peer")
+    g.add_argument("--mode", choices=["peer", "client"],
+                   help="default: the --zenoh-config file's mode, else peer (a file's mode is kept unless this says "
+                        "otherwise)")
     g.add_argument("--connect", action="append", default=[],
                    help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 or tls/192.168.10.2:7447")
     g.add_argument("--listen", action="append", default=[],
@@ -283,21 +285,22 @@ def _echo_ros2(session, options: Ros2Options, deadline: float, say, last_valid: 
                                                     history=True)]
 
     def on_path(sample):
-        note, msg = check.on_sample(sample)
+        note, msg, trusted = check.on_sample(sample)
         if msg is None:
             say(f"path: {note}")
             return
         stamp_ns, points = msg
         age_s = (time.time_ns() - stamp_ns) / 1e9
-        fresh = len(points) > 0 and age_s <= deadline
+        # a stamp from the future (another clock, a forged message) is no fresher than an old one
+        fresh = trusted and len(points) > 0 and 0.0 <= age_s <= deadline
         if fresh:
             last_valid[0] = time.monotonic()
         end = f" -> ({points[-1][0]:.2f}, {points[-1][1]:.2f})" if len(points) else ""
-        state = "VALID" if fresh else "STALE" if len(points) else "stop (no poses)"
+        state = ("VALID" if fresh else "STALE" if trusted and len(points) else "NOT TRUSTED" if len(points)
+                 else "stop (no poses)")
         say(f"path {note}: {state}{end} age {age_s * 1e3:.0f} ms".rstrip())
 
-    subs.append(session.declare_subscriber(topic_key(options.domain_id, options.path_topic, "nav_msgs/msg/Path"),
-                                           on_path))
+    subs.append(session.declare_subscriber(check.key, on_path))
     return subs
 
 
