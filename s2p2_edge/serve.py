@@ -467,8 +467,9 @@ class Server:
             if self.ros is not None:
                 ros = ros or encode_ros_path(msg)
                 self.ros_path.put(ros)
-            if self.live is not None:
-                self.live.record_path(msg, ros)
+            live = self.live  # (set to None at shutdown, maybe while a late watchdog stop goes out)
+            if live is not None:
+                live.record_path(msg, ros)
 
     def _publish(self, msg: PathMessage) -> None:
         msg.publish_ns = time.time_ns()
