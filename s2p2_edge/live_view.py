@@ -96,7 +96,6 @@ class LiveView:
                                          "with: pip install 's2p2-edge[viz]'") from None
         if port is None and mcap_path is None:
             raise ValueError("a live view needs a port or an MCAP file")
-        self._fg = foxglove
         self.context = foxglove.Context()
         self.server = self.writer = None
         if mcap_path is not None:
@@ -125,10 +124,6 @@ class LiveView:
         self._lock = threading.Lock()
         self._thread = threading.Thread(target=self._run, name="live-view", daemon=True)
         self._thread.start()
-
-    @property
-    def port(self) -> int | None:
-        return None if self.server is None else self.server.port
 
     def offer(self, frame, msg, extrinsics, safety_map, stages_ms: dict) -> None:
         """Hand one planned frame and the PathMessage published for it over; never blocks (a frame is dropped
@@ -216,6 +211,9 @@ class LiveView:
         except queue.Full:
             log.warning("the live view's worker did not finish its last frame")
         self._thread.join(timeout=5.0)
+        with self._lock:
+            logged, dropped = self.logged, self.dropped
+        log.info("live view: %d frames drawn, %d dropped while the last was being drawn", logged, dropped)
         if self.server is not None:
             self.server.stop()
         if self.writer is not None:

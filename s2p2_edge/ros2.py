@@ -211,8 +211,8 @@ def gid(token: str) -> bytes:
     try:
         import xxhash
     except ImportError:
-        raise MissingDependencyError("ROS 2 (rmw_zenoh) needs the xxhash package for its publisher ids; "
-                                     "install it with: pip install 's2p2-edge[ros2]'") from None
+        raise MissingDependencyError("ROS 2 (rmw_zenoh) needs the xxhash package for its publisher ids (a "
+                                     "dependency of s2p2-edge); install it with: pip install xxhash") from None
     return xxhash.xxh3_128_intdigest(token.encode()).to_bytes(16, "little")
 
 
@@ -277,6 +277,15 @@ class Ros2Options:
             object.__setattr__(self, f, t)
 
 
+def _undeclare_all(things) -> None:
+    """Undeclare each zenoh entity (token, publisher, subscriber, ...), whatever the others do."""
+    for thing in things:
+        try:
+            thing.undeclare()
+        except Exception:  # noqa: BLE001 - a session already closed has undeclared everything
+            log.debug("undeclare failed", exc_info=True)
+
+
 class Ros2Publisher:
     """One topic published the rmw_zenoh way: its token, its GID and a sequence number from 1. ``put`` may be
     called from any thread."""
@@ -302,11 +311,7 @@ class Ros2Publisher:
             return self._sequence
 
     def undeclare(self) -> None:
-        for thing in (self.token, self.publisher):
-            try:
-                thing.undeclare()
-            except Exception:  # noqa: BLE001 - a session already closed has undeclared everything
-                log.debug("undeclare failed", exc_info=True)
+        _undeclare_all((self.token, self.publisher))
 
 
 class Ros2Node:
@@ -341,11 +346,7 @@ class Ros2Node:
         return sub
 
     def undeclare(self) -> None:
-        for thing in reversed(self.entities):
-            try:
-                thing.undeclare()
-            except Exception:  # noqa: BLE001 - a session already closed has undeclared everything
-                log.debug("undeclare failed", exc_info=True)
+        _undeclare_all(reversed(self.entities))
         self.entities = []
 
 

@@ -132,15 +132,14 @@ class ZenohOptions:
                 raise UsageError(f"cannot read zenoh config {self.config_file}: {err}") from None
         else:
             config = zenoh.Config()
-        if self.mode not in (None, "peer", "client"):
-            raise UsageError(f"zenoh mode must be peer or client, got '{self.mode}'")
         if self.lease_ms is not None and not (isinstance(self.lease_ms, int) and self.lease_ms > 0):
             raise UsageError(f"the zenoh lease must be a positive number of milliseconds, got {self.lease_ms!r}")
         mode = self.mode
         if mode is None:  # the file's (zenoh's own default, a peer, when it says nothing)
             mode = (_config_json(config, "mode") if self.config_file is not None else None) or "peer"
         if mode not in ("peer", "client"):
-            raise UsageError(f"zenoh mode must be peer or client, got {mode!r} (from {self.config_file})")
+            where = "" if self.mode is not None else f" (from {self.config_file})"
+            raise UsageError(f"zenoh mode must be peer or client, got {mode!r}{where}")
         config.insert_json5("mode", json.dumps(mode))
         config.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast_scouting))
         if self.connect:

@@ -44,6 +44,17 @@ def bounded_float(low: float, high: float):
     return parse
 
 
+def port_number(text: str) -> int:
+    """A TCP port, 1..65535 (argparse type)."""
+    try:
+        port = int(text)
+    except ValueError:
+        port = -1
+    if not 1 <= port <= 65535:
+        raise argparse.ArgumentTypeError(f"a port is 1..65535, got {text!r}")
+    return port
+
+
 def check_output_file(path: str | os.PathLike | None, flag: str, prefix: bool = False) -> None:
     """A UsageError unless a file can be created at ``path``: its directory exists, is a directory and is
     writable, and ``path`` itself is not a directory (``prefix``: ``path`` starts file names, so only its

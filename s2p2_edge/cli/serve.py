@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 import math
 import os
 import sys
@@ -23,8 +22,8 @@ from ..ros2 import ADMIN_SPACE, ROUTER_ENDPOINT, RosPathCheck, Ros2Options
 from ..serve import BOUNDS, ENCODINGS, ServeConfig, Server, install_signal_handlers, parse_goal_arg
 from ..transport import DEFAULT_LEASE_MS, DEFAULT_PEER_LISTEN, NAME_RULE, Topics, ZenohOptions, open_session
 from . import raise_if_interrupted
-from .common import (add_seg_model_argument, add_source_arguments, bounded_float, check_output_file, positive_float,
-                     positive_int, seg_model_path, source_from_args)
+from .common import (add_seg_model_argument, add_source_arguments, bounded_float, check_output_file, port_number,
+                     positive_float, positive_int, seg_model_path, source_from_args)
 from .config_file import add_config_argument
 
 DEFAULT_MODEL = str(Path(__file__).resolve().parents[2] / "models" / "i3rs_small.onnx")
@@ -61,16 +60,6 @@ def _zenoh_arguments(p) -> None:
     g.add_argument("--insecure", action="store_true",
                    help="allow plain (non-TLS) endpoints beyond loopback and multicast scouting: any host that "
                         "reaches them can set goals and publish paths")
-
-
-def _port(text: str) -> int:
-    try:
-        port = int(text)
-    except ValueError:
-        port = -1
-    if not 1 <= port <= 65535:
-        raise argparse.ArgumentTypeError(f"a port is 1..65535, got {text!r}")
-    return port
 
 
 def _ros2_arguments(p, echo: bool = False) -> None:
@@ -182,7 +171,7 @@ def add_parser(sub):
                              "The camera image with the path drawn, the path as CDR nav_msgs/Path and as poses, the "
                              "safety costmap and every stage's latency, for the Foxglove app; drawn on a worker "
                              "thread that drops frames rather than slow the planner.")
-    v.add_argument("--foxglove", nargs="?", const=8765, type=_port, metavar="PORT",
+    v.add_argument("--foxglove", nargs="?", const=8765, type=port_number, metavar="PORT",
                    help="serve them on ws://127.0.0.1:PORT (default port 8765; loopback only: from another "
                         "computer, through an SSH tunnel)")
     v.add_argument("--record-mcap", metavar="FILE", help="write them to this MCAP file (it must not exist)")
