@@ -6,7 +6,8 @@ Everything read from the network is hostile until checked: :func:`parse_goal`, :
 callback that raised anything else would die silently). The rules and their bounds are listed in
 docs/messages.md ("Validation") and are the constants below.
 
-Paths, two encodings (chosen by serve's ``--encoding``):
+Paths, in the encodings of the codec table :data:`CODECS` (chosen by serve's ``--encoding``; the
+built-in ones below):
 
 * ``s2p2``: our own schema ``s2p2/Path/1``, as JSON (zenoh encoding ``application/json;s2p2/Path/1``)
   or as the fixed little-endian binary layout below (``application/octet-stream;s2p2/Path/1``),
@@ -51,8 +52,8 @@ planner's need not agree), CDR ``geometry_msgs/msg/PoseStamped`` or CDR ``nav_ms
 (its ``pose.pose``), e.g. from zenoh-bridge-ros2dds.
 
 JSON or CDR is told by the content: CDR starts with its encapsulation's 00, JSON never does. The
-encoding may say so too (``json`` or ``cdr`` in its MIME type); one that contradicts the content is
-rejected; any other (``zenoh/bytes`` or none, as rmw_zenoh and zenoh-bridge-ros2dds send,
+encoding may say so too (a MIME type the codec table gives a form: ``application/json``,
+``application/cdr``); one that contradicts the content is rejected; any other (``zenoh/bytes`` or none, as rmw_zenoh and zenoh-bridge-ros2dds send,
 ``application/octet-stream``, ``text/plain``...) says nothing. Which CDR type is told by the topic (the
 ROS 2 keys of ``s2p2_edge.ros2`` name it), the encoding's schema (``application/cdr;nav_msgs/msg/Odometry``)
 and the content's exact length; a schema that contradicts the content is rejected.
@@ -64,10 +65,12 @@ import json
 import math
 import struct
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 
 from .errors import S2P2Error
+from .registry import Registry
 
 SCHEMA = "s2p2/Path/1"
 MAGIC = b"S2P2"
@@ -310,7 +313,7 @@ def _classify(encoding: object, raw: bytes) -> tuple[str, str | None]:
     # otherwise is refused rather than believed. zenoh/bytes or no encoding (rmw_zenoh, zenoh-bridge-ros2dds),
     # octet-stream, text/plain...: the content alone.
     form = "cdr" if raw[:1] == b"\x00" else "json"
-    labelled = "json" if "json" in mime else "cdr" if "cdr" in mime else None
+    labelled = _label_form(mime)
     if labelled is not None and labelled != form:
         raise MessageError(f"labelled {mime} but the content is " + (
             "CDR (it starts with 00)" if form == "cdr" else f"not CDR (it starts with {raw[:1].hex() or 'nothing'})"))
@@ -761,3 +764,65 @@ def _parse_odometry(data: bytes, encoding: str) -> PoseMessage:
     theta = _heading(_json_number(d, "theta", "odometry"), "odometry")
     stamp = d.get("stamp_ns")
     return PoseMessage(x, y, theta, None if stamp is None else _stamp(stamp, "odometry"))
+
+
+# --------------------------------------------------------------------------- the codec table
+
+
+@dataclass(frozen=True)
+class Codec:
+    """One path encoding: serve's ``--encoding NAME``, the zenoh encoding ``MIME;SCHEMA`` it publishes under,
+    and how to write and read it. ``form``: how its content looks (``json``, ``cdr``, ``binary`` or ``text``);
+    a goal or odometry sample labelled with a ``json`` or ``cdr`` codec's MIME type must be that. ``decode`` may be None (a
+    format without the s2p2 fields, such as nav_msgs/Path: echo then reports only its size)."""
+
+    name: str
+    mime: str
+    schema: str
+    form: str
+    encode: Callable[[PathMessage], bytes]
+    decode: Callable[[bytes], PathMessage] | None = None
+
+    def __post_init__(self) -> None:
+        if self.form not in ("json", "cdr", "binary", "text"):
+            raise ValueError(f"a codec's form is json, cdr, binary or text, got {self.form!r}")
+        if "/" not in self.mime or ";" in self.mime or ";" in self.schema:
+            raise ValueError(f"a codec's MIME type is type/subtype without ';', got {self.mime!r}")
+
+    @property
+    def encoding(self) -> str:
+        """The zenoh encoding string, ``MIME;SCHEMA``."""
+        return f"{self.mime};{self.schema}"
+
+
+#: Path encodings by name; another package adds its own with ``CODECS.register(Codec(...))`` or under the
+#: ``s2p2_edge.codecs`` entry-point group (s2p2_edge.registry).
+CODECS: Registry[Codec] = Registry("codec", Codec, lambda c: c.name, "s2p2_edge.codecs")
+for _codec in (Codec("s2p2-json", "application/json", SCHEMA, "json", encode_json, decode_json),
+               Codec("s2p2-binary", "application/octet-stream", SCHEMA, "binary", encode_binary, decode_binary),
+               Codec("ros2", "application/cdr", "nav_msgs/msg/Path", "cdr", encode_ros_path)):
+    CODECS.register(_codec)
+
+
+def get_codec(name: str) -> Codec:
+    """The codec registered as ``name``, or a MessageError listing those there are."""
+    codec = CODECS.get(name)
+    if codec is None:
+        raise MessageError(f"unknown encoding {_show(name)}; use one of {', '.join(CODECS.names())}")
+    return codec
+
+
+def codec_for(encoding: object) -> Codec | None:
+    """The codec a sample's zenoh encoding names (its MIME type and schema, exactly), or None."""
+    if not isinstance(encoding, str) or len(encoding) > _MAX_ENCODING_CHARS:
+        return None
+    mime, _, schema = encoding.partition(";")
+    mime, schema = mime.strip().lower(), schema.strip()
+    return next((c for c in CODECS.entries() if c.mime == mime and c.schema == schema), None)
+
+
+def _label_form(mime: str) -> str | None:
+    """What a goal or odometry sample's MIME type says its content is (``json`` or ``cdr``), from the codec
+    table; None when it says nothing (``zenoh/bytes``, ``application/octet-stream``, ``text/plain``...)."""
+    forms = {c.form for c in CODECS.entries() if c.mime == mime} & {"json", "cdr"}
+    return forms.pop() if len(forms) == 1 else None

@@ -63,8 +63,8 @@ from .frame import Frame
 from .geometry import Extrinsics, GeometryError, Pose2D
 from .goals import GoalError, check_local_goal
 from .messages import (DIAGNOSTIC_ERROR, DIAGNOSTIC_OK, DIAGNOSTIC_WARN, ODOMETRY, POSE_STAMPED, STOP_SEQ,
-                       GoalMessage, MessageError, PathMessage, PoseMessage, encode_binary, encode_json,
-                       encode_ros_diagnostics, encode_ros_path, parse_goal, parse_odometry)
+                       CODECS, GoalMessage, MessageError, PathMessage, PoseMessage, encode_ros_diagnostics,
+                       encode_ros_path, get_codec, parse_goal, parse_odometry)
 from .ros2 import QoS, Ros2Node, Ros2Options, topic_key
 from .engine import EngineConfig
 from .nav.global_planner import GlobalPlanner
@@ -81,7 +81,6 @@ from .transport import Topics, ZenohOptions, open_session, sample_bytes
 
 log = logging.getLogger(__name__)
 
-ENCODINGS = ("s2p2-json", "s2p2-binary", "ros2")
 #: The shortest default deadline (seconds). A fixed deadline bounds how far the chair can drive on the
 #: last valid path: at a wheelchair's top speed of about 1.5 m/s, 0.25 s is 0.38 m, inside the 0.5 m by
 #: which every obstacle is inflated. It is not derived from the pipeline's speed, because a slow
@@ -139,8 +138,8 @@ class ServeConfig:
                 continue
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not low <= value <= high:
                 raise ValueError(f"{name} must lie in {low:g}..{high:g}, got {value!r}")
-        if self.encoding not in ENCODINGS:
-            raise ValueError(f"encoding must be one of {', '.join(ENCODINGS)}")
+        if CODECS.get(self.encoding) is None:
+            raise ValueError(f"encoding must be one of {', '.join(CODECS.names())}")
         if self.goal is not None:
             check_local_goal(self.goal, self.costmap.grid)
         if self.insecure and not self.zenoh.insecure:  # one switch: the session allows what the config says
@@ -164,11 +163,6 @@ class Arrival:
         return age
 
 
-#: Source kinds whose frame timestamps are this host's clock at capture (recordings and folders keep the
-#: time they were recorded). To become a property sources declare (the registries issue).
-HOST_CLOCK_KINDS = ("realsense", "synthetic")
-
-
 class Server:
     def __init__(self, config: ServeConfig, source: FrameSource) -> None:
         self.config, self.source = config, source
@@ -182,6 +176,7 @@ class Server:
         self.guard = GuardedPlanner(self.planner, fallback, config.costmap, footprint=config.footprint,
                                     memory=GroundMemory(), mounts=MountTracker() if config.mount is None else None)
         self.topics = Topics.for_robot(config.robot, config.prefix)
+        self.codec = get_codec(config.encoding)  # how paths are written (messages.CODECS)
         self.ros: Ros2Node | None = None  # the ROS 2 node, once the session is open (config.ros2)
         self.live = None  # the Foxglove live view / MCAP recording (config.foxglove_port, record_mcap)
         self._put_lock = threading.Lock()  # one path at a time on every topic (_put_path)
@@ -223,9 +218,7 @@ class Server:
         import zenoh
 
         self.session = open_session(self.config.zenoh)
-        schema = {"s2p2-json": ("APPLICATION_JSON", "s2p2/Path/1"), "s2p2-binary": ("APPLICATION_OCTET_STREAM",
-                  "s2p2/Path/1"), "ros2": ("APPLICATION_CDR", "nav_msgs/msg/Path")}[self.config.encoding]
-        self.encoding = getattr(zenoh.Encoding, schema[0]).with_schema(schema[1])
+        self.encoding = zenoh.Encoding(self.codec.encoding)
         self.path_pub = self.session.declare_publisher(
             self.topics.path, encoding=self.encoding, congestion_control=zenoh.CongestionControl.DROP,
             priority=zenoh.Priority.INTERACTIVE_HIGH, express=True)
@@ -394,9 +387,9 @@ class Server:
 
     def _capture(self) -> None:
         """Reads the source; the newest frame wins (live, --realtime) or every frame waits its turn."""
-        drop = self.config.realtime or self.source.kind == "realsense"
-        pace = self.config.realtime and self.source.kind in ("synthetic", "dir")  # files pace themselves (SDK)
-        host_clock = self.source.kind in HOST_CLOCK_KINDS
+        drop = self.config.realtime or self.source.live
+        pace = self.config.realtime and not self.source.paces_itself
+        host_clock = self.source.host_clock
         next_at = time.monotonic()
         count = 0
         try:
@@ -455,15 +448,14 @@ class Server:
     # -- publishing ----------------------------------------------------------------------
 
     def _encode(self, msg: PathMessage) -> bytes:
-        return {"s2p2-json": encode_json, "s2p2-binary": encode_binary, "ros2": encode_ros_path}[
-            self.config.encoding](msg)
+        return self.codec.encode(msg)
 
     def _put_path(self, msg: PathMessage, payload: bytes) -> None:
         """Every path and stop goes out here (the planning loop, the watchdog): on the s2p2 topic and, with the
         ROS 2 profile, as nav_msgs/Path, in one order on both (one at a time); the live view records it."""
         with self._put_lock:
             self.path_pub.put(payload)
-            ros = payload if self.config.encoding == "ros2" else None
+            ros = payload if self.codec.encode is encode_ros_path else None
             if self.ros is not None:
                 ros = ros or encode_ros_path(msg)
                 self.ros_path.put(ros)

@@ -154,7 +154,9 @@ def test_a_camera_that_disappears_is_reported_and_serving_resumes():
     from s2p2_edge.transport import ZenohOptions
 
     class Flaky:
-        kind = "realsense"  # a live camera: newest frame wins
+        kind = "flaky"
+        live = paces_itself = True  # a live camera: newest frame wins, at the camera's rate
+        host_clock = False
 
         def __init__(self):
             self.inner, self.reads = make_source("synthetic:3"), 0

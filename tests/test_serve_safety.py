@@ -186,7 +186,9 @@ def test_a_valid_goal_takes_effect_within_a_frame_or_two_under_a_flood(controlle
 class _Source:
     """A synthetic source that raises ``error`` on read number ``fail_at`` (a driver bug, not a lost camera)."""
 
-    kind = "synthetic"
+    kind = "failing"
+    live = paces_itself = False  # as the synthetic source it wraps
+    host_clock = True
 
     def __init__(self, fail_at, error):
         self.inner, self.reads, self.fail_at, self.error = make_source("synthetic:3"), 0, fail_at, error

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import zenoh
 
-from s2p2_edge.messages import MessageError, decode_binary, decode_json
+from s2p2_edge.messages import MessageError, codec_for
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -54,11 +54,14 @@ class Controller:
 
     def _on_path(self, sample):
         data, enc = sample.payload.to_bytes(), str(sample.encoding)
-        if "cdr" in enc:
+        codec = codec_for(enc)  # the codec table, as a controller in Python would read it
+        if codec is not None and codec.decode is None:  # nav_msgs/Path CDR: kept as bytes
             self.cdr.append((enc, data))
             return
         try:
-            msg = decode_json(data) if "json" in enc else decode_binary(data)
+            if codec is None:
+                raise MessageError(f"unknown encoding {enc}")
+            msg = codec.decode(data)
         except MessageError as err:  # recorded, so a test can assert there were none
             with self.lock:
                 self.malformed.append((enc, str(err)))

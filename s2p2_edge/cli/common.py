@@ -8,7 +8,7 @@ import os
 from pathlib import Path
 
 from ..errors import UsageError
-from ..sources import CAMERA_HELP, SourceOptions, make_source
+from ..sources import SourceOptions, camera_help, make_source
 from ..sources.realsense.config import FILTER_ORDER
 
 
@@ -85,7 +85,7 @@ def add_source_arguments(parser: argparse.ArgumentParser, *, frames_default: int
                          camera_default: str | None = "synthetic") -> None:
     group = parser.add_argument_group("frame source")
     group.add_argument("--camera", default=camera_default, required=camera_default is None,
-                       help=f"where frames come from: {CAMERA_HELP} (default: %(default)s)")
+                       help=f"where frames come from: {camera_help()} (default: %(default)s)")
     group.add_argument("--frames", type=positive_int, default=frames_default,
                        help="stop after this many frames (a synthetic or live source never ends by itself)"
                             + (" (default: %(default)s)" if frames_default else ""))

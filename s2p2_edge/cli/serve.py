@@ -15,11 +15,11 @@ from ..errors import UsageError
 from ..footprint import Footprint
 from ..geometry import Extrinsics
 from ..goals import MIN_GOAL_DISTANCE_M, GoalError, check_local_goal, planning_window
-from ..messages import MessageError, decode_binary, decode_json
+from ..messages import CODECS, MessageError, codec_for
 from ..nav.maps import load_map
 from ..safety import SAFETY_COSTMAP
 from ..ros2 import ADMIN_SPACE, ROUTER_ENDPOINT, RosPathCheck, Ros2Options
-from ..serve import BOUNDS, ENCODINGS, ServeConfig, Server, install_signal_handlers, parse_goal_arg
+from ..serve import BOUNDS, ServeConfig, Server, install_signal_handlers, parse_goal_arg
 from ..transport import DEFAULT_LEASE_MS, DEFAULT_PEER_LISTEN, NAME_RULE, Topics, ZenohOptions, open_session
 from . import raise_if_interrupted
 from .common import (add_seg_model_argument, add_source_arguments, bounded_float, check_output_file, port_number,
@@ -148,7 +148,7 @@ def add_parser(sub):
     p.add_argument("--mount", metavar="HEIGHT,PITCH[,ROLL]",
                    help="the camera's mounting: height above the ground in metres, pitch down and roll in degrees "
                         "(default: the source's own, else fitted to the ground in every frame)")
-    p.add_argument("--encoding", choices=ENCODINGS, default="s2p2-json", help="path encoding (default: %(default)s)")
+    p.add_argument("--encoding", choices=CODECS.names(), default="s2p2-json", help="path encoding (default: %(default)s)")
     p.add_argument("--fallback", default="astar", help="when a learned path fails the safety check: a PPG planner "
                                                        "or 'blocked' (default: %(default)s)")
     add_seg_model_argument(p)
@@ -310,7 +310,8 @@ def run_echo(args) -> int:
     def on_path(sample):
         data, encoding = sample.payload.to_bytes(), str(sample.encoding)
         try:
-            msg = decode_json(data) if "json" in encoding else decode_binary(data) if "octet" in encoding else None
+            codec = codec_for(encoding)
+            msg = codec.decode(data) if codec is not None and codec.decode is not None else None
         except MessageError as err:
             say(f"path: malformed ({err})")
             return

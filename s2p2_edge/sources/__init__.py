@@ -8,98 +8,59 @@
 ``synthetic[:SEED]``    the seeded synthetic world (endless)
 ======================  =====================================================
 
-Backends are imported only when asked for, so pyrealsense2 is needed only for
-RealSense sources and files.
+Each scheme is a backend in the registry (:mod:`s2p2_edge.sources.registry`); the built-in ones are in
+:mod:`s2p2_edge.sources.builtin`, and another package adds its own with :func:`register_backend`.
+Backends are imported only when asked for, so pyrealsense2 is needed only for RealSense sources and files.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from pathlib import Path
 from typing import Iterator
 
 from ..errors import UsageError
 from ..frame import Frame
 from .base import END_OF_STREAM, EndOfStream, FrameSource, SourceError, SourceInfo, SourceNotOpenError, SourceUnavailable
-
-SCHEMES = ("realsense", "file", "dir", "synthetic")
-CAMERA_HELP = "realsense, realsense:SERIAL, file:PATH.db3 (or .bag), dir:PATH, synthetic or synthetic:SEED"
+from .registry import (Backend, SourceOptions, SourceSpec, backends, camera_help, get_backend, register_backend,
+                       unregister_backend)
+from . import builtin  # noqa: F401,E402 - registers realsense, file, dir and synthetic
 
 __all__ = [
-    "CAMERA_HELP", "END_OF_STREAM", "EndOfStream", "FrameSource", "SourceError", "SourceInfo",
-    "SourceNotOpenError", "SourceOptions", "SourceSpec", "SourceUnavailable", "make_source", "parse_camera",
-    "read_frames",
+    "Backend", "END_OF_STREAM", "EndOfStream", "FrameSource", "SourceError", "SourceInfo", "SourceNotOpenError",
+    "SourceOptions", "SourceSpec", "SourceUnavailable", "backends", "camera_help", "get_backend", "make_source",
+    "parse_camera", "read_frames", "register_backend", "unregister_backend",
 ]
-
-
-@dataclass(frozen=True)
-class SourceSpec:
-    """A parsed ``--camera`` argument."""
-
-    scheme: str
-    argument: str | None = None
-
-    def __str__(self) -> str:
-        return self.scheme if self.argument is None else f"{self.scheme}:{self.argument}"
-
-
-@dataclass
-class SourceOptions:
-    """Options common to the command-line tools; each backend takes those that apply to it."""
-
-    width: int | None = None  # live camera / synthetic resolution
-    height: int | None = None
-    fps: float | None = None
-    realtime: bool = False  # recordings: pace like a camera and drop frames
-    loop: bool = False  # recordings and folders: start again at the end
-    filters: tuple[str, ...] = ()  # RealSense post-processing filters
-    scene_frames: int | None = None  # synthetic: frames per scene
 
 
 def parse_camera(text: str) -> SourceSpec:
     """Parse a ``--camera`` argument, or raise a UsageError that lists the accepted forms."""
     text = (text or "").strip()
     scheme, sep, argument = text.partition(":")
-    if scheme not in SCHEMES:
-        raise UsageError(f"unknown camera '{text}'; use {CAMERA_HELP}")
+    backend = get_backend(scheme)
+    if backend is None:
+        raise UsageError(f"unknown camera '{text}'; use {camera_help()}")
     if not sep:
-        if scheme in ("file", "dir"):
-            raise UsageError(f"camera '{scheme}' needs a path, e.g. {scheme}:PATH")
+        if backend.argument == "required":
+            raise UsageError(f"camera '{scheme}' needs a {backend.argument_name.lower()}, "
+                             f"e.g. {scheme}:{backend.argument_name}")
         return SourceSpec(scheme)
+    if backend.argument == "none":
+        raise UsageError(f"camera '{scheme}' takes nothing after the colon; use {camera_help()}")
     if not argument:
-        raise UsageError(f"camera '{text}' has nothing after the colon; use {CAMERA_HELP}")
-    if scheme == "synthetic" and not argument.isdigit():
-        raise UsageError(f"synthetic seed must be a non-negative integer, got '{argument}'")
+        raise UsageError(f"camera '{text}' has nothing after the colon; use {camera_help()}")
+    if backend.check_argument is not None:
+        problem = backend.check_argument(argument)
+        if problem:
+            raise UsageError(f"camera '{text}': {problem}")
     return SourceSpec(scheme, argument)
 
 
 def make_source(camera: str | SourceSpec, options: SourceOptions | None = None) -> FrameSource:
-    """The (not yet opened) source a ``--camera`` argument names."""
+    """The (not yet opened) source a ``--camera`` argument names, built by its registered backend."""
     spec = camera if isinstance(camera, SourceSpec) else parse_camera(camera)
-    opts = options or SourceOptions()
-    if spec.scheme in ("realsense", "file"):
-        from .realsense import RealSenseConfig, RealSenseSource
-
-        sized = {k: v for k, v in (("width", opts.width), ("height", opts.height),
-                                   ("fps", None if opts.fps is None else int(opts.fps))) if v is not None}
-        try:
-            config = RealSenseConfig(
-                serial=spec.argument if spec.scheme == "realsense" else None,
-                file=Path(spec.argument) if spec.scheme == "file" else None,
-                realtime=opts.realtime, loop=opts.loop, filters=tuple(opts.filters), **sized)
-        except ValueError as err:
-            raise UsageError(str(err)) from None
-        return RealSenseSource(config)
-    if spec.scheme == "dir":
-        from .directory import DirectoryConfig, DirectorySource
-
-        return DirectorySource(DirectoryConfig(path=Path(spec.argument), loop=opts.loop,
-                                               **({"fps": opts.fps} if opts.fps else {})))
-    from .synthetic import SyntheticConfig, SyntheticSource
-
-    sized = {k: v for k, v in (("width", opts.width), ("height", opts.height), ("fps", opts.fps),
-                               ("frames_per_scene", opts.scene_frames)) if v is not None}
-    return SyntheticSource(SyntheticConfig(seed=int(spec.argument or 0), **sized))
+    backend = get_backend(spec.scheme)
+    if backend is None:
+        raise UsageError(f"unknown camera '{spec}'; use {camera_help()}")
+    return backend.build(spec.argument, options or SourceOptions())
 
 
 def read_frames(source: FrameSource, max_frames: int | None = None) -> Iterator[Frame]:

@@ -74,6 +74,14 @@ class FrameSource(abc.ABC):
     """
 
     kind: str = "source"
+    #: What serve needs to know of a source, declared by each backend instead of being recognised by its kind:
+    #: ``live``: frames arrive at the device's rate whether read or not, so the newest frame wins (a stale one
+    #: queued behind it is dropped); ``paces_itself``: ``read`` returns frames at the stream's rate (a camera,
+    #: the SDK's real-time playback), so serve's ``--realtime`` does not pace it again; ``host_clock``: frame
+    #: timestamps are this host's clock at capture (recordings and folders keep the time they were recorded).
+    live: bool = False
+    paces_itself: bool = False
+    host_clock: bool = False
 
     def __init__(self) -> None:
         self._open = False

@@ -129,6 +129,8 @@ class RealSenseSource(FrameSource):
         super().__init__()
         self.config = config
         self.kind = "file" if config.file is not None else "realsense"
+        self.live = self.host_clock = config.file is None  # a recording keeps the time it was recorded
+        self.paces_itself = config.file is None or config.realtime  # a camera's rate; the SDK's real-time playback
         self._device = device
         self._rs = None
         self._camera: LiveCamera | None = None

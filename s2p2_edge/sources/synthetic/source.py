@@ -46,6 +46,7 @@ class SyntheticSource(FrameSource):
     """Rendered frames of procedurally generated rooms, corridors, plazas and sidewalks; never ends."""
 
     kind = "synthetic"
+    host_clock = True  # each frame is stamped when it is rendered
 
     def __init__(self, config: SyntheticConfig | None = None) -> None:
         super().__init__()

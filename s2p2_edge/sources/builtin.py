@@ -1,0 +1,58 @@
+"""The built-in frame-source backends, registered when :mod:`s2p2_edge.sources` is imported. Each factory
+imports its backend only when a source is built, so pyrealsense2 is needed only for RealSense sources and
+files."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from ..errors import UsageError
+from .registry import Backend, SourceOptions, register_backend
+
+
+def _realsense(serial: str | None, file: str | None, opts: SourceOptions):
+    from .realsense import RealSenseConfig, RealSenseSource
+
+    sized = {k: v for k, v in (("width", opts.width), ("height", opts.height),
+                               ("fps", None if opts.fps is None else int(opts.fps))) if v is not None}
+    try:
+        config = RealSenseConfig(serial=serial, file=None if file is None else Path(file), realtime=opts.realtime,
+                                 loop=opts.loop, filters=tuple(opts.filters), **sized)
+    except ValueError as err:
+        raise UsageError(str(err)) from None
+    return RealSenseSource(config)
+
+
+def _directory(path: str | None, opts: SourceOptions):
+    from .directory import DirectoryConfig, DirectorySource
+
+    return DirectorySource(DirectoryConfig(path=Path(path or "."), loop=opts.loop,
+                                           **({"fps": opts.fps} if opts.fps else {})))
+
+
+def _synthetic(seed: str | None, opts: SourceOptions):
+    from .synthetic import SyntheticConfig, SyntheticSource
+
+    sized = {k: v for k, v in (("width", opts.width), ("height", opts.height), ("fps", opts.fps),
+                               ("frames_per_scene", opts.scene_frames)) if v is not None}
+    return SyntheticSource(SyntheticConfig(seed=int(seed or 0), **sized))
+
+
+def _seed(text: str) -> str | None:
+    return None if text.isdigit() else f"synthetic seed must be a non-negative integer, got '{text}'"
+
+
+BUILTIN = (
+    Backend("realsense", lambda serial, opts: _realsense(serial, None, opts), usage="realsense, realsense:SERIAL",
+            summary="a live RealSense camera (the first found, or by serial number)", argument_name="SERIAL"),
+    Backend("file", lambda path, opts: _realsense(None, path, opts), usage="file:PATH.db3 (or .bag)",
+            summary="a RealSense recording, played back through pyrealsense2", argument="required",
+            argument_name="PATH"),
+    Backend("dir", _directory, usage="dir:PATH", summary="a folder in the GMRPD layout (rgb/, depth_u16/, ...)",
+            argument="required", argument_name="PATH"),
+    Backend("synthetic", _synthetic, usage="synthetic or synthetic:SEED",
+            summary="the seeded synthetic world (endless)", argument_name="SEED", check_argument=_seed),
+)
+
+for _backend in BUILTIN:
+    register_backend(_backend)
