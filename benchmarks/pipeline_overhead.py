@@ -28,9 +28,9 @@ from s2p2_edge.bench import BenchConfig, run_benchmark  # noqa: E402
 def export_untrained(kind: str, folder: Path) -> Path:
     import torch
 
-    from export.onnx_export import export_checkpoint
-    from models.config import ModelConfig, build_model
-    from models.train import TrainConfig
+    from s2p2_edge_train.onnx_export import export_checkpoint
+    from s2p2_edge_train.config import ModelConfig, build_model
+    from s2p2_edge_train.train import TrainConfig
 
     cfg = TrainConfig(model=ModelConfig(kind=kind, depth=50, width=1.0, input_height=224, input_width=320),
                       dataset="-", out=str(folder))
@@ -52,7 +52,7 @@ def main() -> int:
     args = ap.parse_args()
     rows = []
     with tempfile.TemporaryDirectory(prefix="s2p2-overhead-") as tmp:
-        models = [str(REPO / "models" / "i3rs_small.onnx"), str(REPO / "models" / "e3rs_small.onnx")]
+        models = [str(REPO / "s2p2_edge" / "weights" / "i3rs_small.onnx"), str(REPO / "s2p2_edge" / "weights" / "e3rs_small.onnx")]
         models += [str(export_untrained(k, Path(tmp))) for k in args.big.split(",") if k]
         for model in models:
             cfg = BenchConfig(model=model, frames=args.frames, warmup=args.warmup, threads=args.threads)

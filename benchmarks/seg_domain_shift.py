@@ -27,7 +27,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from models import segnet  # noqa: E402
+from s2p2_edge_train import segnet  # noqa: E402
 from s2p2_edge.planner import processing_frame  # noqa: E402
 from s2p2_edge.progress import Progress  # noqa: E402
 from s2p2_edge.sources import read_frames  # noqa: E402

@@ -263,10 +263,10 @@ step "6. s2p2-edge from $repo, the model"
 run "${pip[@]}" install --no-deps --force-reinstall "$repo"
 run install -d -m 0755 "$prefix/models"
 for model in i3rs_small.onnx segnet_small.onnx; do  # the planner, and the segmentation serve.toml fuses
-    if cmp -s "$repo/models/$model" "$prefix/models/$model"; then
+    if cmp -s "$repo/s2p2_edge/weights/$model" "$prefix/models/$model"; then
         skip "$prefix/models/$model up to date"
     else
-        run install -m 0644 "$repo/models/$model" "$prefix/models/$model"
+        run install -m 0644 "$repo/s2p2_edge/weights/$model" "$prefix/models/$model"
     fi
 done
 if [ -e "$prefix/models/i3rs.onnx" ] || [ -L "$prefix/models/i3rs.onnx" ]; then

@@ -28,6 +28,7 @@ from typing import IO
 
 import numpy as np
 
+from .weights import DEFAULT_MODEL, EMBEDDED, model_file
 from . import __version__
 from .engine import PROVIDERS, EngineConfig
 from .errors import S2P2Error, UsageError
@@ -40,7 +41,6 @@ from .progress import Progress
 from .safety import GuardedPlanner, build_safety_map
 from .sources import SourceOptions, make_source, read_frames
 
-DEFAULT_MODEL = "models/i3rs_small.onnx"
 #: Distinct frames held in memory; longer runs cycle through them (MLPerf's performance sample set).
 DEFAULT_POOL = 64
 
@@ -95,9 +95,9 @@ def parse_providers(text: str) -> tuple[str, ...]:
 
 def load_planner(config: BenchConfig) -> PathPlanner:
     """The planner ``config.model`` names, with a one-line error for a model that is not there."""
-    if config.model not in PLANNERS and not Path(config.model).is_file():
-        raise UsageError(f"model {config.model} does not exist; give an .onnx file or one of "
-                         f"{', '.join(sorted(PLANNERS))}")
+    if config.model not in PLANNERS and not Path(model_file(config.model)).is_file():
+        raise UsageError(f"model {config.model} does not exist; give an .onnx file, an embedded model "
+                         f"({', '.join(EMBEDDED)}) or one of {', '.join(sorted(PLANNERS))}")
     engine = EngineConfig(providers=config.providers, threads=config.threads, spin=config.ort_spin, warmup_runs=0)
     return make_path_planner(config.model, engine=engine,
                              seg_net=None if config.seg_model is None else Path(config.seg_model))

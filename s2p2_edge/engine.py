@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .weights import model_file
 from .model_meta import (INPUT_TYPES, INPUTS, OUTPUT_MEANING, OUTPUT_TYPES, ModelError, ModelMeta, expected_shape,
                          parse_metadata, shape_mismatch, shape_text)
 
@@ -61,7 +62,7 @@ class InferenceEngine:
                  input_size: tuple[int, int] | None = None) -> None:
         import onnxruntime as ort
 
-        self.path = Path(path)
+        self.path = Path(model_file(path))  # an embedded model's name, or a file
         self.config = config or EngineConfig()
         if not self.path.is_file():
             raise ModelError(f"model {self.path} does not exist")

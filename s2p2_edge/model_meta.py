@@ -1,4 +1,4 @@
-"""The contract between the exporters (export/, with torch) and the runtime (no torch): ONNX
+"""The contract between the exporters (s2p2_edge_train, with torch) and the runtime (no torch): ONNX
 input/output names and the metadata every S2P2 model carries.
 
 Every key is prefixed ``s2p2.`` and stored in the ONNX model's ``metadata_props``:

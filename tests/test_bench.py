@@ -18,8 +18,8 @@ from s2p2_edge.errors import S2P2Error, UsageError
 from s2p2_edge.profiling import PERCENTILES, FrameProfiler, summarise
 
 REPO = Path(__file__).resolve().parents[1]
-I3RS = REPO / "models" / "i3rs_small.onnx"
-E3RS = REPO / "models" / "e3rs_small.onnx"
+I3RS = REPO / "s2p2_edge" / "weights" / "i3rs_small.onnx"
+E3RS = REPO / "s2p2_edge" / "weights" / "e3rs_small.onnx"
 SUMMARY_KEYS = {"count", "mean_ms", "min_ms", "p50_ms", "p90_ms", "p95_ms", "p99_ms", "max_ms", "fps"}
 
 

@@ -743,7 +743,7 @@ def test_serve_runs_with_serve_toml(tmp_path):
     profile = tmp_path / "profile.jsonl"
     result = subprocess.run(
         [sys.executable, "-c", REGISTERED_CLI, "serve", "--config", str(SERVE_TOML), "--camera", "synthetic:1",
-         "--frames", "3", "--model", str(REPO / "models" / "i3rs_small.onnx"), "--listen", f"tcp/127.0.0.1:{port}",
+         "--frames", "3", "--model", str(REPO / "s2p2_edge" / "weights" / "i3rs_small.onnx"), "--listen", f"tcp/127.0.0.1:{port}",
          "--goal", "4,0,0", "--profile-out", str(profile)],
         capture_output=True, text=True, timeout=120, cwd=REPO)
     assert result.returncode == 0, result.stderr

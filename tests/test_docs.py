@@ -2,7 +2,7 @@
 
 * Every line of a ```sh block is a command (``\\`` continuations joined, comments and blank lines
   skipped). ``s2p2-edge ...`` (or ``python -m s2p2_edge ...``) must parse with the real parser; every
-  path in a command that names a file of this repository (models/..., deploy/..., benchmarks/...) must
+  path in a command that names a file of this repository (s2p2_edge/weights/..., deploy/..., benchmarks/...) must
   exist; any other program must be in :data:`OTHER_PROGRAMS`, which names the test or CI step that
   exercises it, and those references are checked to exist too.
 * A documented sequence of cheap commands (record -> ppg -> eval-ppg -> eval; bench; sim; doctor) runs
@@ -35,7 +35,7 @@ REPO = Path(__file__).resolve().parents[1]
 DOCS = [REPO / "README.md", *sorted((REPO / "docs").glob("*.md"))]
 EXPECTED_DOCS = {"architecture.md", "messages.md", "training.md", "jetson.md", "latency.md", "results.md"}
 #: Path prefixes that name files committed in this repository.
-REPO_PREFIXES = ("models/", "deploy/", "benchmarks/", "export/", "tests/", "docs/", "s2p2_edge/", ".ci/")
+REPO_PREFIXES = ("deploy/", "benchmarks/", "tests/", "docs/", "s2p2_edge/", "s2p2_edge_train/", ".ci/")
 SHELL_OPERATORS = {"&&", "||", "|", ";", "&", ">", ">>", "<"}
 
 
@@ -364,8 +364,8 @@ RUN_SEQUENCE = [
                          "--input-size 128x192 --out ds_labelled/", ""),
     ("docs/training.md", "s2p2-edge eval-ppg --dataset ds_labelled/ --split all", "SR"),
     ("docs/architecture.md", "s2p2-edge eval-seg --camera dir:rec/ --frames 2", "segmentation 'depth'"),
-    ("docs/training.md", "s2p2-edge eval --model models/i3rs_small.onnx --dataset ds_labelled/ --split all", "SR"),
-    ("docs/training.md", "s2p2-edge bench --model models/i3rs_small.onnx --camera synthetic --frames 20 --warmup 2",
+    ("docs/training.md", "s2p2-edge eval --model i3rs --dataset ds_labelled/ --split all", "SR"),
+    ("docs/training.md", "s2p2-edge bench --model i3rs --camera synthetic --frames 20 --warmup 2",
      "end-to-end"),
     ("docs/architecture.md", "s2p2-edge sim --planner astar --episodes 1", "SR"),
     ("docs/jetson.md", "s2p2-edge doctor --no-camera", "all required checks passed"),

@@ -155,7 +155,7 @@ def test_learned_planner_on_real_frames(model_file, gmrpd):
             assert plan.path.points.shape == (25, 3) and np.isfinite(plan.path.points).all()
 
 
-EMBEDDED = Path(__file__).resolve().parents[1] / "models"
+EMBEDDED = Path(__file__).resolve().parents[1] / "s2p2_edge" / "weights"
 
 
 @pytest.mark.parametrize("name,kind", [("e3rs_small.onnx", "e3rs"), ("i3rs_small.onnx", "i3rs")])

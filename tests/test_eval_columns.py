@@ -24,7 +24,7 @@ from s2p2_edge.model_meta import build_metadata  # noqa: E402
 from s2p2_edge.planner import make_path_planner  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
-EMBEDDED = REPO / "models"
+EMBEDDED = REPO / "s2p2_edge" / "weights"
 H, W = 128, 192  # the embedded models' input size
 
 

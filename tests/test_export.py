@@ -16,9 +16,9 @@ onnx = pytest.importorskip("onnx", reason="the training extra (onnx) is not inst
 
 import onnxruntime as ort  # noqa: E402
 
-from export import onnx_export  # noqa: E402
-from models.config import ModelConfig, build_model  # noqa: E402
-from models.train import TrainConfig  # noqa: E402
+from s2p2_edge_train import onnx_export  # noqa: E402
+from s2p2_edge_train.config import ModelConfig, build_model  # noqa: E402
+from s2p2_edge_train.train import TrainConfig  # noqa: E402
 from s2p2_edge import __version__, model_meta  # noqa: E402
 from s2p2_edge.cli import export as export_cli  # noqa: E402
 from s2p2_edge.errors import UsageError  # noqa: E402
@@ -26,7 +26,7 @@ from s2p2_edge.errors import UsageError  # noqa: E402
 torch.set_num_threads(1)
 REPO = Path(__file__).resolve().parents[1]
 H, W = 64, 96
-#: fp32 parity: 1e-4, scaled by the output's peak when that exceeds 1 (see export.onnx_export).
+#: fp32 parity: 1e-4, scaled by the output's peak when that exceeds 1 (see s2p2_edge_train.onnx_export).
 TOL = 1e-4
 
 
@@ -36,7 +36,7 @@ def tiny_config(kind="i3rs", modality="rgbd", head="many_to_many") -> ModelConfi
 
 
 def save_checkpoint(folder: Path, config: ModelConfig, seed: int = 0) -> TrainConfig:
-    """A run folder with best.pt laid out as models/train.py writes it."""
+    """A run folder with best.pt laid out as s2p2_edge_train/train.py writes it."""
     torch.manual_seed(seed)
     model = build_model(config)
     cfg = TrainConfig(model=config, dataset="tiny", out=str(folder), epochs=1)

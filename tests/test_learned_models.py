@@ -18,7 +18,8 @@ from s2p2_edge.sources import make_source, read_frames
 from s2p2_edge.sources.synthetic import SyntheticConfig, SyntheticSource
 
 REPO = Path(__file__).resolve().parents[1]
-MODELS = REPO / "models"
+MODELS = REPO / "s2p2_edge" / "weights"  # the embedded models
+CHECKPOINTS = REPO / "s2p2_edge_train" / "checkpoints"
 GOAL = Pose2D(4.0, 0.0, 0.0)
 
 
@@ -69,9 +70,9 @@ def test_e3rs_mask_depends_on_the_rgb(scenes):
 @pytest.mark.parametrize("kind", ["e3rs", "i3rs"])
 def test_no_block_is_more_than_half_dead(kind, tmp_path):
     torch = pytest.importorskip("torch", reason="the training extra (torch) is not installed")
-    from models.data import PPGDataset
-    from models.evaluate import evaluate
-    from models.train import load_checkpoint
+    from s2p2_edge_train.data import PPGDataset
+    from s2p2_edge_train.evaluate import evaluate
+    from s2p2_edge_train.train import load_checkpoint
 
     data = tmp_path / "ds"
     args = ["ppg", "--camera", "synthetic:9", "--scene-frames", 2, "--frames", 12, "--goals-per-frame", 2,
@@ -79,7 +80,7 @@ def test_no_block_is_more_than_half_dead(kind, tmp_path):
     r = subprocess.run([sys.executable, "-m", "s2p2_edge", *map(str, args)], capture_output=True, text=True,
                        cwd=REPO, env=dict(os.environ), timeout=300)
     assert r.returncode == 0, r.stderr
-    model, cfg, _ = load_checkpoint(MODELS / f"{kind}_small.pt")
+    model, cfg, _ = load_checkpoint(CHECKPOINTS / f"{kind}_small.pt")
     torch.set_num_threads(1)
     result = evaluate(model, kind, PPGDataset(data, "all", planned_only=False), "cpu", progress_job=None,
                       dead_units=True)

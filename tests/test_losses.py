@@ -1,19 +1,13 @@
 """S2P2 losses: PPG guiding losses and the best-fit regression plane losses L_ER / L_IR."""
 
 import math
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 import torch.nn.functional as F
 
-REPO = Path(__file__).resolve().parents[1]
-if str(REPO) not in sys.path:  # `models/` is a top-level folder, not an installed package
-    sys.path.insert(0, str(REPO))
-
-from models.losses import (  # noqa: E402
+from s2p2_edge_train.losses import (  # noqa: E402
     LAMBDA_ER, LAMBDA_IR, e3rs_loss, fit_plane, i3rs_loss, node_l2_loss, node_plane_loss, path_ce_loss,
     path_clearance_loss, plane_fit_coefficients, plane_fit_loss, project_nodes, sample_at_nodes, sample_clearance,
     sample_path,

@@ -1,21 +1,14 @@
 """E3RS / I3RS / RTFNet / ResNet: shapes, input checks, fusion, feedback, trainability, size, export."""
 
-import sys
-from pathlib import Path
-
 import pytest
 import torch
 
-REPO = Path(__file__).resolve().parents[1]
-if str(REPO) not in sys.path:  # `models/` is a top-level folder, not an installed package
-    sys.path.insert(0, str(REPO))
-
-from models.config import ModelConfig, build_model  # noqa: E402
-from models.e3rs import E3RS  # noqa: E402
-from models.i3rs import HEADS, MODALITIES, I3RS  # noqa: E402
-from models.losses import e3rs_loss, i3rs_loss  # noqa: E402
-from models.resnet import ResNetEncoder, scale_channels  # noqa: E402
-from models.rtfnet import RTFNet  # noqa: E402
+from s2p2_edge_train.config import ModelConfig, build_model  # noqa: E402
+from s2p2_edge_train.e3rs import E3RS  # noqa: E402
+from s2p2_edge_train.i3rs import HEADS, MODALITIES, I3RS  # noqa: E402
+from s2p2_edge_train.losses import e3rs_loss, i3rs_loss  # noqa: E402
+from s2p2_edge_train.resnet import ResNetEncoder, scale_channels  # noqa: E402
+from s2p2_edge_train.rtfnet import RTFNet  # noqa: E402
 
 H, W = 64, 96          # smallest handy multiple-of-32 input
 TINY = 0.125           # width multiplier for fast tests
@@ -385,7 +378,7 @@ def test_i3rs_modes_score_their_paths_and_forward_returns_the_best_scored():
 
 
 def test_the_modes_loss_trains_the_mode_nearest_the_label_and_the_scores_to_pick_it():
-    from models.losses import OTHER_MODES_WEIGHT, i3rs_modes_loss
+    from s2p2_edge_train.losses import OTHER_MODES_WEIGHT, i3rs_modes_loss
 
     torch.manual_seed(0)
     target = torch.cumsum(torch.full((2, 25, 2), 0.1), dim=1)
@@ -402,7 +395,7 @@ def test_the_modes_loss_trains_the_mode_nearest_the_label_and_the_scores_to_pick
 
 
 def test_fine_tuning_into_spatial_pooling_loads_every_other_weight(tmp_path):
-    from models.train import TrainConfig, _save, load_weights
+    from s2p2_edge_train.train import TrainConfig, _save, load_weights
 
     torch.manual_seed(0)
     base = ModelConfig(kind="i3rs", depth=18, width=TINY, input_height=H, input_width=W)

@@ -23,7 +23,7 @@ from s2p2_edge.ppg.segmentation import SegmentationConfig, camera_segmentation, 
 from s2p2_edge.sources import make_source, read_frames
 
 REPO = Path(__file__).resolve().parents[1]
-SHIPPED = REPO / "models" / "segnet_small.onnx"
+SHIPPED = REPO / "s2p2_edge" / "weights" / "segnet_small.onnx"
 
 
 def cli(*args, timeout=600):
@@ -102,7 +102,7 @@ def test_the_exported_network_carries_its_metadata_and_the_runtime_checks_it(tin
     with pytest.raises(ModelError, match="segments, it does not plan"):
         LearnedPlanner(str(tiny_segnet))
     with pytest.raises(ModelError, match="i3rs model, but an segnet"):
-        SegNet(REPO / "models" / "i3rs_small.onnx")
+        SegNet(REPO / "s2p2_edge" / "weights" / "i3rs_small.onnx")
     r = cli("serve", "--model", tiny_segnet, "--camera", "synthetic:1", "--frames", 1)
     assert r.returncode == 2 and "does not plan" in r.stderr and "Traceback" not in r.stderr
     # Metadata that lies about the classes is refused at load.

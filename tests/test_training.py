@@ -11,11 +11,11 @@ import pytest
 
 torch = pytest.importorskip("torch", reason="the training extra (torch) is not installed")
 
-from models.config import ModelConfig, build_model  # noqa: E402
-from models.data import PPGDataset  # noqa: E402
-from models.diagnostics import IMAGE_INPUTS, mean_images, verdict, visual_block_names  # noqa: E402
-from models.evaluate import evaluate  # noqa: E402
-from models.train import TrainConfig, load_checkpoint, train  # noqa: E402
+from s2p2_edge_train.config import ModelConfig, build_model  # noqa: E402
+from s2p2_edge_train.data import PPGDataset  # noqa: E402
+from s2p2_edge_train.diagnostics import IMAGE_INPUTS, mean_images, verdict, visual_block_names  # noqa: E402
+from s2p2_edge_train.evaluate import evaluate  # noqa: E402
+from s2p2_edge_train.train import TrainConfig, load_checkpoint, train  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -58,7 +58,7 @@ def test_old_run_configs_read_as_what_they_trained_with(tmp_path):
 
 
 def test_learning_rate_warms_up_then_follows_a_cosine_to_a_floor(tmp_path):
-    from models.train import COSINE_FLOOR, learning_rate
+    from s2p2_edge_train.train import COSINE_FLOOR, learning_rate
 
     cfg = _config(tmp_path, tmp_path / "run", "i3rs", epochs=1, warmup_steps=10)
     rates = [learning_rate(cfg, step, 100) for step in range(100)]
@@ -73,7 +73,7 @@ def test_learning_rate_warms_up_then_follows_a_cosine_to_a_floor(tmp_path):
 
 @pytest.mark.parametrize("kind", ["e3rs", "i3rs"])
 def test_release_checkpoint_is_fp16_and_fine_tuning_starts_from_it(tiny_dataset, tmp_path, kind):
-    from models.train import save_release
+    from s2p2_edge_train.train import save_release
 
     train(_config(tiny_dataset, tmp_path / "run", kind, epochs=1))
     full = tmp_path / "run" / "best.pt"
@@ -228,7 +228,7 @@ def _lines(run):
 
 def test_dead_visual_branch_is_flagged(tiny_dataset, tmp_path, monkeypatch, capsys):
     """A model whose visual vector is zero on every input is reported dead, in metrics and loudly in the epoch line."""
-    import models.train as train_module
+    import s2p2_edge_train.train as train_module
 
     def dead_model(config):
         model = build_model(config)
@@ -328,7 +328,7 @@ def test_mix_counts_straight_and_detour_paths(tmp_path):
 
 
 def test_detour_oversampling_changes_the_sampling_weights(tmp_path):
-    from models.train import _sampler
+    from s2p2_edge_train.train import _sampler
 
     root = _write_fake_dataset(tmp_path / "fake")
     data = PPGDataset(root, "train")

@@ -61,14 +61,13 @@ RUN python3.10 -m venv "$VIRTUAL_ENV" \
 # standing in for onnxruntime; `pip check` reports that substitution and nothing else).
 COPY pyproject.toml README.md /src/
 COPY s2p2_edge /src/s2p2_edge
-COPY models /src/models
-COPY export /src/export
+COPY s2p2_edge_train /src/s2p2_edge_train
 RUN pip install --no-cache-dir --no-deps /src \
     && rm -rf /src
 
 # The embedded small I3RS as the default model; mount your exported model over
 # /opt/s2p2-edge/models/i3rs.onnx (run.sh --models DIR).
-COPY models/i3rs_small.onnx /opt/s2p2-edge/models/i3rs_small.onnx
+COPY s2p2_edge/weights/i3rs_small.onnx /opt/s2p2-edge/models/i3rs_small.onnx
 RUN ln -s i3rs_small.onnx /opt/s2p2-edge/models/i3rs.onnx
 
 # The default configuration; run.sh mounts the host's /etc/s2p2-edge over it, read-only.

@@ -20,8 +20,8 @@ def add_parser(sub):
                     "InferenceSession.run on the same tensors, and a pipelined run (preprocess and inference on "
                     "two threads). Prints a table; --json keeps everything, --plot draws it.")
     p.add_argument("--model", default=DEFAULT_MODEL,
-                   help="an exported .onnx model, or a classical planner: astar, jps, prm, rrtstar "
-                        "(default: %(default)s)")
+                   help="an exported .onnx model, an embedded model (i3rs, e3rs) or a classical planner: astar, "
+                        "jps, prm, rrtstar (default: %(default)s, the embedded I3RS)")
     add_source_arguments(p, frames_default=100)
     p.add_argument("--warmup", type=int, default=10, help="untimed plans before each timed run (default: %(default)s)")
     p.add_argument("--provider", default="tensorrt,cuda,cpu",

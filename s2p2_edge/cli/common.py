@@ -115,8 +115,8 @@ def source_options(args: argparse.Namespace) -> SourceOptions:
 
 def add_seg_model_argument(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seg-model", metavar="SEGNET.onnx",
-                        help="the camera's learned RGB-D segmentation (an exported segnet model, e.g. "
-                             "models/segnet_small.onnx): what it calls an obstacle is added to the depth "
+                        help="the camera's learned RGB-D segmentation (an exported segnet model, or 'segnet' for "
+                             "the embedded one): what it calls an obstacle is added to the depth "
                              "segmentation on unlabelled frames, in the planners' costmaps and the safety check "
                              "(default: depth alone)")
 
@@ -127,10 +127,12 @@ def seg_model_path(args: argparse.Namespace):
 
     from ..errors import UsageError
 
+    from ..weights import model_file
+
     value = getattr(args, "seg_model", None)
     if value is None:
         return None
-    path = Path(value)
+    path = Path(model_file(value))
     if not path.is_file():
         raise UsageError(f"--seg-model: {path} does not exist")
     return path

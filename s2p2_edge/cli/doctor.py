@@ -49,8 +49,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from ..errors import MissingDependencyError
+from ..weights import DEFAULT_MODEL
 
-DEFAULT_MODEL = str(Path(__file__).resolve().parents[2] / "models" / "i3rs_small.onnx")
 CHECKS = ("onnxruntime", "gpu", "trt-cache", "model", "camera", "zenoh", "zenoh-tls", "jetson")
 #: The serve config that zenoh-tls reads when --serve-config is not given (where install-jetson.sh puts it).
 DEFAULT_SERVE_CONFIG = Path("/etc/s2p2-edge/serve.toml")
@@ -134,6 +134,9 @@ def tensorrt_version() -> str | None:
 
 
 def check_gpu(on_jetson: bool, model: str | None) -> Check:
+    from ..weights import model_file
+
+    model = model_file(model) if model else model  # an embedded model by name: its file
     try:
         import onnxruntime as ort
     except ImportError:
@@ -236,10 +239,11 @@ def check_model(model: str) -> Check:
         return Check("model", "FAIL", f"{model} is a {meta.kind} model: it segments, it does not plan",
                      "give serve an E3RS or I3RS model as --model, and this one as --seg-model", required=True,
                      details={"model": model, "kind": meta.kind})
-    details = {"model": model, "kind": meta.kind, "input": [meta.input_height, meta.input_width],
+    shown = model if str(engine.path) == str(model) else f"{model} ({engine.path})"  # an embedded model's file
+    details = {"model": model, "file": str(engine.path), "kind": meta.kind, "input": [meta.input_height, meta.input_width],
                "precision": meta.precision, "nodes": meta.nodes, "digest": engine.digest[:16],
                "package_version": meta.raw.get("package_version", ""), "cpu_run_ms": round(ms, 1)}
-    return Check("model", "OK", f"{model}: {meta.kind}, {meta.input_height}x{meta.input_width}, {meta.precision}, "
+    return Check("model", "OK", f"{shown}: {meta.kind}, {meta.input_height}x{meta.input_width}, {meta.precision}, "
                  f"{meta.nodes} nodes, metadata and graph checked, one CPU run took {ms:.0f} ms",
                  required=True, details=details)
 
@@ -589,7 +593,7 @@ def add_parser(sub):
                "available, gpu on a Jetson, zenoh with --connect, zenoh-tls with a serve config. Exit code: 0 every required check passed, "
                "1 a required check failed, 2 usage error.",
         formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--model", default=DEFAULT_MODEL, help="the .onnx to load, or a classical planner name "
+    p.add_argument("--model", default=DEFAULT_MODEL, help="the .onnx to load, an embedded model (i3rs, e3rs) or a classical planner name "
                                                           "(default: the embedded I3RS)")
     p.add_argument("--trt-cache", default=_default_trt_cache(), metavar="PATH",
                    help="the TensorRT engine cache directory (default: $S2P2_TRT_CACHE or %(default)s)")

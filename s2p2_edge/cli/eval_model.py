@@ -19,7 +19,8 @@ def add_parser(sub):
                                    "torch) and the PPG planner that made the labels on the ground truth, in the "
                                    "layout of the paper's Table II.")
     p.add_argument("--model", required=True,
-                   help="a run folder (its best.pt), a checkpoint .pt, an exported .onnx, or astar/jps/prm/rrtstar")
+                   help="a run folder (its best.pt), a checkpoint .pt, an exported .onnx, an embedded model (i3rs, e3rs), "
+                        "or astar/jps/prm/rrtstar")
     p.add_argument("--dataset", required=True, help="a folder written by s2p2-edge ppg")
     p.add_argument("--split", default="test", choices=["train", "val", "test", "all"])
     p.add_argument("--max-samples", type=positive_int)
@@ -33,13 +34,16 @@ def add_parser(sub):
 
 def run(args) -> int:
     check_output_file(args.json, "--json")  # before the work, not after it
+    from ..weights import model_file
+
+    args.model = model_file(args.model)  # an embedded model by name (i3rs, e3rs): its ONNX file
     if args.model.endswith(".onnx") or args.model in PLANNERS:
         return _run_runtime(args)
     _, train = import_training()
     from ..evaluation import oracle_on_samples
     from ..ppg import dataset as ds
-    from models.data import PPGDataset
-    from models.evaluate import evaluate
+    from s2p2_edge_train.data import PPGDataset
+    from s2p2_edge_train.evaluate import evaluate
 
     path = Path(args.model)
     if not path.exists():
@@ -50,7 +54,7 @@ def run(args) -> int:
         raise UsageError(f"the {args.split} split of {args.dataset} holds no samples")
     blind, mean_s = None, 0.0
     if not args.no_ablation:
-        from models.diagnostics import mean_images
+        from s2p2_edge_train.diagnostics import mean_images
 
         t = time.perf_counter()
         blind = mean_images(PPGDataset(args.dataset, args.split, planned_only=False), cfg.model.kind)

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from ..errors import UsageError
 from ..evaluation import PAPER_ORDER, compare_on_dataset, format_table_ii, quality_curve
-from ..nav.local_planners import EMBEDDED, make_local_planner
+from ..nav.local_planners import make_local_planner
 from ..nav.sim import FOLLOWERS, SimConfig, run_episode, summarise
 from ..paper import column_name, table_ii_markdown, table_iii_markdown
 from ..plots import pyplot, quality_curve_figure
@@ -29,8 +29,8 @@ def add_parser(sub):
     p.add_argument("--dataset", help="a PPG dataset with ground truth (synthetic) for Table II and Fig. 5")
     p.add_argument("--split", default="test", choices=["train", "val", "test", "all"])
     p.add_argument("--max-samples", type=positive_int, default=400)
-    p.add_argument("--e3rs", default=str(EMBEDDED["e3rs"]), help="E3RS model (.onnx) trained on A* labels")
-    p.add_argument("--i3rs", default=str(EMBEDDED["i3rs"]), help="I3RS model (.onnx) trained on A* labels")
+    p.add_argument("--e3rs", default="e3rs", help="E3RS model (.onnx) trained on A* labels (default: the embedded one)")
+    p.add_argument("--i3rs", default="i3rs", help="I3RS model (.onnx) trained on A* labels (default: the embedded one)")
     p.add_argument("--episodes", type=int, default=10, help="closed-loop episodes per planner and scene (0: no "
                                                             "Table III)")
     p.add_argument("--local", default="apf,dwa,e3rs,i3rs,astar",

@@ -10,7 +10,7 @@ from ..errors import MissingDependencyError, UsageError
 from ..model_meta import PRECISIONS
 from .common import positive_int
 
-#: Defaults, repeated here so that ``--help`` works without torch (export.onnx_export holds the same values).
+#: Defaults, repeated here so that ``--help`` works without torch (s2p2_edge_train.onnx_export holds the same values).
 DEFAULT_OPSET = 17
 DEFAULT_CALIBRATION_SAMPLES = 64
 
@@ -44,7 +44,7 @@ def add_parser(sub):
 def import_export():
     """The export module, or a one-line MissingDependencyError without torch / onnx."""
     try:
-        from export import onnx_export
+        from s2p2_edge_train import onnx_export
     except ImportError as err:
         raise MissingDependencyError(f"export needs the training extra ({err}); "
                                      "install it with: pip install -e '.[train]'") from None
@@ -68,7 +68,7 @@ def run(args) -> int:
         raise UsageError(f"--release: folder {Path(args.release).parent} does not exist")
     onnx_export = import_export()
     source = args.run_folder if args.run_folder is not None else args.checkpoint
-    from export import seg_export
+    from s2p2_edge_train import seg_export
 
     segmentation = Path(source).exists() and seg_export.is_segnet_checkpoint(source)
     if segmentation:  # a network of s2p2-edge train-seg
@@ -89,9 +89,9 @@ def run(args) -> int:
           f"{result.metadata.get('s2p2.config_hash', '')}")
     if args.release:
         if segmentation:
-            from models.segnet import save_release
+            from s2p2_edge_train.segnet import save_release
         else:
-            from models.train import save_release
+            from s2p2_edge_train.train import save_release
 
         try:
             path = save_release(source, args.release)

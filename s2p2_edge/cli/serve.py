@@ -9,6 +9,7 @@ import threading
 import time
 from pathlib import Path
 
+from ..weights import DEFAULT_MODEL
 from ..bench import parse_providers
 from ..engine import EngineConfig
 from ..errors import UsageError
@@ -26,7 +27,6 @@ from .common import (add_seg_model_argument, add_source_arguments, bounded_float
                      positive_float, positive_int, seg_model_path, source_from_args)
 from .config_file import add_config_argument
 
-DEFAULT_MODEL = str(Path(__file__).resolve().parents[2] / "models" / "i3rs_small.onnx")
 
 
 def _span(name: str) -> str:
@@ -120,7 +120,7 @@ def _zenoh(args) -> ZenohOptions:
 def add_parser(sub):
     p = sub.add_parser("serve", help="plan a path on every frame and publish it over zenoh",
                        description="Source -> plan -> safety check -> publish, for every frame.")
-    p.add_argument("--model", default=DEFAULT_MODEL, help="an exported .onnx, or astar/jps/prm/rrtstar "
+    p.add_argument("--model", default=DEFAULT_MODEL, help="an exported .onnx, an embedded model (i3rs, e3rs) or astar/jps/prm/rrtstar "
                                                           "(default: the embedded I3RS)")
     add_source_arguments(p, frames_default=None)
     p.add_argument("--goal", help="a fixed goal x,y,theta in the projected body frame, inside the planning window "

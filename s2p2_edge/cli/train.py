@@ -33,7 +33,7 @@ def add_parser(sub):
                    help="cosine (default: down to 1/20 of --lr by the last epoch; it spans --epochs, so resume with "
                         "the same --epochs) or constant")
     p.add_argument("--init", metavar="CHECKPOINT",
-                   help="fine-tune: start from these weights (a shipped models/*.pt or a run folder); the network's "
+                   help="fine-tune: start from these weights (i3rs or e3rs: the shipped checkpoints, a .pt or a run folder); the network's "
                         "shape (depth, width, modality, head) comes from the checkpoint")
     p.add_argument("--grad-clip", type=float, help="clip the gradients' total L2 norm to this")
     p.add_argument("--detour-weight", type=float, default=1.0,
@@ -93,7 +93,7 @@ def _init_shape(train, args) -> dict:
 
 def import_training():
     try:
-        from models import config, train
+        from s2p2_edge_train import config, train
     except ImportError as err:
         raise MissingDependencyError(f"training needs the training extra ({err}); "
                                      "install it with: pip install -e '.[train]'") from None
@@ -102,6 +102,9 @@ def import_training():
 
 def run(args) -> int:
     config, train = import_training()
+    from s2p2_edge_train import checkpoint_file
+
+    args.init = checkpoint_file(args.init) if args.init else args.init  # a shipped checkpoint by name
     if not (Path(args.dataset) / "manifest.json").is_file():
         raise UsageError(f"{args.dataset} is not a PPG dataset (no manifest.json); make one with s2p2-edge ppg")
     if args.resume and not (Path(args.out) / "last.pt").is_file():

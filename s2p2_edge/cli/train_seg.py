@@ -32,7 +32,7 @@ def add_parser(sub):
     p.add_argument("--epochs", type=positive_int, default=10)
     p.add_argument("--batch-size", type=positive_int, default=12)
     p.add_argument("--lr", type=float, default=2e-3, help="AdamW learning rate, cosine to 1/20 (default: %(default)s)")
-    p.add_argument("--init", metavar="CHECKPOINT", help="fine-tune from these weights (e.g. models/segnet_small.pt)")
+    p.add_argument("--init", metavar="CHECKPOINT", help="fine-tune from these weights ('segnet': the shipped checkpoint, or a .pt)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=positive_int, help="CPU threads for torch")
     return p
@@ -40,7 +40,7 @@ def add_parser(sub):
 
 def run(args) -> int:
     try:
-        from models import segnet
+        from s2p2_edge_train import checkpoint_file, segnet
     except ImportError as err:
         raise MissingDependencyError(f"training needs the training extra ({err}); "
                                      "install it with: pip install -e '.[train]'") from None
@@ -48,6 +48,7 @@ def run(args) -> int:
         raise UsageError(f"--lr must be > 0, got {args.lr}")
     model = segnet.SegNetConfig()
     if args.init:
+        args.init = checkpoint_file(args.init)  # 'segnet': the shipped checkpoint
         try:
             _, init_cfg, _ = segnet.load(args.init)
         except ValueError as err:

@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..weights import embedded_path
 from ..decode import DecodedPath
 from ..errors import UsageError
 from ..frame import Frame
@@ -42,9 +43,8 @@ from .apf import APF
 from .dwa import DWA
 from .local import LocalPlan, LocalPlanner
 
-MODELS_DIR = Path(__file__).resolve().parents[2] / "models"
-#: Short names of the embedded models.
-EMBEDDED = {"e3rs": MODELS_DIR / "e3rs_small.onnx", "i3rs": MODELS_DIR / "i3rs_small.onnx"}
+#: The embedded planning models, by the short names sim and eval-paper take.
+EMBEDDED = {name: embedded_path(name) for name in ("e3rs", "i3rs")}
 CLASSICAL_LOCAL = {"apf": APF, "dwa": DWA}
 
 

@@ -5,7 +5,7 @@ base of a cone the camera smooths into the ground (:mod:`.depth_segmentation`). 
 its self-supervised labels so that colour carries what depth misses; this is that network: a small
 two-stream RTFNet-style encoder (RGB and depth, the depth stream's features added into the RGB stream's
 after every stage) with a U-Net decoder, trained on the synthetic world's truth and on depth labels
-(``s2p2-edge train-seg``, ``models/segnet.py``), exported to ONNX with its metadata like the planners.
+(``s2p2-edge train-seg``, ``s2p2_edge_train/segnet.py``), exported to ONNX with its metadata like the planners.
 
 The fusion is conservative (``--segmentation fused``): the depth segmentation stays what it is, and a
 pixel the network calls an obstacle becomes one (it is then not drivable), unless its depth puts it above
@@ -27,6 +27,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ..weights import model_file
 from ..engine import EngineConfig, InferenceEngine
 from ..model_meta import SEG_CLASSES
 from ..preprocess import depth_tensor, rgb_tensor
@@ -138,7 +139,7 @@ def _load(path: str, digest_key: tuple) -> SegNet:
 
 def load_segnet(path: str | Path) -> SegNet:
     """The model at ``path``, loaded once per process (and again when the file changes); thread-safe."""
-    p = Path(path)
+    p = Path(model_file(path))  # an embedded model's name, or a file
     try:
         stat = p.stat()
     except OSError:

@@ -135,6 +135,7 @@ class RealSenseSource(FrameSource):
         self._rs = None
         self._camera: LiveCamera | None = None
         self._reader: PlaybackReader | None = None
+        self._reader_finalizer: weakref.finalize | None = None
         self._decoder: _FrameDecoder | None = None
         self._device_info: dict = {}
         self._seq = 0
@@ -179,8 +180,12 @@ class RealSenseSource(FrameSource):
             reader.close()
             raise SourceError(f"recording {path}: {err}") from None
         self._reader = reader
-        # frames must not outlive the playback device, or the SDK aborts the process at exit
-        weakref.finalize(self, reader.close)
+        # frames must not outlive the playback device, or the SDK aborts the process at exit; one finalizer
+        # for the reader now open (a looped recording reopens at every end: one per reopening would keep
+        # every closed reader alive until the source goes)
+        if self._reader_finalizer is not None:
+            self._reader_finalizer.detach()
+        self._reader_finalizer = weakref.finalize(self, reader.close)
         self._device_info = {"file": str(path), "duration_s": reader.playback.get_duration().total_seconds(),
                              **_camera_info(self._rs, reader.playback)}
 

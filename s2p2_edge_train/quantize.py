@@ -1,6 +1,6 @@
 """Smaller variants of a verified fp32 ONNX graph: float16 and int8 (static, QDQ).
 
-Both start from the fp32 graph that :mod:`export.onnx_export` traced and checked against
+Both start from the fp32 graph that :mod:`s2p2_edge_train.onnx_export` traced and checked against
 PyTorch; neither re-traces the model.
 
 * :func:`to_fp16` converts weights and arithmetic to float16 with onnxruntime's float16 tool
@@ -34,7 +34,7 @@ class SampleReader(CalibrationDataReader):
     """Calibration batches (batch 1) for ``quantize_static`` from a dataset of dict samples.
 
     ``samples`` is any sequence of dicts holding the graph's inputs as tensors or arrays
-    without the batch axis (a ``models.data.PPGDataset`` gives exactly that); only
+    without the batch axis (a ``s2p2_edge_train.data.PPGDataset`` gives exactly that); only
     ``input_names`` are passed on, as float32 arrays with a leading batch axis of 1.
     """
 
@@ -85,7 +85,7 @@ def quantize_int8(fp32_path: str | Path, out_path: str | Path, reader: Calibrati
     """Statically quantise the fp32 graph at ``fp32_path`` to int8 QDQ at ``out_path``.
 
     Returns the number of QuantizeLinear / DequantizeLinear nodes written (0 of either
-    means nothing was quantised, which :mod:`export.onnx_export` treats as a failure).
+    means nothing was quantised, which :mod:`s2p2_edge_train.onnx_export` treats as a failure).
     """
     with tempfile.TemporaryDirectory(prefix="s2p2-quant-") as tmp:
         prepared = Path(tmp) / "prepared.onnx"

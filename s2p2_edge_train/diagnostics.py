@@ -17,7 +17,7 @@ its metrics said so.
   averaged over the steps of an epoch.
 * **Image-blind ablation** (:func:`blind_batch`): the same model with its image inputs (E3RS: RGB;
   I3RS: RGB and depth) replaced by the per-pixel mean of the training split (:func:`mean_images`).
-  ``models.evaluate.evaluate`` scores it beside the model.
+  ``s2p2_edge_train.evaluate.evaluate`` scores it beside the model.
 * :func:`verdict` turns these into warnings: a visual block with more than half its units dead, or
   outputs that barely move when the image is taken away.
 """

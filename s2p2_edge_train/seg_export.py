@@ -1,6 +1,6 @@
 """Export a trained segmentation network (``s2p2-edge train-seg``) to an ONNX ``segnet`` model.
 
-The same contract as the planners' exporter (:mod:`export.onnx_export`): the names and metadata of
+The same contract as the planners' exporter (:mod:`s2p2_edge_train.onnx_export`): the names and metadata of
 :mod:`s2p2_edge.model_meta` (kind ``segnet``, inputs ``rgb`` and ``depth``, output ``seg_logits``, the
 classes, the preprocessing constants, the configuration's hash, version and commit), ``onnx.checker``,
 and onnxruntime against PyTorch on frames of the synthetic world, batches 1 and 2; nothing is written
@@ -20,7 +20,7 @@ import numpy as np
 import onnx
 import torch
 
-from models import segnet
+from s2p2_edge_train import segnet
 from s2p2_edge import __version__, model_meta
 from s2p2_edge.errors import UsageError
 from s2p2_edge.ppg.learned_segmentation import DEFAULT_THRESHOLD, net_inputs

@@ -37,7 +37,7 @@ frame (x forward, y left, metres):
    ``forward_all`` returns every mode's nodes and the scores, ``forward`` the best-scored mode's
    nodes (so the exported model keeps one path per goal). Regression to one path averages the
    teacher's ways round an obstacle straight ahead (left or right, about equally often) into a path
-   through it; trained winner-takes-all (:func:`models.losses.i3rs_modes_loss`), each mode can keep
+   through it; trained winner-takes-all (:func:`s2p2_edge_train.losses.i3rs_modes_loss`), each mode can keep
    one way.
 
 Positions inside the network are divided by ``position_scale``; outputs are

@@ -41,11 +41,11 @@ import onnxruntime as ort
 import torch
 from torch import nn
 
-from models.config import ModelConfig
-from models.data import PPGDataset
-from models.e3rs import E3RS
-from models.i3rs import I3RS
-from models.train import TrainConfig, load_checkpoint
+from s2p2_edge_train.config import ModelConfig
+from s2p2_edge_train.data import PPGDataset
+from s2p2_edge_train.e3rs import E3RS
+from s2p2_edge_train.i3rs import I3RS
+from s2p2_edge_train.train import TrainConfig, load_checkpoint
 from s2p2_edge import __version__, model_meta, preprocess
 from s2p2_edge.errors import S2P2Error, UsageError
 
@@ -355,7 +355,7 @@ def export_checkpoint(source: str | Path, out: str | Path, *, precision: str = "
 
     ``calibration`` (a PPG dataset folder) supplies the verification inputs and, for int8,
     the first ``calibration_samples`` samples to calibrate on; int8 requires it. fp16 and
-    int8 are made from the verified fp32 graph (:mod:`export.quantize`). Nothing is written
+    int8 are made from the verified fp32 graph (:mod:`s2p2_edge_train.quantize`). Nothing is written
     to ``out`` unless every check passes. Raises UsageError for user mistakes and
     ExportError when the exported graph fails a check.
     """

@@ -39,9 +39,9 @@ class ModelConfig:
         visual_pool: how I3RS makes its visual vector from the encoder's top feature: 'mean' (global
             average pooling, the layout of the models shipped before it existed) or 'spatial' (the
             cells flattened in place, so the vector says where things are; the model then takes only
-            ``input_height`` x ``input_width`` images). See :mod:`models.i3rs`.
+            ``input_height`` x ``input_width`` images). See :mod:`s2p2_edge_train.i3rs`.
         modes: I3RS paths per goal, scored, the best one its output (1, the default: the paper's one path;
-            see :mod:`models.i3rs`).
+            see :mod:`s2p2_edge_train.i3rs`).
     """
 
     kind: str = "e3rs"

@@ -44,7 +44,7 @@ def evaluate(model, kind: str, dataset: PPGDataset, device, batch_size: int = 8,
              tolerance_m: float = 0.5, blind: dict | None = None, dead_units: bool = False) -> dict:
     """SR/TC of the model and of its PPG teacher on every sample of ``dataset`` (scored on ground truth).
 
-    ``blind`` (the mean images of :func:`models.diagnostics.mean_images`) adds the image-blind ablation on
+    ``blind`` (the mean images of :func:`s2p2_edge_train.diagnostics.mean_images`) adds the image-blind ablation on
     the same samples: ``blind_sr``, ``blind_tc`` and, for I3RS, ``blind_node_diff_m`` (mean distance between
     the model's and the ablation's nodes, metres) or, for E3RS, ``blind_mask_iou`` (IoU of the two masks,
     pooled over the samples). ``dead_units`` adds ``dead``: block -> fraction of units zero on every sample.

@@ -6,7 +6,7 @@ PyTorch's own DistributedDataParallel: launch the same command under ``torchrun`
 every rank trains on its share of each epoch, rank 0 validates, logs and writes checkpoints.
 
 A run folder holds ``config.json``, ``metrics.jsonl`` (one line per epoch: loss terms,
-validation SR/TC, and the instruments of :mod:`models.diagnostics`: ``dead`` units and
+validation SR/TC, and the instruments of :mod:`s2p2_edge_train.diagnostics`: ``dead`` units and
 ``grad_norm`` per block, the image-blind ablation in ``val``, the ``visual_dead`` and
 ``image_blind`` flags and their ``warnings``), ``last.pt`` (to resume) and ``best.pt`` (highest
 validation SR, then lowest validation loss). Checkpoints also keep ``input_mean``, the mean
@@ -65,7 +65,7 @@ class TrainConfig:
     seed: int = 0
     lambda_er: float = 0.10  # the paper's
     lambda_ir: float = 0.15  # the paper's
-    lambda_ic: float = 0.0  # I3RS: weight of the clearance term (models.losses.path_clearance_loss; 0 = the paper's loss)
+    lambda_ic: float = 0.0  # I3RS: weight of the clearance term (s2p2_edge_train.losses.path_clearance_loss; 0 = the paper's loss)
     clearance_margin_m: float = 0.2  # ... which asks for this much clearance of the labelled costmap's obstacles
     val_samples: int = 200  # validation SR/TC on at most this many samples per epoch
     max_steps_per_epoch: int | None = None
@@ -136,7 +136,7 @@ def loss_for(kind: str, out, batch: dict, cfg: TrainConfig):
 
 def training_output(model, kind: str, batch: dict):
     """What the loss is computed on: the model's output, or for an I3RS with several modes every mode and the
-    scores (:meth:`models.i3rs.I3RS.forward_all`)."""
+    scores (:meth:`s2p2_edge_train.i3rs.I3RS.forward_all`)."""
     if getattr(_bare(model), "modes", 1) > 1:  # through the module's own call, so DDP sees it
         return model(batch["rgb"], batch["depth"], batch["goal"], all_modes=True)
     return forward(model, kind, batch)
