@@ -21,6 +21,7 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
+from .outcomes import Outcome
 from .geometry import (Extrinsics, GridSpec, Intrinsics, Pose2D, camera_to_body, depth_to_point_cloud,
                        ground_under_pixels, projected_to_body)
 from .ppg.path import resample_path
@@ -33,6 +34,11 @@ class DecodedPath:
     points: np.ndarray  # (25, 3) metres, body frame (NaN when not ok)
     ok: bool
     reason: str = ""
+    code: Outcome = Outcome.OK  # why not ok, typed (the reason in a word)
+
+    def __post_init__(self) -> None:
+        if self.ok != (self.code is Outcome.OK):
+            raise ValueError(f"a path with ok={self.ok} cannot have the outcome {self.code}")
 
     @property
     def nodes(self) -> np.ndarray:
@@ -40,8 +46,8 @@ class DecodedPath:
         return self.points[:, :2]
 
     @classmethod
-    def invalid(cls, reason: str) -> "DecodedPath":
-        return cls(np.full((N_POINTS, 3), np.nan), False, reason)
+    def invalid(cls, reason: str, code: Outcome = Outcome.MODEL_OUTPUT_INVALID) -> "DecodedPath":
+        return cls(np.full((N_POINTS, 3), np.nan), False, reason, code)
 
 
 def nodes_to_path(nodes: np.ndarray) -> DecodedPath:

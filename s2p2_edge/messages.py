@@ -11,11 +11,11 @@ built-in ones below):
 
 * ``s2p2``: our own schema ``s2p2/Path/1``, as JSON (zenoh encoding ``application/json;s2p2/Path/1``)
   or as the fixed little-endian binary layout below (``application/octet-stream;s2p2/Path/1``),
-  layout version 2 (60-byte header)::
+  layout version 3 (62-byte header)::
 
       offset  size  field
       0       4     magic b"S2P2"
-      4       2     version (uint16) = 2
+      4       2     version (uint16) = 3
       6       2     flags (uint16): bit 0 = valid, the other bits 0
       8       8     seq (uint64)
       16      8     capture_ns (int64): the frame's capture time, ns since the Unix epoch
@@ -24,18 +24,20 @@ built-in ones below):
                     read the frame), ns; -1 = unknown
       40      12    goal x, y (m), theta (rad) (3 x float32), projected body frame
       52      2     n points (uint16): 25 when valid, 0 when not
-      54      2     len(reason), 56: len(model), 58: len(frame_id) (uint16 each)
-      60      12 n  points x, y, z (float32, metres, body frame)
-      ...           reason, model, frame_id (UTF-8, in that order)
+      54      2     len(reason), 56: len(model), 58: len(frame_id), 60: len(code) (uint16 each)
+      62      12 n  points x, y, z (float32, metres, body frame)
+      ...           reason, model, frame_id, code (UTF-8, in that order)
 
-  Version 1 (old recordings) is the same without ``age_ns``: goal at 32, n at 44, the lengths at 46,
-  48, 50 and the points at 52. :func:`decode_binary` reads both; a version 1 message decodes with
-  ``age_ns`` = -1 (``AGE_UNKNOWN``).
+  ``code`` is the outcome in a word (:class:`s2p2_edge.outcomes.Outcome`). Version 2 is the same without
+  ``len(code)`` and the code (a 60-byte header, points at 60); version 1 (old recordings) also without
+  ``age_ns``: goal at 32, n at 44, the lengths at 46, 48, 50 and the points at 52. :func:`decode_binary`
+  reads all three; a version 2 or 1 message decodes with code '', a version 1 one with ``age_ns`` = -1
+  (``AGE_UNKNOWN``).
 
   A stop that serve sends on its deadline has seq ``STOP_SEQ`` (2^32 - 1). JSON carries the same
   fields: ``schema, seq, capture_ns, publish_ns, age_ns, frame_id, goal {x, y, theta}, valid, reason,
-  model, points [[x, y, z] x 25]`` (``points`` is empty when not valid; a message without ``age_ns``
-  decodes with -1).
+  code, model, points [[x, y, z] x 25]`` (``points`` is empty when not valid; a message without ``age_ns``
+  decodes with -1, one without ``code`` with '').
 
 * ``ros2``: ``nav_msgs/msg/Path`` in CDR (little endian, with the 4-byte encapsulation header), as
   zenoh-bridge-ros2dds forwards it to a ROS 2 graph; encoding ``application/cdr;nav_msgs/msg/Path``.
@@ -75,9 +77,12 @@ from .registry import Registry
 SCHEMA = "s2p2/Path/1"
 MAGIC = b"S2P2"
 #: The binary layout :func:`encode_binary` writes; :func:`decode_binary` also reads version 1.
-BINARY_VERSION = 2
+BINARY_VERSION = 3
 _HEADER_V1 = struct.Struct("<4sHHQqq3fHHHH")   # 52 bytes, no age
-_HEADER = struct.Struct("<4sHHQqqq3fHHHH")     # 60 bytes, version 2
+_HEADER_V2 = struct.Struct("<4sHHQqqq3fHHHH")  # 60 bytes, no code
+_HEADER = struct.Struct("<4sHHQqqq3fHHHHH")    # 62 bytes, version 3
+#: The most characters of an outcome code (s2p2_edge.outcomes) a message may carry.
+MAX_CODE_CHARS = 64
 FRAME_ID = "s2p2_projected_body"
 #: The sequence number of stop messages serve sends when its deadline passes (not tied to a frame).
 STOP_SEQ = 2**32 - 1
@@ -139,6 +144,9 @@ class PathMessage:
     #: The frame's age when the message was published: publish time minus the moment serve read the frame,
     #: ns (serve fills it in); ``AGE_UNKNOWN`` (-1) when a decoded message did not carry it.
     age_ns: int = 0
+    #: The outcome in a word (s2p2_edge.outcomes.Outcome: ``ok``, ``fallback``, ``unsafe``, ``deadline``...);
+    #: '' when a decoded message did not carry it (from before codes).
+    code: str = ""
 
 
 # --------------------------------------------------------------------------- checks shared by every reader
@@ -333,7 +341,8 @@ def encode_json(msg: PathMessage) -> bytes:
         "schema": SCHEMA, "seq": msg.seq, "capture_ns": msg.capture_ns, "publish_ns": msg.publish_ns,
         "age_ns": int(msg.age_ns), "frame_id": msg.frame_id,
         "goal": dict(zip(("x", "y", "theta"), map(float, msg.goal))), "valid": msg.valid,
-        "reason": msg.reason, "model": msg.model, "points": [[round(v, 5) for v in p] for p in pts.tolist()],
+        "reason": msg.reason, "code": str(msg.code), "model": msg.model,
+        "points": [[round(v, 5) for v in p] for p in pts.tolist()],
     }).encode()
 
 
@@ -371,6 +380,7 @@ def _decode_json(data: bytes) -> PathMessage:
     if not isinstance(valid, bool):
         raise MessageError(f"malformed {what}: valid must be true or false, not {_kind(valid)}")
     reason, model, frame_id = (_json_str(d, k, what) for k in ("reason", "model", "frame_id"))
+    code = _code(_json_str(d, "code", what) if "code" in d else "", what)
     points = d["points"]
     if not isinstance(points, list) or len(points) > _MAX_POINTS:
         raise MessageError(f"malformed {what}: points must be an array of at most {_MAX_POINTS} [x, y, z]")
@@ -386,21 +396,30 @@ def _decode_json(data: bytes) -> PathMessage:
     if not np.isfinite(pts).all():
         raise MessageError(f"malformed {what}: a point is out of the range of float32")
     return PathMessage(seq=seq, capture_ns=capture_ns, publish_ns=publish_ns, goal=(gx, gy, gt), valid=valid,
-                       reason=reason, model=model, points=pts, frame_id=frame_id, age_ns=age_ns)
+                       reason=reason, model=model, points=pts, frame_id=frame_id, age_ns=age_ns, code=code)
+
+
+def _code(code: str, what: str) -> str:
+    """An outcome code as a message carries it: '' or a short lower-case word (one this version does not know,
+    from a newer serve, is kept: :func:`s2p2_edge.outcomes.outcome_of` says None for it)."""
+    if code and (len(code) > MAX_CODE_CHARS or not code.replace("_", "").isalnum() or not code.isascii()
+                 or code != code.lower()):
+        raise MessageError(f"malformed {what}: code {_show(code)} is not an outcome code")
+    return code
 
 
 def encode_binary(msg: PathMessage) -> bytes:
-    """Layout version 2 (with age_ns); see the module docstring."""
+    """Layout version 3 (with age_ns and the outcome code); see the module docstring."""
     pts = np.asarray(msg.points, dtype="<f4").reshape(-1, 3) if msg.valid else np.zeros((0, 3), "<f4")
-    reason, model, frame = (s.encode() for s in (msg.reason, msg.model, msg.frame_id))
+    reason, model, frame, code = (str(s).encode() for s in (msg.reason, msg.model, msg.frame_id, msg.code))
     head = _HEADER.pack(MAGIC, BINARY_VERSION, 1 if msg.valid else 0, msg.seq, msg.capture_ns, msg.publish_ns,
-                        int(msg.age_ns), *msg.goal, len(pts), len(reason), len(model), len(frame))
-    return head + pts.tobytes() + reason + model + frame
+                        int(msg.age_ns), *msg.goal, len(pts), len(reason), len(model), len(frame), len(code))
+    return head + pts.tobytes() + reason + model + frame + code
 
 
 def decode_binary(data: bytes) -> PathMessage:
-    """A binary s2p2/Path/1 message, layout version 2 or 1 (age_ns = AGE_UNKNOWN) -> PathMessage, or a
-    MessageError saying why."""
+    """A binary s2p2/Path/1 message, layout version 3, 2 (code '') or 1 (also age_ns = AGE_UNKNOWN) ->
+    PathMessage, or a MessageError saying why."""
     try:
         return _decode_binary(data)
     except _PARSE_ERRORS as err:
@@ -414,12 +433,15 @@ def _decode_binary(data: bytes) -> PathMessage:
     if len(raw) < 6:
         raise MessageError(f"binary path message too short ({len(raw)} bytes)")
     (version,) = struct.unpack_from("<H", raw, 4)
-    header = {1: _HEADER_V1, 2: _HEADER}.get(version)
+    header = {1: _HEADER_V1, 2: _HEADER_V2, 3: _HEADER}.get(version)
     if header is None:
-        raise MessageError(f"unsupported s2p2/Path/1 binary layout version {version} (this reads 1 and 2)")
+        raise MessageError(f"unsupported s2p2/Path/1 binary layout version {version} (this reads 1 to 3)")
     if len(raw) < header.size:
         raise MessageError(f"binary path message too short ({len(raw)} bytes)")
-    if version == 2:
+    lc = 0
+    if version == 3:
+        _, _, flags, seq, cap, pub, age, gx, gy, gt, n, lr, lm, lf, lc = header.unpack_from(raw)
+    elif version == 2:
         _, _, flags, seq, cap, pub, age, gx, gy, gt, n, lr, lm, lf = header.unpack_from(raw)
     else:
         _, _, flags, seq, cap, pub, gx, gy, gt, n, lr, lm, lf = header.unpack_from(raw)
@@ -432,18 +454,19 @@ def _decode_binary(data: bytes) -> PathMessage:
     if age < AGE_UNKNOWN:
         raise MessageError(f"binary path message has a negative age ({age} ns)")
     off = header.size
-    if len(raw) != off + 12 * n + lr + lm + lf:
+    if len(raw) != off + 12 * n + lr + lm + lf + lc:
         raise MessageError("binary path message has the wrong length")
     pts = np.frombuffer(raw, dtype="<f4", count=3 * n, offset=off).reshape(n, 3).astype(np.float32)
     if not (np.isfinite(pts).all() and all(math.isfinite(v) for v in (gx, gy, gt))):
         raise MessageError("binary path message holds NaN or infinite values")
     off += 12 * n
     try:
-        reason, model, frame = (raw[a:b].decode("utf-8") for a, b in (
-            (off, off + lr), (off + lr, off + lr + lm), (off + lr + lm, off + lr + lm + lf)))
+        reason, model, frame, code = (raw[a:a + k].decode("utf-8") for a, k in (
+            (off, lr), (off + lr, lm), (off + lr + lm, lf), (off + lr + lm + lf, lc)))
     except UnicodeDecodeError:
         raise MessageError("binary path message holds a string that is not UTF-8") from None
-    return PathMessage(seq, cap, pub, (gx, gy, gt), valid, reason, model, pts, frame, age)
+    return PathMessage(seq, cap, pub, (gx, gy, gt), valid, reason, model, pts, frame, age,
+                       _code(code, "binary path message"))
 
 
 # --------------------------------------------------------------------------- CDR (ROS 2)

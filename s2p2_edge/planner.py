@@ -20,6 +20,7 @@ from .engine import EngineConfig, InferenceEngine
 from .frame import Frame
 from .geometry import Extrinsics, GeometryError, Pose2D, project_body_points
 from .model_meta import ModelError
+from .outcomes import Outcome
 from .ppg.build import CostmapBuild, CostmapConfig, build_costmap
 from .ppg.labels import LabelProjector
 from .ppg.path import resample_path
@@ -80,7 +81,7 @@ class PathPlanner:
         try:
             mount = frame_mounting(frame, self.extrinsics)
         except GeometryError as err:
-            return Plan(DecodedPath.invalid(f"no camera mounting: {err}"), {"calibration": time.perf_counter() - t0})
+            return Plan(DecodedPath.invalid(f"no camera mounting: {err}", Outcome.NO_MOUNTING), {"calibration": time.perf_counter() - t0})
         timings = {"calibration": time.perf_counter() - t0}
         path = self.plan_mounted(frame, goal, mount, timings)
         return Plan(path, timings, mount)
@@ -111,7 +112,7 @@ class ClassicalPlanner(PathPlanner):
         result = self.planner.plan(costmap, (0.0, 0.0), goal)
         timings["inference"] = time.perf_counter() - t
         if not result.ok:
-            return DecodedPath.invalid(f"{self.name}: {result.reason}")
+            return DecodedPath.invalid(f"{self.name}: {result.reason}", result.code)
         return nodes_to_path(resample_path(result.path))
 
 
@@ -182,7 +183,7 @@ class LearnedPlanner(PathPlanner):
         if blocked.any():
             k = int(np.flatnonzero(blocked)[0])
             return DecodedPath(path.points, False, f"node {k + 1} lies behind a nearer surface "
-                                                   f"({d[k]:.2f} m seen, ground at {z[k]:.2f} m)")
+                                                   f"({d[k]:.2f} m seen, ground at {z[k]:.2f} m)", Outcome.UNSAFE)
         return path
 
 

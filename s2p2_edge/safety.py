@@ -89,6 +89,7 @@ from .geometry import (FREE, OCCUPIED, UNKNOWN, Extrinsics, GeometryError, GridS
                        camera_to_body, pixels_to_points, project_body_points, projected_to_body)
 from .planner import ClassicalPlanner, PathPlanner, frame_mounting, processing_frame
 from .memory import GroundMemory, Recalled
+from .outcomes import Outcome
 from .ppg.build import CostmapConfig, build_costmap, disk, inflate_and_constrict
 from .ppg.costmap import Costmap
 from .ppg.path import resample_path
@@ -619,6 +620,11 @@ class GuardedPlan:
     extrinsics: Extrinsics | None = None
     source: str = ""
     shortened: bool = False
+    code: Outcome = Outcome.OK  # the outcome in a word: one of outcomes.VALID exactly when there is a path
+
+    def __post_init__(self) -> None:
+        if self.code.valid != (self.path is not None):
+            raise ValueError(f"a {'valid' if self.path is not None else 'missing'} path with outcome {self.code}")
 
     @property
     def valid(self) -> bool:
@@ -676,7 +682,7 @@ class GuardedPlanner:
             mount = self.mounting(frame)
         except GeometryError as err:
             timings["calibration"] = time.perf_counter() - t
-            return GuardedPlan(None, f"no camera mounting: {err}", timings)
+            return GuardedPlan(None, f"no camera mounting: {err}", timings, code=Outcome.NO_MOUNTING)
         timings["calibration"] = time.perf_counter() - t
 
         now = frame.timestamp_ns * 1e-9
@@ -709,7 +715,8 @@ class GuardedPlanner:
         timings = {} if timings is None else timings
         if not costmap.seen.any():  # the blind zone is assumed free only beside ground the camera sees
             return GuardedPlan(None, f"{NO_GROUND}: no ground seen free in this frame (or remembered); the blind "
-                                     "zone ahead is not assumed free without it", timings, mount)
+                                     "zone ahead is not assumed free without it", timings, mount,
+                               code=Outcome.NO_GROUND)
         with _Stage(timings, "safety_check"):
             smooth = simplified(path)
             if smooth is not None and _check(costmap, smooth.points)[0]:
@@ -730,9 +737,10 @@ class GuardedPlanner:
                 safe_b, why_b, first_b = _check(costmap, backup.points) if backup.ok else (False, backup.reason, 0.0)
             note = f" ({backup.reason})" if backup.reason else ""
             if safe_b:
+                moved_goal = backup.reason.startswith(GOAL_MOVED)
                 found = GuardedPlan(backup, f"{reason}; fallback {self.fallback.name}{note}", timings, mount,
-                                    "fallback")
-                if not backup.reason.startswith(GOAL_MOVED):
+                                    "fallback", code=Outcome.GOAL_MOVED if moved_goal else Outcome.FALLBACK)
+                if not moved_goal:
                     return found  # to the goal itself
                 moved = moved or found  # a smaller margin may reach the goal itself (a doorway)
             else:
@@ -748,13 +756,14 @@ class GuardedPlanner:
                 if cut is not None:
                     shortened = DecodedPath(cut[0], True, candidate.reason)
                     prefix = GuardedPlan(shortened, f"{reason}; {label}shortened to {cut[1]:.2f} m", timings, mount,
-                                         source, True)
+                                         source, True, Outcome.SHORTENED)
                     break
         # Of a safe path to the nearest reachable ground and the longest safe part of a path to the goal, the
         # one that ends nearer the goal (a path through a doorway cut short where the camera's view ends).
         options = [p for p in (moved, prefix) if p is not None]
-        if not options:
-            return GuardedPlan(None, reason, timings, mount)
+        if not options:  # the planner's own failure when it had no path, else every path failed the check
+            code = path.code if not path.ok and not path.code.valid else Outcome.UNSAFE
+            return GuardedPlan(None, reason, timings, mount, code=code)
         if len(options) == 1:
             return options[0]
         return min(options, key=lambda p: math.hypot(p.path.points[-1, 0] - goal.x, p.path.points[-1, 1] - goal.y))
@@ -804,12 +813,12 @@ def body_fallback_path(safety: SafetyMap, goal: Pose2D) -> DecodedPath:
     can, and the reason says so."""
     cells, moved, why = _plan_body(safety, goal)
     if cells is None:
-        return DecodedPath.invalid(f"body A*: {why}")
+        return DecodedPath.invalid(f"body A*: {why}", Outcome.NO_PATH)
     path = nodes_to_path(nudge_path(safety, resample_path(cells)))
     if moved:
         end = cells[-1]
         path = DecodedPath(path.points, path.ok, f"{GOAL_MOVED} ({end[0]:.2f}, {end[1]:.2f}), the nearest ground the "
-                                                 "body can reach")
+                                                 "body can reach", path.code)
     return path
 
 
@@ -880,11 +889,11 @@ def fallback_path(search: Planner, safety: SafetyMap, goal: Pose2D, margin_m: fl
     costmap = safety.planning_costmap(margin_m)
     result = search.plan(costmap, (0.0, 0.0), goal)
     if not result.ok:
-        return DecodedPath.invalid(f"{search.name}: {result.reason}")
+        return DecodedPath.invalid(f"{search.name}: {result.reason}", result.code)
     path = nodes_to_path(nudge_path(safety, resample_path(result.path)))
     if result.goal_replaced:
         path = DecodedPath(path.points, path.ok, f"{GOAL_MOVED} ({result.goal[0]:.2f}, {result.goal[1]:.2f}), "
-                                                 "the nearest seen reachable ground")
+                                                 "the nearest seen reachable ground", path.code)
     return path
 
 

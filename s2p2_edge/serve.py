@@ -65,6 +65,7 @@ from .goals import GoalError, check_local_goal
 from .messages import (DIAGNOSTIC_ERROR, DIAGNOSTIC_OK, DIAGNOSTIC_WARN, ODOMETRY, POSE_STAMPED, STOP_SEQ,
                        CODECS, GoalMessage, MessageError, PathMessage, PoseMessage, encode_ros_diagnostics,
                        encode_ros_path, get_codec, parse_goal, parse_odometry)
+from .outcomes import Outcome
 from .ros2 import QoS, Ros2Node, Ros2Options, topic_key
 from .engine import EngineConfig
 from .nav.global_planner import GlobalPlanner
@@ -190,6 +191,7 @@ class Server:
         self.published = 0
         self.state = "starting"
         self.last_reason = ""
+        self.last_code = ""  # the outcome of the last path message (s2p2_edge.outcomes)
         self.rejected: Counter = Counter()  # rejected messages by topic and reason
         self._last_note: dict[str, float] = {}  # when a rate-limited status note of each kind last went out
         self._goal: Pose2D | None = config.goal
@@ -380,7 +382,7 @@ class Server:
                 self.failure = why
         self.stop_event.set()
         try:
-            self._publish_stop(f"serve failed: {why}")
+            self._publish_stop(f"serve failed: {why}", Outcome.INTERNAL)
             self._status_now(f"serve failed: {why}")
         except Exception:  # noqa: BLE001 - the session itself may be what failed
             log.exception("could not publish the stop after a failure")
@@ -438,7 +440,7 @@ class Server:
                 active = self._goal is not None or self._world_goal is not None
                 late = now - self._last_valid > deadline and now - self._last_stop > deadline
             if active and late:
-                self._publish_stop(f"no valid path for {deadline:.2f} s: stop")
+                self._publish_stop(f"no valid path for {deadline:.2f} s: stop", Outcome.DEADLINE)
                 with self._lock:
                     self._last_stop = now
             if now >= next_status:
@@ -468,21 +470,22 @@ class Server:
         self._put_path(msg, self._encode(msg))
         with self._lock:
             self.published += 1
+            self.last_code = msg.code
 
-    def _publish_stop(self, reason: str) -> None:
+    def _publish_stop(self, reason: str, code: Outcome) -> None:
         with self._lock:
             goal = self._goal.as_array() if self._goal is not None else (0.0, 0.0, 0.0)
         self._set_state("stopped", reason)
         self._publish(PathMessage(seq=STOP_SEQ, capture_ns=time.time_ns(), publish_ns=0,
                                   goal=tuple(map(float, goal)), valid=False, reason=reason,
-                                  model=self.planner.name))
+                                  model=self.planner.name, code=code.value))
 
     def _status_now(self, note: str | None = None) -> None:
         summary = self.profiler.summary()
         e2e = summary.get("end_to_end", {})
         p99 = e2e.get("p99_ms")
         with self._lock:
-            status = {"state": self.state, "note": note or "", "reason": self.last_reason,
+            status = {"state": self.state, "note": note or "", "reason": self.last_reason, "code": self.last_code,
                       "published": self.published, "dropped_frames": self.dropped,
                       "rejected": dict(self.rejected), "rejected_total": sum(self.rejected.values()),
                       "failure": self.failure,
@@ -604,7 +607,8 @@ class Server:
             # A frame older than the deadline (a frozen process, a stalled loop, a camera's stale buffer) is
             # not what the camera sees now: never planned on as valid.
             self._set_state("stale frame")
-            self._publish_invalid(frame, f"frame too old: {age:.2f} s > deadline {deadline:.2f} s", arrival)
+            self._publish_invalid(frame, f"frame too old: {age:.2f} s > deadline {deadline:.2f} s", Outcome.STALE_FRAME,
+                                  arrival)
             return
         if world_goal is not None:
             with timer.stage("route"):
@@ -625,7 +629,8 @@ class Server:
         valid = path is not None
         msg = PathMessage(seq=frame.seq, capture_ns=frame.timestamp_ns, publish_ns=0,
                           goal=(goal.x, goal.y, goal.theta), valid=valid, reason=reason, model=self.planner.name,
-                          points=path.points.astype(np.float32) if valid else np.zeros((0, 3), np.float32))
+                          points=path.points.astype(np.float32) if valid else np.zeros((0, 3), np.float32),
+                          code=plan.code.value)
         with timer.stage("serialise"):
             payload = self._stamp_and_encode(msg, frame, arrival, deadline)
         with timer.stage("publish"):
@@ -633,6 +638,7 @@ class Server:
         self._set_state("planning" if msg.valid else "blocked", msg.reason)
         with self._lock:
             self.published += 1
+            self.last_code = msg.code
             if msg.valid:
                 self._last_valid = time.monotonic()
         origin = latency_origin(frame.timestamp_ns, arrival.read_ns)
@@ -649,6 +655,7 @@ class Server:
         if msg.valid and age > deadline:
             msg.valid, msg.points = False, np.zeros((0, 3), np.float32)
             msg.reason = f"frame too old after planning: {age:.2f} s > deadline {deadline:.2f} s"
+            msg.code = Outcome.STALE_FRAME.value
         msg.age_ns, msg.publish_ns = int(age * 1e9), time.time_ns()
         return self._encode(msg)
 
@@ -659,7 +666,7 @@ class Server:
         if robot is None:
             self._set_state("no odometry")
             self._publish_invalid(frame, f"odometry stale: no pose on {self.topics.odom} newer than "
-                                         f"{self.config.odom_timeout_s:g} s", arrival)
+                                         f"{self.config.odom_timeout_s:g} s", Outcome.NO_ODOMETRY, arrival)
             return None
         with self._lock:
             route, job = self._route, self._route_job
@@ -676,7 +683,7 @@ class Server:
                     self._route_job = (world_goal, worker)
                 worker.start()
             self._set_state("planning route")
-            self._publish_invalid(frame, "planning the route", arrival)
+            self._publish_invalid(frame, "planning the route", Outcome.ROUTE_PLANNING, arrival)
             return None
         state = route.update(robot)
         with self._lock:
@@ -685,14 +692,14 @@ class Server:
             with self._lock:
                 self._world_goal = None
             self._set_state("goal reached")
-            self._publish_invalid(frame, "goal reached", arrival)
+            self._publish_invalid(frame, "goal reached", Outcome.GOAL_REACHED, arrival)
             self._status_now("goal reached")
             return None
         goal = state.goal_pb
         if goal.x <= 0.0:  # behind or beside the robot: the controller turns toward it first
             self._set_state("turn toward the route")
             self._publish_invalid(frame, f"route's local goal not plannable: ({goal.x:.2f}, {goal.y:.2f}) is "
-                                         "behind the robot; turn toward it", arrival)
+                                         "behind the robot; turn toward it", Outcome.GOAL_BEHIND, arrival)
             return None
         # A goal ahead but a little beyond the window (Algorithm 2 spaces goals by the camera's range) is
         # planned toward: the planner moves it to the nearest ground it saw, and the check still applies.
@@ -734,14 +741,14 @@ class Server:
         self._set_state("route failed", f"route failed: {why}")
         self._note(f"route failed: {why}")
 
-    def _publish_invalid(self, frame: Frame, reason: str, arrival: Arrival | None = None) -> None:
-        """This frame's path message, invalid (the controller stops), with the reason."""
+    def _publish_invalid(self, frame: Frame, reason: str, code: Outcome, arrival: Arrival | None = None) -> None:
+        """This frame's path message, invalid (the controller stops), with the reason and its code."""
         with self._lock:
             self.last_reason = reason
         age = int(arrival.age_s(frame) * 1e9) if arrival is not None else 0
         self._publish(PathMessage(seq=frame.seq, capture_ns=frame.timestamp_ns, publish_ns=0,
                                   goal=(0.0, 0.0, 0.0), valid=False, reason=reason, model=self.planner.name,
-                                  age_ns=age))
+                                  age_ns=age, code=code.value))
 
 
 def latency_origin(capture_ns: int, read_ns: int, max_age_ns: int = 5_000_000_000) -> int:

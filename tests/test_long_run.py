@@ -1,6 +1,6 @@
 """Long serve runs whose memory stays flat (`make test-long`; kept out of the default run): 20,000 small synthetic
 frames (~3 minutes), and 20,000 real 1280x720 D415 frames looped from a recording made at test time from the
-GMRPD frames (skipped without them; ~20 minutes here)."""
+GMRPD frames (skipped without them; ~35 minutes here)."""
 
 import os
 import subprocess
@@ -31,8 +31,11 @@ def test_twenty_thousand_frames_with_flat_memory(tmp_path):
 @pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="needs Linux /proc to read memory")
 def test_twenty_thousand_real_frames_with_flat_memory(tmp_path, gmrpd):
     recording = tmp_path / "real.db3"
-    made = subprocess.run([sys.executable, "-m", "s2p2_edge", "record", "--camera", f"dir:{gmrpd}", "--out",
-                           str(recording)], cwd=REPO, capture_output=True, text=True, timeout=300)
+    # the three frames ten times over (140 MB): a loop reopens the playback at every end, and each reopening
+    # costs a few hundred ms (the SDK's end of stream), which a 3-frame loop would pay every third frame
+    made = subprocess.run([sys.executable, "-m", "s2p2_edge", "record", "--camera", f"dir:{gmrpd}", "--loop",
+                           "--frames", "30", "--out", str(recording)], cwd=REPO, capture_output=True, text=True,
+                          timeout=600)
     assert made.returncode == 0, made.stderr
     # a generous deadline: every frame is planned even when the machine is busy (memory is the subject here; a
     # frame older than the deadline is published invalid without being planned, by design)

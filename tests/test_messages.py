@@ -28,8 +28,39 @@ def test_own_schema_round_trips(valid):
         np.testing.assert_allclose(back.goal, msg.goal, rtol=1e-6)
         np.testing.assert_allclose(back.points, msg.points, atol=1e-5)
         assert len(back.points) == (25 if valid else 0)
-    # binary layout version 2: a 60-byte header (52 in version 1, before age_ns)
-    assert len(encode_binary(_msg(True))) == 60 + 25 * 12 + len("i3rs:x.onnx") + len("s2p2_projected_body")
+    # binary layout version 3: a 62-byte header (60 in version 2, before code; 52 in version 1, before age_ns)
+    assert len(encode_binary(_msg(True))) == 62 + 25 * 12 + len("i3rs:x.onnx") + len("s2p2_projected_body")
+
+
+def test_the_outcome_code_round_trips_and_older_layouts_decode_without_it():
+    msg = _msg(False)
+    msg.code, msg.reason = "unsafe", "path rejected: segment 3 crosses an obstacle"
+    assert decode_json(encode_json(msg)).code == "unsafe" == json.loads(encode_json(msg))["code"]
+    v3 = encode_binary(msg)
+    assert decode_binary(v3).code == "unsafe"
+    # version 2 (no code): the same without len(code) and the code's bytes
+    v2 = v3[:4] + struct.pack("<H", 2) + v3[6:60] + v3[62:-len("unsafe")]
+    old = decode_binary(v2)
+    assert old.code == "" and old.reason == msg.reason and old.model == msg.model and old.age_ns == msg.age_ns
+    d = json.loads(encode_json(msg))
+    del d["code"]
+    assert decode_json(json.dumps(d).encode()).code == ""
+    # a code this version does not know (a newer serve) is kept; anything that is not a code is refused
+    msg.code = "some_future_outcome"
+    assert decode_binary(encode_binary(msg)).code == "some_future_outcome"
+    for bad in ("Unsafe", "no path", "x" * 65, "unsafe\n", "ünsafe", "a;b"):
+        msg.code = bad
+        for enc, dec in ((encode_json, decode_json), (encode_binary, decode_binary)):
+            with pytest.raises(MessageError, match="not an outcome code"):
+                dec(enc(msg))
+
+
+def test_outcomes_say_which_codes_carry_a_path():
+    from s2p2_edge.outcomes import VALID, Outcome, outcome_of
+
+    assert {o.value for o in VALID} == {"ok", "shortened", "fallback", "goal_moved"}
+    assert outcome_of("deadline") is Outcome.DEADLINE and not Outcome.DEADLINE.valid and Outcome.OK.valid
+    assert outcome_of("a newer one") is None and str(Outcome.NO_PATH) == "no_path"
 
 
 def test_age_ns_round_trips_and_old_messages_decode_with_age_unknown():
@@ -40,8 +71,8 @@ def test_age_ns_round_trips_and_old_messages_decode_with_age_unknown():
     assert json.loads(encode_json(msg))["age_ns"] == 23_456_789
     assert PathMessage(1, 2, 3, (0.0, 0.0, 0.0), False).age_ns == 0  # serve fills it in
     # a version 1 binary message (no age_ns), as old recordings hold it
-    v2 = encode_binary(msg)
-    v1 = v2[:4] + struct.pack("<H", 1) + v2[6:32] + v2[40:]
+    v3 = encode_binary(msg)
+    v1 = v3[:4] + struct.pack("<H", 1) + v3[6:32] + v3[40:60] + v3[62:]  # no age_ns, no len(code) (code '')
     old = decode_binary(v1)
     assert old.age_ns == AGE_UNKNOWN == -1 and old.seq == 42 and old.valid and old.model == "i3rs:x.onnx"
     np.testing.assert_allclose(old.points, msg.points)
@@ -101,3 +132,18 @@ def test_goals_json_and_cdr():
 def test_bad_goals_say_why(payload, reason):
     with pytest.raises(MessageError, match=reason):
         parse_goal(payload, "application/json")
+
+
+def test_every_outcome_code_is_documented_and_every_documented_code_exists():
+    import re
+    from pathlib import Path
+
+    from s2p2_edge.outcomes import Outcome
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "messages.md").read_text()
+    table = doc[doc.index("### Outcome codes"):]
+    table = table[:table.index("\n\n", table.index("| code |"))]
+    rows = [line.split("|")[1:3] for line in table.splitlines() if line.startswith("| `")]
+    documented = {code: valid.strip() for cell, valid in rows for code in re.findall(r"`([a-z_]+)`", cell)}
+    assert set(documented) == {o.value for o in Outcome}
+    assert all((documented[o.value] == "yes") == o.valid for o in Outcome)

@@ -372,14 +372,18 @@ def test_fuzz_path_decoders_raise_only_message_error():
     import numpy as np
 
     rng = random.Random(8)
-    v2 = encode_binary(_path())
-    v1 = v2[:4] + struct.pack("<H", 1) + v2[6:32] + v2[40:]
-    seeds = [encode_json(_path()), encode_json(_path(False)), v2, v1, encode_binary(_path(False))]
+    unsafe = _path(False)
+    unsafe.code = "unsafe"
+    v3 = encode_binary(_path())
+    v2 = v3[:4] + struct.pack("<H", 2) + v3[6:60] + v3[62:]
+    v1 = v3[:4] + struct.pack("<H", 1) + v3[6:32] + v3[40:60] + v3[62:]
+    assert decode_binary(v2).seq == decode_binary(v1).seq == 7  # the seeds are sound
+    seeds = [encode_json(_path()), encode_json(unsafe), v3, v2, v1, encode_binary(unsafe)]
     cases = [bytes(rng.randrange(256) for _ in range(rng.randrange(0, 500))) for _ in range(200)]
     for seed in seeds:
         cases += list(_mutations(rng, seed, 400))
     cases += [b"[" * 100_000, b'{"schema": "s2p2/Path/1", "points": ' + b"[" * 50_000 + b"]" * 50_000 + b"}",
-              b"S2P2\x02\x00\x01\x00" + b"\xff" * 52, b"S2P2\x03\x00" + v2[6:], b"\0" * 1_000_000]
+              b"S2P2\x02\x00\x01\x00" + b"\xff" * 52, b"S2P2\x04\x00" + v3[6:], b"\0" * 1_000_000]
     start = time.perf_counter()
     for data in cases:
         for decode in (decode_json, decode_binary):
@@ -399,18 +403,20 @@ def test_path_decoders_are_strict():
     d = json.loads(encode_json(_path()))
     for key, value in (("seq", True), ("seq", -1), ("seq", "7"), ("age_ns", -2), ("age_ns", 1.5), ("valid", 1),
                        ("reason", None), ("points", [[1, 2]]), ("points", [[1, 2, "3"]]), ("points", []),
-                       ("points", [[1e39, 0, 0]]), ("goal", {"x": 1, "y": 2}), ("capture_ns", 2**63)):
+                       ("points", [[1e39, 0, 0]]), ("goal", {"x": 1, "y": 2}), ("capture_ns", 2**63),
+                       ("code", 5), ("code", "No Path"), ("code", "x" * 100)):
         with pytest.raises(MessageError):
             decode_json(json.dumps({**d, key: value}).encode())
     assert decode_json(json.dumps({**d, "future_field": 1}).encode()).seq == 7  # extra keys are ignored
-    v2 = bytearray(encode_binary(_path()))
+    v3 = bytearray(encode_binary(_path()))
     for offset, patch in ((6, b"\x03\x00"), (6, b"\x00\x00"), (32, struct.pack("<q", -2)),
-                          (60, struct.pack("<f", math.nan)), (40, struct.pack("<f", math.inf))):
-        bad = bytearray(v2)
+                          (62, struct.pack("<f", math.nan)), (40, struct.pack("<f", math.inf)),
+                          (60, struct.pack("<H", 1))):  # a code length the message does not hold
+        bad = bytearray(v3)
         bad[offset:offset + len(patch)] = patch
         with pytest.raises(MessageError):
             decode_binary(bytes(bad))
-    bad = bytearray(v2)
+    bad = bytearray(v3)
     bad[-19:-18] = b"\xff"  # inside frame_id: not UTF-8
     with pytest.raises(MessageError, match="UTF-8"):
         decode_binary(bytes(bad))

@@ -263,15 +263,17 @@ def test_bad_situations_give_clear_reasons_never_exceptions(name):
     for bad in [(np.nan, 1.0), (1.0, np.inf), (2.0, 1.0, np.nan), Pose2D(np.nan, 0.0), "goal", (1.0,), None]:
         result = planner.plan(costmap, (0.0, 0.0), bad)
         assert not result.ok and result.reason == "invalid goal" and len(result.path) == 0
+        assert result.code == "invalid_goal"
         assert result.path.shape == (0, 2)
-    assert planner.plan(costmap, (np.nan, 0.0), (5.0, 0.0)).reason == "invalid start"
+    assert planner.plan(costmap, (np.nan, 0.0), (5.0, 0.0)).code == "invalid_start"
     for fill in (OCCUPIED, UNKNOWN):
         nothing = Costmap.filled(costmap.grid, fill)
-        assert planner.plan(nothing, (0.0, 0.0), (5.0, 0.0)).reason == "no free space"
+        none = planner.plan(nothing, (0.0, 0.0), (5.0, 0.0))
+        assert none.reason == "no free space" and none.code == "no_free_space"
     for behind in [(-2.0, 0.5), (-50.0, -50.0), (30.0, 0.0), Pose2D(-1.0, 3.0, 1.0)]:
         result = planner.plan(costmap, (0.0, 0.0), behind)  # off the grid: replaced
         assert result.goal_replaced and costmap.traversable_at(result.goal)[0]
-        assert result.ok, result.reason
+        assert result.ok and result.code == "ok", result.reason
         assert_valid(result, costmap, (0.0, 0.0))
     far = planner.plan(costmap, (0.0, 0.0), (1e300, 1e300))  # far beyond the left front corner
     assert far.goal_replaced and far.ok and tuple(far.goal) == pytest.approx((9.95, 4.95))
@@ -295,7 +297,7 @@ def test_start_in_unknown_space_is_snapped_and_the_path_starts_at_the_robot(name
     # no free cell within max_start_snap_m: a clear reason
     far = make_planner(name, max_start_snap_m=1.0, **SEEDED[name])
     result = far.plan(Costmap(grid, cells), (0.0, 0.0), (8.0, 2.0))
-    assert not result.ok and result.reason.startswith("start not connected")
+    assert not result.ok and result.reason.startswith("start not connected") and result.code == "start_not_connected"
     # free cells near, but every straight connection crosses an obstacle
     cells[10:12, :] = OCCUPIED
     result = planner.plan(Costmap(grid, cells), (0.0, 0.0), (8.0, 2.0))
@@ -323,7 +325,7 @@ def test_walled_off_goal_has_no_path(name):
     costmap = walled_costmap()
     start, goal = costmap.grid.cell_centres(5, 30), (5.0, 0.52)
     result = make_planner(name, **SEEDED[name]).plan(costmap, start, goal)
-    assert not result.ok and result.reason == "no path" and result.path.shape == (0, 2)
+    assert not result.ok and result.reason == "no path" and result.code == "no_path" and result.path.shape == (0, 2)
     assert not result.goal_replaced and math.isinf(result.cost)
     # the label generator's option: the nearest goal the robot can reach instead
     result = make_planner(name, reachable_goal=True, **SEEDED[name]).plan(costmap, start, goal)

@@ -54,3 +54,20 @@ def test_missing_recording_names_the_file(tmp_path, suffix):
 
     with pytest.raises(SourceError, match=f"missing{suffix}"):
         make_source(f"file:{tmp_path / ('missing' + suffix)}").open()
+
+
+def test_a_looped_recording_does_not_keep_every_reader_it_closed():
+    """Each loop reopens the playback; the source keeps one finalizer (and so one reader) for the one open,
+    not one per reopening (which grew serve's memory over 20,000 frames of a short looped recording)."""
+    import gc
+    import weakref
+
+    from s2p2_edge.sources.realsense.playback import PlaybackReader
+
+    with make_source(f"file:{FIXTURE}", SourceOptions(loop=True)) as src:
+        frames = list(read_frames(src, FRAMES * 6))  # five reopenings
+        gc.collect()
+        readers = [o for o in gc.get_objects() if isinstance(o, PlaybackReader)]
+        mine = [f for f, info in weakref.finalize._registry.items() if info.weakref() is src]  # noqa: SLF001
+    assert [f.seq for f in frames] == list(range(FRAMES * 6))
+    assert len(readers) == 1 and len(mine) == 1, (len(readers), len(mine))

@@ -71,6 +71,7 @@ def test_a_path_through_an_obstacle_is_rejected_and_replaced(frame_and_blocked_p
     finally:
         blocked.close()
     assert not plan.valid and plan.reason.startswith("path rejected: segment")
+    assert plan.code == "unsafe"  # typed: the planner had a path, and it failed the check
     assert {"calibration", "safety_costmap", "safety_check"} <= set(plan.timings)
 
     guarded = GuardedPlanner(Fixed(through), ClassicalPlanner("astar"), overlap=overlap)
@@ -80,8 +81,9 @@ def test_a_path_through_an_obstacle_is_rejected_and_replaced(frame_and_blocked_p
         guarded.close()
     if plan.valid:  # A* found a way round: it is what goes out, and it passes the same check
         assert "fallback astar" in plan.reason
+        assert plan.code in ("fallback", "goal_moved", "shortened") and plan.code.valid
         costmap = build_safety_map(frame, frame.extrinsics)
         assert check_path(costmap, plan.path.points)[0]
         assert not np.allclose(plan.path.points, through)
     else:
-        assert "fallback astar:" in plan.reason
+        assert "fallback astar:" in plan.reason and plan.code == "unsafe"

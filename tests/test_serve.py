@@ -13,6 +13,8 @@ zenoh = pytest.importorskip("zenoh")
 
 from zenoh_peer import REPO, Controller, free_port, serve  # noqa: E402
 
+from s2p2_edge.outcomes import outcome_of  # noqa: E402
+
 
 def test_every_frame_gets_a_path_in_order(controller):
     proc = serve(controller.port, "--camera", "synthetic:3", "--frames", 15, "--goal", "3.5,0,0",
@@ -29,8 +31,10 @@ def test_every_frame_gets_a_path_in_order(controller):
             assert m.points.shape == (25, 3) and np.isfinite(m.points).all()
         else:
             assert len(m.points) == 0 and m.reason
+        # the typed outcome: a code this version knows, which says whether there is a path
+        assert outcome_of(m.code) is not None and outcome_of(m.code).valid == m.valid, (m.code, m.reason)
     assert any(m.valid for m in frames)
-    assert controller.status and {"state", "latency_ms", "dropped_frames", "model", "provider"} <= \
+    assert controller.status and {"state", "latency_ms", "dropped_frames", "model", "provider", "code"} <= \
         set(controller.status[-1])
 
 
@@ -187,6 +191,7 @@ def test_a_camera_that_disappears_is_reported_and_serving_resumes():
         seqs = [m.seq for _, m in c.paths]
         stops = [i for i, s in enumerate(seqs) if s == 2**32 - 1]
         assert stops, "no stop while the camera was gone"
+        assert {c.paths[i][1].code for i in stops} == {"deadline"}  # the watchdog's stops say so
         assert any(m.valid for _, m in c.paths[stops[-1]:]), "no valid path after the camera came back"
     finally:
         c.close()

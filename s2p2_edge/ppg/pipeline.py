@@ -9,6 +9,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from ..outcomes import Outcome
 from ..errors import UsageError
 from ..frame import LABEL_DRIVABLE, Frame
 from ..geometry import OCCUPIED, Extrinsics, GeometryError, Pose2D, estimate_ground_plane, ground_under_pixels
@@ -236,7 +237,8 @@ def _body_label(safety, goal: Pose2D, point: PlanResult) -> PlanResult:
     path, moved, why = body_label_path(safety, goal)
     if path is None:
         reason = "the path fails the safety check" if point.ok else point.reason
-        return dataclasses.replace(point, ok=False, path=np.zeros((0, 2)), cost=math.inf, reason=f"{reason}; {why}")
+        return dataclasses.replace(point, ok=False, path=np.zeros((0, 2)), cost=math.inf, reason=f"{reason}; {why}",
+                                   code=point.code if not point.ok else Outcome.UNSAFE)
     length = float(np.hypot(*np.diff(path, axis=0).T).sum())
     return PlanResult(True, path, cost=length, goal=path[-1].copy(), goal_replaced=moved, planner="body astar",
                       goal_theta=point.goal_theta)

@@ -46,6 +46,7 @@ import numpy as np
 
 from ...errors import UsageError
 from ...geometry import OCCUPIED, GridSpec, Pose2D
+from ...outcomes import Outcome
 from ..path import pad_mask, path_length, segments_free
 
 DEFAULT_MAX_START_SNAP_M = 2.0
@@ -57,7 +58,8 @@ class PlanResult:
 
     ``path`` (M >= 2, 2) runs from the true start to ``goal``, the goal actually
     planned to (the requested one, or its replacement when ``goal_replaced``);
-    it is empty (0, 2) when not ``ok``, and ``reason`` says why ('' when ok).
+    it is empty (0, 2) when not ``ok``, and ``reason`` says why ('' when ok), ``code`` in a word
+    (:class:`~s2p2_edge.outcomes.Outcome`).
     ``cost`` is the path length (inf when not ok); ``expansions`` counts nodes
     expanded (A*: cells, JPS: jump points) or samples drawn (PRM, RRT*).
     ``goal_theta`` is the requested goal heading when one was given (for the
@@ -67,6 +69,7 @@ class PlanResult:
     ok: bool
     path: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     reason: str = ""  # why not ok; '' when ok
+    code: Outcome = Outcome.OK  # why not ok, typed
     cost: float = math.inf  # path length in metres (inf when not ok)
     goal: np.ndarray = field(default_factory=lambda: np.full(2, np.nan))  # (2,) goal planned to
     goal_replaced: bool = False
@@ -135,15 +138,15 @@ class Planner:
     def _plan(self, costmap, start, goal) -> PlanResult:
         parsed_goal = _parse_point(goal, allow_theta=True)
         if parsed_goal is None:
-            return PlanResult(False, reason="invalid goal")
+            return PlanResult(False, reason="invalid goal", code=Outcome.INVALID_GOAL)
         parsed_start = _parse_point(start, allow_theta=False)
         if parsed_start is None:
-            return PlanResult(False, reason="invalid start", goal=np.array(parsed_goal[:2]))
+            return PlanResult(False, reason="invalid start", code=Outcome.INVALID_START, goal=np.array(parsed_goal[:2]))
         gx, gy, theta = parsed_goal
         grid: GridSpec = costmap.grid
         trav = costmap.traversable
         if not trav.any():
-            return PlanResult(False, reason="no free space", goal=np.array([gx, gy]), goal_theta=theta)
+            return PlanResult(False, reason="no free space", code=Outcome.NO_FREE_SPACE, goal=np.array([gx, gy]), goal_theta=theta)
 
         goal_pt = np.array([gx, gy])
         goal_cell = self._cell_of(grid, trav, goal_pt)
@@ -162,7 +165,8 @@ class Planner:
             if start_cell is None:
                 return PlanResult(False, reason=f"start not connected: no traversable cell within "
                                   f"{self.max_start_snap_m:g} m is reachable in a straight line "
-                                  f"without crossing an obstacle", start_snapped=True, **fail)
+                                  f"without crossing an obstacle", code=Outcome.START_NOT_CONNECTED, start_snapped=True,
+                                  **fail)
         if labels[start_cell] != labels[goal_cell]:
             if not self.reachable_goal:
                 reason = "no path"
@@ -173,7 +177,7 @@ class Planner:
                     reason += (f" (the start snapped to free space not connected to the goal; the goal's free "
                                f"area is {gap:.2f} m from the start, beyond max_start_snap_m="
                                f"{self.max_start_snap_m:g} or behind obstacles)")
-                return PlanResult(False, reason=reason, start_snapped=snapped, **fail)
+                return PlanResult(False, reason=reason, code=Outcome.NO_PATH, start_snapped=snapped, **fail)
             goal_cell = nearest_traversable_cell(grid, labels == labels[start_cell], np.array([gx, gy]))
             goal_pt, goal_replaced = grid.cell_centres(*goal_cell), True
             fail = dict(goal=goal_pt, goal_replaced=True, goal_theta=theta)
@@ -184,7 +188,8 @@ class Planner:
             search = self._search(trav, start_cell, goal_cell, grid)
         if search.points is None:
             reason = "no path" + (f" ({search.reason})" if search.reason else "")
-            return PlanResult(False, reason=reason, start_snapped=snapped, expansions=search.expansions, **fail)
+            return PlanResult(False, reason=reason, code=Outcome.NO_PATH, start_snapped=snapped,
+                              expansions=search.expansions, **fail)
         path = self._attach_ends(costmap, search.points, start_pt, snapped, goal_pt, goal_replaced)
         return PlanResult(True, path=path, cost=path_length(path), start_snapped=snapped,
                           expansions=search.expansions, **fail)
