@@ -34,8 +34,8 @@ from .engine import PROVIDERS, EngineConfig
 from .errors import S2P2Error, UsageError
 from .geometry import GeometryError, Pose2D
 from .calibration import MountTracker
-from .planner import ClassicalPlanner, LearnedPlanner, PathPlanner, frame_mounting, make_path_planner
-from .ppg.planners import PLANNERS
+from .planner import (FRAME_PLANNERS, ClassicalPlanner, LearnedPlanner, PathPlanner, frame_mounting,
+                      make_path_planner)
 from .profiling import FrameProfiler
 from .progress import Progress
 from .safety import GuardedPlanner, build_safety_map
@@ -95,9 +95,9 @@ def parse_providers(text: str) -> tuple[str, ...]:
 
 def load_planner(config: BenchConfig) -> PathPlanner:
     """The planner ``config.model`` names, with a one-line error for a model that is not there."""
-    if config.model not in PLANNERS and not Path(model_file(config.model)).is_file():
+    if FRAME_PLANNERS.get(config.model) is None and not Path(model_file(config.model)).is_file():
         raise UsageError(f"model {config.model} does not exist; give an .onnx file, an embedded model "
-                         f"({', '.join(EMBEDDED)}) or one of {', '.join(sorted(PLANNERS))}")
+                         f"({', '.join(EMBEDDED)}) or one of {', '.join(FRAME_PLANNERS.names())}")
     engine = EngineConfig(providers=config.providers, threads=config.threads, spin=config.ort_spin, warmup_runs=0)
     return make_path_planner(config.model, engine=engine,
                              seg_net=None if config.seg_model is None else Path(config.seg_model))

@@ -1,8 +1,10 @@
 """One call, frame + goal -> path, for serve, bench and evaluation alike.
 
-``make_path_planner("i3rs.onnx")`` runs an exported E3RS or I3RS model;
-``make_path_planner("astar")`` (or jps, prm, rrtstar) runs PPG's own pipeline as a classical
-planner, so every comparison goes through the same call. Every plan returns a
+``make_path_planner("i3rs.onnx")`` runs an exported E3RS or I3RS model (``"i3rs"``, ``"e3rs"``: the
+embedded ones); a name from the registry :data:`FRAME_PLANNERS` runs a classical planner on the frame's
+costmap: ``astar`` (or jps, prm, rrtstar) PPG's own pipeline, ``apf`` and ``dwa`` the paper's local
+baselines, so every comparison goes through the same call, and serve runs any of them under its safety
+check. Every plan returns a
 :class:`~s2p2_edge.decode.DecodedPath` (25 x 3 metres in the body frame, a validity flag and a
 reason) with the time each stage took.
 """
@@ -12,6 +14,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -28,6 +31,7 @@ from .ppg.pipeline import frame_extrinsics
 from .ppg.planners import PLANNERS, make_planner
 from .ppg.segmentation import camera_segmentation, segment
 from .preprocess import depth_tensor, rgb_tensor
+from .registry import Registry
 
 
 @dataclass
@@ -187,14 +191,77 @@ class LearnedPlanner(PathPlanner):
         return path
 
 
+class LocalCostmapPlanner(PathPlanner):
+    """A local planner of the map framework (APF, DWA: :mod:`s2p2_edge.nav`) on the frame's costmap, its path
+    resampled to 25 nodes. serve does not estimate the chair's velocity, so DWA plans from rest on every frame:
+    its path is the horizon's arc of the command it would choose from standstill (0.16 m at its defaults), a
+    short path the check can judge, not a long one to track."""
+
+    kind = "local"
+
+    def __init__(self, name: str, local_planner, extrinsics: Extrinsics | None = None,
+                 costmap: CostmapConfig = CostmapConfig(), seg_net: Path | None = None) -> None:
+        super().__init__(extrinsics, seg_net)
+        self.name, self.local, self.costmap_config = name, local_planner, costmap
+
+    def plan_mounted(self, frame, goal, mount, timings=None):
+        timings = {} if timings is None else timings
+        t = time.perf_counter()
+        costmap = frame_costmap(frame, mount, self.costmap_config, self.seg_net).costmap
+        timings["costmap"] = time.perf_counter() - t
+        t = time.perf_counter()
+        result = self.local.plan(costmap, goal)
+        timings["inference"] = time.perf_counter() - t
+        if not result.ok:
+            return DecodedPath.invalid(f"{self.name}: {result.reason}", result.code)
+        if len(result.path) < 2 or np.hypot(*result.path[-1]) < 1e-3:  # 'at goal': nowhere to go
+            return DecodedPath.invalid(f"{self.name}: {result.reason or 'no motion'}", Outcome.NO_PATH)
+        return nodes_to_path(resample_path(result.path))
+
+
+@dataclass(frozen=True)
+class PlannerSpec:
+    """A named frame planner: ``build(extrinsics, seg_net, **options)`` makes it."""
+
+    name: str
+    build: Callable[..., PathPlanner]
+    summary: str = ""
+
+
+#: The frame planners by name (``--model NAME`` in serve, bench, eval and doctor; ``serve --planner``);
+#: a learned model is given as its file (or an embedded model's name) instead.
+FRAME_PLANNERS: Registry[PlannerSpec] = Registry("planner", PlannerSpec, lambda p: p.name, "s2p2_edge.planners")
+
+
+def _classical(name: str):
+    return lambda extrinsics=None, seg_net=None, **options: ClassicalPlanner(name, extrinsics, seg_net=seg_net,
+                                                                               **options)
+
+
+def _local(name: str):
+    def build(extrinsics=None, seg_net=None, **options):
+        from .nav.local_planners import CLASSICAL_LOCAL
+
+        return LocalCostmapPlanner(name, CLASSICAL_LOCAL[name](**options), extrinsics, seg_net=seg_net)
+    return build
+
+
+for _name in PLANNERS:
+    FRAME_PLANNERS.register(PlannerSpec(_name, _classical(_name), f"PPG's pipeline with {_name}"))
+FRAME_PLANNERS.register(PlannerSpec("apf", _local("apf"), "artificial potential field (the paper's baseline)"))
+FRAME_PLANNERS.register(PlannerSpec("dwa", _local("dwa"), "dynamic window approach (the paper's baseline)"))
+
+
 def make_path_planner(model: str, extrinsics: Extrinsics | None = None, engine: EngineConfig | None = None,
                       seg_net: Path | None = None, **options) -> PathPlanner:
-    """A classical planner by name (astar, jps, prm, rrtstar) or a learned one from an ONNX file; ``seg_net``:
-    the camera's segmentation network (checked here: a missing or wrong model fails now, not on a frame)."""
+    """A frame planner by name (:data:`FRAME_PLANNERS`: astar, jps, prm, rrtstar, apf, dwa) or a learned one
+    from an ONNX file (or an embedded model's name); ``seg_net``: the camera's segmentation network (checked
+    here: a missing or wrong model fails now, not on a frame)."""
     if seg_net is not None:
         from .ppg.learned_segmentation import load_segnet
 
         load_segnet(seg_net)
-    if model in PLANNERS:
-        return ClassicalPlanner(model, extrinsics, seg_net=seg_net, **options)
+    spec = FRAME_PLANNERS.get(str(model))
+    if spec is not None:
+        return spec.build(extrinsics, seg_net, **options)
     return LearnedPlanner(model, extrinsics, engine, seg_net=seg_net)

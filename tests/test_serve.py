@@ -246,3 +246,18 @@ def test_status_says_which_mounting_serve_plans_with(controller, gmrpd):
     assert proc.returncode == 0, err
     assert controller.wait_for(lambda: any("mounting" in s for s in controller.status), 10)
     assert controller.status[-1]["mounting"] == {"source": "fixed", "estimate": [0.52, 10.0, 0.0]}
+
+
+@pytest.mark.parametrize("planner", ["dwa", "apf"])
+def test_serve_runs_the_local_baselines_under_its_check(controller, planner):
+    """The paper's local baselines (nav/) run in serve as any planner does: on the frame's costmap, every path
+    checked, each message with its outcome code (APF's local minima come out as no_path or the fallback's)."""
+    proc = serve(controller.port, "--planner", planner, "--camera", "synthetic:3", "--frames", 8, "--goal",
+                 "3,0,0", "--deadline", "2")
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, err
+    assert controller.wait_for(lambda: len([m for _, m in controller.paths if m.seq < 2**31]) >= 8, 10)
+    frames = [m for _, m in controller.paths if m.seq < 2**31]
+    assert {m.model for m in frames} == {planner}
+    assert all(outcome_of(m.code) is not None and outcome_of(m.code).valid == m.valid for m in frames)
+    assert any(m.valid and m.code == "ok" for m in frames)  # its own paths, checked and published

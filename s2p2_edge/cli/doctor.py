@@ -214,9 +214,9 @@ def check_trt_cache(path: Path, tensorrt_available: bool) -> Check:
 
 
 def check_model(model: str) -> Check:
-    from ..ppg.planners import PLANNERS
+    from ..planner import FRAME_PLANNERS
 
-    if model in PLANNERS:
+    if FRAME_PLANNERS.get(model) is not None:
         return Check("model", "OK", f"{model} is a classical planner: nothing to load", required=True,
                      details={"model": model, "kind": "classical"})
     from ..engine import EngineConfig, InferenceEngine

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from ..errors import UsageError
 from .common import check_output_file, positive_int
-from ..ppg.planners import PLANNERS
+from ..planner import FRAME_PLANNERS
 from .train import import_training
 
 
@@ -37,7 +37,7 @@ def run(args) -> int:
     from ..weights import model_file
 
     args.model = model_file(args.model)  # an embedded model by name (i3rs, e3rs): its ONNX file
-    if args.model.endswith(".onnx") or args.model in PLANNERS:
+    if args.model.endswith(".onnx") or FRAME_PLANNERS.get(args.model) is not None:
         return _run_runtime(args)
     _, train = import_training()
     from ..evaluation import oracle_on_samples

@@ -9,6 +9,7 @@ import threading
 import time
 from pathlib import Path
 
+from ..planner import FRAME_PLANNERS
 from ..weights import DEFAULT_MODEL
 from ..bench import parse_providers
 from ..engine import EngineConfig
@@ -120,8 +121,10 @@ def _zenoh(args) -> ZenohOptions:
 def add_parser(sub):
     p = sub.add_parser("serve", help="plan a path on every frame and publish it over zenoh",
                        description="Source -> plan -> safety check -> publish, for every frame.")
-    p.add_argument("--model", default=DEFAULT_MODEL, help="an exported .onnx, an embedded model (i3rs, e3rs) or astar/jps/prm/rrtstar "
-                                                          "(default: the embedded I3RS)")
+    p.add_argument("--model", "--planner", dest="model", default=DEFAULT_MODEL,
+                   help="the local planner: an exported .onnx, an embedded model (i3rs, e3rs) or a planner on the "
+                        f"frame's costmap ({', '.join(FRAME_PLANNERS.names())}); every path it gives is checked "
+                        "(default: the embedded I3RS)")
     add_source_arguments(p, frames_default=None)
     p.add_argument("--goal", help="a fixed goal x,y,theta in the projected body frame, inside the planning window "
                                   f"({planning_window(SAFETY_COSTMAP.grid)}) and at least {MIN_GOAL_DISTANCE_M:g} m "

@@ -32,6 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..outcomes import Outcome
 from ..errors import UsageError
 from ..geometry import Pose2D
 from .local import LocalPlan, LocalPlanner, ObstacleField
@@ -105,7 +106,7 @@ class APF(LocalPlanner):
         field = ObstacleField(costmap)
         origin = np.zeros(2)
         if not field.segments_free(origin, origin)[0]:
-            return LocalPlan(False, reason="start in obstacle")
+            return LocalPlan(False, reason="start in obstacle", code=Outcome.START_NOT_CONNECTED)
 
         p = origin
         path = [p]
@@ -141,4 +142,4 @@ class APF(LocalPlanner):
                 break
         if start_dist - best_dist >= cfg.min_progress_m:
             return LocalPlan(True, path=np.array(path[:best_index + 1]), reason=f"partial: {why}")
-        return LocalPlan(False, path=np.array(path[:best_index + 1]), reason=why)
+        return LocalPlan(False, path=np.array(path[:best_index + 1]), reason=why, code=Outcome.NO_PATH)

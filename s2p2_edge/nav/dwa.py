@@ -47,6 +47,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..outcomes import Outcome
 from ..errors import UsageError
 from ..geometry import Pose2D
 from .local import LocalPlan, LocalPlanner, ObstacleField
@@ -169,7 +170,7 @@ class DWA(LocalPlanner):
         admissible = ~touches & (clearance >= min_clear)
         admissible &= np.abs(v) <= np.sqrt(2.0 * dist * model.max_accel)
         if not admissible.any():
-            return LocalPlan(False, reason="no admissible velocity", command=(0.0, 0.0))
+            return LocalPlan(False, reason="no admissible velocity", command=(0.0, 0.0), code=Outcome.NO_PATH)
 
         idx = np.flatnonzero(admissible)
         end = horizon_pts[idx, -1]

@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from ..outcomes import Outcome
 from ..errors import UsageError
 from ..geometry import OCCUPIED, Pose2D
 from ..ppg.path import pad_mask, segments_free
@@ -49,6 +50,7 @@ class LocalPlan:
     path: np.ndarray = field(default_factory=_origin)
     reason: str = ""
     command: tuple[float, float] | None = None
+    code: Outcome = Outcome.OK  # why not ok, typed (s2p2_edge.outcomes)
 
 
 def parse_goal(goal) -> Pose2D | None:
@@ -99,10 +101,10 @@ class LocalPlanner:
         stop = (0.0, 0.0) if self.gives_command else None
         parsed = parse_goal(goal)
         if parsed is None:
-            return LocalPlan(False, reason="invalid goal", command=stop)
+            return LocalPlan(False, reason="invalid goal", command=stop, code=Outcome.INVALID_GOAL)
         vel = _parse_velocity(velocity)
         if vel is None:
-            return LocalPlan(False, reason="invalid velocity", command=stop)
+            return LocalPlan(False, reason="invalid velocity", command=stop, code=Outcome.INVALID_START)
         return self._plan(costmap, parsed, vel)
 
     def _plan(self, costmap, goal: Pose2D, velocity: tuple[float, float]) -> LocalPlan:

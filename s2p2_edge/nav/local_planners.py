@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..outcomes import Outcome
 from ..weights import embedded_path
 from ..decode import DecodedPath
 from ..errors import UsageError
@@ -76,9 +77,10 @@ class FramePlanner:
         """Release worker threads (a guarded planner has one)."""
 
 
-def _from_decoded(path: DecodedPath | None, reason: str = "") -> LocalPlan:
+def _from_decoded(path: DecodedPath | None, reason: str = "", code: Outcome | None = None) -> LocalPlan:
     if path is None or not path.ok:
-        return LocalPlan(False, reason=reason or (path.reason if path is not None else "no path"))
+        return LocalPlan(False, reason=reason or (path.reason if path is not None else "no path"),
+                         code=code or (path.code if path is not None else Outcome.NO_PATH))
     return LocalPlan(True, np.vstack([[0.0, 0.0], np.asarray(path.points, dtype=np.float64)[:, :2]]))
 
 
@@ -92,7 +94,7 @@ class S2P2Local(FramePlanner):
     def plan(self, frame, goal, velocity=(0.0, 0.0), odom=None) -> LocalPlan:
         if self.guard is not None:
             result = self.guard.plan(frame, goal, odom)
-            return _from_decoded(result.path, result.reason)
+            return _from_decoded(result.path, result.reason, None if result.valid else result.code)
         return _from_decoded(self.planner.plan(frame, goal).path)
 
     def can_turn_in_place(self) -> bool:
@@ -130,7 +132,7 @@ class CostmapLocal(FramePlanner):
         costmap = rcm_costmap(build.costmap.grid, build.free_raw, build.occupied_raw, build.obstacle_counts, self.rcm)
         result = self.planner.plan(costmap, (0.0, 0.0), goal)
         if not result.ok:
-            return LocalPlan(False, reason=result.reason)
+            return LocalPlan(False, reason=result.reason, code=result.code)
         return LocalPlan(True, np.vstack([[0.0, 0.0], resample_path(result.path)]))
 
 
