@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import logging
 import os
 import signal
 import sys
@@ -20,6 +19,9 @@ import threading
 
 from .. import __version__
 from ..errors import S2P2Error
+from ..logs import ENV_LEVEL, LEVELS, parse_level
+from ..logs import configure as configure_logging
+from ..logs import set_level as set_log_level
 
 #: The subcommand modules under s2p2_edge.cli, in the order ``--help`` lists them.
 COMMAND_NAMES = ("info", "preview", "record", "ppg", "eval_ppg", "eval_seg", "train", "train_seg", "eval_model",
@@ -48,6 +50,9 @@ class _Parser(argparse.ArgumentParser):
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="s2p2-edge", description="Self-supervised goal-directed path planning for robotic wheelchairs.")
     parser.add_argument("--version", action="version", version=f"s2p2-edge {__version__}")
+    parser.add_argument("--log-level", type=_log_level, metavar="LEVEL",
+                        help=f"the library's log lines on stderr from this level up: {', '.join(LEVELS)} (default: "
+                             f"${ENV_LEVEL}, else warning); under systemd they carry journald's priority prefix")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
     for module in sys.modules[__name__].COMMANDS:
@@ -55,9 +60,17 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _log_level(text: str) -> int:
+    try:
+        return parse_level(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+
+
 def _command_name(argv: list[str] | None) -> str:
     """``s2p2-edge serve`` for the messages, before the command line is parsed (best effort)."""
-    words = [a for a in (sys.argv[1:] if argv is None else argv) if not a.startswith("-")]
+    args = list(sys.argv[1:] if argv is None else argv)
+    words = [a for i, a in enumerate(args) if not a.startswith("-") and (i == 0 or args[i - 1] != "--log-level")]
     return f"s2p2-edge {words[0]}" if words and words[0] in COMMAND_NAMES else "s2p2-edge"
 
 
@@ -122,8 +135,8 @@ def main(argv: list[str] | None = None) -> int:
     """Run the command line ``argv`` (default: ``sys.argv[1:]``, the program itself) and return the exit
     code: 0 success, 1 the job failed, 2 a user error (one line), 130 interrupted (one line)."""
     prog, program = _command_name(argv), argv is None
-    if program and not logging.getLogger().handlers:  # library modules log; the program shows warnings and up
-        logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    if program:  # library modules log; the program shows warnings and up (s2p2_edge.logs), the journal's way
+        configure_logging()
     previous = signal.getsignal(signal.SIGINT)
     ours = threading.current_thread() is threading.main_thread() and previous is signal.default_int_handler
     previous_unraisable = sys.unraisablehook
@@ -134,6 +147,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         try:
             args = build_parser().parse_args(argv)
+            if args.log_level is not None:
+                set_log_level(args.log_level)
             prog = f"s2p2-edge {args.command}"
             raise_if_interrupted()  # a Ctrl-C during the imports that someone's `except:` swallowed
             code = int(args.run(args) or 0)
