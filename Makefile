@@ -15,7 +15,10 @@ run: install
 	sleep 2; $(VENV)/bin/s2p2-edge serve --camera synthetic --frames 300 --realtime --goal 4,0,0 \
 	    --connect tcp/127.0.0.1:7447; status=$$?; wait; exit $$status
 
+# The lint (ruff: pyflakes, pycodestyle, bugbear, no unexplained blind except, no print in the library)
+# first: seconds, and a red lint is a red run.
 test: install
+	$(PY) -m ruff check .
 	$(PY) -m pytest
 
 # Runs of minutes (a 20,000-frame serve run with flat memory), kept out of `make test`.

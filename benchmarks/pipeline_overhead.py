@@ -52,7 +52,8 @@ def main() -> int:
     args = ap.parse_args()
     rows = []
     with tempfile.TemporaryDirectory(prefix="s2p2-overhead-") as tmp:
-        models = [str(REPO / "s2p2_edge" / "weights" / "i3rs_small.onnx"), str(REPO / "s2p2_edge" / "weights" / "e3rs_small.onnx")]
+        models = [str(REPO / "s2p2_edge" / "weights" / "i3rs_small.onnx"),
+                  str(REPO / "s2p2_edge" / "weights" / "e3rs_small.onnx")]
         models += [str(export_untrained(k, Path(tmp))) for k in args.big.split(",") if k]
         for model in models:
             cfg = BenchConfig(model=model, frames=args.frames, warmup=args.warmup, threads=args.threads)

@@ -290,7 +290,7 @@ def pipelined(planner: GuardedPlanner, frames: list, config: BenchConfig, stream
                 if stop.is_set():
                     return
                 items.put(_prepare(planner, frames[i % len(frames)], config.goal))
-        except Exception as err:  # handed to the consumer, which raises it
+        except Exception as err:  # noqa: BLE001 - handed to the consumer, which raises it
             failure.append(err)
         finally:
             items.put(_DONE)

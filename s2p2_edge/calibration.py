@@ -132,8 +132,8 @@ class MountTracker:
     def stats(self) -> dict:
         """The estimate (height m, pitch and roll degrees; None before the first fit) and the counters, for a
         status message (a snapshot: take it on the planning thread)."""
-        return {"estimate": mount_values(self.extrinsics), "frames": self.frames, "misfits": self.misfits, "kept": self.kept, "no_depth": self.blind,
-                "replaced": self.replaced, "refined": self.refined}
+        return {"estimate": mount_values(self.extrinsics), "frames": self.frames, "misfits": self.misfits,
+                "kept": self.kept, "no_depth": self.blind, "replaced": self.replaced, "refined": self.refined}
 
     def mounting(self, frame: Frame) -> Extrinsics:
         if frame.extrinsics is not None:

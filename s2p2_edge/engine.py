@@ -78,7 +78,7 @@ class InferenceEngine:
         providers = self._providers(ort)
         try:
             self.session = ort.InferenceSession(str(self.path), sess_options=options, providers=providers)
-        except Exception as err:  # onnxruntime raises several unrelated types for unreadable files
+        except Exception as err:  # noqa: BLE001 - onnxruntime raises several unrelated types for unreadable files
             reason = " ".join(str(err).split())[:200]
             raise ModelError(f"cannot load model {self.path} (corrupt or truncated?): {reason}") from None
         self.meta: ModelMeta = parse_metadata(self.session.get_modelmeta().custom_metadata_map, str(self.path))
@@ -152,7 +152,7 @@ class InferenceEngine:
         """Run once on blank inputs and check the named outputs' actual shapes (batch 1)."""
         try:
             values = self.session.run(names, self.zero_inputs())
-        except Exception as err:  # onnxruntime raises several unrelated types when a graph cannot run
+        except Exception as err:  # noqa: BLE001 - onnxruntime raises several unrelated types when a graph cannot run
             reason = " ".join(str(err).split())[:200]
             raise ModelError(f"cannot run model {self.path} on blank inputs: {reason}") from None
         for name, value in zip(names, values):

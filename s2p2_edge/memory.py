@@ -124,8 +124,8 @@ class GroundMemory:
         with self._lock:
             travel = self._travel if self._last_pose is None else \
                 self._travel + math.hypot(pose.x - self._last_pose.x, pose.y - self._last_pose.y)
-            fresh = [f for f in self._frames
-                     if 0.0 <= t - f.t <= self.config.obstacle_horizon_s and travel - f.travel <= self.config.max_travel_m]
+            horizon, reach = self.config.obstacle_horizon_s, self.config.max_travel_m
+            fresh = [f for f in self._frames if 0.0 <= t - f.t <= horizon and travel - f.travel <= reach]
         if not fresh:
             return Recalled(seen, obstacles[0], 0)
         centres_w = pose.to_world(grid.all_centres().reshape(-1, 2))

@@ -55,10 +55,11 @@ planner's need not agree), CDR ``geometry_msgs/msg/PoseStamped`` or CDR ``nav_ms
 
 JSON or CDR is told by the content: CDR starts with its encapsulation's 00, JSON never does. The
 encoding may say so too (a MIME type the codec table gives a form: ``application/json``,
-``application/cdr``); one that contradicts the content is rejected; any other (``zenoh/bytes`` or none, as rmw_zenoh and zenoh-bridge-ros2dds send,
-``application/octet-stream``, ``text/plain``...) says nothing. Which CDR type is told by the topic (the
-ROS 2 keys of ``s2p2_edge.ros2`` name it), the encoding's schema (``application/cdr;nav_msgs/msg/Odometry``)
-and the content's exact length; a schema that contradicts the content is rejected.
+``application/cdr``); one that contradicts the content is rejected; any other (``zenoh/bytes`` or none,
+as rmw_zenoh and zenoh-bridge-ros2dds send, ``application/octet-stream``, ``text/plain``...) says
+nothing. Which CDR type is told by the topic (the ROS 2 keys of ``s2p2_edge.ros2`` name it), the
+encoding's schema (``application/cdr;nav_msgs/msg/Odometry``) and the content's exact length; a schema
+that contradicts the content is rejected.
 """
 
 from __future__ import annotations
@@ -796,8 +797,8 @@ def _parse_odometry(data: bytes, encoding: str) -> PoseMessage:
 class Codec:
     """One path encoding: serve's ``--encoding NAME``, the zenoh encoding ``MIME;SCHEMA`` it publishes under,
     and how to write and read it. ``form``: how its content looks (``json``, ``cdr``, ``binary`` or ``text``);
-    a goal or odometry sample labelled with a ``json`` or ``cdr`` codec's MIME type must be that. ``decode`` may be None (a
-    format without the s2p2 fields, such as nav_msgs/Path: echo then reports only its size)."""
+    a goal or odometry sample labelled with a ``json`` or ``cdr`` codec's MIME type must be that. ``decode`` may
+    be None (a format without the s2p2 fields, such as nav_msgs/Path: echo then reports only its size)."""
 
     name: str
     mime: str

@@ -85,7 +85,8 @@ class PathPlanner:
         try:
             mount = frame_mounting(frame, self.extrinsics)
         except GeometryError as err:
-            return Plan(DecodedPath.invalid(f"no camera mounting: {err}", Outcome.NO_MOUNTING), {"calibration": time.perf_counter() - t0})
+            return Plan(DecodedPath.invalid(f"no camera mounting: {err}", Outcome.NO_MOUNTING),
+                        {"calibration": time.perf_counter() - t0})
         timings = {"calibration": time.perf_counter() - t0}
         path = self.plan_mounted(frame, goal, mount, timings)
         return Plan(path, timings, mount)

@@ -98,7 +98,7 @@ def is_secure_endpoint(endpoint: str) -> bool:
 def _config_json(config, key: str):
     try:
         return json.loads(config.get_json(key))
-    except Exception:  # zenoh raises its own error type for a key it does not know
+    except Exception:  # noqa: BLE001 - zenoh raises its own error type for a key it does not know
         return None
 
 
@@ -128,7 +128,7 @@ class ZenohOptions:
         if self.config_file is not None:
             try:
                 config = zenoh.Config.from_file(str(self.config_file))
-            except Exception as err:  # zenoh raises its own error type for unreadable configs
+            except Exception as err:  # noqa: BLE001 - zenoh raises its own error type for unreadable configs
                 raise UsageError(f"cannot read zenoh config {self.config_file}: {err}") from None
         else:
             config = zenoh.Config()
@@ -249,5 +249,5 @@ def open_session(options: ZenohOptions):
 
     try:
         return zenoh.open(config)
-    except Exception as err:  # zenoh reports endpoint and config problems with its own error type
+    except Exception as err:  # noqa: BLE001 - zenoh reports endpoint and config problems with its own error type
         raise UsageError(f"cannot open the zenoh session: {err}") from None

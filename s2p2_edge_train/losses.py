@@ -107,7 +107,8 @@ def plane_fit_loss(inv_depth: torch.Tensor, weights: torch.Tensor, valid: torch.
     return fit_plane(*_image_points(inv_depth, weights, valid), ridge=ridge)[1]
 
 
-def project_nodes(nodes: torch.Tensor, P: torch.Tensor, eps: float = 1e-6) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def project_nodes(nodes: torch.Tensor, P: torch.Tensor,
+                  eps: float = 1e-6) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Ground nodes (B, N, 2) [x, y] metres (projected body frame) -> pixels with P (B, 3, 4).
 
     [u w, v w, w] = P @ [x, y, 0, 1]. Returns u, v (B, N) pixels and ``in_front`` (B, N)

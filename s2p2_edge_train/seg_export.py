@@ -40,7 +40,7 @@ def is_segnet_checkpoint(source: str | Path) -> bool:
             "model", {})
     try:
         state = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception:  # not a checkpoint at all: the planners' exporter says why
+    except Exception:  # noqa: BLE001 - not a checkpoint at all: the planners' exporter says why
         return False
     return isinstance(state, dict) and "channels" in (state.get("config") or {}).get("model", {})
 

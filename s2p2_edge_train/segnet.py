@@ -32,6 +32,7 @@ import os
 import time
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
+from typing import Callable
 
 import cv2
 import numpy as np
@@ -387,9 +388,12 @@ def frames_for(cfg: SegTrainConfig):
             yield processing_frame(frame)
 
 
-def train(cfg: SegTrainConfig, out: str | Path, threads: int | None = None, data: SegData | None = None) -> dict:
+def train(cfg: SegTrainConfig, out: str | Path, threads: int | None = None, data: SegData | None = None,
+          report: Callable[[str], None] | None = None) -> dict:
     """Train into run folder ``out`` (config.json, metrics.jsonl, last.pt, best.pt); returns the best metrics.
-    ``data``: frames already collected (:func:`collect`; benchmarks), instead of ``cfg.source``'s."""
+    ``data``: frames already collected (:func:`collect`; benchmarks), instead of ``cfg.source``'s. ``report``:
+    where the per-epoch lines go (the command line prints them; default: this module's log, at info)."""
+    report = report or log.info
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     if threads:
@@ -420,7 +424,7 @@ def train(cfg: SegTrainConfig, out: str | Path, threads: int | None = None, data
     total = cfg.epochs * steps_per_epoch
     blind = mean_rgb(train_set)
     meter = GradientMeter(model.blocks())
-    best, best_state, step = None, None, 0
+    best, step = None, 0
     metrics_file = (out / "metrics.jsonl").open("w")
     for epoch in range(cfg.epochs):
         model.train()
@@ -455,7 +459,7 @@ def train(cfg: SegTrainConfig, out: str | Path, threads: int | None = None, data
         record["warnings"] = warnings
         metrics_file.write(json.dumps(record, default=float) + "\n")
         metrics_file.flush()
-        print(epoch_line(record), flush=True)
+        report(epoch_line(record))
         for warning in warnings:
             log.warning("train-seg: epoch %d: %s", epoch + 1, warning)
         state = {"model": model.state_dict(), "config": cfg.to_dict(), "epoch": epoch + 1, "metrics": record}
@@ -470,7 +474,6 @@ def train(cfg: SegTrainConfig, out: str | Path, threads: int | None = None, data
             score -= 2.0
         if best is None or score > best[0]:
             best = (score, record)
-            best_state = state
             _save(state, out / "best.pt")
     metrics_file.close()
     return best[1] if best else {}
@@ -508,7 +511,7 @@ def load(path: str | Path) -> tuple[SegNet, SegTrainConfig, dict]:
     try:
         state = torch.load(path, map_location="cpu", weights_only=False)
         cfg = SegTrainConfig.from_dict(state["config"])
-    except Exception as err:  # a truncated or foreign file: say which and why
+    except Exception as err:  # noqa: BLE001 - a truncated or foreign file: say which and why
         raise ValueError(f"{path} is not a segmentation checkpoint ({type(err).__name__}: {err})") from None
     model = SegNet(cfg.model)
     model.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in state["model"].items()})

@@ -20,11 +20,13 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import math
 import os
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Callable
 
 import torch
 import torch.distributed as dist
@@ -37,6 +39,8 @@ from .data import PPGDataset
 from .diagnostics import GradientMeter, gradient_blocks, mean_images, verdict, visual_block_names
 from .evaluate import evaluate, forward
 from .losses import e3rs_loss, i3rs_loss, i3rs_modes_loss
+
+log = logging.getLogger(__name__)
 
 
 OPTIMIZERS = ("adamw", "sgd")
@@ -65,7 +69,8 @@ class TrainConfig:
     seed: int = 0
     lambda_er: float = 0.10  # the paper's
     lambda_ir: float = 0.15  # the paper's
-    lambda_ic: float = 0.0  # I3RS: weight of the clearance term (s2p2_edge_train.losses.path_clearance_loss; 0 = the paper's loss)
+    # I3RS: weight of the clearance term (s2p2_edge_train.losses.path_clearance_loss; 0 = the paper's loss)
+    lambda_ic: float = 0.0
     clearance_margin_m: float = 0.2  # ... which asks for this much clearance of the labelled costmap's obstacles
     val_samples: int = 200  # validation SR/TC on at most this many samples per epoch
     max_steps_per_epoch: int | None = None
@@ -180,8 +185,10 @@ def _sampler(train_set: PPGDataset, cfg: TrainConfig, epoch: int, rank: int, wor
     return RandomSampler(train_set, generator=generator)
 
 
-def train(cfg: TrainConfig, resume: bool = False) -> dict:
-    """Train; returns the last epoch's metrics. With ``resume``, continue from ``out/last.pt``."""
+def train(cfg: TrainConfig, resume: bool = False, report: Callable[[str], None] | None = None) -> dict:
+    """Train; returns the last epoch's metrics. With ``resume``, continue from ``out/last.pt``. ``report``:
+    where the per-epoch lines go (the command line prints them; default: this module's log, at info)."""
+    report = report or log.info
     rank, world = _distributed()
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
@@ -197,8 +204,8 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict:
     if cfg.init and not resume:
         fresh = load_weights(model, cfg.init, cfg.model, device)["fresh_layers"]
         if fresh and rank == 0:
-            print(f"from {cfg.init}: every weight but {', '.join(fresh)} (new: another "
-                  f"{'/'.join(RESHAPING_FIELDS)})")
+            report(f"from {cfg.init}: every weight but {', '.join(fresh)} (new: another "
+                   f"{'/'.join(RESHAPING_FIELDS)})")
     if resume:
         state = torch.load(out / "last.pt", map_location=device, weights_only=False)
         if TrainConfig.from_dict(state["config"]).digest() != cfg.digest():
@@ -279,7 +286,7 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict:
             _save(state, out / "best.pt")
         with open(out / "metrics.jsonl", "a") as fh:
             fh.write(json.dumps(metrics) + "\n")
-        print(epoch_line(metrics, cfg, best["epoch"] == epoch, visual_blocks))
+        report(epoch_line(metrics, cfg, best["epoch"] == epoch, visual_blocks))
     if world > 1:
         dist.barrier()
     return metrics
@@ -400,7 +407,7 @@ def _read_checkpoint(path: str | Path, device="cpu") -> dict:
         raise ValueError(f"no checkpoint at {path}")
     try:
         return torch.load(path, map_location=device, weights_only=False)
-    except Exception as err:  # a truncated or foreign file: say which and why
+    except Exception as err:  # noqa: BLE001 - a truncated or foreign file: say which and why
         raise ValueError(f"{path} is not a readable checkpoint ({type(err).__name__}: {err})") from None
 
 

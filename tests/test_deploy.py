@@ -34,7 +34,8 @@ SERVE_TOML = DEPLOY / "config" / "serve.toml"
 EXEC = "/opt/s2p2-edge/venv/bin/s2p2-edge"
 
 # The first lines of real /etc/nv_tegra_release files: JetPack 6.0, 6.2 and 5.1.2.
-R36_3 = "# R36 (release), REVISION: 3.0, GCID: 36191598, BOARD: generic, EABI: aarch64, DATE: Mon May  6 17:34:21 UTC 2024"
+R36_3 = ("# R36 (release), REVISION: 3.0, GCID: 36191598, BOARD: generic, EABI: aarch64, "
+         "DATE: Mon May  6 17:34:21 UTC 2024")
 R36_4_3 = "# R36 (release), REVISION: 4.3, GCID: 38968081, BOARD: generic, EABI: aarch64, DATE: Wed Jan  8 01:49:37 UTC"
 R35 = "# R35 (release), REVISION: 4.1, GCID: 33958178, BOARD: t186ref, EABI: aarch64, DATE: Tue Aug  1 19:57:35 UTC"
 
@@ -743,7 +744,8 @@ def test_serve_runs_with_serve_toml(tmp_path):
     profile = tmp_path / "profile.jsonl"
     result = subprocess.run(
         [sys.executable, "-c", REGISTERED_CLI, "serve", "--config", str(SERVE_TOML), "--camera", "synthetic:1",
-         "--frames", "3", "--model", str(REPO / "s2p2_edge" / "weights" / "i3rs_small.onnx"), "--listen", f"tcp/127.0.0.1:{port}",
+         "--frames", "3", "--model", str(REPO / "s2p2_edge" / "weights" / "i3rs_small.onnx"),
+         "--listen", f"tcp/127.0.0.1:{port}",
          "--goal", "4,0,0", "--profile-out", str(profile)],
         capture_output=True, text=True, timeout=120, cwd=REPO)
     assert result.returncode == 0, result.stderr

@@ -12,10 +12,10 @@ import pytest
 from s2p2_edge.frame import LABEL_DRIVABLE, LABEL_OBSTACLE, LABEL_OTHER, Frame
 from s2p2_edge.geometry import Extrinsics, Intrinsics, camera_to_body, depth_to_point_cloud
 from s2p2_edge.planner import processing_frame
-from s2p2_edge.ppg.build import CostmapConfig, build_costmap
+from s2p2_edge.ppg.build import build_costmap
 from s2p2_edge.ppg.depth_segmentation import DepthSegConfig, depth_segmentation, noise_threshold_m
 from s2p2_edge.ppg.pipeline import frame_extrinsics
-from s2p2_edge.ppg.seg_eval import object_footprint, score_frame, summary
+from s2p2_edge.ppg.seg_eval import score_frame, summary
 from s2p2_edge.ppg.segmentation import SegmentationConfig, camera_segmentation, segment
 from s2p2_edge.safety import SAFETY_COSTMAP
 from s2p2_edge.sensor import D415

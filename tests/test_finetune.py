@@ -14,7 +14,8 @@ import pytest
 torch = pytest.importorskip("torch", reason="the training extra (torch) is not installed")
 
 REPO = Path(__file__).resolve().parents[1]
-SHIPPED = {"i3rs": REPO / "s2p2_edge_train" / "checkpoints" / "i3rs_small.pt", "e3rs": REPO / "s2p2_edge_train" / "checkpoints" / "e3rs_small.pt"}
+SHIPPED = {"i3rs": REPO / "s2p2_edge_train" / "checkpoints" / "i3rs_small.pt",
+           "e3rs": REPO / "s2p2_edge_train" / "checkpoints" / "e3rs_small.pt"}
 
 
 def cli(*args, timeout=600):
@@ -34,7 +35,8 @@ def test_shipped_checkpoints_are_small_fp16_and_match_the_embedded_models():
         assert state.get("release") and "optimizer" not in state
         assert all(v.dtype == torch.float16 for v in state["model"].values() if v.is_floating_point())
         _, cfg, _ = load_checkpoint(path)
-        props = {p.key: p.value for p in onnx.load(REPO / "s2p2_edge" / "weights" / f"{kind}_small.onnx").metadata_props}
+        model = onnx.load(REPO / "s2p2_edge" / "weights" / f"{kind}_small.onnx")
+        props = {p.key: p.value for p in model.metadata_props}
         meta = parse_metadata(props)
         assert cfg.model.kind == meta.kind == kind and meta.raw["config_hash"] == cfg.digest(), kind
         # the same network: the ONNX model and the fp16 checkpoint agree on one input (to fp16 rounding)
@@ -52,7 +54,8 @@ def test_shipped_checkpoints_are_small_fp16_and_match_the_embedded_models():
             feeds.update(goal_mask=mask)
         with torch.no_grad():
             want = model(*feeds.values()).numpy()
-        session = ort.InferenceSession(str(REPO / "s2p2_edge" / "weights" / f"{kind}_small.onnx"), providers=["CPUExecutionProvider"])
+        session = ort.InferenceSession(str(REPO / "s2p2_edge" / "weights" / f"{kind}_small.onnx"),
+                                       providers=["CPUExecutionProvider"])
         got = session.run(None, {k: v.numpy() for k, v in feeds.items()})[0]
         assert abs(got - want).max() < 0.05, (kind, abs(got - want).max())
 

@@ -107,7 +107,8 @@ def test_the_foxglove_server_streams_to_a_client_on_loopback(controller):
         deadline = time.monotonic() + 60
         while True:  # the server starts with serve
             try:
-                ws = ws_client.connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"],
+                ws = ws_client.connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1",
+                                                                               "foxglove.websocket.v1"],
                                        open_timeout=2)
                 break
             except OSError:

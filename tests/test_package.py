@@ -4,7 +4,6 @@ installed package (not in a checkout), and no top-level `models` or `export` to 
 
 import os
 import subprocess
-import sys
 import sysconfig
 import venv
 from pathlib import Path

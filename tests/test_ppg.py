@@ -19,7 +19,7 @@ from s2p2_edge.ppg.pipeline import GoalSampling, PPGConfig, run_ppg, sample_goal
 from s2p2_edge.ppg.planners import make_planner
 from s2p2_edge.ppg.rcm import RCMConfig, rcm_costmap
 from s2p2_edge.ppg.segmentation import SegmentationConfig, segment
-from s2p2_edge.sources import SourceOptions, make_source, read_frames
+from s2p2_edge.sources import make_source, read_frames
 from s2p2_edge.sources.synthetic import SyntheticConfig
 
 

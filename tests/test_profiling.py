@@ -32,7 +32,7 @@ def _hammer(trial_profiler, readers: int = 2) -> list[BaseException]:
                 prof.throughput()
                 prof.values("a")
                 prof.stamps()
-                prof.stages
+                _ = prof.stages
         except BaseException as err:  # noqa: BLE001 - the test reports whatever killed the reader
             errors.append(err)
 

@@ -47,8 +47,10 @@ def test_type_hashes_are_rep_2011s(with_string):
 
 
 def test_keys_and_tokens_are_the_design_documents(with_string):
-    assert ros2.topic_key(0, "/chatter", "std_msgs/msg/String") == f"0/chatter/std_msgs::msg::dds_::String_/{STRING_HASH}"
-    assert ros2.topic_key(0, "/s2p2/path/", "nav_msgs/msg/Path") == f"0/s2p2/path/nav_msgs::msg::dds_::Path_/{PATH_HASH}"
+    assert ros2.topic_key(0, "/chatter",
+                          "std_msgs/msg/String") == f"0/chatter/std_msgs::msg::dds_::String_/{STRING_HASH}"
+    assert ros2.topic_key(0, "/s2p2/path/",
+                          "nav_msgs/msg/Path") == f"0/s2p2/path/nav_msgs::msg::dds_::Path_/{PATH_HASH}"
     talker = NodeName(2, TALKER_ZID, 0, "talker")
     assert talker.token() == f"@ros2_lv/2/{TALKER_ZID}/0/0/NN/%/%/talker"
     assert talker.entity_token(10, "MP", "/chatter", "std_msgs/msg/String", QoS(depth=7)) == TALKER_PUBLISHER
@@ -66,7 +68,8 @@ def test_the_attachment_is_33_bytes_little_endian():
     assert att.to_bytes().hex() == fixed and len(att.to_bytes()) == Attachment.SIZE
     assert int.from_bytes(bytes.fromhex("15cdb2b8a4178218"), "little") == 1_766_000_000_123_456_789
     assert Attachment.from_bytes(bytes.fromhex(fixed)) == att
-    for bad, why in ((None, "no attachment"), (b"\x01" * 20, "20 bytes"), (bytes.fromhex(fixed[:32] + "08" + fixed[34:]),
+    for bad, why in ((None, "no attachment"), (b"\x01" * 20, "20 bytes"),
+                     (bytes.fromhex(fixed[:32] + "08" + fixed[34:]),
                                                                            "8 bytes")):
         with pytest.raises(ValueError, match=why):
             Attachment.from_bytes(bad)
@@ -211,7 +214,8 @@ def test_serve_speaks_rmw_zenoh_end_to_end():
         assert peer.wait_for(lambda: len(peer.diagnostics) >= 1, 30) and not peer.paths
         from test_serve import _ros_pose_stamped
         wild = _ros_pose_stamped(2.0, 1.0, 0.0, "base_link")
-        for key in ("**", "0/**", "0/*/geometry_msgs::msg::dds_::PoseStamped_/*", "s2p2/*/goal", "$*2p2/testchair/goal"):
+        for key in ("**", "0/**", "0/*/geometry_msgs::msg::dds_::PoseStamped_/*", "s2p2/*/goal",
+                    "$*2p2/testchair/goal"):
             peer.session.put(key, wild, attachment=Attachment(1, time.time_ns(), bytes(16)).to_bytes())
         store = rosbags.get_typestore(rosbags.Stores.ROS2_JAZZY)
 

@@ -40,18 +40,18 @@ def test_route_mode_follows_intermediate_goals_with_odometry(controller):
         positions = [(0.0, 0.0), (9.8, 0.0), (19.8, 0.1), (24.8, 0.0)]
         seen = []
         for k, (x, y) in enumerate(positions[:-1]):
-            def current_goal_is(index):
+            def current_goal_is(index, x=x, y=y):
                 c.send_odom(x, y, 0.0)
                 routes = _route_of(c.status)
                 return bool(routes) and routes[-1]["goal_index"] == index
-            assert c.wait_for(lambda: current_goal_is(k), 30), (k, _route_of(c.status)[-3:], c.notes())
+            assert c.wait_for(lambda k=k: current_goal_is(k), 30), (k, _route_of(c.status)[-3:], c.notes())
             route = _route_of(c.status)[-1]
             assert route["goals"] == 3
             gx, gy, _ = route["goal_world"]
             seen.append((gx, gy))
             # the path messages carry the goal in the robot's projected body frame
             want = (gx - x, gy - y)
-            assert c.wait_for(lambda: (c.send_odom(x, y, 0.0), any(
+            assert c.wait_for(lambda x=x, y=y, want=want: (c.send_odom(x, y, 0.0), any(
                 np.allclose(m.goal[:2], want, atol=0.05) for _, m in list(c.paths)[-5:]))[1], 20)
         assert [round(g[0]) for g in seen] == [10, 20, 25]
         x, y = positions[-1]

@@ -168,7 +168,7 @@ def test_a_valid_goal_takes_effect_within_a_frame_or_two_under_a_flood(controlle
             y = round(-0.4 + 0.2 * k, 2)
             t0 = time.monotonic()
             c.send_goal(json.dumps({"x": 3.0, "y": y, "theta": 0.0}).encode())
-            assert c.wait_for(lambda: any(abs(m.goal[1] - y) < 1e-6 for m in _frames(c)[-3:]), 10)
+            assert c.wait_for(lambda y=y: any(abs(m.goal[1] - y) < 1e-6 for m in _frames(c)[-3:]), 10)
             delays.append(time.monotonic() - t0)
         stop.set()
         flooder.join(timeout=5)

@@ -143,7 +143,7 @@ def _follow(follower, path, steps=400):
     from s2p2_edge.nav.sim import tracking_error
 
     drive, pose, velocity, off = DiffDrive(RobotModel()), Pose2D(0.0, 0.0, 0.0), (0.0, 0.0), 0
-    for step in range(steps):
+    for step in range(steps):  # noqa: B007 - the last step is returned
         local = pose.to_local(path)
         offset, heading = tracking_error(local, start_heading=-pose.theta)
         off += offset > 0.05 or heading > math.radians(10.0)

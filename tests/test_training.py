@@ -241,13 +241,15 @@ def test_dead_visual_branch_is_flagged(tiny_dataset, tmp_path, monkeypatch, caps
     monkeypatch.setattr(train_module, "build_model", dead_model)
     cfg = _config(tiny_dataset, tmp_path / "dead", "i3rs", epochs=1)
     cfg.max_steps_per_epoch = 1
-    train(cfg)
+    said = []
+    train(cfg, report=said.append)
     line = _lines(tmp_path / "dead")[0]
     assert line["dead"]["visual"] == 1.0 and line["visual_dead"] is True
     assert line["val"]["blind_node_diff_m"] == 0.0 and line["image_blind"] is True
     assert line["grad_norm"]["visual"] == 0.0
-    out = capsys.readouterr().out
+    out = "\n".join(said)
     assert "WARNING: visual features dead: visual 100%" in out and "WARNING: image-blind" in out
+    assert not capsys.readouterr().out  # the library itself prints nothing
 
 
 @pytest.mark.parametrize("kind", ["e3rs", "i3rs"])

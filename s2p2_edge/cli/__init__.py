@@ -48,7 +48,8 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="s2p2-edge", description="Self-supervised goal-directed path planning for robotic wheelchairs.")
+    parser = _Parser(prog="s2p2-edge",
+                     description="Self-supervised goal-directed path planning for robotic wheelchairs.")
     parser.add_argument("--version", action="version", version=f"s2p2-edge {__version__}")
     parser.add_argument("--log-level", type=_log_level, metavar="LEVEL",
                         help=f"the library's log lines on stderr from this level up: {', '.join(LEVELS)} (default: "

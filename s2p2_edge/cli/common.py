@@ -77,7 +77,8 @@ def filter_list(text: str) -> tuple[str, ...]:
     names = tuple(n.strip() for n in text.split(",") if n.strip())
     unknown = [n for n in names if n not in FILTER_ORDER]
     if unknown:
-        raise argparse.ArgumentTypeError(f"unknown filter(s) {', '.join(unknown)}; choose from {', '.join(FILTER_ORDER)}")
+        raise argparse.ArgumentTypeError(f"unknown filter(s) {', '.join(unknown)}; "
+                                         f"choose from {', '.join(FILTER_ORDER)}")
     return names
 
 

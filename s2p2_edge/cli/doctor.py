@@ -164,7 +164,7 @@ def check_gpu(on_jetson: bool, model: str | None) -> Check:
         try:
             session = ort.InferenceSession(model, providers=["CUDAExecutionProvider", "CPUExecutionProvider"])
             cuda_ok = session.get_providers()[0] == "CUDAExecutionProvider"
-        except Exception as err:  # onnxruntime raises several types when CUDA libraries are missing
+        except Exception as err:  # noqa: BLE001 - onnxruntime raises several types when CUDA libraries are missing
             problems.append(f"a CUDA session failed ({' '.join(str(err).split())[:120]})")
         if not cuda_ok and not problems:
             problems.append("the CUDA provider is built in but a session fell back to the CPU (CUDA/cuDNN "
@@ -231,7 +231,7 @@ def check_model(model: str) -> Check:
         return Check("model", "FAIL", str(err), "export the model with s2p2-edge export (it writes the s2p2.* "
                      "metadata the runtime checks) and point --model / serve.toml's model at it", required=True,
                      details={"model": model})
-    except Exception as err:  # a graph that loads but does not run
+    except Exception as err:  # noqa: BLE001 - a graph that loads but does not run
         return Check("model", "FAIL", f"{model} loads but does not run: {' '.join(str(err).split())[:160]}",
                      "re-export the model with this s2p2-edge version", required=True, details={"model": model})
     meta = engine.meta
@@ -240,7 +240,8 @@ def check_model(model: str) -> Check:
                      "give serve an E3RS or I3RS model as --model, and this one as --seg-model", required=True,
                      details={"model": model, "kind": meta.kind})
     shown = model if str(engine.path) == str(model) else f"{model} ({engine.path})"  # an embedded model's file
-    details = {"model": model, "file": str(engine.path), "kind": meta.kind, "input": [meta.input_height, meta.input_width],
+    details = {"model": model, "file": str(engine.path), "kind": meta.kind,
+               "input": [meta.input_height, meta.input_width],
                "precision": meta.precision, "nodes": meta.nodes, "digest": engine.digest[:16],
                "package_version": meta.raw.get("package_version", ""), "cpu_run_ms": round(ms, 1)}
     return Check("model", "OK", f"{shown}: {meta.kind}, {meta.input_height}x{meta.input_width}, {meta.precision}, "
@@ -344,7 +345,7 @@ def check_zenoh(connect: list[str], config_file: Path | None, timeout_s: float) 
 
         try:
             session = zenoh.open(config)
-        except Exception as err:  # zenoh raises its own error type
+        except Exception as err:  # noqa: BLE001 - zenoh raises its own error type
             # zenoh appends the Rust source location ("at /root/.cargo/.../orchestrator.rs:447."): drop it
             result["error"] = re.sub(r"\s+at \S+\.rs:\d+\.?", "", " ".join(str(err).split())).strip()
             return
@@ -590,10 +591,12 @@ def add_parser(sub):
                     "endpoint and the Jetson's power mode and clocks; one line per check (OK, WARN, FAIL with "
                     "the fix, SKIP).",
         epilog="Required checks: onnxruntime, model, camera (unless --no-camera), trt-cache when TensorRT is "
-               "available, gpu on a Jetson, zenoh with --connect, zenoh-tls with a serve config. Exit code: 0 every required check passed, "
+               "available, gpu on a Jetson, zenoh with --connect, zenoh-tls with a serve config. Exit code: 0 every "
+               "required check passed, "
                "1 a required check failed, 2 usage error.",
         formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--model", default=DEFAULT_MODEL, help="the .onnx to load, an embedded model (i3rs, e3rs) or a classical planner name "
+    p.add_argument("--model", default=DEFAULT_MODEL,
+                   help="the .onnx to load, an embedded model (i3rs, e3rs) or a classical planner name "
                                                           "(default: the embedded I3RS)")
     p.add_argument("--trt-cache", default=_default_trt_cache(), metavar="PATH",
                    help="the TensorRT engine cache directory (default: $S2P2_TRT_CACHE or %(default)s)")

@@ -19,7 +19,8 @@ def add_parser(sub):
                                    "torch) and the PPG planner that made the labels on the ground truth, in the "
                                    "layout of the paper's Table II.")
     p.add_argument("--model", required=True,
-                   help="a run folder (its best.pt), a checkpoint .pt, an exported .onnx, an embedded model (i3rs, e3rs), "
+                   help="a run folder (its best.pt), a checkpoint .pt, an exported .onnx, an embedded model (i3rs, "
+                        "e3rs), "
                         "or astar/jps/prm/rrtstar")
     p.add_argument("--dataset", required=True, help="a folder written by s2p2-edge ppg")
     p.add_argument("--split", default="test", choices=["train", "val", "test", "all"])

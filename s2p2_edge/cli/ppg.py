@@ -128,7 +128,7 @@ def run(args) -> int:
 
         def collect(results):
             nonlocal ok, planned, failed
-            for index, n_ok, n, timings, error in results:
+            for _index, n_ok, n, timings, error in results:
                 if error:
                     failed += 1
                 ok, planned = ok + n_ok, planned + n

@@ -135,7 +135,8 @@ def add_parser(sub):
     r.add_argument("--map", type=Path, help="the world map for the global planner: ROS map_server YAML (+ PGM/PNG), "
                                             "or a PNG/PGM with --map-resolution (without: straight-line routes)")
     r.add_argument("--map-resolution", type=float, help="metres per pixel of a bare PNG/PGM map")
-    r.add_argument("--map-origin", default="0,0", help="world x,y of a bare map's bottom-left pixel (default: %(default)s)")
+    r.add_argument("--map-origin", default="0,0",
+                   help="world x,y of a bare map's bottom-left pixel (default: %(default)s)")
     r.add_argument("--global-planner", choices=["prm", "astar", "jps"], default="prm",
                    help="global planner on the map (default: %(default)s, as the paper)")
     r.add_argument("--range", type=bounded_float(*BOUNDS["range_m"]), default=10.0, dest="range_m",
@@ -151,7 +152,8 @@ def add_parser(sub):
     p.add_argument("--mount", metavar="HEIGHT,PITCH[,ROLL]",
                    help="the camera's mounting: height above the ground in metres, pitch down and roll in degrees "
                         "(default: the source's own, else fitted to the ground in every frame)")
-    p.add_argument("--encoding", choices=CODECS.names(), default="s2p2-json", help="path encoding (default: %(default)s)")
+    p.add_argument("--encoding", choices=CODECS.names(), default="s2p2-json",
+                   help="path encoding (default: %(default)s)")
     p.add_argument("--fallback", default="astar", help="when a learned path fails the safety check: a PPG planner "
                                                        "or 'blocked' (default: %(default)s)")
     add_seg_model_argument(p)

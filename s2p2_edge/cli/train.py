@@ -33,7 +33,8 @@ def add_parser(sub):
                    help="cosine (default: down to 1/20 of --lr by the last epoch; it spans --epochs, so resume with "
                         "the same --epochs) or constant")
     p.add_argument("--init", metavar="CHECKPOINT",
-                   help="fine-tune: start from these weights (i3rs or e3rs: the shipped checkpoints, a .pt or a run folder); the network's "
+                   help="fine-tune: start from these weights (i3rs or e3rs: the shipped checkpoints, a .pt or a run "
+                        "folder); the network's "
                         "shape (depth, width, modality, head) comes from the checkpoint")
     p.add_argument("--grad-clip", type=float, help="clip the gradients' total L2 norm to this")
     p.add_argument("--detour-weight", type=float, default=1.0,
@@ -135,7 +136,8 @@ def run(args) -> int:
                                 lambda_ic=args.lambda_ic, clearance_margin_m=args.clearance_margin,
                                 val_samples=args.val_samples, max_steps_per_epoch=args.max_steps_per_epoch,
                                 device=args.device, threads=args.threads, optimizer=args.optimizer,
-                                weight_decay=args.weight_decay, warmup_steps=args.warmup_steps, grad_clip=args.grad_clip,
+                                weight_decay=args.weight_decay, warmup_steps=args.warmup_steps,
+                                grad_clip=args.grad_clip,
                                 detour_weight=args.detour_weight, detour_threshold_m=args.detour_threshold,
                                 lr_schedule=args.lr_schedule, init=str(args.init) if args.init else None)
     except ValueError as err:
@@ -143,7 +145,7 @@ def run(args) -> int:
     if os.environ.get("RANK", "0") == "0":
         print(ds.format_mix(ds.path_mix(Path(args.dataset), "train", threshold_m=args.detour_threshold)))
     try:
-        train.train(cfg, resume=args.resume)
+        train.train(cfg, resume=args.resume, report=lambda line: print(line, flush=True))
     except ValueError as err:
         raise UsageError(str(err)) from None
     return 0

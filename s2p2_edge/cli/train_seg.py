@@ -32,7 +32,8 @@ def add_parser(sub):
     p.add_argument("--epochs", type=positive_int, default=10)
     p.add_argument("--batch-size", type=positive_int, default=12)
     p.add_argument("--lr", type=float, default=2e-3, help="AdamW learning rate, cosine to 1/20 (default: %(default)s)")
-    p.add_argument("--init", metavar="CHECKPOINT", help="fine-tune from these weights ('segnet': the shipped checkpoint, or a .pt)")
+    p.add_argument("--init", metavar="CHECKPOINT",
+                   help="fine-tune from these weights ('segnet': the shipped checkpoint, or a .pt)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=positive_int, help="CPU threads for torch")
     return p
@@ -60,7 +61,7 @@ def run(args) -> int:
                                 labels=args.labels, epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
                                 seed=args.seed, init=str(args.init) if args.init else None, model=model)
     try:
-        best = segnet.train(cfg, args.out, threads=args.threads)
+        best = segnet.train(cfg, args.out, threads=args.threads, report=lambda line: print(line, flush=True))
     except ValueError as err:
         raise UsageError(str(err)) from None
     keys = ("epoch", "obstacle_recall_fused", "obstacle_recall_depth", "missed_recall", "missed_recall_blind",

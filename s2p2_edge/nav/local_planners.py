@@ -13,9 +13,9 @@
 * ``apf``, ``dwa``: the classical local planners on the perceived costmap (only its OCCUPIED cells
   count as obstacles for them, see :mod:`.apf`, :mod:`.dwa`).
 
-``guarded=True`` (or the name with ``+guard``, e.g. ``i3rs+guard``) runs the planner as serve does (:class:`~s2p2_edge.safety.GuardedPlanner`: the
-safety check on the frame's own costmap and the A* fallback); by default the planner runs alone, so
-a comparison measures the planner and not the safety net.
+``guarded=True`` (or the name with ``+guard``, e.g. ``i3rs+guard``) runs the planner as serve does
+(:class:`~s2p2_edge.safety.GuardedPlanner`: the safety check on the frame's own costmap and the A* fallback);
+by default the planner runs alone, so a comparison measures the planner and not the safety net.
 
 Every plan returns a :class:`~.local.LocalPlan` whose path starts at the robot, (0, 0), in the
 projected body frame (metres).

@@ -392,7 +392,9 @@ def summarise(results: list[EpisodeResult]) -> dict:
     """SR, collision rate, and the means over successful episodes (time, length, TC)."""
     n = len(results)
     ok = [r for r in results if r.success]
-    mean = (lambda key: float(np.mean([getattr(r, key) for r in ok])) if ok else float("nan"))
+    def mean(key: str) -> float:
+        return float(np.mean([getattr(r, key) for r in ok])) if ok else float("nan")
+
     return {"episodes": n, "sr": len(ok) / n if n else float("nan"),
             "collision_rate": sum(r.outcome == "collision" for r in results) / n if n else float("nan"),
             "timeouts": sum(r.outcome in ("timeout", "stuck") for r in results),

@@ -92,7 +92,8 @@ def write_frame(root: Path, index: int, result: FrameResult) -> None:
     os.replace(tmp, frame_path(root, index).with_suffix(".json"))
     extra = {} if result.truth is None else {"truth_cells": result.truth.cells}
     _atomic_savez(frame_path(root, index), image=f.image, depth=depth_to_raw(f.depth, 0.001), label=result.label,
-                  cells=result.build.costmap.cells, reference_cells=result.reference.cells, drivable_counts=result.build.drivable_counts,
+                  cells=result.build.costmap.cells, reference_cells=result.reference.cells,
+                  drivable_counts=result.build.drivable_counts,
                   obstacle_counts=result.build.obstacle_counts, free_raw=result.build.free_raw,
                   occupied_raw=result.build.occupied_raw,
                   intrinsics=json.dumps(f.intrinsics.to_dict()), extrinsics=json.dumps(result.extrinsics.to_dict()),
@@ -136,7 +137,8 @@ def read_frame(root: Path, index: int) -> StoredFrame:
         grid = GridSpec(**json.loads(str(z["grid"])))
         return StoredFrame(
             index=index, image=z["image"], depth=z["depth"].astype(np.float32) * np.float32(0.001), label=z["label"],
-            costmap=Costmap(grid, z["cells"]), reference=Costmap(grid, z["reference_cells"]), truth=Costmap(grid, z["truth_cells"]) if "truth_cells" in z else None,
+            costmap=Costmap(grid, z["cells"]), reference=Costmap(grid, z["reference_cells"]),
+            truth=Costmap(grid, z["truth_cells"]) if "truth_cells" in z else None,
             drivable_counts=z["drivable_counts"], obstacle_counts=z["obstacle_counts"],
             free_raw=z["free_raw"], occupied_raw=z["occupied_raw"],
             intrinsics=Intrinsics.from_dict(json.loads(str(z["intrinsics"]))),

@@ -179,7 +179,6 @@ def run_ppg(frame: Frame, config: PPGConfig, truth_occupancy: np.ndarray | None 
     label, seg_depth = segment(frame, config.segmentation, extrinsics, name)
     t1 = time.perf_counter()
     build = build_costmap(frame, label, extrinsics, config.costmap, depth=seg_depth)
-    t2 = time.perf_counter()
     perceived_from_truth = config.segmentation.origin == "label" and config.segmentation.noise == 0
     # the paper's ground-truth costmap: Algorithm 1 on the ground-truth labels
     reference = build.costmap if perceived_from_truth or frame.label is None else \
@@ -225,7 +224,8 @@ def run_ppg(frame: Frame, config: PPGConfig, truth_occupancy: np.ndarray | None 
                               path_label=path_label, goal_label=goal_label, plan_time_s=t_plan - t,
                               path=result.path, planner=result.planner if result.ok else ""))
     timings = {"segmentation": t1 - t0, **build.timings, "planning": plan_time, "labels": label_time}
-    return FrameResult(frame=frame, label=label, extrinsics=extrinsics, build=build, truth=truth, reference=reference, samples=samples,
+    return FrameResult(frame=frame, label=label, extrinsics=extrinsics, build=build, truth=truth, reference=reference,
+                       samples=samples,
                        timings=timings)
 
 

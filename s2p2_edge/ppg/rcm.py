@@ -31,7 +31,8 @@ class RCMConfig:
     robot_radius_m: float = 0.5
 
 
-def occupancy_probability(obstacle_counts: np.ndarray, resolution: float, config: RCMConfig = RCMConfig()) -> np.ndarray:
+def occupancy_probability(obstacle_counts: np.ndarray, resolution: float,
+                          config: RCMConfig = RCMConfig()) -> np.ndarray:
     """Per-cell probability that an obstacle occupies it, position uncertainty included."""
     p = 1.0 - np.exp(-obstacle_counts.astype(np.float64) / config.points_for_certainty)
     sigma = config.position_sigma_m / resolution

@@ -19,7 +19,8 @@ from typing import Iterator
 
 from ..errors import UsageError
 from ..frame import Frame
-from .base import END_OF_STREAM, EndOfStream, FrameSource, SourceError, SourceInfo, SourceNotOpenError, SourceUnavailable
+from .base import (END_OF_STREAM, EndOfStream, FrameSource, SourceError, SourceInfo, SourceNotOpenError,
+                   SourceUnavailable)
 from .registry import (Backend, SourceOptions, SourceSpec, backends, camera_help, get_backend, register_backend,
                        unregister_backend)
 from . import builtin  # noqa: F401,E402 - registers realsense, file, dir and synthetic

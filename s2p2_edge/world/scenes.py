@@ -400,7 +400,8 @@ def plaza(rng: np.random.Generator) -> World:
     inner = FloorRegion(0.0, 0.0, sx - 1.0, sy - 1.0, True)
     for _ in range(int(rng.integers(1, 5))):  # grass patches, some with a tree
         gl, gw = float(rng.uniform(2.0, 6.0)), float(rng.uniform(1.5, 4.0))
-        gx, gy = float(rng.uniform(-sx / 2 + gl / 2 + 1, sx / 2 - gl / 2 - 1)), float(rng.uniform(-sy / 2 + gw / 2 + 1, sy / 2 - gw / 2 - 1))
+        gx = float(rng.uniform(-sx / 2 + gl / 2 + 1, sx / 2 - gl / 2 - 1))
+        gy = float(rng.uniform(-sy / 2 + gw / 2 + 1, sy / 2 - gw / 2 - 1))
         b.regions.append(FloorRegion(gx, gy, gl, gw, False, "grass", GRASS, 0.3))
         if rng.random() < 0.7:
             b.add(_tree(b, gx, gy))
@@ -413,11 +414,13 @@ def plaza(rng: np.random.Generator) -> World:
         h, r = float(rng.uniform(0.8, 1.0)), float(rng.uniform(0.06, 0.12))
         bcol = b.pick([(0.2, 0.2, 0.2), (0.15, 0.6, 0.75), (0.55, 0.55, 0.55)])
         for k in range(int(rng.integers(3, 8))):
-            b.try_add(Cylinder(x + k * step * math.cos(ang), y + k * step * math.sin(ang), r, h, bcol, "post"), 0.9, inner)
+            b.try_add(Cylinder(x + k * step * math.cos(ang), y + k * step * math.sin(ang), r, h, bcol, "post"), 0.9,
+                      inner)
     b.scatter(lambda x, y: Cylinder(x, y, 0.07, float(rng.uniform(4.0, 5.5)), (0.3, 0.3, 0.3), "post"),
               int(rng.integers(3, 7)), 1.0, inner)
     b.scatter(lambda x, y: Box(x, y, float(rng.uniform(1.4, 2.0)), 0.5, 0.45, float(rng.uniform(-math.pi, math.pi)),
-                               b.pick([(0.2, 0.35, 0.5), (0.3, 0.3, 0.3)]), "furniture"), int(rng.integers(1, 5)), 1.0, inner)
+                               b.pick([(0.2, 0.35, 0.5), (0.3, 0.3, 0.3)]), "furniture"),
+              int(rng.integers(1, 5)), 1.0, inner)
     b.scatter(lambda x, y: Box(x, y, float(rng.uniform(0.8, 2.0)), float(rng.uniform(0.6, 1.2)),
                                float(rng.uniform(0.4, 0.8)), float(rng.choice([0.0, math.pi / 2])),
                                (0.55, 0.58, 0.6), "planter"), int(rng.integers(1, 4)), 1.0, inner)
@@ -469,8 +472,8 @@ def sidewalk(rng: np.random.Generator) -> World:
     while s < length / 2 - 1:
         b.try_add(Cylinder(s, 0.4, 0.08, float(rng.uniform(4.5, 6.0)), (0.3, 0.3, 0.3), "post"), 0.3, wall_gap=0.1)
         s += float(rng.uniform(12.0, 25.0))
-    b.scatter(lambda x, y: Cylinder(x, y, 0.04, 2.5, (0.55, 0.55, 0.55), "post"), int(rng.integers(1, 4)), 1.0, kerb_band,
-              wall_gap=0.1)
+    b.scatter(lambda x, y: Cylinder(x, y, 0.04, 2.5, (0.55, 0.55, 0.55), "post"), int(rng.integers(1, 4)), 1.0,
+              kerb_band, wall_gap=0.1)
     b.scatter(lambda x, y: Cylinder(x, y, float(rng.uniform(0.06, 0.1)), float(rng.uniform(0.8, 1.0)),
                                     (0.2, 0.2, 0.2), "post"), int(rng.integers(0, 5)), 1.0, kerb_band,
               wall_gap=0.1)
@@ -483,8 +486,8 @@ def sidewalk(rng: np.random.Generator) -> World:
         facade_band = FloorRegion(0.0, w - 0.35, length - 1.0, 0.6, True)
         b.scatter(lambda x, y: Box(x, w - 0.3, float(rng.uniform(1.2, 1.8)), 0.5, 0.45, 0.0, (0.25, 0.35, 0.45),
                                    "furniture"), int(rng.integers(0, 3)), 1.0, facade_band, wall_gap=0.0)
-        b.scatter(lambda x, y: Cylinder(x, y, 0.25, 0.9, (0.2, 0.4, 0.2), "bin"), int(rng.integers(0, 3)), 1.0, facade_band,
-                  wall_gap=0.0)
+        b.scatter(lambda x, y: Cylinder(x, y, 0.25, 0.9, (0.2, 0.4, 0.2), "bin"), int(rng.integers(0, 3)), 1.0,
+                  facade_band, wall_gap=0.0)
     inner = FloorRegion(0.0, w / 2, length - 1.0, w - 0.2, True)
     b.scatter(b.anomaly, int(rng.integers(2, 7)), 0.8, inner, drivable_only=True)
     b.scatter(b.person, int(rng.integers(0, 3)), 0.9, inner)

@@ -146,7 +146,8 @@ class Planner:
         grid: GridSpec = costmap.grid
         trav = costmap.traversable
         if not trav.any():
-            return PlanResult(False, reason="no free space", code=Outcome.NO_FREE_SPACE, goal=np.array([gx, gy]), goal_theta=theta)
+            return PlanResult(False, reason="no free space", code=Outcome.NO_FREE_SPACE, goal=np.array([gx, gy]),
+                              goal_theta=theta)
 
         goal_pt = np.array([gx, gy])
         goal_cell = self._cell_of(grid, trav, goal_pt)

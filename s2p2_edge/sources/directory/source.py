@@ -32,7 +32,8 @@ class DirectorySource(FrameSource):
             raise SourceError(f"folder {root} does not exist")
         for sub in ("rgb", "depth_u16"):
             if not (root / sub).is_dir():
-                raise SourceError(f"folder {root} has no {sub}/ (expected rgb/, depth_u16/, optional label/, camera.json)")
+                raise SourceError(f"folder {root} has no {sub}/ (expected rgb/, depth_u16/, optional label/, "
+                                  f"camera.json)")
         camera_file = root / "camera.json"
         if not camera_file.is_file():
             raise SourceError(f"folder {root} has no camera.json with the intrinsics")
@@ -50,7 +51,8 @@ class DirectorySource(FrameSource):
             raise SourceError(f"{root / 'rgb'} holds no images")
         missing = [n for n in self._rgb_files if not (root / "depth_u16" / f"{n}.png").is_file()]
         if missing:
-            raise SourceError(f"{len(missing)} image(s) in {root / 'rgb'} have no depth_u16/NAME.png, e.g. {missing[0]}")
+            raise SourceError(f"{len(missing)} image(s) in {root / 'rgb'} have no depth_u16/NAME.png, e.g. "
+                              f"{missing[0]}")
         self._names = sorted(self._rgb_files)
         self._has_label = (root / "label").is_dir()
         self._index = 0

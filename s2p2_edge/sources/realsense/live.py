@@ -34,7 +34,8 @@ def find_device(rs, serial: str | None):
 
 def select_profiles(rs, device, colour_size: tuple[int, int], depth_size: tuple[int, int], fps: int) -> dict:
     """{'depth': (sensor, profile), 'colour': (sensor, profile)} for z16 depth and bgr8 colour at the modes asked."""
-    wanted = {"depth": (rs.stream.depth, rs.format.z16, depth_size), "colour": (rs.stream.color, rs.format.bgr8, colour_size)}
+    wanted = {"depth": (rs.stream.depth, rs.format.z16, depth_size),
+              "colour": (rs.stream.color, rs.format.bgr8, colour_size)}
     chosen: dict = {}
     modes: dict = {"depth": set(), "colour": set()}
     for sensor in device.query_sensors():
