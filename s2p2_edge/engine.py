@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from .weights import model_file
-from .model_meta import (INPUT_TYPES, INPUTS, OUTPUT_MEANING, OUTPUT_TYPES, ModelError, ModelMeta, expected_shape,
+from .model_meta import (INPUT_TYPES, OUTPUT_TYPES, ModelError, ModelMeta, expected_shape,
                          parse_metadata, shape_mismatch, shape_text)
 
 log = logging.getLogger(__name__)
@@ -146,7 +146,7 @@ class InferenceEngine:
     def _output_problem(self, name: str, shape: str, seen: str = "has") -> str:
         want = expected_shape(self.meta, name)
         return (f"{self.path}: output {name} {seen} shape {shape}, but an {self.meta.kind} model must output "
-                f"(batch, {', '.join(map(str, want[1:]))}): {OUTPUT_MEANING[name]}")
+                f"(batch, {', '.join(map(str, want[1:]))}): {self.meta.spec.output_meaning[name]}")
 
     def _check_output_run(self, names: list[str]) -> None:
         """Run once on blank inputs and check the named outputs' actual shapes (batch 1)."""
@@ -166,7 +166,7 @@ class InferenceEngine:
     def zero_inputs(self) -> dict[str, np.ndarray]:
         """Inputs of the right shapes, for warm-up and bare-inference benchmarks."""
         sizes = {"B": 1, "H": self.meta.input_height, "W": self.meta.input_width}
-        return {name: np.zeros([sizes.get(d, d) for d in INPUTS[self.meta.kind][name]], dtype=np.float32)
+        return {name: np.zeros([sizes.get(d, d) for d in self.meta.spec.inputs[name]], dtype=np.float32)
                 for name in self.meta.inputs}
 
     def warmup(self) -> None:

@@ -141,8 +141,6 @@ def quality_curve(per_sample, columns, bins: int) -> dict:
     return {"text": "\n".join(lines), "data": data}
 
 
-#: The image inputs the image-blind ablation replaces by their dataset mean (the goal inputs stay).
-BLIND_INPUTS = {"e3rs": ("rgb",), "i3rs": ("rgb", "depth")}
 #: At most this many distinct frames (evenly spaced) make the mean images.
 MEAN_FRAMES = 128
 
@@ -156,7 +154,7 @@ def mean_inputs(planner, root: str | Path, split: str, max_frames: int = MEAN_FR
     ``max_frames`` evenly spaced frames of ``split``: {"rgb": (1, 3, H, W)} for E3RS, plus "depth" for I3RS."""
     root = Path(root)
     meta = planner.engine.meta
-    names = [n for n in BLIND_INPUTS[meta.kind] if n in meta.inputs]
+    names = [n for n in meta.spec.image_inputs if n in meta.inputs]
     entries = split_frames(ds.read_manifest(root), split)
     if not entries:
         raise UsageError(f"the {split} split of {root} holds no frames to average for the image-blind ablation")
@@ -216,7 +214,7 @@ def evaluate_planner(planner: PathPlanner, root: str | Path, split: str = "test"
 
     For a learned planner, on the same samples: with ``oracle``, the labelling PPG planner on the ground
     truth (:func:`oracle_on_samples`); with ``ablation``, the image-blind ablation (the model with its
-    image inputs, :data:`BLIND_INPUTS`, replaced by :func:`mean_inputs`): ``blind_sr``, ``blind_tc``,
+    image inputs, its kind's ``image_inputs``, replaced by :func:`mean_inputs`): ``blind_sr``, ``blind_tc``,
     ``blind_samples`` and ``blind_node_diff_m`` (I3RS: mean distance between the model's and the
     ablation's raw nodes, metres) or ``blind_mask_iou`` (E3RS: IoU of the two masks, pooled), and
     ``ablation_s`` (seconds it took, the mean images included). With ``guarded``, the model as serve
@@ -239,7 +237,7 @@ def evaluate_planner(planner: PathPlanner, root: str | Path, split: str = "test"
     is_learned = isinstance(planner, LearnedPlanner)
     ablation = ablation and is_learned
     guard = GuardedPlanner(planner, ClassicalPlanner("astar"), overlap=False) if guarded and is_learned else None
-    blind_cost, node_diff, inter, union = 0.0, 0.0, 0, 0
+    blind_cost, apart, apart_of = 0.0, 0.0, 0.0  # the kind's measure of how far the blind outputs are
     mean = None
     if ablation and total:
         t = time.perf_counter()
@@ -288,12 +286,8 @@ def evaluate_planner(planner: PathPlanner, root: str | Path, split: str = "test"
                         small, feeds = planner.preprocess(frame, goal, plan.extrinsics)
                         out = planner.engine.run(feeds)[0]
                         out_blind = planner.engine.run({**feeds, **mean})[0]
-                        if planner.engine.meta.kind == "e3rs":
-                            a, b = out.argmax(0).astype(bool), out_blind.argmax(0).astype(bool)
-                            inter += int((a & b).sum())
-                            union += int((a | b).sum())
-                        else:
-                            node_diff += float(np.linalg.norm(out - out_blind, axis=-1).mean())
+                        num, den = planner.engine.meta.spec.ablation[1](out, out_blind)
+                        apart, apart_of = apart + num, apart_of + den
                         path = planner.decode(out_blind, small, plan.extrinsics, goal)
                         for tally in (blind, group["blind"]):
                             tally.add(score_path(path.nodes, sample.goal, truth, tolerance_m) if path.ok else None)
@@ -318,10 +312,8 @@ def evaluate_planner(planner: PathPlanner, root: str | Path, split: str = "test"
     if mean is not None:
         result.update({"blind_sr": blind.success_rate, "blind_tc": blind.mean_turning_cost,
                        "blind_samples": blind.total, "ablation_s": blind_cost, "model_s": float(np.sum(latency))})
-        if planner.engine.meta.kind == "e3rs":
-            result["blind_mask_iou"] = inter / union if union else 1.0
-        else:
-            result["blind_node_diff_m"] = node_diff / blind.total if blind.total else float("nan")
+        key, _, empty = planner.engine.meta.spec.ablation
+        result[key] = apart / apart_of if apart_of else empty
     return result
 
 

@@ -5,8 +5,9 @@ Every key is prefixed ``s2p2.`` and stored in the ONNX model's ``metadata_props`
 
 ================  ==========================================================================
 format            this schema's version (``FORMAT``)
-kind              ``e3rs`` or ``i3rs`` (path planners), ``segnet`` (the RGB-D obstacle segmentation)
-inputs / outputs  JSON lists of tensor names, in order (a subset of :data:`INPUTS` / :data:`OUTPUTS`)
+kind              a registered :class:`ModelKind`: ``e3rs`` or ``i3rs`` (path planners), ``segnet`` (the RGB-D
+                  obstacle segmentation)
+inputs / outputs  JSON lists of tensor names, in order (a subset of the kind's, :data:`MODEL_KINDS`)
 input_height/-width  the image size the model was trained at
 channel_order     ``RGB``; rgb_mean / rgb_std JSON lists; depth_scale_m (see ``preprocess``)
 nodes             25: path nodes (I3RS output rows; E3RS paths are resampled to it); planners only
@@ -22,34 +23,105 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass
+from typing import Callable
 
 from . import preprocess
 from .errors import S2P2Error
+from .registry import Registry
 
 FORMAT = "1"
 PREFIX = "s2p2."
-KINDS = ("e3rs", "i3rs", "segnet")
-#: The kinds that plan a path (the others feed a planner).
-PLANNER_KINDS = ("e3rs", "i3rs")
 #: The segmentation network's output classes, in order: its labels mean what the frame labels mean.
 SEG_CLASSES = ("other", "drivable", "obstacle")
-#: Input tensor names and shapes (B is the dynamic batch axis).
-INPUTS = {
-    "e3rs": {"rgb": ("B", 3, "H", "W"), "goal_mask": ("B", 1, "H", "W")},
-    "i3rs": {"rgb": ("B", 3, "H", "W"), "depth": ("B", 1, "H", "W"), "goal": ("B", 3)},
-    "segnet": {"rgb": ("B", 3, "H", "W"), "depth": ("B", 1, "H", "W")},
-}
 #: The path nodes this runtime decodes (``decode.N_POINTS``): I3RS outputs this many rows, E3RS paths are
 #: resampled to it.
 NODES = 25
-#: Output tensor names and shapes: E3RS gives two-class (not path / path) logits at the input
-#: resolution, whose argmax is the path mask; I3RS gives NODES (x, y) nodes in metres.
-OUTPUTS = {"e3rs": {"path_logits": ("B", 2, "H", "W")}, "i3rs": {"path_nodes": ("B", NODES, 2)},
-           "segnet": {"seg_logits": ("B", len(SEG_CLASSES), "H", "W")}}
-#: What each output means, for messages.
-OUTPUT_MEANING = {"path_logits": "two-class path logits at the input resolution",
-                  "path_nodes": f"{NODES} path nodes of (x, y) metres",
-                  "seg_logits": f"{len(SEG_CLASSES)}-class ({', '.join(SEG_CLASSES)}) logits at the input resolution"}
+
+
+@dataclass(frozen=True)
+class ModelKind:
+    """One kind of model, as the runtime knows it: its tensors (names and shapes, B the dynamic batch axis),
+    the metadata it carries besides :data:`REQUIRED`, whether it plans, what the image-blind ablation replaces
+    by the dataset mean, and for a planner how its output becomes a path. A new kind registers one of these
+    (:data:`MODEL_KINDS`) and its training-side counterpart (``s2p2_edge_train.kinds``).
+
+    ``decode(output, small, mount, goal) -> DecodedPath``: one sample's output (without the batch axis) on
+    the frame resized to the model's input (``small``); ``depth_checked``: the decoded nodes are checked against
+    the frame's depth (they are not derived from it); ``ablation``: (the result key, ``(output, blind_output) ->
+    (numerator, denominator)`` summed over samples, the value when the denominator stays 0) saying how far the
+    image-blind output is from the real one.
+    """
+
+    name: str
+    inputs: dict
+    outputs: dict
+    output_meaning: dict
+    plans: bool
+    extra_metadata: tuple[str, ...] = ()
+    image_inputs: tuple[str, ...] = ()
+    decode: Callable | None = None
+    depth_checked: bool = False
+    ablation: tuple[str, Callable, float] | None = None
+
+
+def _mask_overlap(out, blind):
+    a, b = out.argmax(0).astype(bool), blind.argmax(0).astype(bool)
+    return float((a & b).sum()), float((a | b).sum())
+
+
+def _node_distance(out, blind):
+    import numpy as np
+
+    return float(np.linalg.norm(out - blind, axis=-1).mean()), 1.0
+
+
+def _decode_mask(output, small, mount, goal):
+    from .decode import mask_to_path
+
+    return mask_to_path(output.argmax(0).astype(bool), small.depth, small.intrinsics, mount, goal)
+
+
+def _decode_nodes(output, small, mount, goal):
+    from .decode import nodes_to_path
+
+    return nodes_to_path(output)
+
+
+#: The kinds of model this runtime loads, by name (the ``s2p2.kind`` metadata).
+MODEL_KINDS: Registry[ModelKind] = Registry("model kind", ModelKind, lambda k: k.name)
+MODEL_KINDS.register(ModelKind(
+    "e3rs", inputs={"rgb": ("B", 3, "H", "W"), "goal_mask": ("B", 1, "H", "W")},
+    outputs={"path_logits": ("B", 2, "H", "W")},
+    # two-class (not path / path) logits at the input resolution, whose argmax is the path mask
+    output_meaning={"path_logits": "two-class path logits at the input resolution"},
+    plans=True, extra_metadata=("nodes",), image_inputs=("rgb",), decode=_decode_mask,
+    ablation=("blind_mask_iou", _mask_overlap, 1.0)))
+MODEL_KINDS.register(ModelKind(
+    "i3rs", inputs={"rgb": ("B", 3, "H", "W"), "depth": ("B", 1, "H", "W"), "goal": ("B", 3)},
+    outputs={"path_nodes": ("B", NODES, 2)}, output_meaning={"path_nodes": f"{NODES} path nodes of (x, y) metres"},
+    plans=True, extra_metadata=("nodes",), image_inputs=("rgb", "depth"), decode=_decode_nodes, depth_checked=True,
+    ablation=("blind_node_diff_m", _node_distance, float("nan"))))
+MODEL_KINDS.register(ModelKind(
+    "segnet", inputs={"rgb": ("B", 3, "H", "W"), "depth": ("B", 1, "H", "W")},
+    outputs={"seg_logits": ("B", len(SEG_CLASSES), "H", "W")},
+    output_meaning={"seg_logits": f"{len(SEG_CLASSES)}-class ({', '.join(SEG_CLASSES)}) logits at the input "
+                                  "resolution"},
+    plans=False, extra_metadata=("classes",)))
+
+
+def model_kind(name: str) -> ModelKind:
+    """The registered kind ``name``; a ModelError for one this runtime does not know."""
+    kind = MODEL_KINDS.get(name)
+    if kind is None:
+        raise ModelError(f"unknown model kind '{name}'; this runtime knows {', '.join(MODEL_KINDS.names())}")
+    return kind
+
+
+def planner_kinds() -> tuple[str, ...]:
+    """The kinds that plan a path (the others, such as segnet, feed a planner)."""
+    return tuple(k.name for k in MODEL_KINDS.entries() if k.plans)
+
+
 #: Element types: the runtime feeds float32 inputs and decodes any floating-point output.
 INPUT_TYPES = ("tensor(float)",)
 OUTPUT_TYPES = ("tensor(float)", "tensor(float16)", "tensor(double)")
@@ -58,8 +130,6 @@ FRAMES = ("path_nodes: metres in the projected body frame (x forward, y left, or
 PRECISIONS = ("fp32", "fp16", "int8")
 REQUIRED = ("format", "kind", "inputs", "outputs", "input_height", "input_width", "channel_order", "rgb_mean",
             "rgb_std", "depth_scale_m", "precision")
-#: What each kind needs besides.
-KIND_REQUIRED = {"e3rs": ("nodes",), "i3rs": ("nodes",), "segnet": ("classes",)}
 
 
 class ModelError(S2P2Error):
@@ -78,9 +148,14 @@ class ModelMeta:
     raw: dict
 
     @property
+    def spec(self) -> ModelKind:
+        """Its kind's :class:`ModelKind`."""
+        return model_kind(self.kind)
+
+    @property
     def plans(self) -> bool:
         """Whether the model is a path planner (E3RS, I3RS), not a segmentation."""
-        return self.kind in PLANNER_KINDS
+        return self.spec.plans
 
     @property
     def output(self) -> str:
@@ -100,10 +175,8 @@ def build_metadata(kind: str, inputs: list[str], outputs: list[str], input_heigh
         "model_config": json.dumps(model_config or {}, sort_keys=True), "config_hash": config_hash,
         "package_version": package_version, "git_commit": git_commit,
     }
-    if kind in PLANNER_KINDS:
-        values["nodes"] = str(nodes)
-    else:
-        values["classes"] = json.dumps(list(SEG_CLASSES))
+    extra = {"nodes": str(nodes), "classes": json.dumps(list(SEG_CLASSES))}
+    values.update({key: extra[key] for key in model_kind(kind).extra_metadata})
     return {PREFIX + k: v for k, v in values.items()}
 
 
@@ -118,25 +191,26 @@ def parse_metadata(props: dict[str, str], source: str = "model") -> ModelMeta:
     if values["format"] != FORMAT:
         raise ModelError(f"{source} has metadata format {values['format']}; this runtime reads format {FORMAT}")
     kind = values["kind"]
-    if kind not in KINDS:
+    spec = MODEL_KINDS.get(kind)
+    if spec is None:
         raise ModelError(f"{source} is of unknown kind '{kind}'")
-    missing = [k for k in KIND_REQUIRED[kind] if k not in values]
+    missing = [k for k in spec.extra_metadata if k not in values]
     if missing:
         raise ModelError(f"{source} lacks the metadata {', '.join(PREFIX + k for k in missing)}")
     try:
         inputs, outputs = tuple(json.loads(values["inputs"])), tuple(json.loads(values["outputs"]))
         height, width = int(values["input_height"]), int(values["input_width"])
-        nodes = int(values["nodes"]) if kind in PLANNER_KINDS else 0
-        classes = json.loads(values["classes"]) if kind not in PLANNER_KINDS else None
+        nodes = int(values["nodes"]) if "nodes" in spec.extra_metadata else 0
+        classes = json.loads(values["classes"]) if "classes" in spec.extra_metadata else None
         mean, std = json.loads(values["rgb_mean"]), json.loads(values["rgb_std"])
         depth_scale = float(values["depth_scale_m"])
     except (ValueError, TypeError) as err:
         raise ModelError(f"{source} has malformed metadata: {err}") from None
-    unknown = [n for n in inputs if n not in INPUTS[kind]]
+    unknown = [n for n in inputs if n not in spec.inputs]
     if unknown or not inputs:
-        raise ModelError(f"{source}: inputs {list(inputs)} are not those of an {kind} model ({list(INPUTS[kind])})")
-    if list(outputs) != list(OUTPUTS[kind]):
-        raise ModelError(f"{source}: outputs {list(outputs)}, expected {list(OUTPUTS[kind])}")
+        raise ModelError(f"{source}: inputs {list(inputs)} are not those of an {kind} model ({list(spec.inputs)})")
+    if list(outputs) != list(spec.outputs):
+        raise ModelError(f"{source}: outputs {list(outputs)}, expected {list(spec.outputs)}")
     if values["channel_order"] != preprocess.CHANNEL_ORDER or \
             [round(x, 6) for x in mean] != [round(x, 6) for x in preprocess.RGB_MEAN] or \
             [round(x, 6) for x in std] != [round(x, 6) for x in preprocess.RGB_STD] or \
@@ -145,9 +219,9 @@ def parse_metadata(props: dict[str, str], source: str = "model") -> ModelMeta:
                          "scale) than this runtime applies")
     if height % 32 or width % 32 or height <= 0 or width <= 0:
         raise ModelError(f"{source} has input size {height}x{width}, not multiples of 32")
-    if kind in PLANNER_KINDS and nodes != NODES:
+    if "nodes" in spec.extra_metadata and nodes != NODES:
         raise ModelError(f"{source} has {nodes} path nodes; this runtime decodes {NODES}")
-    if kind not in PLANNER_KINDS and classes != list(SEG_CLASSES):
+    if "classes" in spec.extra_metadata and classes != list(SEG_CLASSES):
         raise ModelError(f"{source} segments into {classes}; this runtime reads {list(SEG_CLASSES)}")
     if values["precision"] not in PRECISIONS:
         raise ModelError(f"{source} has unknown precision '{values['precision']}'")
@@ -160,7 +234,8 @@ def parse_metadata(props: dict[str, str], source: str = "model") -> ModelMeta:
 
 def expected_shape(meta: ModelMeta, name: str) -> tuple:
     """The shape input or output ``name`` must have for ``meta``'s kind and input size ('B': the batch axis)."""
-    table = INPUTS[meta.kind] if name in INPUTS[meta.kind] else OUTPUTS[meta.kind]
+    spec = meta.spec
+    table = spec.inputs if name in spec.inputs else spec.outputs
     sizes = {"H": meta.input_height, "W": meta.input_width}
     return tuple(sizes.get(d, d) for d in table[name])
 

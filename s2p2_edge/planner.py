@@ -18,7 +18,7 @@ from typing import Callable
 
 import numpy as np
 
-from .decode import DecodedPath, mask_to_path, nodes_to_path
+from .decode import DecodedPath, nodes_to_path
 from .engine import EngineConfig, InferenceEngine
 from .frame import Frame
 from .geometry import Extrinsics, GeometryError, Pose2D, project_body_points
@@ -170,10 +170,11 @@ class LearnedPlanner(PathPlanner):
         return path
 
     def decode(self, output: np.ndarray, small: Frame, mount: Extrinsics, goal: Pose2D) -> DecodedPath:
-        """One sample's network output (logits or nodes) -> 25 checked points (``small``: the resized frame)."""
-        if self.engine.meta.kind == "e3rs":
-            return mask_to_path(output.argmax(0).astype(bool), small.depth, small.intrinsics, mount, goal)
-        return self._check_against_depth(nodes_to_path(output), small, mount)
+        """One sample's network output -> 25 checked points (``small``: the resized frame), as the model's kind
+        decodes it (:class:`~s2p2_edge.model_meta.ModelKind`)."""
+        spec = self.engine.meta.spec
+        path = spec.decode(output, small, mount, goal)
+        return self._check_against_depth(path, small, mount) if spec.depth_checked else path
 
     def _check_against_depth(self, path: DecodedPath, small: Frame, mount: Extrinsics) -> DecodedPath:
         """I3RS nodes sit on the ground plane; where the camera sees a surface clearly nearer than the

@@ -6,12 +6,9 @@ from dataclasses import asdict, dataclass, fields
 
 from torch import nn
 
-from .e3rs import E3RS
-from .i3rs import HEADS, MODALITIES, VISUAL_POOLS, I3RS
+from .i3rs import HEADS, MODALITIES, VISUAL_POOLS
 from .resnet import RESNET_LAYOUTS
 from .rtfnet import check_image_size
-
-KINDS = ("e3rs", "i3rs")
 
 
 @dataclass(frozen=True)
@@ -60,8 +57,9 @@ class ModelConfig:
     modes: int = 1
 
     def __post_init__(self) -> None:
-        if self.kind not in KINDS:
-            raise ValueError(f"kind must be one of {KINDS}, got {self.kind!r}")
+        from .kinds import train_kind
+
+        train_kind(self.kind)  # a ValueError naming the kinds there are
         if isinstance(self.depth, bool) or self.depth not in RESNET_LAYOUTS:
             raise ValueError(f"depth must be one of {sorted(RESNET_LAYOUTS)}, got {self.depth!r}")
         if isinstance(self.width, bool) or not isinstance(self.width, (int, float)) or not self.width > 0:
@@ -110,10 +108,7 @@ class ModelConfig:
 
 
 def build_model(config: ModelConfig) -> nn.Module:
-    """A freshly initialised (no pretrained weights) E3RS or I3RS for ``config``."""
-    if config.kind == "e3rs":
-        return E3RS(depth=config.depth, width=config.width)
-    return I3RS(depth=config.depth, width=config.width, modality=config.modality, head=config.head,
-                hidden=config.hidden, coord_dim=config.coord_dim, nodes=config.nodes, visual_relu=config.visual_relu,
-                coord_relu=config.coord_relu, visual_pool=config.visual_pool,
-                image_size=(config.input_height, config.input_width), modes=config.modes)
+    """A freshly initialised (no pretrained weights) model of ``config.kind`` (s2p2_edge_train.kinds)."""
+    from .kinds import train_kind
+
+    return train_kind(config.kind).build(config)

@@ -29,6 +29,8 @@ from collections import OrderedDict
 import torch
 from torch import nn
 
+from s2p2_edge.model_meta import model_kind
+
 #: A block with more than this fraction of its units dead is reported dead (issue 13's bound).
 DEAD_FRACTION_WARN = 0.5
 #: I3RS is called image-blind when its nodes move less than this (metres, mean over nodes and
@@ -37,8 +39,6 @@ BLIND_NODE_DIFF_M = 0.05
 #: E3RS is called image-blind when its mask with the mean RGB overlaps the real one by at least this IoU.
 BLIND_MASK_IOU = 0.95
 
-#: The image inputs of each kind, replaced in the image-blind ablation.
-IMAGE_INPUTS = {"e3rs": ("rgb",), "i3rs": ("rgb", "depth")}
 
 
 def _stream_blocks(prefix: str, encoder) -> list[tuple[str, nn.Module]]:
@@ -167,7 +167,7 @@ def mean_images(dataset, kind: str, max_frames: int = 128) -> dict[str, torch.Te
     Returns {"rgb": (3, H, W)} for E3RS, plus "depth": (1, H, W) for I3RS, in the network's
     (normalised) input units.
     """
-    names = IMAGE_INPUTS[kind]
+    names = model_kind(kind).image_inputs
     frames = list(OrderedDict.fromkeys(index for index, _ in dataset.items))
     if not frames:
         raise ValueError("no frames to average for the image-blind ablation")
@@ -200,17 +200,15 @@ def verdict(kind: str, dead: dict[str, float], val: dict, visual_blocks: list[st
     if dead_visual:
         worst = ", ".join(f"{n} {100 * f:.0f}%" for n, f in dead_visual.items())
         warnings.append(f"visual features dead: {worst} of units are zero on every validation sample")
+    from .kinds import train_kind
+
     blind = False
-    if kind == "i3rs" and "blind_node_diff_m" in val:
-        blind = val["blind_node_diff_m"] < BLIND_NODE_DIFF_M
+    key = model_kind(kind).ablation[0]
+    if key in val:
+        said = train_kind(kind).blind(val[key])
+        blind = said is not None
         if blind:
-            warnings.append(f"image-blind: replacing RGB and depth by the dataset mean moves the nodes by only "
-                            f"{val['blind_node_diff_m']:.3f} m (< {BLIND_NODE_DIFF_M} m)")
-    elif kind == "e3rs" and "blind_mask_iou" in val:
-        blind = val["blind_mask_iou"] >= BLIND_MASK_IOU
-        if blind:
-            warnings.append(f"image-blind: the mask with the mean RGB overlaps the real one at IoU "
-                            f"{val['blind_mask_iou']:.2f} (>= {BLIND_MASK_IOU})")
+            warnings.append(said)
     other = {n: f for n, f in dead.items() if n not in visual_blocks and f > DEAD_FRACTION_WARN}
     if other:
         warnings.append("blocks with most units dead: " + ", ".join(f"{n} {100 * f:.0f}%" for n, f in other.items()))

@@ -16,13 +16,12 @@ from s2p2_edge.progress import Progress
 
 from .data import PPGDataset
 from .diagnostics import ActivationProbe, activation_blocks, blind_batch
+from .kinds import train_kind
 
 
 def forward(model, kind: str, batch: dict):
     """The model's raw output for a batch: E3RS logits (B, 2, H, W) or I3RS nodes (B, 25, 2)."""
-    if kind == "e3rs":
-        return model(batch["rgb"], batch["goal_mask"])
-    return model(batch["rgb"], batch["depth"], batch["goal"])
+    return train_kind(kind).forward(model, batch)
 
 
 class _Frames:

@@ -50,6 +50,7 @@ from s2p2_edge import __version__, model_meta, preprocess
 from s2p2_edge.errors import S2P2Error, UsageError
 
 from . import quantize
+from .kinds import train_kind
 
 DEFAULT_OPSET = 17
 #: Opsets accepted: per-channel QDQ needs 13; 20 is the TorchScript exporter's newest.
@@ -87,13 +88,8 @@ class ExportResult:
 
 
 def graph_inputs(config: ModelConfig) -> list[str]:
-    """The graph's input names for ``config``, in ``model_meta.INPUTS`` order."""
-    names = list(model_meta.INPUTS[config.kind])
-    if config.kind == "i3rs" and config.modality == "rgb":
-        names.remove("depth")
-    elif config.kind == "i3rs" and config.modality == "depth":
-        names.remove("rgb")
-    return names
+    """The graph's input names for ``config``, in the order of its kind's inputs (``model_meta.MODEL_KINDS``)."""
+    return train_kind(config.kind).graph_inputs(config)
 
 
 class GraphModule(nn.Module):
@@ -104,10 +100,7 @@ class GraphModule(nn.Module):
         self.model, self.kind, self.input_names = model, kind, tuple(input_names)
 
     def forward(self, *tensors: torch.Tensor) -> torch.Tensor:
-        x = dict(zip(self.input_names, tensors))
-        if self.kind == "e3rs":
-            return self.model(x["rgb"], x["goal_mask"])
-        return self.model(x.get("rgb"), x.get("depth"), x["goal"])
+        return train_kind(self.kind).forward(self.model, dict(zip(self.input_names, tensors)))
 
 
 def torch_output(model: nn.Module, inputs: dict) -> np.ndarray:
@@ -226,7 +219,7 @@ def git_commit(repo: Path = REPO) -> str:
 def metadata_for(cfg: TrainConfig, inputs: Sequence[str], precision: str, commit: str) -> dict[str, str]:
     """The ``s2p2.*`` metadata_props for a model trained with ``cfg``."""
     m = cfg.model
-    return model_meta.build_metadata(m.kind, list(inputs), list(model_meta.OUTPUTS[m.kind]), m.input_height,
+    return model_meta.build_metadata(m.kind, list(inputs), list(model_meta.model_kind(m.kind).outputs), m.input_height,
                                      m.input_width, precision=precision, model_config=m.to_dict(),
                                      config_hash=cfg.digest(), package_version=__version__, git_commit=commit,
                                      nodes=m.nodes)
@@ -280,7 +273,7 @@ def read_metadata(path: str | Path) -> dict[str, str]:
 
 def trace_to_onnx(module: GraphModule, example: dict, path: Path, opset: int = DEFAULT_OPSET) -> None:
     """Trace ``module`` on ``example`` into an fp32 ONNX file (TorchScript exporter, dynamic batch)."""
-    outputs = list(model_meta.OUTPUTS[module.kind])
+    outputs = list(model_meta.model_kind(module.kind).outputs)
     names = list(module.input_names)
     args = tuple(torch.from_numpy(example[n]) for n in names)
     with warnings.catch_warnings():
@@ -425,6 +418,6 @@ def export_checkpoint(source: str | Path, out: str | Path, *, precision: str = "
         write_model(final_path, props, f"S2P2 {m.kind.upper()} exported by s2p2-edge {__version__} from "
                     f"{ckpt.name} (config {cfg.digest()})", out)
     return ExportResult(path=out, kind=m.kind, precision=precision, inputs=inputs,
-                        outputs=tuple(model_meta.OUTPUTS[m.kind]), size_bytes=out.stat().st_size,
+                        outputs=tuple(model_meta.model_kind(m.kind).outputs), size_bytes=out.stat().st_size,
                         max_abs_diff=diff, reference_max_abs=scale, fp32_max_abs_diff=fp32_diff, bound=bound,
                         verified_on=verified_on, metadata=props, qdq_nodes=qdq)

@@ -75,7 +75,7 @@ def export_segnet(source: str | Path, out: str | Path, *, precision: str = "fp32
         f"{cfg.labels} labels from {cfg.source}")
     batches = example_batches(m.input_height, m.input_width)
     names = list(model.input_names)
-    outputs = list(model_meta.OUTPUTS["segnet"])
+    outputs = list(model_meta.model_kind("segnet").outputs)
 
     with tempfile.TemporaryDirectory(prefix="s2p2-export-") as tmp:
         fp32 = Path(tmp) / "fp32.onnx"

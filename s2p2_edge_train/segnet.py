@@ -42,7 +42,7 @@ from torch import nn
 
 from s2p2_edge.frame import LABEL_DRIVABLE, LABEL_OBSTACLE, LABEL_OTHER
 from s2p2_edge.geometry import GeometryError, ground_under_pixels
-from s2p2_edge.model_meta import INPUTS, SEG_CLASSES
+from s2p2_edge.model_meta import SEG_CLASSES, model_kind
 from s2p2_edge.preprocess import DEPTH_SCALE_M
 from s2p2_edge.ppg import learned_segmentation as ls
 from s2p2_edge.ppg.pipeline import frame_extrinsics
@@ -103,7 +103,7 @@ class _Stage(nn.Sequential):
 class SegNet(nn.Module):
     """``forward(rgb (B,3,H,W), depth (B,1,H,W))`` -> logits (B, 3, H, W)."""
 
-    input_names = tuple(INPUTS["segnet"])  # the positional inputs, by their ONNX names
+    input_names = tuple(model_kind("segnet").inputs)  # the positional inputs, by their ONNX names
 
     def __init__(self, config: SegNetConfig = SegNetConfig()) -> None:
         super().__init__()

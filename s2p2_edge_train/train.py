@@ -38,7 +38,7 @@ from .config import ModelConfig, build_model
 from .data import PPGDataset
 from .diagnostics import GradientMeter, gradient_blocks, mean_images, verdict, visual_block_names
 from .evaluate import evaluate, forward
-from .losses import e3rs_loss, i3rs_loss, i3rs_modes_loss
+from .kinds import train_kind
 
 log = logging.getLogger(__name__)
 
@@ -125,18 +125,8 @@ class TrainConfig:
 
 
 def loss_for(kind: str, out, batch: dict, cfg: TrainConfig):
-    """The loss of ``out`` (:func:`training_output`) on ``batch``: (total, terms)."""
-    if kind == "e3rs":
-        return e3rs_loss(out, batch["path_label"], batch["inv_depth"], batch["valid"], lambda_er=cfg.lambda_er)
-    if isinstance(out, tuple):  # every mode and the scores
-        return i3rs_modes_loss(*out, batch["nodes"], batch["inv_depth"], batch["valid"], batch["P"],
-                               lambda_ir=cfg.lambda_ir)
-    clearance = None
-    if cfg.lambda_ic > 0:
-        clearance = {"clearance": batch["clearance"], "grid": batch["grid"], "weight": cfg.lambda_ic,
-                     "margin_m": cfg.clearance_margin_m}
-    return i3rs_loss(out, batch["nodes"], batch["inv_depth"], batch["valid"], batch["P"], lambda_ir=cfg.lambda_ir,
-                     clearance=clearance)
+    """The loss of ``out`` (:func:`training_output`) on ``batch``: (total, terms), as the kind scores it."""
+    return train_kind(kind).loss(out, batch, cfg)
 
 
 def training_output(model, kind: str, batch: dict):

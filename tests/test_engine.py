@@ -24,7 +24,7 @@ from s2p2_edge.sources.synthetic import SyntheticConfig, SyntheticSource  # noqa
 H, W = 64, 96
 
 
-def straight_i3rs(path, height=H, width=W, metadata=True, inputs=("rgb", "depth", "goal")):
+def straight_i3rs(path, height=H, width=W, metadata=True, inputs=("rgb", "depth", "goal"), kind="i3rs"):
     k = (np.arange(1, 26) / 25.0).astype(np.float32)
     weights = np.zeros((3, 50), np.float32)
     weights[0, 0::2] = k  # node_k = k/25 * (x, y)
@@ -47,7 +47,7 @@ def straight_i3rs(path, height=H, width=W, metadata=True, inputs=("rgb", "depth"
          helper.make_tensor("zero", TensorProto.FLOAT, [], [0.0])])
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
     if metadata:
-        props = build_metadata("i3rs", list(inputs), ["path_nodes"], height, width, config_hash="abc123",
+        props = build_metadata(kind, list(inputs), ["path_nodes"], height, width, config_hash="abc123",
                                package_version="test", git_commit="deadbeef")
         helper.set_model_props(model, props)
     onnx.checker.check_model(model)
@@ -315,9 +315,9 @@ def test_e3rs_outputs_and_bad_inputs_are_refused_at_load(tmp_path):
 
 def test_shape_checks_agree_with_the_decoder():
     from s2p2_edge.decode import N_POINTS
-    from s2p2_edge.model_meta import NODES, OUTPUTS, shape_mismatch
+    from s2p2_edge.model_meta import NODES, model_kind, shape_mismatch
 
-    assert NODES == N_POINTS and OUTPUTS["i3rs"]["path_nodes"] == ("B", N_POINTS, 2)
+    assert NODES == N_POINTS and model_kind("i3rs").outputs["path_nodes"] == ("B", N_POINTS, 2)
     assert shape_mismatch(["B", 25, 2], ("B", 25, 2)) == (False, False)
     assert shape_mismatch([None, 25, 2], ("B", 25, 2)) == (False, False)
     assert shape_mismatch(["B", None, 2], ("B", 25, 2)) == (False, True)
@@ -330,3 +330,31 @@ def test_embedded_models_pass_the_shape_checks(name, kind):
     out = engine.run(engine.zero_inputs())
     meta = engine.meta
     assert out.shape == ((1, 2, meta.input_height, meta.input_width) if kind == "e3rs" else (1, 25, 2))
+
+
+def test_a_new_model_kind_is_one_registration_for_the_runtime(tmp_path):
+    """A kind the runtime has never seen (here: nodes straight to the goal, decoded as they come), registered
+    once (model_meta.MODEL_KINDS): its file loads with its metadata and graph checked against the kind's
+    tensors and plans through the kind's decoding; a runtime without the registration refuses it at load."""
+    from s2p2_edge.decode import nodes_to_path
+    from s2p2_edge.model_meta import MODEL_KINDS, ModelKind, model_kind
+
+    spec = ModelKind("straight", inputs=dict(model_kind("i3rs").inputs), outputs={"path_nodes": ("B", 25, 2)},
+                     output_meaning={"path_nodes": "25 nodes to the goal"}, plans=True, extra_metadata=("nodes",),
+                     image_inputs=("rgb", "depth"), decode=lambda out, small, mount, goal: nodes_to_path(out),
+                     ablation=("blind_node_diff_m", lambda a, b: (float(np.abs(a - b).max()), 1.0), float("nan")))
+    MODEL_KINDS.register(spec)
+    path = straight_i3rs(tmp_path / "straight.onnx", kind="straight")  # its exporter writes its metadata
+    MODEL_KINDS.unregister("straight")
+    with pytest.raises(ModelError, match="unknown kind 'straight'"):  # a runtime that does not know it
+        make_path_planner(str(path))
+    MODEL_KINDS.register(spec)
+    try:
+        planner = make_path_planner(str(path), engine=EngineConfig(providers=("cpu",), threads=1))
+        assert planner.engine.meta.spec is spec and planner.name.startswith("straight:")
+        with SyntheticSource(SyntheticConfig(seed=4, width=W, height=H)) as src:
+            frame = src.read()
+        plan = planner.plan(frame, Pose2D(2.5, 0.5, 0.0))
+        assert plan.path.ok and plan.path.nodes[-1] == pytest.approx((2.5, 0.5), abs=1e-5)
+    finally:
+        MODEL_KINDS.unregister("straight")

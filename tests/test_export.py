@@ -113,7 +113,7 @@ def test_export_matches_pytorch(tmp_path, kind, modality, head):
         if kind == "i3rs" else ("rgb", "goal_mask")
     graph = onnx.load(str(out))
     assert tuple(i.name for i in graph.graph.input) == expected == meta.inputs == result.inputs
-    assert meta.kind == kind and meta.outputs == tuple(model_meta.OUTPUTS[kind])
+    assert meta.kind == kind and meta.outputs == tuple(model_meta.model_kind(kind).outputs)
     assert (meta.input_height, meta.input_width, meta.nodes, meta.precision) == (H, W, 25, "fp32")
     sess = onnx_export.session(out, threads=1)
     assert all(i.shape[0] == "B" for i in sess.get_inputs()) and sess.get_outputs()[0].shape[0] == "B"

@@ -13,7 +13,8 @@ torch = pytest.importorskip("torch", reason="the training extra (torch) is not i
 
 from s2p2_edge_train.config import ModelConfig, build_model  # noqa: E402
 from s2p2_edge_train.data import PPGDataset  # noqa: E402
-from s2p2_edge_train.diagnostics import IMAGE_INPUTS, mean_images, verdict, visual_block_names  # noqa: E402
+from s2p2_edge.model_meta import model_kind  # noqa: E402
+from s2p2_edge_train.diagnostics import mean_images, verdict, visual_block_names  # noqa: E402
 from s2p2_edge_train.evaluate import evaluate  # noqa: E402
 from s2p2_edge_train.train import TrainConfig, load_checkpoint, train  # noqa: E402
 
@@ -262,7 +263,7 @@ def test_image_blind_ablation_differs_when_the_model_uses_the_image(tiny_dataset
     train_set = PPGDataset(tiny_dataset, "train")
     val = PPGDataset(tiny_dataset, "val", planned_only=False, max_samples=6)
     mean = mean_images(train_set, kind)
-    assert set(mean) == set(IMAGE_INPUTS[kind]) and mean["rgb"].shape == (3, 64, 96)
+    assert set(mean) == set(model_kind(kind).image_inputs) and mean["rgb"].shape == (3, 64, 96)
     frames = {index for index, _ in train_set.items}
     want = sum(train_set.frame_tensors(i)["rgb"] for i in frames) / len(frames)
     assert torch.allclose(mean["rgb"], want, atol=1e-5)

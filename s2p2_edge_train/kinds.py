@@ -1,0 +1,98 @@
+"""The training side of each model kind: how to build it, call it on a batch and score it with its loss. The
+runtime side (tensors, metadata, decoding, what the image-blind ablation replaces) is
+:class:`s2p2_edge.model_meta.ModelKind`; a new kind registers one of each.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+from torch import nn
+
+from s2p2_edge.model_meta import model_kind
+from s2p2_edge.registry import Registry
+
+from .diagnostics import BLIND_MASK_IOU, BLIND_NODE_DIFF_M
+from .e3rs import E3RS
+from .i3rs import I3RS
+from .losses import e3rs_loss, i3rs_loss, i3rs_modes_loss
+
+
+@dataclass(frozen=True)
+class TrainKind:
+    """``build(model_config) -> nn.Module`` (fresh weights); ``forward(model, batch)``: the raw output the
+    exporter's graph gives (``batch`` maps input names to tensors; an input the configuration leaves out is
+    absent); ``loss(output, batch, train_config) -> (total, terms)``, where ``output`` is ``forward``'s (or, for a
+    model with several modes, what its ``all_modes`` call gives); ``graph_inputs(model_config)``: the names of
+    the exported graph's inputs, in the runtime kind's order; ``blind(value)``: the warning when the image-blind
+    ablation's measure (the runtime kind's ``ablation`` key) says the model ignores its image, else None."""
+
+    name: str
+    build: Callable[..., nn.Module]
+    forward: Callable
+    loss: Callable
+    graph_inputs: Callable[..., list[str]]
+    blind: Callable[[float], str | None]
+
+
+def _build_e3rs(config) -> nn.Module:
+    return E3RS(depth=config.depth, width=config.width)
+
+
+def _build_i3rs(config) -> nn.Module:
+    return I3RS(depth=config.depth, width=config.width, modality=config.modality, head=config.head,
+                hidden=config.hidden, coord_dim=config.coord_dim, nodes=config.nodes, visual_relu=config.visual_relu,
+                coord_relu=config.coord_relu, visual_pool=config.visual_pool,
+                image_size=(config.input_height, config.input_width), modes=config.modes)
+
+
+def _e3rs_loss(out, batch: dict, cfg):
+    return e3rs_loss(out, batch["path_label"], batch["inv_depth"], batch["valid"], lambda_er=cfg.lambda_er)
+
+
+def _i3rs_loss(out, batch: dict, cfg):
+    if isinstance(out, tuple):  # every mode and the scores
+        return i3rs_modes_loss(*out, batch["nodes"], batch["inv_depth"], batch["valid"], batch["P"],
+                               lambda_ir=cfg.lambda_ir)
+    clearance = None
+    if cfg.lambda_ic > 0:
+        clearance = {"clearance": batch["clearance"], "grid": batch["grid"], "weight": cfg.lambda_ic,
+                     "margin_m": cfg.clearance_margin_m}
+    return i3rs_loss(out, batch["nodes"], batch["inv_depth"], batch["valid"], batch["P"], lambda_ir=cfg.lambda_ir,
+                     clearance=clearance)
+
+
+#: The kinds training knows, by name (each also a runtime kind: s2p2_edge.model_meta.MODEL_KINDS).
+TRAIN_KINDS: Registry[TrainKind] = Registry("trainable model kind", TrainKind, lambda k: k.name)
+def _inputs(kind: str, drop: Callable = lambda config: ()) -> Callable[..., list[str]]:
+    def names(config) -> list[str]:
+        return [n for n in model_kind(kind).inputs if n not in drop(config)]
+    return names
+
+
+def _mask_blind(iou: float) -> str | None:
+    if iou >= BLIND_MASK_IOU:
+        return f"image-blind: the mask with the mean RGB overlaps the real one at IoU {iou:.2f} (>= {BLIND_MASK_IOU})"
+    return None
+
+
+def _nodes_blind(moved_m: float) -> str | None:
+    if moved_m < BLIND_NODE_DIFF_M:
+        return (f"image-blind: replacing RGB and depth by the dataset mean moves the nodes by only {moved_m:.3f} m "
+                f"(< {BLIND_NODE_DIFF_M} m)")
+    return None
+
+
+TRAIN_KINDS.register(TrainKind("e3rs", _build_e3rs, lambda model, b: model(b["rgb"], b["goal_mask"]), _e3rs_loss,
+                               _inputs("e3rs"), _mask_blind))
+TRAIN_KINDS.register(TrainKind(
+    "i3rs", _build_i3rs, lambda model, b: model(b.get("rgb"), b.get("depth"), b["goal"]), _i3rs_loss,
+    _inputs("i3rs", lambda config: {"rgb": ("depth",), "depth": ("rgb",)}.get(config.modality, ())), _nodes_blind))
+
+
+def train_kind(name: str) -> TrainKind:
+    kind = TRAIN_KINDS.get(name)
+    if kind is None:
+        raise ValueError(f"kind must be one of {TRAIN_KINDS.names()}, got {name!r}")
+    return kind
