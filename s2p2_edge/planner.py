@@ -96,7 +96,27 @@ class PathPlanner:
         raise NotImplementedError
 
 
-class ClassicalPlanner(PathPlanner):
+class CostmapPlanner(PathPlanner):
+    """A planner on the frame's costmap (Algorithm 1 on the segmentation: the frame's label, else depth);
+    subclasses plan on it (:meth:`plan_costmap`), timed as the inference."""
+
+    costmap_config: CostmapConfig = CostmapConfig()
+
+    def plan_mounted(self, frame, goal, mount, timings=None):
+        timings = {} if timings is None else timings
+        t = time.perf_counter()
+        costmap = frame_costmap(frame, mount, self.costmap_config, self.seg_net).costmap
+        timings["costmap"] = time.perf_counter() - t
+        t = time.perf_counter()
+        path = self.plan_costmap(costmap, goal)
+        timings["inference"] = time.perf_counter() - t
+        return path
+
+    def plan_costmap(self, costmap, goal: Pose2D) -> DecodedPath:
+        raise NotImplementedError
+
+
+class ClassicalPlanner(CostmapPlanner):
     """PPG's pipeline: segmentation (the frame's label, else depth), Algorithm 1, a grid/sampling planner."""
 
     kind = "classical"
@@ -108,14 +128,8 @@ class ClassicalPlanner(PathPlanner):
         self.costmap_config = costmap
         self.planner = make_planner(name, max_start_snap_m=start_snap_m, **options)
 
-    def plan_mounted(self, frame, goal, mount, timings=None):
-        timings = {} if timings is None else timings
-        t = time.perf_counter()
-        costmap = frame_costmap(frame, mount, self.costmap_config, self.seg_net).costmap
-        timings["costmap"] = time.perf_counter() - t
-        t = time.perf_counter()
+    def plan_costmap(self, costmap, goal):
         result = self.planner.plan(costmap, (0.0, 0.0), goal)
-        timings["inference"] = time.perf_counter() - t
         if not result.ok:
             return DecodedPath.invalid(f"{self.name}: {result.reason}", result.code)
         return nodes_to_path(resample_path(result.path))
@@ -193,7 +207,7 @@ class LearnedPlanner(PathPlanner):
         return path
 
 
-class LocalCostmapPlanner(PathPlanner):
+class LocalCostmapPlanner(CostmapPlanner):
     """A local planner of the map framework (APF, DWA: :mod:`s2p2_edge.nav`) on the frame's costmap, its path
     resampled to 25 nodes. serve does not estimate the chair's velocity, so DWA plans from rest on every frame:
     its path is the horizon's arc of the command it would choose from standstill (0.16 m at its defaults), a
@@ -206,14 +220,8 @@ class LocalCostmapPlanner(PathPlanner):
         super().__init__(extrinsics, seg_net)
         self.name, self.local, self.costmap_config = name, local_planner, costmap
 
-    def plan_mounted(self, frame, goal, mount, timings=None):
-        timings = {} if timings is None else timings
-        t = time.perf_counter()
-        costmap = frame_costmap(frame, mount, self.costmap_config, self.seg_net).costmap
-        timings["costmap"] = time.perf_counter() - t
-        t = time.perf_counter()
+    def plan_costmap(self, costmap, goal):
         result = self.local.plan(costmap, goal)
-        timings["inference"] = time.perf_counter() - t
         if not result.ok:
             return DecodedPath.invalid(f"{self.name}: {result.reason}", result.code)
         if len(result.path) < 2 or np.hypot(*result.path[-1]) < 1e-3:  # 'at goal': nowhere to go
