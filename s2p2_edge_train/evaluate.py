@@ -8,8 +8,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader
 
-from s2p2_edge.decode import mask_to_path
-from s2p2_edge.geometry import Pose2D
+from s2p2_edge.model_meta import model_kind
 from s2p2_edge.ppg.metrics import Tally, score_path
 from s2p2_edge.evaluation import table  # noqa: F401  (the one Table II layout)
 from s2p2_edge.progress import Progress
@@ -49,10 +48,11 @@ def evaluate(model, kind: str, dataset: PPGDataset, device, batch_size: int = 8,
     pooled over the samples). ``dead_units`` adds ``dead``: block -> fraction of units zero on every sample.
     """
     model.eval()
+    spec, runtime = train_kind(kind), model_kind(kind)
     frames = _Frames(dataset)
-    learned, teacher, decoder_only, ablated = Tally(), Tally(), Tally(), Tally()
-    iou_sum, iou_n = 0.0, 0
-    node_diff_sum, inter_sum, union_sum = 0.0, 0, 0
+    learned, teacher, ablated = Tally(), Tally(), Tally()
+    apart, apart_of = 0.0, 0.0  # the kind's measure of how far the blind outputs are (model_meta.ModelKind)
+    extras = spec.extras() if spec.extras is not None else None
     loader = DataLoader(dataset, batch_size=batch_size, shuffle=False, num_workers=0)
     progress = Progress(progress_job, len(dataset), unit="samples") if progress_job else None
     probe = ActivationProbe(activation_blocks(model)) if dead_units else None
@@ -68,49 +68,31 @@ def evaluate(model, kind: str, dataset: PPGDataset, device, batch_size: int = 8,
             frame = frames(int(batch["frame_index"][i]))
             truth = frame.truth if frame.truth is not None else frame.reference
             goal = batch["goal"][i].numpy().astype(np.float64)
-            if kind == "e3rs":
-                mask = out[i].argmax(0).numpy().astype(bool)
-                decoded = mask_to_path(mask, frame.depth, frame.intrinsics, frame.extrinsics, Pose2D(*goal))
-                nodes = decoded.nodes if decoded.ok else None
-                # the decoder alone, on a mask covering the whole image: how much of E3RS's success the
-                # depth-based reconstruction brings by itself
-                alone = mask_to_path(np.ones_like(mask), frame.depth, frame.intrinsics, frame.extrinsics,
-                                     Pose2D(*goal))
-                decoder_only.add(score_path(alone.nodes, goal, truth, tolerance_m) if alone.ok else None)
-                if bool(batch["planned"][i]):
-                    target = batch["path_label"][i].numpy().astype(bool)
-                    iou_sum += (mask & target).sum() / max((mask | target).sum(), 1)
-                    iou_n += 1
-                if out_blind is not None:
-                    mask_blind = out_blind[i].argmax(0).numpy().astype(bool)
-                    inter_sum += int((mask & mask_blind).sum())
-                    union_sum += int((mask | mask_blind).sum())
-                    dec = mask_to_path(mask_blind, frame.depth, frame.intrinsics, frame.extrinsics, Pose2D(*goal))
-                    ablated.add(score_path(dec.nodes, goal, truth, tolerance_m) if dec.ok else None)
-            else:
-                nodes = out[i].numpy().astype(np.float64)
-                if out_blind is not None:
-                    nodes_blind = out_blind[i].numpy().astype(np.float64)
-                    node_diff_sum += float(np.linalg.norm(nodes - nodes_blind, axis=1).mean())
-                    ablated.add(score_path(nodes_blind, goal, truth, tolerance_m))
+            output = out[i].numpy()
+            nodes = spec.nodes(output, frame, goal)
             learned.add(score_path(nodes, goal, truth, tolerance_m) if nodes is not None else None)
             teacher.add(score_path(batch["nodes"][i].numpy().astype(np.float64), goal, truth, tolerance_m)
                         if bool(batch["planned"][i]) else None)
+            if out_blind is not None:
+                blind_output = out_blind[i].numpy()
+                num, den = runtime.ablation[1](output, blind_output)
+                apart, apart_of = apart + num, apart_of + den
+                blind_nodes = spec.nodes(blind_output, frame, goal)
+                ablated.add(score_path(blind_nodes, goal, truth, tolerance_m) if blind_nodes is not None else None)
+            if extras is not None:
+                extras.add(output, frame, goal, truth, {k: v[i] for k, v in batch.items()}, tolerance_m)
         if progress:
             progress.update(len(batch["goal"]))
     if progress:
         progress.close()
     result = {"samples": learned.total, "sr": learned.success_rate, "tc": learned.mean_turning_cost,
               "teacher_sr": teacher.success_rate, "teacher_tc": teacher.mean_turning_cost}
-    if kind == "e3rs":
-        result.update({"mask_iou": iou_sum / iou_n if iou_n else float("nan"),
-                       "decoder_only_sr": decoder_only.success_rate, "decoder_only_tc": decoder_only.mean_turning_cost})
+    if extras is not None:
+        result.update(extras.result())
     if blind is not None:
-        result.update({"blind_sr": ablated.success_rate, "blind_tc": ablated.mean_turning_cost})
-        if kind == "e3rs":
-            result["blind_mask_iou"] = inter_sum / union_sum if union_sum else 1.0
-        else:
-            result["blind_node_diff_m"] = node_diff_sum / learned.total if learned.total else float("nan")
+        key, _, empty = runtime.ablation
+        result.update({"blind_sr": ablated.success_rate, "blind_tc": ablated.mean_turning_cost,
+                       key: apart / apart_of if apart_of else empty})
     if probe is not None:
         result["dead"] = probe.dead_fraction()
     return result

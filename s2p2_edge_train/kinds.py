@@ -8,9 +8,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Callable
 
+import numpy as np
 from torch import nn
 
+from s2p2_edge.decode import mask_to_path
+from s2p2_edge.geometry import Pose2D
 from s2p2_edge.model_meta import model_kind
+from s2p2_edge.ppg.metrics import Tally, score_path
 from s2p2_edge.registry import Registry
 
 from .diagnostics import BLIND_MASK_IOU, BLIND_NODE_DIFF_M
@@ -26,7 +30,10 @@ class TrainKind:
     absent); ``loss(output, batch, train_config) -> (total, terms)``, where ``output`` is ``forward``'s (or, for a
     model with several modes, what its ``all_modes`` call gives); ``graph_inputs(model_config)``: the names of
     the exported graph's inputs, in the runtime kind's order; ``blind(value)``: the warning when the image-blind
-    ablation's measure (the runtime kind's ``ablation`` key) says the model ignores its image, else None."""
+    ablation's measure (the runtime kind's ``ablation`` key) says the model ignores its image, else None;
+    ``nodes(output, frame, goal)``: one sample's output (numpy, no batch axis) as (25, 2) nodes on the stored
+    ``frame`` for scoring, or None when it does not decode; ``extras``: a factory of the kind's own evaluation
+    scores (``add(output, frame, goal, truth, sample, tolerance_m)``, then ``result() -> dict``), or None."""
 
     name: str
     build: Callable[..., nn.Module]
@@ -34,6 +41,8 @@ class TrainKind:
     loss: Callable
     graph_inputs: Callable[..., list[str]]
     blind: Callable[[float], str | None]
+    nodes: Callable
+    extras: Callable | None = None
 
 
 def _build_e3rs(config) -> nn.Module:
@@ -84,11 +93,41 @@ def _nodes_blind(moved_m: float) -> str | None:
     return None
 
 
+def _mask_nodes(output, frame, goal):
+    """E3RS: the path mask rebuilt into nodes with the frame's depth, as the runtime decodes it."""
+    mask = output.argmax(0).astype(bool)
+    path = mask_to_path(mask, frame.depth, frame.intrinsics, frame.extrinsics, Pose2D(*goal))
+    return path.nodes if path.ok else None
+
+
+class _MaskScores:
+    """E3RS's own scores: the mask's IoU with the label (planned samples), and the decoder alone on a mask
+    covering the whole image (how much of E3RS's success the depth-based reconstruction brings by itself)."""
+
+    def __init__(self) -> None:
+        self.iou_sum, self.iou_n, self.decoder_only = 0.0, 0, Tally()
+
+    def add(self, output, frame, goal, truth, sample: dict, tolerance_m: float) -> None:
+        mask = output.argmax(0).astype(bool)
+        alone = mask_to_path(np.ones_like(mask), frame.depth, frame.intrinsics, frame.extrinsics, Pose2D(*goal))
+        self.decoder_only.add(score_path(alone.nodes, goal, truth, tolerance_m) if alone.ok else None)
+        if bool(sample["planned"]):
+            target = sample["path_label"].numpy().astype(bool)
+            self.iou_sum += (mask & target).sum() / max((mask | target).sum(), 1)
+            self.iou_n += 1
+
+    def result(self) -> dict:
+        return {"mask_iou": self.iou_sum / self.iou_n if self.iou_n else float("nan"),
+                "decoder_only_sr": self.decoder_only.success_rate,
+                "decoder_only_tc": self.decoder_only.mean_turning_cost}
+
+
 TRAIN_KINDS.register(TrainKind("e3rs", _build_e3rs, lambda model, b: model(b["rgb"], b["goal_mask"]), _e3rs_loss,
-                               _inputs("e3rs"), _mask_blind))
+                               _inputs("e3rs"), _mask_blind, _mask_nodes, _MaskScores))
 TRAIN_KINDS.register(TrainKind(
     "i3rs", _build_i3rs, lambda model, b: model(b.get("rgb"), b.get("depth"), b["goal"]), _i3rs_loss,
-    _inputs("i3rs", lambda config: {"rgb": ("depth",), "depth": ("rgb",)}.get(config.modality, ())), _nodes_blind))
+    _inputs("i3rs", lambda config: {"rgb": ("depth",), "depth": ("rgb",)}.get(config.modality, ())), _nodes_blind,
+    lambda output, frame, goal: output.astype(np.float64)))
 
 
 def train_kind(name: str) -> TrainKind:
