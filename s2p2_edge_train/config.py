@@ -59,7 +59,7 @@ class ModelConfig:
     def __post_init__(self) -> None:
         from .kinds import train_kind
 
-        train_kind(self.kind)  # a ValueError naming the kinds there are
+        supports = train_kind(self.kind).supports  # a ValueError naming the kinds there are
         if isinstance(self.depth, bool) or self.depth not in RESNET_LAYOUTS:
             raise ValueError(f"depth must be one of {sorted(RESNET_LAYOUTS)}, got {self.depth!r}")
         if isinstance(self.width, bool) or not isinstance(self.width, (int, float)) or not self.width > 0:
@@ -75,11 +75,11 @@ class ModelConfig:
             raise ValueError(f"head must be one of {HEADS}, got {self.head!r}")
         if self.visual_pool not in VISUAL_POOLS:
             raise ValueError(f"visual_pool must be one of {VISUAL_POOLS}, got {self.visual_pool!r}")
-        if self.kind == "e3rs" and self.visual_pool != "mean":
-            raise ValueError("visual_pool is an I3RS setting (E3RS has no visual vector)")
+        if self.visual_pool != "mean" and "visual_pool" not in supports:
+            raise ValueError(f"visual_pool is an I3RS setting ({self.kind.upper()} has no visual vector)")
         if isinstance(self.modes, bool) or not isinstance(self.modes, int) or self.modes < 1:
             raise ValueError(f"modes must be a positive integer, got {self.modes!r}")
-        if self.modes > 1 and (self.kind != "i3rs" or self.head == "fc"):
+        if self.modes > 1 and ("modes" not in supports or self.head == "fc"):
             raise ValueError("modes > 1 is for I3RS with an LSTM head (many_to_many or one_to_many)")
         for name in ("visual_relu", "coord_relu"):
             if not isinstance(getattr(self, name), bool):
@@ -98,8 +98,11 @@ class ModelConfig:
 
     @classmethod
     def from_dict(cls, data: dict) -> "ModelConfig":
-        if data.get("kind") == "i3rs":  # written before these fields: the original layout
-            data = {"visual_relu": True, "coord_relu": True, **data}
+        from .kinds import TRAIN_KINDS
+
+        kind = TRAIN_KINDS.get(str(data.get("kind")))
+        if kind is not None:  # the values of the fields written after this kind's first models
+            data = {**kind.legacy, **data}
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(data) - known)
         if unknown:

@@ -5,7 +5,7 @@ runtime side (tensors, metadata, decoding, what the image-blind ablation replace
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
@@ -33,7 +33,10 @@ class TrainKind:
     ablation's measure (the runtime kind's ``ablation`` key) says the model ignores its image, else None;
     ``nodes(output, frame, goal)``: one sample's output (numpy, no batch axis) as (25, 2) nodes on the stored
     ``frame`` for scoring, or None when it does not decode; ``extras``: a factory of the kind's own evaluation
-    scores (``add(output, frame, goal, truth, sample, tolerance_m)``, then ``result() -> dict``), or None."""
+    scores (``add(output, frame, goal, truth, sample, tolerance_m)``, then ``result() -> dict``), or None;
+    ``supports``: the configuration features it has (``modality``/``head``, ``visual_pool``, ``modes``, the
+    ``clearance`` term), refused for a kind without them; ``legacy``: the values a configuration of this kind
+    written before a field existed had (``ModelConfig.from_dict``)."""
 
     name: str
     build: Callable[..., nn.Module]
@@ -43,6 +46,8 @@ class TrainKind:
     blind: Callable[[float], str | None]
     nodes: Callable
     extras: Callable | None = None
+    supports: frozenset = frozenset()
+    legacy: dict = field(default_factory=dict)
 
 
 def _build_e3rs(config) -> nn.Module:
@@ -127,7 +132,10 @@ TRAIN_KINDS.register(TrainKind("e3rs", _build_e3rs, lambda model, b: model(b["rg
 TRAIN_KINDS.register(TrainKind(
     "i3rs", _build_i3rs, lambda model, b: model(b.get("rgb"), b.get("depth"), b["goal"]), _i3rs_loss,
     _inputs("i3rs", lambda config: {"rgb": ("depth",), "depth": ("rgb",)}.get(config.modality, ())), _nodes_blind,
-    lambda output, frame, goal: output.astype(np.float64)))
+    lambda output, frame, goal: output.astype(np.float64),
+    supports=frozenset({"modality", "visual_pool", "modes", "clearance"}),
+    # written before these fields: the original layout
+    legacy={"visual_relu": True, "coord_relu": True}))
 
 
 def train_kind(name: str) -> TrainKind:

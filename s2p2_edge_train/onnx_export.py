@@ -364,7 +364,7 @@ def export_checkpoint(source: str | Path, out: str | Path, *, precision: str = "
 
     model, cfg, ckpt = load_model(source)
     m = cfg.model
-    say(f"loaded {ckpt}: {m.kind}" + (f" {m.modality} {m.head}" if m.kind == "i3rs" else "") +
+    say(f"loaded {ckpt}: {m.kind}" + (f" {m.modality} {m.head}" if "modality" in train_kind(m.kind).supports else "") +
         f", ResNet-{m.depth} width {m.width}, {m.input_height}x{m.input_width}, config {cfg.digest()}")
     data = open_dataset(calibration, m, max_samples=calibration_samples) if calibration is not None else None
     batches = dataset_batches(data) if data is not None else \

@@ -88,7 +88,7 @@ class TrainConfig:
             raise ValueError("detour_weight must be > 0, detour_threshold_m >= 0 and warmup_steps >= 0")
         if not self.lambda_ic >= 0 or not self.clearance_margin_m >= 0:
             raise ValueError("lambda_ic and clearance_margin_m must be >= 0")
-        if self.lambda_ic > 0 and (self.model.kind != "i3rs" or self.model.modes > 1):
+        if self.lambda_ic > 0 and ("clearance" not in train_kind(self.model.kind).supports or self.model.modes > 1):
             raise ValueError("the clearance term (lambda_ic) is for an I3RS with one mode, whose output is nodes")
 
     def to_dict(self) -> dict:
@@ -351,7 +351,7 @@ def load_weights(model, path: str | Path, model_config: ModelConfig, device="cpu
     state = _read_checkpoint(path, device)
     theirs = ModelConfig.from_dict(TrainConfig.from_dict(state["config"]).model.to_dict())
     mine, other = model_config.to_dict(), theirs.to_dict()
-    sized = mine["kind"] == "i3rs" and mine["visual_pool"] == other["visual_pool"] == "spatial"
+    sized = mine["visual_pool"] == other["visual_pool"] == "spatial"
     if sized and (mine["input_height"], mine["input_width"]) != (other["input_height"], other["input_width"]):
         raise ValueError(f"{path} is a spatial-pooling I3RS for {other['input_height']}x{other['input_width']} "
                          f"images; it cannot fine-tune at {mine['input_height']}x{mine['input_width']}")
