@@ -28,7 +28,6 @@ from typing import IO
 
 import numpy as np
 
-from .weights import DEFAULT_MODEL, EMBEDDED, model_file
 from . import __version__
 from .engine import PROVIDERS, EngineConfig
 from .errors import S2P2Error, UsageError
@@ -40,6 +39,7 @@ from .profiling import FrameProfiler
 from .progress import Progress
 from .safety import GuardedPlanner, build_safety_map
 from .sources import SourceOptions, make_source, read_frames
+from .weights import DEFAULT_MODEL, EMBEDDED, model_file
 
 #: Distinct frames held in memory; longer runs cycle through them (MLPerf's performance sample set).
 DEFAULT_POOL = 64

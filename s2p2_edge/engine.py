@@ -18,9 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .weights import model_file
 from .model_meta import (INPUT_TYPES, OUTPUT_TYPES, ModelError, ModelMeta, expected_shape,
                          parse_metadata, shape_mismatch, shape_text)
+from .weights import model_file
 
 log = logging.getLogger(__name__)
 

@@ -14,8 +14,8 @@ import os
 import sys
 
 LEVELS = ("debug", "info", "warning", "error")
-#: syslog priorities (sd-daemon(3)) by logging level.
-_PRIORITY = {logging.CRITICAL: 2, logging.ERROR: 3, logging.WARNING: 4, logging.INFO: 6, logging.DEBUG: 7}
+#: syslog priorities (sd-daemon(3)) by logging level, highest level first.
+_PRIORITY = ((logging.CRITICAL, 2), (logging.ERROR, 3), (logging.WARNING, 4), (logging.INFO, 6), (logging.DEBUG, 7))
 ENV_LEVEL = "S2P2_LOG_LEVEL"
 
 
@@ -23,7 +23,7 @@ class JournalFormatter(logging.Formatter):
     """``<priority>logger: message``, for journald's stream (SyslogLevelPrefix, its default)."""
 
     def format(self, record: logging.LogRecord) -> str:
-        priority = next((p for level, p in sorted(_PRIORITY.items(), reverse=True) if record.levelno >= level), 7)
+        priority = next((p for level, p in _PRIORITY if record.levelno >= level), 7)
         text = super().format(record)
         return "\n".join(f"<{priority}>{line}" for line in text.splitlines() or [""])
 

@@ -309,14 +309,19 @@ def _json_str(d: dict, key: str, what: str) -> str:
 # --------------------------------------------------------------------------- encodings
 
 
+def _split_encoding(encoding: str) -> tuple[str, str]:
+    """A zenoh encoding string -> (its MIME type, lower-case, and its schema)."""
+    mime, _, schema = encoding.partition(";")
+    return mime.strip().lower(), schema.strip()
+
+
 def _classify(encoding: object, raw: bytes) -> tuple[str, str | None]:
     """-> ("json" | "cdr", the CDR type the encoding's schema names, or None when it names none)."""
     if not isinstance(encoding, str):
         raise MessageError(f"the encoding must be a string, not {type(encoding).__name__}")
     if len(encoding) > _MAX_ENCODING_CHARS:
         raise MessageError(f"unsupported encoding of {len(encoding)} characters")
-    mime, _, schema = encoding.partition(";")
-    mime, schema = mime.strip().lower(), schema.strip()
+    mime, schema = _split_encoding(encoding)
     kind = _SCHEMAS.get(schema)
     # The content decides (CDR starts with its encapsulation's 00, JSON text never does); a label that says
     # otherwise is refused rather than believed. zenoh/bytes or no encoding (rmw_zenoh, zenoh-bridge-ros2dds),
@@ -840,8 +845,7 @@ def codec_for(encoding: object) -> Codec | None:
     """The codec a sample's zenoh encoding names (its MIME type and schema, exactly), or None."""
     if not isinstance(encoding, str) or len(encoding) > _MAX_ENCODING_CHARS:
         return None
-    mime, _, schema = encoding.partition(";")
-    mime, schema = mime.strip().lower(), schema.strip()
+    mime, schema = _split_encoding(encoding)
     return next((c for c in CODECS.entries() if c.mime == mime and c.schema == schema), None)
 
 

@@ -117,11 +117,6 @@ def model_kind(name: str) -> ModelKind:
     return kind
 
 
-def planner_kinds() -> tuple[str, ...]:
-    """The kinds that plan a path (the others, such as segnet, feed a planner)."""
-    return tuple(k.name for k in MODEL_KINDS.entries() if k.plans)
-
-
 #: Element types: the runtime feeds float32 inputs and decodes any floating-point output.
 INPUT_TYPES = ("tensor(float)",)
 OUTPUT_TYPES = ("tensor(float)", "tensor(float16)", "tensor(double)")

@@ -235,7 +235,6 @@ class PlannerSpec:
 
     name: str
     build: Callable[..., PathPlanner]
-    summary: str = ""
 
 
 #: The frame planners by name (``--model NAME`` in serve, bench, eval and doctor; ``serve --planner``);
@@ -257,9 +256,9 @@ def _local(name: str):
 
 
 for _name in PLANNERS:
-    FRAME_PLANNERS.register(PlannerSpec(_name, _classical(_name), f"PPG's pipeline with {_name}"))
-FRAME_PLANNERS.register(PlannerSpec("apf", _local("apf"), "artificial potential field (the paper's baseline)"))
-FRAME_PLANNERS.register(PlannerSpec("dwa", _local("dwa"), "dynamic window approach (the paper's baseline)"))
+    FRAME_PLANNERS.register(PlannerSpec(_name, _classical(_name)))  # PPG's pipeline with this planner
+for _name in ("apf", "dwa"):  # the paper's local baselines
+    FRAME_PLANNERS.register(PlannerSpec(_name, _local(_name)))
 
 
 def make_path_planner(model: str, extrinsics: Extrinsics | None = None, engine: EngineConfig | None = None,

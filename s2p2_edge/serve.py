@@ -468,9 +468,16 @@ class Server:
     def _publish(self, msg: PathMessage) -> None:
         msg.publish_ns = time.time_ns()
         self._put_path(msg, self._encode(msg))
+        self._count_published(msg)
+
+    def _count_published(self, msg: PathMessage) -> None:
+        """What status says of the paths that went out: how many, the last one's code, when the last valid one
+        did (the watchdog's deadline counts from it)."""
         with self._lock:
             self.published += 1
             self.last_code = msg.code
+            if msg.valid:
+                self._last_valid = time.monotonic()
 
     def _publish_stop(self, reason: str, code: Outcome) -> None:
         with self._lock:
@@ -636,11 +643,7 @@ class Server:
         with timer.stage("publish"):
             self._put_path(msg, payload)
         self._set_state("planning" if msg.valid else "blocked", msg.reason)
-        with self._lock:
-            self.published += 1
-            self.last_code = msg.code
-            if msg.valid:
-                self._last_valid = time.monotonic()
+        self._count_published(msg)
         origin = latency_origin(frame.timestamp_ns, arrival.read_ns)
         timer.add("end_to_end", max(0.0, (msg.publish_ns - origin) / 1e9))
         self.profiler.record(timer.durations, seq=frame.seq, valid=msg.valid)

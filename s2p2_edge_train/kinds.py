@@ -99,9 +99,8 @@ def _nodes_blind(moved_m: float) -> str | None:
 
 
 def _mask_nodes(output, frame, goal):
-    """E3RS: the path mask rebuilt into nodes with the frame's depth, as the runtime decodes it."""
-    mask = output.argmax(0).astype(bool)
-    path = mask_to_path(mask, frame.depth, frame.intrinsics, frame.extrinsics, Pose2D(*goal))
+    """E3RS: the path mask rebuilt into nodes with the stored frame's depth, by the runtime's own decoding."""
+    path = model_kind("e3rs").decode(output, frame, frame.extrinsics, Pose2D(*goal))
     return path.nodes if path.ok else None
 
 

@@ -8,6 +8,7 @@ from pathlib import Path
 
 from ..bench import DEFAULT_MODEL, BenchConfig, format_table, parse_goal, parse_providers, run_benchmark
 from ..errors import UsageError
+from ..planner import FRAME_PLANNERS
 from .common import add_seg_model_argument, add_source_arguments, positive_int, seg_model_path, source_options
 
 
@@ -20,8 +21,8 @@ def add_parser(sub):
                     "InferenceSession.run on the same tensors, and a pipelined run (preprocess and inference on "
                     "two threads). Prints a table; --json keeps everything, --plot draws it.")
     p.add_argument("--model", default=DEFAULT_MODEL,
-                   help="an exported .onnx model, an embedded model (i3rs, e3rs) or a classical planner: astar, "
-                        "jps, prm, rrtstar (default: %(default)s, the embedded I3RS)")
+                   help="an exported .onnx model, an embedded model (i3rs, e3rs) or a planner on the frame's "
+                        f"costmap ({', '.join(FRAME_PLANNERS.names())}) (default: %(default)s, the embedded I3RS)")
     add_source_arguments(p, frames_default=100)
     p.add_argument("--warmup", type=int, default=10, help="untimed plans before each timed run (default: %(default)s)")
     p.add_argument("--provider", default="tensorrt,cuda,cpu",

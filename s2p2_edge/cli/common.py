@@ -10,6 +10,7 @@ from pathlib import Path
 from ..errors import UsageError
 from ..sources import SourceOptions, camera_help, make_source
 from ..sources.realsense.config import FILTER_ORDER
+from ..weights import model_file
 
 
 def positive_int(text: str) -> int:
@@ -124,12 +125,6 @@ def add_seg_model_argument(parser: argparse.ArgumentParser) -> None:
 
 def seg_model_path(args: argparse.Namespace):
     """``--seg-model`` as a Path, or None; a one-line UsageError for a file that is not there."""
-    from pathlib import Path
-
-    from ..errors import UsageError
-
-    from ..weights import model_file
-
     value = getattr(args, "seg_model", None)
     if value is None:
         return None

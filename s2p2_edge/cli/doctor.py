@@ -49,7 +49,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from ..errors import MissingDependencyError
-from ..weights import DEFAULT_MODEL
+from ..planner import FRAME_PLANNERS
+from ..weights import DEFAULT_MODEL, model_file
 
 CHECKS = ("onnxruntime", "gpu", "trt-cache", "model", "camera", "zenoh", "zenoh-tls", "jetson")
 #: The serve config that zenoh-tls reads when --serve-config is not given (where install-jetson.sh puts it).
@@ -134,8 +135,6 @@ def tensorrt_version() -> str | None:
 
 
 def check_gpu(on_jetson: bool, model: str | None) -> Check:
-    from ..weights import model_file
-
     model = model_file(model) if model else model  # an embedded model by name: its file
     try:
         import onnxruntime as ort
@@ -214,8 +213,6 @@ def check_trt_cache(path: Path, tensorrt_available: bool) -> Check:
 
 
 def check_model(model: str) -> Check:
-    from ..planner import FRAME_PLANNERS
-
     if FRAME_PLANNERS.get(model) is not None:
         return Check("model", "OK", f"{model} is a classical planner: nothing to load", required=True,
                      details={"model": model, "kind": "classical"})
@@ -592,12 +589,11 @@ def add_parser(sub):
                     "the fix, SKIP).",
         epilog="Required checks: onnxruntime, model, camera (unless --no-camera), trt-cache when TensorRT is "
                "available, gpu on a Jetson, zenoh with --connect, zenoh-tls with a serve config. Exit code: 0 every "
-               "required check passed, "
-               "1 a required check failed, 2 usage error.",
+               "required check passed, 1 a required check failed, 2 usage error.",
         formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--model", default=DEFAULT_MODEL,
-                   help="the .onnx to load, an embedded model (i3rs, e3rs) or a classical planner name "
-                                                          "(default: the embedded I3RS)")
+                   help="the .onnx to load, an embedded model (i3rs, e3rs) or a planner on the frame's costmap "
+                        f"({', '.join(FRAME_PLANNERS.names())}) (default: the embedded I3RS)")
     p.add_argument("--trt-cache", default=_default_trt_cache(), metavar="PATH",
                    help="the TensorRT engine cache directory (default: $S2P2_TRT_CACHE or %(default)s)")
     p.add_argument("--no-camera", action="store_true", help="a missing camera is a warning, not a failure")

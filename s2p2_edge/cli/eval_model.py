@@ -9,6 +9,7 @@ from pathlib import Path
 from ..errors import UsageError
 from .common import check_output_file, positive_int
 from ..planner import FRAME_PLANNERS
+from ..weights import model_file
 from .train import import_training
 
 
@@ -20,8 +21,7 @@ def add_parser(sub):
                                    "layout of the paper's Table II.")
     p.add_argument("--model", required=True,
                    help="a run folder (its best.pt), a checkpoint .pt, an exported .onnx, an embedded model (i3rs, "
-                        "e3rs), "
-                        "or astar/jps/prm/rrtstar")
+                        f"e3rs) or a planner on the frame's costmap ({', '.join(FRAME_PLANNERS.names())})")
     p.add_argument("--dataset", required=True, help="a folder written by s2p2-edge ppg")
     p.add_argument("--split", default="test", choices=["train", "val", "test", "all"])
     p.add_argument("--max-samples", type=positive_int)
@@ -35,8 +35,6 @@ def add_parser(sub):
 
 def run(args) -> int:
     check_output_file(args.json, "--json")  # before the work, not after it
-    from ..weights import model_file
-
     args.model = model_file(args.model)  # an embedded model by name (i3rs, e3rs): its ONNX file
     if args.model.endswith(".onnx") or FRAME_PLANNERS.get(args.model) is not None:
         return _run_runtime(args)

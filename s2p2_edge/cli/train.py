@@ -34,8 +34,7 @@ def add_parser(sub):
                         "the same --epochs) or constant")
     p.add_argument("--init", metavar="CHECKPOINT",
                    help="fine-tune: start from these weights (i3rs or e3rs: the shipped checkpoints, a .pt or a run "
-                        "folder); the network's "
-                        "shape (depth, width, modality, head) comes from the checkpoint")
+                        "folder); the network's shape (depth, width, modality, head) comes from the checkpoint")
     p.add_argument("--grad-clip", type=float, help="clip the gradients' total L2 norm to this")
     p.add_argument("--detour-weight", type=float, default=1.0,
                    help="draw detour samples (PPG path > --detour-threshold off the straight line) this many times "

@@ -44,14 +44,12 @@ def _seed(text: str) -> str | None:
 
 BUILTIN = (
     Backend("realsense", lambda serial, opts: _realsense(serial, None, opts), usage="realsense, realsense:SERIAL",
-            summary="a live RealSense camera (the first found, or by serial number)", argument_name="SERIAL"),
+            argument_name="SERIAL"),
     Backend("file", lambda path, opts: _realsense(None, path, opts), usage="file:PATH.db3 (or .bag)",
-            summary="a RealSense recording, played back through pyrealsense2", argument="required",
-            argument_name="PATH"),
-    Backend("dir", _directory, usage="dir:PATH", summary="a folder in the GMRPD layout (rgb/, depth_u16/, ...)",
             argument="required", argument_name="PATH"),
-    Backend("synthetic", _synthetic, usage="synthetic or synthetic:SEED",
-            summary="the seeded synthetic world (endless)", argument_name="SEED", check_argument=_seed),
+    Backend("dir", _directory, usage="dir:PATH", argument="required", argument_name="PATH"),
+    Backend("synthetic", _synthetic, usage="synthetic or synthetic:SEED", argument_name="SEED",
+            check_argument=_seed),
 )
 
 for _backend in BUILTIN:

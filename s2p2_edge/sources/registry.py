@@ -4,7 +4,7 @@ registers its own the same way, without editing this one::
 
     from s2p2_edge.sources import Backend, register_backend
     register_backend(Backend("mycam", build=lambda argument, options: MyCamSource(argument),
-                             usage="mycam[:ID]", summary="my camera"))
+                             usage="mycam[:ID]"))
 
 An installed package can also name its backends under the ``s2p2_edge.sources`` entry-point group (each
 entry point is a :class:`Backend`, or a callable returning one: :mod:`s2p2_edge.registry`).
@@ -60,7 +60,6 @@ class Backend:
     scheme: str
     build: Callable[[str | None, SourceOptions], FrameSource]
     usage: str
-    summary: str = ""
     argument: Literal["none", "optional", "required"] = "optional"
     argument_name: str = "ARG"
     check_argument: Callable[[str], str | None] | None = None
