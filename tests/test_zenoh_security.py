@@ -558,7 +558,7 @@ def test_serve_ros2_plans_on_the_controllers_goals_through_rmw_zenohd(tmp_path, 
     controller's PoseStamped goal (as rmw_zenoh sends it) steers it and its nav_msgs/Path reaches the
     controller with rmw_zenoh's attachment; a goal from another ROS node (user ros) moves nothing."""
     from s2p2_edge import ros2
-    from s2p2_edge.messages import decode_ros_path
+    from s2p2_edge.messages import codec_for, decode_ros_path
     from test_serve import _ros_pose_stamped
 
     credentials = tmp_path / "ros2-credentials.txt"
@@ -571,18 +571,24 @@ def test_serve_ros2_plans_on_the_controllers_goals_through_rmw_zenohd(tmp_path, 
     controller = sessions(ros2_config("controller", endpoint))
     other = sessions(ros2_config("node", endpoint))
     goal_key = ros2.topic_key(0, "/goal_pose", "geometry_msgs/msg/PoseStamped")
-    ends: list[tuple[float, float]] = []
+    ends: list[tuple[int, float, float]] = []  # (header stamp, x, y) of each nav_msgs/Path with poses
     missing: list[str] = []
+    s2p2_paths: dict[int, object] = {}  # the same paths on the s2p2 topic, by capture time: goal and outcome
 
     def on_path(sample) -> None:
         if sample.attachment is None:
             missing.append("attachment")
             return
-        _, _, points = decode_ros_path(sample.payload.to_bytes())
+        stamp, _, points = decode_ros_path(sample.payload.to_bytes())
         if len(points):
-            ends.append(tuple(points[-1, :2]))
+            ends.append((stamp, *points[-1, :2]))
+
+    def on_s2p2_path(sample) -> None:
+        msg = codec_for(str(sample.encoding)).decode(sample.payload.to_bytes())
+        s2p2_paths[msg.capture_ns] = msg
 
     controller.declare_subscriber(ros2.topic_key(0, "/s2p2/path", "nav_msgs/msg/Path"), on_path)
+    controller.declare_subscriber("s2p2/*/path", on_s2p2_path)
     diagnostics: list[bytes] = []
     controller.declare_subscriber(ros2.topic_key(0, "/diagnostics", "diagnostic_msgs/msg/DiagnosticArray"),
                                   lambda s: diagnostics.append(s.payload.to_bytes()))
@@ -604,7 +610,14 @@ def test_serve_ros2_plans_on_the_controllers_goals_through_rmw_zenohd(tmp_path, 
             goal_pub.put(_ros_pose_stamped(3.0, -0.5, 0.0, "base_link"), attachment=attach)
             time.sleep(0.05)
         assert wait_for(lambda: len(ends) >= 10, 20), err.read_text()[-2000:]
-        assert all(math.hypot(x - 3.0, y + 0.5) < 1.5 for x, y in ends[-5:]), ends[-5:]
+        # every path since the goal is planned to the controller's goal; those whose outcome says they reach it
+        # (not cut short by the check) end near it
+        tail = ends[-5:]
+        wait_for(lambda: all(stamp in s2p2_paths for stamp, _, _ in tail), 5)
+        last = [(s2p2_paths.get(stamp), x, y) for stamp, x, y in tail]
+        assert all(m is not None and m.goal[:2] == pytest.approx((3.0, -0.5), abs=1e-6) for m, _, _ in last), last
+        assert all(math.hypot(x - 3.0, y + 0.5) < 1.5 for m, x, y in last if m.code in ("ok", "fallback")), last
+        assert any(m.code in ("ok", "fallback") for m, _, _ in last), last
         assert not missing
     finally:
         proc.send_signal(signal.SIGTERM)
