@@ -10,6 +10,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
+from s2p2_edge.frame import LABEL_OBSTACLE
 from s2p2_edge.geometry import projection_matrix
 from s2p2_edge.ppg import dataset as ds
 from s2p2_edge.preprocess import depth_tensor, inverse_depth, rgb_tensor
@@ -57,7 +58,8 @@ class PPGDataset(Dataset):
 
     def frame_tensors(self, index: int) -> dict:
         """The network inputs and loss tensors of one stored frame (rgb, depth, inv_depth, valid, P, and the
-        clearance map of the costmap its labels were planned on with its grid: x_min, y_min, resolution)."""
+        clearance map of the costmap its labels were planned on with its grid: x_min, y_min, resolution; and
+        ``obstacle``, the pixels PPG's segmentation marked obstacle)."""
         return self._frame_tensors(index)
 
     def _frame_tensors(self, index: int) -> dict:
@@ -73,6 +75,7 @@ class PPGDataset(Dataset):
             "valid": torch.from_numpy(valid),
             "P": torch.from_numpy(projection_matrix(f.intrinsics, f.extrinsics).astype(np.float32)),
             "clearance": torch.from_numpy(f.costmap.clearance()[None]),
+            "obstacle": torch.from_numpy((f.label == LABEL_OBSTACLE)[None].astype(np.float32)),
             "grid": torch.tensor([f.costmap.grid.x_min, f.costmap.grid.y_min, f.costmap.grid.resolution],
                                  dtype=torch.float32),
         }

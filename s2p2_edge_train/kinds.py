@@ -35,8 +35,8 @@ class TrainKind:
     ``frame`` for scoring, or None when it does not decode; ``extras``: a factory of the kind's own evaluation
     scores (``add(output, frame, goal, truth, sample, tolerance_m)``, then ``result() -> dict``), or None;
     ``supports``: the configuration features it has (``modality``/``head``, ``visual_pool``, ``modes``, the
-    ``clearance`` term), refused for a kind without them; ``legacy``: the values a configuration of this kind
-    written before a field existed had (``ModelConfig.from_dict``)."""
+    ``clearance`` term, E3RS's ``obstacle`` term), refused for a kind without them; ``legacy``: the values a
+    configuration of this kind written before a field existed had (``ModelConfig.from_dict``)."""
 
     name: str
     build: Callable[..., nn.Module]
@@ -62,7 +62,8 @@ def _build_i3rs(config) -> nn.Module:
 
 
 def _e3rs_loss(out, batch: dict, cfg):
-    return e3rs_loss(out, batch["path_label"], batch["inv_depth"], batch["valid"], lambda_er=cfg.lambda_er)
+    return e3rs_loss(out, batch["path_label"], batch["inv_depth"], batch["valid"], lambda_er=cfg.lambda_er,
+                     obstacle=batch.get("obstacle"), lambda_eo=cfg.lambda_eo)
 
 
 def _i3rs_loss(out, batch: dict, cfg):
@@ -127,7 +128,8 @@ class _MaskScores:
 
 
 TRAIN_KINDS.register(TrainKind("e3rs", _build_e3rs, lambda model, b: model(b["rgb"], b["goal_mask"]), _e3rs_loss,
-                               _inputs("e3rs"), _mask_blind, _mask_nodes, _MaskScores))
+                               _inputs("e3rs"), _mask_blind, _mask_nodes, _MaskScores,
+                               supports=frozenset({"obstacle"})))
 TRAIN_KINDS.register(TrainKind(
     "i3rs", _build_i3rs, lambda model, b: model(b.get("rgb"), b.get("depth"), b["goal"]), _i3rs_loss,
     _inputs("i3rs", lambda config: {"rgb": ("depth",), "depth": ("rgb",)}.get(config.modality, ())), _nodes_blind,

@@ -228,13 +228,39 @@ def path_clearance_loss(nodes: torch.Tensor, target_nodes: torch.Tensor, clearan
     return F.relu(torch.clamp(label, max=margin_m) - pred).mean(dim=1)
 
 
+def mask_obstacle_loss(prob: torch.Tensor, obstacle: torch.Tensor) -> torch.Tensor:
+    """L_EO per sample: the mean path probability over the pixels the frame's segmentation marks obstacle.
+
+    Args:
+        prob: (B, 1, H, W) path probability (softmax class 1); obstacle: (B, 1, H, W) 0/1, the segmentation
+            PPG planned the label on (self-supervised: the camera's own on a recording).
+
+    Returns:
+        (B,) in [0, 1]; 0 for a frame without obstacle pixels. A band drawn straight into an obstacle pays
+        for every obstacle pixel it covers, however few of the image's pixels they are, which the cross
+        entropy (a mean over every pixel) barely notices: the term makes the mask depend on what the image
+        shows (docs/training.md).
+    """
+    obstacle = obstacle.to(prob.dtype)
+    return (prob * obstacle).sum(dim=(1, 2, 3)) / obstacle.sum(dim=(1, 2, 3)).clamp_min(1.0)
+
+
 def e3rs_loss(logits: torch.Tensor, target: torch.Tensor, inv_depth: torch.Tensor, valid: torch.Tensor,
-              lambda_er: float = LAMBDA_ER) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-    """L_E = L_EP + lambda_ER L_ER; L_ER weighted by the softmax path probability, batch mean."""
+              lambda_er: float = LAMBDA_ER, obstacle: torch.Tensor | None = None, lambda_eo: float = 0.0
+              ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """L_E = L_EP + lambda_ER L_ER; L_ER weighted by the softmax path probability, batch mean. With
+    ``lambda_eo`` > 0 and the frames' ``obstacle`` masks, plus lambda_EO L_EO (:func:`mask_obstacle_loss`; not
+    the paper's)."""
     ep = path_ce_loss(logits, target)
     prob = torch.softmax(logits, dim=1)[:, 1:2]
     er = plane_fit_loss(inv_depth, prob, valid).mean()
-    return ep + lambda_er * er, {"ep": ep, "er": er}
+    total, terms = ep + lambda_er * er, {"ep": ep, "er": er}
+    if lambda_eo > 0:
+        if obstacle is None:
+            raise ValueError("lambda_eo > 0 needs the frames' obstacle masks")
+        eo = mask_obstacle_loss(prob, obstacle).mean()
+        total, terms["eo"] = total + lambda_eo * eo, eo
+    return total, terms
 
 
 def i3rs_loss(nodes: torch.Tensor, target_nodes: torch.Tensor, inv_depth: torch.Tensor, valid: torch.Tensor,

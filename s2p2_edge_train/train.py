@@ -72,6 +72,8 @@ class TrainConfig:
     # I3RS: weight of the clearance term (s2p2_edge_train.losses.path_clearance_loss; 0 = the paper's loss)
     lambda_ic: float = 0.0
     clearance_margin_m: float = 0.2  # ... which asks for this much clearance of the labelled costmap's obstacles
+    # E3RS: weight of the obstacle term (s2p2_edge_train.losses.mask_obstacle_loss; 0 = the paper's loss)
+    lambda_eo: float = 0.0
     val_samples: int = 200  # validation SR/TC on at most this many samples per epoch
     max_steps_per_epoch: int | None = None
     device: str = "auto"
@@ -90,6 +92,10 @@ class TrainConfig:
             raise ValueError("lambda_ic and clearance_margin_m must be >= 0")
         if self.lambda_ic > 0 and ("clearance" not in train_kind(self.model.kind).supports or self.model.modes > 1):
             raise ValueError("the clearance term (lambda_ic) is for an I3RS with one mode, whose output is nodes")
+        if not self.lambda_eo >= 0:
+            raise ValueError("lambda_eo must be >= 0")
+        if self.lambda_eo > 0 and "obstacle" not in train_kind(self.model.kind).supports:
+            raise ValueError("the obstacle term (lambda_eo) is for E3RS, whose output is a path mask")
 
     def to_dict(self) -> dict:
         data = asdict(self)
@@ -109,7 +115,7 @@ class TrainConfig:
     RUNTIME_FIELDS = ("out", "epochs", "workers", "device", "threads", "val_samples")
     #: Fields added later, with the value every earlier run had: left out of :meth:`shaping` at that value, so
     #: an earlier run keeps its digest (and can be resumed).
-    LATER_FIELDS = {"lambda_ic": 0.0, "clearance_margin_m": 0.2}
+    LATER_FIELDS = {"lambda_ic": 0.0, "clearance_margin_m": 0.2, "lambda_eo": 0.0}
 
     def shaping(self) -> dict:
         shape = {k: v for k, v in self.to_dict().items() if k not in self.RUNTIME_FIELDS

@@ -349,7 +349,7 @@ def sigint_default():
 # 0.1 and 0.3 s: Python is importing the command line (before main()'s handling before this change);
 # 1.0 s: importing or loading the model, before the Server's own handlers. "running" waits for the
 # liveliness token: the Server's handlers are in place, so exit 130 there needs Server.run to return 130
-# on SIGINT (s2p2_edge/serve.py); the "interrupted" line is printed by main() for that return code.
+# on SIGINT (s2p2_edge/serve/server.py); the "interrupted" line is printed by main() for that return code.
 @pytest.mark.parametrize("delay", [0.1, 0.3, 1.0, "running"])
 def test_sigint_at_any_moment_is_one_line_and_130(delay, sigint_default, controller):
     from zenoh_peer import serve

@@ -389,3 +389,28 @@ def test_the_clearance_term_is_added_to_l_i_only_when_asked():
                              clearance={"clearance": clearance, "grid": grid, "weight": 2.0, "margin_m": 0.2})
     assert terms["ic"].item() > 0
     assert total.item() == pytest.approx(plain.item() + 2.0 * terms["ic"].item(), rel=1e-9)
+
+
+def test_the_obstacle_term_charges_a_band_for_the_obstacle_it_covers_and_pushes_it_off():
+    from s2p2_edge_train.losses import e3rs_loss, mask_obstacle_loss
+
+    obstacle = torch.zeros(1, 1, 16, 24)
+    obstacle[..., 4:8, 10:14] = 1.0  # a box ahead
+    through = torch.zeros(1, 1, 16, 24)
+    through[..., :, 10:14] = 1.0  # a band straight through it
+    beside = torch.zeros(1, 1, 16, 24)
+    beside[..., :, 2:6] = 1.0
+    assert mask_obstacle_loss(through, obstacle).item() == pytest.approx(1.0)
+    assert mask_obstacle_loss(beside, obstacle).item() == 0.0
+    assert mask_obstacle_loss(through, torch.zeros_like(obstacle)).item() == 0.0  # no obstacle: nothing to pay
+    logits = torch.zeros(1, 2, 16, 24, requires_grad=True)
+    target = torch.zeros(1, 16, 24, dtype=torch.long)
+    inv, valid = torch.ones(1, 1, 16, 24), torch.ones(1, 1, 16, 24, dtype=torch.bool)
+    plain, _ = e3rs_loss(logits, target, inv, valid)
+    total, terms = e3rs_loss(logits, target, inv, valid, obstacle=obstacle, lambda_eo=2.0)
+    assert total.item() == pytest.approx(plain.item() + 2.0 * terms["eo"].item())
+    total.backward()
+    grad = logits.grad[0, 1] - logits.grad[0, 0]  # d loss / d (path logit - other logit)
+    assert grad[4:8, 10:14].mean() > 10 * grad[0:2, 0:4].mean() > 0  # the path logit on the box is pushed down most
+    with pytest.raises(ValueError, match="obstacle"):
+        e3rs_loss(logits, target, inv, valid, lambda_eo=1.0)

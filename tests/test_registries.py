@@ -104,10 +104,10 @@ def test_serve_treats_a_new_backend_by_what_it_declares_not_by_its_name(repeat_b
     c = Controller(port)
     try:
         live = _serve(make_source("repeat_live:150"), port)
-        assert live.dropped > 0 and live.published + live.dropped >= 150
+        assert live.state.dropped > 0 and live.publisher.counters().count + live.state.dropped >= 150
         n = len(c.paths)
         recorded = _serve(make_source("repeat_file:25"), port)
-        assert recorded.dropped == 0
+        assert recorded.state.dropped == 0
         assert c.wait_for(lambda: len(c.paths) - n >= 25, 20)
         assert any(m.valid for _, m in c.paths[n:]) and not c.malformed
     finally:

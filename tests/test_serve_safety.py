@@ -70,19 +70,21 @@ def test_a_frame_older_than_the_deadline_goes_out_invalid_with_its_age():
             frame = src.read()
         now = time.time_ns()
         fresh = replace(frame, timestamp_ns=now)
-        server._step(fresh, 0.0, Arrival(now, time.monotonic() - 1.0))  # read 1 s ago
+        server.planning.step(fresh, 0.0, Arrival(now, time.monotonic() - 1.0))  # read 1 s ago
         assert c.wait_for(lambda: len(c.paths) >= 1, 10)
         msg = c.paths[-1][1]
         assert not msg.valid and "frame too old" in msg.reason and msg.age_ns >= 1e9
         # captured 2 s ago (a live camera's stale buffer), read just now: its age counts from the capture
-        server._step(replace(frame, timestamp_ns=now - 2_000_000_000), 0.0,
+        server.planning.step(replace(frame, timestamp_ns=now - 2_000_000_000), 0.0,
                      Arrival(time.time_ns(), time.monotonic(), capture_clock=True))
         assert c.wait_for(lambda: len(c.paths) >= 2, 10)
         msg = c.paths[-1][1]
         assert not msg.valid and "frame too old" in msg.reason and msg.age_ns >= 2e9
         # a recording's frame (recorded seconds or days ago, read now) counts from when it was read
-        server._step(replace(frame, timestamp_ns=now - 3 * 10**9), 0.0, Arrival(time.time_ns(), time.monotonic()))
-        server._step(replace(frame, timestamp_ns=time.time_ns()), 0.0, Arrival(time.time_ns(), time.monotonic()))
+        server.planning.step(replace(frame, timestamp_ns=now - 3 * 10**9), 0.0,
+                             Arrival(time.time_ns(), time.monotonic()))
+        server.planning.step(replace(frame, timestamp_ns=time.time_ns()), 0.0,
+                             Arrival(time.time_ns(), time.monotonic()))
         assert c.wait_for(lambda: len(c.paths) >= 4, 10)
         for _, msg in c.paths[2:4]:
             assert "frame too old" not in msg.reason and 0 <= msg.age_ns < DEADLINE * 1e9
@@ -256,9 +258,9 @@ def test_a_failing_watchdog_stops_serve_instead_of_dying_silently():
 def test_the_default_deadline_leaves_room_for_the_fallback():
     source = _Source(10_000, RuntimeError("unused"))
     server = Server(ServeConfig(model="astar", goal=Pose2D(3.0, 0.0, 0.0)), source)
-    server._period = 1 / 30
+    server.period_s = 1 / 30
     assert server.deadline_s == MIN_DEFAULT_DEADLINE_S  # 3 frame periods (0.1 s) would be shorter
-    server._period = 1 / 5
+    server.period_s = 1 / 5
     assert server.deadline_s == pytest.approx(0.6)
     server.guard.close()
 
@@ -287,7 +289,7 @@ def test_a_re_sent_world_goal_does_not_restart_its_route_and_one_route_job_runs_
     source = _Source(10_000, RuntimeError("unused"))
     c, server = _in_process(source)
     server.config.goal = None
-    server._goal = None
+    server.state.set_goals(None, None)
     calls, running, most = [0], [0], [0]
     real_plan = server.navigator.plan
 
@@ -305,12 +307,13 @@ def test_a_re_sent_world_goal_does_not_restart_its_route_and_one_route_job_runs_
         with make_source("synthetic:3") as src:
             frame = src.read()
         for k in range(30):
-            server._odom = (PoseMessage(0.0, 0.0, 0.0), time.monotonic())
+            server.state.set_odometry(PoseMessage(0.0, 0.0, 0.0))
             goal = (20.0, 0.0) if k < 20 else (25.0, 1.0)  # the same goal 20 times, then another 10 times
-            server._accept_goal(GoalMessage(*goal, 0.0, "world"))
-            server._step(replace(frame, timestamp_ns=time.time_ns()), 0.0, Arrival(time.time_ns(), time.monotonic()))
+            server.inbox.accept_goal(GoalMessage(*goal, 0.0, "world"))
+            server.planning.step(replace(frame, timestamp_ns=time.time_ns()), 0.0,
+                             Arrival(time.time_ns(), time.monotonic()))
             time.sleep(0.05)
-        assert c.wait_for(lambda: server._route is not None and server._route.goals[-1].x == 25.0, 10)
+        assert c.wait_for(lambda: server.state.route() is not None and server.state.route().goals[-1].x == 25.0, 10)
         assert most[0] == 1 and calls[0] == 2, (most, calls)
     finally:
         server.token.undeclare()
@@ -325,10 +328,11 @@ def test_odometry_with_an_old_stamp_on_this_clock_is_stale():
     source = _Source(10_000, RuntimeError("unused"))
     server = Server(ServeConfig(model="astar", odom_timeout_s=0.5), source)
     now = time.monotonic()
-    server._odom = (PoseMessage(1.0, 2.0, 0.0, stamp_ns=time.time_ns() - 2_000_000_000), now)  # relayed 2 s late
-    assert server._fresh_odometry() is None
-    server._odom = (PoseMessage(1.0, 2.0, 0.0, stamp_ns=time.time_ns()), now)
-    assert server._fresh_odometry() == Pose2D(1.0, 2.0, 0.0)
-    server._odom = (PoseMessage(1.0, 2.0, 0.0, stamp_ns=5_000_000_000), now)  # sim time: by arrival only
-    assert server._fresh_odometry() == Pose2D(1.0, 2.0, 0.0)
+    # relayed 2 s late
+    server.state.set_odometry(PoseMessage(1.0, 2.0, 0.0, stamp_ns=time.time_ns() - 2_000_000_000), now)
+    assert server.fresh_odometry() is None
+    server.state.set_odometry(PoseMessage(1.0, 2.0, 0.0, stamp_ns=time.time_ns()), now)
+    assert server.fresh_odometry() == Pose2D(1.0, 2.0, 0.0)
+    server.state.set_odometry(PoseMessage(1.0, 2.0, 0.0, stamp_ns=5_000_000_000), now)  # sim time: by arrival only
+    assert server.fresh_odometry() == Pose2D(1.0, 2.0, 0.0)
     server.guard.close()

@@ -345,3 +345,16 @@ def test_detour_oversampling_changes_the_sampling_weights(tmp_path):
     assert not isinstance(uniform, torch.utils.data.WeightedRandomSampler)
     draws = [i for e in range(200) for i in _sampler(data, cfg, e, 0, 1, data.detour_weights(4.0))]
     assert 0.7 < sum(draws) / len(draws) < 0.9  # the detour (index 1) drawn about 4 times in 5
+
+
+def test_the_e3rs_obstacle_term_trains_and_is_logged(tiny_dataset, tmp_path):
+    cfg = _config(tiny_dataset, tmp_path / "run", "e3rs", epochs=1, lambda_eo=5.0)
+    train(cfg)
+    line = json.loads((tmp_path / "run" / "metrics.jsonl").read_text().splitlines()[-1])
+    assert 0 <= line["train"]["eo"] <= 1 and line["train"]["loss"] >= line["train"]["ep"]
+    before = _config(tiny_dataset, tmp_path / "run", "e3rs", epochs=1)
+    assert "lambda_eo" not in before.shaping() and "lambda_eo" in cfg.shaping()
+    with pytest.raises(ValueError, match="E3RS"):
+        _config(tiny_dataset, tmp_path / "i", "i3rs", epochs=1, lambda_eo=1.0)
+    r = cli("train", "--model", "e3rs", "--dataset", tiny_dataset, "--out", tmp_path / "x", "--lambda-eo", -1)
+    assert r.returncode == 2 and "lambda_eo" in r.stderr and "Traceback" not in r.stderr

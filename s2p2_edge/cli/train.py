@@ -68,6 +68,10 @@ def add_parser(sub):
                         "through an obstacle is pushed out to one side instead of averaging both (docs/training.md)")
     p.add_argument("--clearance-margin", type=float, default=0.2,
                    help="metres of clearance the term asks for, at most the label's own (default: %(default)s)")
+    p.add_argument("--lambda-eo", type=float, default=0.0,
+                   help="E3RS: weight of the obstacle term, not the paper's (default 0: off): the mask pays for its "
+                        "mean probability on the pixels PPG's segmentation marked obstacle, so a band drawn "
+                        "straight into an obstacle costs what the image shows (docs/training.md)")
     p.add_argument("--val-samples", type=positive_int, default=200)
     p.add_argument("--max-steps-per-epoch", type=positive_int)
     p.add_argument("--device", default="auto", help="auto, cpu, cuda or cuda:N")
@@ -133,6 +137,7 @@ def run(args) -> int:
                                 batch_size=args.batch_size, lr=args.lr, momentum=args.momentum, workers=args.workers,
                                 seed=args.seed, lambda_er=args.lambda_er, lambda_ir=args.lambda_ir,
                                 lambda_ic=args.lambda_ic, clearance_margin_m=args.clearance_margin,
+                                lambda_eo=args.lambda_eo,
                                 val_samples=args.val_samples, max_steps_per_epoch=args.max_steps_per_epoch,
                                 device=args.device, threads=args.threads, optimizer=args.optimizer,
                                 weight_decay=args.weight_decay, warmup_steps=args.warmup_steps,
