@@ -15,10 +15,12 @@ run: install
 	sleep 2; $(VENV)/bin/s2p2-edge serve --camera synthetic --frames 300 --realtime --goal 4,0,0 \
 	    --connect tcp/127.0.0.1:7447; status=$$?; wait; exit $$status
 
-# The lint (ruff: pyflakes, pycodestyle, bugbear, no unexplained blind except, no print in the library)
-# first: seconds, and a red lint is a red run.
+# The lint (ruff: pyflakes, pycodestyle, bugbear, no unexplained blind except, no print in the library) and
+# the type check (mypy on s2p2_edge and s2p2_edge_train, configured in pyproject.toml) first: seconds, and a
+# red lint or type check is a red run.
 test: install
 	$(PY) -m ruff check .
+	$(PY) -m mypy
 	$(PY) -m pytest
 
 # Runs of minutes (a 20,000-frame serve run with flat memory), kept out of `make test`.
@@ -39,4 +41,4 @@ $(VENV)/.installed: pyproject.toml
 	touch $@
 
 clean:
-	rm -rf $(VENV) preview.png
+	rm -rf $(VENV) preview.png .mypy_cache

@@ -29,7 +29,7 @@ from typing import IO
 import numpy as np
 
 from . import __version__
-from .engine import PROVIDERS, EngineConfig
+from .engine import EngineConfig
 from .errors import S2P2Error, UsageError
 from .geometry import GeometryError, Pose2D
 from .calibration import MountTracker
@@ -69,28 +69,6 @@ class BenchConfig:
         data["goal"] = [self.goal.x, self.goal.y, self.goal.theta]
         data["providers"] = list(self.providers)
         return data
-
-
-def parse_goal(text: str) -> Pose2D:
-    """``x,y[,theta]`` (metres, radians) -> Pose2D, or a UsageError."""
-    parts = [p.strip() for p in str(text).split(",")]
-    try:
-        values = [float(p) for p in parts]
-    except ValueError:
-        values = []
-    if len(values) not in (2, 3) or not all(np.isfinite(values)):
-        raise UsageError(f"goal must be x,y or x,y,theta in metres and radians, e.g. 4,0,0; got '{text}'")
-    return Pose2D(*values)
-
-
-def parse_providers(text: str) -> tuple[str, ...]:
-    """``cpu`` or ``tensorrt,cuda,cpu`` -> a tuple of provider names, or a UsageError."""
-    names = tuple(n.strip().lower() for n in str(text).split(",") if n.strip())
-    unknown = [n for n in names if n not in PROVIDERS]
-    if not names or unknown:
-        raise UsageError(f"unknown execution provider(s) '{text}'; choose from {', '.join(PROVIDERS)} "
-                         "(comma-separated, in order of preference)")
-    return names
 
 
 def load_planner(config: BenchConfig) -> PathPlanner:

@@ -20,6 +20,7 @@ from __future__ import annotations
 import functools
 import heapq
 import math
+from typing import Any, cast
 
 import cv2
 import numpy as np
@@ -68,7 +69,7 @@ def coarse_allowed(fine_padded: np.ndarray, fine_pad: int, grid: GridSpec, pad: 
     if o < 0:
         src, o = src[-o:o, -o:o], 0
     big[o:o + src.shape[0], o:o + src.shape[1]] = src[:big.shape[0] - o, :big.shape[1] - o]
-    return big.reshape(grid.rows + 2 * pad, k, grid.cols + 2 * pad, k).all(axis=(1, 3))
+    return cast(np.ndarray, big.reshape(grid.rows + 2 * pad, k, grid.cols + 2 * pad, k).all(axis=(1, 3)))
 
 
 def clear_masks(allowed_padded: np.ndarray, footprint: Footprint, resolution: float) -> np.ndarray:
@@ -148,7 +149,7 @@ def plan_for_body(allowed_padded: np.ndarray, footprint: Footprint, grid: GridSp
     (``allowed_padded``: the grid's, padded by :func:`kernel_pad`), whether the goal was replaced by the nearest
     cell the body can reach, and why not when None."""
     clear = clear_masks(allowed_padded, footprint, grid.resolution)
-    start = grid.to_cells(np.array([[0.0, 0.0]]))
+    start: tuple[Any, ...] = grid.to_cells(np.array([[0.0, 0.0]]))  # (rows, cols) arrays, then (row, col)
     start = (int(start[0][0]), int(start[1][0]))
     if not grid.contains(np.array([start[0]]), np.array([start[1]]))[0]:
         return None, False, "the robot is not on the grid"

@@ -25,6 +25,7 @@ import logging
 import math
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 
@@ -144,7 +145,7 @@ class MountTracker:
             # frame shows ground)
             first = frame_mounting(processing_frame(frame))
             self._plane = GroundPlane(ground_normal_from_extrinsics(first), first.height, 1.0, 0.0, 0)
-            return self.extrinsics
+            return cast(Extrinsics, self.extrinsics)  # the plane was just set
         if self._pending is not None and self._pending.done():
             self._refine(self._pending.result())
             self._pending = None
@@ -161,12 +162,13 @@ class MountTracker:
                 self._refine(self._fit(*job))
             else:
                 self._pending = self._pool.submit(self._fit, *job)
-        return self.extrinsics
+        return cast(Extrinsics, self.extrinsics)  # the plane is set (above)
 
     def _fits(self, frame: Frame) -> bool:
         """Whether the estimate fits this frame's ground (the per-frame check; a few hundred points). A
         :class:`GeometryError` for a frame with almost no depth in its lower half."""
         cfg, plane = self.config, self._plane
+        assert plane is not None  # only mounting() calls this, once the plane is set
         points = _lower_half_points(frame, cfg.check_pixels, self._rng)
         if len(points) < cfg.min_depth_share * cfg.check_pixels:
             self.blind += 1
@@ -198,7 +200,7 @@ class MountTracker:
             if self.kept == 1 or self.kept % 100 == 0:
                 log.warning("frame %d: too little ground to fit (%s); planned with the tracked mounting "
                             "(%d such frames so far)", frame.seq, plane, self.kept)
-            return self.extrinsics
+            return cast(Extrinsics, self.extrinsics)  # only mounting() calls this, once the plane is set
         if self._misfits and not self._close(plane, self._misfits[-1]):
             self._misfits.clear()  # the grounds of these frames disagree: none replaces the estimate yet
         self._misfits.append(plane)
@@ -206,7 +208,7 @@ class MountTracker:
             self._plane, self._since_fit = plane, 0
             self._misfits.clear()
             self.replaced += 1
-            log.info("camera mounting changed: now %s", format_mount(self.extrinsics))
+            log.info("camera mounting changed: now %s", format_mount(cast(Extrinsics, self.extrinsics)))
         return plane.to_extrinsics()
 
     def _fit(self, points: np.ndarray, up: np.ndarray, max_tilt: float, seed: int) -> GroundPlane | GeometryError:
@@ -219,6 +221,7 @@ class MountTracker:
     def _refine(self, plane: GroundPlane | GeometryError) -> None:
         """A refining refit's result, blended into the estimate when it agrees with it (a frame it does not fit
         is the per-frame check's to find)."""
+        assert self._plane is not None  # only mounting() calls this, once the plane is set
         if isinstance(plane, GeometryError) or not self._close(plane, self._plane):
             return
         a = self.config.smoothing
@@ -288,6 +291,20 @@ def mount_values(e: Extrinsics | None) -> list[float] | None:
     if e is None:
         return None
     return [round(e.height, 4), round(math.degrees(e.pitch), 2), round(math.degrees(e.roll), 2)]
+
+
+def parse_mount(text: str) -> Extrinsics:
+    """``HEIGHT,PITCH[,ROLL]`` (metres, degrees: serve's ``--mount``, the form ``calibrate --write`` writes) ->
+    the camera's Extrinsics, or a ValueError."""
+    try:
+        values = [float(v) for v in str(text).split(",")]
+    except ValueError:
+        values = []
+    if len(values) not in (2, 3) or not all(math.isfinite(v) for v in values) or not 0.05 <= values[0] <= 3.0:
+        raise ValueError(f"--mount takes HEIGHT,PITCH[,ROLL]: metres (0.05..3) and degrees, e.g. 0.5,10; "
+                         f"got '{text}'")
+    roll = values[2] if len(values) == 3 else 0.0
+    return Extrinsics(height=values[0], pitch=math.radians(values[1]), roll=math.radians(roll))
 
 
 def format_mount(e: Extrinsics) -> str:

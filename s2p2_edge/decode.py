@@ -79,7 +79,7 @@ def mask_to_path(mask: np.ndarray, depth: np.ndarray, intrinsics: Intrinsics, ex
         pts = np.vstack([pts, ground[holes & (gdepth > 0)]])
     rows, cols = grid.to_cells(pts)
     inside = grid.contains(rows, cols)
-    band = np.zeros(grid.shape, dtype=np.uint8)
+    band: np.ndarray = np.zeros(grid.shape, dtype=np.uint8)
     band[rows[inside], cols[inside]] = 1
     band = cv2.morphologyEx(band, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8))
     if not band.any():

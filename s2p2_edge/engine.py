@@ -27,6 +27,17 @@ log = logging.getLogger(__name__)
 PROVIDERS = {"tensorrt": "TensorrtExecutionProvider", "cuda": "CUDAExecutionProvider", "cpu": "CPUExecutionProvider"}
 
 
+def parse_providers(text: str) -> tuple[str, ...]:
+    """``cpu`` or ``tensorrt,cuda,cpu`` -> a tuple of provider names (in order of preference), or a ValueError
+    naming the ones that are not."""
+    names = tuple(n.strip().lower() for n in str(text).split(",") if n.strip())
+    unknown = [n for n in names if n not in PROVIDERS]
+    if not names or unknown:
+        raise ValueError(f"unknown execution provider(s) '{text}'; choose from {', '.join(PROVIDERS)} "
+                         "(comma-separated, in order of preference)")
+    return names
+
+
 @dataclass
 class EngineConfig:
     providers: tuple[str, ...] = ("tensorrt", "cuda", "cpu")
@@ -87,7 +98,7 @@ class InferenceEngine:
 
     def _providers(self, ort) -> list:
         available = set(ort.get_available_providers())
-        chosen = []
+        chosen: list[str | tuple[str, dict[str, object]]] = []  # a provider, or one with its options
         for name in self.config.providers:
             provider = PROVIDERS[name]
             if provider not in available:

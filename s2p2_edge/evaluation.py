@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 
@@ -20,6 +21,10 @@ from .ppg.rcm import RCMConfig, rcm_costmap
 from .preprocess import depth_tensor, rgb_tensor
 from .progress import Progress
 from .safety import GuardedPlanner, build_safety_map
+
+if TYPE_CHECKING:
+    from .decode import DecodedPath
+    from .ppg.costmap import Costmap
 
 TITLES = {"astar": "A*", "jps": "JPS", "rrtstar": "RRT*", "prm": "PRM"}
 #: The paper's column order of planners in Table II.
@@ -73,7 +78,7 @@ def compare_on_dataset(root: str | Path, split: str, planners: list[str], deltas
             if frame.truth is None:
                 raise UsageError(f"{root} has no ground-truth costmaps (make it from a synthetic source, or from "
                                  "labelled frames with --segmentation depth or --noise)")
-            maps = {None: frame.costmap}
+            maps: dict[float | None, Costmap] = {None: frame.costmap}  # None: the stored costmap
             for d in deltas:
                 maps[d] = rcm_costmap(frame.costmap.grid, frame.free_raw, frame.occupied_raw, frame.obstacle_counts,
                                       RCMConfig(delta=d))
@@ -87,6 +92,7 @@ def compare_on_dataset(root: str | Path, split: str, planners: list[str], deltas
                 for col in columns:
                     group, name, delta = col
                     if (group, name) in learned and delta is None:
+                        assert runtime is not None  # made for every frame when there are learned planners
                         plan = learned[(group, name)].plan(runtime, Pose2D(*sample.goal))
                         score = score_path(plan.path.nodes, sample.goal, frame.truth, tolerance_m) \
                             if plan.path.ok else None
@@ -190,6 +196,7 @@ def oracle_on_samples(root: str | Path, items: list[tuple[int, int]], planner: s
             if truth is None:
                 return {"oracle_unavailable": "no ground-truth costmaps (make the dataset from a synthetic source, "
                                               "or from labelled frames with --segmentation depth or --noise)"}
+        assert truth is not None  # read (and checked) at the first item of every frame
         goal = ds.read_sample(root, index, k).goal
         result = instance.plan(truth, (0.0, 0.0), goal)
         tally.add(score_path(resample_path(result.path), goal, truth, tolerance_m) if result.ok else None)
@@ -275,18 +282,20 @@ def evaluate_planner(planner: PathPlanner, root: str | Path, split: str = "test"
                             safety = build_safety_map(frame, plan.extrinsics)
                         checked = guard.check(frame, goal, plan.extrinsics, safety, plan.path)
                         published += int(checked.source == "planner" and not checked.shortened)
-                        shielded.add(score_path(checked.path.nodes, sample.goal, truth, tolerance_m)
-                                     if checked.valid else None)
+                        shielded.add(score_path(cast("DecodedPath", checked.path).nodes, sample.goal, truth,
+                                                tolerance_m) if checked.valid else None)
                 if mean is not None:
                     t = time.perf_counter()
                     if plan.extrinsics is None:  # no mounting: neither the model nor the ablation plans
                         blind.add(None)
                         group["blind"].add(None)
                     else:
+                        assert isinstance(planner, LearnedPlanner)  # the ablation runs for learned planners only
                         small, feeds = planner.preprocess(frame, goal, plan.extrinsics)
                         out = planner.engine.run(feeds)[0]
                         out_blind = planner.engine.run({**feeds, **mean})[0]
-                        num, den = planner.engine.meta.spec.ablation[1](out, out_blind)
+                        # a planning ModelKind is assumed to set ablation (not enforced: without, this fails as before)
+                        num, den = planner.engine.meta.spec.ablation[1](out, out_blind)  # type: ignore[index]
                         apart, apart_of = apart + num, apart_of + den
                         path = planner.decode(out_blind, small, plan.extrinsics, goal)
                         for tally in (blind, group["blind"]):
@@ -312,7 +321,9 @@ def evaluate_planner(planner: PathPlanner, root: str | Path, split: str = "test"
     if mean is not None:
         result.update({"blind_sr": blind.success_rate, "blind_tc": blind.mean_turning_cost,
                        "blind_samples": blind.total, "ablation_s": blind_cost, "model_s": float(np.sum(latency))})
-        key, _, empty = planner.engine.meta.spec.ablation
+        assert isinstance(planner, LearnedPlanner)  # the ablation runs for learned planners only
+        # a ModelKind that plans is assumed to set ablation (not enforced: one without fails here, as before)
+        key, _, empty = planner.engine.meta.spec.ablation  # type: ignore[misc]
         result[key] = apart / apart_of if apart_of else empty
     return result
 

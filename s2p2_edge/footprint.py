@@ -20,6 +20,7 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass, field
+from typing import Any, cast
 
 import cv2
 import numpy as np
@@ -67,7 +68,7 @@ class Footprint:
             values = []
         if len(values) not in (2, 3):
             raise UsageError(f"a footprint is LENGTH,WIDTH[,MARGIN] in metres, e.g. 1.0,0.5; got '{text}'")
-        return cls(*values)
+        return cls(*cast(list[Any], values))  # 2 or 3 floats (checked above): length, width[, margin]
 
     @property
     def reach_m(self) -> float:
@@ -168,7 +169,7 @@ class FootprintTable:
               grid: GridSpec) -> np.ndarray:
         """(S,) bool: whether each pose's grown footprint lies on allowed cells. ``allowed_padded`` is the
         grid's allowed mask padded by :attr:`pad` cells on every side; poses must lie on the grid."""
-        return self._cells(allowed_padded, points, heading, grid).all(axis=1)
+        return cast(np.ndarray, self._cells(allowed_padded, points, heading, grid).all(axis=1))
 
     def count(self, mask_padded: np.ndarray, points: np.ndarray, heading: np.ndarray,
               grid: GridSpec) -> np.ndarray:
@@ -201,7 +202,7 @@ def footprint_table(footprint: Footprint, resolution: float) -> FootprintTable:
                 # corner is at fine pixel (n * fine_px, n * fine_px).
                 lo = np.array([a * quarter, b * quarter])
                 box = lo + np.array([[0, 0], [quarter, 0], [quarter, quarter], [0, quarter]])
-                fine = np.zeros((size, size), np.uint8)
+                fine: np.ndarray = np.zeros((size, size), np.uint8)
                 for shape in shapes:
                     hull = (shape[:, None, :] + box[None, :, :]).reshape(-1, 2)
                     pix = hull / px + n * fine_px  # (x, y) -> fine (row, col)

@@ -24,8 +24,12 @@ import json
 import math
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    import numpy.typing as npt
 
 #: The RealSense D4xx default: one depth unit is one millimetre.
 DEFAULT_DEPTH_SCALE_M = 0.001
@@ -612,7 +616,7 @@ class GridSpec:
     def contains(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
         return (rows >= 0) & (rows < self.rows) & (cols >= 0) & (cols < self.cols)
 
-    def cell_centres(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    def cell_centres(self, rows: npt.ArrayLike, cols: npt.ArrayLike) -> np.ndarray:
         """Integer (row, col) -> (N, 2) metric centres."""
         return np.stack([self.x_min + (np.asarray(rows) + 0.5) * self.resolution,
                          self.y_min + (np.asarray(cols) + 0.5) * self.resolution], axis=-1)

@@ -42,3 +42,19 @@ def check_local_goal(goal: Pose2D, grid: GridSpec, min_distance_m: float = MIN_G
     if distance < min_distance_m:
         raise GoalError(f"goal ({goal.x:g}, {goal.y:g}) is {distance:.2f} m from the robot, closer than "
                         f"{min_distance_m:g} m")
+
+
+def parse_goal_text(text: str, flag: str = "--goal") -> Pose2D:
+    """``x,y`` or ``x,y,theta`` (metres, radians; theta 0 when left out) -> Pose2D, the one text form of a goal
+    (serve's ``--goal`` and ``--goal-world``, bench's ``--goal``); a :class:`GoalError` naming ``flag`` when it
+    is malformed or not finite. Where a goal may lie is :func:`check_local_goal`'s to say."""
+    parts = [p.strip() for p in str(text).split(",")]
+    try:
+        values = [float(p) for p in parts]
+    except ValueError:
+        values = []
+    if len(values) not in (2, 3):
+        raise GoalError(f"{flag} takes x,y or x,y,theta in metres and radians, e.g. 4,0,0; got '{text}'")
+    if not all(math.isfinite(v) for v in values):
+        raise GoalError(f"{flag} values must be finite, got '{text}'")
+    return Pose2D(*values)

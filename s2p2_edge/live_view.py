@@ -31,7 +31,7 @@ import cv2
 import numpy as np
 
 from .errors import MissingDependencyError, UsageError
-from .geometry import projection_matrix
+from .geometry import Extrinsics, GridSpec, Intrinsics, projection_matrix
 from .messages import FRAME_ID, encode_ros_path
 from .ros2 import MESSAGES
 
@@ -75,12 +75,12 @@ def ros2msg_definition(type_name: str) -> str:
 @dataclass
 class _Item:
     image: np.ndarray
-    intrinsics: object
-    extrinsics: object
+    intrinsics: Intrinsics
+    extrinsics: Extrinsics | None
     stamp_ns: int
     points: np.ndarray  # (N, 3) the published path, projected body frame (empty: a stop)
     cells: np.ndarray | None
-    grid: object
+    grid: GridSpec | None  # set with cells (both from the costmap, or neither)
     stages_ms: dict
 
 
@@ -176,6 +176,7 @@ class LiveView:
         self.poses.log(m.PosesInFrame(timestamp=stamp, frame_id=FRAME_ID, poses=poses), log_time=item.stamp_ns)
         if item.cells is not None:
             g = item.grid
+            assert g is not None  # set with cells
             cells = np.ascontiguousarray(item.cells.T.astype(np.int8))  # rows of the Grid run along y
             self.costmap.log(m.Grid(
                 timestamp=stamp, frame_id=FRAME_ID,

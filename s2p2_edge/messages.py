@@ -68,7 +68,7 @@ import json
 import math
 import struct
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Callable, cast
 
 import numpy as np
 
@@ -164,7 +164,8 @@ def _kind(value: object) -> str:
         return "null"
     if isinstance(value, bool):
         return "a boolean"
-    return {str: "a string", list: "an array", dict: "an object"}.get(type(value), type(value).__name__)
+    return cast("dict[type, str]", {str: "a string", list: "an array", dict: "an object"}).get(type(value),
+                                                                                            type(value).__name__)
 
 
 def _payload(data: object, what: str, limit: int | None) -> bytes:

@@ -187,7 +187,8 @@ class LearnedPlanner(PathPlanner):
         """One sample's network output -> 25 checked points (``small``: the resized frame), as the model's kind
         decodes it (:class:`~s2p2_edge.model_meta.ModelKind`)."""
         spec = self.engine.meta.spec
-        path = spec.decode(output, small, mount, goal)
+        # a ModelKind that plans is assumed to set decode (not enforced: one without fails here, as before)
+        path = spec.decode(output, small, mount, goal)  # type: ignore[misc]
         return self._check_against_depth(path, small, mount) if spec.depth_checked else path
 
     def _check_against_depth(self, path: DecodedPath, small: Frame, mount: Extrinsics) -> DecodedPath:

@@ -12,7 +12,7 @@ from __future__ import annotations
 import logging
 import threading
 from importlib.metadata import entry_points
-from typing import Callable, Generic, TypeVar
+from typing import Callable, Generic, TypeVar, cast
 
 log = logging.getLogger(__name__)
 
@@ -22,7 +22,7 @@ T = TypeVar("T")
 class Registry(Generic[T]):
     """Entries of type ``entry_type`` by name (``name_of(entry)``), in registration order; thread-safe."""
 
-    def __init__(self, what: str, entry_type: type, name_of: Callable[[T], str], group: str | None = None) -> None:
+    def __init__(self, what: str, entry_type: type[T], name_of: Callable[[T], str], group: str | None = None) -> None:
         self.what, self.entry_type, self.name_of, self.group = what, entry_type, name_of, group
         self._lock = threading.RLock()
         self._entries: dict[str, T] = {}
@@ -63,7 +63,7 @@ class Registry(Generic[T]):
         if self._plugins_loaded:
             return
         self._plugins_loaded = True
-        for point in entry_points(group=self.group):
+        for point in entry_points(group=cast(str, self.group)):  # set: else the plugins count as loaded
             try:
                 entry = point.load()
                 if not isinstance(entry, self.entry_type):

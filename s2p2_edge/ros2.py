@@ -33,6 +33,7 @@ import struct
 import threading
 import time
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 
@@ -86,7 +87,7 @@ _FIELD = re.compile(r"(?P<base>[^\[\]]+)(?:\[(?P<n>\d*)\])?")
 
 
 def _field_type(spec: str) -> dict:
-    m = _FIELD.fullmatch(spec)
+    m = cast("re.Match[str]", _FIELD.fullmatch(spec))  # every field type in MESSAGES matches
     base, n = m["base"], m["n"]
     type_id = FIELD_TYPE_IDS.get(base, _NESTED)
     if n is not None:
@@ -103,7 +104,7 @@ def _description(name: str) -> dict:
 
 def _referenced(name: str, found: set[str]) -> set[str]:
     for _, spec in MESSAGES[name]:
-        base = _FIELD.fullmatch(spec)["base"]
+        base = cast("re.Match[str]", _FIELD.fullmatch(spec))["base"]  # every field type in MESSAGES matches
         if base not in FIELD_TYPE_IDS and base not in found:
             found.add(base)
             _referenced(base, found)

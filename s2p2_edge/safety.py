@@ -75,7 +75,7 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import NamedTuple
+from typing import NamedTuple, cast
 
 import cv2
 import numpy as np
@@ -185,6 +185,7 @@ class SafetyMap:
             out[new:new + fine.rows, new:new + fine.cols] = mask[old:old + fine.rows, old:old + fine.cols]
             return out
 
+        assert self.body_allowed is not None and self.body_obstacle is not None  # set by __post_init__
         blocked = repad(self.body_obstacle)
         allowed = (repad(self.body_allowed) | standing_area(footprint, fine, new)) & ~blocked
         return replace(self, footprint=footprint, body_allowed=allowed, body_obstacle=blocked)
@@ -199,6 +200,7 @@ class SafetyMap:
         table = footprint_table(self.footprint, fine.resolution)
         headings = np.arange(0.0, math.tau, self.footprint.bin_width / 2.0)
         points = np.zeros((len(headings), 2))
+        assert self.body_obstacle is not None  # set by __post_init__
         return bool(table.clear(~self.body_obstacle, points, headings, fine).all())
 
     @classmethod
@@ -274,9 +276,10 @@ def body_masks(grid: GridSpec, footprint: Footprint, ground: np.ndarray, obstacl
     allowed |= standing_area(footprint, fine, pad)
     blocked = np.zeros_like(allowed)
     fine_points = obstacle_xy is not None and seen is not None
-    blocked[pad:-pad, pad:-pad] = up(obstacle & ~seen) if fine_points else up(obstacle)
-    if fine_points and len(obstacle_xy):
-        rows, cols = fine.to_cells(obstacle_xy)
+    # (the casts: with fine_points, both are arrays)
+    blocked[pad:-pad, pad:-pad] = up(obstacle & ~cast(np.ndarray, seen)) if fine_points else up(obstacle)
+    if fine_points and len(cast(np.ndarray, obstacle_xy)):
+        rows, cols = fine.to_cells(cast(np.ndarray, obstacle_xy))
         inside = fine.contains(rows, cols)
         blocked[rows[inside] + pad, cols[inside] + pad] = True
     return allowed & ~blocked, blocked
@@ -380,9 +383,11 @@ def build_safety_map(frame: Frame, mount: Extrinsics, config: CostmapConfig = SA
     obstacles and remembered ground seen free is seen."""
     config = replace(config, constrict_m=footprint.inscribed_m, inflate_m=footprint.inscribed_m)
     small = processing_frame(frame)
+    depth: np.ndarray | float  # the segmentation's depth image, then (below) the blind zone's depth in metres
     label, depth = segment(small, camera_segmentation(small, seg_net), mount)
     small = replace(small, depth=depth)
     built = build_costmap(small, label, mount, config)
+    assert built.obstacle_xy is not None  # build_costmap sets it
     costmap = built.costmap
     grid = costmap.grid
     band = bottom_band_rows(small.depth, seen_config)
@@ -567,6 +572,7 @@ def _check_body(safety: SafetyMap, chain: np.ndarray, seg: np.ndarray, seg_len: 
     table = footprint_table(fp, fine.resolution)
     points, heading, where = _path_poses(chain, seg, seg_len, samples, owner, arc, node_arc, fp.bin_width / 2.0,
                                          safety.grid.resolution)
+    assert safety.body_allowed is not None and safety.body_obstacle is not None  # set by SafetyMap.__post_init__
     ok = table.clear(safety.body_allowed, points, heading, fine)
     if ok.all():
         return "", math.inf
@@ -731,6 +737,7 @@ class GuardedPlanner:
         # where none of those reaches the goal safely (close to an obstacle, where the body must turn early).
         attempts = [*FALLBACK_MARGINS_M, None] if self.fallback is not None else []
         for margin in attempts:
+            assert self.fallback is not None and self._fallback_search is not None  # attempts is [] without them
             with _Stage(timings, "fallback"):
                 backup = body_fallback_path(costmap, goal) if margin is None else \
                     fallback_path(self._fallback_search, costmap, goal, margin)
@@ -766,7 +773,9 @@ class GuardedPlanner:
             return GuardedPlan(None, reason, timings, mount, code=code)
         if len(options) == 1:
             return options[0]
-        return min(options, key=lambda p: math.hypot(p.path.points[-1, 0] - goal.x, p.path.points[-1, 1] - goal.y))
+        # (both options are valid plans: each has a path)
+        return min(options, key=lambda p: math.hypot(cast(DecodedPath, p.path).points[-1, 0] - goal.x,
+                                                     cast(DecodedPath, p.path).points[-1, 1] - goal.y))
 
 
 #: The reason's start when a frame shows no ground at all (a blinded or failing depth stream): no path.
@@ -803,6 +812,7 @@ def _plan_body(safety: SafetyMap, goal: Pose2D) -> tuple[np.ndarray | None, bool
     grid, fp = safety.grid, safety.footprint
     fine_pad = footprint_table(fp, safety.body_grid.resolution).pad
     pad = kernel_pad(fp, grid.resolution)
+    assert safety.body_allowed is not None  # set by SafetyMap.__post_init__
     allowed = coarse_allowed(safety.body_allowed, fine_pad, grid, pad, BODY_SUBDIVISION)
     return plan_for_body(allowed, fp, grid, goal)
 
@@ -932,6 +942,7 @@ def nudge_path(safety: SafetyMap, points: np.ndarray) -> np.ndarray:
             out[inside] = table.count(mask, points[inside], headings[inside], fine)
         return out
 
+    assert safety.body_allowed is not None and safety.body_obstacle is not None  # set by SafetyMap.__post_init__
     forbidden = ~safety.body_allowed
     big = np.iinfo(np.int64).max // 4  # off the grid
     # A nudge helps where the body touches an obstacle beside it (a doorway's jamb), not where it runs into
@@ -942,6 +953,7 @@ def nudge_path(safety: SafetyMap, points: np.ndarray) -> np.ndarray:
         return pts
     bad = np.flatnonzero(hits > 0)
     active = np.zeros(len(pts), bool)
+    k: int | np.integer  # a node index: numpy's in this loop, Python's below
     for k in bad:
         active[max(0, k - NUDGE_SPAN):k + NUDGE_SPAN + 1] = True
     shifts = np.arange(-NUDGE_MAX_M, NUDGE_MAX_M + NUDGE_STEP_M / 2, NUDGE_STEP_M)

@@ -25,6 +25,7 @@ its metrics said so.
 from __future__ import annotations
 
 from collections import OrderedDict
+from typing import cast
 
 import torch
 from torch import nn
@@ -67,7 +68,8 @@ def activation_blocks(model) -> "OrderedDict[str, nn.Module]":
     for prefix, encoder in _encoder_streams(model):
         blocks.update(_stream_blocks(prefix, encoder))
     if isinstance(model, E3RS):
-        for i, stage in enumerate(model.net.decoder[:-1]):  # the last stage ends in the logits, no ReLU
+        # the last stage ends in the logits, no ReLU (and a Sequential's slice is a Sequential)
+        for i, stage in enumerate(cast(nn.Sequential, model.net.decoder[:-1])):
             blocks[f"decoder.{i}"] = stage
         return blocks
     blocks["visual"] = model.visual
@@ -203,12 +205,13 @@ def verdict(kind: str, dead: dict[str, float], val: dict, visual_blocks: list[st
     from .kinds import train_kind
 
     blind = False
-    key = model_kind(kind).ablation[0]
+    # a ModelKind that plans is assumed to set ablation (not enforced: one without fails here, as before)
+    key = model_kind(kind).ablation[0]  # type: ignore[index]
     if key in val:
         said = train_kind(kind).blind(val[key])
         blind = said is not None
         if blind:
-            warnings.append(said)
+            warnings.append(cast(str, said))  # blind: said is not None
     other = {n: f for n, f in dead.items() if n not in visual_blocks and f > DEAD_FRACTION_WARN}
     if other:
         warnings.append("blocks with most units dead: " + ", ".join(f"{n} {100 * f:.0f}%" for n, f in other.items()))

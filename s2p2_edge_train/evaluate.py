@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections import OrderedDict
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -17,6 +18,9 @@ from .data import PPGDataset
 from .diagnostics import ActivationProbe, activation_blocks, blind_batch
 from .kinds import train_kind
 
+if TYPE_CHECKING:
+    from s2p2_edge.ppg.dataset import StoredFrame
+
 
 def forward(model, kind: str, batch: dict):
     """The model's raw output for a batch: E3RS logits (B, 2, H, W) or I3RS nodes (B, 25, 2)."""
@@ -27,6 +31,7 @@ class _Frames:
     """A small cache of stored frames (depth, camera, ground truth) for decoding and scoring."""
 
     def __init__(self, dataset: PPGDataset, size: int = 32) -> None:
+        self._cache: OrderedDict[int, StoredFrame]
         self.dataset, self.size, self._cache = dataset, size, OrderedDict()
 
     def __call__(self, index: int):
@@ -75,7 +80,8 @@ def evaluate(model, kind: str, dataset: PPGDataset, device, batch_size: int = 8,
                         if bool(batch["planned"][i]) else None)
             if out_blind is not None:
                 blind_output = out_blind[i].numpy()
-                num, den = runtime.ablation[1](output, blind_output)
+                # a ModelKind that plans is assumed to set ablation (not enforced: one without fails here, as before)
+                num, den = runtime.ablation[1](output, blind_output)  # type: ignore[index]
                 apart, apart_of = apart + num, apart_of + den
                 blind_nodes = spec.nodes(blind_output, frame, goal)
                 ablated.add(score_path(blind_nodes, goal, truth, tolerance_m) if blind_nodes is not None else None)
@@ -85,12 +91,13 @@ def evaluate(model, kind: str, dataset: PPGDataset, device, batch_size: int = 8,
             progress.update(len(batch["goal"]))
     if progress:
         progress.close()
-    result = {"samples": learned.total, "sr": learned.success_rate, "tc": learned.mean_turning_cost,
-              "teacher_sr": teacher.success_rate, "teacher_tc": teacher.mean_turning_cost}
+    result: dict[str, Any] = {"samples": learned.total, "sr": learned.success_rate, "tc": learned.mean_turning_cost,
+                              "teacher_sr": teacher.success_rate, "teacher_tc": teacher.mean_turning_cost}
     if extras is not None:
         result.update(extras.result())
     if blind is not None:
-        key, _, empty = runtime.ablation
+        # a ModelKind that plans is assumed to set ablation (not enforced: one without fails here, as before)
+        key, _, empty = runtime.ablation  # type: ignore[misc]
         result.update({"blind_sr": ablated.success_rate, "blind_tc": ablated.mean_turning_cost,
                        key: apart / apart_of if apart_of else empty})
     if probe is not None:

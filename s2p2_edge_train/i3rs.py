@@ -47,6 +47,8 @@ Python loop with no data-dependent control flow, so tracing (ONNX) unrolls it.
 
 from __future__ import annotations
 
+from typing import cast
+
 import torch
 from torch import nn
 
@@ -122,11 +124,13 @@ class I3RS(nn.Module):
         self.modality, self.head, self.nodes = modality, head, int(nodes)
         self.position_scale = float(position_scale)
         self.visual_relu = bool(visual_relu)
+        self.backbone: RTFNetEncoder | ResNetEncoder
         if modality == "rgbd":
             self.backbone = RTFNetEncoder(depth, width, in_channels_a=3, in_channels_b=1)
         else:
             self.backbone = ResNetEncoder(depth, width, in_channels=3 if modality == "rgb" else 1)
         if visual_pool == "spatial":
+            assert self.image_size is not None  # required for 'spatial' (checked above)
             cells = (self.image_size[0] // ENCODER_STRIDE) * (self.image_size[1] // ENCODER_STRIDE)
             self.visual = nn.Sequential(nn.Conv2d(self.backbone.out_channels, SPATIAL_CHANNELS, 1), nn.Flatten(),
                                         nn.Linear(SPATIAL_CHANNELS * cells, hidden),
@@ -156,14 +160,15 @@ class I3RS(nn.Module):
             x = rgb if self.modality == "rgb" else depth
             if x is None:
                 raise ValueError(f"modality {self.modality!r} needs its input, got None")
-            check_image("rgb" if self.modality == "rgb" else "depth", x, self.backbone.in_channels)
+            # (a single modality's backbone is a ResNetEncoder)
+            check_image("rgb" if self.modality == "rgb" else "depth", x, cast(ResNetEncoder, self.backbone).in_channels)
             top = self.backbone(x)
         if self.visual_pool == "mean":
             return self.visual(top.mean(dim=(2, 3)))
         if not torch.jit.is_tracing():
-            h, w = self.image_size
+            h, w = cast("tuple[int, int]", self.image_size)  # pooled 'spatial': the image size is set
             if tuple(top.shape[2:]) != (h // ENCODER_STRIDE, w // ENCODER_STRIDE):
-                shape = (rgb if rgb is not None else depth).shape[2:]
+                shape = cast(torch.Tensor, rgb if rgb is not None else depth).shape[2:]  # the backbone took one
                 raise ValueError(f"this I3RS was built for {h}x{w} images (its spatial visual vector), "
                                  f"got {tuple(shape)}")
         return self.visual(top)

@@ -68,7 +68,8 @@ def _e3rs_loss(out, batch: dict, cfg):
 
 def _i3rs_loss(out, batch: dict, cfg):
     if isinstance(out, tuple):  # every mode and the scores
-        return i3rs_modes_loss(*out, batch["nodes"], batch["inv_depth"], batch["valid"], batch["P"],
+        modes, scores = out
+        return i3rs_modes_loss(modes, scores, batch["nodes"], batch["inv_depth"], batch["valid"], batch["P"],
                                lambda_ir=cfg.lambda_ir)
     clearance = None
     if cfg.lambda_ic > 0:

@@ -60,7 +60,8 @@ def fit_plane(u: torch.Tensor, v: torch.Tensor, z: torch.Tensor, w: torch.Tensor
     return coeffs, mse
 
 
-def _image_points(inv_depth: torch.Tensor, weights: torch.Tensor, valid: torch.Tensor):
+def _image_points(inv_depth: torch.Tensor, weights: torch.Tensor, valid: torch.Tensor
+                  ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """Flatten (B,1,H,W) maps to (B, H*W) normalised u, v, z and weight (invalid -> weight 0, z 0)."""
     if inv_depth.dim() != 4 or inv_depth.shape[1] != 1:
         raise ValueError(f"inv_depth must have shape (B, 1, H, W), got {tuple(inv_depth.shape)}")

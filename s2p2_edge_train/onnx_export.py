@@ -33,7 +33,7 @@ import warnings
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Callable, Sequence, cast
 
 import numpy as np
 import onnx
@@ -109,7 +109,7 @@ def torch_output(model: nn.Module, inputs: dict) -> np.ndarray:
     x = {k: torch.as_tensor(_array(v)) for k, v in inputs.items()}
     with torch.no_grad():
         if getattr(model, "input_names", None) is not None:
-            out = model(*(x[n] for n in model.input_names))
+            out = model(*(x[n] for n in cast("Sequence[str]", model.input_names)))
         elif isinstance(model, E3RS):
             out = model(x["rgb"], x["goal_mask"])
         elif isinstance(model, I3RS):
@@ -144,7 +144,7 @@ def synthetic_batch(height: int, width: int, batch: int = 1, seed: int = 0) -> d
             "goal_mask": mask[:, None].float().numpy(), "goal": goal.numpy()}
 
 
-def dataset_batches(dataset: Sequence[dict], sizes: Sequence[int] = (1, 2)) -> list[dict[str, np.ndarray]]:
+def dataset_batches(dataset: quantize.Samples, sizes: Sequence[int] = (1, 2)) -> list[dict[str, np.ndarray]]:
     """Consecutive samples of ``dataset`` stacked into batches of ``sizes`` (as far as it reaches)."""
     names = ("rgb", "depth", "goal_mask", "goal")
     batches, start = [], 0
@@ -399,6 +399,7 @@ def export_checkpoint(source: str | Path, out: str | Path, *, precision: str = "
             final_path = Path(tmp) / "fp16.onnx"
             onnx.save(quantize.to_fp16(traced), str(final_path))
         elif precision == "int8":
+            assert data is not None  # int8 requires calibration data (checked above)
             reader = quantize.SampleReader(data, inputs, calibration_samples)
             say(f"quantising to int8 (static, QDQ, per-channel weights; calibrating on {len(reader)} samples)")
             final_path = Path(tmp) / "int8.onnx"

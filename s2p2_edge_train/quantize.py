@@ -18,7 +18,7 @@ from __future__ import annotations
 import tempfile
 from collections import Counter
 from pathlib import Path
-from typing import Sequence
+from typing import Protocol, Sequence
 
 import numpy as np
 import onnx
@@ -30,6 +30,14 @@ from onnxruntime.quantization.shape_inference import quant_pre_process
 QDQ_OPS = ("QuantizeLinear", "DequantizeLinear")
 
 
+class Samples(Protocol):
+    """Dict samples by index, with a length: a list of dicts, a ``s2p2_edge_train.data.PPGDataset``."""
+
+    def __len__(self) -> int: ...
+
+    def __getitem__(self, index: int) -> dict: ...
+
+
 class SampleReader(CalibrationDataReader):
     """Calibration batches (batch 1) for ``quantize_static`` from a dataset of dict samples.
 
@@ -38,7 +46,7 @@ class SampleReader(CalibrationDataReader):
     ``input_names`` are passed on, as float32 arrays with a leading batch axis of 1.
     """
 
-    def __init__(self, samples: Sequence[dict], input_names: Sequence[str], max_samples: int) -> None:
+    def __init__(self, samples: Samples, input_names: Sequence[str], max_samples: int) -> None:
         self.samples, self.input_names = samples, tuple(input_names)
         self.count = min(len(samples), int(max_samples))
         self._next = 0

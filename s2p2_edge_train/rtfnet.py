@@ -22,6 +22,8 @@ Inputs must have H and W divisible by 32 (the default is 224 x 320).
 
 from __future__ import annotations
 
+from typing import cast
+
 import torch
 from torch import nn
 
@@ -64,6 +66,7 @@ class TransBottleneck(nn.Module):
         self.bn1 = nn.BatchNorm2d(planes)
         self.conv2 = nn.Conv2d(planes, planes, kernel_size=3, padding=1, bias=False)
         self.bn2 = nn.BatchNorm2d(planes)
+        self.conv3: nn.ConvTranspose2d | nn.Conv2d
         if upsample is not None and stride != 1:
             self.conv3 = nn.ConvTranspose2d(planes, planes, kernel_size=2, stride=stride, bias=False)
         else:
@@ -149,7 +152,7 @@ class RTFNet(nn.Module):
             ch = nxt
         stages.append(make_transpose_stage(ch, n_classes, final_relu=False))
         self.decoder = nn.Sequential(*stages)
-        self.decoder_channels = tuple(s[-1].bn3.num_features for s in stages)
+        self.decoder_channels = tuple(cast(nn.BatchNorm2d, s[-1].bn3).num_features for s in stages)
         init_weights(self.decoder)
 
     def encode(self, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:

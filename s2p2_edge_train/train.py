@@ -171,6 +171,7 @@ def make_optimizer(model, cfg: TrainConfig) -> torch.optim.Optimizer:
 def _sampler(train_set: PPGDataset, cfg: TrainConfig, epoch: int, rank: int, world: int, weights):
     """This epoch's order of training samples: seeded per epoch, so a resumed run sees the same batches."""
     generator = torch.Generator().manual_seed(cfg.seed * 100003 + epoch)
+    sampler: WeightedRandomSampler | DistributedSampler
     if weights is not None:  # detour oversampling: with replacement; under DDP every rank draws alike, takes its share
         sampler = WeightedRandomSampler(weights, len(train_set), replacement=True, generator=generator)
         return list(sampler)[rank::world] if world > 1 else sampler

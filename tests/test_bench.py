@@ -12,7 +12,8 @@ import cv2
 import numpy as np
 import pytest
 
-from s2p2_edge.bench import parse_goal, parse_providers
+from s2p2_edge.engine import parse_providers
+from s2p2_edge.goals import GoalError, parse_goal_text
 from s2p2_edge.cli import bench as bench_cli
 from s2p2_edge.errors import S2P2Error, UsageError
 from s2p2_edge.profiling import PERCENTILES, FrameProfiler, summarise
@@ -193,8 +194,8 @@ def test_bench_classical_astar(tmp_path, capsys):
 @pytest.mark.parametrize("argv, fragment", [
     (("--model", "missing.onnx"), "does not exist"),
     (("--provider", "gpu,cpu"), "unknown execution provider"),
-    (("--goal", "4,x,0"), "goal must be"),
-    (("--goal", "1,2,3,4"), "goal must be"),
+    (("--goal", "4,x,0"), "--goal takes"),
+    (("--goal", "1,2,3,4"), "--goal takes"),
     (("--camera", "nowhere"), "unknown camera"),
     (("--warmup", "-1"), "--warmup"),
     (("--json", "/nonexistent-folder/r.json"), "does not exist"),
@@ -218,12 +219,14 @@ def test_corrupt_model_is_one_line(tmp_path):
 
 
 def test_parsers():
-    assert parse_goal("4,0,0").x == 4.0 and parse_goal(" 1.5, -2 ").theta == 0.0
+    assert parse_goal_text("4,0,0").x == 4.0 and parse_goal_text(" 1.5, -2 ").theta == 0.0
     assert parse_providers("CUDA, cpu") == ("cuda", "cpu")
-    with pytest.raises(UsageError):
-        parse_goal("nan,0")
-    with pytest.raises(UsageError):
+    for bad in ("nan,0", "4", "4,0,0,0", "a,b"):
+        with pytest.raises(GoalError, match="--goal"):
+            parse_goal_text(bad)
+    with pytest.raises(ValueError):
         parse_providers(",")
+
 
 
 def test_plot_without_matplotlib_is_one_line_before_the_run(monkeypatch, tmp_path):

@@ -3,6 +3,8 @@
 import json
 import os
 import subprocess
+
+import pytest
 import sys
 from pathlib import Path
 
@@ -104,3 +106,20 @@ def test_runtime_imports_neither_torch_nor_pyrealsense2():
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=60)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == "[]"
+
+
+@pytest.mark.parametrize("goal", ["4,0", "4,0,0"])
+def test_bench_and_serve_take_the_same_goals(goal):
+    """One goal parser: x,y and x,y,theta on both; a goal outside the planning window, or not finite, refused
+    by both in one line."""
+    for command in ("bench", "serve"):
+        assert_user_error(cli(command, "--goal", "40,0", "--frames", 1), "planning window")
+        assert_user_error(cli(command, "--goal", "nan,0", "--frames", 1), "finite")
+    r = cli("bench", "--goal", goal, "--model", "astar", "--camera", "synthetic:1", "--frames", 2, "--warmup", 0)
+    assert r.returncode == 0, r.stderr
+
+
+def test_a_bad_mounting_or_provider_is_one_line():
+    assert_user_error(cli("serve", "--mount", "9,10", "--frames", 1), "--mount")
+    assert_user_error(cli("serve", "--provider", "tpu", "--frames", 1), "provider")
+    assert_user_error(cli("bench", "--provider", "tpu", "--frames", 1), "provider")

@@ -144,7 +144,7 @@ def test_plain_endpoints_beyond_loopback_need_insecure(main, tmp_path):
 
 
 def test_deployed_serve_toml_is_secure():
-    from s2p2_edge.cli import doctor
+    from s2p2_edge import doctor
 
     check = doctor.check_zenoh_tls(REPO / "deploy" / "config" / "serve.toml")
     assert check.status == "OK", check.line()
@@ -154,7 +154,7 @@ def test_deployed_serve_toml_is_secure():
 
 
 def test_doctor_reports_serve_endpoints(tmp_path):
-    from s2p2_edge.cli import doctor
+    from s2p2_edge import doctor
 
     plain = tmp_path / "plain.toml"
     plain.write_text('listen = ["tcp/0.0.0.0:7447"]\n')
@@ -290,9 +290,15 @@ def test_bad_local_goals_are_refused(main, goal, fragment):
     assert FakeServer.configs == []
 
 
-@pytest.mark.parametrize("goal", ["", "inf,0,0", "1,nan,0", "1,2"])
+@pytest.mark.parametrize("goal", ["", "inf,0,0", "1,nan,0", "1,2,3,4", "1"])
 def test_bad_world_goals_are_refused(main, goal):
     assert_usage(main(*SERVE, f"--goal-world={goal}"), "--goal-world")
+
+
+def test_a_goal_without_a_heading_faces_ahead(main):
+    """x,y as bench takes it: theta 0 (one goal parser for every command)."""
+    assert main(*SERVE, "--goal", "4,1")[0] == 0 and FakeServer.configs[-1].goal == Pose2D(4.0, 1.0, 0.0)
+    assert main(*SERVE, "--goal-world", "12,3")[0] == 0 and FakeServer.configs[-1].world_goal == Pose2D(12.0, 3.0, 0.0)
 
 
 def test_good_values_reach_the_server_config(main):

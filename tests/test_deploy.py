@@ -18,7 +18,9 @@ from pathlib import Path
 import pytest
 
 from s2p2_edge.cli import build_parser
-from s2p2_edge.cli.config_file import add_config_argument, apply_config_file, config_options
+from s2p2_edge.cli.options import resolve
+from s2p2_edge.options import Option, Options
+from s2p2_edge.serve.options import SERVE_OPTIONS
 from s2p2_edge.errors import UsageError
 
 REPO = Path(__file__).resolve().parents[1]
@@ -533,19 +535,14 @@ def test_requirements_jetson_follow_pyproject():
 # ---- serve.toml and --config -------------------------------------------------------------------
 
 
-def serve_parser() -> tuple[argparse.ArgumentParser, argparse.ArgumentParser]:
-    """The real top-level parser and its serve subparser, with --config added as serve.py will."""
-    parser = build_parser()
-    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
-    serve = sub.choices["serve"]
-    if not any("--config" in a.option_strings for a in serve._actions):
-        add_config_argument(serve)
-    return parser, serve
+def serve_args(argv: list[str]) -> argparse.Namespace:
+    """What serve runs with for this command line (``serve ...``): every option's value, the command line's
+    over --config's file over the defaults, as the command does it (s2p2_edge.cli.serve.run)."""
+    return argparse.Namespace(**resolve(build_parser().parse_args(argv), SERVE_OPTIONS))
 
 
 def test_serve_toml_gives_the_intended_values():
-    parser, _ = serve_parser()
-    args = parser.parse_args(["serve", "--config", str(SERVE_TOML)])
+    args = serve_args(["serve", "--config", str(SERVE_TOML)])
     assert args.model == "/opt/s2p2-edge/models/i3rs.onnx"
     assert args.camera == "realsense" and (args.width, args.height, args.fps) == (640, 480, 30)
     assert args.frames is None and args.goal is None and args.deadline is None and args.prefix is None
@@ -560,8 +557,7 @@ def test_serve_toml_gives_the_intended_values():
 
 
 def test_command_line_flags_override_serve_toml():
-    parser, _ = serve_parser()
-    args = parser.parse_args(["serve", "--camera", "synthetic:3", "--config", str(SERVE_TOML), "--fps", "15",
+    args = serve_args(["serve", "--camera", "synthetic:3", "--config", str(SERVE_TOML), "--fps", "15",
                               "--listen", "tcp/127.0.0.1:7000", "--listen", "tcp/127.0.0.1:7001",
                               "--multicast-scouting", "--mode", "client"])
     assert args.camera == "synthetic:3"  # given before --config: still wins
@@ -571,12 +567,11 @@ def test_command_line_flags_override_serve_toml():
 
 
 def test_every_serve_option_is_documented_in_serve_toml():
-    _, serve = serve_parser()
     text = SERVE_TOML.read_text()
-    for key in config_options(serve):
+    for key in SERVE_OPTIONS.keys():
         assert re.search(rf"^#? ?{key} = ", text, re.M), f"serve.toml does not document {key}"
     keys_set = set(re.findall(r"^(\w+) = ", text, re.M))
-    assert keys_set <= set(config_options(serve))
+    assert keys_set <= set(SERVE_OPTIONS.keys())
 
 
 def test_the_tls_block_of_serve_toml_applies(tmp_path):
@@ -587,8 +582,7 @@ def test_the_tls_block_of_serve_toml_applies(tmp_path):
     kept = [line for line in text.splitlines()
             if not re.match(r"(mode|connect|listen|multicast_scouting|zenoh_config) = ", line)]
     (tmp_path / "serve.toml").write_text("\n".join(kept + lines) + "\n")
-    parser, _ = serve_parser()
-    args = parser.parse_args(["serve", "--config", str(tmp_path / "serve.toml")])
+    args = serve_args(["serve", "--config", str(tmp_path / "serve.toml")])
     assert args.mode == "client" and args.listen == [] and args.connect == []
     assert args.zenoh_config == Path("/etc/s2p2-edge/zenoh/planner-tls.json5")
 
@@ -602,27 +596,22 @@ def test_the_ros2_block_of_serve_toml_applies(tmp_path):
     kept = [line.replace("ros2 = false", "ros2 = true") for line in text.splitlines()
             if not re.match(r"(mode|connect|listen|multicast_scouting|zenoh_config) = ", line)]
     (tmp_path / "serve.toml").write_text("\n".join(kept + lines) + "\n")
-    parser, _ = serve_parser()
-    args = parser.parse_args(["serve", "--config", str(tmp_path / "serve.toml")])
+    args = serve_args(["serve", "--config", str(tmp_path / "serve.toml")])
     assert args.ros2 and args.mode == "client" and args.listen == [] and args.connect == []
     assert args.zenoh_config == Path("/etc/s2p2-edge/zenoh/ros2-planner.json5")
     assert (args.ros_node, args.ros_path_topic, args.ros_goal_topic) == ("s2p2_edge", "/s2p2/path", "/goal_pose")
-    from s2p2_edge.cli.serve import _ros2, _zenoh
+    from s2p2_edge.session_options import ros2_from, zenoh_from
 
     args.zenoh_config = REPO / "deploy" / "zenoh" / "ros2-planner.json5"
-    assert _ros2(args).goal_topic == "/goal_pose"
-    assert _zenoh(args).endpoints()["connect"] == ["tcp/localhost:7447"]
-
-
-def _serve() -> argparse.ArgumentParser:
-    return serve_parser()[1]
+    assert ros2_from(vars(args)).goal_topic == "/goal_pose"
+    assert zenoh_from(vars(args)).endpoints()["connect"] == ["tcp/localhost:7447"]
 
 
 def test_unknown_key_is_a_usage_error_naming_it(tmp_path):
     f = tmp_path / "c.toml"
     f.write_text('camra = "realsense"\n')
     with pytest.raises(UsageError) as err:
-        apply_config_file(_serve(), f)
+        SERVE_OPTIONS.from_toml(f)
     message = str(err.value)
     assert "unknown key camra" in message and "valid keys:" in message and "camera" in message
     assert "zenoh_config" in message and "help" not in message.split("valid keys:")[1]
@@ -647,7 +636,7 @@ def test_wrong_types_are_usage_errors(tmp_path, line, words):
     f = tmp_path / "c.toml"
     f.write_text(line + "\n")
     with pytest.raises(UsageError) as err:
-        apply_config_file(_serve(), f)
+        SERVE_OPTIONS.from_toml(f)
     assert words in str(err.value) and str(f) in str(err.value)
 
 
@@ -655,9 +644,7 @@ def test_numbers_and_paths_convert_like_the_command_line(tmp_path):
     f = tmp_path / "c.toml"
     f.write_text('deadline = 1\nframes = 7\nzenoh_config = "/x.json5"\nfilters = "temporal,spatial"\n'
                  'multicast_scouting = true\n')
-    serve = _serve()
-    apply_config_file(serve, f)
-    args = serve.parse_args([])
+    args = serve_args(["serve", "--config", str(f)])
     assert args.deadline == 1.0 and isinstance(args.deadline, float) and args.frames == 7
     assert args.zenoh_config == Path("/x.json5") and args.filters == ("temporal", "spatial")
     assert args.multicast_scouting is True
@@ -665,22 +652,21 @@ def test_numbers_and_paths_convert_like_the_command_line(tmp_path):
 
 def test_bad_files_are_usage_errors(tmp_path):
     with pytest.raises(UsageError, match="does not exist"):
-        apply_config_file(_serve(), tmp_path / "missing.toml")
+        SERVE_OPTIONS.from_toml(tmp_path / "missing.toml")
     bad = tmp_path / "bad.toml"
     bad.write_text("camera = \n")
     with pytest.raises(UsageError, match="not valid TOML"):
-        apply_config_file(_serve(), bad)
+        SERVE_OPTIONS.from_toml(bad)
 
 
 def test_config_problem_through_the_cli_is_one_line_and_exit_2(tmp_path, capsys):
     f = tmp_path / "c.toml"
     f.write_text("fps = \"fast\"\n")
-    parser, _ = serve_parser()
-    with pytest.raises(SystemExit) as exit_:
-        parser.parse_args(["serve", "--config", str(f)])
-    assert exit_.value.code == 2
+    from s2p2_edge.cli import main
+
+    assert main(["serve", "--config", str(f)]) == 2
     err = capsys.readouterr().err.strip()
-    assert err.startswith("s2p2-edge: error:") and "fps" in err and "\n" not in err
+    assert err.startswith("s2p2-edge serve: error:") and "fps" in err and "\n" not in err
 
 
 def test_python_310_without_tomli_gets_a_clear_error(tmp_path, monkeypatch):
@@ -689,18 +675,16 @@ def test_python_310_without_tomli_gets_a_clear_error(tmp_path, monkeypatch):
     f = tmp_path / "c.toml"
     f.write_text('camera = "realsense"\n')
     with pytest.raises(UsageError, match="Python >= 3.11 or the tomli package"):
-        apply_config_file(_serve(), f)
+        SERVE_OPTIONS.from_toml(f)
 
 
 def test_required_options_are_satisfied_by_the_file(tmp_path):
-    parser = argparse.ArgumentParser()
-    parser.add_argument("--run", required=True)
-    parser.add_argument("--threads", type=int, default=1)
-    add_config_argument(parser)
+    options = Options([Option("run", required=True), Option("threads", parse=int, default=1)])
     f = tmp_path / "c.toml"
     f.write_text('run = "r1"\nthreads = 4\n')
-    args = parser.parse_args(["--config", str(f), "--threads", "2"])
-    assert args.run == "r1" and args.threads == 2
+    assert options.resolve(f, {"threads": 2}) == {"run": "r1", "threads": 2}
+    with pytest.raises(UsageError, match="required: --run"):
+        options.resolve(None, {"threads": 2})
 
 
 def test_deploy_paths_agree():
@@ -716,20 +700,7 @@ def test_deploy_paths_agree():
 REGISTERED_CLI = """
 import sys
 import s2p2_edge.cli as cli
-from s2p2_edge.cli import doctor, serve
-from s2p2_edge.cli.config_file import add_config_argument
 
-if doctor not in cli.COMMANDS:  # what s2p2_edge/cli/__init__.py will do
-    cli.COMMANDS = cli.COMMANDS + (doctor,)
-_add_parser = serve.add_parser
-
-def add_parser(sub):  # what serve.add_parser will do
-    p = _add_parser(sub)
-    if not any("--config" in a.option_strings for a in p._actions):
-        add_config_argument(p)
-    return p
-
-serve.add_parser = add_parser
 sys.exit(cli.main(sys.argv[1:]))
 """
 
@@ -758,12 +729,38 @@ def test_serve_runs_with_serve_toml(tmp_path):
 def test_a_zenoh_config_files_mode_is_kept_unless_mode_is_given():
     """serve --zenoh-config ros2-planner.json5 without --mode is the router's client, as the file says (before,
     --mode's default, peer, replaced it silently); --mode still wins."""
-    from s2p2_edge.cli.serve import _zenoh
+    from s2p2_edge.session_options import zenoh_from
 
-    parser, _ = serve_parser()
     planner = REPO / "deploy" / "zenoh" / "ros2-planner.json5"
-    args = parser.parse_args(["serve", "--zenoh-config", str(planner)])
-    assert json.loads(_zenoh(args)._build().get_json("mode")) == "client"
-    args = parser.parse_args(["serve", "--zenoh-config", str(planner), "--mode", "peer"])
-    assert json.loads(_zenoh(args)._build().get_json("mode")) == "peer"
-    assert json.loads(_zenoh(parser.parse_args(["serve"]))._build().get_json("mode")) == "peer"
+    args = serve_args(["serve", "--zenoh-config", str(planner)])
+    assert json.loads(zenoh_from(vars(args))._build().get_json("mode")) == "client"
+    args = serve_args(["serve", "--zenoh-config", str(planner), "--mode", "peer"])
+    assert json.loads(zenoh_from(vars(args))._build().get_json("mode")) == "peer"
+    assert json.loads(zenoh_from(vars(serve_args(["serve"])))._build().get_json("mode")) == "peer"
+
+
+def test_serve_config_from_toml_is_the_library_s_own():
+    """ServeConfig.from_toml reads serve.toml with the same table the command line is built from, without
+    argparse: what the deployed file gives, with one override, is what serve runs with."""
+    from s2p2_edge.serve import ServeConfig
+
+    config = ServeConfig.from_toml(SERVE_TOML, {"goal": "3,0.5"})
+    assert config.model == "/opt/s2p2-edge/models/i3rs.onnx" and config.goal.x == 3.0 and config.goal.y == 0.5
+    assert config.zenoh.listen == ["tcp/127.0.0.1:7447"] and not config.zenoh.multicast_scouting
+    assert config.engine.providers == ("tensorrt", "cuda", "cpu") and config.footprint.length_m == 1.0
+    assert config.global_planner == "prm" and config.range_m == 10.0 and config.deadline_s is None
+    with pytest.raises(UsageError, match="planning window"):
+        ServeConfig.from_toml(SERVE_TOML, {"goal": "40,0"})
+
+
+def test_serve_s_command_line_is_its_option_table():
+    """Every option of the table is a flag of serve, with the table's choices; nothing else is."""
+    import argparse as _argparse
+
+    parser = build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, _argparse._SubParsersAction))
+    flags = {s for a in sub.choices["serve"]._actions for s in a.option_strings if s.startswith("--")}
+    table = {o.flag for o in SERVE_OPTIONS} | {a for o in SERVE_OPTIONS for a in o.aliases}
+    assert flags == table | {"--help", "--config"}
+    encoding = next(a for a in sub.choices["serve"]._actions if "--encoding" in a.option_strings)
+    assert list(encoding.choices) == list(SERVE_OPTIONS["encoding"].allowed())

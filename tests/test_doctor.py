@@ -17,7 +17,8 @@ from pathlib import Path
 
 import pytest
 
-from s2p2_edge.cli import doctor
+from s2p2_edge import doctor
+from s2p2_edge.cli import doctor as doctor_cli
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -104,9 +105,9 @@ def test_parser_plugs_into_the_main_cli_pattern():
 
     parser = _Parser(prog="s2p2-edge")
     sub = parser.add_subparsers(dest="command", parser_class=_Parser)
-    doctor.add_parser(sub).set_defaults(run=doctor.run)
+    doctor_cli.add_parser(sub).set_defaults(run=doctor_cli.run)
     args = parser.parse_args(["doctor", "--no-camera", "--connect", "tcp/127.0.0.1:7447", "--trt-cache", "/x"])
-    assert args.run is doctor.run and args.connect == ["tcp/127.0.0.1:7447"] and args.trt_cache == "/x"
+    assert args.run is doctor_cli.run and args.connect == ["tcp/127.0.0.1:7447"] and args.trt_cache == "/x"
 
 
 # ---- the checks, one by one --------------------------------------------------------------------

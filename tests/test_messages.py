@@ -147,3 +147,29 @@ def test_every_outcome_code_is_documented_and_every_documented_code_exists():
     documented = {code: valid.strip() for cell, valid in rows for code in re.findall(r"`([a-z_]+)`", cell)}
     assert set(documented) == {o.value for o in Outcome}
     assert all((documented[o.value] == "yes") == o.valid for o in Outcome)
+
+
+def test_echo_counts_a_valid_path_only_while_its_frame_is_young():
+    """echo's line for each path sample, as a controller must judge it: valid and younger than the deadline,
+    valid but stale, invalid, malformed, or a payload it cannot read."""
+    import numpy as np
+
+    from s2p2_edge.echo import describe_path
+    from s2p2_edge.messages import PathMessage, get_codec
+
+    codec = get_codec("s2p2-json")
+    points = np.tile(np.array([[1.0, 0.5, 0.0]], np.float32), (25, 1))
+
+    def path(valid, age_ns):
+        return codec.encode(PathMessage(seq=4, capture_ns=1, publish_ns=2, goal=(3.0, 0.0, 0.0), valid=valid,
+                                        reason="" if valid else "unsafe", model="m", age_ns=age_ns,
+                                        points=points if valid else np.zeros((0, 3), np.float32)))
+    line, fresh = describe_path(path(True, 100_000_000), codec.encoding, 0.3)
+    assert fresh and line.startswith("path 4: VALID -> (1.00, 0.50) age 100 ms")
+    assert describe_path(path(True, 400_000_000), codec.encoding, 0.3) == ("path 4: STALE -> (1.00, 0.50) age 400 ms",
+                                                                          False)
+    assert describe_path(path(True, -1), codec.encoding, 0.3)[1] is False  # a publisher that does not say
+    assert describe_path(path(False, 0), codec.encoding, 0.3) == ("path 4: invalid age 0 ms unsafe", False)
+    assert describe_path(b"{not json", codec.encoding, 0.3)[0].startswith("path: malformed")
+    assert describe_path(b"\x00" * 7, "application/octet-stream", 0.3) == ("path: 7 bytes of application/octet-stream",
+                                                                         False)

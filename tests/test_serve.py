@@ -74,7 +74,7 @@ def test_liveliness_token_vanishes_when_serve_is_killed(controller):
 
 
 def test_bad_serve_arguments_are_one_line(controller):
-    r = subprocess.run([sys.executable, "-m", "s2p2_edge", "serve", "--goal", "1,2", "--camera", "synthetic"],
+    r = subprocess.run([sys.executable, "-m", "s2p2_edge", "serve", "--goal", "1,2,3,4", "--camera", "synthetic"],
                        capture_output=True, text=True, cwd=REPO, timeout=60)
     assert r.returncode == 2 and "x,y,theta" in r.stderr and "Traceback" not in r.stderr
     r = subprocess.run([sys.executable, "-m", "s2p2_edge", "serve", "--model", "/nope.onnx", "--goal", "1,0,0"],
@@ -200,8 +200,7 @@ def test_a_camera_that_disappears_is_reported_and_serving_resumes():
 def test_a_fixed_camera_mounting_is_used_and_bad_ones_are_one_line():
     import math as _math
 
-    from s2p2_edge.cli.serve import parse_mount
-    from s2p2_edge.errors import UsageError
+    from s2p2_edge.calibration import parse_mount
     from s2p2_edge.safety import GuardedPlanner
     from s2p2_edge.planner import make_path_planner
     from s2p2_edge.sources import make_source
@@ -214,7 +213,7 @@ def test_a_fixed_camera_mounting_is_used_and_bad_ones_are_one_line():
     guard = GuardedPlanner(make_path_planner("astar", extrinsics=mount), overlap=False)
     assert guard.plan(frame, Pose2D(3.0, 0.0, 0.0)).extrinsics == mount  # not the frame's own mounting
     for bad in ("0.5", "a,b", "9,10", "0.5,nan"):
-        with pytest.raises(UsageError, match="--mount"):
+        with pytest.raises(ValueError, match="--mount"):
             parse_mount(bad)
 
 

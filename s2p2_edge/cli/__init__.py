@@ -61,7 +61,7 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _log_level(text: str) -> int:
+def _log_level(text: str) -> int | None:
     try:
         return parse_level(text)
     except ValueError as err:

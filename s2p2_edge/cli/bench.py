@@ -6,9 +6,12 @@ import json
 import sys
 from pathlib import Path
 
-from ..bench import DEFAULT_MODEL, BenchConfig, format_table, parse_goal, parse_providers, run_benchmark
+from ..bench import DEFAULT_MODEL, BenchConfig, format_table, run_benchmark
+from ..engine import parse_providers
+from ..goals import check_local_goal, parse_goal_text
 from ..errors import UsageError
 from ..planner import FRAME_PLANNERS
+from ..safety import SAFETY_COSTMAP
 from .common import add_seg_model_argument, add_source_arguments, positive_int, seg_model_path, source_options
 
 
@@ -31,8 +34,8 @@ def add_parser(sub):
     p.add_argument("--ort-spin", action="store_true",
                    help="let onnxruntime's CPU threads spin-wait between runs (its own default; off, they sleep and "
                         "leave the cores to the rest of the pipeline)")
-    p.add_argument("--goal", default="4,0,0", help="goal x,y,theta in the body frame, metres and radians "
-                                                   "(default: %(default)s)")
+    p.add_argument("--goal", default="4,0,0", help="goal x,y[,theta] in the projected body frame, metres and radians, "
+                                                   "inside the planning window as serve's (default: %(default)s)")
     p.add_argument("--fallback", default="astar", help="as serve's: the PPG planner run when a path fails the "
                                                        "safety check, or 'blocked' (default: %(default)s)")
     add_seg_model_argument(p)
@@ -66,9 +69,14 @@ def config_from_args(args) -> BenchConfig:
     if args.warmup < 0:
         raise UsageError(f"--warmup must be 0 or more, got {args.warmup}")
     options = source_options(args)
+    try:
+        providers = parse_providers(args.provider)
+        goal = parse_goal_text(args.goal)
+        check_local_goal(goal, SAFETY_COSTMAP.grid)  # as serve's --goal: the grid the path is checked on
+    except ValueError as err:
+        raise UsageError(str(err)) from None
     return BenchConfig(model=args.model, camera=args.camera, frames=args.frames, warmup=args.warmup,
-                       providers=parse_providers(args.provider), threads=args.threads, ort_spin=args.ort_spin,
-                       goal=parse_goal(args.goal),
+                       providers=providers, threads=args.threads, ort_spin=args.ort_spin, goal=goal,
                        queue_depth=args.queue_depth, pool=args.pool, source=options, fallback=args.fallback,
                        overlap=not args.no_overlap,
                        seg_model=None if seg_model_path(args) is None else str(seg_model_path(args)))

@@ -2,21 +2,13 @@
 
 from __future__ import annotations
 
-import json
 import shlex
 import sys
-import time
 from pathlib import Path
 
 from ..errors import UsageError
-from ..evaluation import PAPER_ORDER, compare_on_dataset, format_table_ii, quality_curve
-from ..nav.local_planners import make_local_planner
-from ..nav.sim import FOLLOWERS, SimConfig, run_episode, summarise
-from ..paper import column_name, table_ii_markdown, table_iii_markdown
-from ..plots import pyplot, quality_curve_figure
-from ..planner import make_path_planner
-from ..ppg import dataset as ds
-from ..progress import Progress
+from ..nav.sim import FOLLOWERS, SimConfig
+from ..paper import PaperReport
 from .common import positive_int
 
 
@@ -50,51 +42,12 @@ def run(args) -> int:
     if args.dataset is None and args.episodes <= 0:
         raise UsageError("nothing to do: give --dataset (Table II, Fig. 5) and/or --episodes > 0 (Table III)")
     command = "s2p2-edge " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:] else "s2p2-edge eval-paper"
-    md = [f"# Results: the paper's tables from this project\n\nMade by `{command}` on {time.strftime('%Y-%m-%d')}.\n"]
-    data: dict = {"command": command}
+    report = PaperReport(command, say=print)
     if args.dataset is not None:
-        ds.read_manifest(Path(args.dataset))
-        pyplot()  # Fig. 5 needs matplotlib: say so before the work, not after it
-        learned = {("E3RS", "astar"): make_path_planner(args.e3rs), ("I3RS", "astar"): make_path_planner(args.i3rs)}
-        res = compare_on_dataset(args.dataset, args.split, list(PAPER_ORDER), [0.01, 0.1], learned,
-                                 max_samples=args.max_samples, job="eval-paper: Table II")
-        columns, tallies = res["columns"], res["tallies"]
-        print(format_table_ii(columns, tallies))
-        md += [f"## Table II: SR and TC on {res['samples']} {args.split} samples of `{args.dataset}`\n",
-               table_ii_markdown(columns, tallies), "",
-               "E3RS and I3RS are trained on A* labels only (the paper trains one model per planner).\n"]
-        fig_cols = [c for c in columns if c[2] is None and c[1] == "astar"]
-        curve = quality_curve(res["per_sample"], fig_cols, 6)
-        print(curve["text"])
-        quality_curve_figure(curve["data"], [column_name(c) for c in fig_cols], out / "fig5.png")
-        md += ["## Fig. 5: SR against the perceived costmap's quality\n", "![Fig. 5](fig5.png)\n", "```",
-               curve["text"], "```\n"]
-        data["table_ii"] = {column_name(c): {"sr": tallies[c].success_rate, "tc": tallies[c].mean_turning_cost}
-                            for c in columns}
-        data["fig5"] = {"columns": [column_name(c) for c in fig_cols], "bins": curve["data"]}
+        report.table_ii(args.dataset, args.split, args.max_samples, args.e3rs, args.i3rs, out)
     if args.episodes > 0:
-        scenes = [s.strip() for s in args.scenes.split(",") if s.strip()]
-        names = [n.strip() for n in args.local.split(",") if n.strip()]
-        rows: dict = {}
-        with Progress("eval-paper: Table III", len(scenes) * len(names) * args.episodes, unit="episodes") as bar:
-            for name in names:
-                planner = make_local_planner(name)
-                try:
-                    for scene in scenes:
-                        cfg = SimConfig(scene=scene, seed=args.seed, label_noise=args.noise, follower=args.follower)
-                        results = []
-                        for i in range(args.episodes):
-                            results.append(run_episode(planner, cfg, i))
-                            bar.update()
-                        rows.setdefault(planner.name.upper(), {})[scene] = summarise(results)
-                finally:
-                    planner.close()
-        table = table_iii_markdown(rows, scenes)
-        print(table)
-        md += [f"## Table III: closed-loop SR ({args.episodes} episodes per cell, perception noise {args.noise:g}, "
-               f"seed {args.seed}, follower {args.follower})\n", table, ""]
-        data["table_iii"] = rows
-    (out / "results.md").write_text("\n".join(md) + "\n")
-    (out / "results.json").write_text(json.dumps(data, indent=2, default=str) + "\n")
-    print(f"wrote {out / 'results.md'}")
+        report.table_iii([n.strip() for n in args.local.split(",") if n.strip()],
+                         [s.strip() for s in args.scenes.split(",") if s.strip()], args.episodes, args.noise,
+                         args.seed, args.follower)
+    print(f"wrote {report.write(out)}")
     return 0

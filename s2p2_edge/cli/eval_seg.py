@@ -17,7 +17,7 @@ from pathlib import Path
 from ..errors import S2P2Error, UsageError
 from ..planner import processing_frame
 from ..ppg.pipeline import frame_extrinsics
-from ..ppg.seg_eval import format_scores, score_frame, score_picture, summary
+from ..ppg.seg_eval import FrameScore, format_scores, score_frame, score_picture, summary
 from ..ppg.segmentation import ORIGINS, SegmentationConfig
 from ..progress import Progress
 from ..sources import read_frames
@@ -57,7 +57,7 @@ def run(args) -> int:
     if args.png and not Path(args.png).is_dir():
         raise UsageError(f"--png: folder {args.png} does not exist")
     check_output_file(args.json, "--json")
-    scores = {o: [] for o in origins}
+    scores: dict[str, list[FrameScore]] = {o: [] for o in origins}
     with source_from_args(args) as source, Progress("eval-seg", args.frames) as progress:
         for i, frame in enumerate(read_frames(source, args.frames)):
             progress.update()

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
+from typing import Callable
 
 from ..errors import MissingDependencyError, UsageError
 from ..model_meta import PRECISIONS
@@ -88,6 +89,7 @@ def run(args) -> int:
           f"{', '.join(result.outputs)}, {result.size_bytes / 1e6:.2f} MB, {diff}, config "
           f"{result.metadata.get('s2p2.config_hash', '')}")
     if args.release:
+        save_release: Callable[[str | Path, str | Path], Path]
         if segmentation:
             from s2p2_edge_train.segnet import save_release
         else:

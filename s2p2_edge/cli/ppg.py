@@ -2,25 +2,16 @@
 
 from __future__ import annotations
 
-import concurrent.futures as cf
-import dataclasses
-import multiprocessing
 import os
 from pathlib import Path
 
-import cv2
-import numpy as np
-
 from ..errors import UsageError
-from ..geometry import GeometryError
 from ..ppg import dataset as ds
+from ..ppg.builder import build_dataset
 from ..ppg.build import CostmapConfig
-from ..ppg.pipeline import GoalSampling, PPGConfig, parse_shard, run_ppg
+from ..ppg.pipeline import GoalSampling, PPGConfig, parse_shard
 from ..ppg.planners import PLANNERS
 from ..ppg.segmentation import SegmentationConfig
-from ..progress import Progress
-from ..sources import read_frames
-from ..viz import costmap_image, draw_path_on_costmap, write_png
 from .common import add_seg_model_argument, add_source_arguments, positive_int, seg_model_path, source_from_args
 
 
@@ -92,17 +83,6 @@ def _goals(args) -> GoalSampling:
         raise UsageError(f"--detour-goals: {err}") from None
 
 
-def _work(item):
-    """In a worker: PPG on one frame, files written; returns (ok plans, plans, timings)."""
-    root, index, frame, truth, config = item
-    try:
-        result = run_ppg(frame, config, truth_occupancy=truth, index=index)
-    except GeometryError as err:
-        return index, 0, 0, {}, str(err)
-    ds.write_frame(root, index, result)
-    return index, sum(s.ok for s in result.samples), len(result.samples), result.timings, ""
-
-
 def run(args) -> int:
     out = Path(args.out)
     if args.merge:
@@ -110,79 +90,17 @@ def run(args) -> int:
         print(f"merged {len(args.merge)} folders into {out}: {manifest['total_samples']} samples")
         return 0
     config = _config(args)
-    shard_i, shard_n = parse_shard(args.shard)
+    shard = parse_shard(args.shard)
     source_name = str(args.camera) + (f" (scene frames {args.scene_frames})" if args.scene_frames else "")
-    config_dict = config.to_dict()
-    ds.check_compatible(out, config_dict, source_name)
-    out.mkdir(parents=True, exist_ok=True)
-    ok = planned = skipped = failed = 0
-    stage: dict = {}
     with source_from_args(args) as source:
-        info = source.info()
-        if args.frames is None and info.endless:
-            raise UsageError(f"camera {args.camera} does not end by itself; say how many frames with --frames N")
-        total = args.frames if args.frames is not None else info.frames
-        context = multiprocessing.get_context("fork") if args.workers > 1 else None
-        pool = cf.ProcessPoolExecutor(args.workers, mp_context=context) if args.workers > 1 else None
-        pending: set = set()
-
-        def collect(results):
-            nonlocal ok, planned, failed
-            for _index, n_ok, n, timings, error in results:
-                if error:
-                    failed += 1
-                ok, planned = ok + n_ok, planned + n
-                for k, v in timings.items():
-                    stage[k] = stage.get(k, 0.0) + v
-                progress.update()
-
-        with Progress("ppg", total) as progress:
-            for index, frame in enumerate(read_frames(source, args.frames)):
-                if index % shard_n != shard_i or ds.is_complete(out, index, config.goals_per_frame):
-                    skipped += 1
-                    progress.update()
-                    continue
-                truth = frame.truth.occupancy(config.costmap.grid) if frame.truth is not None else None
-                item = (out, index, dataclasses.replace(frame, truth=None), truth, config)
-                if pool is None:
-                    collect([_work(item)])
-                    continue
-                pending.add(pool.submit(_work, item))
-                if len(pending) >= 2 * args.workers:  # bounded: frames wait in the source, not in memory
-                    done, pending = cf.wait(pending, return_when=cf.FIRST_COMPLETED)
-                    collect(f.result() for f in done)
-            if pool is not None:
-                collect(f.result() for f in cf.wait(pending)[0])
-                pool.shutdown()
-    manifest = ds.write_manifest(out, config_dict, source_name, config.seed)
-    _preview(out, manifest)
-    share = " ".join(f"{k} {100 * v / max(sum(stage.values()), 1e-9):.0f}%" for k, v in stage.items())
-    print(f"wrote {out}: {planned} goals on {planned // max(config.goals_per_frame, 1)} new frames, "
-          f"{ok} planned, {skipped} frames skipped (other shards or done before), {failed} frames without a ground "
-          f"plane; dataset now {manifest['total_samples']} samples {manifest['samples']}")
-    if share:
-        print(f"time per stage: {share}")
+        done = build_dataset(source, out, config, source_name, frames=args.frames, workers=args.workers,
+                             shard=shard)
+    manifest = done.manifest
+    print(f"wrote {out}: {done.planned} goals on {done.planned // max(config.goals_per_frame, 1)} new frames, "
+          f"{done.ok} planned, {done.skipped} frames skipped (other shards or done before), {done.failed} frames "
+          f"without a ground plane; dataset now {manifest['total_samples']} samples {manifest['samples']}")
+    if done.stages:
+        print(f"time per stage: {done.stage_shares()}")
     if manifest["total_samples"]:
         print(ds.format_mix(ds.path_mix(out)))
     return 0
-
-
-def _preview(root: Path, manifest: dict, count: int = 4) -> None:
-    """preview.png: for a few samples, the costmap with the path | L_P (green) and L_G (blue) over RGB."""
-    rows = []
-    for entry in manifest["frames"][:count]:
-        if not entry["samples"]:
-            continue
-        frame = ds.read_frame(root, entry["index"])
-        sample = ds.read_sample(root, entry["index"], 0)
-        top = costmap_image(frame.costmap.cells, scale=2)
-        if sample.ok:
-            draw_path_on_costmap(top, frame.costmap.grid, np.vstack([[0.0, 0.0], sample.nodes]), scale=2)
-        img = frame.image.copy()
-        img[sample.path_label > 0] = (0.5 * img[sample.path_label > 0] + [0, 127, 0]).astype(np.uint8)
-        img[sample.goal_label > 0] = (0.5 * img[sample.goal_label > 0] + [127, 0, 0]).astype(np.uint8)
-        img = cv2.resize(img, (int(img.shape[1] * top.shape[0] / img.shape[0]), top.shape[0]))
-        rows.append(np.hstack([top, img]))
-    if rows:
-        width = max(r.shape[1] for r in rows)
-        write_png(root / "preview.png", np.vstack([np.pad(r, ((0, 0), (0, width - r.shape[1]), (0, 0))) for r in rows]))

@@ -4,11 +4,16 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from ..errors import UsageError
 from ..progress import Progress
 from ..sources import read_frames
 from .common import add_source_arguments, source_from_args
+
+if TYPE_CHECKING:
+    from ..sources.directory import DirectoryWriter
+    from ..sources.realsense import RealSenseRecorder
 
 
 def add_parser(sub):
@@ -27,6 +32,7 @@ def run(args) -> int:
         info = source.info()
         if args.frames is None and info.endless:
             raise UsageError(f"camera {args.camera} does not end by itself; say how many frames with --frames N")
+        writer: RealSenseRecorder | DirectoryWriter
         if out.suffix.lower() == ".db3":
             from ..sources.realsense import RealSenseRecorder
 

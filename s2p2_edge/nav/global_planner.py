@@ -36,6 +36,7 @@ import numbers
 import time
 import weakref
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 
@@ -45,6 +46,9 @@ from ..ppg.costmap import Costmap
 from ..ppg.path import pad_mask, path_collision_free, path_length, segments_free
 from ..ppg.planners import make_planner
 from .maps import OccupancyMap
+
+if TYPE_CHECKING:
+    from ..ppg.planners.base import Planner
 
 KINDS = ("prm", "astar", "jps")
 #: ``GlobalPath.code`` of a failed plan: what was wrong, in a word a program can test.
@@ -77,7 +81,7 @@ class GlobalPath:
 class _MapCosts:
     costmap: Costmap  # the inflated costmap (what "collision-free" means)
     planning: Costmap  # the same, with the inflated band (not the raw obstacles) UNKNOWN: for start snapping
-    planner: object  # the PPG planner configured for this map
+    planner: Planner | None  # the PPG planner configured for this map (set by GlobalPlanner._costs)
 
 
 class GlobalPlanner:
@@ -99,6 +103,20 @@ class GlobalPlanner:
     ``time_limit_s`` (default 2 s) bounds every kind: A* and JPS stop searching past it, PRM
     adds no batch past it; the plan then fails with ``code`` 'timed_out'.
     """
+
+    # set by __init__ (declared for the type checker, which cannot infer them past its numbers.Real check)
+    kind: str
+    inflate_m: float
+    seed: int
+    max_start_snap_m: float
+    smooth: bool
+    samples_per_m2: float
+    min_samples: int
+    max_batch: int
+    max_samples: int
+    time_limit_s: float
+    k: int
+    max_edge_m: float
 
     def __init__(self, kind: str = "prm", inflate_m: float = 0.5, seed: int = 0, max_start_snap_m: float = 0.5,
                  smooth: bool = True, samples_per_m2: float = 4.0, min_samples: int = 300, max_batch: int = 1500,
@@ -176,7 +194,8 @@ class GlobalPlanner:
         if start_problem:
             return GlobalPath(False, reason=start_problem, code=code)
 
-        result = costs.planner.plan(costs.planning, (start.x, start.y), (goal.x, goal.y))
+        # _costs() sets the planner of every entry it returns
+        result = cast("Planner", costs.planner).plan(costs.planning, (start.x, start.y), (goal.x, goal.y))
         if not result.ok:
             if "time limit" in result.reason:
                 code = "timed_out"

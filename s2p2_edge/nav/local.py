@@ -167,6 +167,7 @@ class ObstacleField:
 
     def _nearest_corner(self, pts: np.ndarray) -> np.ndarray:
         g = self.grid
+        assert self._near_row is not None and self._near_col is not None  # callers return early without obstacles
         rows, cols = g.to_cells(pts)
         rows, cols = np.clip(rows, 0, g.rows - 1), np.clip(cols, 0, g.cols - 1)
         return np.stack([g.x_min + self._near_row[rows, cols] * g.resolution,

@@ -139,6 +139,7 @@ class CostmapLocal(FramePlanner):
 def make_local_planner(name: str, guarded: bool = False, start_snap_m: float = 3.0) -> FramePlanner:
     """The local planner called ``name`` (see the module docstring); UsageError for an unknown one."""
     key = str(name).lower()
+    planner: FramePlanner | LocalPlanner | LearnedPlanner  # one name for what each branch builds
     if key.endswith("+guard"):
         planner = make_local_planner(name[: -len("+guard")], guarded=True, start_snap_m=start_snap_m)
         if not isinstance(planner, S2P2Local):
@@ -146,7 +147,7 @@ def make_local_planner(name: str, guarded: bool = False, start_snap_m: float = 3
         planner.name += "+guard"
         return planner
     if key in CLASSICAL_LOCAL:
-        planner: LocalPlanner = CLASSICAL_LOCAL[key]()
+        planner = CLASSICAL_LOCAL[key]()
         return CostmapLocal(key, planner)
     if key.startswith("rcm-"):
         try:

@@ -179,6 +179,16 @@ class Navigator:
     (``GlobalPlanner(time_limit_s=...)``, 2 s by default; :class:`PlannerTimedOut`).
     """
 
+    # set by __init__ (declared for the type checker, which cannot infer them past its numbers.Real checks)
+    map: OccupancyMap | None
+    planner: GlobalPlanner
+    range_m: float
+    reach_m: float
+    final_reach_m: float
+    spacing: float
+    max_distance_m: float
+    max_route_points: int
+
     def __init__(self, occupancy_map: OccupancyMap | None = None, planner: GlobalPlanner | None = None,
                  range_m: float = DEFAULT_RANGE_M, reach_m: float = 0.5, final_reach_m: float = 0.5,
                  spacing: float = 0.25, max_distance_m: float = DEFAULT_MAX_DISTANCE_M,

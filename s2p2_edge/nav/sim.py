@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, field
+from typing import Any, Callable
 
 import numpy as np
 
@@ -51,7 +52,7 @@ from .robot import ContractFollower, DiffDrive, PurePursuit, RobotModel
 
 SCENES = {"indoor": ("indoor_room", "corridor"), "outdoor": ("plaza", "sidewalk")}
 #: Path followers by name: (config, robot model) -> an object with ``command(path_pb, final) -> (v, w)``.
-FOLLOWERS = {
+FOLLOWERS: dict[str, Callable[[SimConfig, RobotModel], ContractFollower | PurePursuit]] = {
     "contract": lambda config, model: ContractFollower(speed=config.speed, max_yaw_rate=model.max_yaw_rate,
                                                        max_accel=model.max_accel, dt=config.dt),
     "pursuit": lambda config, model: PurePursuit(lookahead_m=config.lookahead_m, speed=config.speed,
@@ -213,8 +214,8 @@ def run_episode(planner: FramePlanner, config: SimConfig, index: int, record: bo
     contract = Footprint(length_m=model.length, width_m=model.width)
     tracked = off = 0
     max_offset = max_heading = 0.0
-    trace = {"poses": [], "local_paths": [], "plan_times": [], "images": [], "reasons": [], "goals_pb": []} \
-        if record else None
+    trace: dict[str, Any] | None = {"poses": [], "local_paths": [], "plan_times": [], "images": [], "reasons": [],
+                                    "goals_pb": []} if record else None
     progress_at, progress_pose = 0.0, pose
     outcome, collided_while = "timeout", ""
     while t < limit:

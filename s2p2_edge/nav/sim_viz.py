@@ -98,7 +98,8 @@ def write_video(trace: dict, path: str | Path, every: int = 2, fps: float = 10.0
         return out
     first = draw_episode(trace, steps[0], scale)
     h, w = first.shape[:2]
-    writer = cv2.VideoWriter(str(out), cv2.VideoWriter_fourcc(*"mp4v"), fps, (w - w % 2, h - h % 2))
+    # cv2.VideoWriter_fourcc exists at runtime but opencv's bundled stubs only declare VideoWriter.fourcc
+    writer = cv2.VideoWriter(str(out), cv2.VideoWriter_fourcc(*"mp4v"), fps, (w - w % 2, h - h % 2))  # type: ignore[attr-defined]
     if not writer.isOpened():
         raise UsageError(f"cannot write {out}: this OpenCV has no MP4 encoder; give a folder for PNG frames instead")
     try:

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import cast
 
 import cv2
 import numpy as np
@@ -178,10 +179,10 @@ def inflate_and_constrict(free: np.ndarray, occupied: np.ndarray, resolution: fl
     Outside the grid counts as not free, so free space also keeps its distance from the
     grid's edges, beyond which nothing is known.
     """
-    free_u8 = free.astype(np.uint8)
+    free_u8: np.ndarray = free.astype(np.uint8)
     if constrict_m > 0:
         free_u8 = cv2.erode(free_u8, disk(constrict_m / resolution), borderType=cv2.BORDER_CONSTANT, borderValue=0)
-    occ_u8 = occupied.astype(np.uint8)
+    occ_u8: np.ndarray = occupied.astype(np.uint8)
     if inflate_m > 0:
         occ_u8 = cv2.dilate(occ_u8, disk(inflate_m / resolution))
     cells = np.full(free.shape, UNKNOWN, dtype=np.int8)
@@ -201,7 +202,7 @@ def _hull_fill(mask: np.ndarray, gap_cells: int, tile_cells: int, weights: np.nd
     if not mask.any():
         return out.astype(bool)
     joined = cv2.dilate(mask.astype(np.uint8), disk(gap_cells)) if gap_cells > 0 else mask.astype(np.uint8)
-    n, components = cv2.connectedComponents(joined, connectivity=8)
+    n, components = cast("tuple[int, np.ndarray]", cv2.connectedComponents(joined, connectivity=8))  # int32 labels
     if weights is not None and min_weight > 0:
         totals = np.bincount(components[mask], weights=weights[mask], minlength=n)
         mask = mask & (totals[components] >= min_weight)

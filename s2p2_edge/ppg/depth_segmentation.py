@@ -43,6 +43,7 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass
+from typing import cast
 
 import cv2
 import numpy as np
@@ -176,7 +177,8 @@ def depth_segmentation(frame: Frame, mount: Extrinsics, config: DepthSegConfig =
         valid &= ~flying_pixels(np.where(valid, depth, 0.0).astype(np.float32), config.flying_pixel_rel,
                                 floor=config.k_sigma * sigma_d / fb)
     if config.island_max_fraction > 0 and valid.any():
-        n, comp, stats, _ = cv2.connectedComponentsWithStats(valid.astype(np.uint8), connectivity=4)
+        n, comp, stats, _ = cast("tuple[int, np.ndarray, np.ndarray, np.ndarray]",  # comp: int32 labels
+                                 cv2.connectedComponentsWithStats(valid.astype(np.uint8), connectivity=4))
         small = stats[:, cv2.CC_STAT_AREA] <= config.island_max_fraction * valid.size
         small[0] = False  # (the pixels without depth)
         if small.any():

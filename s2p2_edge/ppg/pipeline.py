@@ -183,6 +183,7 @@ def run_ppg(frame: Frame, config: PPGConfig, truth_occupancy: np.ndarray | None 
     # the paper's ground-truth costmap: Algorithm 1 on the ground-truth labels
     reference = build.costmap if perceived_from_truth or frame.label is None else \
         build_costmap(frame, frame.label, extrinsics, config.costmap).costmap
+    truth: Costmap | None
     if truth_occupancy is not None:  # the simulator knows better: its true occupancy, inflated
         truth = truth_costmap(truth_occupancy, build.costmap.grid, config.costmap)
     else:

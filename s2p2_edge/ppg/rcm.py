@@ -34,7 +34,7 @@ class RCMConfig:
 def occupancy_probability(obstacle_counts: np.ndarray, resolution: float,
                           config: RCMConfig = RCMConfig()) -> np.ndarray:
     """Per-cell probability that an obstacle occupies it, position uncertainty included."""
-    p = 1.0 - np.exp(-obstacle_counts.astype(np.float64) / config.points_for_certainty)
+    p: np.ndarray = 1.0 - np.exp(-obstacle_counts.astype(np.float64) / config.points_for_certainty)
     sigma = config.position_sigma_m / resolution
     if sigma > 0:
         p = cv2.GaussianBlur(p, (0, 0), sigma, borderType=cv2.BORDER_CONSTANT)

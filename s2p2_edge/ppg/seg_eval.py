@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING, cast
 
 import cv2
 import numpy as np
@@ -30,6 +31,9 @@ from ..frame import LABEL_DRIVABLE, LABEL_OBSTACLE, Frame
 from ..geometry import Extrinsics, GridSpec, camera_to_body, depth_to_point_cloud, ground_under_pixels
 from .build import CostmapConfig, build_costmap, disk
 from .segmentation import SegmentationConfig, segment
+
+if TYPE_CHECKING:
+    from ..world.scene import WorldTruth
 
 #: Labelled obstacle blobs smaller than this (pixels at processing width) are label noise, not objects.
 MIN_OBJECT_PX = 8
@@ -122,13 +126,13 @@ def world_objects(frame: Frame, grid: GridSpec) -> list[tuple[np.ndarray, float]
         return None
     from ..world.shapes import overlaps_cells
 
-    mount = frame.truth.extrinsics
+    mount = cast("WorldTruth", frame.truth).extrinsics  # a synthetic frame's truth (it has a world and a pose)
     cloud = depth_to_point_cloud(frame.depth, frame.intrinsics, mask=frame.label == LABEL_OBSTACLE)
     body = camera_to_body(cloud.points, mount)
     body = body[body[:, 2] > OBJECT_POINT_MIN_M]
     rows, cols = grid.to_cells(body[:, :2])
     inside = grid.contains(rows, cols)
-    surface = np.zeros(grid.shape, np.uint8)
+    surface: np.ndarray = np.zeros(grid.shape, np.uint8)
     surface[rows[inside], cols[inside]] = 1
     surface = cv2.dilate(surface, np.ones((3, 3), np.uint8)) > 0
     centres = grid.all_centres()
@@ -149,7 +153,7 @@ def score_frame(frame: Frame, truth_mount: Extrinsics, segmentation: Segmentatio
     from ..planner import frame_mounting
     from ..safety import SAFETY_COSTMAP
 
-    truth = frame.label
+    truth = cast(np.ndarray, frame.label)  # a labelled frame (see above)
     unlabelled = replace(frame, label=None)
     t0 = time.perf_counter()
     mount = frame_mounting(unlabelled)
@@ -161,6 +165,7 @@ def score_frame(frame: Frame, truth_mount: Extrinsics, segmentation: Segmentatio
     if segmentation.origin == "fused":
         from .learned_segmentation import load_segnet
 
+        assert segmentation.net is not None  # SegmentationConfig requires it for this origin
         net = load_segnet(segmentation.net)
     for _ in range(TIMING_RUNS):  # the median of a few runs: the first pays for caches and imports
         if net is not None:
@@ -238,7 +243,8 @@ def score_picture(frame: Frame, score: FrameScore) -> np.ndarray:
     segmented drivable that the label does not call drivable in magenta."""
     from ..viz import colorize_label
 
-    truth, pred = frame.label, score.label
+    # a labelled frame, and a score from score_frame (which keeps its prediction)
+    truth, pred = cast(np.ndarray, frame.label), cast(np.ndarray, score.label)
     miss = frame.image.copy() // 2
     miss[(truth == LABEL_OBSTACLE) & (pred != LABEL_OBSTACLE)] = (0, 0, 255)
     miss[(pred == LABEL_DRIVABLE) & (truth != LABEL_DRIVABLE)] = (255, 0, 255)

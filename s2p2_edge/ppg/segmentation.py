@@ -87,6 +87,7 @@ def segment(frame: Frame, config: SegmentationConfig, extrinsics: Extrinsics | N
             raise UsageError("this source has no labels; use --segmentation depth or folder:PATH")
         label = frame.label
     elif config.origin == "folder":
+        assert config.folder is not None  # SegmentationConfig requires it for this origin
         label = _read_label(config.folder, name or f"{frame.seq:06d}", frame.depth.shape)
     elif config.origin in ("depth", "fused"):
         from .depth_segmentation import depth_segmentation
@@ -95,6 +96,7 @@ def segment(frame: Frame, config: SegmentationConfig, extrinsics: Extrinsics | N
         if config.origin == "fused":
             from .learned_segmentation import load_segnet
 
+            assert config.net is not None  # SegmentationConfig requires it for this origin
             learned = load_segnet(config.net).obstacles(frame.image, frame.depth)
         mount = extrinsics or frame.extrinsics
         if mount is None:

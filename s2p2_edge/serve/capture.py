@@ -6,6 +6,7 @@ import queue
 import threading
 import time
 from dataclasses import dataclass
+from typing import cast
 
 from ..frame import Frame
 from ..sources import END_OF_STREAM, FrameSource, SourceError, SourceUnavailable
@@ -68,7 +69,7 @@ class Capture:
                     break
                 # Stamped as it enters the queue: a recording's frame that waited for room (every frame in turn)
                 # is as old as its wait for the planner, not as its read.
-                self._offer(item, host_clock, drop)
+                self._offer(cast(Frame, item), host_clock, drop)  # not END_OF_STREAM (a singleton): a frame
                 count += 1
                 if self.max_frames is not None and count >= self.max_frames:
                     break

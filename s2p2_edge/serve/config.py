@@ -80,6 +80,23 @@ class ServeConfig:
         if self.insecure and not self.zenoh.insecure:  # one switch: the session allows what the config says
             self.zenoh = replace(self.zenoh, insecure=True)
 
+    @classmethod
+    def from_options(cls, values) -> "ServeConfig":
+        """The configuration of serve's option values (:data:`s2p2_edge.serve.options.SERVE_OPTIONS`, by target
+        name: a TOML file's, the command line's); a one-line UsageError naming the option for a value serve
+        refuses."""
+        from .options import serve_config
+
+        return serve_config(values)
+
+    @classmethod
+    def from_toml(cls, path, overrides=None) -> "ServeConfig":
+        """The configuration a serve TOML file (``s2p2-edge serve --config FILE``, deploy/config/serve.toml)
+        gives, with ``overrides`` (option values by target name) on top."""
+        from .options import SERVE_OPTIONS
+
+        return cls.from_options(SERVE_OPTIONS.resolve(path, overrides))
+
     def deadline_for(self, period_s: float) -> float:
         """Seconds without a valid path before a stop, and the oldest a frame may be to be planned on, for a
         source of this frame period: ``deadline_s``, else 3 periods and at least MIN_DEFAULT_DEADLINE_S."""

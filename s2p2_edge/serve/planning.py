@@ -6,7 +6,7 @@ from __future__ import annotations
 import queue
 import threading
 import time
-from typing import Callable
+from typing import TYPE_CHECKING, Callable, cast
 
 import numpy as np
 
@@ -20,6 +20,9 @@ from .capture import Arrival
 from .publisher import PathPublisher
 from .route import Hold, RouteTracker
 from .state import ServeState
+
+if TYPE_CHECKING:
+    from ..decode import DecodedPath
 
 
 def latency_origin(capture_ns: int, read_ns: int, max_age_ns: int = 5_000_000_000) -> int:
@@ -84,7 +87,8 @@ class Planning:
         msg = PathMessage(seq=frame.seq, capture_ns=frame.timestamp_ns, publish_ns=0,
                           goal=(goal.x, goal.y, goal.theta), valid=valid, reason=plan.reason,
                           model=self.publisher.model,
-                          points=plan.path.points.astype(np.float32) if valid else np.zeros((0, 3), np.float32),
+                          points=cast("DecodedPath", plan.path).points.astype(np.float32) if valid  # valid: a path
+                          else np.zeros((0, 3), np.float32),
                           code=plan.code.value)
         with timer.stage("serialise"):
             payload = self.publisher.stamp_and_encode(msg, arrival.age_s(frame), deadline)

@@ -11,12 +11,15 @@ from __future__ import annotations
 import threading
 import time
 from dataclasses import dataclass
-from typing import Callable
+from typing import TYPE_CHECKING, Callable, cast
 
 import numpy as np
 
 from ..messages import STOP_SEQ, Codec, PathMessage, encode_ros_path
 from ..outcomes import Outcome
+
+if TYPE_CHECKING:
+    from ..live_view import LiveView
 
 
 @dataclass(frozen=True)
@@ -34,7 +37,8 @@ class PathPublisher:
                  ros_put: Callable[[bytes], object] | None = None) -> None:
         self.codec, self.model = codec, model
         self.put, self.ros_put = put, ros_put
-        self.live = None  # the Foxglove live view / MCAP recording, which records every path that goes out
+        # the Foxglove live view / MCAP recording, which records every path that goes out
+        self.live: LiveView | None = None
         self._lock = threading.Lock()  # one message at a time on every topic, and the counters
         self._count, self._last_code, self._last_valid = 0, "", time.monotonic()
 
@@ -86,8 +90,8 @@ class PathPublisher:
     def stop(self, reason: str, code: Outcome, goal=(0.0, 0.0, 0.0)) -> None:
         """A stop that belongs to no frame (the deadline, a failure): ``STOP_SEQ``, invalid."""
         self.publish(PathMessage(seq=STOP_SEQ, capture_ns=time.time_ns(), publish_ns=0,
-                                 goal=tuple(map(float, goal)), valid=False, reason=reason, model=self.model,
-                                 code=code.value))
+                                 goal=cast("tuple[float, float, float]", tuple(map(float, goal))),  # (x, y, theta)
+                                 valid=False, reason=reason, model=self.model, code=code.value))
 
     def invalid(self, seq: int, capture_ns: int, reason: str, code: Outcome, age_ns: int = 0) -> None:
         """A frame's path message, invalid (the controller stops), with the reason and its code."""

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 import queue
 import signal
 import threading
@@ -283,13 +282,3 @@ def install_signal_handlers(server: Server) -> None:
         server.stop_event.set()
     signal.signal(signal.SIGINT, stop)
     signal.signal(signal.SIGTERM, stop)
-
-
-def parse_goal_arg(text: str, flag: str = "--goal") -> Pose2D:
-    try:
-        x, y, theta = (float(v) for v in text.split(","))
-    except ValueError:
-        raise ValueError(f"{flag} takes x,y,theta in metres and radians, got '{text}'") from None
-    if not all(math.isfinite(v) for v in (x, y, theta)):
-        raise ValueError(f"{flag} values must be finite")
-    return Pose2D(x, y, theta)

@@ -15,7 +15,7 @@ Backends are imported only when asked for, so pyrealsense2 is needed only for Re
 
 from __future__ import annotations
 
-from typing import Iterator
+from typing import Iterator, cast
 
 from ..errors import UsageError
 from ..frame import Frame
@@ -72,4 +72,4 @@ def read_frames(source: FrameSource, max_frames: int | None = None) -> Iterator[
         if item is END_OF_STREAM:
             return
         count += 1
-        yield item
+        yield cast(Frame, item)  # not END_OF_STREAM (a singleton): a frame

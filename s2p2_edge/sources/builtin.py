@@ -5,9 +5,19 @@ files."""
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TypedDict, cast
 
 from ..errors import UsageError
 from .registry import Backend, SourceOptions, register_backend
+
+
+class _SyntheticSize(TypedDict, total=False):
+    """The SyntheticConfig fields a synthetic source takes from the command line's options."""
+
+    width: int
+    height: int
+    fps: float
+    frames_per_scene: int
 
 
 def _realsense(serial: str | None, file: str | None, opts: SourceOptions):
@@ -33,8 +43,8 @@ def _directory(path: str | None, opts: SourceOptions):
 def _synthetic(seed: str | None, opts: SourceOptions):
     from .synthetic import SyntheticConfig, SyntheticSource
 
-    sized = {k: v for k, v in (("width", opts.width), ("height", opts.height), ("fps", opts.fps),
-                               ("frames_per_scene", opts.scene_frames)) if v is not None}
+    sized = cast(_SyntheticSize, {k: v for k, v in (("width", opts.width), ("height", opts.height), ("fps", opts.fps),
+                                                     ("frames_per_scene", opts.scene_frames)) if v is not None})
     return SyntheticSource(SyntheticConfig(seed=int(seed or 0), **sized))
 
 

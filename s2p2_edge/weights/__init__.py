@@ -29,3 +29,16 @@ def model_file(model: str | Path) -> str:
     ``.onnx``, a classical planner's name) is returned as it is."""
     text = str(model)
     return str(embedded_path(text)) if text in EMBEDDED else text
+
+
+def existing_model(value: str | Path | None, flag: str) -> Path | None:
+    """``value`` (a file, or an embedded model's name) as the Path of a file that exists, or None for None; a
+    one-line UsageError naming ``flag`` for a file that is not there."""
+    if value is None:
+        return None
+    from ..errors import UsageError
+
+    path = Path(model_file(value))
+    if not path.is_file():
+        raise UsageError(f"{flag}: {path} does not exist")
+    return path

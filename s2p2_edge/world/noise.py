@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import cast
 
 import cv2
 import numpy as np
@@ -145,7 +146,7 @@ class DepthNoise:
         h, w = z.shape
         valid = z > 0
         noise = rng.standard_normal(z.shape, dtype=np.float32)
-        out = z + noise * self.sigma(z).astype(np.float32)
+        out = z + noise * cast(np.ndarray, self.sigma(z)).astype(np.float32)  # an array for an array
         if self.flying_fraction > 0:
             out = self._flying(z, valid, out, rng)
         if self.quantum_m > 0:
@@ -218,7 +219,7 @@ class ImageNoise:
 
     def apply(self, image: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """Float (H, W, 3) in 0..255 -> uint8 BGR."""
-        img = np.asarray(image, dtype=np.float32)
+        img: np.ndarray = np.asarray(image, dtype=np.float32)
         if self.blur_sigma_px > 0:
             img = cv2.GaussianBlur(img, (3, 3), self.blur_sigma_px)
         if self.sigma > 0:

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
+from typing import Any
 
 import numpy as np
 
@@ -115,7 +116,8 @@ def summarize(stats: list[FrameStats]) -> dict:
     """Medians over frames of every scalar statistic (the noise bins too), plus min and max of the mount."""
     if not stats:
         raise ValueError("no frame statistics to summarise")
-    out = {}
+    out: dict[str, Any] = {}
+    values: np.ndarray | list[float]
     for name in ("invalid_fraction", "ground_invalid_near", "ground_invalid_far", "left_band", "right_band",
                  "bottom_band", "height_m", "pitch_rad", "roll_rad", "noise_k"):
         values = np.array([getattr(s, name) for s in stats], dtype=float)

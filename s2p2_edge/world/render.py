@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import cast
 
 import numpy as np
 
@@ -60,7 +61,7 @@ class Lighting:
 
     @classmethod
     def neutral(cls, world: World) -> "Lighting":
-        return cls(direction=tuple(world.light_direction))
+        return cls(direction=cast("tuple[float, float, float]", tuple(world.light_direction)))  # a 3-vector
 
     @classmethod
     def sample(cls, world: World, rng: np.random.Generator) -> "Lighting":
@@ -69,7 +70,8 @@ class Lighting:
         d[2] = abs(d[2]) + 0.05
         d /= np.linalg.norm(d)
         return cls(gain=float(rng.uniform(0.7, 1.25)), temperature=float(rng.uniform(-1.0, 1.0)),
-                   ambient=float(rng.uniform(0.35, 0.6)), direction=tuple(float(v) for v in d))
+                   ambient=float(rng.uniform(0.35, 0.6)),
+                   direction=cast("tuple[float, float, float]", tuple(float(v) for v in d)))  # d is (3,)
 
     def white_balance(self) -> np.ndarray:
         """BGR channel gains: a cool light lifts blue and lowers red."""

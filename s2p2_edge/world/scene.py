@@ -214,6 +214,10 @@ class World:
         else:
             occ = np.full(grid.shape, FREE, dtype=np.int8)
         half = grid.resolution / 2.0
+        r0: int | np.ndarray  # each object's cell bounds: to_cells' arrays, then ints
+        c0: int | np.ndarray
+        r1: int | np.ndarray
+        c1: int | np.ndarray
         for obj in self.objects:
             local = obj.in_frame(frame)
             r = local.bounding_radius + grid.resolution

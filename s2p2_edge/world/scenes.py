@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Sequence, cast
 
 import numpy as np
 
@@ -162,7 +163,7 @@ def _overlap(obj: Obstacle, samples: np.ndarray, other: Obstacle, gap: float) ->
 
 
 def _walls(x0: float, y0: float, x1: float, y1: float, thickness: float, height: float, colour,
-           doors: list[tuple[float, float]] = (), kind: str = "wall") -> list[Box]:
+           doors: Sequence[tuple[float, float]] = (), kind: str = "wall") -> list[Box]:
     """Wall segments from (x0, y0) to (x1, y1) (centre line), with door openings (distance along, width).
 
     Segments are extended by half the thickness at the wall's ends so corners close.
@@ -196,7 +197,7 @@ def _rect_walls(cx, cy, lx, ly, thickness, height, colour, doors_by_side=None) -
 
 def _indoor_light(rng) -> tuple[float, float, float]:
     d = np.array([rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3), 1.0])
-    return tuple(float(v) for v in d / np.linalg.norm(d))
+    return cast("tuple[float, float, float]", tuple(float(v) for v in d / np.linalg.norm(d)))  # d is (3,)
 
 
 def _sun(rng) -> tuple[float, float, float]:
@@ -328,8 +329,9 @@ def corridor(rng: np.random.Generator) -> World:
                 x = float(rng.uniform(-length / 2 + 0.5, length / 2 - 0.5))
                 if rng.random() < 0.5:
                     dep = float(rng.uniform(0.1, room_depth))
-                    obj = Box(x, sign * (half_w - dep / 2 - 0.01), float(rng.uniform(0.5, 1.8)), dep,
-                              float(rng.uniform(0.45, 1.2)), 0.0, b.pick(FURNITURE_COLOURS), "furniture")
+                    obj: Box | Cylinder = Box(x, sign * (half_w - dep / 2 - 0.01), float(rng.uniform(0.5, 1.8)),
+                                              dep, float(rng.uniform(0.45, 1.2)), 0.0, b.pick(FURNITURE_COLOURS),
+                                              "furniture")
                 else:
                     r = float(rng.uniform(0.08, max(room_depth / 2, 0.09)))
                     obj = Cylinder(x, sign * (half_w - r - 0.01), r, float(rng.uniform(0.4, 1.2)),

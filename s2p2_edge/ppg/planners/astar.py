@@ -17,6 +17,7 @@ import heapq
 import math
 import numbers
 import time
+from typing import cast
 
 import numpy as np
 
@@ -112,7 +113,7 @@ class AStar(Planner):
             if i == goal:
                 break
             if not expansions & 1023 and time.perf_counter() > deadline:
-                return timed_out(self.time_limit_s, expansions)
+                return timed_out(cast(float, self.time_limit_s), expansions)  # a finite deadline: a limit is set
             gi = g[i]
             for off in orth:
                 j = i + off

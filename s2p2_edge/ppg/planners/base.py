@@ -40,6 +40,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from typing import TypedDict
 
 import cv2
 import numpy as np
@@ -87,6 +88,14 @@ class Search:
     points: np.ndarray | None  # (M, 2) metres, or None when no path was found
     expansions: int = 0
     reason: str = ""  # detail when points is None (e.g. the sampling budget ran out)
+
+
+class _GoalFields(TypedDict):
+    """The PlanResult fields every outcome after the goal fallback shares."""
+
+    goal: np.ndarray
+    goal_replaced: bool
+    goal_theta: float | None
 
 
 def _parse_point(value, allow_theta: bool) -> tuple[float, float, float | None] | None:
@@ -155,7 +164,8 @@ class Planner:
         if goal_replaced:
             goal_cell = nearest_traversable_cell(grid, trav, goal_pt)
             goal_pt = grid.cell_centres(*goal_cell)
-        fail = dict(goal=goal_pt, goal_replaced=goal_replaced, goal_theta=theta)
+        assert goal_cell is not None  # the goal's cell, else its replacement
+        fail = _GoalFields(goal=goal_pt, goal_replaced=goal_replaced, goal_theta=theta)
 
         _, labels = cv2.connectedComponents(trav.astype(np.uint8), connectivity=4)
         start_pt = np.array(parsed_start[:2])
@@ -168,6 +178,7 @@ class Planner:
                                   f"{self.max_start_snap_m:g} m is reachable in a straight line "
                                   f"without crossing an obstacle", code=Outcome.START_NOT_CONNECTED, start_snapped=True,
                                   **fail)
+        assert start_cell is not None  # the start's cell, else the one it snapped to (or returned above)
         if labels[start_cell] != labels[goal_cell]:
             if not self.reachable_goal:
                 reason = "no path"
@@ -181,7 +192,7 @@ class Planner:
                 return PlanResult(False, reason=reason, code=Outcome.NO_PATH, start_snapped=snapped, **fail)
             goal_cell = nearest_traversable_cell(grid, labels == labels[start_cell], np.array([gx, gy]))
             goal_pt, goal_replaced = grid.cell_centres(*goal_cell), True
-            fail = dict(goal=goal_pt, goal_replaced=True, goal_theta=theta)
+            fail = _GoalFields(goal=goal_pt, goal_replaced=True, goal_theta=theta)
 
         if start_cell == goal_cell:
             search = Search(grid.cell_centres(*start_cell)[None, :], 0)

@@ -23,6 +23,7 @@ from __future__ import annotations
 import heapq
 import math
 import time
+from typing import cast
 
 from .astar import SQRT2, check_time_limit, deadline_of, flat_problem, flat_to_centres, timed_out
 from .base import Planner, Search
@@ -91,7 +92,7 @@ class JPS(Planner):
 
         g = {start: 0.0}
         parent = {start: -1}
-        came = {start: None}
+        came: dict[int, tuple[int, int] | None] = {start: None}
         closed = set()
         heap = [(h[start], h[start], start)]
         expansions = 0
@@ -104,7 +105,7 @@ class JPS(Planner):
             if i == goal:
                 break
             if time.perf_counter() > deadline:  # every jump point: each one scans whole lines
-                return timed_out(self.time_limit_s, expansions)
+                return timed_out(cast(float, self.time_limit_s), expansions)  # a finite deadline: a limit is set
             ri, ci = divmod(i, width)
             for j in successors(i, came[i]):
                 if j in closed:

@@ -69,6 +69,8 @@ class RRTStar(Planner):
         nodes = np.empty((self.max_iter + 1, 2))
         cost = np.empty(self.max_iter + 1)
         nodes[0], cost[0] = start, 0.0
+        parent: list[int]
+        children: list[list[int]]
         parent, children = [-1], [[]]
         n = 1
         goal_links: list[tuple[int, float]] = []  # (node, distance to the goal)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import time
 from pathlib import Path
+from typing import cast
 
 import cv2
 import numpy as np
@@ -147,7 +148,8 @@ class DirectoryWriter:
             raise SourceError(f"frame {frame.seq} has other intrinsics than the first; a folder keeps one camera model")
         name = f"{self.frames_written:06d}.png"
         _imwrite(self.path / "rgb" / name, frame.image)
-        _imwrite(self.path / "depth_u16" / name, depth_to_raw(frame.depth, self.depth_scale))
+        # (set at the first frame, from the argument or that frame's)
+        _imwrite(self.path / "depth_u16" / name, depth_to_raw(frame.depth, cast(float, self.depth_scale)))
         if frame.label is not None:
             _imwrite(self.path / "label" / name, frame.label)
         if frame.extrinsics is not None:

@@ -46,7 +46,8 @@ class PlaybackReader:
         self._stall_timeout_s = stall_timeout_s
         self._cond = threading.Condition()
         self._incoming: collections.deque = collections.deque()
-        self._pending = {"depth": collections.deque(maxlen=30), "colour": collections.deque(maxlen=30)}
+        self._pending: dict[str, collections.deque] = {"depth": collections.deque(maxlen=30),
+                                                       "colour": collections.deque(maxlen=30)}
         self._played = False
         self._ended = False
         self._closing = False

@@ -9,6 +9,7 @@ exactly what the SDK writes for a real device and plays back through
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -38,8 +39,9 @@ class RealSenseRecorder:
         self.fps = int(fps)
         self.depth_scale = depth_scale
         self._name, self._serial = name, serial
-        self._rs = None
-        self._sensors = None
+        self._rs: Any = None  # the pyrealsense2 module, once recording
+        # ((depth sensor, profile), (colour sensor, profile)) once recording
+        self._sensors: tuple[tuple[Any, Any], tuple[Any, Any]] | None = None
         self._intrinsics: Intrinsics | None = None
         self._last_ms = -np.inf
         self.frames_written = 0
@@ -107,6 +109,7 @@ class RealSenseRecorder:
         if ms <= self._last_ms:
             raise SourceError(f"frame {frame.seq} has timestamp {ms:.3f} ms, not after the previous frame's")
         self._last_ms = ms
+        assert self._sensors is not None and self.depth_scale is not None  # set by _start
         (depth_sensor, depth_profile), (colour_sensor, colour_profile) = self._sensors
         raw = depth_to_raw(frame.depth, self.depth_scale)
         for sensor, profile, pixels, bpp in ((depth_sensor, depth_profile, raw, 2),

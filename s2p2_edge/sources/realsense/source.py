@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 import weakref
+from typing import Any
 
 import cv2
 import numpy as np
@@ -72,7 +73,7 @@ class _FrameDecoder:
                      timestamp_ns=int(round(timestamp_ms * 1e6)), seq=seq, depth_scale=units)
 
 
-def _registration(depth, colour) -> tuple[bool, tuple[np.ndarray, np.ndarray] | None]:
+def _registration(depth, colour) -> tuple[bool, tuple[np.ndarray, np.ndarray]]:
     """Whether depth is already pixel-registered to colour, and the depth-to-colour extrinsics."""
     try:
         ext = depth.get_extrinsics_to(colour)
@@ -132,7 +133,7 @@ class RealSenseSource(FrameSource):
         self.live = self.host_clock = config.file is None  # a recording keeps the time it was recorded
         self.paces_itself = config.file is None or config.realtime  # a camera's rate; the SDK's real-time playback
         self._device = device
-        self._rs = None
+        self._rs: Any = None  # the pyrealsense2 module, once open
         self._camera: LiveCamera | None = None
         self._reader: PlaybackReader | None = None
         self._reader_finalizer: weakref.finalize | None = None
@@ -166,6 +167,7 @@ class RealSenseSource(FrameSource):
 
     def _start_file(self) -> None:
         path = self.config.file
+        assert path is not None  # only a recording's source starts a file
         if path.suffix.lower() not in PLAYBACK_SUFFIXES:
             raise SourceError(f"{path}: RealSense recordings end in {' or '.join(PLAYBACK_SUFFIXES)}")
         if not path.is_file():
@@ -190,6 +192,7 @@ class RealSenseSource(FrameSource):
                              **_camera_info(self._rs, reader.playback)}
 
     def _read_file(self) -> Frame | EndOfStream:
+        assert self._decoder is not None and self._reader is not None  # set by _start_file (open)
         tolerance_ms = 500.0 / max(self._decoder.fps, 1.0)  # half a frame period
         pair = self._reader.next_pair(tolerance_ms)
         if pair is None and self.config.loop and self._seq > 0:
@@ -247,6 +250,7 @@ class RealSenseSource(FrameSource):
     def _read_live(self) -> Frame:
         if self._camera is None:
             self._reconnect()
+        assert self._camera is not None and self._decoder is not None  # _connect sets both (or raises)
         frameset = self._camera.wait(int(self.config.frame_timeout_s * 1000))
         if frameset is None:
             self._disconnect()
@@ -273,6 +277,7 @@ class RealSenseSource(FrameSource):
 
     def _info_impl(self) -> SourceInfo:
         d = self._decoder
+        assert d is not None  # set when the source opened
         if self.config.file is not None:
             description = f"RealSense recording {self.config.file.name}"
         else:
@@ -290,7 +295,8 @@ class RealSenseSource(FrameSource):
         device = self._reader.playback if self._reader is not None else (
             self._camera.device if self._camera is not None else None)
         try:
-            return float(device.first_depth_sensor().get_option(rs.option.depth_units))
+            # (device None: the AttributeError below answers the default)
+            return float(device.first_depth_sensor().get_option(rs.option.depth_units))  # type: ignore[union-attr]
         except (RuntimeError, AttributeError):
             return 0.001
 

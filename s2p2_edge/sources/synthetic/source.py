@@ -116,6 +116,7 @@ class SyntheticSource(FrameSource):
         jitter = math.radians(cfg.mount_jitter_deg)
         extrinsics = run.mount.with_offsets(pitch=run.mount.pitch + float(rng.normal(0.0, jitter)),
                                             roll=run.mount.roll + float(rng.normal(0.0, jitter)))
+        assert self._renderer is not None  # set while the source is open (checked above)
         out = self._renderer.render(run.world, pose, extrinsics, rng, self._settings)
         return Frame(image=out.image, depth=out.depth, intrinsics=self._renderer.intrinsics,
                      timestamp_ns=time.time_ns(), seq=index, label=out.label, extrinsics=extrinsics,
