@@ -64,6 +64,22 @@ class BenchConfig:
     overlap: bool = True  # build the safety costmap while the planner runs, as serve does
     source: SourceOptions = field(default_factory=SourceOptions)
 
+    @classmethod
+    def from_options(cls, values) -> "BenchConfig":
+        """The configuration of bench's option values (:data:`s2p2_edge.bench_options.BENCH_OPTIONS`, by target
+        name); a one-line UsageError naming the option for a value bench refuses."""
+        from .bench_options import bench_config
+
+        return bench_config(values)
+
+    @classmethod
+    def from_toml(cls, path, overrides=None) -> "BenchConfig":
+        """The configuration a bench TOML file gives (its keys: bench's option names with underscores), with
+        ``overrides`` (option values by target name) on top."""
+        from .bench_options import BENCH_OPTIONS
+
+        return cls.from_options(BENCH_OPTIONS.resolve(path, overrides))
+
     def to_dict(self) -> dict:
         data = asdict(self)
         data["goal"] = [self.goal.x, self.goal.y, self.goal.theta]

@@ -106,11 +106,23 @@ def numeric(parse: Callable[[str], Any]) -> Callable[[str], Any]:
     return parse
 
 
-def positive_int(text: str) -> int:
+def integer(text: str) -> int:
+    """A whole number."""
     try:
-        value = int(text)
+        return int(text)
     except ValueError:
-        raise ValueError(f"expected a positive integer, got '{text}'") from None
+        raise ValueError(f"expected a whole number, got '{text}'") from None
+
+
+def non_negative_int(text: str) -> int:
+    value = integer(text)
+    if value < 0:
+        raise ValueError(f"expected 0 or more, got {value}")
+    return value
+
+
+def positive_int(text: str) -> int:
+    value = integer(text)
     if value <= 0:
         raise ValueError(f"expected a positive integer, got {value}")
     return value
@@ -149,7 +161,7 @@ def port_number(text: str) -> int:
     return port
 
 
-for _parse in (positive_int, positive_float, port_number, int, float):
+for _parse in (integer, non_negative_int, positive_int, positive_float, port_number, int, float):
     if _parse not in (int, float):
         numeric(_parse)
 

@@ -6,13 +6,10 @@ import json
 import sys
 from pathlib import Path
 
-from ..bench import DEFAULT_MODEL, BenchConfig, format_table, run_benchmark
-from ..engine import parse_providers
-from ..goals import check_local_goal, parse_goal_text
+from ..bench import BenchConfig, format_table, run_benchmark
+from ..bench_options import BENCH_OPTIONS
 from ..errors import UsageError
-from ..planner import FRAME_PLANNERS
-from ..safety import SAFETY_COSTMAP
-from .common import add_seg_model_argument, add_source_arguments, positive_int, seg_model_path, source_options
+from .options import add_options, resolve
 
 
 def add_parser(sub):
@@ -23,28 +20,7 @@ def add_parser(sub):
                     "frame's own costmap, fallback) with every stage timed; then the bare "
                     "InferenceSession.run on the same tensors, and a pipelined run (preprocess and inference on "
                     "two threads). Prints a table; --json keeps everything, --plot draws it.")
-    p.add_argument("--model", default=DEFAULT_MODEL,
-                   help="an exported .onnx model, an embedded model (i3rs, e3rs) or a planner on the frame's "
-                        f"costmap ({', '.join(FRAME_PLANNERS.names())}) (default: %(default)s, the embedded I3RS)")
-    add_source_arguments(p, frames_default=100)
-    p.add_argument("--warmup", type=int, default=10, help="untimed plans before each timed run (default: %(default)s)")
-    p.add_argument("--provider", default="tensorrt,cuda,cpu",
-                   help="execution providers in order of preference, comma-separated (default: %(default)s)")
-    p.add_argument("--threads", type=positive_int, help="intra-op threads for the CPU provider")
-    p.add_argument("--ort-spin", action="store_true",
-                   help="let onnxruntime's CPU threads spin-wait between runs (its own default; off, they sleep and "
-                        "leave the cores to the rest of the pipeline)")
-    p.add_argument("--goal", default="4,0,0", help="goal x,y[,theta] in the projected body frame, metres and radians, "
-                                                   "inside the planning window as serve's (default: %(default)s)")
-    p.add_argument("--fallback", default="astar", help="as serve's: the PPG planner run when a path fails the "
-                                                       "safety check, or 'blocked' (default: %(default)s)")
-    add_seg_model_argument(p)
-    p.add_argument("--no-overlap", action="store_true", help="build the safety costmap after the planner instead "
-                                                             "of beside it on a worker thread")
-    p.add_argument("--queue-depth", type=int, choices=(1, 2), default=2,
-                   help="queue between the pipelined run's two threads (default: %(default)s)")
-    p.add_argument("--pool", type=positive_int, default=64,
-                   help="distinct frames held in memory; longer runs cycle through them (default: %(default)s)")
+    add_options(p, BENCH_OPTIONS, config=True)
     p.add_argument("--json", dest="json_out", metavar="OUT.json", help="write the full result as JSON")
     p.add_argument("--plot", metavar="OUT.png",
                    help="draw the per-frame stage breakdown, the latency histogram (p50, p99) and the timeline "
@@ -66,20 +42,7 @@ def _check_output(path: str | None, suffix: str) -> Path | None:
 
 
 def config_from_args(args) -> BenchConfig:
-    if args.warmup < 0:
-        raise UsageError(f"--warmup must be 0 or more, got {args.warmup}")
-    options = source_options(args)
-    try:
-        providers = parse_providers(args.provider)
-        goal = parse_goal_text(args.goal)
-        check_local_goal(goal, SAFETY_COSTMAP.grid)  # as serve's --goal: the grid the path is checked on
-    except ValueError as err:
-        raise UsageError(str(err)) from None
-    return BenchConfig(model=args.model, camera=args.camera, frames=args.frames, warmup=args.warmup,
-                       providers=providers, threads=args.threads, ort_spin=args.ort_spin, goal=goal,
-                       queue_depth=args.queue_depth, pool=args.pool, source=options, fallback=args.fallback,
-                       overlap=not args.no_overlap,
-                       seg_model=None if seg_model_path(args) is None else str(seg_model_path(args)))
+    return BenchConfig.from_options(resolve(args, BENCH_OPTIONS))
 
 
 def run(args) -> int:

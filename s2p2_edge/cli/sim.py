@@ -5,11 +5,11 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from ..errors import UsageError
 from ..nav.local_planners import make_local_planner
-from ..nav.sim import FOLLOWERS, SCENES, SimConfig, run_episode, summarise
+from ..nav.sim import run_episode, summarise
+from ..nav.sim_options import SIM_OPTIONS, sim_run
 from ..progress import Progress
-from .common import positive_int
+from .options import add_options, resolve
 
 
 def add_parser(sub):
@@ -20,20 +20,7 @@ def add_parser(sub):
                     "a path follower (--follower) on a differential-drive wheelchair with its 1 m x 0.5 m "
                     "footprint. Reports success (the goal reached without collision in time), collisions, "
                     "time, length and turning cost. Deterministic from --seed.")
-    p.add_argument("--planner", default="i3rs",
-                   help="e3rs, i3rs (the embedded models), an .onnx file, astar, jps, prm, rrtstar, rcm-0.01, "
-                        "rcm-0.1, apf or dwa (default: %(default)s)")
-    p.add_argument("--scene", choices=sorted(SCENES), default="indoor")
-    p.add_argument("--episodes", type=positive_int, default=5)
-    p.add_argument("--first", type=int, default=0, help="index of the first episode (default: %(default)s)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--noise", type=float, default=0.0, help="perception noise on the segmentation, 0..1")
-    p.add_argument("--global-planner", choices=["prm", "astar", "jps"], default="prm")
-    p.add_argument("--follower", choices=sorted(FOLLOWERS), default=SimConfig.follower,
-                   help="contract: keeps the tracking contract the safety check assumes (turns in place where the "
-                        "path turns); pursuit: pure pursuit, which cuts corners (default: %(default)s)")
-    p.add_argument("--guarded", action="store_true", help="run the planner as serve does: safety check and A* "
-                                                          "fallback on every plan")
+    add_options(p, SIM_OPTIONS, config=True)
     p.add_argument("--video", help="draw the first episode: an .mp4 file, or a folder for PNG frames")
     p.add_argument("--png", help="draw every episode's end as PNG into this folder")
     p.add_argument("--json", help="write the per-episode results and the summary to this JSON file")
@@ -41,19 +28,17 @@ def add_parser(sub):
 
 
 def run(args) -> int:
-    if args.first < 0 or args.seed < 0:
-        raise UsageError("--first and --seed must be 0 or more")
-    config = SimConfig(scene=args.scene, seed=args.seed, label_noise=args.noise, global_planner=args.global_planner,
-                       follower=args.follower)
-    planner = make_local_planner(args.planner, guarded=args.guarded)
+    run_ = sim_run(resolve(args, SIM_OPTIONS))
+    config = run_.config
+    planner = make_local_planner(run_.planner, guarded=run_.guarded)
     png_dir = Path(args.png) if args.png else None
     if png_dir is not None:
         png_dir.mkdir(parents=True, exist_ok=True)
     results = []
     try:
-        with Progress(f"sim {planner.name} {args.scene}", args.episodes, unit="episodes") as bar:
-            for k in range(args.episodes):
-                index = args.first + k
+        with Progress(f"sim {planner.name} {config.scene}", run_.episodes, unit="episodes") as bar:
+            for k in range(run_.episodes):
+                index = run_.first + k
                 draw = (args.video is not None and k == 0) or png_dir is not None
                 result = run_episode(planner, config, index, record=draw)
                 results.append(result)
@@ -67,12 +52,12 @@ def run(args) -> int:
     finally:
         planner.close()
     summary = summarise(results)
-    print(f"{planner.name} {args.scene}: SR {100 * summary['sr']:.1f}% ({args.episodes} episodes), collisions "
+    print(f"{planner.name} {config.scene}: SR {100 * summary['sr']:.1f}% ({run_.episodes} episodes), collisions "
           f"{100 * summary['collision_rate']:.1f}%, timeouts {summary['timeouts']}; on success: "
           f"{summary['time_s']:.1f} s, {summary['path_length_m']:.1f} m, TC {summary['turning_cost']:.3f}")
     if args.json:
-        Path(args.json).write_text(json.dumps({"planner": planner.name, "scene": args.scene, "seed": args.seed,
-                                               "noise": args.noise, "summary": summary,
+        Path(args.json).write_text(json.dumps({"planner": planner.name, "scene": config.scene, "seed": config.seed,
+                                               "noise": config.label_noise, "summary": summary,
                                                "episodes": [r.to_dict() for r in results]}, indent=2) + "\n")
     return 0
 

@@ -107,6 +107,14 @@ class SimConfig:
         if not 0.0 <= self.label_noise <= 1.0:
             raise UsageError(f"label_noise must lie in [0, 1], got {self.label_noise}")
 
+    @classmethod
+    def from_toml(cls, path, overrides=None) -> "SimConfig":
+        """The world a sim TOML file gives (its keys: ``s2p2-edge sim``'s option names with underscores,
+        :data:`s2p2_edge.nav.sim_options.SIM_OPTIONS`), with ``overrides`` (option values by name) on top."""
+        from .sim_options import SIM_OPTIONS, sim_run
+
+        return sim_run(SIM_OPTIONS.resolve(path, overrides)).config
+
     def intrinsics(self) -> Intrinsics:
         return Intrinsics.from_fov(self.width, self.height, math.radians(self.hfov_deg))
 
