@@ -42,66 +42,27 @@ BLIND_MASK_IOU = 0.95
 
 
 
-def _stream_blocks(prefix: str, encoder) -> list[tuple[str, nn.Module]]:
+def stream_blocks(prefix: str, encoder) -> list[tuple[str, nn.Module]]:
+    """The stages of one ResNet encoder stream, named ``prefix.stage``."""
     return [(f"{prefix}.{name}", getattr(encoder, name)) for name in ("stem", "layer1", "layer2", "layer3", "layer4")]
 
 
-def _encoder_streams(model) -> list[tuple[str, nn.Module]]:
-    """(name, ResNetEncoder) of every encoder stream, named by what it sees."""
-    from .e3rs import E3RS
-    from .rtfnet import RTFNetEncoder
-
-    if isinstance(model, E3RS):
-        enc = model.net.encoder
-        return [("rgb", enc.stream_a), ("goal", enc.stream_b)]
-    backbone = model.backbone
-    if isinstance(backbone, RTFNetEncoder):
-        return [("rgb", backbone.stream_a), ("depth", backbone.stream_b)]
-    return [(model.modality, backbone)]
-
-
 def activation_blocks(model) -> "OrderedDict[str, nn.Module]":
-    """name -> module whose output is a ReLU's (its dead units are counted)."""
-    from .e3rs import E3RS
-
-    blocks: OrderedDict[str, nn.Module] = OrderedDict()
-    for prefix, encoder in _encoder_streams(model):
-        blocks.update(_stream_blocks(prefix, encoder))
-    if isinstance(model, E3RS):
-        # the last stage ends in the logits, no ReLU (and a Sequential's slice is a Sequential)
-        for i, stage in enumerate(cast(nn.Sequential, model.net.decoder[:-1])):
-            blocks[f"decoder.{i}"] = stage
-        return blocks
-    blocks["visual"] = model.visual
-    blocks["goal_encoder"] = model.goal_encoder
-    if model.head == "fc":
-        blocks["fc"] = model.fc[1]  # the ReLU of its hidden layer; the output layer is linear
-    else:
-        blocks["position_encoder"] = model.position_encoder
-    return blocks
+    """name -> module whose output is a ReLU's (its dead units are counted): the model's own
+    ``activation_blocks()`` (each kind's network says which of its parts end in a ReLU)."""
+    return model.activation_blocks()
 
 
 def gradient_blocks(model) -> "OrderedDict[str, nn.Module]":
-    """name -> module whose parameter-gradient norm is tracked (every trainable part, once)."""
-    from .e3rs import E3RS
-
-    blocks = activation_blocks(model)
-    if isinstance(model, E3RS):
-        blocks[f"decoder.{len(model.net.decoder) - 1}"] = model.net.decoder[-1]
-    elif model.head == "fc":
-        blocks["fc"] = model.fc
-    else:
-        blocks["lstm"] = model.cell
-        blocks["position_decoder"] = model.position_decoder
-    return blocks
+    """name -> module whose parameter-gradient norm is tracked (every trainable part, once): the model's own
+    ``gradient_blocks()``."""
+    return model.gradient_blocks()
 
 
 def visual_block_names(model) -> list[str]:
-    """The blocks that carry the image: the image streams (not E3RS's goal stream) and I3RS's visual vector."""
-    from .e3rs import E3RS
-
-    names = [n for n in activation_blocks(model) if n.split(".")[0] in ("rgb", "depth")]
-    return names if isinstance(model, E3RS) else names + ["visual"]
+    """The blocks that carry the image (the model's ``visual_block_names()``): their dead units make a run's
+    visual features dead."""
+    return model.visual_block_names()
 
 
 class ActivationProbe:

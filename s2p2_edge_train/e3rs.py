@@ -8,6 +8,9 @@ afterwards (outside this module).
 
 from __future__ import annotations
 
+from collections import OrderedDict
+from typing import cast
+
 import torch
 from torch import nn
 
@@ -31,9 +34,35 @@ class E3RS(nn.Module):
     H and W must be multiples of 32 (ValueError otherwise).
     """
 
+    #: Its kind (s2p2_edge_train.kinds.TRAIN_KINDS, s2p2_edge.model_meta.MODEL_KINDS).
+    kind = "e3rs"
+
     def __init__(self, depth: int = 50, width: float = 1.0):
         super().__init__()
         self.net = RTFNet(n_classes=2, depth=depth, width=width, in_channels_a=3, in_channels_b=1)
+
+    # -- what training's instruments watch (s2p2_edge_train.diagnostics) --
+
+    def activation_blocks(self) -> "OrderedDict[str, nn.Module]":
+        """The parts whose output is a ReLU's: the RGB and goal streams' stages and the decoder's stages but
+        the last (it ends in the logits, no ReLU)."""
+        from .diagnostics import stream_blocks
+
+        enc = self.net.encoder
+        blocks: OrderedDict[str, nn.Module] = OrderedDict(stream_blocks("rgb", enc.stream_a)
+                                                          + stream_blocks("goal", enc.stream_b))
+        for i, stage in enumerate(cast(nn.Sequential, self.net.decoder[:-1])):  # a Sequential's slice is one
+            blocks[f"decoder.{i}"] = stage
+        return blocks
+
+    def gradient_blocks(self) -> "OrderedDict[str, nn.Module]":
+        blocks = self.activation_blocks()
+        blocks[f"decoder.{len(self.net.decoder) - 1}"] = self.net.decoder[-1]
+        return blocks
+
+    def visual_block_names(self) -> list[str]:
+        """The blocks that carry the image: the RGB stream (not the goal's)."""
+        return [n for n in self.activation_blocks() if n.startswith("rgb.")]
 
     def forward(self, rgb: torch.Tensor, goal_mask: torch.Tensor) -> torch.Tensor:
         return self.net(rgb, goal_mask)

@@ -47,6 +47,7 @@ Python loop with no data-dependent control flow, so tracing (ONNX) unrolls it.
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from typing import cast
 
 import torch
@@ -102,6 +103,9 @@ class I3RS(nn.Module):
         returns nodes (B, nodes, 2), metres, projected body frame (x forward, y left).
     """
 
+    #: Its kind (s2p2_edge_train.kinds.TRAIN_KINDS, s2p2_edge.model_meta.MODEL_KINDS).
+    kind = "i3rs"
+
     def __init__(self, depth: int = 50, width: float = 1.0, modality: str = "rgbd",
                  head: str = "many_to_many", hidden: int = 256, coord_dim: int = 64,
                  nodes: int = 25, position_scale: float = POSITION_SCALE_M, visual_relu: bool = False,
@@ -151,6 +155,40 @@ class I3RS(nn.Module):
         if self.modes > 1:
             self.mode_vectors = nn.Parameter(torch.randn(self.modes, coord_dim) * MODE_INIT_STD)
             self.mode_score = mlp(hidden + coord_dim, hidden, self.modes, final_relu=False)
+
+    # -- what training's instruments watch (s2p2_edge_train.diagnostics) --
+
+    def activation_blocks(self) -> "OrderedDict[str, nn.Module]":
+        """The parts whose output is a ReLU's: the image streams' stages (RGB and depth, or the one modality),
+        the visual vector, the goal encoder, and the position encoder (or the fc head's hidden layer)."""
+        from .diagnostics import stream_blocks
+
+        backbone = self.backbone
+        streams = ([("rgb", backbone.stream_a), ("depth", backbone.stream_b)] if isinstance(backbone, RTFNetEncoder)
+                   else [(self.modality, backbone)])
+        blocks: OrderedDict[str, nn.Module] = OrderedDict()
+        for prefix, encoder in streams:
+            blocks.update(stream_blocks(prefix, encoder))
+        blocks["visual"] = self.visual
+        blocks["goal_encoder"] = self.goal_encoder
+        if self.head == "fc":
+            blocks["fc"] = self.fc[1]  # the ReLU of its hidden layer; the output layer is linear
+        else:
+            blocks["position_encoder"] = self.position_encoder
+        return blocks
+
+    def gradient_blocks(self) -> "OrderedDict[str, nn.Module]":
+        blocks = self.activation_blocks()
+        if self.head == "fc":
+            blocks["fc"] = self.fc
+        else:
+            blocks["lstm"] = self.cell
+            blocks["position_decoder"] = self.position_decoder
+        return blocks
+
+    def visual_block_names(self) -> list[str]:
+        """The blocks that carry the image: the image streams and the visual vector."""
+        return [n for n in self.activation_blocks() if n.split(".")[0] in ("rgb", "depth")] + ["visual"]
 
     def encode_image(self, rgb: torch.Tensor | None, depth: torch.Tensor | None) -> torch.Tensor:
         """The visual vector (B, hidden)."""

@@ -43,14 +43,12 @@ from torch import nn
 
 from s2p2_edge_train.config import ModelConfig
 from s2p2_edge_train.data import PPGDataset
-from s2p2_edge_train.e3rs import E3RS
-from s2p2_edge_train.i3rs import I3RS
 from s2p2_edge_train.train import TrainConfig, load_checkpoint
 from s2p2_edge import __version__, model_meta, preprocess
 from s2p2_edge.errors import S2P2Error, UsageError
 
 from . import quantize
-from .kinds import train_kind
+from .kinds import TRAIN_KINDS, train_kind
 
 DEFAULT_OPSET = 17
 #: Opsets accepted: per-channel QDQ needs 13; 20 is the TorchScript exporter's newest.
@@ -104,18 +102,19 @@ class GraphModule(nn.Module):
 
 
 def torch_output(model: nn.Module, inputs: dict) -> np.ndarray:
-    """PyTorch's output for one batch; ``model`` is an E3RS, an I3RS, or a module that names its positional
-    inputs in ``input_names`` (a :class:`GraphModule`, the segmentation network)."""
+    """PyTorch's output for one batch; ``model`` is a network of a trainable kind (its class names its
+    ``kind``: its TrainKind's forward calls it), or a module that names its positional inputs in
+    ``input_names`` (a :class:`GraphModule`, the segmentation network)."""
     x = {k: torch.as_tensor(_array(v)) for k, v in inputs.items()}
+    kind = getattr(model, "kind", None)
     with torch.no_grad():
         if getattr(model, "input_names", None) is not None:
             out = model(*(x[n] for n in cast("Sequence[str]", model.input_names)))
-        elif isinstance(model, E3RS):
-            out = model(x["rgb"], x["goal_mask"])
-        elif isinstance(model, I3RS):
-            out = model(x.get("rgb"), x.get("depth"), x["goal"])
+        elif isinstance(kind, str) and TRAIN_KINDS.get(kind) is not None:
+            out = train_kind(kind).forward(model, x)
         else:
-            raise TypeError(f"expected an E3RS, an I3RS or a module with input_names, got {type(model).__name__}")
+            raise TypeError(f"expected a network of a trainable kind ({', '.join(TRAIN_KINDS.names())}) or a module "
+                            f"with input_names, got {type(model).__name__}")
     return out.detach().cpu().numpy()
 
 
