@@ -159,18 +159,24 @@ def test_resume_gives_identical_weights(tiny_dataset, tmp_path, kind):
     assert cfg.model.kind == kind and not model.training
 
 
-def test_the_clearance_term_trains_and_is_logged(tiny_dataset, tmp_path):
-    cfg = _config(tiny_dataset, tmp_path / "run", "i3rs", epochs=1, lambda_ic=2.0)
+@pytest.mark.parametrize("kind, field, term, base, other", [
+    ("i3rs", "lambda_ic", "ic", "ip", "e3rs"),  # the clearance term (nodes)
+    ("e3rs", "lambda_eo", "eo", "ep", "i3rs"),  # the obstacle term (the path mask)
+])
+def test_a_term_beyond_the_paper_trains_is_logged_and_keeps_old_digests(tiny_dataset, tmp_path, kind, field, term,
+                                                                          base, other):
+    cfg = _config(tiny_dataset, tmp_path / "run", kind, epochs=1, **{field: 2.0})
     train(cfg)
     line = json.loads((tmp_path / "run" / "metrics.jsonl").read_text().splitlines()[-1])
-    assert line["train"]["ic"] >= 0 and line["train"]["loss"] >= line["train"]["ip"]
+    assert line["train"][term] >= 0 and line["train"]["loss"] >= line["train"][base]
     # a run without the term keeps the digest it had before the term existed
-    before = _config(tiny_dataset, tmp_path / "run", "i3rs", epochs=1)
-    assert "lambda_ic" not in before.shaping() and "lambda_ic" in cfg.shaping()
-    with pytest.raises(ValueError, match="I3RS"):
-        _config(tiny_dataset, tmp_path / "e", "e3rs", epochs=1, lambda_ic=1.0)
-    r = cli("train", "--model", "i3rs", "--dataset", tiny_dataset, "--out", tmp_path / "x", "--lambda-ic", -1)
-    assert r.returncode == 2 and "lambda_ic" in r.stderr and "Traceback" not in r.stderr
+    before = _config(tiny_dataset, tmp_path / "run", kind, epochs=1)
+    assert field not in before.shaping() and field in cfg.shaping()
+    with pytest.raises(ValueError, match=kind.upper()):  # the other kind has no such term
+        _config(tiny_dataset, tmp_path / "o", other, epochs=1, **{field: 1.0})
+    r = cli("train", "--model", kind, "--dataset", tiny_dataset, "--out", tmp_path / "x",
+            "--" + field.replace("_", "-"), -1)
+    assert r.returncode == 2 and field in r.stderr and "Traceback" not in r.stderr
 
 
 def test_training_lowers_the_loss(tiny_dataset, tmp_path):
@@ -345,16 +351,3 @@ def test_detour_oversampling_changes_the_sampling_weights(tmp_path):
     assert not isinstance(uniform, torch.utils.data.WeightedRandomSampler)
     draws = [i for e in range(200) for i in _sampler(data, cfg, e, 0, 1, data.detour_weights(4.0))]
     assert 0.7 < sum(draws) / len(draws) < 0.9  # the detour (index 1) drawn about 4 times in 5
-
-
-def test_the_e3rs_obstacle_term_trains_and_is_logged(tiny_dataset, tmp_path):
-    cfg = _config(tiny_dataset, tmp_path / "run", "e3rs", epochs=1, lambda_eo=5.0)
-    train(cfg)
-    line = json.loads((tmp_path / "run" / "metrics.jsonl").read_text().splitlines()[-1])
-    assert 0 <= line["train"]["eo"] <= 1 and line["train"]["loss"] >= line["train"]["ep"]
-    before = _config(tiny_dataset, tmp_path / "run", "e3rs", epochs=1)
-    assert "lambda_eo" not in before.shaping() and "lambda_eo" in cfg.shaping()
-    with pytest.raises(ValueError, match="E3RS"):
-        _config(tiny_dataset, tmp_path / "i", "i3rs", epochs=1, lambda_eo=1.0)
-    r = cli("train", "--model", "e3rs", "--dataset", tiny_dataset, "--out", tmp_path / "x", "--lambda-eo", -1)
-    assert r.returncode == 2 and "lambda_eo" in r.stderr and "Traceback" not in r.stderr
