@@ -39,6 +39,10 @@ from .errors import UsageError
 VALUE, FLAG, LIST, OPTIONAL = "value", "flag", "list", "optional"
 
 
+class NotAChoice(ValueError):
+    """A value that is not one of an option's choices."""
+
+
 @dataclass(frozen=True)
 class Option:
     """One setting. ``parse`` turns the text the command line gives into the value (None: the text itself);
@@ -78,11 +82,12 @@ class Option:
         return self.choices() if callable(self.choices) else self.choices
 
     def convert_text(self, text: str) -> Any:
-        """The value of ``text`` as the command line gives it; a ValueError saying why not."""
+        """The value of ``text`` as the command line gives it; a ValueError saying why not (a
+        :class:`NotAChoice` when it is not one of ``choices``)."""
         value = self.parse(text) if self.parse is not None else text
         allowed = self.allowed()
         if allowed is not None and value not in allowed:
-            raise ValueError(f"{text!r} is not one of {', '.join(map(str, allowed))}")
+            raise NotAChoice(f"{text!r} is not one of {', '.join(map(str, allowed))}")
         return value
 
     def expected(self) -> str:
@@ -260,10 +265,10 @@ class Options:
             raise UsageError(f"{where}: {key} must be {option.expected()}, not {_kind(value)}")
         try:
             return option.convert_text(str(value))
+        except NotAChoice:
+            raise UsageError(f"{where}: {key} = {value!r} is not one of {', '.join(map(str, option.allowed() or ()))}"
+                             ) from None
         except (ValueError, TypeError) as err:
-            allowed = option.allowed()
-            if allowed is not None and str(err).endswith(", ".join(map(str, allowed))):
-                raise UsageError(f"{where}: {key} = {value!r} is not one of {', '.join(map(str, allowed))}") from None
             raise UsageError(f"{where}: {key} = {value!r} is not valid: {err}") from None
 
     def from_toml(self, path: str | Path) -> dict[str, Any]:
