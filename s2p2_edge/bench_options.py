@@ -13,8 +13,7 @@ from .goals import check_local_goal, parse_goal_text
 from .options import FLAG, Option, Options, integer, positive_int
 from .planner import FRAME_PLANNERS
 from .safety import SAFETY_COSTMAP
-from .sources import SourceOptions
-from .sources.options import seg_model_option, source_options
+from .sources.options import seg_model_option, source_options, source_options_from
 from .weights import DEFAULT_MODEL, existing_model
 
 
@@ -55,12 +54,9 @@ def bench_config(values: Mapping[str, Any]):
         check_local_goal(goal, SAFETY_COSTMAP.grid)  # as serve's --goal: the grid the path is checked on
     except ValueError as err:
         raise UsageError(str(err)) from None
-    source = SourceOptions(width=values.get("width"), height=values.get("height"), fps=values.get("fps"),
-                           realtime=bool(values.get("realtime")), loop=bool(values.get("loop")),
-                           filters=values.get("filters") or (), scene_frames=values.get("scene_frames"))
     seg_model = existing_model(values.get("seg_model"), "--seg-model")
     return BenchConfig(model=values["model"], camera=values["camera"], frames=values["frames"],
                        warmup=values["warmup"], providers=providers, threads=values.get("threads"),
                        ort_spin=bool(values.get("ort_spin")), goal=goal, queue_depth=values["queue_depth"],
-                       pool=values["pool"], source=source, fallback=values["fallback"],
+                       pool=values["pool"], source=source_options_from(values), fallback=values["fallback"],
                        overlap=not values.get("no_overlap"), seg_model=None if seg_model is None else str(seg_model))

@@ -10,13 +10,9 @@ from typing import Any, Callable
 from ..options import FLAG, LIST, OPTIONAL, Option, Options
 
 
-def _argument_type(option: Option) -> Callable[[str], Any] | None:
-    """The option's parser as an argparse type: its ValueError becomes argparse's one-line error with the
-    parser's own message (argparse would say only 'invalid value')."""
-    parse = option.parse
-    if parse is None:
-        return None
-
+def argument_type(parse: Callable[[str], Any]) -> Callable[[str], Any]:
+    """A library parser (its ValueError says why) as an argparse type: the ValueError becomes argparse's
+    one-line error with the parser's own message (argparse would say only 'invalid value')."""
     def convert(text: str) -> Any:
         try:
             return parse(text)
@@ -56,7 +52,7 @@ def add_options(parser: argparse.ArgumentParser, options: Options | list[Option]
         if option.kind == FLAG:
             kwargs["action"] = "store_true"
         else:
-            kwargs["type"] = _argument_type(option)
+            kwargs["type"] = argument_type(option.parse) if option.parse is not None else None
             if option.kind == LIST:
                 kwargs["action"] = "append"
             elif option.kind == OPTIONAL:

@@ -47,11 +47,17 @@ def seg_model_option() -> Option:
                   metavar="SEGNET.onnx")
 
 
+def source_options_from(values: Mapping[str, Any]):
+    """The :class:`~s2p2_edge.sources.SourceOptions` the values of :func:`source_options` give."""
+    from . import SourceOptions
+
+    return SourceOptions(width=values.get("width"), height=values.get("height"), fps=values.get("fps"),
+                         realtime=bool(values.get("realtime")), loop=bool(values.get("loop")),
+                         filters=values.get("filters") or (), scene_frames=values.get("scene_frames"))
+
+
 def make_source_from(values: Mapping[str, Any]):
     """The (unopened) frame source the values of :func:`source_options` name."""
-    from . import SourceOptions, make_source
+    from . import make_source
 
-    return make_source(values["camera"], SourceOptions(
-        width=values.get("width"), height=values.get("height"), fps=values.get("fps"),
-        realtime=bool(values.get("realtime")), loop=bool(values.get("loop")), filters=values.get("filters") or (),
-        scene_frames=values.get("scene_frames")))
+    return make_source(values["camera"], source_options_from(values))
