@@ -327,8 +327,6 @@ def check_camera(required: bool, serial: str | None = None, wait_s: float = 0.0,
 def check_zenoh(connect: list[str], config_file: Path | None, timeout_s: float) -> Check:
     if not connect and config_file is None:
         return Check("zenoh", "SKIP", "no endpoint to check (give --connect ENDPOINT)")
-    from .transport import ZenohOptions
-
     # insecure: a short probe session that sends nothing; plain endpoints are reported, not refused.
     options = ZenohOptions(mode="client", connect=list(connect), config_file=config_file, insecure=True)
     config = options.to_config()  # a UsageError (exit 2) for an unreadable --zenoh-config
