@@ -12,13 +12,13 @@ import numpy as np
 from .errors import UsageError
 from .frame import Frame
 from .geometry import Pose2D
-from .planner import ClassicalPlanner, LearnedPlanner, PathPlanner
+from .planner import ClassicalPlanner, LearnedPlanner, PathPlanner, frame_mounting
 from .ppg import dataset as ds
 from .ppg.metrics import Tally, costmap_distance, score_path
 from .ppg.path import resample_path
 from .ppg.planners import make_planner
 from .ppg.rcm import RCMConfig, rcm_costmap
-from .preprocess import depth_tensor, rgb_tensor
+from .preprocess import image_tensors
 from .progress import Progress
 from .safety import GuardedPlanner, build_safety_map
 
@@ -157,7 +157,8 @@ def split_frames(manifest: dict, split: str) -> list[dict]:
 
 def mean_inputs(planner, root: str | Path, split: str, max_frames: int = MEAN_FRAMES) -> dict[str, np.ndarray]:
     """Per-pixel mean of a learned planner's image inputs (its preprocessing, its input size) over up to
-    ``max_frames`` evenly spaced frames of ``split``: {"rgb": (1, 3, H, W)} for E3RS, plus "depth" for I3RS."""
+    ``max_frames`` evenly spaced frames of ``split``: {"rgb": (1, 3, H, W)} for E3RS, plus "depth" or "geometry"
+    for I3RS (the geometry through the mount the planner plans with)."""
     root = Path(root)
     meta = planner.engine.meta
     names = [n for n in meta.spec.image_inputs if n in meta.inputs]
@@ -165,14 +166,12 @@ def mean_inputs(planner, root: str | Path, split: str, max_frames: int = MEAN_FR
     if not entries:
         raise UsageError(f"the {split} split of {root} holds no frames to average for the image-blind ablation")
     picked = entries[::max(1, len(entries) // max_frames)][:max_frames]
-    sums = {n: np.zeros((1, 3 if n == "rgb" else 1, meta.input_height, meta.input_width)) for n in names}
+    sums: dict[str, np.ndarray] = {}
     for entry in picked:
         small = _runtime_frame(ds.read_frame(root, entry["index"]), entry["index"]).resized(
             meta.input_width, meta.input_height)
-        if "rgb" in sums:
-            sums["rgb"] += rgb_tensor(small.image)[None]
-        if "depth" in sums:
-            sums["depth"] += depth_tensor(small.depth)[None]
+        for name, tensor in image_tensors(names, small, frame_mounting(small, planner.extrinsics)).items():
+            sums[name] = sums.get(name, 0.0) + tensor[None].astype(np.float64)
     return {n: (s / len(picked)).astype(np.float32) for n, s in sums.items()}
 
 
@@ -320,7 +319,8 @@ def evaluate_planner(planner: PathPlanner, root: str | Path, split: str = "test"
                        "learned_published": published / shielded.total if shielded.total else float("nan")})
     if mean is not None:
         result.update({"blind_sr": blind.success_rate, "blind_tc": blind.mean_turning_cost,
-                       "blind_samples": blind.total, "ablation_s": blind_cost, "model_s": float(np.sum(latency))})
+                       "blind_samples": blind.total, "blind_inputs": list(mean), "ablation_s": blind_cost,
+                       "model_s": float(np.sum(latency))})
         assert isinstance(planner, LearnedPlanner)  # the ablation runs for learned planners only
         # a ModelKind that plans is assumed to set ablation (not enforced: one without fails here, as before)
         key, _, empty = planner.engine.meta.spec.ablation  # type: ignore[misc]
@@ -401,7 +401,7 @@ def table(name: str, planner: str, result: dict) -> str:
         if "blind_sr" in result:
             diff = (f"nodes move {result['blind_node_diff_m']:.3f} m" if "blind_node_diff_m" in result
                     else f"mask IoU {result['blind_mask_iou']:.3f}")
-            means = "RGB+depth" if "blind_node_diff_m" in result else "RGB"
+            means = "+".join("RGB" if n == "rgb" else n for n in result.get("blind_inputs", ["image"]))
             lines.append(f"{'ablation':9}{name + ' ' + title + ', mean ' + means:26}{_rate(result['blind_sr'], truth)}"
                          f"{result['blind_tc']:9.3f}{result['blind_samples']:9d}  {diff}")
         if "guarded_sr" in result:

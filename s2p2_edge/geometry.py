@@ -23,6 +23,7 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import asdict, dataclass, replace
+from functools import lru_cache
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -369,6 +370,26 @@ def ground_under_pixels(intrinsics: Intrinsics, extrinsics: Extrinsics,
     t[t > max_range] = 0.0
     points = extrinsics.translation[:2] + t[..., None] * rays_b[..., :2]
     return points, t.astype(np.float32)
+
+
+def height_above_ground(depth: np.ndarray, intrinsics: Intrinsics, extrinsics: Extrinsics) -> np.ndarray:
+    """(H, W) metres above the ground plane (body z) of the point each pixel sees at ``depth`` (camera z,
+    metres), through the mounted camera; 0 where the depth is not a measurement (:func:`valid_depth`)."""
+    d = np.asarray(depth)
+    if d.shape != (intrinsics.height, intrinsics.width):
+        raise GeometryError(f"depth of shape {d.shape} for a {intrinsics.width}x{intrinsics.height} camera")
+    valid = valid_depth(d)
+    up_per_depth = _rays(intrinsics) @ extrinsics.rotation[2].astype(np.float32)  # body z per metre of depth
+    height = np.float32(extrinsics.height) + up_per_depth * np.where(valid, d, 0.0).astype(np.float32)
+    return np.where(valid, height, np.float32(0.0)).astype(np.float32)
+
+
+@lru_cache(maxsize=4)
+def _rays(intrinsics: Intrinsics) -> np.ndarray:
+    """:meth:`Intrinsics.rays` in float32, computed once per camera (read-only; a camera's frames share it)."""
+    rays = intrinsics.rays().astype(np.float32)
+    rays.flags.writeable = False
+    return rays
 
 
 def projection_matrix(intrinsics: Intrinsics, extrinsics: Extrinsics) -> np.ndarray:

@@ -10,6 +10,7 @@ kind              a registered :class:`ModelKind`: ``e3rs`` or ``i3rs`` (path pl
 inputs / outputs  JSON lists of tensor names, in order (a subset of the kind's, :data:`MODEL_KINDS`)
 input_height/-width  the image size the model was trained at
 channel_order     ``RGB``; rgb_mean / rgb_std JSON lists; depth_scale_m (see ``preprocess``)
+geometry_height_m  models with a ``geometry`` input only: the height channel's clipping range (JSON list)
 nodes             25: path nodes (I3RS output rows; E3RS paths are resampled to it); planners only
 classes           segnet only: JSON list of its output classes, in order (``SEG_CLASSES``)
 frames            the frame conventions of the outputs, in words
@@ -97,9 +98,11 @@ MODEL_KINDS.register(ModelKind(
     plans=True, extra_metadata=("nodes",), image_inputs=("rgb",), decode=_decode_mask,
     ablation=("blind_mask_iou", _mask_overlap, 1.0)))
 MODEL_KINDS.register(ModelKind(
-    "i3rs", inputs={"rgb": ("B", 3, "H", "W"), "depth": ("B", 1, "H", "W"), "goal": ("B", 3)},
+    "i3rs", inputs={"rgb": ("B", 3, "H", "W"), "depth": ("B", 1, "H", "W"), "geometry": ("B", 3, "H", "W"),
+                    "goal": ("B", 3)},
     outputs={"path_nodes": ("B", NODES, 2)}, output_meaning={"path_nodes": f"{NODES} path nodes of (x, y) metres"},
-    plans=True, extra_metadata=("nodes",), image_inputs=("rgb", "depth"), decode=_decode_nodes, depth_checked=True,
+    plans=True, extra_metadata=("nodes",), image_inputs=("rgb", "depth", "geometry"), decode=_decode_nodes,
+    depth_checked=True,
     ablation=("blind_node_diff_m", _node_distance, float("nan"))))
 MODEL_KINDS.register(ModelKind(
     "segnet", inputs={"rgb": ("B", 3, "H", "W"), "depth": ("B", 1, "H", "W")},
@@ -172,6 +175,8 @@ def build_metadata(kind: str, inputs: list[str], outputs: list[str], input_heigh
     }
     extra = {"nodes": str(nodes), "classes": json.dumps(list(SEG_CLASSES))}
     values.update({key: extra[key] for key in model_kind(kind).extra_metadata})
+    if "geometry" in inputs:
+        values["geometry_height_m"] = preprocess.geometry_metadata()
     return {PREFIX + k: v for k, v in values.items()}
 
 
@@ -212,6 +217,9 @@ def parse_metadata(props: dict[str, str], source: str = "model") -> ModelMeta:
             abs(depth_scale - preprocess.DEPTH_SCALE_M) > 1e-9:
         raise ModelError(f"{source} was trained with other preprocessing (channel order, normalisation or depth "
                          "scale) than this runtime applies")
+    if "geometry" in inputs and values.get("geometry_height_m") != preprocess.geometry_metadata():
+        raise ModelError(f"{source} takes a geometry input made with other constants (s2p2.geometry_height_m "
+                         f"{values.get('geometry_height_m')}, this runtime: {preprocess.geometry_metadata()})")
     if height % 32 or width % 32 or height <= 0 or width <= 0:
         raise ModelError(f"{source} has input size {height}x{width}, not multiples of 32")
     if "nodes" in spec.extra_metadata and nodes != NODES:

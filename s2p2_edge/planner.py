@@ -30,7 +30,7 @@ from .ppg.path import resample_path
 from .ppg.pipeline import frame_extrinsics
 from .ppg.planners import PLANNERS, make_planner
 from .ppg.segmentation import camera_segmentation, segment
-from .preprocess import depth_tensor, rgb_tensor
+from .preprocess import image_tensors
 from .registry import Registry
 
 
@@ -154,9 +154,7 @@ class LearnedPlanner(PathPlanner):
     def preprocess(self, frame: Frame, goal: Pose2D, mount: Extrinsics) -> tuple[Frame, dict]:
         meta = self.engine.meta
         small = frame.resized(meta.input_width, meta.input_height)
-        feeds = {"rgb": rgb_tensor(small.image)[None]}
-        if "depth" in meta.inputs:
-            feeds["depth"] = depth_tensor(small.depth)[None]
+        feeds = {name: tensor[None] for name, tensor in image_tensors(meta.inputs, small, mount).items()}
         if "goal" in meta.inputs:
             feeds["goal"] = np.array([[goal.x, goal.y, goal.theta]], dtype=np.float32)
         if "goal_mask" in meta.inputs:

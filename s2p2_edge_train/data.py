@@ -13,7 +13,7 @@ from torch.utils.data import Dataset
 from s2p2_edge.frame import LABEL_OBSTACLE
 from s2p2_edge.geometry import projection_matrix
 from s2p2_edge.ppg import dataset as ds
-from s2p2_edge.preprocess import depth_tensor, inverse_depth, rgb_tensor
+from s2p2_edge.preprocess import IMAGE_TENSORS, image_tensors, inverse_depth
 
 
 class PPGDataset(Dataset):
@@ -57,7 +57,7 @@ class PPGDataset(Dataset):
         return weights
 
     def frame_tensors(self, index: int) -> dict:
-        """The network inputs and loss tensors of one stored frame (rgb, depth, inv_depth, valid, P, and the
+        """The network inputs and loss tensors of one stored frame (rgb, depth, geometry, inv_depth, valid, P, and the
         clearance map of the costmap its labels were planned on with its grid: x_min, y_min, resolution; and
         ``obstacle``, the pixels PPG's segmentation marked obstacle)."""
         return self._frame_tensors(index)
@@ -69,8 +69,7 @@ class PPGDataset(Dataset):
         f = self.frame(index)
         inv, valid = inverse_depth(f.depth)
         tensors = {
-            "rgb": torch.from_numpy(rgb_tensor(f.image)),
-            "depth": torch.from_numpy(depth_tensor(f.depth)),
+            **{name: torch.from_numpy(t) for name, t in image_tensors(IMAGE_TENSORS, f, f.extrinsics).items()},
             "inv_depth": torch.from_numpy(inv),
             "valid": torch.from_numpy(valid),
             "P": torch.from_numpy(projection_matrix(f.intrinsics, f.extrinsics).astype(np.float32)),

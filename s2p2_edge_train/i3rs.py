@@ -4,7 +4,9 @@ A CNN-LSTM that outputs the planned path directly as nodes in the projected body
 frame (x forward, y left, metres):
 
 1. Visual vector: the RTFNet encoder on (RGB, depth) (modality 'rgbd'; 'rgb' and
-   'depth' use a single ResNet on that input), then, with ``visual_pool``:
+   'depth' use a single ResNet on that input; 'rgbg' is the RTFNet encoder on (RGB, geometry), the
+   depth with each pixel's height above the ground, ``s2p2_edge.preprocess.geometry_tensor``), then,
+   with ``visual_pool``:
 
    * ``mean`` (the embedded models so far): global average pooling of the top feature, then a
      Linear layer to ``hidden``. Pooling keeps what the image holds but not where: the vector
@@ -56,7 +58,12 @@ from torch import nn
 from .resnet import ResNetEncoder
 from .rtfnet import RTFNetEncoder, check_image
 
-MODALITIES = ("rgbd", "rgb", "depth")
+MODALITIES = ("rgbd", "rgb", "depth", "rgbg")
+#: The graph's image inputs for each modality (``s2p2_edge.model_meta``'s tensor names): the first goes to
+#: ``forward``'s ``rgb``, the second (or a single non-RGB one) to its ``depth`` argument.
+MODALITY_INPUTS = {"rgbd": ("rgb", "depth"), "rgb": ("rgb",), "depth": ("depth",), "rgbg": ("rgb", "geometry")}
+#: Channels of each image input.
+INPUT_CHANNELS = {"rgb": 3, "depth": 1, "geometry": 3}
 HEADS = ("many_to_many", "one_to_many", "fc")
 VISUAL_POOLS = ("mean", "spatial")
 #: Channels per cell of the ``spatial`` visual vector's reduced top feature.
@@ -81,7 +88,8 @@ class I3RS(nn.Module):
 
     Args:
         depth, width: ResNet depth (18/34/50) and channel multiplier of the encoder(s).
-        modality: 'rgbd' (two-stream RTFNet encoder), 'rgb' or 'depth' (one ResNet).
+        modality: 'rgbd' or 'rgbg' (two-stream RTFNet encoder on RGB and depth, or RGB and geometry), 'rgb'
+            or 'depth' (one ResNet).
         head: 'many_to_many', 'one_to_many' or 'fc' (see module doc).
         hidden: size of the visual vector and of the LSTM state.
         coord_dim: size of the position and goal encodings.
@@ -98,7 +106,8 @@ class I3RS(nn.Module):
     ``forward(rgb, depth, goal)``:
         rgb: (B, 3, H, W) float, normalised (ignored, may be None, for 'depth').
         depth: (B, 1, H, W) float, normalised depth as the dataset provides it
-            (e.g. metres / 10, 0 = no measurement; ignored, may be None, for 'rgb').
+            (e.g. metres / 10, 0 = no measurement; ignored, may be None, for 'rgb'); for 'rgbg' the
+            (B, 3, H, W) geometry input instead.
         goal: (B, 3) = (x, y, theta), metres / radians, projected body frame.
         returns nodes (B, nodes, 2), metres, projected body frame (x forward, y left).
     """
@@ -129,8 +138,9 @@ class I3RS(nn.Module):
         self.position_scale = float(position_scale)
         self.visual_relu = bool(visual_relu)
         self.backbone: RTFNetEncoder | ResNetEncoder
-        if modality == "rgbd":
-            self.backbone = RTFNetEncoder(depth, width, in_channels_a=3, in_channels_b=1)
+        if len(MODALITY_INPUTS[modality]) == 2:
+            self.backbone = RTFNetEncoder(depth, width, in_channels_a=3,
+                                          in_channels_b=INPUT_CHANNELS[MODALITY_INPUTS[modality][1]])
         else:
             self.backbone = ResNetEncoder(depth, width, in_channels=3 if modality == "rgb" else 1)
         if visual_pool == "spatial":
@@ -192,14 +202,13 @@ class I3RS(nn.Module):
 
     def encode_image(self, rgb: torch.Tensor | None, depth: torch.Tensor | None) -> torch.Tensor:
         """The visual vector (B, hidden)."""
-        if self.modality == "rgbd":
+        if isinstance(self.backbone, RTFNetEncoder):
             top = self.backbone(rgb, depth)
         else:
             x = rgb if self.modality == "rgb" else depth
             if x is None:
                 raise ValueError(f"modality {self.modality!r} needs its input, got None")
-            # (a single modality's backbone is a ResNetEncoder)
-            check_image("rgb" if self.modality == "rgb" else "depth", x, cast(ResNetEncoder, self.backbone).in_channels)
+            check_image("rgb" if self.modality == "rgb" else "depth", x, self.backbone.in_channels)
             top = self.backbone(x)
         if self.visual_pool == "mean":
             return self.visual(top.mean(dim=(2, 3)))

@@ -19,7 +19,7 @@ from s2p2_edge.registry import Registry
 
 from .diagnostics import BLIND_MASK_IOU, BLIND_NODE_DIFF_M
 from .e3rs import E3RS
-from .i3rs import I3RS
+from .i3rs import I3RS, MODALITY_INPUTS
 from .losses import e3rs_loss, i3rs_loss, i3rs_modes_loss
 
 
@@ -79,6 +79,14 @@ def _i3rs_loss(out, batch: dict, cfg):
                      clearance=clearance)
 
 
+def _i3rs_forward(model, batch: dict):
+    """The I3RS on a batch: RGB (if its modality takes it) and its other image input (depth or geometry, every
+    one the runtime kind lists is in ``image_inputs``) as ``forward``'s ``depth``."""
+    names = MODALITY_INPUTS[getattr(model, "module", model).modality]  # under DistributedDataParallel: its module
+    other = next((n for n in names if n != "rgb"), None)
+    return model(batch.get("rgb") if "rgb" in names else None, batch.get(other) if other else None, batch["goal"])
+
+
 #: The kinds training knows, by name (each also a runtime kind: s2p2_edge.model_meta.MODEL_KINDS).
 TRAIN_KINDS: Registry[TrainKind] = Registry("trainable model kind", TrainKind, lambda k: k.name)
 def _inputs(kind: str, drop: Callable = lambda config: ()) -> Callable[..., list[str]]:
@@ -132,8 +140,9 @@ TRAIN_KINDS.register(TrainKind("e3rs", _build_e3rs, lambda model, b: model(b["rg
                                _inputs("e3rs"), _mask_blind, _mask_nodes, _MaskScores,
                                supports=frozenset({"obstacle"})))
 TRAIN_KINDS.register(TrainKind(
-    "i3rs", _build_i3rs, lambda model, b: model(b.get("rgb"), b.get("depth"), b["goal"]), _i3rs_loss,
-    _inputs("i3rs", lambda config: {"rgb": ("depth",), "depth": ("rgb",)}.get(config.modality, ())), _nodes_blind,
+    "i3rs", _build_i3rs, _i3rs_forward, _i3rs_loss,
+    _inputs("i3rs", lambda config: set(model_kind("i3rs").image_inputs) - set(MODALITY_INPUTS[config.modality])),
+    _nodes_blind,
     lambda output, frame, goal: output.astype(np.float64),
     supports=frozenset({"modality", "visual_pool", "modes", "clearance"}),
     # written before these fields: the original layout

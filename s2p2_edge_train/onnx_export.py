@@ -122,7 +122,8 @@ def synthetic_batch(height: int, width: int, batch: int = 1, seed: int = 0) -> d
     """Deterministic random inputs shaped and scaled like real ones (every input name, float32).
 
     rgb: a noisy vertical gradient in [0, 1] normalised with ``preprocess.RGB_MEAN/STD``;
-    depth: a ground-plane-like ramp in [0, 1] (far at the top) with 5% holes (0); goal_mask:
+    depth: a ground-plane-like ramp in [0, 1] (far at the top) with 5% holes (0); geometry: that depth, heights
+    of 0 with a fifth of the pixels up to 0.6 m, and the validity; goal_mask:
     a filled disk in the lower half; goal: (x, y, theta) 2-8 m ahead, within 2 m to the side.
     """
     g = torch.Generator().manual_seed(seed)
@@ -139,13 +140,17 @@ def synthetic_batch(height: int, width: int, batch: int = 1, seed: int = 0) -> d
     mask = ((ys[None] - centre_y.view(-1, 1, 1)) ** 2 + (xs[None] - centre_x.view(-1, 1, 1)) ** 2) <= radius ** 2
     u = torch.rand(batch, 3, generator=g)
     goal = torch.stack([2.0 + 6.0 * u[:, 0], 4.0 * u[:, 1] - 2.0, u[:, 2] - 0.5], dim=1)
+    valid = (depth > 0).float()
+    raised = torch.rand(batch, 1, height, width, generator=g) > 0.8
+    rise = valid * raised * 0.6 * torch.rand(batch, 1, height, width, generator=g)
     return {"rgb": ((image - mean) / std).numpy(), "depth": depth.numpy(),
+            "geometry": torch.cat([depth, rise, valid], dim=1).numpy(),
             "goal_mask": mask[:, None].float().numpy(), "goal": goal.numpy()}
 
 
 def dataset_batches(dataset: quantize.Samples, sizes: Sequence[int] = (1, 2)) -> list[dict[str, np.ndarray]]:
     """Consecutive samples of ``dataset`` stacked into batches of ``sizes`` (as far as it reaches)."""
-    names = ("rgb", "depth", "goal_mask", "goal")
+    names = ("rgb", "depth", "geometry", "goal_mask", "goal")
     batches, start = [], 0
     for size in sizes:
         items = [dataset[i] for i in range(start, min(start + size, len(dataset)))]

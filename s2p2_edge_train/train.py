@@ -349,6 +349,10 @@ def learning_rate(cfg: TrainConfig, step: int, total_steps: int) -> float:
 #: Fields a fine-tune may change from its ``--init`` checkpoint, with the parameters (name prefixes) they shape:
 #: those start new, every other weight is loaded.
 RESHAPING_FIELDS = {"visual_pool": ("visual.",), "modes": ("mode_vectors", "mode_score.")}
+#: Modalities a fine-tune may widen (checkpoint's, asked): the new input's first channels are the old input
+#: (``geometry``'s first channel is the ``depth`` input), so a weight that takes more input channels keeps the
+#: checkpoint's on those and starts at zero on the others: the widened model starts computing what the old did.
+WIDENING_MODALITIES = {("rgbd", "rgbg")}
 
 
 def load_weights(model, path: str | Path, model_config: ModelConfig, device="cpu") -> dict:
@@ -363,22 +367,36 @@ def load_weights(model, path: str | Path, model_config: ModelConfig, device="cpu
         raise ValueError(f"{path} is a spatial-pooling I3RS for {other['input_height']}x{other['input_width']} "
                          f"images; it cannot fine-tune at {mine['input_height']}x{mine['input_width']}")
     reshaped = [k for k in RESHAPING_FIELDS if mine[k] != other[k]]
-    for name in ("input_height", "input_width", *RESHAPING_FIELDS):
+    widened = (other["modality"], mine["modality"]) in WIDENING_MODALITIES
+    for name in ("input_height", "input_width", *RESHAPING_FIELDS, *(("modality",) if widened else ())):
         mine.pop(name), other.pop(name)
     if mine != other:
         diff = {k: (other[k], mine[k]) for k in mine if mine[k] != other[k]}
         raise ValueError(f"{path} holds another network than the one asked for (checkpoint vs asked: {diff})")
     weights = {k: v.float() if v.is_floating_point() else v for k, v in state["model"].items()}
     state["fresh_layers"] = []
+    own = model.state_dict()
+    if widened:
+        weights = {k: _widened(v, own[k]) if k in own else v for k, v in weights.items()}
     if not reshaped:
         model.load_state_dict(weights)
         return state
-    own = model.state_dict()
     fresh = tuple(prefix for name in reshaped for prefix in RESHAPING_FIELDS[name])
     kept = {k: v for k, v in weights.items() if k in own and own[k].shape == v.shape and not k.startswith(fresh)}
     model.load_state_dict(kept, strict=False)
     state["fresh_layers"] = sorted(set(own) - set(kept))
     return state
+
+
+def _widened(theirs: torch.Tensor, mine: torch.Tensor) -> torch.Tensor:
+    """``theirs`` in ``mine``'s shape where ``mine`` takes more input channels (dimension 1; zero on the new
+    ones); else ``theirs`` as it is."""
+    if theirs.dim() < 2 or theirs.shape == mine.shape or theirs.shape[0] != mine.shape[0] or \
+            theirs.shape[2:] != mine.shape[2:] or theirs.shape[1] > mine.shape[1]:
+        return theirs
+    out = torch.zeros_like(mine)
+    out[:, :theirs.shape[1]] = theirs
+    return out
 
 
 def save_release(path_or_state, out: str | Path) -> Path:

@@ -16,7 +16,7 @@ from onnx import TensorProto, helper  # noqa: E402
 
 from s2p2_edge.engine import EngineConfig, InferenceEngine  # noqa: E402
 from s2p2_edge.geometry import Pose2D  # noqa: E402
-from s2p2_edge.model_meta import ModelError, build_metadata  # noqa: E402
+from s2p2_edge.model_meta import MODEL_KINDS, ModelError, build_metadata  # noqa: E402
 from s2p2_edge.planner import make_path_planner  # noqa: E402
 from s2p2_edge.sources import make_source, read_frames  # noqa: E402
 from s2p2_edge.sources.synthetic import SyntheticConfig, SyntheticSource  # noqa: E402
@@ -29,18 +29,18 @@ def straight_i3rs(path, height=H, width=W, metadata=True, inputs=("rgb", "depth"
     weights = np.zeros((3, 50), np.float32)
     weights[0, 0::2] = k  # node_k = k/25 * (x, y)
     weights[1, 1::2] = k
+    images = [n for n in inputs if n != "goal"]  # each image input reaches the output (times zero)
     nodes = [helper.make_node("MatMul", ["goal", "W"], ["flat"]),
              helper.make_node("Reshape", ["flat", "shape"], ["raw_nodes"]),
-             helper.make_node("ReduceMean", ["rgb"], ["m_rgb"], keepdims=0),
-             helper.make_node("ReduceMean", ["depth"], ["m_depth"], keepdims=0),
-             helper.make_node("Add", ["m_rgb", "m_depth"], ["m"]),
+             *[helper.make_node("ReduceMean", [n], [f"m_{n}"], keepdims=0) for n in images],
+             helper.make_node("Sum", [f"m_{n}" for n in images], ["m"]),
              helper.make_node("Mul", ["m", "zero"], ["z"]),
              helper.make_node("Add", ["raw_nodes", "z"], ["path_nodes"])]
+    shapes = MODEL_KINDS.get("i3rs").inputs
     graph = helper.make_graph(
         nodes, "straight",
-        [helper.make_tensor_value_info("rgb", TensorProto.FLOAT, ["B", 3, height, width]),
-         helper.make_tensor_value_info("depth", TensorProto.FLOAT, ["B", 1, height, width]),
-         helper.make_tensor_value_info("goal", TensorProto.FLOAT, ["B", 3])],
+        [helper.make_tensor_value_info(n, TensorProto.FLOAT, ["B", shapes[n][1], height, width]) for n in images]
+        + [helper.make_tensor_value_info("goal", TensorProto.FLOAT, ["B", 3])],
         [helper.make_tensor_value_info("path_nodes", TensorProto.FLOAT, ["B", 25, 2])],
         [helper.make_tensor("W", TensorProto.FLOAT, [3, 50], weights.ravel()),
          helper.make_tensor("shape", TensorProto.INT64, [3], [-1, 25, 2]),
@@ -110,6 +110,37 @@ def test_bad_model_files_are_refused_with_a_reason(tmp_path, model_file):
         InferenceEngine(wrong_shape)
     with pytest.raises(ModelError, match="unknown execution provider"):
         EngineConfig(providers=("gpu",))
+
+
+def test_a_geometry_input_is_the_depth_with_the_height_above_the_ground(tmp_path):
+    """A model that takes ``geometry`` gets, per pixel, the depth input, the height of its point above the ground
+    through the frame's mount (0 on the floor, up to the top of what stands on it) and the validity; its metadata
+    must say which height range it was trained with."""
+    from s2p2_edge import preprocess
+    from s2p2_edge.frame import LABEL_DRIVABLE, LABEL_OBSTACLE
+
+    path = straight_i3rs(tmp_path / "geometry.onnx", inputs=("rgb", "geometry", "goal"))
+    planner = make_path_planner(str(path))
+    with SyntheticSource(SyntheticConfig(seed=3, scene_kinds=("clutter",), depth_noise=False)) as src:
+        frame = next(f for f in read_frames(src, 30) if (f.label == LABEL_OBSTACLE).mean() > 0.02)
+    small, feeds = planner.preprocess(frame, Pose2D(3.0, 0.0, 0.0), frame.extrinsics)
+    geometry = feeds["geometry"][0]
+    assert set(feeds) == {"rgb", "geometry", "goal"} and geometry.shape == (3, H, W)
+    np.testing.assert_array_equal(geometry[0], preprocess.depth_tensor(small.depth)[0])
+    valid = geometry[2] > 0
+    assert not geometry[1][~valid].any() and valid.mean() > 0.5
+    label = small.label
+    assert np.abs(np.median(geometry[1][valid & (label == LABEL_DRIVABLE)])) < 0.02
+    assert np.median(geometry[1][valid & (label == LABEL_OBSTACLE)]) > 0.1
+    assert planner.plan(frame, Pose2D(3.0, 0.5, 0.0)).path.points.shape == (25, 3)
+
+    model = onnx.load(path)
+    for prop in model.metadata_props:
+        if prop.key == "s2p2.geometry_height_m":
+            prop.value = "[-1.0, 3.0]"
+    onnx.save(model, tmp_path / "other.onnx")
+    with pytest.raises(ModelError, match="geometry input made with other constants"):
+        InferenceEngine(tmp_path / "other.onnx")
 
 
 def test_learned_planner_on_synthetic_frames(model_file):

@@ -98,6 +98,10 @@ def test_eval_prints_and_writes_the_four_rows_for_the_embedded_i3rs(dataset, tmp
     # the embedded I3RS plans from its images: the ablation column shows it
     assert rows["ablation"]["node_diff_m"] > 0.05
     assert result["ground_truth"] is True and result["ablation_s"] >= 0.0
+    # the row names what the ablation replaced: the model's own image inputs
+    image_inputs = [n for n in _planner(EMBEDDED / "i3rs_small.onnx").engine.meta.inputs if n != "goal"]
+    assert result["blind_inputs"] == image_inputs
+    assert "mean " + "+".join("RGB" if n == "rgb" else n for n in image_inputs) in r.stdout
     r = cli("eval", "--model", EMBEDDED / "i3rs_small.onnx", "--dataset", dataset, "--split", "all", "--no-ablation")
     assert r.returncode == 0, r.stderr
     assert "oracle" in r.stdout and "ablation" not in r.stdout

@@ -62,6 +62,10 @@ def random_batches(seed: int = 7) -> list[dict]:
                         "goal_mask": (torch.rand(b, 1, H, W, generator=g) > 0.97).float().numpy(),
                         "goal": (torch.rand(b, 3, generator=g) * torch.tensor([6.0, 4.0, 1.0])
                                  + torch.tensor([2.0, -2.0, -0.5])).numpy()})
+    for batch in batches:  # drawn last, so the other inputs stay what they were
+        depth = batch["depth"]
+        batch["geometry"] = np.concatenate([depth, torch.rand(depth.shape, generator=g).numpy(),
+                                            (depth > 0.05).astype(np.float32)], axis=1)
     return batches
 
 
@@ -98,7 +102,8 @@ def i3rs_export(tmp_path_factory):
 
 
 CASES = [("e3rs", "rgbd", "many_to_many"), ("i3rs", "rgbd", "many_to_many"), ("i3rs", "rgb", "many_to_many"),
-         ("i3rs", "depth", "many_to_many"), ("i3rs", "rgbd", "fc"), ("i3rs", "rgbd", "one_to_many")]
+         ("i3rs", "depth", "many_to_many"), ("i3rs", "rgbd", "fc"), ("i3rs", "rgbd", "one_to_many"),
+         ("i3rs", "rgbg", "many_to_many")]
 
 
 @pytest.mark.parametrize("kind,modality,head", CASES)
@@ -109,7 +114,8 @@ def test_export_matches_pytorch(tmp_path, kind, modality, head):
     result = onnx_export.export_checkpoint(tmp_path / "run", out, threads=1)
     onnx.checker.check_model(str(out))
     meta = model_meta.parse_metadata(onnx_export.read_metadata(out), str(out))
-    expected = {"rgbd": ("rgb", "depth", "goal"), "rgb": ("rgb", "goal"), "depth": ("depth", "goal")}[modality] \
+    expected = {"rgbd": ("rgb", "depth", "goal"), "rgb": ("rgb", "goal"), "depth": ("depth", "goal"),
+                "rgbg": ("rgb", "geometry", "goal")}[modality] \
         if kind == "i3rs" else ("rgb", "goal_mask")
     graph = onnx.load(str(out))
     assert tuple(i.name for i in graph.graph.input) == expected == meta.inputs == result.inputs

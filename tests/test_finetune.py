@@ -42,21 +42,16 @@ def test_shipped_checkpoints_are_small_fp16_and_match_the_embedded_models():
         # the same network: the ONNX model and the fp16 checkpoint agree on one input (to fp16 rounding)
         import onnxruntime as ort
 
+        from s2p2_edge_train.kinds import train_kind
+        from s2p2_edge_train.onnx_export import synthetic_batch
+
         model, _, _ = load_checkpoint(path)
-        g = torch.Generator().manual_seed(0)
-        h, w = meta.input_height, meta.input_width
-        feeds = {"rgb": torch.randn(1, 3, h, w, generator=g)}
-        if kind == "i3rs":
-            feeds.update(depth=torch.rand(1, 1, h, w, generator=g) * 0.5, goal=torch.tensor([[4.0, 0.5, 0.2]]))
-        else:
-            mask = torch.zeros(1, 1, h, w)
-            mask[..., h // 3:h // 3 + 6, w // 2 - 3:w // 2 + 3] = 1.0
-            feeds.update(goal_mask=mask)
+        feeds = {k: v for k, v in synthetic_batch(meta.input_height, meta.input_width).items() if k in meta.inputs}
         with torch.no_grad():
-            want = model(*feeds.values()).numpy()
+            want = train_kind(kind).forward(model, {k: torch.from_numpy(v) for k, v in feeds.items()}).numpy()
         session = ort.InferenceSession(str(REPO / "s2p2_edge" / "weights" / f"{kind}_small.onnx"),
                                        providers=["CPUExecutionProvider"])
-        got = session.run(None, {k: v.numpy() for k, v in feeds.items()})[0]
+        got = session.run(None, feeds)[0]
         assert abs(got - want).max() < 0.05, (kind, abs(got - want).max())
 
 

@@ -229,3 +229,20 @@ def test_projection_matrix_matches_project_body_points(intr):
     np.testing.assert_allclose(hom[0] / hom[2], u, atol=1e-9)
     np.testing.assert_allclose(hom[1] / hom[2], v, atol=1e-9)
     np.testing.assert_allclose(hom[2], z, atol=1e-9)
+
+
+def test_height_above_ground_of_the_floor_and_of_a_box(intr):
+    """Every pixel's ground depth puts it at height 0; a surface 0.4 m nearer along the ray stands above it."""
+    mount = g.Extrinsics(height=0.52, pitch=math.radians(10.0), roll=math.radians(1.0))
+    _, ground_depth = g.ground_under_pixels(intr, mount)
+    seen = ground_depth > 0
+    height = g.height_above_ground(ground_depth, intr, mount)
+    assert np.abs(height[seen]).max() < 1e-6 and not height[~seen].any()
+    nearer = np.where(seen, np.maximum(ground_depth - 0.4, 0.0), 0.0)
+    raised = g.height_above_ground(nearer, intr, mount)
+    ok = nearer > 0
+    assert (raised[ok] > 0).all()
+    points = g.camera_to_body(g.depth_to_point_cloud(nearer, intr).points, mount)
+    np.testing.assert_allclose(raised[ok], points[:, 2], atol=1e-5)
+    with pytest.raises(g.GeometryError, match="shape"):
+        g.height_above_ground(nearer[:-1], intr, mount)

@@ -42,13 +42,21 @@ def _raw(planner: LearnedPlanner, frame, goal: Pose2D = GOAL, blind: dict | None
     return planner.engine.run(feeds)[0]
 
 
+def _grey(planner: LearnedPlanner) -> dict:
+    """Every image input of the model blanked: a mean-grey image (0 after normalisation), no depth (0) and, for
+    the geometry input, no measurement anywhere (all three channels 0)."""
+    shapes = planner.engine.meta.spec.inputs
+    return {n: np.zeros((1, shapes[n][1], 1, 1), np.float32) for n in planner.engine.meta.inputs
+            if n in planner.engine.meta.spec.image_inputs}
+
+
 def test_i3rs_nodes_for_one_goal_follow_the_scene(scenes):
     planner = _planner("i3rs")
     nodes = np.stack([_raw(planner, f) for f in scenes])  # (8, 25, 2)
     pair = [float(np.linalg.norm(nodes[i] - nodes[j], axis=-1).mean()) for i in range(8) for j in range(i + 1, 8)]
     assert max(pair) > 0.3 and np.median(pair) > 0.1, pair
-    # the ablation: the same frames with RGB and depth replaced by a mean-grey image and no depth
-    grey = {"rgb": np.zeros((1, 3, 1, 1), np.float32), "depth": np.zeros((1, 1, 1, 1), np.float32)}
+    # the ablation: the same frames with every image input blanked (a mean-grey image, no depth)
+    grey = _grey(planner)
     moved = [float(np.linalg.norm(_raw(planner, f) - _raw(planner, f, blind=grey), axis=-1).mean()) for f in scenes]
     assert np.median(moved) > 0.1, moved
     # and the goal still steers it: nodes end near the goal they are asked for
@@ -95,8 +103,40 @@ def test_i3rs_depends_on_real_d415_frames(gmrpd):
     planner = _planner("i3rs")
     with make_source(f"dir:{gmrpd}") as source:
         frames = list(read_frames(source))
-    grey = {"rgb": np.zeros((1, 3, 1, 1), np.float32), "depth": np.zeros((1, 1, 1, 1), np.float32)}
+    grey = _grey(planner)
     assert len(frames) == 3
     for frame in frames:
         moved = np.linalg.norm(_raw(planner, frame) - _raw(planner, frame, blind=grey), axis=-1).mean()
         assert moved > 0.3, moved
+
+
+def test_i3rs_bends_round_an_object_straight_ahead():
+    """One object 2 m straight ahead on an otherwise clear walkway, the goal 4.5 m ahead behind it: the nodes
+    leave the straight line where the object stands (the models shipped before session 13 ran within 0.1 m of
+    it, through the object, as on the real frames; docs/results.md). Whether they leave it far enough to miss
+    it is what ``eval`` on an ``--objects-ahead`` dataset measures."""
+    import dataclasses
+
+    from s2p2_edge.frame import Frame
+    from s2p2_edge.sources.synthetic import build_scene_run
+    from s2p2_edge.world import Box, Cylinder, RenderSettings, Renderer
+
+    planner = _planner("i3rs")
+    config = SyntheticConfig(seed=5, scene_kinds=("clutter",))
+    renderer = Renderer(config.intrinsics())
+    goal = Pose2D(4.5, 0.0, 0.0)
+    makers = (lambda x, y: Cylinder(x, y, 0.15, 0.5, (0.1, 0.4, 0.9), "cone"),
+              lambda x, y: Box(x, y, 0.5, 0.5, 0.5, 0.0, (0.3, 0.3, 0.6), "box"))
+    offsets: dict[str, list[float]] = {"object": [], "clear": []}
+    for seed in range(4):
+        run = build_scene_run(dataclasses.replace(config, seed=seed), 0)
+        pose = run.poses[0]
+        x, y = pose.to_world(np.array([[2.0, 0.0]]))[0]
+        for name, objects in [("clear", ())] + [("object", (make(float(x), float(y)),)) for make in makers]:
+            world = dataclasses.replace(run.world, objects=objects)
+            out = renderer.render(world, pose, run.mount, seed, RenderSettings())
+            frame = Frame(image=out.image, depth=out.depth, intrinsics=renderer.intrinsics, timestamp_ns=1, seq=seed,
+                          label=out.label, extrinsics=run.mount)
+            nodes = _raw(planner, frame, goal)
+            offsets[name].append(float(abs(nodes[np.argmin(np.abs(nodes[:, 0] - 2.0)), 1])))
+    assert np.median(offsets["object"]) > 0.3 and np.median(offsets["clear"]) < 0.2, offsets

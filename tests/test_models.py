@@ -7,6 +7,7 @@ from s2p2_edge_train.config import ModelConfig, build_model  # noqa: E402
 from s2p2_edge_train.e3rs import E3RS  # noqa: E402
 from s2p2_edge_train.i3rs import HEADS, MODALITIES, I3RS  # noqa: E402
 from s2p2_edge_train.losses import e3rs_loss, i3rs_loss  # noqa: E402
+from s2p2_edge_train.onnx_export import GraphModule  # noqa: E402
 from s2p2_edge_train.resnet import ResNetEncoder, scale_channels  # noqa: E402
 from s2p2_edge_train.rtfnet import RTFNet  # noqa: E402
 
@@ -57,6 +58,8 @@ def test_i3rs_forward_shape(modality, head):
     model = build_model(ModelConfig(kind="i3rs", depth=18, width=TINY, modality=modality, head=head,
                                     hidden=32, coord_dim=16))
     rgb, depth, _, goal = inputs()
+    if modality == "rgbg":  # its second stream takes the 3-channel geometry input
+        depth = torch.cat([depth, torch.rand_like(depth), (depth > 0).float()], dim=1)
     nodes = model(rgb, depth, goal)
     assert nodes.shape == (2, 25, 2)
     assert torch.isfinite(nodes).all()
@@ -414,6 +417,38 @@ def test_fine_tuning_into_spatial_pooling_loads_every_other_weight(tmp_path):
                      ModelConfig(**{**base.to_dict(), "head": "fc"}))
 
 
+def test_widening_rgbd_into_rgbg_starts_as_the_rgbd_model_and_learns_from_the_height(tmp_path):
+    """rgbd -> rgbg: the depth stream's first convolution keeps its weights on the geometry's first channel (the
+    depth input itself) and starts at zero on the height and the validity, so the fine-tune starts exactly where
+    the checkpoint was; the height then gets a gradient."""
+    from s2p2_edge_train.kinds import train_kind
+    from s2p2_edge_train.train import TrainConfig, _save, load_weights
+
+    torch.manual_seed(0)
+    base = ModelConfig(kind="i3rs", depth=18, width=TINY, input_height=H, input_width=W)
+    source = build_model(base).eval()
+    ckpt = tmp_path / "rgbd.pt"
+    _save({"model": source.state_dict(), "config": TrainConfig(model=base, dataset="d", out="o").to_dict()}, ckpt)
+    wide = ModelConfig(**{**base.to_dict(), "modality": "rgbg"})
+    model = build_model(wide)
+    assert load_weights(model, ckpt, wide)["fresh_layers"] == []
+    model.eval()
+    rgb, depth, _, goal = inputs()
+    height = torch.rand_like(depth)
+    batch = {"rgb": rgb, "depth": depth, "geometry": torch.cat([depth, height, (depth > 0).float()], 1), "goal": goal}
+    kind = train_kind("i3rs")
+    assert kind.graph_inputs(wide) == ["rgb", "geometry", "goal"]
+    with torch.no_grad():
+        assert torch.equal(kind.forward(model, batch), kind.forward(source, batch))
+    conv = model.backbone.stream_b.stem[0].weight
+    assert conv.shape[1] == 3 and not conv[:, 1:].any()
+    kind.forward(model, batch).sum().backward()
+    assert conv.grad[:, 1].abs().sum() > 0  # the height channel learns
+    with pytest.raises(ValueError, match="another network"):  # only rgbd -> rgbg widens
+        narrow = ModelConfig(**{**base.to_dict(), "modality": "depth"})
+        load_weights(build_model(narrow), ckpt, narrow)
+
+
 @pytest.mark.filterwarnings("ignore::DeprecationWarning")   # the legacy exporter announces its removal
 @pytest.mark.parametrize("kind", ["e3rs", "i3rs", "i3rs_spatial", "i3rs_modes"])
 def test_onnx_export_matches_torch(kind, tmp_path):
@@ -428,7 +463,9 @@ def test_onnx_export_matches_torch(kind, tmp_path):
         model = I3RS(18, TINY, visual_pool=pool, image_size=(H, W), modes=3 if kind == "i3rs_modes" else 1).eval()
         args, names = (rgb, depth, goal[:1]), ["rgb", "depth", "goal"]
     path = tmp_path / f"{kind}.onnx"
-    torch.onnx.export(model, args, str(path), dynamo=False, opset_version=17, input_names=names,
+    # through the exporter's own wrapper: the graph's inputs positional, I3RS's all_modes left at its default
+    traced = GraphModule(model, "e3rs" if kind == "e3rs" else "i3rs", names).eval()
+    torch.onnx.export(traced, args, str(path), dynamo=False, opset_version=17, input_names=names,
                       output_names=["out"], dynamic_axes={n: {0: "batch"} for n in names + ["out"]})
     onnx.checker.check_model(onnx.load(str(path)))
     session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])

@@ -156,3 +156,38 @@ def test_depth_noise_switch_and_true_geometry():
             assert not np.array_equal(other.depth, frame.depth)
             left = DepthNoise().left_band_px(frame.width)
             assert (other.depth[:, :left] == 0).all() and (frame.depth[:, 20:] > 0).any()
+
+
+def test_objects_ahead_stand_in_the_robots_way_and_the_robot_stops_short_of_them():
+    """--objects-ahead: the scenes it touches get an object 1.6-3.2 m straight ahead of the first pose on a
+    cleared walkway, the robot never comes within 1.3 m of what was placed, the camera sees it, and the scenes it
+    does not touch (and every scene at 0) are the ones the source made before."""
+    from s2p2_edge.world.scenes import AHEAD_FIRST_M, AHEAD_SIDE_M
+
+    base = SyntheticConfig(seed=4, frames_per_scene=6)
+    ahead = SyntheticConfig(seed=4, frames_per_scene=6, objects_ahead=1.0)
+    touched = 0
+    for index in range(6):
+        plain, run = build_scene_run(base, index), build_scene_run(ahead, index)
+        assert plain.world == build_scene_run(SyntheticConfig(seed=4, frames_per_scene=6, objects_ahead=0.0),
+                                              index).world
+        new = [o for o in run.world.objects if o not in plain.world.objects]
+        if not new:
+            assert run.world == plain.world and run.poses == plain.poses
+            continue
+        touched += 1
+        start = run.poses[0]
+        local = start.to_local(np.array([[o.x, o.y] for o in new]))
+        first = local[np.argmin(local[:, 0])]
+        assert AHEAD_FIRST_M[0] - 1e-9 <= first[0] <= AHEAD_FIRST_M[1] + 1e-9 and abs(first[1]) <= AHEAD_SIDE_M
+        for pose in run.poses:
+            assert np.hypot(*(np.array([[o.x, o.y] for o in new]) - [pose.x, pose.y]).T).min() > 1.3
+        assert run.poses[0] == plain.poses[0] and len(run.poses) == len(plain.poses)
+    assert touched >= 4
+    with SyntheticSource(SyntheticConfig(seed=4, frames_per_scene=1, objects_ahead=1.0, depth_noise=False)) as src:
+        frame = src.read()
+    points = camera_to_body(depth_to_point_cloud(frame.depth, frame.intrinsics).points, frame.extrinsics)
+    ahead_pts = points[(points[:, 0] > 1.4) & (points[:, 0] < 3.5) & (np.abs(points[:, 1]) < 0.7)]
+    assert (ahead_pts[:, 2] > 0.05).sum() > 20  # the camera sees something standing in the way
+    with pytest.raises(UsageError, match="objects_ahead"):
+        SyntheticConfig(objects_ahead=1.5)

@@ -60,7 +60,10 @@ def run(args) -> int:
         mean_s = time.perf_counter() - t
     result = evaluate(model, cfg.model.kind, data, "cpu", args.batch_size, blind=blind)
     if blind is not None:
-        result.update({"blind_samples": result["samples"], "mean_images_s": mean_s})
+        from s2p2_edge_train.kinds import train_kind
+
+        result.update({"blind_samples": result["samples"], "mean_images_s": mean_s,
+                       "blind_inputs": [n for n in train_kind(cfg.model.kind).graph_inputs(cfg.model) if n in blind]})
     result["ground_truth"] = all(ds.read_frame(Path(args.dataset), index).truth is not None
                                  for index in dict.fromkeys(index for index, _ in data.items))
     result.update(oracle_on_samples(args.dataset, data.items))

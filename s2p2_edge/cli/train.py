@@ -57,7 +57,10 @@ def add_parser(sub):
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--depth", type=int, choices=[18, 34, 50], help="ResNet depth (default 18; the paper: 50)")
     p.add_argument("--width", type=float, help="channel width multiplier (default 0.25; 1.0 = RTFNet)")
-    p.add_argument("--modality", choices=["rgbd", "rgb", "depth"], help="I3RS inputs (default rgbd; ablation)")
+    p.add_argument("--modality", choices=["rgbd", "rgb", "depth", "rgbg"],
+                   help="I3RS inputs: rgbd (the default), rgb or depth (ablations), or rgbg: RGB and the depth's "
+                        "geometry (each pixel's height above the ground, through the camera's mount; --init from an "
+                        "rgbd checkpoint widens its depth input)")
     p.add_argument("--head", choices=["many_to_many", "one_to_many", "fc"],
                    help="I3RS path head (default many_to_many; ablation)")
     p.add_argument("--lambda-er", type=float, default=0.10)
@@ -120,6 +123,8 @@ def run(args) -> int:
     asked = {k: getattr(args, k) for k in ("depth", "width", "modality", "head") if getattr(args, k) is not None}
     if args.init and args.visual_relu and not shape["visual_relu"]:
         asked["visual_relu"] = True
+    if args.init and (shape["modality"], asked.get("modality")) in train.WIDENING_MODALITIES:
+        shape["modality"] = asked["modality"]
     if args.init and any(shape[k] != v for k, v in asked.items()):
         raise UsageError(f"--init {args.init} is a {shape} network; leave out the flags that differ from it "
                          f"(asked: {asked})")

@@ -18,6 +18,7 @@ class _SyntheticSize(TypedDict, total=False):
     height: int
     fps: float
     frames_per_scene: int
+    objects_ahead: float
 
 
 def _realsense(serial: str | None, file: str | None, opts: SourceOptions):
@@ -44,7 +45,8 @@ def _synthetic(seed: str | None, opts: SourceOptions):
     from .synthetic import SyntheticConfig, SyntheticSource
 
     sized = cast(_SyntheticSize, {k: v for k, v in (("width", opts.width), ("height", opts.height), ("fps", opts.fps),
-                                                     ("frames_per_scene", opts.scene_frames)) if v is not None})
+                                                     ("frames_per_scene", opts.scene_frames),
+                                                     ("objects_ahead", opts.objects_ahead)) if v is not None})
     return SyntheticSource(SyntheticConfig(seed=int(seed or 0), **sized))
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from typing import Any, Mapping
 
-from ..options import FLAG, Option, positive_int
+from ..options import FLAG, Option, bounded_float, positive_int
 from .realsense.config import FILTER_ORDER
 from .registry import camera_help
 
@@ -35,6 +35,9 @@ def source_options(frames_default: int | None, camera_default: str | None = "syn
         Option("loop", "recordings and folders: start again at the end", default=False, kind=FLAG, group=GROUP),
         Option("scene-frames", "synthetic frames: frames per scene (default 150, five seconds of driving); fewer "
                "gives a dataset more scenes", positive_int, group=GROUP),
+        Option("objects-ahead", "synthetic frames: this fraction of the scenes puts one to three small objects "
+               "(cones, bottles, bags, boxes, people) 1.6-3.2 m straight ahead of the robot, which stops short of "
+               "them (default 0)", bounded_float(0.0, 1.0), group=GROUP),
         Option("filters", f"RealSense depth filters, comma-separated, from {', '.join(FILTER_ORDER)} (run in the "
                "SDK's order)", filter_list, (), group=GROUP),
     ]
@@ -53,7 +56,8 @@ def source_options_from(values: Mapping[str, Any]):
 
     return SourceOptions(width=values.get("width"), height=values.get("height"), fps=values.get("fps"),
                          realtime=bool(values.get("realtime")), loop=bool(values.get("loop")),
-                         filters=values.get("filters") or (), scene_frames=values.get("scene_frames"))
+                         filters=values.get("filters") or (), scene_frames=values.get("scene_frames"),
+                         objects_ahead=values.get("objects_ahead"))
 
 
 def make_source_from(values: Mapping[str, Any]):

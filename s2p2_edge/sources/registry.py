@@ -45,6 +45,7 @@ class SourceOptions:
     loop: bool = False  # recordings and folders: start again at the end
     filters: tuple[str, ...] = ()  # RealSense post-processing filters
     scene_frames: int | None = None  # synthetic: frames per scene
+    objects_ahead: float | None = None  # synthetic: the fraction of scenes with objects in the robot's way
 
 
 @dataclass(frozen=True)

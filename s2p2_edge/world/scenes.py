@@ -10,7 +10,7 @@ wheelchair width remain between them.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Sequence, cast
 
 import numpy as np
@@ -536,6 +536,55 @@ def clutter(rng: np.random.Generator) -> World:
     return World("clutter", (-sx / 2 - 1.0, -sy / 2 - 1.0, sx / 2 + 1.0, sy / 2 + 6.0), base, tuple(b.regions),
                  tuple(b.objects), ceiling_height=None, sky_colour=b.pick(SKIES), light_direction=_sun(rng),
                  spawn=(walk,))
+
+
+#: Where :func:`objects_ahead` puts the first object: metres ahead of the robot, and at most this far to the side.
+AHEAD_FIRST_M = (1.6, 3.2)
+AHEAD_SIDE_M = 0.5
+
+
+#: :func:`objects_ahead` first clears the walkway ahead of everything but walls: this far ahead and to each side.
+AHEAD_CLEARED_M = (6.0, 1.8)
+#: The gap (metres, surface to surface) it keeps between the objects it places and the others: room for the
+#: chair (its costmap radius is 0.5 m) to pass between.
+AHEAD_GAP_M = 1.1
+
+
+def objects_ahead(world: World, pose, rng: np.random.Generator) -> World:
+    """``world`` with one to three small objects in the way of a robot at ``pose`` (world frame), on a walkway
+    cleared of the scene's own objects (walls and the like stay) up to 6 m ahead and 1.8 m to each side: the
+    first 1.6-3.2 m straight ahead (within 0.5 m of its heading line), the others up to 3.6 m beyond it and
+    1.2 m to the side: a cone, a bottle, a bag or brick, a box or a person, each on drivable ground with room
+    to pass between. The goal right behind an object is the case a path straight to the goal fails and a path
+    that bends passes: a wheelchair meeting something on the walkway (like the real frames' bottle, cones and
+    stone)."""
+    heading = np.array([math.cos(pose.theta), math.sin(pose.theta)])
+    left = np.array([-heading[1], heading[0]])
+
+    def in_the_way(obj: Obstacle) -> bool:
+        offset = np.array([obj.x - pose.x, obj.y - pose.y])
+        return obj.kind not in WALL_KINDS and 0.0 < offset @ heading < AHEAD_CLEARED_M[0] and \
+            abs(offset @ left) < AHEAD_CLEARED_M[1]
+
+    b = _Builder(rng, objects=[o for o in world.objects if not in_the_way(o)], regions=list(world.regions))
+    bottle = lambda x, y: Cylinder(x, y, float(rng.uniform(0.03, 0.05)), float(rng.uniform(0.2, 0.35)),  # noqa: E731
+                                   b.pick([(0.2, 0.6, 0.3), (0.7, 0.7, 0.75), (0.1, 0.5, 0.8)]), "anomaly")
+    box = lambda x, y: Box(x, y, float(rng.uniform(0.3, 0.6)), float(rng.uniform(0.3, 0.6)),  # noqa: E731
+                           float(rng.uniform(0.25, 0.6)), float(rng.uniform(-math.pi, math.pi)),
+                           b.pick([(0.35, 0.5, 0.65), (0.3, 0.3, 0.3), (0.6, 0.6, 0.55)]), "box")
+    makers = (b.cone, bottle, b.anomaly, box, b.person)
+    placed = 0
+    for i in range(int(rng.integers(1, 4))):
+        for _ in range(20):
+            if i == 0:
+                ahead, side = rng.uniform(*AHEAD_FIRST_M), rng.uniform(-AHEAD_SIDE_M, AHEAD_SIDE_M)
+            else:
+                ahead, side = AHEAD_FIRST_M[0] + rng.uniform(0.0, 3.6), rng.uniform(-1.2, 1.2)
+            x, y = np.array([pose.x, pose.y]) + ahead * heading + side * left
+            if b.try_add(b.pick(makers)(float(x), float(y)), AHEAD_GAP_M, drivable_only=True):
+                placed += 1
+                break
+    return world if not placed else replace(world, objects=tuple(b.objects))
 
 
 GENERATORS = {"indoor_room": indoor_room, "corridor": corridor, "plaza": plaza, "sidewalk": sidewalk,

@@ -21,7 +21,9 @@ class SyntheticConfig:
     change every ``frames_per_scene`` frames. The defaults are the wheelchair's
     D415 (16:9, fx = fy = 912 px at 1280x720) on the mounts its real frames show; each scene draws its kind from
     ``scene_kinds``, a camera mount (height, pitch, roll within the ranges) and a
-    cruise speed; each frame adds a small mount wobble (``mount_jitter_deg``,
+    cruise speed; with ``objects_ahead`` that fraction of the scenes also puts one to three small objects in the
+    robot's way, 1.6-3.2 m ahead of its first pose, and the robot stops short of them
+    (:func:`~s2p2_edge.world.scenes.objects_ahead`); each frame adds a small mount wobble (``mount_jitter_deg``,
     standard deviation of pitch and roll) and its own lighting and noise.
     ``scene_kinds`` and the ranges accept lists (as JSON gives them) and are
     stored as tuples. Bad values raise :class:`~s2p2_edge.errors.UsageError`.
@@ -43,6 +45,7 @@ class SyntheticConfig:
     depth_noise: bool = True
     image_noise: bool = True
     lighting_variation: bool = True
+    objects_ahead: float = 0.0  # this fraction of the scenes puts objects in the robot's way (world.scenes)
 
     def __post_init__(self) -> None:
         kinds = (self.scene_kinds,) if isinstance(self.scene_kinds, str) else tuple(self.scene_kinds)
@@ -69,6 +72,8 @@ class SyntheticConfig:
             rng = getattr(self, name)
             if len(rng) != 2 or rng[0] > rng[1] or rng[0] < lo_min:
                 problems.append(f"{name} must be a (low, high) range with low >= {lo_min}, got {rng}")
+        if not 0.0 <= self.objects_ahead <= 1.0:
+            problems.append(f"objects_ahead must be a fraction in [0, 1], got {self.objects_ahead}")
         if self.robot_radius_m <= 0:
             problems.append(f"robot_radius_m must be positive, got {self.robot_radius_m}")
         if problems:

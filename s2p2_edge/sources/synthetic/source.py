@@ -23,11 +23,13 @@ from ...world.motion import DriveParams, wander
 from ...world.noise import DepthNoise, ImageNoise
 from ...world.render import Renderer, RenderSettings
 from ...world.scene import World
-from ...world.scenes import make_scene
+from ...world.scenes import make_scene, objects_ahead
 from ..base import FrameSource, SourceInfo
 from .config import SyntheticConfig
 
-_SCENE_STREAM, _FRAME_STREAM = 0, 1  # keep the scene and frame generators' seeds apart
+_SCENE_STREAM, _FRAME_STREAM, _AHEAD_STREAM = 0, 1, 2  # keep the generators' seeds apart
+#: With objects ahead, the robot's poses end this far (metres) before the nearest object placed.
+_STOP_SHORT_M = 1.3
 _CACHED_SCENES = 2
 
 
@@ -134,4 +136,21 @@ def build_scene_run(config: SyntheticConfig, scene_index: int) -> SceneRun:
     params = DriveParams(radius=config.robot_radius_m, speed=float(rng.uniform(*config.speed_mps)),
                          dt=1.0 / config.fps)
     poses = tuple(wander(world, rng, config.frames_per_scene, params))
+    if config.objects_ahead > 0:  # its own generator: the scenes without objects ahead stay what they were
+        ahead = np.random.default_rng([config.seed, _AHEAD_STREAM, scene_index])
+        if ahead.random() < config.objects_ahead:
+            world, poses = _objects_ahead(world, poses, ahead)
     return SceneRun(index=scene_index, kind=kind, world=world, mount=mount, poses=poses)
+
+
+def _objects_ahead(world: World, poses: tuple[Pose2D, ...], rng: np.random.Generator):
+    """The world with objects in the way of the first pose, and the poses cut where the robot comes within
+    ``_STOP_SHORT_M`` of one (the robot then waits there)."""
+    placed = objects_ahead(world, poses[0], rng)
+    new = [o for o in placed.objects if o not in world.objects]
+    if not new:
+        return world, poses
+    centres = np.array([[o.x, o.y] for o in new])
+    near = [np.hypot(*(centres - [p.x, p.y]).T).min() <= _STOP_SHORT_M for p in poses]
+    kept = list(poses[:near.index(True)] if True in near else poses) or [poses[0]]
+    return placed, tuple(kept + [kept[-1]] * (len(poses) - len(kept)))
