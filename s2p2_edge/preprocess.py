@@ -51,11 +51,9 @@ def depth_tensor(depth_m: np.ndarray) -> np.ndarray:
 
 def geometry_tensor(depth_m: np.ndarray, intrinsics: Intrinsics, mount: Extrinsics) -> np.ndarray:
     """(H, W) metres -> (3, H, W) float32: scaled depth, height above the ground (metres), validity (module doc)."""
-    valid = valid_depth(depth_m)
-    low, high = GEOMETRY_HEIGHT_M
+    low, high = GEOMETRY_HEIGHT_M  # the range holds 0, which the height is where the depth is no measurement
     height = np.clip(height_above_ground(depth_m, intrinsics, mount), low, high)
-    return np.concatenate([depth_tensor(depth_m), np.where(valid, height, 0.0)[None].astype(np.float32),
-                           valid[None].astype(np.float32)])
+    return np.concatenate([depth_tensor(depth_m), height[None], valid_depth(depth_m)[None].astype(np.float32)])
 
 
 #: The image inputs, by tensor name: ``(frame at the model's input size, camera mount) -> (C, H, W)`` float32.

@@ -55,6 +55,8 @@ from typing import cast
 import torch
 from torch import nn
 
+from s2p2_edge.model_meta import model_kind
+
 from .resnet import ResNetEncoder
 from .rtfnet import RTFNetEncoder, check_image
 
@@ -62,8 +64,6 @@ MODALITIES = ("rgbd", "rgb", "depth", "rgbg")
 #: The graph's image inputs for each modality (``s2p2_edge.model_meta``'s tensor names): the first goes to
 #: ``forward``'s ``rgb``, the second (or a single non-RGB one) to its ``depth`` argument.
 MODALITY_INPUTS = {"rgbd": ("rgb", "depth"), "rgb": ("rgb",), "depth": ("depth",), "rgbg": ("rgb", "geometry")}
-#: Channels of each image input.
-INPUT_CHANNELS = {"rgb": 3, "depth": 1, "geometry": 3}
 HEADS = ("many_to_many", "one_to_many", "fc")
 VISUAL_POOLS = ("mean", "spatial")
 #: Channels per cell of the ``spatial`` visual vector's reduced top feature.
@@ -139,8 +139,9 @@ class I3RS(nn.Module):
         self.visual_relu = bool(visual_relu)
         self.backbone: RTFNetEncoder | ResNetEncoder
         if len(MODALITY_INPUTS[modality]) == 2:
+            second = MODALITY_INPUTS[modality][1]  # its channels: the runtime's tensor table
             self.backbone = RTFNetEncoder(depth, width, in_channels_a=3,
-                                          in_channels_b=INPUT_CHANNELS[MODALITY_INPUTS[modality][1]])
+                                          in_channels_b=model_kind(self.kind).inputs[second][1])
         else:
             self.backbone = ResNetEncoder(depth, width, in_channels=3 if modality == "rgb" else 1)
         if visual_pool == "spatial":
