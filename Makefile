@@ -18,10 +18,13 @@ run: install
 # The lint (ruff: pyflakes, pycodestyle, bugbear, no unexplained blind except, no print in the library) and
 # the type check (mypy on s2p2_edge and s2p2_edge_train, configured in pyproject.toml) first: seconds, and a
 # red lint or type check is a red run.
+# The suite runs on TEST_WORKERS processes (pytest-xdist; 2 by default, the CI machine's cores; 0 runs it in
+# this process, as a bare `pytest` does).
+TEST_WORKERS ?= 2
 test: install
 	$(PY) -m ruff check .
 	$(PY) -m mypy
-	$(PY) -m pytest
+	$(PY) -m pytest -n $(TEST_WORKERS)
 
 # Runs of minutes (a 20,000-frame serve run with flat memory), kept out of `make test`.
 test-long: install

@@ -399,9 +399,15 @@ sys.exit(cli.main(["serve"]))
 """
 
 
+def _as_from_a_terminal():
+    """A child with Ctrl-C's default disposition, as a shell gives a program it starts (a test runner's
+    worker may ignore SIGINT, and a child would inherit that)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_an_interrupt_inside_a_weakref_callback_is_one_line_and_130():
     proc = subprocess.run([sys.executable, "-c", _INTERRUPT_IN_A_CALLBACK], capture_output=True, text=True,
-                          timeout=60)
+                          timeout=60, preexec_fn=_as_from_a_terminal)
     assert "Traceback" not in proc.stderr and "Exception ignored" not in proc.stderr, proc.stderr
     assert proc.returncode == 130, (proc.returncode, proc.stderr)
     assert proc.stderr.splitlines() == ["s2p2-edge serve: interrupted"]
