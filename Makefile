@@ -15,14 +15,15 @@ run: install
 	sleep 2; $(VENV)/bin/s2p2-edge serve --camera synthetic --frames 300 --realtime --goal 4,0,0 \
 	    --connect tcp/127.0.0.1:7447; status=$$?; wait; exit $$status
 
-# The lint (ruff: pyflakes, pycodestyle, bugbear, no unexplained blind except, no print in the library) and
-# the type check (mypy on s2p2_edge and s2p2_edge_train, configured in pyproject.toml) first: seconds, and a
-# red lint or type check is a red run.
+# The lint (ruff: pyflakes, pycodestyle, bugbear, no unexplained blind except, no print in the library), the
+# format check (`ruff format`: run it before committing) and the type check (mypy on s2p2_edge and
+# s2p2_edge_train, configured in pyproject.toml) first: seconds, and a red one is a red run.
 # The suite runs on TEST_WORKERS processes (pytest-xdist; 2 by default, the CI machine's cores; 0 runs it in
 # this process, as a bare `pytest` does).
 TEST_WORKERS ?= 2
 test: install
 	$(PY) -m ruff check .
+	$(PY) -m ruff format --check .
 	$(PY) -m mypy
 	$(PY) -m pytest -n $(TEST_WORKERS)
 

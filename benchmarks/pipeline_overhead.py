@@ -32,8 +32,11 @@ def export_untrained(kind: str, folder: Path) -> Path:
     from s2p2_edge_train.config import ModelConfig, build_model
     from s2p2_edge_train.train import TrainConfig
 
-    cfg = TrainConfig(model=ModelConfig(kind=kind, depth=50, width=1.0, input_height=224, input_width=320),
-                      dataset="-", out=str(folder))
+    cfg = TrainConfig(
+        model=ModelConfig(kind=kind, depth=50, width=1.0, input_height=224, input_width=320),
+        dataset="-",
+        out=str(folder),
+    )
     torch.manual_seed(0)
     model = build_model(cfg.model)
     ckpt = folder / f"{kind}50.pt"
@@ -52,17 +55,30 @@ def main() -> int:
     args = ap.parse_args()
     rows = []
     with tempfile.TemporaryDirectory(prefix="s2p2-overhead-") as tmp:
-        models = [str(REPO / "s2p2_edge" / "weights" / "i3rs_small.onnx"),
-                  str(REPO / "s2p2_edge" / "weights" / "e3rs_small.onnx")]
+        models = [
+            str(REPO / "s2p2_edge" / "weights" / "i3rs_small.onnx"),
+            str(REPO / "s2p2_edge" / "weights" / "e3rs_small.onnx"),
+        ]
         models += [str(export_untrained(k, Path(tmp))) for k in args.big.split(",") if k]
         for model in models:
             cfg = BenchConfig(model=model, frames=args.frames, warmup=args.warmup, threads=args.threads)
             r = run_benchmark(cfg, stream=sys.stderr)
             e2e, bare, piped = r["stages"]["end_to_end"], r["bare_inference"], r["pipelined"]
-            rows.append((Path(model).name, e2e["p50_ms"], bare["p50_ms"], r["overhead_ratio"], r["tail_ratio"],
-                         piped["fps"], piped["efficiency"]))
-    print(f"{'model':18} {'e2e p50 ms':>10} {'bare p50 ms':>11} {'ratio':>6} {'p99/p50':>7} "
-          f"{'piped FPS':>9} {'piped/ideal':>11}")
+            rows.append(
+                (
+                    Path(model).name,
+                    e2e["p50_ms"],
+                    bare["p50_ms"],
+                    r["overhead_ratio"],
+                    r["tail_ratio"],
+                    piped["fps"],
+                    piped["efficiency"],
+                )
+            )
+    print(
+        f"{'model':18} {'e2e p50 ms':>10} {'bare p50 ms':>11} {'ratio':>6} {'p99/p50':>7} "
+        f"{'piped FPS':>9} {'piped/ideal':>11}"
+    )
     for name, e2e, bare, ratio, tail, fps, eff in rows:
         print(f"{name:18} {e2e:10.2f} {bare:11.2f} {ratio:6.2f} {tail:7.2f} {fps:9.1f} {eff:11.2f}")
     return 0

@@ -42,7 +42,7 @@ ROBOT_RADIUS_M = 0.35
 
 def disk(radius_cells: float) -> np.ndarray:
     r = int(math.ceil(radius_cells))
-    yy, xx = np.mgrid[-r:r + 1, -r:r + 1]
+    yy, xx = np.mgrid[-r : r + 1, -r : r + 1]
     return (xx * xx + yy * yy <= radius_cells * radius_cells).astype(np.uint8)
 
 
@@ -105,8 +105,10 @@ def clutter_costmap(seed: int, grid: GridSpec) -> Costmap:
 def goals_for(costmap: Costmap, rng: np.random.Generator, count: int) -> np.ndarray:
     """Half uniform over the grid (some need the goal fallback), half uniform over the free cells."""
     grid = costmap.grid
-    anywhere = np.stack([rng.uniform(0.5, grid.x_max, count - count // 2),
-                         rng.uniform(grid.y_min, grid.y_max, count - count // 2)], axis=1)
+    anywhere = np.stack(
+        [rng.uniform(0.5, grid.x_max, count - count // 2), rng.uniform(grid.y_min, grid.y_max, count - count // 2)],
+        axis=1,
+    )
     rows, cols = np.nonzero(costmap.traversable)
     pick = rng.integers(len(rows), size=count // 2)
     return np.vstack([anywhere, grid.cell_centres(rows[pick], cols[pick])])
@@ -118,8 +120,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--goals", type=int, default=16, help="goals per costmap")
     parser.add_argument("--planners", default=",".join(PLANNERS))
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--family", choices=("world", "clutter"), default="world",
-                        help="world: synthetic scenes seen by the camera; clutter: open grid with random discs")
+    parser.add_argument(
+        "--family",
+        choices=("world", "clutter"),
+        default="world",
+        help="world: synthetic scenes seen by the camera; clutter: open grid with random discs",
+    )
     parser.add_argument("--check", action="store_true", help="also check every path is collision-free")
     args = parser.parse_args(argv)
     grid = GridSpec.ahead()
@@ -135,9 +141,12 @@ def main(argv: list[str] | None = None) -> int:
             goals = goals_for(costmap, rng, args.goals)
             cases.extend((costmap, goal) for goal in goals)
             progress.update()
-    free = np.mean([c.free_fraction() for c, _ in cases[::args.goals]])
-    print(f"{len(cases)} plans per planner on {args.maps} {args.family} costmaps {grid.rows}x{grid.cols} "
-          f"({100 * free:.0f}% free on average)", flush=True)
+    free = np.mean([c.free_fraction() for c, _ in cases[:: args.goals]])
+    print(
+        f"{len(cases)} plans per planner on {args.maps} {args.family} costmaps {grid.rows}x{grid.cols} "
+        f"({100 * free:.0f}% free on average)",
+        flush=True,
+    )
 
     rows = []
     for name in args.planners.split(","):
@@ -149,24 +158,44 @@ def main(argv: list[str] | None = None) -> int:
                 result = planner.plan(costmap, (0.0, 0.0), goal)
                 times.append(result.time_s)
                 oks += result.ok
-                reasons[result.reason.split(' (')[0]] += not result.ok
+                reasons[result.reason.split(" (")[0]] += not result.ok
                 snapped += result.start_snapped
                 replaced += result.goal_replaced
                 expansions.append(result.expansions)
-                if args.check and result.ok and not path_collision_free(
-                        costmap, result.path, allow_unknown_first_segment=result.start_snapped):
+                if (
+                    args.check
+                    and result.ok
+                    and not path_collision_free(costmap, result.path, allow_unknown_first_segment=result.start_snapped)
+                ):
                     bad += 1
                 progress.update()
         wall = time.perf_counter() - start_all
         ms = np.array(times) * 1000.0
-        rows.append((name, len(cases) / wall, np.median(ms), np.percentile(ms, 90), ms.max(), oks / len(cases),
-                     np.median(expansions), bad, snapped, replaced, reasons))
+        rows.append(
+            (
+                name,
+                len(cases) / wall,
+                np.median(ms),
+                np.percentile(ms, 90),
+                ms.max(),
+                oks / len(cases),
+                np.median(expansions),
+                bad,
+                snapped,
+                replaced,
+                reasons,
+            )
+        )
 
-    print(f"\n{'planner':8s} {'plans/s':>8s} {'median ms':>10s} {'p90 ms':>8s} {'max ms':>8s} {'ok':>6s} "
-          f"{'expansions':>10s}" + ("  collisions" if args.check else ""))
+    print(
+        f"\n{'planner':8s} {'plans/s':>8s} {'median ms':>10s} {'p90 ms':>8s} {'max ms':>8s} {'ok':>6s} "
+        f"{'expansions':>10s}" + ("  collisions" if args.check else "")
+    )
     for name, rate, med, p90, mx, ok, exp, bad, *_ in rows:
-        print(f"{name:8s} {rate:8.1f} {med:10.2f} {p90:8.2f} {mx:8.1f} {100 * ok:5.0f}% {exp:10.0f}"
-              + (f"  {bad:10d}" if args.check else ""))
+        print(
+            f"{name:8s} {rate:8.1f} {med:10.2f} {p90:8.2f} {mx:8.1f} {100 * ok:5.0f}% {exp:10.0f}"
+            + (f"  {bad:10d}" if args.check else "")
+        )
     print()
     for name, *_, snapped, replaced, reasons in rows:
         fails = ", ".join(f"{count} {reason!r}" for reason, count in reasons.most_common() if count)

@@ -44,8 +44,11 @@ def main() -> None:
 
     rows = []
     for planner in args.planners.split(","):
-        config = PPGConfig(planner=planner, goals_per_frame=args.goals,
-                           planner_options={"seed": 0} if planner in ("prm", "rrtstar") else {})
+        config = PPGConfig(
+            planner=planner,
+            goals_per_frame=args.goals,
+            planner_options={"seed": 0} if planner in ("prm", "rrtstar") else {},
+        )
         stages: dict = {}
         labels = ok = 0
         t0 = time.perf_counter()
@@ -70,14 +73,30 @@ def main() -> None:
     workers = os.cpu_count() or 1
     with tempfile.TemporaryDirectory() as tmp:
         n = 4 * args.frames
-        cmd = [sys.executable, "-m", "s2p2_edge", "ppg", "--camera", "synthetic:6", "--frames", str(n),
-               "--goals-per-frame", str(args.goals), "--workers", str(workers), "--out", str(Path(tmp) / "ds")]
+        cmd = [
+            sys.executable,
+            "-m",
+            "s2p2_edge",
+            "ppg",
+            "--camera",
+            "synthetic:6",
+            "--frames",
+            str(n),
+            "--goals-per-frame",
+            str(args.goals),
+            "--workers",
+            str(workers),
+            "--out",
+            str(Path(tmp) / "ds"),
+        ]
         t0 = time.perf_counter()
         subprocess.run(cmd, check=True, cwd=REPO, stdout=subprocess.DEVNULL)
         elapsed = time.perf_counter() - t0
     rate = n * args.goals / elapsed
-    print(f"\ns2p2-edge ppg --planner astar --workers {workers}, rendering included: {rate:.0f} labels/s; "
-          f"the paper's {PAPER_LABELS} labels would take {PAPER_LABELS / rate / 60:.1f} min on this machine")
+    print(
+        f"\ns2p2-edge ppg --planner astar --workers {workers}, rendering included: {rate:.0f} labels/s; "
+        f"the paper's {PAPER_LABELS} labels would take {PAPER_LABELS / rate / 60:.1f} min on this machine"
+    )
 
 
 if __name__ == "__main__":

@@ -24,8 +24,11 @@ from s2p2_edge.world.realism import RANGE_BINS, compare, format_checks, frame_st
 
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--real", default=str(REPO.parent / "shared" / "data" / "gmrpd"),
-                   help="a folder of labelled real frames (GMRPD layout)")
+    p.add_argument(
+        "--real",
+        default=str(REPO.parent / "shared" / "data" / "gmrpd"),
+        help="a folder of labelled real frames (GMRPD layout)",
+    )
     p.add_argument("--frames", type=int, default=18, help="synthetic frames, one per scene")
     p.add_argument("--kinds", default="plaza,sidewalk,clutter", help="synthetic scene kinds")
     p.add_argument("--seed", type=int, default=11)

@@ -41,8 +41,9 @@ def gather(seed: int, kinds: tuple[str, ...], frames: int, labels: str, what: st
     source = SyntheticSource(SyntheticConfig(seed=seed, scene_kinds=kinds, frames_per_scene=8))
     m = segnet.SegNetConfig()
     with source, Progress(f"seg_domain_shift: {what}", frames) as progress:
-        return segnet.collect((processing_frame(f) for f in read_frames(source, frames)), labels, m.input_height,
-                              m.input_width, progress)
+        return segnet.collect(
+            (processing_frame(f) for f in read_frames(source, frames)), labels, m.input_height, m.input_width, progress
+        )
 
 
 def scores(model, data: segnet.SegData) -> dict:
@@ -66,18 +67,28 @@ def main(argv=None) -> int:
         base_cfg = segnet.SegTrainConfig(source="synthetic (indoor)", frames=args.train_frames, epochs=args.epochs)
         segnet.train(base_cfg, Path(tmp) / "base", threads=args.threads, data=base_data)
         base, _, _ = segnet.load(Path(tmp) / "base" / "last.pt")
-        tune_cfg = segnet.SegTrainConfig(source="synthetic (outdoor)", frames=args.tune_frames, labels="depth",
-                                         epochs=args.tune_epochs, lr=5e-4, init=str(Path(tmp) / "base" / "last.pt"))
+        tune_cfg = segnet.SegTrainConfig(
+            source="synthetic (outdoor)",
+            frames=args.tune_frames,
+            labels="depth",
+            epochs=args.tune_epochs,
+            lr=5e-4,
+            init=str(Path(tmp) / "base" / "last.pt"),
+        )
         segnet.train(tune_cfg, Path(tmp) / "tuned", threads=args.threads, data=tune_data)
         tuned, _, _ = segnet.load(Path(tmp) / "tuned" / "last.pt")
     before, after = scores(base, test_data), scores(tuned, test_data)
-    rows = [("drivable precision", "drivable_precision_depth", "drivable_precision_fused"),
-            ("drivable recall", "drivable_recall_depth", "drivable_recall_fused"),
-            ("obstacle recall", "obstacle_recall_depth", "obstacle_recall_fused"),
-            ("depth-flat obstacles, image", None, "flat_recall"),
-            ("depth-flat obstacles, mean colour", None, "flat_recall_blind")]
-    print(f"{len(test_data)} outdoor test frames; network trained on {len(base_data)} indoor frames, fine-tuned on "
-          f"{len(tune_data)} other outdoor frames with depth labels")
+    rows = [
+        ("drivable precision", "drivable_precision_depth", "drivable_precision_fused"),
+        ("drivable recall", "drivable_recall_depth", "drivable_recall_fused"),
+        ("obstacle recall", "obstacle_recall_depth", "obstacle_recall_fused"),
+        ("depth-flat obstacles, image", None, "flat_recall"),
+        ("depth-flat obstacles, mean colour", None, "flat_recall_blind"),
+    ]
+    print(
+        f"{len(test_data)} outdoor test frames; network trained on {len(base_data)} indoor frames, fine-tuned on "
+        f"{len(tune_data)} other outdoor frames with depth labels"
+    )
     print(f"{'':36s} {'depth alone':>12s} {'indoor net':>12s} {'fine-tuned':>12s} {'tuned/indoor':>13s}")
     for name, depth_key, key in rows:
         depth = f"{before[depth_key]:12.3f}" if depth_key else f"{'':>12s}"

@@ -33,8 +33,7 @@ from .engine import EngineConfig
 from .errors import S2P2Error, UsageError
 from .geometry import GeometryError, Pose2D
 from .calibration import MountTracker
-from .planner import (FRAME_PLANNERS, ClassicalPlanner, LearnedPlanner, PathPlanner, frame_mounting,
-                      make_path_planner)
+from .planner import FRAME_PLANNERS, ClassicalPlanner, LearnedPlanner, PathPlanner, frame_mounting, make_path_planner
 from .profiling import FrameProfiler
 from .progress import Progress
 from .safety import GuardedPlanner, build_safety_map
@@ -90,11 +89,14 @@ class BenchConfig:
 def load_planner(config: BenchConfig) -> PathPlanner:
     """The planner ``config.model`` names, with a one-line error for a model that is not there."""
     if FRAME_PLANNERS.get(config.model) is None and not Path(model_file(config.model)).is_file():
-        raise UsageError(f"model {config.model} does not exist; give an .onnx file, an embedded model "
-                         f"({', '.join(EMBEDDED)}) or one of {', '.join(FRAME_PLANNERS.names())}")
+        raise UsageError(
+            f"model {config.model} does not exist; give an .onnx file, an embedded model "
+            f"({', '.join(EMBEDDED)}) or one of {', '.join(FRAME_PLANNERS.names())}"
+        )
     engine = EngineConfig(providers=config.providers, threads=config.threads, spin=config.ort_spin, warmup_runs=0)
-    return make_path_planner(config.model, engine=engine,
-                             seg_net=None if config.seg_model is None else Path(config.seg_model))
+    return make_path_planner(
+        config.model, engine=engine, seg_net=None if config.seg_model is None else Path(config.seg_model)
+    )
 
 
 # -- machine and model ---------------------------------------------------------
@@ -132,28 +134,56 @@ def machine_info() -> dict:
         board = (_read_text("/proc/device-tree/model") or "").strip("\x00\n ")  # Jetson: the module's name
         gpu = {"onnxruntime_device": "GPU", "names": names or ([board] if board else [])}
     affinity = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None
-    return {"platform": platform.platform(), "machine": platform.machine(), "python": platform.python_version(),
-            "cpu_model": cpu_model(), "cpu_count": os.cpu_count(), "cpus_usable": affinity,
-            "onnxruntime_providers": list(ort.get_available_providers()), "gpu": gpu}
+    return {
+        "platform": platform.platform(),
+        "machine": platform.machine(),
+        "python": platform.python_version(),
+        "cpu_model": cpu_model(),
+        "cpu_count": os.cpu_count(),
+        "cpus_usable": affinity,
+        "onnxruntime_providers": list(ort.get_available_providers()),
+        "gpu": gpu,
+    }
 
 
 def versions() -> dict:
     import cv2
     import onnxruntime as ort
 
-    return {"s2p2_edge": __version__, "onnxruntime": ort.__version__, "numpy": np.__version__,
-            "opencv": cv2.__version__, "python": platform.python_version()}
+    return {
+        "s2p2_edge": __version__,
+        "onnxruntime": ort.__version__,
+        "numpy": np.__version__,
+        "opencv": cv2.__version__,
+        "python": platform.python_version(),
+    }
 
 
 def model_info(planner: PathPlanner, model: str) -> dict:
     if isinstance(planner, LearnedPlanner):
         engine = planner.engine
-        return {"name": engine.path.name, "path": str(engine.path), "kind": engine.meta.kind,
-                "sha256": engine.digest, "size_mb": engine.path.stat().st_size / 1e6,
-                "provider": engine.provider, "session_providers": list(engine.session.get_providers()),
-                "input_size": [engine.meta.input_height, engine.meta.input_width], "metadata": engine.meta.raw}
-    return {"name": model, "path": None, "kind": "classical", "sha256": None, "size_mb": None,
-            "provider": "python", "session_providers": [], "input_size": None, "metadata": {}}
+        return {
+            "name": engine.path.name,
+            "path": str(engine.path),
+            "kind": engine.meta.kind,
+            "sha256": engine.digest,
+            "size_mb": engine.path.stat().st_size / 1e6,
+            "provider": engine.provider,
+            "session_providers": list(engine.session.get_providers()),
+            "input_size": [engine.meta.input_height, engine.meta.input_width],
+            "metadata": engine.meta.raw,
+        }
+    return {
+        "name": model,
+        "path": None,
+        "kind": "classical",
+        "sha256": None,
+        "size_mb": None,
+        "provider": "python",
+        "session_providers": [],
+        "input_size": None,
+        "metadata": {},
+    }
 
 
 # -- the runs ------------------------------------------------------------------
@@ -177,8 +207,13 @@ def capture_frames(config: BenchConfig, stream: IO[str] | None) -> tuple[list, F
             bar.update()
     if not frames:
         raise S2P2Error(f"camera {config.camera} delivered no frame")
-    described = {"camera": config.camera, "description": info.description, "width": info.width,
-                 "height": info.height, "distinct_frames": len(frames)}
+    described = {
+        "camera": config.camera,
+        "description": info.description,
+        "width": info.width,
+        "height": info.height,
+        "distinct_frames": len(frames),
+    }
     return frames, prof, described
 
 
@@ -188,8 +223,9 @@ def guarded(planner: PathPlanner, config: BenchConfig) -> GuardedPlanner:
     return GuardedPlanner(planner, fallback, overlap=config.overlap, mounts=MountTracker())
 
 
-def single_stream(planner: GuardedPlanner, frames: list, config: BenchConfig, jsonl: IO[str] | None,
-                  stream: IO[str] | None) -> tuple[FrameProfiler, int, int, float]:
+def single_stream(
+    planner: GuardedPlanner, frames: list, config: BenchConfig, jsonl: IO[str] | None, stream: IO[str] | None
+) -> tuple[FrameProfiler, int, int, float]:
     """Untimed warm-up, then ``config.frames`` plans one after another; returns (profiler, valid paths, the
     planner's own valid paths (not the fallback's), wall s)."""
     for i in range(config.warmup):
@@ -223,8 +259,9 @@ def bare_feeds(planner: LearnedPlanner, frames: list, goal: Pose2D) -> list[dict
     return feeds
 
 
-def bare_inference(planner: LearnedPlanner, feeds: list[dict], config: BenchConfig, jsonl: IO[str] | None,
-                   stream: IO[str] | None) -> FrameProfiler:
+def bare_inference(
+    planner: LearnedPlanner, feeds: list[dict], config: BenchConfig, jsonl: IO[str] | None, stream: IO[str] | None
+) -> FrameProfiler:
     """``InferenceSession.run`` alone on ``feeds``, after the same untimed warm-up."""
     session, outputs = planner.engine.session, [planner.engine.meta.output]
     for i in range(config.warmup):
@@ -333,8 +370,9 @@ def run_benchmark(config: BenchConfig, stream: IO[str] | None = None, jsonl: IO[
         guard.close()
 
 
-def _measure(planner: PathPlanner, guard: GuardedPlanner, config: BenchConfig, stream: IO[str] | None,
-             jsonl: IO[str] | None) -> dict:
+def _measure(
+    planner: PathPlanner, guard: GuardedPlanner, config: BenchConfig, stream: IO[str] | None, jsonl: IO[str] | None
+) -> dict:
     frames, capture, source = capture_frames(config, stream)
     source["capture"] = capture.summary()["capture"]
     prof, valid, own, wall = single_stream(guard, frames, config, jsonl, stream)
@@ -358,17 +396,32 @@ def _measure(planner: PathPlanner, guard: GuardedPlanner, config: BenchConfig, s
     piped["efficiency"] = piped["fps"] / ideal if ideal and piped["fps"] else None
     piped["speedup_vs_single_stream"] = piped["fps"] * wall / config.frames if piped["fps"] else None
     return {
-        "status": "ok", "model": model_info(planner, config.model), "config": config.to_dict(),
-        "machine": machine_info(), "versions": versions(), "source": source, "stages": stages,
-        "single_stream_fps": config.frames / wall if wall > 0 else None, "bare_inference": bare,
-        "overhead_ratio": ratio, "tail_ratio": stages["end_to_end"]["p99_ms"] / stages["end_to_end"]["p50_ms"],
-        "safety_p50_ms": safety_ms, "floor_ms": floor_ms, "floor_ratio": floor_ratio,
-        "pipelined": piped, "paths": {"valid": valid, "planner": own, "frames": config.frames},
-        "per_frame": {"end_to_end_ms": (prof.values("end_to_end") * 1e3).round(4).tolist(),
-                      "bare_inference_ms": bare_ms,
-                      # 0 where a frame did not pass the stage (the fallback on a frame whose path passed)
-                      "stages_ms": {name: (np.nan_to_num(prof.values(name)) * 1e3).round(4).tolist()
-                                    for name in stages if name != "end_to_end"}},
+        "status": "ok",
+        "model": model_info(planner, config.model),
+        "config": config.to_dict(),
+        "machine": machine_info(),
+        "versions": versions(),
+        "source": source,
+        "stages": stages,
+        "single_stream_fps": config.frames / wall if wall > 0 else None,
+        "bare_inference": bare,
+        "overhead_ratio": ratio,
+        "tail_ratio": stages["end_to_end"]["p99_ms"] / stages["end_to_end"]["p50_ms"],
+        "safety_p50_ms": safety_ms,
+        "floor_ms": floor_ms,
+        "floor_ratio": floor_ratio,
+        "pipelined": piped,
+        "paths": {"valid": valid, "planner": own, "frames": config.frames},
+        "per_frame": {
+            "end_to_end_ms": (prof.values("end_to_end") * 1e3).round(4).tolist(),
+            "bare_inference_ms": bare_ms,
+            # 0 where a frame did not pass the stage (the fallback on a frame whose path passed)
+            "stages_ms": {
+                name: (np.nan_to_num(prof.values(name)) * 1e3).round(4).tolist()
+                for name in stages
+                if name != "end_to_end"
+            },
+        },
     }
 
 
@@ -385,29 +438,59 @@ def format_table(result: dict) -> str:
     provider = model["provider"].replace("ExecutionProvider", "").lower() if model["provider"] else "-"
     size = "-" if model["size_mb"] is None else f"{model['size_mb']:.2f}"
     e2e = stages["end_to_end"]
-    rows = [("end-to-end", e2e["p50_ms"], e2e["p90_ms"], e2e["p99_ms"], result["single_stream_fps"],
-             result["overhead_ratio"])]
+    rows = [
+        (
+            "end-to-end",
+            e2e["p50_ms"],
+            e2e["p90_ms"],
+            e2e["p99_ms"],
+            result["single_stream_fps"],
+            result["overhead_ratio"],
+        )
+    ]
     if bare is not None:
         rows.append(("bare inference", bare["p50_ms"], bare["p90_ms"], bare["p99_ms"], bare["fps"], 1.0))
     rows.append((f"pipelined (q={piped['queue_depth']})", None, None, None, piped["fps"], piped["efficiency"]))
     head = ["Status", "Model", "Provider", "Size (MB)", "Run", "p50 (ms)", "p90 (ms)", "p99 (ms)", "FPS", "Ratio"]
-    body = [[result["status"], model["name"], provider, size, run, _ms(p50), _ms(p90), _ms(p99),
-             "-" if fps is None else f"{fps:.1f}", "-" if r is None else f"{r:.2f}"]
-            for run, p50, p90, p99, fps, r in rows]
+    body = [
+        [
+            result["status"],
+            model["name"],
+            provider,
+            size,
+            run,
+            _ms(p50),
+            _ms(p90),
+            _ms(p99),
+            "-" if fps is None else f"{fps:.1f}",
+            "-" if r is None else f"{r:.2f}",
+        ]
+        for run, p50, p90, p99, fps, r in rows
+    ]
     lines = _columns(head, body)
     cfg, src = result["config"], result["source"]
-    floor = (f"end-to-end p50 / max(bare inference p50, safety costmap + check p50 {_ms(result['safety_p50_ms'])} ms) "
-             f"= {result['floor_ratio']:.2f}; " if result.get("floor_ratio") else "")
-    lines.append(f"Ratio: end-to-end p50 / bare inference p50; pipelined FPS / (1 / bare inference p50); {floor}"
-                 f"end-to-end p99 / p50 = {result['tail_ratio']:.2f}. "
-                 f"{cfg['frames']} frames after {cfg['warmup']} warm-up, camera {src['camera']} "
-                 f"{src['width']}x{src['height']}, valid paths {result['paths']['valid']}/{result['paths']['frames']} "
-                 f"({result['paths'].get('planner', 0)} the planner's own, the rest the fallback's)")
+    floor = (
+        f"end-to-end p50 / max(bare inference p50, safety costmap + check p50 {_ms(result['safety_p50_ms'])} ms) "
+        f"= {result['floor_ratio']:.2f}; "
+        if result.get("floor_ratio")
+        else ""
+    )
+    lines.append(
+        f"Ratio: end-to-end p50 / bare inference p50; pipelined FPS / (1 / bare inference p50); {floor}"
+        f"end-to-end p99 / p50 = {result['tail_ratio']:.2f}. "
+        f"{cfg['frames']} frames after {cfg['warmup']} warm-up, camera {src['camera']} "
+        f"{src['width']}x{src['height']}, valid paths {result['paths']['valid']}/{result['paths']['frames']} "
+        f"({result['paths'].get('planner', 0)} the planner's own, the rest the fallback's)"
+    )
     lines.append("")
     head = ["Stage", "p50 (ms)", "p90 (ms)", "p95 (ms)", "p99 (ms)", "max (ms)", "mean (ms)", "FPS"]
     named = [("capture", src["capture"])] + list(stages.items())
-    body = [[name] + [_ms(s[k]) for k in ("p50_ms", "p90_ms", "p95_ms", "p99_ms", "max_ms", "mean_ms")]
-            + ["-" if s["fps"] is None else f"{s['fps']:.1f}"] for name, s in named]
+    body = [
+        [name]
+        + [_ms(s[k]) for k in ("p50_ms", "p90_ms", "p95_ms", "p99_ms", "max_ms", "mean_ms")]
+        + ["-" if s["fps"] is None else f"{s['fps']:.1f}"]
+        for name, s in named
+    ]
     lines += _columns(head, body)
     return "\n".join(lines)
 
@@ -416,5 +499,7 @@ def _columns(head: list[str], body: list[list[str]]) -> list[str]:
     """Rows padded to aligned columns: words left, numbers right."""
     widths = [max(len(str(row[i])) for row in [head] + body) for i in range(len(head))]
     numeric = [any(t in h for t in ("(ms)", "(MB)", "FPS", "Ratio")) for h in head]
-    return ["  ".join(str(c).rjust(w) if num else str(c).ljust(w) for c, w, num in zip(row, widths, numeric)).rstrip()
-            for row in [head] + body]
+    return [
+        "  ".join(str(c).rjust(w) if num else str(c).ljust(w) for c, w, num in zip(row, widths, numeric)).rstrip()
+        for row in [head] + body
+    ]

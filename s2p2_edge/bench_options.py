@@ -17,28 +17,62 @@ from .sources.options import seg_model_option, source_options, source_options_fr
 from .weights import DEFAULT_MODEL, existing_model
 
 
-BENCH_OPTIONS = Options([
-    Option("model", "an exported .onnx model, an embedded model (i3rs, e3rs) or a planner on the frame's costmap "
-           f"({', '.join(FRAME_PLANNERS.names())}) (default: %(default)s, the embedded I3RS)", default=DEFAULT_MODEL),
-    *source_options(frames_default=100),
-    Option("warmup", "untimed plans before each timed run (default: %(default)s)", integer, 10),
-    Option("provider", "execution providers in order of preference, comma-separated (default: %(default)s)",
-           default="tensorrt,cuda,cpu"),
-    Option("threads", "intra-op threads for the CPU provider", positive_int),
-    Option("ort-spin", "let onnxruntime's CPU threads spin-wait between runs (its own default; off, they sleep and "
-           "leave the cores to the rest of the pipeline)", kind=FLAG, default=False),
-    Option("goal", "goal x,y[,theta] in the projected body frame, metres and radians, inside the planning window as "
-           "serve's (default: %(default)s)", default="4,0,0"),
-    Option("fallback", "as serve's: the PPG planner run when a path fails the safety check, or 'blocked' (default: "
-           "%(default)s)", default="astar"),
-    seg_model_option(),
-    Option("no-overlap", "build the safety costmap after the planner instead of beside it on a worker thread",
-           kind=FLAG, default=False),
-    Option("queue-depth", "queue between the pipelined run's two threads (default: %(default)s)", int, 2,
-           choices=(1, 2)),
-    Option("pool", "distinct frames held in memory; longer runs cycle through them (default: %(default)s)",
-           positive_int, 64),
-])
+BENCH_OPTIONS = Options(
+    [
+        Option(
+            "model",
+            "an exported .onnx model, an embedded model (i3rs, e3rs) or a planner on the frame's costmap "
+            f"({', '.join(FRAME_PLANNERS.names())}) (default: %(default)s, the embedded I3RS)",
+            default=DEFAULT_MODEL,
+        ),
+        *source_options(frames_default=100),
+        Option("warmup", "untimed plans before each timed run (default: %(default)s)", integer, 10),
+        Option(
+            "provider",
+            "execution providers in order of preference, comma-separated (default: %(default)s)",
+            default="tensorrt,cuda,cpu",
+        ),
+        Option("threads", "intra-op threads for the CPU provider", positive_int),
+        Option(
+            "ort-spin",
+            "let onnxruntime's CPU threads spin-wait between runs (its own default; off, they sleep and "
+            "leave the cores to the rest of the pipeline)",
+            kind=FLAG,
+            default=False,
+        ),
+        Option(
+            "goal",
+            "goal x,y[,theta] in the projected body frame, metres and radians, inside the planning window as "
+            "serve's (default: %(default)s)",
+            default="4,0,0",
+        ),
+        Option(
+            "fallback",
+            "as serve's: the PPG planner run when a path fails the safety check, or 'blocked' (default: %(default)s)",
+            default="astar",
+        ),
+        seg_model_option(),
+        Option(
+            "no-overlap",
+            "build the safety costmap after the planner instead of beside it on a worker thread",
+            kind=FLAG,
+            default=False,
+        ),
+        Option(
+            "queue-depth",
+            "queue between the pipelined run's two threads (default: %(default)s)",
+            int,
+            2,
+            choices=(1, 2),
+        ),
+        Option(
+            "pool",
+            "distinct frames held in memory; longer runs cycle through them (default: %(default)s)",
+            positive_int,
+            64,
+        ),
+    ]
+)
 
 
 def bench_config(values: Mapping[str, Any]):
@@ -55,8 +89,19 @@ def bench_config(values: Mapping[str, Any]):
     except ValueError as err:
         raise UsageError(str(err)) from None
     seg_model = existing_model(values.get("seg_model"), "--seg-model")
-    return BenchConfig(model=values["model"], camera=values["camera"], frames=values["frames"],
-                       warmup=values["warmup"], providers=providers, threads=values.get("threads"),
-                       ort_spin=bool(values.get("ort_spin")), goal=goal, queue_depth=values["queue_depth"],
-                       pool=values["pool"], source=source_options_from(values), fallback=values["fallback"],
-                       overlap=not values.get("no_overlap"), seg_model=None if seg_model is None else str(seg_model))
+    return BenchConfig(
+        model=values["model"],
+        camera=values["camera"],
+        frames=values["frames"],
+        warmup=values["warmup"],
+        providers=providers,
+        threads=values.get("threads"),
+        ort_spin=bool(values.get("ort_spin")),
+        goal=goal,
+        queue_depth=values["queue_depth"],
+        pool=values["pool"],
+        source=source_options_from(values),
+        fallback=values["fallback"],
+        overlap=not values.get("no_overlap"),
+        seg_model=None if seg_model is None else str(seg_model),
+    )

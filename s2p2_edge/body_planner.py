@@ -68,7 +68,7 @@ def coarse_allowed(fine_padded: np.ndarray, fine_pad: int, grid: GridSpec, pad: 
     src = fine_padded
     if o < 0:
         src, o = src[-o:o, -o:o], 0
-    big[o:o + src.shape[0], o:o + src.shape[1]] = src[:big.shape[0] - o, :big.shape[1] - o]
+    big[o : o + src.shape[0], o : o + src.shape[1]] = src[: big.shape[0] - o, : big.shape[1] - o]
     return cast(np.ndarray, big.reshape(grid.rows + 2 * pad, k, grid.cols + 2 * pad, k).all(axis=(1, 3)))
 
 
@@ -90,8 +90,9 @@ def clear_masks(allowed_padded: np.ndarray, footprint: Footprint, resolution: fl
 MAX_EXPANSIONS = 3000
 
 
-def body_search(clear: np.ndarray, grid: GridSpec, start: tuple[int, int], goal: tuple[int, int]
-                ) -> tuple[list[tuple[int, int]], bool]:
+def body_search(
+    clear: np.ndarray, grid: GridSpec, start: tuple[int, int], goal: tuple[int, int]
+) -> tuple[list[tuple[int, int]], bool]:
     """A* over the grid's cells from ``start`` to ``goal`` (row, col), a move allowed when both its cells are
     clear for its heading: the cells of the path, and whether it reaches the goal. When it cannot (or gives
     up after :data:`MAX_EXPANSIONS`), the path to the cell it reached nearest the goal."""
@@ -143,8 +144,9 @@ def body_search(clear: np.ndarray, grid: GridSpec, start: tuple[int, int], goal:
     return [divmod(i, cols) for i in reversed(cells)], reached
 
 
-def plan_for_body(allowed_padded: np.ndarray, footprint: Footprint, grid: GridSpec, goal: Pose2D
-                  ) -> tuple[np.ndarray | None, bool, str]:
+def plan_for_body(
+    allowed_padded: np.ndarray, footprint: Footprint, grid: GridSpec, goal: Pose2D
+) -> tuple[np.ndarray | None, bool, str]:
     """The cell-centre path (M, 2) from the robot (the origin) toward ``goal`` whose body stays on allowed cells
     (``allowed_padded``: the grid's, padded by :func:`kernel_pad`), whether the goal was replaced by the nearest
     cell the body can reach, and why not when None."""

@@ -31,8 +31,15 @@ import numpy as np
 
 from .errors import UsageError
 from .frame import Frame
-from .geometry import (Extrinsics, GeometryError, GroundPlane, fit_ground_plane, ground_normal_from_extrinsics,
-                       pixels_to_points, valid_depth)
+from .geometry import (
+    Extrinsics,
+    GeometryError,
+    GroundPlane,
+    fit_ground_plane,
+    ground_normal_from_extrinsics,
+    pixels_to_points,
+    valid_depth,
+)
 from .planner import frame_mounting, processing_frame
 
 log = logging.getLogger(__name__)
@@ -60,14 +67,22 @@ class TrackerConfig:
     threshold_m: float = 0.03  # a refit's inlier bound (the full fit's)
 
     def __post_init__(self) -> None:
-        if min(self.check_pixels, self.min_band_points, self.refit_every, self.agree_frames) < 1 \
-                or self.refit_pixels < 50 or self.min_band_points > self.check_pixels:
-            raise ValueError("check_pixels, min_band_points (<= check_pixels), refit_every and agree_frames >= 1, "
-                             "refit_pixels >= 50")
-        if not (0.0 < self.smoothing <= 1.0 and min(self.band_m, self.max_tilt_deg, self.max_offset_m,
-                                                    self.threshold_m) > 0 and 0.0 <= self.min_depth_share < 1.0):
-            raise ValueError("smoothing in (0, 1]; band_m, max_tilt_deg, max_offset_m and threshold_m > 0; "
-                             "min_depth_share in [0, 1)")
+        if (
+            min(self.check_pixels, self.min_band_points, self.refit_every, self.agree_frames) < 1
+            or self.refit_pixels < 50
+            or self.min_band_points > self.check_pixels
+        ):
+            raise ValueError(
+                "check_pixels, min_band_points (<= check_pixels), refit_every and agree_frames >= 1, refit_pixels >= 50"
+            )
+        if not (
+            0.0 < self.smoothing <= 1.0
+            and min(self.band_m, self.max_tilt_deg, self.max_offset_m, self.threshold_m) > 0
+            and 0.0 <= self.min_depth_share < 1.0
+        ):
+            raise ValueError(
+                "smoothing in (0, 1]; band_m, max_tilt_deg, max_offset_m and threshold_m > 0; min_depth_share in [0, 1)"
+            )
 
 
 def _lower_half_points(frame: Frame, count: int, rng: np.random.Generator) -> np.ndarray:
@@ -133,8 +148,15 @@ class MountTracker:
     def stats(self) -> dict:
         """The estimate (height m, pitch and roll degrees; None before the first fit) and the counters, for a
         status message (a snapshot: take it on the planning thread)."""
-        return {"estimate": mount_values(self.extrinsics), "frames": self.frames, "misfits": self.misfits,
-                "kept": self.kept, "no_depth": self.blind, "replaced": self.replaced, "refined": self.refined}
+        return {
+            "estimate": mount_values(self.extrinsics),
+            "frames": self.frames,
+            "misfits": self.misfits,
+            "kept": self.kept,
+            "no_depth": self.blind,
+            "replaced": self.replaced,
+            "refined": self.refined,
+        }
 
     def mounting(self, frame: Frame) -> Extrinsics:
         if frame.extrinsics is not None:
@@ -156,8 +178,12 @@ class MountTracker:
         if self._since_fit >= self.config.refit_every and self._pending is None:
             self.refits += 1
             self._since_fit = 0
-            job = (_lower_half_points(frame, self.config.refit_pixels, self._rng), self._plane.normal.copy(),
-                   math.radians(20.0), self.refits)
+            job = (
+                _lower_half_points(frame, self.config.refit_pixels, self._rng),
+                self._plane.normal.copy(),
+                math.radians(20.0),
+                self.refits,
+            )
             if self._pool is None:
                 self._refine(self._fit(*job))
             else:
@@ -173,8 +199,10 @@ class MountTracker:
         if len(points) < cfg.min_depth_share * cfg.check_pixels:
             self.blind += 1
             self._misfits.clear()
-            raise GeometryError(f"frame {frame.seq}: {100 * len(points) / cfg.check_pixels:.0f} % of the lower half "
-                                f"has depth (fewer than {100 * cfg.min_depth_share:.0f} %): the camera sees no ground")
+            raise GeometryError(
+                f"frame {frame.seq}: {100 * len(points) / cfg.check_pixels:.0f} % of the lower half "
+                f"has depth (fewer than {100 * cfg.min_depth_share:.0f} %): the camera sees no ground"
+            )
         band = points[np.abs(plane.signed_height(points)) < cfg.band_m]
         if len(band) < cfg.min_band_points:
             return False
@@ -185,21 +213,28 @@ class MountTracker:
 
     def _close(self, a: GroundPlane, b: GroundPlane) -> bool:
         cfg = self.config
-        return (_tilt(a.normal, b.normal) <= math.radians(cfg.max_tilt_deg)
-                and abs(a.height - b.height) <= cfg.max_offset_m)
+        return (
+            _tilt(a.normal, b.normal) <= math.radians(cfg.max_tilt_deg) and abs(a.height - b.height) <= cfg.max_offset_m
+        )
 
     def _own_ground(self, frame: Frame) -> Extrinsics:
         """The mounting of a frame that the estimate does not fit: its own ground, else the estimate."""
         self.misfits += 1
         up = np.array([0.0, -1.0, 0.0])  # what the full fit expects: not the estimate, which does not fit
-        plane = self._fit(_lower_half_points(frame, self.config.refit_pixels, self._rng), up, math.radians(45.0),
-                          self.misfits)
+        plane = self._fit(
+            _lower_half_points(frame, self.config.refit_pixels, self._rng), up, math.radians(45.0), self.misfits
+        )
         if isinstance(plane, GeometryError):
             self.kept += 1
             self._misfits.clear()
             if self.kept == 1 or self.kept % 100 == 0:
-                log.warning("frame %d: too little ground to fit (%s); planned with the tracked mounting "
-                            "(%d such frames so far)", frame.seq, plane, self.kept)
+                log.warning(
+                    "frame %d: too little ground to fit (%s); planned with the tracked mounting "
+                    "(%d such frames so far)",
+                    frame.seq,
+                    plane,
+                    self.kept,
+                )
             return cast(Extrinsics, self.extrinsics)  # only mounting() calls this, once the plane is set
         if self._misfits and not self._close(plane, self._misfits[-1]):
             self._misfits.clear()  # the grounds of these frames disagree: none replaces the estimate yet
@@ -213,8 +248,9 @@ class MountTracker:
 
     def _fit(self, points: np.ndarray, up: np.ndarray, max_tilt: float, seed: int) -> GroundPlane | GeometryError:
         try:
-            return fit_ground_plane(points, threshold=self.config.threshold_m, iterations=100, seed=seed,
-                                    expected_up=up, max_tilt=max_tilt)
+            return fit_ground_plane(
+                points, threshold=self.config.threshold_m, iterations=100, seed=seed, expected_up=up, max_tilt=max_tilt
+            )
         except GeometryError as err:
             return err
 
@@ -277,13 +313,21 @@ def calibrate(frames, max_frames: int | None = None, progress=None) -> Calibrati
         if progress is not None:
             progress.update()
     if not fits:
-        raise GeometryError(f"no frame showed enough ground to fit ({failed} tried); point the camera at the "
-                            "floor in front of the chair")
+        raise GeometryError(
+            f"no frame showed enough ground to fit ({failed} tried); point the camera at the "
+            "floor in front of the chair"
+        )
     values = np.array(fits)
     med = np.median(values, axis=0)
     sd = values.std(axis=0)
-    return Calibration(Extrinsics(height=float(med[0]), pitch=float(med[1]), roll=float(med[2])),
-                       float(sd[0]), float(sd[1]), float(sd[2]), len(fits), failed)
+    return Calibration(
+        Extrinsics(height=float(med[0]), pitch=float(med[1]), roll=float(med[2])),
+        float(sd[0]),
+        float(sd[1]),
+        float(sd[2]),
+        len(fits),
+        failed,
+    )
 
 
 def mount_values(e: Extrinsics | None) -> list[float] | None:
@@ -301,8 +345,7 @@ def parse_mount(text: str) -> Extrinsics:
     except ValueError:
         values = []
     if len(values) not in (2, 3) or not all(math.isfinite(v) for v in values) or not 0.05 <= values[0] <= 3.0:
-        raise ValueError(f"--mount takes HEIGHT,PITCH[,ROLL]: metres (0.05..3) and degrees, e.g. 0.5,10; "
-                         f"got '{text}'")
+        raise ValueError(f"--mount takes HEIGHT,PITCH[,ROLL]: metres (0.05..3) and degrees, e.g. 0.5,10; got '{text}'")
     roll = values[2] if len(values) == 3 else 0.0
     return Extrinsics(height=values[0], pitch=math.radians(values[1]), roll=math.radians(roll))
 
@@ -330,8 +373,9 @@ def write_mount(path, mount_text: str) -> str:
     else:
         # serve's keys are top-level: only the lines before the first [table] are its own
         top = next((i for i, t in enumerate(lines) if t.strip().startswith("[")), len(lines))
-        keyed = [i for i, t in enumerate(lines[:top])
-                 if "=" in t and t.lstrip("# ").split("=", 1)[0].strip() == "mount"]
+        keyed = [
+            i for i, t in enumerate(lines[:top]) if "=" in t and t.lstrip("# ").split("=", 1)[0].strip() == "mount"
+        ]
         active = [i for i in keyed if not lines[i].lstrip().startswith("#")]
         if active or keyed:
             i = (active or keyed)[0]
@@ -352,8 +396,9 @@ def write_mount(path, mount_text: str) -> str:
         try:
             tomllib.loads(text)
         except tomllib.TOMLDecodeError as err:
-            raise UsageError(f"{path} would not be valid TOML with the new mount line ({err}); left as it was") \
-                from None
+            raise UsageError(
+                f"{path} would not be valid TOML with the new mount line ({err}); left as it was"
+            ) from None
     tmp = path.with_name(path.name + ".tmp")
     try:
         tmp.write_text(text)

@@ -22,8 +22,16 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from .outcomes import Outcome
-from .geometry import (Extrinsics, GridSpec, Intrinsics, Pose2D, camera_to_body, depth_to_point_cloud,
-                       ground_under_pixels, projected_to_body)
+from .geometry import (
+    Extrinsics,
+    GridSpec,
+    Intrinsics,
+    Pose2D,
+    camera_to_body,
+    depth_to_point_cloud,
+    ground_under_pixels,
+    projected_to_body,
+)
 from .ppg.path import resample_path
 
 N_POINTS = 25
@@ -60,9 +68,17 @@ def nodes_to_path(nodes: np.ndarray) -> DecodedPath:
     return DecodedPath(projected_to_body(nodes), True)
 
 
-def mask_to_path(mask: np.ndarray, depth: np.ndarray, intrinsics: Intrinsics, extrinsics: Extrinsics, goal: Pose2D,
-                 grid: GridSpec | None = None, max_height_m: float = 0.3, max_start_gap_m: float = 3.0,
-                 centre_weight: float = 2.0) -> DecodedPath:
+def mask_to_path(
+    mask: np.ndarray,
+    depth: np.ndarray,
+    intrinsics: Intrinsics,
+    extrinsics: Extrinsics,
+    goal: Pose2D,
+    grid: GridSpec | None = None,
+    max_height_m: float = 0.3,
+    max_start_gap_m: float = 3.0,
+    centre_weight: float = 2.0,
+) -> DecodedPath:
     """E3RS: a binary (H, W) path mask (and the frame's depth in metres) -> 25 nodes (see the module docstring)."""
     grid = grid or GridSpec.ahead()
     mask = np.asarray(mask, dtype=bool)
@@ -101,8 +117,15 @@ def mask_to_path(mask: np.ndarray, depth: np.ndarray, intrinsics: Intrinsics, ex
     return DecodedPath(projected_to_body(resample_path(path)), True)
 
 
-def _centre_route(band: np.ndarray, cells: np.ndarray, dt: np.ndarray, start: int, goal_xy: np.ndarray,
-                  centres: np.ndarray, centre_weight: float) -> list[int] | None:
+def _centre_route(
+    band: np.ndarray,
+    cells: np.ndarray,
+    dt: np.ndarray,
+    start: int,
+    goal_xy: np.ndarray,
+    centres: np.ndarray,
+    centre_weight: float,
+) -> list[int] | None:
     """Cheapest 8-connected route through band cells (``dt``: distance to the band's edge, in cells),
     from ``start`` to the reachable cell nearest the goal."""
     index = -np.ones(band.shape, dtype=np.int64)

@@ -54,17 +54,23 @@ from .weights import DEFAULT_MODEL, model_file
 CHECKS = ("onnxruntime", "gpu", "trt-cache", "model", "camera", "zenoh", "zenoh-tls", "jetson")
 #: The serve config that zenoh-tls reads when --serve-config is not given (where install-jetson.sh puts it).
 DEFAULT_SERVE_CONFIG = Path("/etc/s2p2-edge/serve.toml")
-TLS_HINT = ("use tls/ endpoints with certificates (deploy/zenoh/planner-tls.json5 with router-tls.json5, "
-            "deploy/zenoh/make-certs.sh) or loopback endpoints (tcp/127.0.0.1:7447) for a controller on this computer")
+TLS_HINT = (
+    "use tls/ endpoints with certificates (deploy/zenoh/planner-tls.json5 with router-tls.json5, "
+    "deploy/zenoh/make-certs.sh) or loopback endpoints (tcp/127.0.0.1:7447) for a controller on this computer"
+)
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 
 #: Where onnxruntime-gpu for JetPack 6 comes from (deploy/install-jetson.sh uses the same index).
-JETSON_ORT_HINT = ("install onnxruntime-gpu for JetPack 6 from the Jetson AI Lab index: pip uninstall -y "
-                   "onnxruntime && pip install --index-url https://pypi.jetson-ai-lab.io/jp6/cu126 onnxruntime-gpu "
-                   "(deploy/install-jetson.sh does this)")
-CAMERA_HINT = ("plug the camera into a USB 3 port; install the udev rule (deploy/udev/99-s2p2-realsense.rules, "
-               "then udevadm control --reload && udevadm trigger) and put the user in the plugdev group; in a "
-               "container pass the devices (deploy/docker/run.sh)")
+JETSON_ORT_HINT = (
+    "install onnxruntime-gpu for JetPack 6 from the Jetson AI Lab index: pip uninstall -y "
+    "onnxruntime && pip install --index-url https://pypi.jetson-ai-lab.io/jp6/cu126 onnxruntime-gpu "
+    "(deploy/install-jetson.sh does this)"
+)
+CAMERA_HINT = (
+    "plug the camera into a USB 3 port; install the udev rule (deploy/udev/99-s2p2-realsense.rules, "
+    "then udevadm control --reload && udevadm trigger) and put the user in the plugdev group; in a "
+    "container pass the devices (deploy/docker/run.sh)"
+)
 
 
 @dataclass
@@ -104,16 +110,33 @@ def check_onnxruntime(on_jetson: bool) -> Check:
     usable = [name for name, provider in PROVIDERS.items() if provider in available]
     details = {"version": ort.__version__, "available": available, "usable": usable}
     if not usable:
-        return Check("onnxruntime", "FAIL", f"onnxruntime {ort.__version__} offers none of the providers the "
-                     f"engine uses (it offers {', '.join(available) or 'none'})",
-                     JETSON_ORT_HINT if on_jetson else "pip install onnxruntime", required=True, details=details)
+        return Check(
+            "onnxruntime",
+            "FAIL",
+            f"onnxruntime {ort.__version__} offers none of the providers the "
+            f"engine uses (it offers {', '.join(available) or 'none'})",
+            JETSON_ORT_HINT if on_jetson else "pip install onnxruntime",
+            required=True,
+            details=details,
+        )
     gpu = [n for n in usable if n != "cpu"]
     if on_jetson and not gpu:
-        return Check("onnxruntime", "FAIL", f"onnxruntime {ort.__version__} is a CPU-only build (providers: "
-                     f"{', '.join(usable)}); on a Jetson the planner needs TensorRT or CUDA", JETSON_ORT_HINT,
-                     required=True, details=details)
-    return Check("onnxruntime", "OK", f"onnxruntime {ort.__version__}, providers the engine can use: "
-                 f"{', '.join(usable)}", required=True, details=details)
+        return Check(
+            "onnxruntime",
+            "FAIL",
+            f"onnxruntime {ort.__version__} is a CPU-only build (providers: "
+            f"{', '.join(usable)}); on a Jetson the planner needs TensorRT or CUDA",
+            JETSON_ORT_HINT,
+            required=True,
+            details=details,
+        )
+    return Check(
+        "onnxruntime",
+        "OK",
+        f"onnxruntime {ort.__version__}, providers the engine can use: {', '.join(usable)}",
+        required=True,
+        details=details,
+    )
 
 
 def tensorrt_version() -> str | None:
@@ -138,18 +161,29 @@ def check_gpu(on_jetson: bool, model: str | None) -> Check:
     try:
         import onnxruntime as ort
     except ImportError:
-        return Check("gpu", "FAIL" if on_jetson else "WARN", "not checked: onnxruntime does not import",
-                     JETSON_ORT_HINT if on_jetson else "", required=on_jetson)
+        return Check(
+            "gpu",
+            "FAIL" if on_jetson else "WARN",
+            "not checked: onnxruntime does not import",
+            JETSON_ORT_HINT if on_jetson else "",
+            required=on_jetson,
+        )
     available = set(ort.get_available_providers())
     has_trt = "TensorrtExecutionProvider" in available
     has_cuda = "CUDAExecutionProvider" in available
     if not has_trt and not has_cuda:
         where = "this Jetson" if on_jetson else "this machine"
-        return Check("gpu", "FAIL" if on_jetson else "WARN",
-                     f"no GPU: onnxruntime {ort.__version__} offers no TensorRT or CUDA provider on {where}; "
-                     "models run on the CPU", JETSON_ORT_HINT if on_jetson else
-                     "for GPU inference run on a Jetson with onnxruntime-gpu (deploy/install-jetson.sh)",
-                     required=on_jetson, details={"tensorrt": None, "cuda": False})
+        return Check(
+            "gpu",
+            "FAIL" if on_jetson else "WARN",
+            f"no GPU: onnxruntime {ort.__version__} offers no TensorRT or CUDA provider on {where}; "
+            "models run on the CPU",
+            JETSON_ORT_HINT
+            if on_jetson
+            else "for GPU inference run on a Jetson with onnxruntime-gpu (deploy/install-jetson.sh)",
+            required=on_jetson,
+            details={"tensorrt": None, "cuda": False},
+        )
     problems, found = [], []
     trt = tensorrt_version() if has_trt else None
     if has_trt:
@@ -165,17 +199,24 @@ def check_gpu(on_jetson: bool, model: str | None) -> Check:
         except Exception as err:  # noqa: BLE001 - onnxruntime raises several types when CUDA libraries are missing
             problems.append(f"a CUDA session failed ({' '.join(str(err).split())[:120]})")
         if not cuda_ok and not problems:
-            problems.append("the CUDA provider is built in but a session fell back to the CPU (CUDA/cuDNN "
-                            "libraries missing?)")
+            problems.append(
+                "the CUDA provider is built in but a session fell back to the CPU (CUDA/cuDNN libraries missing?)"
+            )
         if cuda_ok:
             found.append("CUDA (a session started on the GPU)")
     elif has_cuda:
         found.append("CUDA provider (not started: no model file)")
     details = {"tensorrt": trt, "cuda": cuda_ok}
     if problems:
-        return Check("gpu", "FAIL" if on_jetson else "WARN", "; ".join(problems),
-                     "use the onnxruntime-gpu wheel built for this JetPack (deploy/install-jetson.sh) and the "
-                     "nvidia container runtime (--runtime nvidia)", required=on_jetson, details=details)
+        return Check(
+            "gpu",
+            "FAIL" if on_jetson else "WARN",
+            "; ".join(problems),
+            "use the onnxruntime-gpu wheel built for this JetPack (deploy/install-jetson.sh) and the "
+            "nvidia container runtime (--runtime nvidia)",
+            required=on_jetson,
+            details=details,
+        )
     return Check("gpu", "OK", ", ".join(found), required=on_jetson, details=details)
 
 
@@ -196,13 +237,23 @@ def check_trt_cache(path: Path, tensorrt_available: bool) -> Check:
         while not parent.exists() and parent != parent.parent:
             parent = parent.parent
         ok = os.access(parent, os.W_OK | os.X_OK)
-        message = (f"TensorRT cache {path} does not exist yet; it will be created (under {parent})" if ok else
-                   f"TensorRT cache {path} does not exist and {parent} is not writable")
+        message = (
+            f"TensorRT cache {path} does not exist yet; it will be created (under {parent})"
+            if ok
+            else f"TensorRT cache {path} does not exist and {parent} is not writable"
+        )
     if ok:
-        return Check("trt-cache", "OK", message + ("" if tensorrt_available else " (unused here: no TensorRT)"),
-                     required=tensorrt_available, details=details)
-    fix = (f"create it for the service user: install -d -o s2p2 -g s2p2 {path} (a volume in the container: "
-           "deploy/docker/run.sh), or set S2P2_TRT_CACHE / --trt-cache")
+        return Check(
+            "trt-cache",
+            "OK",
+            message + ("" if tensorrt_available else " (unused here: no TensorRT)"),
+            required=tensorrt_available,
+            details=details,
+        )
+    fix = (
+        f"create it for the service user: install -d -o s2p2 -g s2p2 {path} (a volume in the container: "
+        "deploy/docker/run.sh), or set S2P2_TRT_CACHE / --trt-cache"
+    )
     if not tensorrt_available:
         return Check("trt-cache", "WARN", message + " (unused here: no TensorRT)", fix, details=details)
     return Check("trt-cache", "FAIL", message, fix, required=True, details=details)
@@ -213,8 +264,13 @@ def check_trt_cache(path: Path, tensorrt_available: bool) -> Check:
 
 def check_model(model: str) -> Check:
     if FRAME_PLANNERS.get(model) is not None:
-        return Check("model", "OK", f"{model} is a classical planner: nothing to load", required=True,
-                     details={"model": model, "kind": "classical"})
+        return Check(
+            "model",
+            "OK",
+            f"{model} is a classical planner: nothing to load",
+            required=True,
+            details={"model": model, "kind": "classical"},
+        )
     from .engine import EngineConfig, InferenceEngine
     from .model_meta import ModelError
 
@@ -224,25 +280,54 @@ def check_model(model: str) -> Check:
         engine.warmup()
         ms = (time.perf_counter() - t0) * 1e3
     except ModelError as err:
-        return Check("model", "FAIL", str(err), "export the model with s2p2-edge export (it writes the s2p2.* "
-                     "metadata the runtime checks) and point --model / serve.toml's model at it", required=True,
-                     details={"model": model})
+        return Check(
+            "model",
+            "FAIL",
+            str(err),
+            "export the model with s2p2-edge export (it writes the s2p2.* "
+            "metadata the runtime checks) and point --model / serve.toml's model at it",
+            required=True,
+            details={"model": model},
+        )
     except Exception as err:  # noqa: BLE001 - a graph that loads but does not run
-        return Check("model", "FAIL", f"{model} loads but does not run: {' '.join(str(err).split())[:160]}",
-                     "re-export the model with this s2p2-edge version", required=True, details={"model": model})
+        return Check(
+            "model",
+            "FAIL",
+            f"{model} loads but does not run: {' '.join(str(err).split())[:160]}",
+            "re-export the model with this s2p2-edge version",
+            required=True,
+            details={"model": model},
+        )
     meta = engine.meta
     if not meta.plans:
-        return Check("model", "FAIL", f"{model} is a {meta.kind} model: it segments, it does not plan",
-                     "give serve an E3RS or I3RS model as --model, and this one as --seg-model", required=True,
-                     details={"model": model, "kind": meta.kind})
+        return Check(
+            "model",
+            "FAIL",
+            f"{model} is a {meta.kind} model: it segments, it does not plan",
+            "give serve an E3RS or I3RS model as --model, and this one as --seg-model",
+            required=True,
+            details={"model": model, "kind": meta.kind},
+        )
     shown = model if str(engine.path) == str(model) else f"{model} ({engine.path})"  # an embedded model's file
-    details = {"model": model, "file": str(engine.path), "kind": meta.kind,
-               "input": [meta.input_height, meta.input_width],
-               "precision": meta.precision, "nodes": meta.nodes, "digest": engine.digest[:16],
-               "package_version": meta.raw.get("package_version", ""), "cpu_run_ms": round(ms, 1)}
-    return Check("model", "OK", f"{shown}: {meta.kind}, {meta.input_height}x{meta.input_width}, {meta.precision}, "
-                 f"{meta.nodes} nodes, metadata and graph checked, one CPU run took {ms:.0f} ms",
-                 required=True, details=details)
+    details = {
+        "model": model,
+        "file": str(engine.path),
+        "kind": meta.kind,
+        "input": [meta.input_height, meta.input_width],
+        "precision": meta.precision,
+        "nodes": meta.nodes,
+        "digest": engine.digest[:16],
+        "package_version": meta.raw.get("package_version", ""),
+        "cpu_run_ms": round(ms, 1),
+    }
+    return Check(
+        "model",
+        "OK",
+        f"{shown}: {meta.kind}, {meta.input_height}x{meta.input_width}, {meta.precision}, "
+        f"{meta.nodes} nodes, metadata and graph checked, one CPU run took {ms:.0f} ms",
+        required=True,
+        details=details,
+    )
 
 
 # ---- the camera -------------------------------------------------------------------------------
@@ -261,9 +346,19 @@ def _info(rs, device, what: str) -> str | None:
 def list_cameras(rs) -> list[dict]:
     cameras = []
     for device in rs.context().query_devices():
-        cameras.append({k: _info(rs, device, k) for k in ("name", "serial_number", "firmware_version",
-                                                           "recommended_firmware_version", "usb_type_descriptor",
-                                                           "physical_port")})
+        cameras.append(
+            {
+                k: _info(rs, device, k)
+                for k in (
+                    "name",
+                    "serial_number",
+                    "firmware_version",
+                    "recommended_firmware_version",
+                    "usb_type_descriptor",
+                    "physical_port",
+                )
+            }
+        )
     return cameras
 
 
@@ -278,15 +373,26 @@ def check_camera(required: bool, serial: str | None = None, wait_s: float = 0.0,
         try:
             rs = import_pyrealsense2()
         except MissingDependencyError as err:
-            return Check("camera", "FAIL", str(err), "pip install pyrealsense2 (or build librealsense with its "
-                         "Python bindings: deploy/install-jetson.sh --build-librealsense)", required=required)
+            return Check(
+                "camera",
+                "FAIL",
+                str(err),
+                "pip install pyrealsense2 (or build librealsense with its "
+                "Python bindings: deploy/install-jetson.sh --build-librealsense)",
+                required=required,
+            )
     deadline = time.monotonic() + max(0.0, wait_s)
     while True:
         try:
             cameras = list_cameras(rs)
         except RuntimeError as err:
-            return Check("camera", "FAIL", f"cannot list RealSense cameras: {' '.join(str(err).split())}",
-                         CAMERA_HINT, required=required)
+            return Check(
+                "camera",
+                "FAIL",
+                f"cannot list RealSense cameras: {' '.join(str(err).split())}",
+                CAMERA_HINT,
+                required=required,
+            )
         wanted = [c for c in cameras if serial is None or c["serial_number"] == serial]
         if wanted or time.monotonic() >= deadline:
             break
@@ -297,27 +403,42 @@ def check_camera(required: bool, serial: str | None = None, wait_s: float = 0.0,
         if cameras:
             found = ", ".join(f"{c['name']} {c['serial_number']}" for c in cameras)
             message = f"no RealSense camera with serial {serial}{waited}; found {found}"
-            fix = "set camera = \"realsense:SERIAL\" in serve.toml to one of these, or plug in the right camera"
+            fix = 'set camera = "realsense:SERIAL" in serve.toml to one of these, or plug in the right camera'
         else:
             message = f"no RealSense camera found{waited}"
             fix = CAMERA_HINT
-        return Check("camera", "FAIL" if required else "WARN", message + ("" if required else " (--no-camera)"),
-                     fix, required=required, details=details)
+        return Check(
+            "camera",
+            "FAIL" if required else "WARN",
+            message + ("" if required else " (--no-camera)"),
+            fix,
+            required=required,
+            details=details,
+        )
     notes, parts = [], []
     for c in wanted:
-        parts.append(f"{c['name']} serial {c['serial_number']} firmware {c['firmware_version']}"
-                     + (f" on USB {c['usb_type_descriptor']}" if c["usb_type_descriptor"] else ""))
+        parts.append(
+            f"{c['name']} serial {c['serial_number']} firmware {c['firmware_version']}"
+            + (f" on USB {c['usb_type_descriptor']}" if c["usb_type_descriptor"] else "")
+        )
         if c["usb_type_descriptor"] and _version(c["usb_type_descriptor"])[:1] < (3,):
-            notes.append(f"{c['serial_number']} runs on USB {c['usb_type_descriptor']}: 640x480 colour and depth at "
-                         "30 fps need USB 3")
+            notes.append(
+                f"{c['serial_number']} runs on USB {c['usb_type_descriptor']}: 640x480 colour and depth at "
+                "30 fps need USB 3"
+            )
         rec = c["recommended_firmware_version"]
         if rec and c["firmware_version"] and _version(c["firmware_version"]) < _version(rec):
             notes.append(f"{c['serial_number']} has firmware {c['firmware_version']}, older than the recommended {rec}")
     message = "; ".join(parts)
     if notes:
-        return Check("camera", "WARN", message + "; " + "; ".join(notes),
-                     "use a USB 3 port and cable; update the firmware with rs-fw-update", required=required,
-                     details=details)
+        return Check(
+            "camera",
+            "WARN",
+            message + "; " + "; ".join(notes),
+            "use a USB 3 port and cable; update the firmware with rs-fw-update",
+            required=required,
+            details=details,
+        )
     return Check("camera", "OK", message, required=required, details=details)
 
 
@@ -352,21 +473,35 @@ def check_zenoh(connect: list[str], config_file: Path | None, timeout_s: float) 
     worker.start()
     worker.join(timeout_s)
     elapsed = time.monotonic() - t0
-    details = {"endpoints": list(connect), "config_file": str(config_file) if config_file else None,
-               "seconds": round(elapsed, 2), "secure": not plain, "insecure_endpoints": plain}
-    fix = ("check that the planner or router runs and listens there (serve's listen, or the router's "
-           "listen endpoints), the address and port, a firewall, and for tls/ the certificates in --zenoh-config")
+    details = {
+        "endpoints": list(connect),
+        "config_file": str(config_file) if config_file else None,
+        "seconds": round(elapsed, 2),
+        "secure": not plain,
+        "insecure_endpoints": plain,
+    }
+    fix = (
+        "check that the planner or router runs and listens there (serve's listen, or the router's "
+        "listen endpoints), the address and port, a firewall, and for tls/ the certificates in --zenoh-config"
+    )
     if worker.is_alive():
-        return Check("zenoh", "FAIL", f"no zenoh session to {target} within {timeout_s:g} s", fix, required=True,
-                     details=details)
+        return Check(
+            "zenoh", "FAIL", f"no zenoh session to {target} within {timeout_s:g} s", fix, required=True, details=details
+        )
     if "error" in result:
-        return Check("zenoh", "FAIL", f"cannot connect to {target}: {result['error'][:200]}", fix, required=True,
-                     details=details)
+        return Check(
+            "zenoh", "FAIL", f"cannot connect to {target}: {result['error'][:200]}", fix, required=True, details=details
+        )
     details.update(result)
-    return Check("zenoh", "OK", f"connected to {target} in {elapsed:.2f} s as a client"
-                 + (f" (router {result['routers'][0]})" if result.get("routers") else "")
-                 + (f"; not secure: {', '.join(plain)} is plain beyond loopback" if plain else ""), required=True,
-                 details=details)
+    return Check(
+        "zenoh",
+        "OK",
+        f"connected to {target} in {elapsed:.2f} s as a client"
+        + (f" (router {result['routers'][0]})" if result.get("routers") else "")
+        + (f"; not secure: {', '.join(plain)} is plain beyond loopback" if plain else ""),
+        required=True,
+        details=details,
+    )
 
 
 def serve_zenoh_options(serve_config: Path) -> ZenohOptions:
@@ -393,22 +528,41 @@ def check_zenoh_tls(serve_config: Path | None) -> Check:
         endpoints = options.endpoints()
         plain = options.insecure_endpoints()
     except UsageError as err:
-        return Check("zenoh-tls", "FAIL", f"serve cannot start with {path}: {err}",
-                     "fix the file (s2p2-edge serve --config FILE shows the same error)", required=True,
-                     details=details)
-    details.update(endpoints=endpoints, insecure_endpoints=plain, insecure=options.insecure,
-                   config_file=str(options.config_file) if options.config_file else None)
+        return Check(
+            "zenoh-tls",
+            "FAIL",
+            f"serve cannot start with {path}: {err}",
+            "fix the file (s2p2-edge serve --config FILE shows the same error)",
+            required=True,
+            details=details,
+        )
+    details.update(
+        endpoints=endpoints,
+        insecure_endpoints=plain,
+        insecure=options.insecure,
+        config_file=str(options.config_file) if options.config_file else None,
+    )
     listed = "; ".join(f"{key} {', '.join(found)}" for key, found in endpoints.items() if found) or "no endpoints"
     if not plain:
-        return Check("zenoh-tls", "OK", f"serve's zenoh endpoints are TLS or loopback ({listed})", required=True,
-                     details=details)
-    what = f"plain endpoints beyond loopback ({', '.join(plain)}): any host that reaches them can set goals and " \
-           "publish paths"
+        return Check(
+            "zenoh-tls", "OK", f"serve's zenoh endpoints are TLS or loopback ({listed})", required=True, details=details
+        )
+    what = (
+        f"plain endpoints beyond loopback ({', '.join(plain)}): any host that reaches them can set goals and "
+        "publish paths"
+    )
     if options.insecure:
-        return Check("zenoh-tls", "WARN", f"insecure = true in {path}: {what}", TLS_HINT + ", then remove insecure",
-                     required=True, details=details)
-    return Check("zenoh-tls", "FAIL", f"serve will refuse to start with {path}: {what}", TLS_HINT, required=True,
-                 details=details)
+        return Check(
+            "zenoh-tls",
+            "WARN",
+            f"insecure = true in {path}: {what}",
+            TLS_HINT + ", then remove insecure",
+            required=True,
+            details=details,
+        )
+    return Check(
+        "zenoh-tls", "FAIL", f"serve will refuse to start with {path}: {what}", TLS_HINT, required=True, details=details
+    )
 
 
 # ---- the Jetson -------------------------------------------------------------------------------
@@ -465,8 +619,11 @@ def clocks(root: Path = Path("/")) -> dict:
         if any(tag in dev.name for tag in ("gpu", "ga10b", "gv11b", "gp10b")):
             now, high = _read(dev / "cur_freq"), _read(dev / "max_freq")
             if now and now.isdigit():
-                gpu = {"cur_mhz": int(now) // 1_000_000, "max_mhz": int(high) // 1_000_000 if high and high.isdigit()
-                       else None, "governor": _read(dev / "governor")}
+                gpu = {
+                    "cur_mhz": int(now) // 1_000_000,
+                    "max_mhz": int(high) // 1_000_000 if high and high.isdigit() else None,
+                    "governor": _read(dev / "governor"),
+                }
             break
     return {"cpu_cur_mhz": cur, "cpu_max_mhz": top, "cpu_governors": governors, "gpu": gpu}
 
@@ -478,12 +635,17 @@ def check_jetson(root: Path = Path("/")) -> Check:
     board = _read(root / "proc/device-tree/model") or "unknown board"
     mode = power_mode(root)
     c = clocks(root)
-    parts = [f"{board}", f"L4T {'.'.join(map(str, release))}" if release else "L4T release unreadable",
-             f"power mode {mode}" if mode else "power mode unreadable"]
+    parts = [
+        f"{board}",
+        f"L4T {'.'.join(map(str, release))}" if release else "L4T release unreadable",
+        f"power mode {mode}" if mode else "power mode unreadable",
+    ]
     if c["cpu_cur_mhz"]:
-        parts.append(f"{len(c['cpu_cur_mhz'])} CPUs at {min(c['cpu_cur_mhz'])}-{max(c['cpu_cur_mhz'])} MHz"
-                     + (f" of {max(c['cpu_max_mhz'])}" if c["cpu_max_mhz"] else "")
-                     + (f" ({'/'.join(c['cpu_governors'])})" if c["cpu_governors"] else ""))
+        parts.append(
+            f"{len(c['cpu_cur_mhz'])} CPUs at {min(c['cpu_cur_mhz'])}-{max(c['cpu_cur_mhz'])} MHz"
+            + (f" of {max(c['cpu_max_mhz'])}" if c["cpu_max_mhz"] else "")
+            + (f" ({'/'.join(c['cpu_governors'])})" if c["cpu_governors"] else "")
+        )
     if c["gpu"]:
         gpu = c["gpu"]
         parts.append(f"GPU at {gpu['cur_mhz']} MHz" + (f" of {gpu['max_mhz']}" if gpu["max_mhz"] else ""))
@@ -495,9 +657,14 @@ def check_jetson(root: Path = Path("/")) -> Check:
     if mode is None or not c["cpu_cur_mhz"]:
         notes.append("power mode or clocks unreadable")
     if notes:
-        return Check("jetson", "WARN", message + "; " + "; ".join(notes),
-                     "run on the host (or mount /sys read-only in the container); for the lowest latency: "
-                     "sudo nvpmodel -m 0 && sudo jetson_clocks", details=details)
+        return Check(
+            "jetson",
+            "WARN",
+            message + "; " + "; ".join(notes),
+            "run on the host (or mount /sys read-only in the container); for the lowest latency: "
+            "sudo nvpmodel -m 0 && sudo jetson_clocks",
+            details=details,
+        )
     return Check("jetson", "OK", message, details=details)
 
 

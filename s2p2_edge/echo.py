@@ -37,8 +37,9 @@ class Echo:
     """Listens on ``session`` for ``topics``' path and status (or, with ``ros2``, the ROS 2 path topic as an
     rmw_zenoh subscriber reads it) and says each as a line through ``say``."""
 
-    def __init__(self, session, topics: Topics, deadline_s: float, say: Callable[[str], None],
-                 ros2: Ros2Options | None = None) -> None:
+    def __init__(
+        self, session, topics: Topics, deadline_s: float, say: Callable[[str], None], ros2: Ros2Options | None = None
+    ) -> None:
         self.session, self.topics, self.deadline_s, self.say, self.ros2 = session, topics, deadline_s, say, ros2
         self._lock = threading.Lock()
         self._last_valid = time.monotonic()
@@ -63,8 +64,11 @@ class Echo:
         of a publisher token of the topic), its sequence numbers run on without gaps. A path counts as valid
         while its header.stamp (the capture time) is younger than the deadline on this host's clock."""
         check = RosPathCheck(options)
-        subs = [self.session.liveliness().declare_subscriber(f"{ADMIN_SPACE}/{options.domain_id}/**", check.on_token,
-                                                             history=True)]
+        subs = [
+            self.session.liveliness().declare_subscriber(
+                f"{ADMIN_SPACE}/{options.domain_id}/**", check.on_token, history=True
+            )
+        ]
 
         def on_path(sample):
             note, msg, trusted = check.on_sample(sample)
@@ -78,8 +82,15 @@ class Echo:
             if fresh:
                 self._fresh()
             end = f" -> ({points[-1][0]:.2f}, {points[-1][1]:.2f})" if len(points) else ""
-            state = ("VALID" if fresh else "STALE" if trusted and len(points) else "NOT TRUSTED" if len(points)
-                     else "stop (no poses)")
+            state = (
+                "VALID"
+                if fresh
+                else "STALE"
+                if trusted and len(points)
+                else "NOT TRUSTED"
+                if len(points)
+                else "stop (no poses)"
+            )
             self.say(f"path {note}: {state}{end} age {age_s * 1e3:.0f} ms".rstrip())
 
         subs.append(self.session.declare_subscriber(check.key, on_path))
@@ -91,10 +102,14 @@ class Echo:
         if self.ros2 is not None:
             subs = self._subscribe_ros2(self.ros2)
         else:
+
             def on_status(sample) -> None:
                 self.say("status " + sample.payload.to_bytes().decode(errors="replace"))
-            subs = [self.session.declare_subscriber(self.topics.path, self._on_path),
-                    self.session.declare_subscriber(self.topics.status, on_status)]
+
+            subs = [
+                self.session.declare_subscriber(self.topics.path, self._on_path),
+                self.session.declare_subscriber(self.topics.status, on_status),
+            ]
         end = time.monotonic() + seconds
         stopped = False
         try:

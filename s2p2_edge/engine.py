@@ -18,8 +18,16 @@ from pathlib import Path
 
 import numpy as np
 
-from .model_meta import (INPUT_TYPES, OUTPUT_TYPES, ModelError, ModelMeta, expected_shape,
-                         parse_metadata, shape_mismatch, shape_text)
+from .model_meta import (
+    INPUT_TYPES,
+    OUTPUT_TYPES,
+    ModelError,
+    ModelMeta,
+    expected_shape,
+    parse_metadata,
+    shape_mismatch,
+    shape_text,
+)
 from .weights import model_file
 
 log = logging.getLogger(__name__)
@@ -33,8 +41,10 @@ def parse_providers(text: str) -> tuple[str, ...]:
     names = tuple(n.strip().lower() for n in str(text).split(",") if n.strip())
     unknown = [n for n in names if n not in PROVIDERS]
     if not names or unknown:
-        raise ValueError(f"unknown execution provider(s) '{text}'; choose from {', '.join(PROVIDERS)} "
-                         "(comma-separated, in order of preference)")
+        raise ValueError(
+            f"unknown execution provider(s) '{text}'; choose from {', '.join(PROVIDERS)} "
+            "(comma-separated, in order of preference)"
+        )
     return names
 
 
@@ -47,8 +57,11 @@ class EngineConfig:
     # (bench on real frames here: end-to-end p50 -17 to -27 %, bare inference about 1 ms slower)
     spin: bool = False
     trt_fp16: bool = True
-    trt_cache_dir: Path = field(default_factory=lambda: Path(os.environ.get(
-        "S2P2_TRT_CACHE", Path.home() / ".cache" / "s2p2-edge" / "tensorrt")))
+    trt_cache_dir: Path = field(
+        default_factory=lambda: Path(
+            os.environ.get("S2P2_TRT_CACHE", Path.home() / ".cache" / "s2p2-edge" / "tensorrt")
+        )
+    )
     warmup_runs: int = 2
     profile_prefix: str | None = None  # onnxruntime's own per-operator profiler, written on close()
 
@@ -69,8 +82,13 @@ def file_digest(path: Path) -> str:
 class InferenceEngine:
     """One loaded model. ``run(feeds)`` returns the single output array."""
 
-    def __init__(self, path: str | Path, config: EngineConfig | None = None, expected_kind: str | None = None,
-                 input_size: tuple[int, int] | None = None) -> None:
+    def __init__(
+        self,
+        path: str | Path,
+        config: EngineConfig | None = None,
+        expected_kind: str | None = None,
+        input_size: tuple[int, int] | None = None,
+    ) -> None:
         import onnxruntime as ort
 
         self.path = Path(model_file(path))  # an embedded model's name, or a file
@@ -107,14 +125,25 @@ class InferenceEngine:
                 cache = self.config.trt_cache_dir / self.digest[:16]
                 cache.mkdir(parents=True, exist_ok=True)
                 log.warning("building or loading the TensorRT engine in %s; a first build can take minutes", cache)
-                chosen.append((provider, {"trt_fp16_enable": self.config.trt_fp16, "trt_engine_cache_enable": True,
-                                          "trt_engine_cache_path": str(cache), "trt_timing_cache_enable": True,
-                                          "trt_timing_cache_path": str(cache)}))
+                chosen.append(
+                    (
+                        provider,
+                        {
+                            "trt_fp16_enable": self.config.trt_fp16,
+                            "trt_engine_cache_enable": True,
+                            "trt_engine_cache_path": str(cache),
+                            "trt_timing_cache_enable": True,
+                            "trt_timing_cache_path": str(cache),
+                        },
+                    )
+                )
             else:
                 chosen.append(provider)
         if not chosen:
-            raise ModelError(f"none of the providers {', '.join(self.config.providers)} is available in this "
-                             f"onnxruntime (it offers {', '.join(sorted(available))})")
+            raise ModelError(
+                f"none of the providers {', '.join(self.config.providers)} is available in this "
+                f"onnxruntime (it offers {', '.join(sorted(available))})"
+            )
         return chosen
 
     def _check_graph(self, expected_kind: str | None, input_size: tuple[int, int] | None) -> None:
@@ -122,33 +151,39 @@ class InferenceEngine:
         if expected_kind is not None and meta.kind != expected_kind:
             raise ModelError(f"{where} is an {meta.kind} model, but an {expected_kind} model was asked for")
         if input_size is not None and tuple(input_size) != (meta.input_height, meta.input_width):
-            raise ModelError(f"{where} takes {meta.input_height}x{meta.input_width} images, the configuration "
-                             f"feeds {input_size[0]}x{input_size[1]}")
+            raise ModelError(
+                f"{where} takes {meta.input_height}x{meta.input_width} images, the configuration "
+                f"feeds {input_size[0]}x{input_size[1]}"
+            )
         graph_inputs = {i.name: i for i in self.session.get_inputs()}
         if set(graph_inputs) != set(meta.inputs):
-            raise ModelError(f"{where}: the graph's inputs {sorted(graph_inputs)} differ from its metadata "
-                             f"{sorted(meta.inputs)}")
+            raise ModelError(
+                f"{where}: the graph's inputs {sorted(graph_inputs)} differ from its metadata {sorted(meta.inputs)}"
+            )
         for name, arg in graph_inputs.items():
             want = expected_shape(meta, name)
             mismatch, _ = shape_mismatch(arg.shape, want)  # symbolic sizes are fine: the runtime feeds these
             if mismatch:
-                raise ModelError(f"{where}: input {name} has shape {shape_text(arg.shape)}, expected (batch, "
-                                 f"{', '.join(map(str, want[1:]))}) for {meta.input_height}x{meta.input_width} "
-                                 f"images")
+                raise ModelError(
+                    f"{where}: input {name} has shape {shape_text(arg.shape)}, expected (batch, "
+                    f"{', '.join(map(str, want[1:]))}) for {meta.input_height}x{meta.input_width} "
+                    f"images"
+                )
             if arg.type not in INPUT_TYPES:
                 raise ModelError(f"{where}: input {name} is {arg.type}; the runtime feeds {INPUT_TYPES[0]}")
         outputs = self.session.get_outputs()
         if [o.name for o in outputs] != list(meta.outputs):
-            raise ModelError(f"{where}: outputs {[o.name for o in outputs]} differ from "
-                             f"{list(meta.outputs)}")
+            raise ModelError(f"{where}: outputs {[o.name for o in outputs]} differ from {list(meta.outputs)}")
         unresolved = []
         for arg in outputs:
             mismatch, unknown = shape_mismatch(arg.shape, expected_shape(meta, arg.name))
             if mismatch:
                 raise ModelError(self._output_problem(arg.name, shape_text(arg.shape)))
             if arg.type not in OUTPUT_TYPES:
-                raise ModelError(f"{where}: output {arg.name} is {arg.type}, expected a floating-point tensor "
-                                 f"({', '.join(OUTPUT_TYPES)})")
+                raise ModelError(
+                    f"{where}: output {arg.name} is {arg.type}, expected a floating-point tensor "
+                    f"({', '.join(OUTPUT_TYPES)})"
+                )
             if unknown:
                 unresolved.append(arg.name)
         if unresolved:  # sizes the graph leaves open: one run on blank inputs tells
@@ -156,8 +191,10 @@ class InferenceEngine:
 
     def _output_problem(self, name: str, shape: str, seen: str = "has") -> str:
         want = expected_shape(self.meta, name)
-        return (f"{self.path}: output {name} {seen} shape {shape}, but an {self.meta.kind} model must output "
-                f"(batch, {', '.join(map(str, want[1:]))}): {self.meta.spec.output_meaning[name]}")
+        return (
+            f"{self.path}: output {name} {seen} shape {shape}, but an {self.meta.kind} model must output "
+            f"(batch, {', '.join(map(str, want[1:]))}): {self.meta.spec.output_meaning[name]}"
+        )
 
     def _check_output_run(self, names: list[str]) -> None:
         """Run once on blank inputs and check the named outputs' actual shapes (batch 1)."""
@@ -177,8 +214,10 @@ class InferenceEngine:
     def zero_inputs(self) -> dict[str, np.ndarray]:
         """Inputs of the right shapes, for warm-up and bare-inference benchmarks."""
         sizes = {"B": 1, "H": self.meta.input_height, "W": self.meta.input_width}
-        return {name: np.zeros([sizes.get(d, d) for d in self.meta.spec.inputs[name]], dtype=np.float32)
-                for name in self.meta.inputs}
+        return {
+            name: np.zeros([sizes.get(d, d) for d in self.meta.spec.inputs[name]], dtype=np.float32)
+            for name in self.meta.inputs
+        }
 
     def warmup(self) -> None:
         feeds = self.zero_inputs()

@@ -34,13 +34,27 @@ PAPER_ORDER = ("astar", "jps", "rrtstar", "prm")
 def _runtime_frame(stored, index: int) -> Frame:
     """The frame as PPG saw it, with the segmentation PPG used: a classical planner then plans on
     exactly the teacher's costmap."""
-    return Frame(image=stored.image, depth=stored.depth, intrinsics=stored.intrinsics, timestamp_ns=1, seq=index,
-                 label=stored.label, extrinsics=stored.extrinsics)
+    return Frame(
+        image=stored.image,
+        depth=stored.depth,
+        intrinsics=stored.intrinsics,
+        timestamp_ns=1,
+        seq=index,
+        label=stored.label,
+        extrinsics=stored.extrinsics,
+    )
 
 
-def compare_on_dataset(root: str | Path, split: str, planners: list[str], deltas: list[float],
-                       learned: dict[tuple[str, str], PathPlanner] | None = None, max_samples: int | None = None,
-                       tolerance_m: float = 0.5, job: str = "eval-ppg") -> dict:
+def compare_on_dataset(
+    root: str | Path,
+    split: str,
+    planners: list[str],
+    deltas: list[float],
+    learned: dict[tuple[str, str], PathPlanner] | None = None,
+    max_samples: int | None = None,
+    tolerance_m: float = 0.5,
+    job: str = "eval-ppg",
+) -> dict:
     """Table II on a PPG dataset: every column plans every sample of ``split`` and is scored on the
     frame's ground truth.
 
@@ -56,11 +70,15 @@ def compare_on_dataset(root: str | Path, split: str, planners: list[str], deltas
     learned = learned or {}
     seed = manifest["seed"]
     snap = manifest["config"].get("start_snap_m", 3.0)
-    instances = {name: make_planner(name, max_start_snap_m=snap,
-                                    **({"seed": seed} if name in ("prm", "rrtstar") else {}))
-                 for name in planners}
-    columns = [("PPG", name, None) for name in planners] + [(g, n, None) for g, n in learned] + \
-        [(f"RCM ({d:g})", name, d) for d in deltas for name in planners]
+    instances = {
+        name: make_planner(name, max_start_snap_m=snap, **({"seed": seed} if name in ("prm", "rrtstar") else {}))
+        for name in planners
+    }
+    columns = (
+        [("PPG", name, None) for name in planners]
+        + [(g, n, None) for g, n in learned]
+        + [(f"RCM ({d:g})", name, d) for d in deltas for name in planners]
+    )
     tallies = {col: Tally() for col in columns}
     per_sample: list[tuple[float, dict]] = []
     frames = [f for f in manifest["frames"] if split == "all" or f["split"] == split]
@@ -76,12 +94,15 @@ def compare_on_dataset(root: str | Path, split: str, planners: list[str], deltas
                 break
             frame = ds.read_frame(root, entry["index"])
             if frame.truth is None:
-                raise UsageError(f"{root} has no ground-truth costmaps (make it from a synthetic source, or from "
-                                 "labelled frames with --segmentation depth or --noise)")
+                raise UsageError(
+                    f"{root} has no ground-truth costmaps (make it from a synthetic source, or from "
+                    "labelled frames with --segmentation depth or --noise)"
+                )
             maps: dict[float | None, Costmap] = {None: frame.costmap}  # None: the stored costmap
             for d in deltas:
-                maps[d] = rcm_costmap(frame.costmap.grid, frame.free_raw, frame.occupied_raw, frame.obstacle_counts,
-                                      RCMConfig(delta=d))
+                maps[d] = rcm_costmap(
+                    frame.costmap.grid, frame.free_raw, frame.occupied_raw, frame.obstacle_counts, RCMConfig(delta=d)
+                )
             distance = costmap_distance(frame.costmap, frame.reference)
             runtime = _runtime_frame(frame, entry["index"]) if learned else None
             for k in range(entry["samples"]):
@@ -94,12 +115,16 @@ def compare_on_dataset(root: str | Path, split: str, planners: list[str], deltas
                     if (group, name) in learned and delta is None:
                         assert runtime is not None  # made for every frame when there are learned planners
                         plan = learned[(group, name)].plan(runtime, Pose2D(*sample.goal))
-                        score = score_path(plan.path.nodes, sample.goal, frame.truth, tolerance_m) \
-                            if plan.path.ok else None
+                        score = (
+                            score_path(plan.path.nodes, sample.goal, frame.truth, tolerance_m) if plan.path.ok else None
+                        )
                     else:
                         result = instances[name].plan(maps[delta], (0.0, 0.0), sample.goal)
-                        score = score_path(resample_path(result.path), sample.goal, frame.truth, tolerance_m) \
-                            if result.ok else None
+                        score = (
+                            score_path(resample_path(result.path), sample.goal, frame.truth, tolerance_m)
+                            if result.ok
+                            else None
+                        )
                     tallies[col].add(score)
                     outcome[col] = bool(score and score.success)
                 per_sample.append((distance, outcome))
@@ -133,8 +158,10 @@ def quality_curve(per_sample, columns, bins: int) -> dict:
     dist = np.array([d for d, _ in per_sample])
     edges = np.unique(np.quantile(dist, np.linspace(0, 1, bins + 1)))
     which = np.clip(np.searchsorted(edges, dist, side="right") - 1, 0, len(edges) - 2)
-    lines = ["SR by costmap distance D (Birk; larger = worse perception):",
-             "D range (m)      n  " + " ".join(f"{c[0][:4]}-{TITLES.get(c[1], c[1]):<5}" for c in columns)]
+    lines = [
+        "SR by costmap distance D (Birk; larger = worse perception):",
+        "D range (m)      n  " + " ".join(f"{c[0][:4]}-{TITLES.get(c[1], c[1]):<5}" for c in columns),
+    ]
     data = []
     for b in range(len(edges) - 1):
         idx = np.flatnonzero(which == b)
@@ -142,8 +169,9 @@ def quality_curve(per_sample, columns, bins: int) -> dict:
             continue
         rates = [float(np.mean([per_sample[i][1][c] for i in idx])) for c in columns]
         data.append({"d_min": float(edges[b]), "d_max": float(edges[b + 1]), "n": int(len(idx)), "sr": rates})
-        lines.append(f"{edges[b]:6.2f}-{edges[b + 1]:<6.2f} {len(idx):5d}  " +
-                     " ".join(f"{100 * r:9.1f}%" for r in rates))
+        lines.append(
+            f"{edges[b]:6.2f}-{edges[b + 1]:<6.2f} {len(idx):5d}  " + " ".join(f"{100 * r:9.1f}%" for r in rates)
+        )
     return {"text": "\n".join(lines), "data": data}
 
 
@@ -165,18 +193,20 @@ def mean_inputs(planner, root: str | Path, split: str, max_frames: int = MEAN_FR
     entries = split_frames(ds.read_manifest(root), split)
     if not entries:
         raise UsageError(f"the {split} split of {root} holds no frames to average for the image-blind ablation")
-    picked = entries[::max(1, len(entries) // max_frames)][:max_frames]
+    picked = entries[:: max(1, len(entries) // max_frames)][:max_frames]
     sums: dict[str, np.ndarray] = {}
     for entry in picked:
         small = _runtime_frame(ds.read_frame(root, entry["index"]), entry["index"]).resized(
-            meta.input_width, meta.input_height)
+            meta.input_width, meta.input_height
+        )
         for name, tensor in image_tensors(names, small, frame_mounting(small, planner.extrinsics)).items():
             sums[name] = sums.get(name, 0.0) + tensor[None].astype(np.float64)
     return {n: (s / len(picked)).astype(np.float32) for n, s in sums.items()}
 
 
-def oracle_on_samples(root: str | Path, items: list[tuple[int, int]], planner: str | None = None,
-                      tolerance_m: float = 0.5) -> dict:
+def oracle_on_samples(
+    root: str | Path, items: list[tuple[int, int]], planner: str | None = None, tolerance_m: float = 0.5
+) -> dict:
     """The oracle: the PPG planner that made the labels (the manifest's, unless ``planner``) planning on the
     ground-truth costmap, scored on it, over the samples ``items`` ((frame index, k) pairs).
 
@@ -186,15 +216,20 @@ def oracle_on_samples(root: str | Path, items: list[tuple[int, int]], planner: s
     root = Path(root)
     manifest = ds.read_manifest(root)
     name = planner or manifest["config"]["planner"]
-    instance = make_planner(name, max_start_snap_m=manifest["config"].get("start_snap_m", 3.0),
-                            **({"seed": manifest["seed"]} if name in ("prm", "rrtstar") else {}))
+    instance = make_planner(
+        name,
+        max_start_snap_m=manifest["config"].get("start_snap_m", 3.0),
+        **({"seed": manifest["seed"]} if name in ("prm", "rrtstar") else {}),
+    )
     tally, truth, current = Tally(), None, None
     for index, k in items:
         if index != current:
             current, truth = index, ds.read_frame(root, index).truth
             if truth is None:
-                return {"oracle_unavailable": "no ground-truth costmaps (make the dataset from a synthetic source, "
-                                              "or from labelled frames with --segmentation depth or --noise)"}
+                return {
+                    "oracle_unavailable": "no ground-truth costmaps (make the dataset from a synthetic source, "
+                    "or from labelled frames with --segmentation depth or --noise)"
+                }
         assert truth is not None  # read (and checked) at the first item of every frame
         goal = ds.read_sample(root, index, k).goal
         result = instance.plan(truth, (0.0, 0.0), goal)
@@ -213,9 +248,16 @@ def straight_line_blocked(goal, truth, tolerance_m: float = 0.5) -> bool:
     return score_path(line, goal, truth, tolerance_m).collision
 
 
-def evaluate_planner(planner: PathPlanner, root: str | Path, split: str = "test", max_samples: int | None = None,
-                     tolerance_m: float = 0.5, ablation: bool = True, oracle: bool = True,
-                     guarded: bool = True) -> dict:
+def evaluate_planner(
+    planner: PathPlanner,
+    root: str | Path,
+    split: str = "test",
+    max_samples: int | None = None,
+    tolerance_m: float = 0.5,
+    ablation: bool = True,
+    oracle: bool = True,
+    guarded: bool = True,
+) -> dict:
     """SR/TC of ``planner`` and of the PPG teacher (its stored labels) on the samples of ``split``.
 
     For a learned planner, on the same samples: with ``oracle``, the labelling PPG planner on the ground
@@ -281,8 +323,11 @@ def evaluate_planner(planner: PathPlanner, root: str | Path, split: str = "test"
                             safety = build_safety_map(frame, plan.extrinsics)
                         checked = guard.check(frame, goal, plan.extrinsics, safety, plan.path)
                         published += int(checked.source == "planner" and not checked.shortened)
-                        shielded.add(score_path(cast("DecodedPath", checked.path).nodes, sample.goal, truth,
-                                                tolerance_m) if checked.valid else None)
+                        shielded.add(
+                            score_path(cast("DecodedPath", checked.path).nodes, sample.goal, truth, tolerance_m)
+                            if checked.valid
+                            else None
+                        )
                 if mean is not None:
                     t = time.perf_counter()
                     if plan.extrinsics is None:  # no mounting: neither the model nor the ablation plans
@@ -301,26 +346,48 @@ def evaluate_planner(planner: PathPlanner, root: str | Path, split: str = "test"
                             tally.add(score_path(path.nodes, sample.goal, truth, tolerance_m) if path.ok else None)
                     blind_cost += time.perf_counter() - t
                 progress.update()
-    result = {"samples": learned.total, "sr": learned.success_rate, "tc": learned.mean_turning_cost,
-              "teacher_sr": teacher.success_rate, "teacher_tc": teacher.mean_turning_cost,
-              "latency_ms_median": 1000 * float(np.median(latency)) if latency else float("nan"),
-              "ground_truth": has_truth,
-              "by_line": {name: {"samples": g["model"].total, "sr": g["model"].success_rate,
-                                 "teacher_sr": g["teacher"].success_rate,
-                                 **({"blind_sr": g["blind"].success_rate} if mean is not None else {})}
-                          for name, g in by_line.items()}}
+    result = {
+        "samples": learned.total,
+        "sr": learned.success_rate,
+        "tc": learned.mean_turning_cost,
+        "teacher_sr": teacher.success_rate,
+        "teacher_tc": teacher.mean_turning_cost,
+        "latency_ms_median": 1000 * float(np.median(latency)) if latency else float("nan"),
+        "ground_truth": has_truth,
+        "by_line": {
+            name: {
+                "samples": g["model"].total,
+                "sr": g["model"].success_rate,
+                "teacher_sr": g["teacher"].success_rate,
+                **({"blind_sr": g["blind"].success_rate} if mean is not None else {}),
+            }
+            for name, g in by_line.items()
+        },
+    }
     if is_learned and oracle and items:
         t = time.perf_counter()
         result.update(oracle_on_samples(root, items, tolerance_m=tolerance_m))
         result["oracle_s"] = time.perf_counter() - t
     if guard is not None:
         guard.close()
-        result.update({"guarded_sr": shielded.success_rate, "guarded_tc": shielded.mean_turning_cost,
-                       "learned_published": published / shielded.total if shielded.total else float("nan")})
+        result.update(
+            {
+                "guarded_sr": shielded.success_rate,
+                "guarded_tc": shielded.mean_turning_cost,
+                "learned_published": published / shielded.total if shielded.total else float("nan"),
+            }
+        )
     if mean is not None:
-        result.update({"blind_sr": blind.success_rate, "blind_tc": blind.mean_turning_cost,
-                       "blind_samples": blind.total, "blind_inputs": list(mean), "ablation_s": blind_cost,
-                       "model_s": float(np.sum(latency))})
+        result.update(
+            {
+                "blind_sr": blind.success_rate,
+                "blind_tc": blind.mean_turning_cost,
+                "blind_samples": blind.total,
+                "blind_inputs": list(mean),
+                "ablation_s": blind_cost,
+                "model_s": float(np.sum(latency)),
+            }
+        )
         assert isinstance(planner, LearnedPlanner)  # the ablation runs for learned planners only
         # a ModelKind that plans is assumed to set ablation (not enforced: one without fails here, as before)
         key, _, empty = planner.engine.meta.spec.ablation  # type: ignore[misc]
@@ -334,24 +401,43 @@ def result_rows(result: dict) -> list[dict]:
     truth = result.get("ground_truth", True)
     rows = []
     if "oracle_sr" in result:
-        rows.append({"row": "oracle", "sr": result["oracle_sr"], "tc": result["oracle_tc"],
-                     "samples": result["oracle_samples"]})
+        rows.append(
+            {"row": "oracle", "sr": result["oracle_sr"], "tc": result["oracle_tc"], "samples": result["oracle_samples"]}
+        )
     elif "oracle_unavailable" in result:
         rows.append({"row": "oracle", "sr": None, "tc": None, "samples": 0, "note": result["oracle_unavailable"]})
-    rows.append({"row": "teacher", "sr": result["teacher_sr"] if truth else None, "tc": result["teacher_tc"],
-                 "samples": result["samples"]})
-    rows.append({"row": "model", "sr": result["sr"] if truth else None, "tc": result["tc"],
-                 "samples": result["samples"]})
+    rows.append(
+        {
+            "row": "teacher",
+            "sr": result["teacher_sr"] if truth else None,
+            "tc": result["teacher_tc"],
+            "samples": result["samples"],
+        }
+    )
+    rows.append(
+        {"row": "model", "sr": result["sr"] if truth else None, "tc": result["tc"], "samples": result["samples"]}
+    )
     if "blind_sr" in result:
-        row = {"row": "ablation", "sr": result["blind_sr"] if truth else None, "tc": result["blind_tc"],
-               "samples": result["blind_samples"]}
+        row = {
+            "row": "ablation",
+            "sr": result["blind_sr"] if truth else None,
+            "tc": result["blind_tc"],
+            "samples": result["blind_samples"],
+        }
         for key in ("blind_node_diff_m", "blind_mask_iou"):
             if key in result:
-                row[key[len("blind_"):]] = result[key]
+                row[key[len("blind_") :]] = result[key]
         rows.append(row)
     if "guarded_sr" in result:
-        rows.append({"row": "guarded", "sr": result["guarded_sr"] if truth else None, "tc": result["guarded_tc"],
-                     "samples": result["samples"], "learned_published": result["learned_published"]})
+        rows.append(
+            {
+                "row": "guarded",
+                "sr": result["guarded_sr"] if truth else None,
+                "tc": result["guarded_tc"],
+                "samples": result["samples"],
+                "learned_published": result["learned_published"],
+            }
+        )
     return rows
 
 
@@ -389,39 +475,57 @@ def table(name: str, planner: str, result: dict) -> str:
         truth = result.get("ground_truth", True)
         lines = [f"{'':9}{'':26}{'SR':>9}{'TC':>9}{'samples':>9}  vs model"]
         if "oracle_sr" in result:
-            lines.append(f"{'oracle':9}{'PPG ' + title + ' on ground truth':26}{_rate(result['oracle_sr'], True)}"
-                         f"{result['oracle_tc']:9.3f}{result['oracle_samples']:9d}")
+            lines.append(
+                f"{'oracle':9}{'PPG ' + title + ' on ground truth':26}{_rate(result['oracle_sr'], True)}"
+                f"{result['oracle_tc']:9.3f}{result['oracle_samples']:9d}"
+            )
         elif "oracle_unavailable" in result:
-            lines.append(f"{'oracle':9}{'PPG ' + title + ' on ground truth':26}{'n/a':>9}{'n/a':>9}{'':9}  "
-                         "cannot be computed without ground truth")
-        lines += [f"{'teacher':9}{'PPG ' + title + ' (its labels)':26}{_rate(result['teacher_sr'], truth)}"
-                  f"{result['teacher_tc']:9.3f}{result['samples']:9d}",
-                  f"{'model':9}{name + ' ' + title:26}{_rate(result['sr'], truth)}"
-                  f"{result['tc']:9.3f}{result['samples']:9d}"]
+            lines.append(
+                f"{'oracle':9}{'PPG ' + title + ' on ground truth':26}{'n/a':>9}{'n/a':>9}{'':9}  "
+                "cannot be computed without ground truth"
+            )
+        lines += [
+            f"{'teacher':9}{'PPG ' + title + ' (its labels)':26}{_rate(result['teacher_sr'], truth)}"
+            f"{result['teacher_tc']:9.3f}{result['samples']:9d}",
+            f"{'model':9}{name + ' ' + title:26}{_rate(result['sr'], truth)}{result['tc']:9.3f}{result['samples']:9d}",
+        ]
         if "blind_sr" in result:
-            diff = (f"nodes move {result['blind_node_diff_m']:.3f} m" if "blind_node_diff_m" in result
-                    else f"mask IoU {result['blind_mask_iou']:.3f}")
+            diff = (
+                f"nodes move {result['blind_node_diff_m']:.3f} m"
+                if "blind_node_diff_m" in result
+                else f"mask IoU {result['blind_mask_iou']:.3f}"
+            )
             means = "+".join("RGB" if n == "rgb" else n for n in result.get("blind_inputs", ["image"]))
-            lines.append(f"{'ablation':9}{name + ' ' + title + ', mean ' + means:26}{_rate(result['blind_sr'], truth)}"
-                         f"{result['blind_tc']:9.3f}{result['blind_samples']:9d}  {diff}")
+            lines.append(
+                f"{'ablation':9}{name + ' ' + title + ', mean ' + means:26}{_rate(result['blind_sr'], truth)}"
+                f"{result['blind_tc']:9.3f}{result['blind_samples']:9d}  {diff}"
+            )
         if "guarded_sr" in result:
             published = result["learned_published"]
-            lines.append(f"{'guarded':9}{name + ' as serve runs it':26}{_rate(result['guarded_sr'], truth)}"
-                         f"{result['guarded_tc']:9.3f}{result['samples']:9d}  learned path published on "
-                         + (f"{100 * published:.0f}%" if published == published else "n/a")
-                         + " (the rest: A* fallback or stop)")
+            lines.append(
+                f"{'guarded':9}{name + ' as serve runs it':26}{_rate(result['guarded_sr'], truth)}"
+                f"{result['guarded_tc']:9.3f}{result['samples']:9d}  learned path published on "
+                + (f"{100 * published:.0f}%" if published == published else "n/a")
+                + " (the rest: A* fallback or stop)"
+            )
         if truth and "by_line" in result:
             lines.append(line_split(result["by_line"]))
         if not truth:
-            lines.append("SR cannot be computed: the dataset has no ground-truth costmaps (make it from a synthetic "
-                         "source, or from labelled frames with --segmentation depth or --noise)")
+            lines.append(
+                "SR cannot be computed: the dataset has no ground-truth costmaps (make it from a synthetic "
+                "source, or from labelled frames with --segmentation depth or --noise)"
+            )
     if "decoder_only_sr" in result:
-        lines.append(f"E3RS path-mask IoU against the PPG labels {result['mask_iou']:.3f}; the depth decoder alone "
-                     f"(whole image as mask) reaches SR {100 * result['decoder_only_sr']:.1f}%, "
-                     f"TC {result['decoder_only_tc']:.3f}")
+        lines.append(
+            f"E3RS path-mask IoU against the PPG labels {result['mask_iou']:.3f}; the depth decoder alone "
+            f"(whole image as mask) reaches SR {100 * result['decoder_only_sr']:.1f}%, "
+            f"TC {result['decoder_only_tc']:.3f}"
+        )
     if "latency_ms_median" in result:
         lines.append(f"median planning time {result['latency_ms_median']:.1f} ms per sample")
     if "ablation_s" in result:
-        lines.append(f"the image-blind ablation took {result['ablation_s']:.1f} s (the model "
-                     f"{result['model_s']:.1f} s; --no-ablation skips it)")
+        lines.append(
+            f"the image-blind ablation took {result['ablation_s']:.1f} s (the model "
+            f"{result['model_s']:.1f} s; --no-ablation skips it)"
+        )
     return "\n".join(lines)

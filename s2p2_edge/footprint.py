@@ -143,8 +143,9 @@ class FootprintTable:
         self.offsets.setflags(write=False)
         object.__setattr__(self, "_flat", {})
 
-    def index(self, points: np.ndarray, heading: np.ndarray, grid: GridSpec) -> tuple[np.ndarray, np.ndarray,
-                                                                                     np.ndarray]:
+    def index(
+        self, points: np.ndarray, heading: np.ndarray, grid: GridSpec
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(rows, cols, table index) of poses ``points`` (S, 2) at ``heading`` (S,) on ``grid``."""
         fx = (points[:, 0] - grid.x_min) / grid.resolution
         fy = (points[:, 1] - grid.y_min) / grid.resolution
@@ -153,8 +154,7 @@ class FootprintTable:
         b = np.minimum((fy - cols) * _SUB, _SUB - 1).astype(np.int64)
         return rows, cols, (self.footprint.bin_of(heading) * _SUB + a) * _SUB + b
 
-    def _cells(self, mask_padded: np.ndarray, points: np.ndarray, heading: np.ndarray,
-               grid: GridSpec) -> np.ndarray:
+    def _cells(self, mask_padded: np.ndarray, points: np.ndarray, heading: np.ndarray, grid: GridSpec) -> np.ndarray:
         """(S, M): ``mask_padded`` at the cells each pose's grown footprint can touch (one gather from the flat
         mask: the checks run this for every pose of every path)."""
         rows, cols, idx = self.index(points, heading, grid)
@@ -165,14 +165,12 @@ class FootprintTable:
         base = (rows + self.pad) * width + (cols + self.pad)
         return np.ravel(mask_padded).take(base[:, None] + flat[idx])
 
-    def clear(self, allowed_padded: np.ndarray, points: np.ndarray, heading: np.ndarray,
-              grid: GridSpec) -> np.ndarray:
+    def clear(self, allowed_padded: np.ndarray, points: np.ndarray, heading: np.ndarray, grid: GridSpec) -> np.ndarray:
         """(S,) bool: whether each pose's grown footprint lies on allowed cells. ``allowed_padded`` is the
         grid's allowed mask padded by :attr:`pad` cells on every side; poses must lie on the grid."""
         return cast(np.ndarray, self._cells(allowed_padded, points, heading, grid).all(axis=1))
 
-    def count(self, mask_padded: np.ndarray, points: np.ndarray, heading: np.ndarray,
-              grid: GridSpec) -> np.ndarray:
+    def count(self, mask_padded: np.ndarray, points: np.ndarray, heading: np.ndarray, grid: GridSpec) -> np.ndarray:
         """(S,) int: how many cells of ``mask_padded`` (padded as for :meth:`clear`) each pose's grown footprint
         can touch; poses must lie on the grid."""
         return self._cells(mask_padded, points, heading, grid).sum(axis=1)
@@ -194,8 +192,10 @@ def footprint_table(footprint: Footprint, resolution: float) -> FootprintTable:
     quarter = resolution / _SUB
     lists = []
     for k in range(footprint.bins):
-        shapes = [footprint.corners(float(h)) for h in np.linspace(k * footprint.bin_width - half,
-                                                                   k * footprint.bin_width + half, steps)]
+        shapes = [
+            footprint.corners(float(h))
+            for h in np.linspace(k * footprint.bin_width - half, k * footprint.bin_width + half, steps)
+        ]
         for a in range(_SUB):
             for b in range(_SUB):
                 # The reference point anywhere in [a, a+1] x [b, b+1] quarters of the centre cell, whose
@@ -215,8 +215,8 @@ def footprint_table(footprint: Footprint, resolution: float) -> FootprintTable:
     width = max(len(x) for x in lists)
     offsets = np.zeros((len(lists), width, 2), np.int64)
     for i, x in enumerate(lists):
-        offsets[i, :len(x)] = x
-        offsets[i, len(x):] = x[0]
+        offsets[i, : len(x)] = x
+        offsets[i, len(x) :] = x[0]
     return FootprintTable(footprint, float(resolution), n, offsets)
 
 

@@ -62,8 +62,9 @@ class Frame:
             self,
             image=cv2.resize(self.image, (width, height), interpolation=cv2.INTER_AREA),
             depth=cv2.resize(self.depth, (width, height), interpolation=cv2.INTER_NEAREST),
-            label=None if self.label is None else cv2.resize(self.label, (width, height),
-                                                             interpolation=cv2.INTER_NEAREST),
+            label=None
+            if self.label is None
+            else cv2.resize(self.label, (width, height), interpolation=cv2.INTER_NEAREST),
             intrinsics=self.intrinsics.scaled(width, height),
         )
 

@@ -59,9 +59,7 @@ class Intrinsics:
     def __post_init__(self) -> None:
         if self.width <= 0 or self.height <= 0:
             raise GeometryError(f"image size must be positive, got {self.width}x{self.height}")
-        if not (self.fx > 0 and self.fy > 0) or not all(
-            math.isfinite(v) for v in (self.fx, self.fy, self.cx, self.cy)
-        ):
+        if not (self.fx > 0 and self.fy > 0) or not all(math.isfinite(v) for v in (self.fx, self.fy, self.cx, self.cy)):
             raise GeometryError(f"focal lengths must be positive and finite, got fx={self.fx} fy={self.fy}")
 
     @classmethod
@@ -217,8 +215,10 @@ class Extrinsics:
     @classmethod
     def from_dict(cls, data: dict) -> "Extrinsics":
         try:
-            return cls(**{k: float(data[k]) for k in ("height", "pitch")},
-                       **{k: float(data.get(k, 0.0)) for k in ("roll", "yaw", "x", "y")})
+            return cls(
+                **{k: float(data[k]) for k in ("height", "pitch")},
+                **{k: float(data.get(k, 0.0)) for k in ("roll", "yaw", "x", "y")},
+            )
         except KeyError as missing:
             raise GeometryError(f"extrinsics lack the key {missing}") from None
 
@@ -255,8 +255,9 @@ def projected_to_body(points_pb: np.ndarray, z: float | np.ndarray = 0.0) -> np.
 # --------------------------------------------------------------------------- depth
 
 
-def depth_from_raw(raw: np.ndarray, depth_scale: float = DEFAULT_DEPTH_SCALE_M,
-                   max_range: float = DEFAULT_MAX_RANGE_M) -> np.ndarray:
+def depth_from_raw(
+    raw: np.ndarray, depth_scale: float = DEFAULT_DEPTH_SCALE_M, max_range: float = DEFAULT_MAX_RANGE_M
+) -> np.ndarray:
     """Raw integer depth (e.g. uint16 in depth units) -> float32 metres, 0.0 where invalid.
 
     Invalid readings are 0 and anything beyond ``max_range``.
@@ -328,8 +329,13 @@ class PointCloud:
         return body_to_projected(self.in_body(extrinsics))
 
 
-def depth_to_point_cloud(depth: np.ndarray, intrinsics: Intrinsics, mask: np.ndarray | None = None,
-                         max_range: float = DEFAULT_MAX_RANGE_M, stride: int = 1) -> PointCloud:
+def depth_to_point_cloud(
+    depth: np.ndarray,
+    intrinsics: Intrinsics,
+    mask: np.ndarray | None = None,
+    max_range: float = DEFAULT_MAX_RANGE_M,
+    stride: int = 1,
+) -> PointCloud:
     """Back-project every valid depth pixel (optionally only where ``mask``) into the camera frame.
 
     ``stride`` > 1 takes every stride-th pixel in both directions (a cheap subsample).
@@ -355,8 +361,9 @@ def project_body_points(points_b: np.ndarray, extrinsics: Extrinsics, intrinsics
     return points_to_pixels(body_to_camera(points_b, extrinsics), intrinsics)
 
 
-def ground_under_pixels(intrinsics: Intrinsics, extrinsics: Extrinsics,
-                        max_range: float = DEFAULT_MAX_RANGE_M) -> tuple[np.ndarray, np.ndarray]:
+def ground_under_pixels(
+    intrinsics: Intrinsics, extrinsics: Extrinsics, max_range: float = DEFAULT_MAX_RANGE_M
+) -> tuple[np.ndarray, np.ndarray]:
     """Where each pixel's ray meets the ground plane (body z = 0).
 
     Returns the (H, W, 2) projected-body-frame points and the (H, W) depth (camera z,
@@ -421,8 +428,9 @@ class Pose2D:
         """(N, 2) points in this pose's local frame -> (N, 2) points in the parent frame."""
         c, s = math.cos(self.theta), math.sin(self.theta)
         pts = np.asarray(points_local, dtype=np.float64)
-        return np.stack([self.x + c * pts[..., 0] - s * pts[..., 1],
-                         self.y + s * pts[..., 0] + c * pts[..., 1]], axis=-1)
+        return np.stack(
+            [self.x + c * pts[..., 0] - s * pts[..., 1], self.y + s * pts[..., 0] + c * pts[..., 1]], axis=-1
+        )
 
     def to_local(self, points_world: np.ndarray) -> np.ndarray:
         """(N, 2) points in the parent frame -> (N, 2) points in this pose's local frame."""
@@ -505,9 +513,16 @@ def _plane_lstsq(points: np.ndarray) -> tuple[np.ndarray, float]:
     return n, -float(n @ centroid)
 
 
-def fit_ground_plane(points_c: np.ndarray, *, threshold: float = 0.03, iterations: int = 200,
-                     seed: int = 0, min_points: int = 50,
-                     expected_up: np.ndarray | None = None, max_tilt: float = math.radians(45.0)) -> GroundPlane:
+def fit_ground_plane(
+    points_c: np.ndarray,
+    *,
+    threshold: float = 0.03,
+    iterations: int = 200,
+    seed: int = 0,
+    min_points: int = 50,
+    expected_up: np.ndarray | None = None,
+    max_tilt: float = math.radians(45.0),
+) -> GroundPlane:
     """Robust ground-plane fit in the camera frame: RANSAC, then least squares on the inliers.
 
     Candidate planes whose upward normal is more than ``max_tilt`` away from
@@ -559,13 +574,25 @@ def fit_ground_plane(points_c: np.ndarray, *, threshold: float = 0.03, iteration
     # Plane: n.p + d = 0 with n pointing up; the camera (origin) is at height d above it.
     if d <= 0:
         raise GeometryError("the fitted plane lies above the camera; this is not a ground plane")
-    return GroundPlane(normal=n, height=float(d), inlier_fraction=float(inliers.mean()),
-                       rms_residual=float(np.sqrt(np.mean(resid**2))), num_inliers=int(inliers.sum()))
+    return GroundPlane(
+        normal=n,
+        height=float(d),
+        inlier_fraction=float(inliers.mean()),
+        rms_residual=float(np.sqrt(np.mean(resid**2))),
+        num_inliers=int(inliers.sum()),
+    )
 
 
-def estimate_ground_plane(depth: np.ndarray, intrinsics: Intrinsics, mask: np.ndarray | None = None, *,
-                          max_range: float = 6.0, max_points: int = 60000, seed: int = 0,
-                          threshold: float = 0.03) -> GroundPlane:
+def estimate_ground_plane(
+    depth: np.ndarray,
+    intrinsics: Intrinsics,
+    mask: np.ndarray | None = None,
+    *,
+    max_range: float = 6.0,
+    max_points: int = 60000,
+    seed: int = 0,
+    threshold: float = 0.03,
+) -> GroundPlane:
     """Fit the ground plane to a depth image, optionally only to ``mask`` (e.g. drivable pixels).
 
     Without a mask, the lower half of the image is used (the ground dominates it for a
@@ -576,7 +603,7 @@ def estimate_ground_plane(depth: np.ndarray, intrinsics: Intrinsics, mask: np.nd
     depth = np.asarray(depth)
     if mask is None:
         mask = np.zeros(depth.shape, dtype=bool)
-        mask[depth.shape[0] // 2:, :] = True
+        mask[depth.shape[0] // 2 :, :] = True
     cloud = depth_to_point_cloud(depth, intrinsics, mask=mask, max_range=max_range)
     pts = cloud.points
     if len(pts) > max_points:
@@ -608,8 +635,9 @@ class GridSpec:
     resolution: float = 0.1
 
     @classmethod
-    def ahead(cls, forward: float = 10.0, side: float = 5.0, resolution: float = 0.1,
-              behind: float = 0.0) -> "GridSpec":
+    def ahead(
+        cls, forward: float = 10.0, side: float = 5.0, resolution: float = 0.1, behind: float = 0.0
+    ) -> "GridSpec":
         """The grid in front of the robot: ``behind``..``forward`` metres ahead, +-``side`` to the sides."""
         rows = int(round((forward + behind) / resolution))
         cols = int(round(2.0 * side / resolution))
@@ -639,8 +667,13 @@ class GridSpec:
 
     def cell_centres(self, rows: npt.ArrayLike, cols: npt.ArrayLike) -> np.ndarray:
         """Integer (row, col) -> (N, 2) metric centres."""
-        return np.stack([self.x_min + (np.asarray(rows) + 0.5) * self.resolution,
-                         self.y_min + (np.asarray(cols) + 0.5) * self.resolution], axis=-1)
+        return np.stack(
+            [
+                self.x_min + (np.asarray(rows) + 0.5) * self.resolution,
+                self.y_min + (np.asarray(cols) + 0.5) * self.resolution,
+            ],
+            axis=-1,
+        )
 
     def all_centres(self) -> np.ndarray:
         """(rows, cols, 2) metric centres of every cell."""
@@ -651,9 +684,14 @@ class GridSpec:
 # --------------------------------------------------------------------------- registration
 
 
-def register_depth(depth: np.ndarray, depth_intrinsics: Intrinsics, colour_intrinsics: Intrinsics,
-                   rotation: np.ndarray, translation: np.ndarray,
-                   max_range: float = DEFAULT_MAX_RANGE_M) -> np.ndarray:
+def register_depth(
+    depth: np.ndarray,
+    depth_intrinsics: Intrinsics,
+    colour_intrinsics: Intrinsics,
+    rotation: np.ndarray,
+    translation: np.ndarray,
+    max_range: float = DEFAULT_MAX_RANGE_M,
+) -> np.ndarray:
     """Re-project a depth image into the colour camera's pixels (float32 metres, 0 = none).
 
     ``rotation`` and ``translation`` take depth-camera points into the colour camera

@@ -40,8 +40,9 @@ def check_local_goal(goal: Pose2D, grid: GridSpec, min_distance_m: float = MIN_G
         raise GoalError(f"goal ({goal.x:g}, {goal.y:g}) is outside the planning window ({planning_window(grid)})")
     distance = math.hypot(goal.x, goal.y)
     if distance < min_distance_m:
-        raise GoalError(f"goal ({goal.x:g}, {goal.y:g}) is {distance:.2f} m from the robot, closer than "
-                        f"{min_distance_m:g} m")
+        raise GoalError(
+            f"goal ({goal.x:g}, {goal.y:g}) is {distance:.2f} m from the robot, closer than {min_distance_m:g} m"
+        )
 
 
 def parse_goal_text(text: str, flag: str = "--goal") -> Pose2D:

@@ -48,6 +48,7 @@ def ros2msg_definition(type_name: str) -> str:
     """The ``ros2msg`` text of a message type of :data:`s2p2_edge.ros2.MESSAGES` with every type it uses, as
     ROS 2 bags and MCAP files carry it: its fields, then each dependency after a line of 80 '=' and
     ``MSG: pkg/Name``."""
+
     def fields(name: str) -> str:
         lines = []
         for field, spec in MESSAGES[name]:
@@ -92,8 +93,10 @@ class LiveView:
             import foxglove
             from foxglove import channels
         except ImportError:
-            raise MissingDependencyError("--foxglove and --record-mcap need the foxglove-sdk package; install it "
-                                         "with: pip install 's2p2-edge[viz]'") from None
+            raise MissingDependencyError(
+                "--foxglove and --record-mcap need the foxglove-sdk package; install it "
+                "with: pip install 's2p2-edge[viz]'"
+            ) from None
         if port is None and mcap_path is None:
             raise ValueError("a live view needs a port or an MCAP file")
         self.context = foxglove.Context()
@@ -105,14 +108,14 @@ class LiveView:
                 raise UsageError(f"--record-mcap {mcap_path}: cannot write it ({err})") from None
         if port is not None:
             try:
-                self.server = foxglove.start_server(name="s2p2-edge", host="127.0.0.1", port=port,
-                                                    context=self.context)
+                self.server = foxglove.start_server(name="s2p2-edge", host="127.0.0.1", port=port, context=self.context)
             except Exception as err:  # noqa: BLE001 - e.g. the port is taken
                 if self.writer is not None:
                     self.writer.close()
                 raise UsageError(f"--foxglove {port}: cannot listen on 127.0.0.1:{port} ({err})") from None
-        schema = foxglove.Schema(name="nav_msgs/msg/Path", encoding="ros2msg",
-                                 data=ros2msg_definition("nav_msgs/msg/Path").encode())
+        schema = foxglove.Schema(
+            name="nav_msgs/msg/Path", encoding="ros2msg", data=ros2msg_definition("nav_msgs/msg/Path").encode()
+        )
         self.camera = channels.CompressedImageChannel(TOPICS[0], context=self.context)
         self.path = foxglove.Channel(TOPICS[1], schema=schema, message_encoding="cdr", context=self.context)
         self.poses = channels.PosesInFrameChannel(TOPICS[2], context=self.context)
@@ -130,10 +133,16 @@ class LiveView:
         while the last one is being drawn)."""
         costmap = getattr(safety_map, "costmap", None)
         points = msg.points if msg.valid else np.zeros((0, 3))
-        item = _Item(frame.image, frame.intrinsics, extrinsics, msg.capture_ns,
-                     np.asarray(points, dtype=np.float64).reshape(-1, 3),
-                     None if costmap is None else costmap.cells, None if costmap is None else costmap.grid,
-                     dict(stages_ms))
+        item = _Item(
+            frame.image,
+            frame.intrinsics,
+            extrinsics,
+            msg.capture_ns,
+            np.asarray(points, dtype=np.float64).reshape(-1, 3),
+            None if costmap is None else costmap.cells,
+            None if costmap is None else costmap.grid,
+            dict(stages_ms),
+        )
         try:
             self._queue.put_nowait(item)
         except queue.Full:
@@ -164,35 +173,52 @@ class LiveView:
         from foxglove import messages as m
 
         stamp = m.Timestamp(sec=item.stamp_ns // 1_000_000_000, nsec=item.stamp_ns % 1_000_000_000)
-        self.camera.log(m.CompressedImage(timestamp=stamp, frame_id="s2p2_camera", format="jpeg",
-                                          data=self._picture(item)), log_time=item.stamp_ns)
+        self.camera.log(
+            m.CompressedImage(timestamp=stamp, frame_id="s2p2_camera", format="jpeg", data=self._picture(item)),
+            log_time=item.stamp_ns,
+        )
         poses = []
         for i, (x, y, z) in enumerate(item.points):
             nxt = item.points[i + 1] if i + 1 < len(item.points) else None
             yaw = float(np.arctan2(nxt[1] - y, nxt[0] - x)) if nxt is not None else 0.0
-            poses.append(m.Pose(position=m.Vector3(x=float(x), y=float(y), z=float(z)),
-                                orientation=m.Quaternion(x=0.0, y=0.0, z=float(np.sin(yaw / 2)),
-                                                         w=float(np.cos(yaw / 2)))))
+            poses.append(
+                m.Pose(
+                    position=m.Vector3(x=float(x), y=float(y), z=float(z)),
+                    orientation=m.Quaternion(x=0.0, y=0.0, z=float(np.sin(yaw / 2)), w=float(np.cos(yaw / 2))),
+                )
+            )
         self.poses.log(m.PosesInFrame(timestamp=stamp, frame_id=FRAME_ID, poses=poses), log_time=item.stamp_ns)
         if item.cells is not None:
             g = item.grid
             assert g is not None  # set with cells
             cells = np.ascontiguousarray(item.cells.T.astype(np.int8))  # rows of the Grid run along y
-            self.costmap.log(m.Grid(
-                timestamp=stamp, frame_id=FRAME_ID,
-                pose=m.Pose(position=m.Vector3(x=g.x_min, y=g.y_min, z=0.0),
-                            orientation=m.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)),
-                column_count=g.rows, cell_size=m.Vector2(x=g.resolution, y=g.resolution), row_stride=g.rows,
-                cell_stride=1, fields=[m.PackedElementField(name="cost", offset=0,
-                                                            type=m.PackedElementFieldNumericType.Int8)],
-                data=cells.tobytes()), log_time=item.stamp_ns)
+            self.costmap.log(
+                m.Grid(
+                    timestamp=stamp,
+                    frame_id=FRAME_ID,
+                    pose=m.Pose(
+                        position=m.Vector3(x=g.x_min, y=g.y_min, z=0.0),
+                        orientation=m.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0),
+                    ),
+                    column_count=g.rows,
+                    cell_size=m.Vector2(x=g.resolution, y=g.resolution),
+                    row_stride=g.rows,
+                    cell_stride=1,
+                    fields=[m.PackedElementField(name="cost", offset=0, type=m.PackedElementFieldNumericType.Int8)],
+                    data=cells.tobytes(),
+                ),
+                log_time=item.stamp_ns,
+            )
         self.latency.log({"stages_ms": item.stages_ms, "valid": bool(len(item.points))}, log_time=item.stamp_ns)
 
     def _picture(self, item: _Item) -> bytes:
         h, w = item.image.shape[:2]
         scale = min(1.0, IMAGE_WIDTH / w)
-        img = cv2.resize(item.image, (round(w * scale), round(h * scale)), interpolation=cv2.INTER_AREA) \
-            if scale < 1.0 else item.image.copy()
+        img = (
+            cv2.resize(item.image, (round(w * scale), round(h * scale)), interpolation=cv2.INTER_AREA)
+            if scale < 1.0
+            else item.image.copy()
+        )
         if len(item.points) and item.extrinsics is not None:
             P = projection_matrix(item.intrinsics, item.extrinsics)
             homog = np.c_[item.points, np.ones(len(item.points))] @ P.T

@@ -107,8 +107,10 @@ class GroundMemory:
             travel = self._advance(pose)
             if self._frames:
                 last = self._frames[-1]
-                still = math.hypot(pose.x - last.pose.x, pose.y - last.pose.y) < self.config.min_move_m and \
-                    abs(math.remainder(pose.theta - last.pose.theta, math.tau)) < self.config.min_turn_rad
+                still = (
+                    math.hypot(pose.x - last.pose.x, pose.y - last.pose.y) < self.config.min_move_m
+                    and abs(math.remainder(pose.theta - last.pose.theta, math.tau)) < self.config.min_turn_rad
+                )
                 if still and t >= last.t:
                     self._frames.pop()  # the same view, newer
             pts = np.asarray(obstacle_xy, dtype=np.float64).reshape(-1, 2)
@@ -122,8 +124,11 @@ class GroundMemory:
         if not all(math.isfinite(v) for v in (t, pose.x, pose.y, pose.theta)):
             return Recalled(seen, obstacles[0], 0)
         with self._lock:
-            travel = self._travel if self._last_pose is None else \
-                self._travel + math.hypot(pose.x - self._last_pose.x, pose.y - self._last_pose.y)
+            travel = (
+                self._travel
+                if self._last_pose is None
+                else self._travel + math.hypot(pose.x - self._last_pose.x, pose.y - self._last_pose.y)
+            )
             horizon, reach = self.config.obstacle_horizon_s, self.config.max_travel_m
             fresh = [f for f in self._frames if 0.0 <= t - f.t <= horizon and travel - f.travel <= reach]
         if not fresh:

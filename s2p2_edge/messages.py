@@ -79,9 +79,9 @@ SCHEMA = "s2p2/Path/1"
 MAGIC = b"S2P2"
 #: The binary layout :func:`encode_binary` writes; :func:`decode_binary` also reads version 1.
 BINARY_VERSION = 3
-_HEADER_V1 = struct.Struct("<4sHHQqq3fHHHH")   # 52 bytes, no age
+_HEADER_V1 = struct.Struct("<4sHHQqq3fHHHH")  # 52 bytes, no age
 _HEADER_V2 = struct.Struct("<4sHHQqqq3fHHHH")  # 60 bytes, no code
-_HEADER = struct.Struct("<4sHHQqqq3fHHHHH")    # 62 bytes, version 3
+_HEADER = struct.Struct("<4sHHQqqq3fHHHHH")  # 62 bytes, version 3
 #: The most characters of an outcome code (s2p2_edge.outcomes) a message may carry.
 MAX_CODE_CHARS = 64
 FRAME_ID = "s2p2_projected_body"
@@ -114,14 +114,21 @@ MAX_STAMP_NS = 4_102_444_800 * 1_000_000_000
 WORLD_FRAME_IDS = ("map", "odom", "world")
 BODY_FRAME_IDS = ("base_link", "base_footprint", FRAME_ID)
 _MAX_ENCODING_CHARS = 256
-_MAX_JSON_CONTAINERS = 16        # "[" and "{" in a goal / odometry payload (one object is enough)
-_MAX_INT_DIGITS = 20             # a JSON integer longer than this is rejected before int() sees it
+_MAX_JSON_CONTAINERS = 16  # "[" and "{" in a goal / odometry payload (one object is enough)
+_MAX_INT_DIGITS = 20  # a JSON integer longer than this is rejected before int() sees it
 
 POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
 ODOMETRY = "nav_msgs/msg/Odometry"
-_SCHEMAS = {name: kind for kind in (POSE_STAMPED, ODOMETRY) for name in (
-    kind, kind.replace("/msg/", "/"), kind.replace("/msg/", "::msg::dds_::") + "_",
-    kind.replace("/msg/", "::msg::"))}
+_SCHEMAS = {
+    name: kind
+    for kind in (POSE_STAMPED, ODOMETRY)
+    for name in (
+        kind,
+        kind.replace("/msg/", "/"),
+        kind.replace("/msg/", "::msg::dds_::") + "_",
+        kind.replace("/msg/", "::msg::"),
+    )
+}
 # What can still escape from the standard library on hostile input; turned into MessageError at the
 # public functions (belt and braces: the checks below are meant to catch everything first).
 _PARSE_ERRORS = (ValueError, TypeError, KeyError, IndexError, OverflowError, RecursionError, struct.error)
@@ -156,7 +163,7 @@ class PathMessage:
 def _show(value: object, limit: int = 40) -> str:
     """A value for an error message: repr, cut short (hostile strings can be long or odd)."""
     text = ascii(value)
-    return text if len(text) <= limit else text[:limit - 3] + "..."
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 def _kind(value: object) -> str:
@@ -164,8 +171,9 @@ def _kind(value: object) -> str:
         return "null"
     if isinstance(value, bool):
         return "a boolean"
-    return cast("dict[type, str]", {str: "a string", list: "an array", dict: "an object"}).get(type(value),
-                                                                                            type(value).__name__)
+    return cast("dict[type, str]", {str: "a string", list: "an array", dict: "an object"}).get(
+        type(value), type(value).__name__
+    )
 
 
 def _payload(data: object, what: str, limit: int | None) -> bytes:
@@ -217,13 +225,17 @@ def _yaw(qx: float, qy: float, qz: float, qw: float, what: str) -> float:
         raise MessageError(f"{what} orientation holds NaN or infinite values")
     norm = math.hypot(qx, qy, qz, qw)
     if not abs(norm - 1.0) <= MAX_QUATERNION_NORM_ERROR:
-        raise MessageError(f"{what} orientation is not a unit quaternion (norm {norm:.6g}, expected 1 "
-                           f"within {MAX_QUATERNION_NORM_ERROR:g})")
+        raise MessageError(
+            f"{what} orientation is not a unit quaternion (norm {norm:.6g}, expected 1 "
+            f"within {MAX_QUATERNION_NORM_ERROR:g})"
+        )
     qx, qy, qz, qw = qx / norm, qy / norm, qz / norm, qw / norm
     tilt = math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (qx * qx + qy * qy))))
     if tilt > MAX_TILT_RAD:
-        raise MessageError(f"{what} orientation is tilted {math.degrees(tilt):.1f} deg from level (at most "
-                           f"{math.degrees(MAX_TILT_RAD):.0f} deg): not a pose of a wheelchair")
+        raise MessageError(
+            f"{what} orientation is tilted {math.degrees(tilt):.1f} deg from level (at most "
+            f"{math.degrees(MAX_TILT_RAD):.0f} deg): not a pose of a wheelchair"
+        )
     return math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
 
 
@@ -263,8 +275,7 @@ def _load_json(raw: bytes, what: str, max_containers: int | None) -> object:
         return out
 
     try:
-        return json.loads(text, parse_constant=constant, parse_int=integer, parse_float=real,
-                          object_pairs_hook=pairs)
+        return json.loads(text, parse_constant=constant, parse_int=integer, parse_float=real, object_pairs_hook=pairs)
     except json.JSONDecodeError as err:
         raise MessageError(f"{what} is not valid JSON: {err.msg} (character {err.pos})") from None
     except RecursionError:
@@ -273,12 +284,15 @@ def _load_json(raw: bytes, what: str, max_containers: int | None) -> object:
 
 def _json_object(value: object, what: str, required: tuple[str, ...], optional: tuple[str, ...]) -> dict:
     if not isinstance(value, dict):
-        raise MessageError(f"a {what} is a JSON object with {', '.join(required)}"
-                           + (f" (and optionally {', '.join(optional)})" if optional else ""))
+        raise MessageError(
+            f"a {what} is a JSON object with {', '.join(required)}"
+            + (f" (and optionally {', '.join(optional)})" if optional else "")
+        )
     unknown = sorted(k for k in value if k not in required and k not in optional)
     if unknown:
-        raise MessageError(f"{what} has unknown key {_show(unknown[0])} (the keys are "
-                           f"{', '.join(sorted(required + optional))})")
+        raise MessageError(
+            f"{what} has unknown key {_show(unknown[0])} (the keys are {', '.join(sorted(required + optional))})"
+        )
     for key in required:
         if key not in value:
             raise MessageError(f"{what} lacks '{key}'")
@@ -330,8 +344,10 @@ def _classify(encoding: object, raw: bytes) -> tuple[str, str | None]:
     form = "cdr" if raw[:1] == b"\x00" else "json"
     labelled = _label_form(mime)
     if labelled is not None and labelled != form:
-        raise MessageError(f"labelled {mime} but the content is " + (
-            "CDR (it starts with 00)" if form == "cdr" else f"not CDR (it starts with {raw[:1].hex() or 'nothing'})"))
+        raise MessageError(
+            f"labelled {mime} but the content is "
+            + ("CDR (it starts with 00)" if form == "cdr" else f"not CDR (it starts with {raw[:1].hex() or 'nothing'})")
+        )
     if form == "json":
         return "json", None
     if schema and kind is None and labelled == "cdr":
@@ -344,18 +360,26 @@ def _classify(encoding: object, raw: bytes) -> tuple[str, str | None]:
 
 def encode_json(msg: PathMessage) -> bytes:
     pts = np.asarray(msg.points, dtype=np.float64).reshape(-1, 3) if msg.valid else np.zeros((0, 3))
-    return json.dumps({
-        "schema": SCHEMA, "seq": msg.seq, "capture_ns": msg.capture_ns, "publish_ns": msg.publish_ns,
-        "age_ns": int(msg.age_ns), "frame_id": msg.frame_id,
-        "goal": dict(zip(("x", "y", "theta"), map(float, msg.goal))), "valid": msg.valid,
-        "reason": msg.reason, "code": str(msg.code), "model": msg.model,
-        "points": [[round(v, 5) for v in p] for p in pts.tolist()],
-    }).encode()
+    return json.dumps(
+        {
+            "schema": SCHEMA,
+            "seq": msg.seq,
+            "capture_ns": msg.capture_ns,
+            "publish_ns": msg.publish_ns,
+            "age_ns": int(msg.age_ns),
+            "frame_id": msg.frame_id,
+            "goal": dict(zip(("x", "y", "theta"), map(float, msg.goal))),
+            "valid": msg.valid,
+            "reason": msg.reason,
+            "code": str(msg.code),
+            "model": msg.model,
+            "points": [[round(v, 5) for v in p] for p in pts.tolist()],
+        }
+    ).encode()
 
 
-_PATH_KEYS = ("schema", "seq", "capture_ns", "publish_ns", "frame_id", "goal", "valid", "reason", "model",
-              "points")
-_INT64 = (-2**63, 2**63 - 1)
+_PATH_KEYS = ("schema", "seq", "capture_ns", "publish_ns", "frame_id", "goal", "valid", "reason", "model", "points")
+_INT64 = (-(2**63), 2**63 - 1)
 _MAX_POINTS = 65535
 
 
@@ -402,15 +426,27 @@ def _decode_json(data: bytes) -> PathMessage:
         pts = np.asarray(rows, dtype=np.float32).reshape(-1, 3)
     if not np.isfinite(pts).all():
         raise MessageError(f"malformed {what}: a point is out of the range of float32")
-    return PathMessage(seq=seq, capture_ns=capture_ns, publish_ns=publish_ns, goal=(gx, gy, gt), valid=valid,
-                       reason=reason, model=model, points=pts, frame_id=frame_id, age_ns=age_ns, code=code)
+    return PathMessage(
+        seq=seq,
+        capture_ns=capture_ns,
+        publish_ns=publish_ns,
+        goal=(gx, gy, gt),
+        valid=valid,
+        reason=reason,
+        model=model,
+        points=pts,
+        frame_id=frame_id,
+        age_ns=age_ns,
+        code=code,
+    )
 
 
 def _code(code: str, what: str) -> str:
     """An outcome code as a message carries it: '' or a short lower-case word (one this version does not know,
     from a newer serve, is kept: :func:`s2p2_edge.outcomes.outcome_of` says None for it)."""
-    if code and (len(code) > MAX_CODE_CHARS or not code.replace("_", "").isalnum() or not code.isascii()
-                 or code != code.lower()):
+    if code and (
+        len(code) > MAX_CODE_CHARS or not code.replace("_", "").isalnum() or not code.isascii() or code != code.lower()
+    ):
         raise MessageError(f"malformed {what}: code {_show(code)} is not an outcome code")
     return code
 
@@ -419,8 +455,21 @@ def encode_binary(msg: PathMessage) -> bytes:
     """Layout version 3 (with age_ns and the outcome code); see the module docstring."""
     pts = np.asarray(msg.points, dtype="<f4").reshape(-1, 3) if msg.valid else np.zeros((0, 3), "<f4")
     reason, model, frame, code = (str(s).encode() for s in (msg.reason, msg.model, msg.frame_id, msg.code))
-    head = _HEADER.pack(MAGIC, BINARY_VERSION, 1 if msg.valid else 0, msg.seq, msg.capture_ns, msg.publish_ns,
-                        int(msg.age_ns), *msg.goal, len(pts), len(reason), len(model), len(frame), len(code))
+    head = _HEADER.pack(
+        MAGIC,
+        BINARY_VERSION,
+        1 if msg.valid else 0,
+        msg.seq,
+        msg.capture_ns,
+        msg.publish_ns,
+        int(msg.age_ns),
+        *msg.goal,
+        len(pts),
+        len(reason),
+        len(model),
+        len(frame),
+        len(code),
+    )
     return head + pts.tobytes() + reason + model + frame + code
 
 
@@ -468,12 +517,15 @@ def _decode_binary(data: bytes) -> PathMessage:
         raise MessageError("binary path message holds NaN or infinite values")
     off += 12 * n
     try:
-        reason, model, frame, code = (raw[a:a + k].decode("utf-8") for a, k in (
-            (off, lr), (off + lr, lm), (off + lr + lm, lf), (off + lr + lm + lf, lc)))
+        reason, model, frame, code = (
+            raw[a : a + k].decode("utf-8")
+            for a, k in ((off, lr), (off + lr, lm), (off + lr + lm, lf), (off + lr + lm + lf, lc))
+        )
     except UnicodeDecodeError:
         raise MessageError("binary path message holds a string that is not UTF-8") from None
-    return PathMessage(seq, cap, pub, (gx, gy, gt), valid, reason, model, pts, frame, age,
-                       _code(code, "binary path message"))
+    return PathMessage(
+        seq, cap, pub, (gx, gy, gt), valid, reason, model, pts, frame, age, _code(code, "binary path message")
+    )
 
 
 # --------------------------------------------------------------------------- CDR (ROS 2)
@@ -529,8 +581,9 @@ class _CdrReader:
         if len(data) < 4:
             raise MessageError(f"truncated or corrupt {name}: {len(data)} bytes")
         if data[:2] != b"\x00\x01":
-            raise MessageError(f"{name} is not little-endian CDR (encapsulation {data[:2].hex(' ')}, "
-                               "expected 00 01 00 00)")
+            raise MessageError(
+                f"{name} is not little-endian CDR (encapsulation {data[:2].hex(' ')}, expected 00 01 00 00)"
+            )
         if data[2:4] != b"\x00\x00":
             raise MessageError(f"{name} has CDR options {data[2:4].hex(' ')} (expected 00 00)")
         self.data, self.pos = data[4:], 0
@@ -538,8 +591,10 @@ class _CdrReader:
     def take(self, size: int, align: int) -> int:
         start = _align(self.pos, align)
         if start + size > len(self.data):
-            raise MessageError(f"truncated or corrupt {self.name}: it ends at byte {len(self.data) + 4}, "
-                               f"a field needs {start + size + 4}")
+            raise MessageError(
+                f"truncated or corrupt {self.name}: it ends at byte {len(self.data) + 4}, "
+                f"a field needs {start + size + 4}"
+            )
         self.pos = start + size
         return start
 
@@ -553,7 +608,7 @@ class _CdrReader:
         if n - 1 > MAX_FRAME_ID_BYTES:
             raise MessageError(f"{self.name} {name} is {n - 1} bytes long (at most {MAX_FRAME_ID_BYTES})")
         start = self.take(n, 1)
-        raw = self.data[start:start + n]
+        raw = self.data[start : start + n]
         if raw[-1] != 0 or 0 in raw[:-1]:
             raise MessageError(f"corrupt {self.name}: {name} is not one NUL-terminated string")
         try:
@@ -580,7 +635,7 @@ class _CdrReader:
         return None
 
     def end(self) -> None:
-        rest = self.data[self.pos:]
+        rest = self.data[self.pos :]
         if len(rest) > 3 or any(rest):
             raise MessageError(f"corrupt {self.name}: {len(rest)} bytes after its end")
 
@@ -604,8 +659,9 @@ def _read_cdr_pose(data: bytes, schema_kind: str | None, what: str) -> _CdrPose:
         raise MessageError(f"{what} is labelled {schema_kind} but its content is a {by_length}")
     kind = schema_kind or by_length
     if kind is None:
-        raise MessageError(f"truncated or corrupt CDR {what}: {len(data)} bytes are neither a {POSE_STAMPED} "
-                           f"nor a {ODOMETRY}")
+        raise MessageError(
+            f"truncated or corrupt CDR {what}: {len(data)} bytes are neither a {POSE_STAMPED} nor a {ODOMETRY}"
+        )
     r.name = kind
     if kind == ODOMETRY:
         r.string("child_frame_id")
@@ -670,8 +726,9 @@ def _decode_ros_path(raw: bytes) -> tuple[int, str, np.ndarray]:
 DIAGNOSTIC_OK, DIAGNOSTIC_WARN, DIAGNOSTIC_ERROR, DIAGNOSTIC_STALE = 0, 1, 2, 3
 
 
-def encode_ros_diagnostics(stamp_ns: int, name: str, level: int, message: str, hardware_id: str,
-                           values: dict[str, str]) -> bytes:
+def encode_ros_diagnostics(
+    stamp_ns: int, name: str, level: int, message: str, hardware_id: str, values: dict[str, str]
+) -> bytes:
     """diagnostic_msgs/msg/DiagnosticArray CDR with one DiagnosticStatus (what ``ros2 topic echo
     /diagnostics`` and rqt_robot_monitor read)."""
     w = _CdrWriter()
@@ -738,11 +795,15 @@ def _parse_goal(data: bytes, encoding: str) -> GoalMessage:
             raise MessageError(f"a {pose.kind} is not a goal: send a {POSE_STAMPED}")
         name = pose.frame_id[1:] if pose.frame_id.startswith("/") else pose.frame_id
         if not name:
-            raise MessageError("goal frame_id is empty: say map, odom or world for a world goal, or the robot's "
-                               "frame (e.g. base_link) for a pb goal")
+            raise MessageError(
+                "goal frame_id is empty: say map, odom or world for a world goal, or the robot's "
+                "frame (e.g. base_link) for a pb goal"
+            )
         if name not in WORLD_FRAME_IDS + BODY_FRAME_IDS:
-            raise MessageError(f"goal frame_id {_show(name)} is not one serve knows: {', '.join(WORLD_FRAME_IDS)} "
-                               f"(a world goal) or {', '.join(BODY_FRAME_IDS)} (the robot's frame)")
+            raise MessageError(
+                f"goal frame_id {_show(name)} is not one serve knows: {', '.join(WORLD_FRAME_IDS)} "
+                f"(a world goal) or {', '.join(BODY_FRAME_IDS)} (the robot's frame)"
+            )
         frame = "world" if name in WORLD_FRAME_IDS else "pb"
         x, y, theta = _pose_xy_yaw(pose, *_goal_limit(frame), "goal")
         return GoalMessage(x, y, _heading(theta, "goal"), frame)
@@ -788,8 +849,7 @@ def _parse_odometry(data: bytes, encoding: str) -> PoseMessage:
         pose = _read_cdr_pose(raw, schema_kind, "odometry")  # header.frame_id is not read: odometry is world
         x, y, theta = _pose_xy_yaw(pose, MAX_WORLD_M, where, "odometry")
         return PoseMessage(x, y, _heading(theta, "odometry"), _stamp(pose.stamp_ns, "odometry"))
-    d = _json_object(_load_json(raw, "odometry", _MAX_JSON_CONTAINERS), "odometry", ("x", "y", "theta"),
-                     ("stamp_ns",))
+    d = _json_object(_load_json(raw, "odometry", _MAX_JSON_CONTAINERS), "odometry", ("x", "y", "theta"), ("stamp_ns",))
     x, y = (_within(_json_number(d, k, "odometry"), MAX_WORLD_M, "odometry", k, where) for k in ("x", "y"))
     theta = _heading(_json_number(d, "theta", "odometry"), "odometry")
     stamp = d.get("stamp_ns")
@@ -828,9 +888,11 @@ class Codec:
 #: Path encodings by name; another package adds its own with ``CODECS.register(Codec(...))`` or under the
 #: ``s2p2_edge.codecs`` entry-point group (s2p2_edge.registry).
 CODECS: Registry[Codec] = Registry("codec", Codec, lambda c: c.name, "s2p2_edge.codecs")
-for _codec in (Codec("s2p2-json", "application/json", SCHEMA, "json", encode_json, decode_json),
-               Codec("s2p2-binary", "application/octet-stream", SCHEMA, "binary", encode_binary, decode_binary),
-               Codec("ros2", "application/cdr", "nav_msgs/msg/Path", "cdr", encode_ros_path)):
+for _codec in (
+    Codec("s2p2-json", "application/json", SCHEMA, "json", encode_json, decode_json),
+    Codec("s2p2-binary", "application/octet-stream", SCHEMA, "binary", encode_binary, decode_binary),
+    Codec("ros2", "application/cdr", "nav_msgs/msg/Path", "cdr", encode_ros_path),
+):
     CODECS.register(_codec)
 
 

@@ -90,26 +90,51 @@ def _decode_nodes(output, small, mount, goal):
 
 #: The kinds of model this runtime loads, by name (the ``s2p2.kind`` metadata).
 MODEL_KINDS: Registry[ModelKind] = Registry("model kind", ModelKind, lambda k: k.name)
-MODEL_KINDS.register(ModelKind(
-    "e3rs", inputs={"rgb": ("B", 3, "H", "W"), "goal_mask": ("B", 1, "H", "W")},
-    outputs={"path_logits": ("B", 2, "H", "W")},
-    # two-class (not path / path) logits at the input resolution, whose argmax is the path mask
-    output_meaning={"path_logits": "two-class path logits at the input resolution"},
-    plans=True, extra_metadata=("nodes",), image_inputs=("rgb",), decode=_decode_mask,
-    ablation=("blind_mask_iou", _mask_overlap, 1.0)))
-MODEL_KINDS.register(ModelKind(
-    "i3rs", inputs={"rgb": ("B", 3, "H", "W"), "depth": ("B", 1, "H", "W"), "geometry": ("B", 3, "H", "W"),
-                    "goal": ("B", 3)},
-    outputs={"path_nodes": ("B", NODES, 2)}, output_meaning={"path_nodes": f"{NODES} path nodes of (x, y) metres"},
-    plans=True, extra_metadata=("nodes",), image_inputs=("rgb", "depth", "geometry"), decode=_decode_nodes,
-    depth_checked=True,
-    ablation=("blind_node_diff_m", _node_distance, float("nan"))))
-MODEL_KINDS.register(ModelKind(
-    "segnet", inputs={"rgb": ("B", 3, "H", "W"), "depth": ("B", 1, "H", "W")},
-    outputs={"seg_logits": ("B", len(SEG_CLASSES), "H", "W")},
-    output_meaning={"seg_logits": f"{len(SEG_CLASSES)}-class ({', '.join(SEG_CLASSES)}) logits at the input "
-                                  "resolution"},
-    plans=False, extra_metadata=("classes",)))
+MODEL_KINDS.register(
+    ModelKind(
+        "e3rs",
+        inputs={"rgb": ("B", 3, "H", "W"), "goal_mask": ("B", 1, "H", "W")},
+        outputs={"path_logits": ("B", 2, "H", "W")},
+        # two-class (not path / path) logits at the input resolution, whose argmax is the path mask
+        output_meaning={"path_logits": "two-class path logits at the input resolution"},
+        plans=True,
+        extra_metadata=("nodes",),
+        image_inputs=("rgb",),
+        decode=_decode_mask,
+        ablation=("blind_mask_iou", _mask_overlap, 1.0),
+    )
+)
+MODEL_KINDS.register(
+    ModelKind(
+        "i3rs",
+        inputs={
+            "rgb": ("B", 3, "H", "W"),
+            "depth": ("B", 1, "H", "W"),
+            "geometry": ("B", 3, "H", "W"),
+            "goal": ("B", 3),
+        },
+        outputs={"path_nodes": ("B", NODES, 2)},
+        output_meaning={"path_nodes": f"{NODES} path nodes of (x, y) metres"},
+        plans=True,
+        extra_metadata=("nodes",),
+        image_inputs=("rgb", "depth", "geometry"),
+        decode=_decode_nodes,
+        depth_checked=True,
+        ablation=("blind_node_diff_m", _node_distance, float("nan")),
+    )
+)
+MODEL_KINDS.register(
+    ModelKind(
+        "segnet",
+        inputs={"rgb": ("B", 3, "H", "W"), "depth": ("B", 1, "H", "W")},
+        outputs={"seg_logits": ("B", len(SEG_CLASSES), "H", "W")},
+        output_meaning={
+            "seg_logits": f"{len(SEG_CLASSES)}-class ({', '.join(SEG_CLASSES)}) logits at the input resolution"
+        },
+        plans=False,
+        extra_metadata=("classes",),
+    )
+)
 
 
 def model_kind(name: str) -> ModelKind:
@@ -123,11 +148,24 @@ def model_kind(name: str) -> ModelKind:
 #: Element types: the runtime feeds float32 inputs and decodes any floating-point output.
 INPUT_TYPES = ("tensor(float)",)
 OUTPUT_TYPES = ("tensor(float)", "tensor(float16)", "tensor(double)")
-FRAMES = ("path_nodes: metres in the projected body frame (x forward, y left, origin on the ground below the "
-          "robot); goal: (x, y, theta) in that frame; images: camera optical frame (x right, y down, z forward)")
+FRAMES = (
+    "path_nodes: metres in the projected body frame (x forward, y left, origin on the ground below the "
+    "robot); goal: (x, y, theta) in that frame; images: camera optical frame (x right, y down, z forward)"
+)
 PRECISIONS = ("fp32", "fp16", "int8")
-REQUIRED = ("format", "kind", "inputs", "outputs", "input_height", "input_width", "channel_order", "rgb_mean",
-            "rgb_std", "depth_scale_m", "precision")
+REQUIRED = (
+    "format",
+    "kind",
+    "inputs",
+    "outputs",
+    "input_height",
+    "input_width",
+    "channel_order",
+    "rgb_mean",
+    "rgb_std",
+    "depth_scale_m",
+    "precision",
+)
 
 
 class ModelError(S2P2Error):
@@ -160,18 +198,38 @@ class ModelMeta:
         return self.outputs[0]
 
 
-def build_metadata(kind: str, inputs: list[str], outputs: list[str], input_height: int, input_width: int, *,
-                   precision: str = "fp32", model_config: dict | None = None, config_hash: str = "",
-                   package_version: str = "", git_commit: str = "", nodes: int = 25) -> dict[str, str]:
+def build_metadata(
+    kind: str,
+    inputs: list[str],
+    outputs: list[str],
+    input_height: int,
+    input_width: int,
+    *,
+    precision: str = "fp32",
+    model_config: dict | None = None,
+    config_hash: str = "",
+    package_version: str = "",
+    git_commit: str = "",
+    nodes: int = 25,
+) -> dict[str, str]:
     """The ``metadata_props`` an exporter writes (all values strings)."""
     values = {
-        "format": FORMAT, "kind": kind, "inputs": json.dumps(list(inputs)), "outputs": json.dumps(list(outputs)),
-        "input_height": str(input_height), "input_width": str(input_width),
-        "channel_order": preprocess.CHANNEL_ORDER, "rgb_mean": json.dumps(list(preprocess.RGB_MEAN)),
-        "rgb_std": json.dumps(list(preprocess.RGB_STD)), "depth_scale_m": repr(preprocess.DEPTH_SCALE_M),
-        "frames": FRAMES, "precision": precision,
-        "model_config": json.dumps(model_config or {}, sort_keys=True), "config_hash": config_hash,
-        "package_version": package_version, "git_commit": git_commit,
+        "format": FORMAT,
+        "kind": kind,
+        "inputs": json.dumps(list(inputs)),
+        "outputs": json.dumps(list(outputs)),
+        "input_height": str(input_height),
+        "input_width": str(input_width),
+        "channel_order": preprocess.CHANNEL_ORDER,
+        "rgb_mean": json.dumps(list(preprocess.RGB_MEAN)),
+        "rgb_std": json.dumps(list(preprocess.RGB_STD)),
+        "depth_scale_m": repr(preprocess.DEPTH_SCALE_M),
+        "frames": FRAMES,
+        "precision": precision,
+        "model_config": json.dumps(model_config or {}, sort_keys=True),
+        "config_hash": config_hash,
+        "package_version": package_version,
+        "git_commit": git_commit,
     }
     extra = {"nodes": str(nodes), "classes": json.dumps(list(SEG_CLASSES))}
     values.update({key: extra[key] for key in model_kind(kind).extra_metadata})
@@ -182,7 +240,7 @@ def build_metadata(kind: str, inputs: list[str], outputs: list[str], input_heigh
 
 def parse_metadata(props: dict[str, str], source: str = "model") -> ModelMeta:
     """Validate an ONNX model's metadata against this runtime; raise ModelError with a one-line reason."""
-    values = {k[len(PREFIX):]: v for k, v in props.items() if k.startswith(PREFIX)}
+    values = {k[len(PREFIX) :]: v for k, v in props.items() if k.startswith(PREFIX)}
     if not values:
         raise ModelError(f"{source} is not an S2P2 model (it has no s2p2.* metadata; export it with s2p2-edge export)")
     missing = [k for k in REQUIRED if k not in values]
@@ -211,15 +269,21 @@ def parse_metadata(props: dict[str, str], source: str = "model") -> ModelMeta:
         raise ModelError(f"{source}: inputs {list(inputs)} are not those of an {kind} model ({list(spec.inputs)})")
     if list(outputs) != list(spec.outputs):
         raise ModelError(f"{source}: outputs {list(outputs)}, expected {list(spec.outputs)}")
-    if values["channel_order"] != preprocess.CHANNEL_ORDER or \
-            [round(x, 6) for x in mean] != [round(x, 6) for x in preprocess.RGB_MEAN] or \
-            [round(x, 6) for x in std] != [round(x, 6) for x in preprocess.RGB_STD] or \
-            abs(depth_scale - preprocess.DEPTH_SCALE_M) > 1e-9:
-        raise ModelError(f"{source} was trained with other preprocessing (channel order, normalisation or depth "
-                         "scale) than this runtime applies")
+    if (
+        values["channel_order"] != preprocess.CHANNEL_ORDER
+        or [round(x, 6) for x in mean] != [round(x, 6) for x in preprocess.RGB_MEAN]
+        or [round(x, 6) for x in std] != [round(x, 6) for x in preprocess.RGB_STD]
+        or abs(depth_scale - preprocess.DEPTH_SCALE_M) > 1e-9
+    ):
+        raise ModelError(
+            f"{source} was trained with other preprocessing (channel order, normalisation or depth "
+            "scale) than this runtime applies"
+        )
     if "geometry" in inputs and values.get("geometry_height_m") != preprocess.geometry_metadata():
-        raise ModelError(f"{source} takes a geometry input made with other constants (s2p2.geometry_height_m "
-                         f"{values.get('geometry_height_m')}, this runtime: {preprocess.geometry_metadata()})")
+        raise ModelError(
+            f"{source} takes a geometry input made with other constants (s2p2.geometry_height_m "
+            f"{values.get('geometry_height_m')}, this runtime: {preprocess.geometry_metadata()})"
+        )
     if height % 32 or width % 32 or height <= 0 or width <= 0:
         raise ModelError(f"{source} has input size {height}x{width}, not multiples of 32")
     if "nodes" in spec.extra_metadata and nodes != NODES:
@@ -228,8 +292,16 @@ def parse_metadata(props: dict[str, str], source: str = "model") -> ModelMeta:
         raise ModelError(f"{source} segments into {classes}; this runtime reads {list(SEG_CLASSES)}")
     if values["precision"] not in PRECISIONS:
         raise ModelError(f"{source} has unknown precision '{values['precision']}'")
-    return ModelMeta(kind=kind, inputs=inputs, outputs=outputs, input_height=height, input_width=width,
-                     nodes=nodes, precision=values["precision"], raw=values)
+    return ModelMeta(
+        kind=kind,
+        inputs=inputs,
+        outputs=outputs,
+        input_height=height,
+        input_width=width,
+        nodes=nodes,
+        precision=values["precision"],
+        raw=values,
+    )
 
 
 # --------------------------------------------------------------------------- graph shapes

@@ -101,8 +101,14 @@ class Option:
 
 
 def _kind(value: Any) -> str:
-    return {bool: "a boolean", int: "an integer", float: "a number", str: "a string", list: "an array",
-            dict: "a table"}.get(type(value), type(value).__name__)
+    return {
+        bool: "a boolean",
+        int: "an integer",
+        float: "a number",
+        str: "a string",
+        list: "an array",
+        dict: "a table",
+    }.get(type(value), type(value).__name__)
 
 
 def numeric(parse: Callable[[str], Any]) -> Callable[[str], Any]:
@@ -146,11 +152,13 @@ def positive_float(text: str) -> float:
 
 def bounded_float(low: float, high: float) -> Callable[[str], float]:
     """A finite number in ``low..high`` (``nan``, ``inf`` and values outside refused)."""
+
     def parse(text: str) -> float:
         value = positive_float(text) if low > 0 else float(text)
         if not low <= value <= high:
             raise ValueError(f"expected a number in {low:g}..{high:g}, got {text.strip()}")
         return value
+
     parse.__name__ = f"number in {low:g}..{high:g}"
     return numeric(parse)
 
@@ -198,8 +206,9 @@ def load_toml(path: Path) -> dict:
         try:
             import tomli as toml  # the same API under another name
         except ImportError:
-            raise UsageError(f"cannot read {path}: TOML config files need Python >= 3.11 or the tomli package "
-                             "(pip install tomli)") from None
+            raise UsageError(
+                f"cannot read {path}: TOML config files need Python >= 3.11 or the tomli package (pip install tomli)"
+            ) from None
     try:
         with open(path, "rb") as fh:
             return toml.load(fh)
@@ -212,8 +221,9 @@ def load_toml(path: Path) -> dict:
     except toml.TOMLDecodeError as err:
         raise UsageError(f"config file {path} is not valid TOML: {err}") from None
     except UnicodeDecodeError as err:  # TOML is UTF-8: random bytes, UTF-16 text
-        raise UsageError(f"config file {path} is not UTF-8 text (TOML files are UTF-8): {err.reason} at byte "
-                         f"{err.start}") from None
+        raise UsageError(
+            f"config file {path} is not UTF-8 text (TOML files are UTF-8): {err.reason} at byte {err.start}"
+        ) from None
     except OSError as err:  # e.g. a device or a FIFO that cannot be read
         raise UsageError(f"cannot read config file {path}: {err.strerror or err}") from None
 
@@ -250,7 +260,7 @@ class Options:
             return value
         if option.kind == LIST:
             if not isinstance(value, list):
-                raise UsageError(f"{where}: {key} must be an array, e.g. {key} = [\"...\"], not {_kind(value)}")
+                raise UsageError(f'{where}: {key} must be an array, e.g. {key} = ["..."], not {_kind(value)}')
             return [self._one(f"{key}[{i}]", option, v, where) for i, v in enumerate(value)]
         return self._one(key, option, value, where)
 
@@ -266,8 +276,9 @@ class Options:
         try:
             return option.convert_text(str(value))
         except NotAChoice:
-            raise UsageError(f"{where}: {key} = {value!r} is not one of {', '.join(map(str, option.allowed() or ()))}"
-                             ) from None
+            raise UsageError(
+                f"{where}: {key} = {value!r} is not one of {', '.join(map(str, option.allowed() or ()))}"
+            ) from None
         except (ValueError, TypeError) as err:
             raise UsageError(f"{where}: {key} = {value!r} is not valid: {err}") from None
 
@@ -279,12 +290,13 @@ class Options:
         data = load_toml(path)
         unknown = sorted(k for k in data if k not in self._by_key)
         if unknown:
-            raise UsageError(f"{path}: unknown key{'s' if len(unknown) > 1 else ''} {', '.join(unknown)}; "
-                             f"valid keys: {', '.join(sorted(self._by_key))}")
+            raise UsageError(
+                f"{path}: unknown key{'s' if len(unknown) > 1 else ''} {', '.join(unknown)}; "
+                f"valid keys: {', '.join(sorted(self._by_key))}"
+            )
         return {self._by_key[k].target: self.convert(k, v, str(path)) for k, v in data.items()}
 
-    def resolve(self, config_file: str | Path | None = None, given: Mapping[str, Any] | None = None
-                ) -> dict[str, Any]:
+    def resolve(self, config_file: str | Path | None = None, given: Mapping[str, Any] | None = None) -> dict[str, Any]:
         """Every option's value, by target name: its default, replaced by the file's (``config_file``), replaced
         by what was ``given`` (the command line's, by target name; a repeated option given replaces the file's
         list). A UsageError for a required option that nothing gives."""

@@ -22,6 +22,7 @@ import numpy as np
 from .evaluation import PAPER_ORDER, TITLES, compare_on_dataset, format_table_ii, quality_curve
 from .progress import Progress
 
+
 def column_name(col: tuple) -> str:
     group, planner, _ = col
     return f"{group} {TITLES.get(planner, planner)}"
@@ -37,14 +38,23 @@ def table_ii_markdown(columns, tallies) -> str:
 
 def table_iii_markdown(rows: dict[str, dict[str, dict]], scenes: list[str]) -> str:
     """``rows[planner][scene]`` is a :func:`s2p2_edge.nav.sim.summarise` result."""
-    head = "| approach | " + " | ".join(f"SR ({s})" for s in scenes) + " | " + \
-        " | ".join(f"collisions ({s})" for s in scenes) + " | " + " | ".join(f"TC ({s})" for s in scenes) + " |"
+    head = (
+        "| approach | "
+        + " | ".join(f"SR ({s})" for s in scenes)
+        + " | "
+        + " | ".join(f"collisions ({s})" for s in scenes)
+        + " | "
+        + " | ".join(f"TC ({s})" for s in scenes)
+        + " |"
+    )
     lines = [head, "|---" * (1 + 3 * len(scenes)) + "|"]
     for name, by_scene in rows.items():
         cells = [f"{100 * by_scene[s]['sr']:.0f} % of {by_scene[s]['episodes']}" for s in scenes]
         cells += [f"{100 * by_scene[s]['collision_rate']:.0f} %" for s in scenes]
-        cells += ["-" if not np.isfinite(by_scene[s]["turning_cost"]) else f"{by_scene[s]['turning_cost']:.3f}"
-                  for s in scenes]
+        cells += [
+            "-" if not np.isfinite(by_scene[s]["turning_cost"]) else f"{by_scene[s]['turning_cost']:.3f}"
+            for s in scenes
+        ]
         lines.append(f"| PRM-{name} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -60,8 +70,10 @@ class PaperReport:
     data: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        self.markdown.append(f"# Results: the paper's tables from this project\n\nMade by `{self.command}` on "
-                             f"{time.strftime('%Y-%m-%d')}.\n")
+        self.markdown.append(
+            f"# Results: the paper's tables from this project\n\nMade by `{self.command}` on "
+            f"{time.strftime('%Y-%m-%d')}.\n"
+        )
         self.data["command"] = self.command
 
     def table_ii(self, dataset: str, split: str, max_samples: int, e3rs: str, i3rs: str, out: Path) -> None:
@@ -73,25 +85,36 @@ class PaperReport:
         ds.read_manifest(Path(dataset))
         pyplot()  # Fig. 5 needs matplotlib: say so before the work, not after it
         learned = {("E3RS", "astar"): make_path_planner(e3rs), ("I3RS", "astar"): make_path_planner(i3rs)}
-        res = compare_on_dataset(dataset, split, list(PAPER_ORDER), [0.01, 0.1], learned, max_samples=max_samples,
-                                 job="eval-paper: Table II")
+        res = compare_on_dataset(
+            dataset, split, list(PAPER_ORDER), [0.01, 0.1], learned, max_samples=max_samples, job="eval-paper: Table II"
+        )
         columns, tallies = res["columns"], res["tallies"]
         self.say(format_table_ii(columns, tallies))
-        self.markdown += [f"## Table II: SR and TC on {res['samples']} {split} samples of `{dataset}`\n",
-                          table_ii_markdown(columns, tallies), "",
-                          "E3RS and I3RS are trained on A* labels only (the paper trains one model per planner).\n"]
+        self.markdown += [
+            f"## Table II: SR and TC on {res['samples']} {split} samples of `{dataset}`\n",
+            table_ii_markdown(columns, tallies),
+            "",
+            "E3RS and I3RS are trained on A* labels only (the paper trains one model per planner).\n",
+        ]
         fig_cols = [c for c in columns if c[2] is None and c[1] == "astar"]
         curve = quality_curve(res["per_sample"], fig_cols, 6)
         self.say(curve["text"])
         quality_curve_figure(curve["data"], [column_name(c) for c in fig_cols], out / "fig5.png")
-        self.markdown += ["## Fig. 5: SR against the perceived costmap's quality\n", "![Fig. 5](fig5.png)\n", "```",
-                          curve["text"], "```\n"]
-        self.data["table_ii"] = {column_name(c): {"sr": tallies[c].success_rate, "tc": tallies[c].mean_turning_cost}
-                                 for c in columns}
+        self.markdown += [
+            "## Fig. 5: SR against the perceived costmap's quality\n",
+            "![Fig. 5](fig5.png)\n",
+            "```",
+            curve["text"],
+            "```\n",
+        ]
+        self.data["table_ii"] = {
+            column_name(c): {"sr": tallies[c].success_rate, "tc": tallies[c].mean_turning_cost} for c in columns
+        }
         self.data["fig5"] = {"columns": [column_name(c) for c in fig_cols], "bins": curve["data"]}
 
-    def table_iii(self, planners: list[str], scenes: list[str], episodes: int, noise: float, seed: int,
-                  follower: str) -> None:
+    def table_iii(
+        self, planners: list[str], scenes: list[str], episodes: int, noise: float, seed: int, follower: str
+    ) -> None:
         """Table III: ``episodes`` closed-loop episodes of each local planner in each scene."""
         from .nav.local_planners import make_local_planner
         from .nav.sim import SimConfig, run_episode, summarise
@@ -112,8 +135,12 @@ class PaperReport:
                     planner.close()
         table = table_iii_markdown(rows, scenes)
         self.say(table)
-        self.markdown += [f"## Table III: closed-loop SR ({episodes} episodes per cell, perception noise {noise:g}, "
-                          f"seed {seed}, follower {follower})\n", table, ""]
+        self.markdown += [
+            f"## Table III: closed-loop SR ({episodes} episodes per cell, perception noise {noise:g}, "
+            f"seed {seed}, follower {follower})\n",
+            table,
+            "",
+        ]
         self.data["table_iii"] = rows
 
     def write(self, out: Path) -> Path:

@@ -53,8 +53,9 @@ def processing_frame(frame: Frame, width: int = PROCESSING_WIDTH) -> Frame:
     return frame.resized(width, max(1, int(round(frame.height * width / frame.width))))
 
 
-def frame_costmap(frame: Frame, mount: Extrinsics, config: CostmapConfig = CostmapConfig(),
-                  seg_net: Path | None = None) -> CostmapBuild:
+def frame_costmap(
+    frame: Frame, mount: Extrinsics, config: CostmapConfig = CostmapConfig(), seg_net: Path | None = None
+) -> CostmapBuild:
     """Algorithm 1 on the frame at processing width, segmented by its own label, else from depth (fused with the
     segmentation network ``seg_net`` when given)."""
     frame = processing_frame(frame)
@@ -85,8 +86,10 @@ class PathPlanner:
         try:
             mount = frame_mounting(frame, self.extrinsics)
         except GeometryError as err:
-            return Plan(DecodedPath.invalid(f"no camera mounting: {err}", Outcome.NO_MOUNTING),
-                        {"calibration": time.perf_counter() - t0})
+            return Plan(
+                DecodedPath.invalid(f"no camera mounting: {err}", Outcome.NO_MOUNTING),
+                {"calibration": time.perf_counter() - t0},
+            )
         timings = {"calibration": time.perf_counter() - t0}
         path = self.plan_mounted(frame, goal, mount, timings)
         return Plan(path, timings, mount)
@@ -121,8 +124,15 @@ class ClassicalPlanner(CostmapPlanner):
 
     kind = "classical"
 
-    def __init__(self, name: str, extrinsics: Extrinsics | None = None, costmap: CostmapConfig = CostmapConfig(),
-                 start_snap_m: float = 3.0, seg_net: Path | None = None, **options) -> None:
+    def __init__(
+        self,
+        name: str,
+        extrinsics: Extrinsics | None = None,
+        costmap: CostmapConfig = CostmapConfig(),
+        start_snap_m: float = 3.0,
+        seg_net: Path | None = None,
+        **options,
+    ) -> None:
         super().__init__(extrinsics, seg_net)
         self.name = name
         self.costmap_config = costmap
@@ -140,13 +150,21 @@ class LearnedPlanner(PathPlanner):
 
     kind = "learned"
 
-    def __init__(self, model: str, extrinsics: Extrinsics | None = None, engine: EngineConfig | None = None,
-                 depth_tolerance: float = 0.1, seg_net: Path | None = None) -> None:
+    def __init__(
+        self,
+        model: str,
+        extrinsics: Extrinsics | None = None,
+        engine: EngineConfig | None = None,
+        depth_tolerance: float = 0.1,
+        seg_net: Path | None = None,
+    ) -> None:
         super().__init__(extrinsics, seg_net)
         self.engine = InferenceEngine(model, engine)
         if not self.engine.meta.plans:
-            raise ModelError(f"{model} is a {self.engine.meta.kind} model (it segments, it does not plan); give it "
-                             "as --seg-model, and an E3RS or I3RS model as --model")
+            raise ModelError(
+                f"{model} is a {self.engine.meta.kind} model (it segments, it does not plan); give it "
+                "as --seg-model, and an E3RS or I3RS model as --model"
+            )
         self.name = f"{self.engine.meta.kind}:{model}"
         self.depth_tolerance = depth_tolerance
         self._projectors: dict = {}
@@ -158,8 +176,9 @@ class LearnedPlanner(PathPlanner):
         if "goal" in meta.inputs:
             feeds["goal"] = np.array([[goal.x, goal.y, goal.theta]], dtype=np.float32)
         if "goal_mask" in meta.inputs:
-            feeds["goal_mask"] = self._projector(small, mount).goal_label(goal, small.depth)[None, None].astype(
-                np.float32)
+            feeds["goal_mask"] = (
+                self._projector(small, mount).goal_label(goal, small.depth)[None, None].astype(np.float32)
+            )
         return small, feeds
 
     def _projector(self, small: Frame, mount: Extrinsics) -> LabelProjector:
@@ -201,8 +220,12 @@ class LearnedPlanner(PathPlanner):
         blocked = inside & (d > 0) & (d < z * (1.0 - self.depth_tolerance))
         if blocked.any():
             k = int(np.flatnonzero(blocked)[0])
-            return DecodedPath(path.points, False, f"node {k + 1} lies behind a nearer surface "
-                                                   f"({d[k]:.2f} m seen, ground at {z[k]:.2f} m)", Outcome.UNSAFE)
+            return DecodedPath(
+                path.points,
+                False,
+                f"node {k + 1} lies behind a nearer surface ({d[k]:.2f} m seen, ground at {z[k]:.2f} m)",
+                Outcome.UNSAFE,
+            )
         return path
 
 
@@ -214,8 +237,14 @@ class LocalCostmapPlanner(CostmapPlanner):
 
     kind = "local"
 
-    def __init__(self, name: str, local_planner, extrinsics: Extrinsics | None = None,
-                 costmap: CostmapConfig = CostmapConfig(), seg_net: Path | None = None) -> None:
+    def __init__(
+        self,
+        name: str,
+        local_planner,
+        extrinsics: Extrinsics | None = None,
+        costmap: CostmapConfig = CostmapConfig(),
+        seg_net: Path | None = None,
+    ) -> None:
         super().__init__(extrinsics, seg_net)
         self.name, self.local, self.costmap_config = name, local_planner, costmap
 
@@ -242,8 +271,9 @@ FRAME_PLANNERS: Registry[PlannerSpec] = Registry("planner", PlannerSpec, lambda 
 
 
 def _classical(name: str):
-    return lambda extrinsics=None, seg_net=None, **options: ClassicalPlanner(name, extrinsics, seg_net=seg_net,
-                                                                               **options)
+    return lambda extrinsics=None, seg_net=None, **options: ClassicalPlanner(
+        name, extrinsics, seg_net=seg_net, **options
+    )
 
 
 def _local(name: str):
@@ -251,6 +281,7 @@ def _local(name: str):
         from .nav.local_planners import CLASSICAL_LOCAL
 
         return LocalCostmapPlanner(name, CLASSICAL_LOCAL[name](**options), extrinsics, seg_net=seg_net)
+
     return build
 
 
@@ -260,8 +291,13 @@ for _name in ("apf", "dwa"):  # the paper's local baselines
     FRAME_PLANNERS.register(PlannerSpec(_name, _local(_name)))
 
 
-def make_path_planner(model: str, extrinsics: Extrinsics | None = None, engine: EngineConfig | None = None,
-                      seg_net: Path | None = None, **options) -> PathPlanner:
+def make_path_planner(
+    model: str,
+    extrinsics: Extrinsics | None = None,
+    engine: EngineConfig | None = None,
+    seg_net: Path | None = None,
+    **options,
+) -> PathPlanner:
     """A frame planner by name (:data:`FRAME_PLANNERS`: astar, jps, prm, rrtstar, apf, dwa) or a learned one
     from an ONNX file (or an embedded model's name); ``seg_net``: the camera's segmentation network (checked
     here: a missing or wrong model fails now, not on a frame)."""

@@ -17,8 +17,17 @@ from .errors import MissingDependencyError
 #: end-to-end time. The safety costmap counts only when it is built after the planner (``bench --no-overlap``);
 #: otherwise it runs on its worker beside the planner, and what the planning thread waits for it is
 #: ``safety_wait``.
-PLANNING_THREAD_STAGES = ("calibration", "costmap", "preprocess", "inference", "decode", "safety_wait",
-                          "safety_costmap", "safety_check", "fallback")
+PLANNING_THREAD_STAGES = (
+    "calibration",
+    "costmap",
+    "preprocess",
+    "inference",
+    "decode",
+    "safety_wait",
+    "safety_costmap",
+    "safety_check",
+    "fallback",
+)
 
 
 def pyplot():
@@ -26,8 +35,7 @@ def pyplot():
     try:
         import matplotlib
     except ImportError:
-        raise MissingDependencyError("figures need matplotlib, the plot extra: pip install 's2p2-edge[plot]'") \
-            from None
+        raise MissingDependencyError("figures need matplotlib, the plot extra: pip install 's2p2-edge[plot]'") from None
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -42,18 +50,23 @@ def bench_figure(result: dict, path: str | Path) -> Path:
     e2e = np.asarray(per_frame["end_to_end_ms"], float)
     bare = np.asarray(per_frame.get("bare_inference_ms") or [], float)
     on_worker = {"safety_costmap"} if result["config"].get("overlap", True) else set()
-    stages = {name: np.asarray(values, float) for name, values in per_frame.get("stages_ms", {}).items()
-              if name in PLANNING_THREAD_STAGES and name not in on_worker}
+    stages = {
+        name: np.asarray(values, float)
+        for name, values in per_frame.get("stages_ms", {}).items()
+        if name in PLANNING_THREAD_STAGES and name not in on_worker
+    }
     model, source = result["model"], result["source"]
     fig, (ax_stack, ax_hist, ax_time) = plt.subplots(3, 1, figsize=(10, 11), constrained_layout=True)
-    fig.suptitle(f"s2p2-edge bench: {model['name']} on {model['provider'] or 'python'}, "
-                 f"{result['config']['frames']} frames from {source['camera']} ({source['width']}x{source['height']})")
+    fig.suptitle(
+        f"s2p2-edge bench: {model['name']} on {model['provider'] or 'python'}, "
+        f"{result['config']['frames']} frames from {source['camera']} ({source['width']}x{source['height']})"
+    )
 
     frames = np.arange(1, e2e.size + 1)
     bottom = np.zeros(e2e.size)
     for name in PLANNING_THREAD_STAGES:
         if name in stages and np.nansum(stages[name]) > 0:
-            values = np.nan_to_num(stages[name])[:e2e.size]
+            values = np.nan_to_num(stages[name])[: e2e.size]
             ax_stack.bar(frames, values, bottom=bottom, width=1.0, label=name, linewidth=0)
             bottom += values
     rest = np.clip(e2e - bottom, 0.0, None)
@@ -89,8 +102,12 @@ def quality_curve_figure(curve: list[dict], names: list[str], path: str | Path) 
     for k, name in enumerate(names):
         ax.plot(x, [100 * b["sr"][k] for b in curve], marker="o", label=name)
     ax.set_xticks(x, [f"{b['d_min']:.2f}-{b['d_max']:.2f}\nn={b['n']}" for b in curve])
-    ax.set(title="SR against the perceived costmap's quality (Fig. 5)",
-           xlabel="costmap distance D (m), worse to the right", ylabel="SR (%)", ylim=(0, 100))
+    ax.set(
+        title="SR against the perceived costmap's quality (Fig. 5)",
+        xlabel="costmap distance D (m), worse to the right",
+        ylabel="SR (%)",
+        ylim=(0, 100),
+    )
     ax.grid(axis="y", alpha=0.3)
     ax.legend()
     return _save(fig, plt, path)

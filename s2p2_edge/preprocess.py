@@ -79,8 +79,14 @@ def inverse_depth(depth_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def metadata() -> dict:
     """The preprocessing constants, as written into ONNX metadata."""
-    return {"input_height": INPUT_HEIGHT, "input_width": INPUT_WIDTH, "channel_order": CHANNEL_ORDER,
-            "rgb_mean": list(RGB_MEAN), "rgb_std": list(RGB_STD), "depth_scale_m": DEPTH_SCALE_M}
+    return {
+        "input_height": INPUT_HEIGHT,
+        "input_width": INPUT_WIDTH,
+        "channel_order": CHANNEL_ORDER,
+        "rgb_mean": list(RGB_MEAN),
+        "rgb_std": list(RGB_STD),
+        "depth_scale_m": DEPTH_SCALE_M,
+    }
 
 
 def geometry_metadata() -> str:

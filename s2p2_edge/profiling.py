@@ -102,8 +102,13 @@ class FrameProfiler:
     follow the order the lock was taken in.
     """
 
-    def __init__(self, capacity: int = 1024, jsonl_path: str | Path | None = None,
-                 jsonl_stream: IO[str] | None = None, extra: dict | None = None) -> None:
+    def __init__(
+        self,
+        capacity: int = 1024,
+        jsonl_path: str | Path | None = None,
+        jsonl_stream: IO[str] | None = None,
+        extra: dict | None = None,
+    ) -> None:
         if capacity <= 0:
             raise ValueError(f"capacity must be positive, got {capacity}")
         self.capacity = int(capacity)
@@ -143,8 +148,13 @@ class FrameProfiler:
             self.total += 1
             self._next = (slot + 1) % self.capacity
         if self._stream is not None:
-            line = {"frame": index, "t": round(now - self._t0, 6),
-                    "stages_ms": {k: round(float(v) * 1e3, 4) for k, v in durations.items()}, **self._extra, **fields}
+            line = {
+                "frame": index,
+                "t": round(now - self._t0, 6),
+                "stages_ms": {k: round(float(v) * 1e3, 4) for k, v in durations.items()},
+                **self._extra,
+                **fields,
+            }
             text = json.dumps(line) + "\n"
             with self._io_lock:
                 if self._stream is not None:  # close() may have run meanwhile

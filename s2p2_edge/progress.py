@@ -13,8 +13,9 @@ class Progress:
     (less often). ``total`` may be None for open-ended jobs.
     """
 
-    def __init__(self, job: str, total: int | None = None, unit: str = "frames", stream=None,
-                 interval_s: float | None = None) -> None:
+    def __init__(
+        self, job: str, total: int | None = None, unit: str = "frames", stream=None, interval_s: float | None = None
+    ) -> None:
         self.job, self.total, self.unit = job, total, unit
         self.stream = stream or sys.stderr
         self._tty = hasattr(self.stream, "isatty") and self.stream.isatty()

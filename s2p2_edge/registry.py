@@ -76,5 +76,11 @@ class Registry(Generic[T]):
                     continue
                 self._entries[name] = entry
             except Exception as err:  # noqa: BLE001 - a third party's code: report it, keep the built-ins
-                log.warning("%s plugin %s (%s) could not be loaded: %s: %s", self.what, point.name, point.value,
-                            type(err).__name__, err)
+                log.warning(
+                    "%s plugin %s (%s) could not be loaded: %s: %s",
+                    self.what,
+                    point.name,
+                    point.value,
+                    type(err).__name__,
+                    err,
+                )

@@ -60,28 +60,55 @@ MESSAGES: dict[str, list[tuple[str, str]]] = {
     "geometry_msgs/msg/Point": [("x", "double"), ("y", "double"), ("z", "double")],
     "geometry_msgs/msg/Quaternion": [("x", "double"), ("y", "double"), ("z", "double"), ("w", "double")],
     "geometry_msgs/msg/Vector3": [("x", "double"), ("y", "double"), ("z", "double")],
-    "geometry_msgs/msg/Pose": [("position", "geometry_msgs/msg/Point"),
-                               ("orientation", "geometry_msgs/msg/Quaternion")],
+    "geometry_msgs/msg/Pose": [
+        ("position", "geometry_msgs/msg/Point"),
+        ("orientation", "geometry_msgs/msg/Quaternion"),
+    ],
     "geometry_msgs/msg/PoseStamped": [("header", "std_msgs/msg/Header"), ("pose", "geometry_msgs/msg/Pose")],
     "geometry_msgs/msg/PoseWithCovariance": [("pose", "geometry_msgs/msg/Pose"), ("covariance", "double[36]")],
     "geometry_msgs/msg/Twist": [("linear", "geometry_msgs/msg/Vector3"), ("angular", "geometry_msgs/msg/Vector3")],
     "geometry_msgs/msg/TwistWithCovariance": [("twist", "geometry_msgs/msg/Twist"), ("covariance", "double[36]")],
     "nav_msgs/msg/Path": [("header", "std_msgs/msg/Header"), ("poses", "geometry_msgs/msg/PoseStamped[]")],
-    "nav_msgs/msg/Odometry": [("header", "std_msgs/msg/Header"), ("child_frame_id", "string"),
-                              ("pose", "geometry_msgs/msg/PoseWithCovariance"),
-                              ("twist", "geometry_msgs/msg/TwistWithCovariance")],
+    "nav_msgs/msg/Odometry": [
+        ("header", "std_msgs/msg/Header"),
+        ("child_frame_id", "string"),
+        ("pose", "geometry_msgs/msg/PoseWithCovariance"),
+        ("twist", "geometry_msgs/msg/TwistWithCovariance"),
+    ],
     "diagnostic_msgs/msg/KeyValue": [("key", "string"), ("value", "string")],
-    "diagnostic_msgs/msg/DiagnosticStatus": [("level", "byte"), ("name", "string"), ("message", "string"),
-                                             ("hardware_id", "string"),
-                                             ("values", "diagnostic_msgs/msg/KeyValue[]")],
-    "diagnostic_msgs/msg/DiagnosticArray": [("header", "std_msgs/msg/Header"),
-                                            ("status", "diagnostic_msgs/msg/DiagnosticStatus[]")],
+    "diagnostic_msgs/msg/DiagnosticStatus": [
+        ("level", "byte"),
+        ("name", "string"),
+        ("message", "string"),
+        ("hardware_id", "string"),
+        ("values", "diagnostic_msgs/msg/KeyValue[]"),
+    ],
+    "diagnostic_msgs/msg/DiagnosticArray": [
+        ("header", "std_msgs/msg/Header"),
+        ("status", "diagnostic_msgs/msg/DiagnosticStatus[]"),
+    ],
 }
 
 #: type_description_interfaces/msg/FieldType: the ids of the primitive types (1 is a nested type).
-FIELD_TYPE_IDS = {"int8": 2, "uint8": 3, "int16": 4, "uint16": 5, "int32": 6, "uint32": 7, "int64": 8,
-                  "uint64": 9, "float": 10, "double": 11, "long double": 12, "char": 13, "wchar": 14,
-                  "boolean": 15, "byte": 16, "string": 17, "wstring": 18}
+FIELD_TYPE_IDS = {
+    "int8": 2,
+    "uint8": 3,
+    "int16": 4,
+    "uint16": 5,
+    "int32": 6,
+    "uint32": 7,
+    "int64": 8,
+    "uint64": 9,
+    "float": 10,
+    "double": 11,
+    "long double": 12,
+    "char": 13,
+    "wchar": 14,
+    "boolean": 15,
+    "byte": 16,
+    "string": 17,
+    "wstring": 18,
+}
 _NESTED, _ARRAY, _SEQUENCE = 1, 48, 144  # a nested type's id; what an array and an unbounded sequence add
 _FIELD = re.compile(r"(?P<base>[^\[\]]+)(?:\[(?P<n>\d*)\])?")
 
@@ -92,8 +119,12 @@ def _field_type(spec: str) -> dict:
     type_id = FIELD_TYPE_IDS.get(base, _NESTED)
     if n is not None:
         type_id += _ARRAY if n else _SEQUENCE
-    return {"type_id": type_id, "capacity": int(n) if n else 0, "string_capacity": 0,
-            "nested_type_name": "" if base in FIELD_TYPE_IDS else base}
+    return {
+        "type_id": type_id,
+        "capacity": int(n) if n else 0,
+        "string_capacity": 0,
+        "nested_type_name": "" if base in FIELD_TYPE_IDS else base,
+    }
 
 
 def _description(name: str) -> dict:
@@ -115,8 +146,10 @@ def type_hash(name: str) -> str:
     """REP 2011's ``RIHS01_<sha256 hex>`` of a message type in :data:`MESSAGES`: the SHA-256 of the JSON of
     its type description and of every type it refers to (sorted by name), as rosidl writes it (Python's
     default separators; field names, type ids, capacities and nested type names; no defaults, no comments)."""
-    description = {"type_description": _description(name),
-                   "referenced_type_descriptions": [_description(n) for n in sorted(_referenced(name, set()))]}
+    description = {
+        "type_description": _description(name),
+        "referenced_type_descriptions": [_description(n) for n in sorted(_referenced(name, set()))],
+    }
     return "RIHS01_" + hashlib.sha256(json.dumps(description).encode()).hexdigest()
 
 
@@ -139,8 +172,10 @@ def check_topic(topic: str, what: str = "topic") -> str:
         raise UsageError(f"{what} must be a string, got {topic!r}")
     name = topic if topic.startswith("/") else "/" + topic
     if not all(_NAME.fullmatch(part) for part in name[1:].split("/")):
-        raise UsageError(f"{what} {topic!r} is not a ROS 2 name: use names of letters, digits and '_' (not "
-                         "starting with a digit) joined by single '/', e.g. /s2p2/path")
+        raise UsageError(
+            f"{what} {topic!r} is not a ROS 2 name: use names of letters, digits and '_' (not "
+            "starting with a digit) joined by single '/', e.g. /s2p2/path"
+        )
     return name
 
 
@@ -202,8 +237,10 @@ class NodeName:
         """The token of a publisher (``kind`` MP) or subscription (MS) of this node."""
         if kind not in ("MP", "MS"):
             raise ValueError(f"entity kind must be MP or MS, got {kind!r}")
-        return (f"{ADMIN_SPACE}/{self.domain_id}/{self.zid}/{self.node_id}/{entity_id}/{kind}/{self._fields()}/"
-                f"{_mangle(topic)}/{dds_type_name(type_name)}/{type_hash(type_name)}/{qos_field(qos)}")
+        return (
+            f"{ADMIN_SPACE}/{self.domain_id}/{self.zid}/{self.node_id}/{entity_id}/{kind}/{self._fields()}/"
+            f"{_mangle(topic)}/{dds_type_name(type_name)}/{type_hash(type_name)}/{qos_field(qos)}"
+        )
 
 
 def gid(token: str) -> bytes:
@@ -212,8 +249,10 @@ def gid(token: str) -> bytes:
     try:
         import xxhash
     except ImportError:
-        raise MissingDependencyError("ROS 2 (rmw_zenoh) needs the xxhash package for its publisher ids (a "
-                                     "dependency of s2p2-edge); install it with: pip install xxhash") from None
+        raise MissingDependencyError(
+            "ROS 2 (rmw_zenoh) needs the xxhash package for its publisher ids (a "
+            "dependency of s2p2-edge); install it with: pip install xxhash"
+        ) from None
     return xxhash.xxh3_128_intdigest(token.encode()).to_bytes(16, "little")
 
 
@@ -266,12 +305,15 @@ class Ros2Options:
     def __post_init__(self) -> None:
         check_domain_id(self.domain_id)
         if not _NAME.fullmatch(self.node):
-            raise UsageError(f"ROS node name {self.node!r} is not valid: letters, digits and '_', not starting "
-                             "with a digit")
+            raise UsageError(
+                f"ROS node name {self.node!r} is not valid: letters, digits and '_', not starting with a digit"
+            )
         if self.namespace != "/":
             check_topic(self.namespace, "ROS namespace")
-        topics = [check_topic(getattr(self, f), f.replace("_", " ")) for f in
-                  ("path_topic", "goal_topic", "odom_topic", "status_topic")]
+        topics = [
+            check_topic(getattr(self, f), f.replace("_", " "))
+            for f in ("path_topic", "goal_topic", "odom_topic", "status_topic")
+        ]
         if len(set(topics)) != len(topics):
             raise UsageError(f"the ROS topics must differ, got {', '.join(topics)}")
         for f, t in zip(("path_topic", "goal_topic", "odom_topic", "status_topic"), topics):
@@ -298,9 +340,12 @@ class Ros2Publisher:
         self._sequence = 0
         self._lock = threading.Lock()
         congestion = zenoh.CongestionControl.DROP if drop else zenoh.CongestionControl.BLOCK
-        self.publisher = session.declare_publisher(key, congestion_control=congestion, express=express,
-                                                   priority=zenoh.Priority.INTERACTIVE_HIGH if express
-                                                   else zenoh.Priority.DATA)
+        self.publisher = session.declare_publisher(
+            key,
+            congestion_control=congestion,
+            express=express,
+            priority=zenoh.Priority.INTERACTIVE_HIGH if express else zenoh.Priority.DATA,
+        )
         self.token = session.liveliness().declare_token(token)
 
     def put(self, payload: bytes) -> int:
@@ -322,8 +367,9 @@ class Ros2Node:
     def __init__(self, session, options: Ros2Options) -> None:
         self.session, self.options = session, options
         self._next_id = 0
-        self.name = NodeName(options.domain_id, str(session.info.zid()), self._take_id(), options.node,
-                             options.namespace)
+        self.name = NodeName(
+            options.domain_id, str(session.info.zid()), self._take_id(), options.node, options.namespace
+        )
         self.entities: list = []
         self.entities.append(session.liveliness().declare_token(self.name.token()))
 
@@ -342,7 +388,8 @@ class Ros2Node:
         heard), with its MS token. ``callback`` gets each zenoh sample."""
         sub = self.session.declare_subscriber(topic_key(self.options.domain_id, topic, type_name), callback)
         token = self.session.liveliness().declare_token(
-            self.name.entity_token(self._take_id(), "MS", topic, type_name, qos))
+            self.name.entity_token(self._take_id(), "MS", topic, type_name, qos)
+        )
         self.entities += [sub, token]
         return sub
 

@@ -85,8 +85,20 @@ from .calibration import MountTracker
 from .decode import DecodedPath, nodes_to_path
 from .footprint import Footprint, footprint_table, segment_headings, standing_area
 from .frame import LABEL_DRIVABLE, Frame
-from .geometry import (FREE, OCCUPIED, UNKNOWN, Extrinsics, GeometryError, GridSpec, Intrinsics, Pose2D,
-                       camera_to_body, pixels_to_points, project_body_points, projected_to_body)
+from .geometry import (
+    FREE,
+    OCCUPIED,
+    UNKNOWN,
+    Extrinsics,
+    GeometryError,
+    GridSpec,
+    Intrinsics,
+    Pose2D,
+    camera_to_body,
+    pixels_to_points,
+    project_body_points,
+    projected_to_body,
+)
 from .planner import ClassicalPlanner, PathPlanner, frame_mounting, processing_frame
 from .memory import GroundMemory, Recalled
 from .outcomes import Outcome
@@ -103,8 +115,13 @@ STANDING_GRID_M = 1.0
 #: The run-time safety costmap: every obstacle point kept (see the module docstring).
 #: Its radii are the default footprint's inscribed disk (0.3 m): :func:`build_safety_map` sets them from the
 #: footprint it checks. Algorithm 1's own 0.5 m radii are the paper's, for PPG's labels.
-SAFETY_COSTMAP = CostmapConfig(free_fill="observed", sor_k=0, constrict_m=Footprint().inscribed_m,
-                               inflate_m=Footprint().inscribed_m, behind_m=STANDING_GRID_M)
+SAFETY_COSTMAP = CostmapConfig(
+    free_fill="observed",
+    sor_k=0,
+    constrict_m=Footprint().inscribed_m,
+    inflate_m=Footprint().inscribed_m,
+    behind_m=STANDING_GRID_M,
+)
 #: The longest unseen stretch a path may begin with, whatever the mounting says (metres).
 MAX_BLIND_ZONE_M = 2.0
 #: Sample spacing along a path for the check, as a fraction of a cell.
@@ -166,8 +183,9 @@ class SafetyMap:
     def __post_init__(self) -> None:
         if self.body_allowed is None:
             obstacle = self.costmap.cells == OCCUPIED
-            self.body_allowed, self.body_obstacle = body_masks(self.costmap.grid, self.footprint,
-                                                               self.seen | self.blind, obstacle)
+            self.body_allowed, self.body_obstacle = body_masks(
+                self.costmap.grid, self.footprint, self.seen | self.blind, obstacle
+            )
 
     @property
     def body_grid(self) -> GridSpec:
@@ -182,7 +200,7 @@ class SafetyMap:
 
         def repad(mask: np.ndarray) -> np.ndarray:  # the grid's own cells kept, the padding (off the grid) False
             out = np.zeros((fine.rows + 2 * new, fine.cols + 2 * new), bool)
-            out[new:new + fine.rows, new:new + fine.cols] = mask[old:old + fine.rows, old:old + fine.cols]
+            out[new : new + fine.rows, new : new + fine.cols] = mask[old : old + fine.rows, old : old + fine.cols]
             return out
 
         assert self.body_allowed is not None and self.body_obstacle is not None  # set by __post_init__
@@ -259,8 +277,14 @@ def body_grid(grid: GridSpec) -> GridSpec:
     return GridSpec(grid.x_min, grid.y_min, grid.rows * k, grid.cols * k, grid.resolution / k)
 
 
-def body_masks(grid: GridSpec, footprint: Footprint, ground: np.ndarray, obstacle: np.ndarray,
-               obstacle_xy: np.ndarray | None = None, seen: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+def body_masks(
+    grid: GridSpec,
+    footprint: Footprint,
+    ground: np.ndarray,
+    obstacle: np.ndarray,
+    obstacle_xy: np.ndarray | None = None,
+    seen: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """The padded masks on :func:`body_grid` that :func:`check_path` tests the chair's body on: where it may be
     (``ground``, and what it sweeps turning in place where it stands now, never an obstacle; off the grid is
     unseen) and the obstacles themselves (for the reason). Obstacles are the cells of ``obstacle`` (the
@@ -313,10 +337,11 @@ def bottom_band_rows(depth: np.ndarray, config: SeenConfig = SeenConfig()) -> in
 
 
 @functools.lru_cache(maxsize=16)
-def _seen_geometry(intr: Intrinsics, mount: Extrinsics, grid: GridSpec, config: SeenConfig,
-                   band_rows: int = 0) -> _SeenGeometry:
+def _seen_geometry(
+    intr: Intrinsics, mount: Extrinsics, grid: GridSpec, config: SeenConfig, band_rows: int = 0
+) -> _SeenGeometry:
     res = grid.resolution
-    offsets = np.array([[0.0, 0.0], [0.3, 0.3], [0.3, -0.3], [-0.3, 0.3], [-0.3, -0.3]])[:config.samples] * res
+    offsets = np.array([[0.0, 0.0], [0.3, 0.3], [0.3, -0.3], [-0.3, 0.3], [-0.3, -0.3]])[: config.samples] * res
     centres = grid.all_centres().reshape(-1, 2)
     n_cells = len(centres)
     pts = (offsets[:, None, :] + centres[None, :, :]).reshape(-1, 2)
@@ -331,10 +356,17 @@ def _seen_geometry(intr: Intrinsics, mount: Extrinsics, grid: GridSpec, config: 
     cell = np.tile(np.arange(n_cells), len(offsets))[inside]
     in_count = np.bincount(cell, minlength=n_cells)
     in_view = in_count >= config.min_good
-    return _SeenGeometry(pixel=vi * intr.width + ui, cell=cell, ray_z=ray[:, 2], ray_r=np.hypot(ray[:, 0], ray[:, 1]),
-                         r_cell=r_cell, height_tol=config.height_tol_m + config.height_tol_per_m * r_cell,
-                         range_tol=np.maximum(config.range_tol_m, config.range_tol_rel * r_cell),
-                         in_view=in_view.reshape(grid.shape), whole_view=(in_count == len(offsets)).reshape(grid.shape))
+    return _SeenGeometry(
+        pixel=vi * intr.width + ui,
+        cell=cell,
+        ray_z=ray[:, 2],
+        ray_r=np.hypot(ray[:, 0], ray[:, 1]),
+        r_cell=r_cell,
+        height_tol=config.height_tol_m + config.height_tol_per_m * r_cell,
+        range_tol=np.maximum(config.range_tol_m, config.range_tol_rel * r_cell),
+        in_view=in_view.reshape(grid.shape),
+        whole_view=(in_count == len(offsets)).reshape(grid.shape),
+    )
 
 
 class SeenCells(NamedTuple):
@@ -347,8 +379,14 @@ class SeenCells(NamedTuple):
     undrivable: np.ndarray  # a point in view is not segmented drivable (with or without depth)
 
 
-def seen_ground(frame: Frame, label: np.ndarray, mount: Extrinsics, grid: GridSpec,
-                config: SeenConfig = SeenConfig(), band_rows: int | None = None) -> SeenCells:
+def seen_ground(
+    frame: Frame,
+    label: np.ndarray,
+    mount: Extrinsics,
+    grid: GridSpec,
+    config: SeenConfig = SeenConfig(),
+    band_rows: int | None = None,
+) -> SeenCells:
     """Which cells this frame's camera saw free, and which it saw at all (:class:`SeenCells`). ``band_rows``:
     the depth's empty bottom rows (:func:`bottom_band_rows` of the frame when left out)."""
     band_rows = bottom_band_rows(frame.depth, config) if band_rows is None else band_rows
@@ -356,8 +394,9 @@ def seen_ground(frame: Frame, label: np.ndarray, mount: Extrinsics, grid: GridSp
     d = np.asarray(frame.depth, dtype=np.float64).ravel()[geo.pixel]
     with np.errstate(invalid="ignore"):
         measured = np.isfinite(d) & (d > 0)
-        on_ground = (np.abs(mount.height + d * geo.ray_z) <= geo.height_tol) & \
-            (np.abs(d * geo.ray_r - geo.r_cell) <= geo.range_tol)
+        on_ground = (np.abs(mount.height + d * geo.ray_z) <= geo.height_tol) & (
+            np.abs(d * geo.ray_r - geo.r_cell) <= geo.range_tol
+        )
     drivable = np.asarray(label).ravel()[geo.pixel] == LABEL_DRIVABLE
     good = measured & on_ground & drivable
     bad = measured & ~good  # a surface off the ground (an occluder, a drop) or not drivable
@@ -368,13 +407,18 @@ def seen_ground(frame: Frame, label: np.ndarray, mount: Extrinsics, grid: GridSp
     any_bad = np.bincount(geo.cell[bad], minlength=n_cells) > 0
     any_undrivable = np.bincount(geo.cell[~drivable], minlength=n_cells) > 0
     seen = ((n_good >= config.min_good) & ~any_bad).reshape(grid.shape)
-    return SeenCells(seen, geo.in_view, geo.whole_view, any_bad.reshape(grid.shape),
-                     any_undrivable.reshape(grid.shape))
+    return SeenCells(seen, geo.in_view, geo.whole_view, any_bad.reshape(grid.shape), any_undrivable.reshape(grid.shape))
 
 
-def build_safety_map(frame: Frame, mount: Extrinsics, config: CostmapConfig = SAFETY_COSTMAP,
-                     seen_config: SeenConfig = SeenConfig(), footprint: Footprint = Footprint(),
-                     memory: Recalled | None = None, seg_net: Path | None = None) -> SafetyMap:
+def build_safety_map(
+    frame: Frame,
+    mount: Extrinsics,
+    config: CostmapConfig = SAFETY_COSTMAP,
+    seen_config: SeenConfig = SeenConfig(),
+    footprint: Footprint = Footprint(),
+    memory: Recalled | None = None,
+    seg_net: Path | None = None,
+) -> SafetyMap:
     """The frame's safety map, at processing width, segmented by its own label, else from depth (fused with the
     segmentation network ``seg_net`` when one is given). The
     costmap's disk (constriction and inflation) is the footprint's inscribed disk: the body itself is tested
@@ -418,14 +462,24 @@ def build_safety_map(frame: Frame, mount: Extrinsics, config: CostmapConfig = SA
         blind &= ~seen & ~remembered
         obstacle_xy = np.concatenate([obstacle_xy, memory.obstacle_xy[keep]])
         occupied = occupied | remembered
-        costmap = Costmap(grid, inflate_and_constrict(built.free_raw, occupied, grid.resolution, config.constrict_m,
-                                                      config.inflate_m))
+        costmap = Costmap(
+            grid, inflate_and_constrict(built.free_raw, occupied, grid.resolution, config.constrict_m, config.inflate_m)
+        )
     if seen_config.fill_hole_cells > 0:
         holes = cells.in_view & ~cells.contradicted & ~cells.undrivable & ~seen & ~blind
         seen = seen | _small_holes(holes, seen | blind, seen_config.fill_hole_cells)
     allowed, obstacle = body_masks(grid, footprint, seen | blind, occupied, obstacle_xy, seen)
-    return SafetyMap(costmap, seen, _traversable(seen | blind, costmap, config.constrict_m), float(depth), blind,
-                     footprint, allowed, obstacle, observed)
+    return SafetyMap(
+        costmap,
+        seen,
+        _traversable(seen | blind, costmap, config.constrict_m),
+        float(depth),
+        blind,
+        footprint,
+        allowed,
+        obstacle,
+        observed,
+    )
 
 
 def _small_holes(candidates: np.ndarray, known: np.ndarray, max_cells: int) -> np.ndarray:
@@ -435,8 +489,9 @@ def _small_holes(candidates: np.ndarray, known: np.ndarray, max_cells: int) -> n
     out = np.zeros_like(candidates)
     rows, cols = candidates.shape
     for k in np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] <= max_cells) + 1:
-        x, y, w, h = (int(stats[k, i]) for i in (cv2.CC_STAT_LEFT, cv2.CC_STAT_TOP, cv2.CC_STAT_WIDTH,
-                                                  cv2.CC_STAT_HEIGHT))
+        x, y, w, h = (
+            int(stats[k, i]) for i in (cv2.CC_STAT_LEFT, cv2.CC_STAT_TOP, cv2.CC_STAT_WIDTH, cv2.CC_STAT_HEIGHT)
+        )
         if x == 0 or y == 0 or x + w >= cols or y + h >= rows:
             continue
         window = (slice(y - 1, y + h + 1), slice(x - 1, x + w + 1))
@@ -464,7 +519,7 @@ def _traversable(ground: np.ndarray, costmap: Costmap, radius_m: float) -> np.nd
     behind = max(0, int(round(-grid.x_min / grid.resolution)))  # rows of the grid behind the origin
     if behind < r:
         y = grid.y_min + (np.arange(-r, grid.cols + r) + 0.5) * grid.resolution
-        padded[:r - behind, np.abs(y) <= radius_m + grid.resolution] = 1  # the robot's own footprint
+        padded[: r - behind, np.abs(y) <= radius_m + grid.resolution] = 1  # the robot's own footprint
     eroded = cv2.erode(padded, disk(radius_m / grid.resolution), borderType=cv2.BORDER_CONSTANT, borderValue=0)
     return (eroded[r:-r, r:-r] > 0) & ok
 
@@ -509,7 +564,7 @@ def _check(safety: SafetyMap, nodes: np.ndarray) -> tuple[bool, str, float]:
             return False, reason, first
         samples, owner, arc, rows, cols = samples[:k], owner[:k], arc[:k], rows[:k], cols[:k]
         last = int(owner[-1])
-        chain, seg, seg_len = chain[:last + 2], seg[:last + 1], seg_len[:last + 1]
+        chain, seg, seg_len = chain[: last + 2], seg[: last + 1], seg_len[: last + 1]
     r, c = rows, cols
     occupied = safety.cells[r, c] == OCCUPIED
     ok = safety.traversable[r, c]
@@ -527,8 +582,11 @@ def _check(safety: SafetyMap, nodes: np.ndarray) -> tuple[bool, str, float]:
     if not reason and not ok.all():
         k = int(np.flatnonzero(~ok)[0])
         known = safety.seen[r[k], c[k]] or safety.blind[r[k], c[k]]
-        what = "ground too near unseen ground for the robot's footprint" if known else \
-            "unseen ground (the camera did not see it free)"
+        what = (
+            "ground too near unseen ground for the robot's footprint"
+            if known
+            else "unseen ground (the camera did not see it free)"
+        )
         reason = f"{where(k)} crosses {what}"
     bad = occupied | back | ~ok
     if bad.any():
@@ -538,9 +596,17 @@ def _check(safety: SafetyMap, nodes: np.ndarray) -> tuple[bool, str, float]:
     return not reason, reason, (min(first, body_first) if reason else math.inf)
 
 
-def _path_poses(chain: np.ndarray, seg: np.ndarray, seg_len: np.ndarray, samples: np.ndarray, owner: np.ndarray,
-                arc: np.ndarray, node_arc: np.ndarray, step_rad: float, min_len: float
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _path_poses(
+    chain: np.ndarray,
+    seg: np.ndarray,
+    seg_len: np.ndarray,
+    samples: np.ndarray,
+    owner: np.ndarray,
+    arc: np.ndarray,
+    node_arc: np.ndarray,
+    step_rad: float,
+    min_len: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The poses the chair takes driving the path as its tracking contract says, and how far along the path
     each lies: ``samples`` along each segment at the segment's heading, and at the start and at every node
     the turn in place from one heading to the next, every ``step_rad`` at most. A segment faces the first
@@ -562,26 +628,38 @@ def _path_poses(chain: np.ndarray, seg: np.ndarray, seg_len: np.ndarray, samples
     return np.vstack(points), np.concatenate(angles), np.concatenate(arcs)
 
 
-def _check_body(safety: SafetyMap, chain: np.ndarray, seg: np.ndarray, seg_len: np.ndarray, samples: np.ndarray,
-                owner: np.ndarray, arc: np.ndarray, node_arc: np.ndarray) -> tuple[str, float]:
+def _check_body(
+    safety: SafetyMap,
+    chain: np.ndarray,
+    seg: np.ndarray,
+    seg_len: np.ndarray,
+    samples: np.ndarray,
+    owner: np.ndarray,
+    arc: np.ndarray,
+    node_arc: np.ndarray,
+) -> tuple[str, float]:
     """Rule 5 of the module docstring: why the chair's whole body (its footprint grown by the tracking contract)
     leaves the allowed cells at some pose of the path, and how far along the path the first such pose lies
     ('' and inf when it never does)."""
     fp = safety.footprint
     fine = safety.body_grid
     table = footprint_table(fp, fine.resolution)
-    points, heading, where = _path_poses(chain, seg, seg_len, samples, owner, arc, node_arc, fp.bin_width / 2.0,
-                                         safety.grid.resolution)
+    points, heading, where = _path_poses(
+        chain, seg, seg_len, samples, owner, arc, node_arc, fp.bin_width / 2.0, safety.grid.resolution
+    )
     assert safety.body_allowed is not None and safety.body_obstacle is not None  # set by SafetyMap.__post_init__
     ok = table.clear(safety.body_allowed, points, heading, fine)
     if ok.all():
         return "", math.inf
     k = int(np.flatnonzero(~ok)[0])
-    hits_obstacle = not table.clear(~safety.body_obstacle, points[k:k + 1], heading[k:k + 1], fine)[0]
+    hits_obstacle = not table.clear(~safety.body_obstacle, points[k : k + 1], heading[k : k + 1], fine)[0]
     what = "an obstacle" if hits_obstacle else "ground the camera did not see free"
-    return (f"the wheelchair's body ({fp.length_m:g} x {fp.width_m:g} m, {fp.margin_m:g} m margin) at "
-            f"({points[k, 0]:.2f}, {points[k, 1]:.2f}) facing {math.degrees(heading[k]):.0f} deg would touch "
-            f"{what}", float(where[~ok].min()))
+    return (
+        f"the wheelchair's body ({fp.length_m:g} x {fp.width_m:g} m, {fp.margin_m:g} m margin) at "
+        f"({points[k, 0]:.2f}, {points[k, 1]:.2f}) facing {math.degrees(heading[k]):.0f} deg would touch "
+        f"{what}",
+        float(where[~ok].min()),
+    )
 
 
 #: The fallback plans first this far inside the traversable cells (metres), where the chair's ends and corners
@@ -640,10 +718,16 @@ class GuardedPlan:
 class GuardedPlanner:
     """A path planner, the safety check on the same frame, and a fallback (a PPG planner or none)."""
 
-    def __init__(self, planner: PathPlanner, fallback: ClassicalPlanner | None = None,
-                 costmap: CostmapConfig = SAFETY_COSTMAP, overlap: bool = True,
-                 footprint: Footprint = Footprint(), memory: GroundMemory | None = None,
-                 mounts: MountTracker | None = None) -> None:
+    def __init__(
+        self,
+        planner: PathPlanner,
+        fallback: ClassicalPlanner | None = None,
+        costmap: CostmapConfig = SAFETY_COSTMAP,
+        overlap: bool = True,
+        footprint: Footprint = Footprint(),
+        memory: GroundMemory | None = None,
+        mounts: MountTracker | None = None,
+    ) -> None:
         self.planner, self.fallback, self.costmap_config = planner, fallback, costmap
         # the camera's mounting when the planner has none configured and a frame carries none: tracked
         # (s2p2_edge.calibration); without a tracker, fitted to every frame's ground
@@ -656,8 +740,11 @@ class GuardedPlanner:
         if fallback is not None:
             move_kernels(footprint, costmap.resolution_m)
         # The fallback's search runs on the safety map's traversable cells (see fallback_path).
-        self._fallback_search = None if fallback is None else make_planner(
-            fallback.name, max_start_snap_m=MAX_BLIND_ZONE_M, reachable_goal=True)
+        self._fallback_search = (
+            None
+            if fallback is None
+            else make_planner(fallback.name, max_start_snap_m=MAX_BLIND_ZONE_M, reachable_goal=True)
+        )
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="safety") if overlap else None
 
     @property
@@ -698,8 +785,14 @@ class GuardedPlanner:
 
         def build() -> tuple[SafetyMap, float]:
             t0 = time.perf_counter()
-            return build_safety_map(frame, mount, self.costmap_config, footprint=self.footprint,
-                                    memory=recalled, seg_net=self.planner.seg_net), time.perf_counter() - t0
+            return build_safety_map(
+                frame,
+                mount,
+                self.costmap_config,
+                footprint=self.footprint,
+                memory=recalled,
+                seg_net=self.planner.seg_net,
+            ), time.perf_counter() - t0
 
         pending = self._pool.submit(build) if self._pool is not None else None
         path = self.planner.plan_mounted(frame, goal, mount, timings)
@@ -713,16 +806,28 @@ class GuardedPlanner:
         self.last_map = costmap
         return self.check(frame, goal, mount, costmap, path, timings)
 
-    def check(self, frame: Frame, goal: Pose2D, mount: Extrinsics, costmap: SafetyMap, path: DecodedPath,
-              timings: dict | None = None) -> GuardedPlan:
+    def check(
+        self,
+        frame: Frame,
+        goal: Pose2D,
+        mount: Extrinsics,
+        costmap: SafetyMap,
+        path: DecodedPath,
+        timings: dict | None = None,
+    ) -> GuardedPlan:
         """The second half of :meth:`plan`: the planner's ``path`` against this frame's ``costmap``, then the
         fallback's, then the longer of their safe prefixes (bench's pipelined run calls it with a costmap built
         on another thread)."""
         timings = {} if timings is None else timings
         if not costmap.seen.any():  # the blind zone is assumed free only beside ground the camera sees
-            return GuardedPlan(None, f"{NO_GROUND}: no ground seen free in this frame (or remembered); the blind "
-                                     "zone ahead is not assumed free without it", timings, mount,
-                               code=Outcome.NO_GROUND)
+            return GuardedPlan(
+                None,
+                f"{NO_GROUND}: no ground seen free in this frame (or remembered); the blind "
+                "zone ahead is not assumed free without it",
+                timings,
+                mount,
+                code=Outcome.NO_GROUND,
+            )
         with _Stage(timings, "safety_check"):
             smooth = simplified(path)
             if smooth is not None and _check(costmap, smooth.points)[0]:
@@ -739,14 +844,23 @@ class GuardedPlanner:
         for margin in attempts:
             assert self.fallback is not None and self._fallback_search is not None  # attempts is [] without them
             with _Stage(timings, "fallback"):
-                backup = body_fallback_path(costmap, goal) if margin is None else \
-                    fallback_path(self._fallback_search, costmap, goal, margin)
+                backup = (
+                    body_fallback_path(costmap, goal)
+                    if margin is None
+                    else fallback_path(self._fallback_search, costmap, goal, margin)
+                )
                 safe_b, why_b, first_b = _check(costmap, backup.points) if backup.ok else (False, backup.reason, 0.0)
             note = f" ({backup.reason})" if backup.reason else ""
             if safe_b:
                 moved_goal = backup.reason.startswith(GOAL_MOVED)
-                found = GuardedPlan(backup, f"{reason}; fallback {self.fallback.name}{note}", timings, mount,
-                                    "fallback", code=Outcome.GOAL_MOVED if moved_goal else Outcome.FALLBACK)
+                found = GuardedPlan(
+                    backup,
+                    f"{reason}; fallback {self.fallback.name}{note}",
+                    timings,
+                    mount,
+                    "fallback",
+                    code=Outcome.GOAL_MOVED if moved_goal else Outcome.FALLBACK,
+                )
                 if not moved_goal:
                     return found  # to the goal itself
                 moved = moved or found  # a smaller margin may reach the goal itself (a doorway)
@@ -762,8 +876,15 @@ class GuardedPlanner:
                 cut = safe_prefix(costmap, candidate.points, first_bad)
                 if cut is not None:
                     shortened = DecodedPath(cut[0], True, candidate.reason)
-                    prefix = GuardedPlan(shortened, f"{reason}; {label}shortened to {cut[1]:.2f} m", timings, mount,
-                                         source, True, Outcome.SHORTENED)
+                    prefix = GuardedPlan(
+                        shortened,
+                        f"{reason}; {label}shortened to {cut[1]:.2f} m",
+                        timings,
+                        mount,
+                        source,
+                        True,
+                        Outcome.SHORTENED,
+                    )
                     break
         # Of a safe path to the nearest reachable ground and the longest safe part of a path to the goal, the
         # one that ends nearer the goal (a path through a doorway cut short where the camera's view ends).
@@ -774,8 +895,12 @@ class GuardedPlanner:
         if len(options) == 1:
             return options[0]
         # (both options are valid plans: each has a path)
-        return min(options, key=lambda p: math.hypot(cast(DecodedPath, p.path).points[-1, 0] - goal.x,
-                                                     cast(DecodedPath, p.path).points[-1, 1] - goal.y))
+        return min(
+            options,
+            key=lambda p: math.hypot(
+                cast(DecodedPath, p.path).points[-1, 0] - goal.x, cast(DecodedPath, p.path).points[-1, 1] - goal.y
+            ),
+        )
 
 
 #: The reason's start when a frame shows no ground at all (a blinded or failing depth stream): no path.
@@ -827,8 +952,12 @@ def body_fallback_path(safety: SafetyMap, goal: Pose2D) -> DecodedPath:
     path = nodes_to_path(nudge_path(safety, resample_path(cells)))
     if moved:
         end = cells[-1]
-        path = DecodedPath(path.points, path.ok, f"{GOAL_MOVED} ({end[0]:.2f}, {end[1]:.2f}), the nearest ground the "
-                                                 "body can reach", path.code)
+        path = DecodedPath(
+            path.points,
+            path.ok,
+            f"{GOAL_MOVED} ({end[0]:.2f}, {end[1]:.2f}), the nearest ground the body can reach",
+            path.code,
+        )
     return path
 
 
@@ -863,8 +992,9 @@ def shortcut_path(safety: SafetyMap, points: np.ndarray) -> np.ndarray:
 LABEL_ROOM_M = 0.07
 
 
-def body_label_path(safety: SafetyMap, goal: Pose2D, room_m: float = LABEL_ROOM_M
-                    ) -> tuple[np.ndarray | None, bool, str]:
+def body_label_path(
+    safety: SafetyMap, goal: Pose2D, room_m: float = LABEL_ROOM_M
+) -> tuple[np.ndarray | None, bool, str]:
     """A path label for the chair's body: A* for the body (:mod:`s2p2_edge.body_planner`) on the safety map's
     allowed cells, straightened by :func:`shortcut_path` (first with ``room_m`` more margin, then with the
     check's own), and kept only when its 25 nodes pass the check. Returns the path (M, 2; projected body
@@ -902,8 +1032,12 @@ def fallback_path(search: Planner, safety: SafetyMap, goal: Pose2D, margin_m: fl
         return DecodedPath.invalid(f"{search.name}: {result.reason}", result.code)
     path = nodes_to_path(nudge_path(safety, resample_path(result.path)))
     if result.goal_replaced:
-        path = DecodedPath(path.points, path.ok, f"{GOAL_MOVED} ({result.goal[0]:.2f}, {result.goal[1]:.2f}), "
-                                                 "the nearest seen reachable ground", path.code)
+        path = DecodedPath(
+            path.points,
+            path.ok,
+            f"{GOAL_MOVED} ({result.goal[0]:.2f}, {result.goal[1]:.2f}), the nearest seen reachable ground",
+            path.code,
+        )
     return path
 
 
@@ -955,13 +1089,14 @@ def nudge_path(safety: SafetyMap, points: np.ndarray) -> np.ndarray:
     active = np.zeros(len(pts), bool)
     k: int | np.integer  # a node index: numpy's in this loop, Python's below
     for k in bad:
-        active[max(0, k - NUDGE_SPAN):k + NUDGE_SPAN + 1] = True
+        active[max(0, k - NUDGE_SPAN) : k + NUDGE_SPAN + 1] = True
     shifts = np.arange(-NUDGE_MAX_M, NUDGE_MAX_M + NUDGE_STEP_M / 2, NUDGE_STEP_M)
     cand = pts[:, None, :] + shifts[None, :, None] * normal[:, None, :]  # (N, S, 2)
     counts = np.zeros((len(pts), len(shifts)), np.int64)
     act = np.flatnonzero(active)
-    counts[act] = touched(cand[act].reshape(-1, 2), np.repeat(heading[act], len(shifts)), forbidden,
-                          big).reshape(len(act), -1)
+    counts[act] = touched(cand[act].reshape(-1, 2), np.repeat(heading[act], len(shifts)), forbidden, big).reshape(
+        len(act), -1
+    )
     best = counts.min(axis=1, keepdims=True)
     # cost: every cell the body touches beyond the best its node can do outweighs any move (metres)
     cost = 10.0 * (counts - best) + np.abs(shifts)[None, :]

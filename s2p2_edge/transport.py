@@ -48,8 +48,10 @@ NAME_RULE = "letters, digits, '_' and '-'"
 def check_robot_name(robot: str) -> str:
     """``robot`` if it is a valid robot name (one or more of A-Z a-z 0-9 _ -), else a UsageError."""
     if not isinstance(robot, str) or not _NAME.fullmatch(robot):
-        raise UsageError(f"robot name {robot!r} is not valid: use only {NAME_RULE} (no wildcards, spaces, "
-                         "'/', '?' or '#'), e.g. wheelchair or chair-7")
+        raise UsageError(
+            f"robot name {robot!r} is not valid: use only {NAME_RULE} (no wildcards, spaces, "
+            "'/', '?' or '#'), e.g. wheelchair or chair-7"
+        )
     return robot
 
 
@@ -57,9 +59,11 @@ def check_prefix(prefix: str) -> str:
     """``prefix`` if it is a valid topic prefix (names of A-Z a-z 0-9 _ - joined by single '/'), else a
     UsageError."""
     if not isinstance(prefix, str) or not all(_NAME.fullmatch(part) for part in prefix.split("/")):
-        raise UsageError(f"topic prefix {prefix!r} is not valid: use names of {NAME_RULE} joined by single "
-                         "'/' (not empty, no leading, trailing or double '/', no wildcards, spaces, '?' or "
-                         "'#'), e.g. fleet/chair-7")
+        raise UsageError(
+            f"topic prefix {prefix!r} is not valid: use names of {NAME_RULE} joined by single "
+            "'/' (not empty, no leading, trailing or double '/', no wildcards, spaces, '?' or "
+            "'#'), e.g. fleet/chair-7"
+        )
     return prefix
 
 
@@ -71,7 +75,7 @@ def _host(endpoint: str) -> str:
     address = endpoint.split("/", 1)[1] if "/" in endpoint else ""
     address = address.split("?", 1)[0].split("#", 1)[0]
     if address.startswith("["):
-        return address[1:address.find("]")] if "]" in address else address[1:]
+        return address[1 : address.find("]")] if "]" in address else address[1:]
     return address.rsplit(":", 1)[0] if ":" in address else address
 
 
@@ -146,8 +150,9 @@ class ZenohOptions:
             config.insert_json5("connect/endpoints", json.dumps(self.connect))
         if self.listen:
             config.insert_json5("listen/endpoints", json.dumps(self.listen))
-        elif mode == "peer" and (_config_json(config, "listen/endpoints")
-                                      == _config_json(zenoh.Config(), "listen/endpoints")):
+        elif mode == "peer" and (
+            _config_json(config, "listen/endpoints") == _config_json(zenoh.Config(), "listen/endpoints")
+        ):
             # Neither we nor the file chose: zenoh would listen on tcp/[::]:0, every interface.
             config.insert_json5("listen/endpoints", json.dumps(list(DEFAULT_PEER_LISTEN)))
         if self.lease_ms is not None:
@@ -162,14 +167,14 @@ class ZenohOptions:
         """The effective ``{"listen": [...], "connect": [...]}`` after the config file and the options."""
         config = self._build()
         mode = _config_json(config, "mode")
-        return {key: _endpoints(_config_json(config, f"{key}/endpoints"), mode)
-                for key in ("listen", "connect")}
+        return {key: _endpoints(_config_json(config, f"{key}/endpoints"), mode) for key in ("listen", "connect")}
 
     def insecure_endpoints(self) -> list[str]:
         """What reaches beyond loopback without TLS, e.g. ``["listen tcp/0.0.0.0:7447", "multicast scouting"]``
         (empty: secure). Ignores ``insecure``; a UsageError for an unreadable config file."""
-        found = [f"{key} {e}" for key, endpoints in self.endpoints().items() for e in endpoints
-                 if not is_secure_endpoint(e)]
+        found = [
+            f"{key} {e}" for key, endpoints in self.endpoints().items() for e in endpoints if not is_secure_endpoint(e)
+        ]
         if self.multicast_scouting:
             found.append("multicast scouting")
         return found
@@ -181,9 +186,11 @@ class ZenohOptions:
         found = self.insecure_endpoints()
         if found:
             where = f" (with {self.config_file})" if self.config_file is not None else ""
-            raise UsageError(f"zenoh {', '.join(found)}{where}: beyond loopback without TLS, any host that reaches "
-                             "it can set goals and publish paths; use tls/ or quic/ endpoints "
-                             "(deploy/zenoh/planner-tls.json5) or loopback, or give --insecure to allow it")
+            raise UsageError(
+                f"zenoh {', '.join(found)}{where}: beyond loopback without TLS, any host that reaches "
+                "it can set goals and publish paths; use tls/ or quic/ endpoints "
+                "(deploy/zenoh/planner-tls.json5) or loopback, or give --insecure to allow it"
+            )
 
     def to_config(self):
         """The zenoh.Config to open; a UsageError for an unreadable config file or, unless ``insecure``,

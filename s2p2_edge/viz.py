@@ -49,8 +49,9 @@ def frame_preview(frame: Frame, max_width: int = 640) -> np.ndarray:
     scale = min(1.0, max_width / frame.width)
     if scale < 1.0:
         size = (int(round(frame.width * scale)), int(round(frame.height * scale)))
-        panels = [cv2.resize(p, size, interpolation=cv2.INTER_NEAREST if i else cv2.INTER_AREA)
-                  for i, p in enumerate(panels)]
+        panels = [
+            cv2.resize(p, size, interpolation=cv2.INTER_NEAREST if i else cv2.INTER_AREA) for i, p in enumerate(panels)
+        ]
     return np.hstack(panels)
 
 
@@ -87,8 +88,9 @@ def costmap_image(cells: np.ndarray, scale: int = 4) -> np.ndarray:
     return cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
 
 
-def draw_path_on_costmap(img: np.ndarray, grid, path: np.ndarray, colour=(0, 0, 255), scale: int = 4,
-                         thickness: int = 2) -> np.ndarray:
+def draw_path_on_costmap(
+    img: np.ndarray, grid, path: np.ndarray, colour=(0, 0, 255), scale: int = 4, thickness: int = 2
+) -> np.ndarray:
     """Draw a projected-body-frame path (metres) on a :func:`costmap_image` picture, in place."""
     if len(path) == 0:
         return img

@@ -30,5 +30,14 @@ from .i3rs import I3RS  # noqa: E402
 from .rtfnet import RTFNet, RTFNetEncoder  # noqa: E402
 from .resnet import ResNetEncoder  # noqa: E402
 
-__all__ = ["CHECKPOINTS", "E3RS", "I3RS", "ModelConfig", "RTFNet", "RTFNetEncoder", "ResNetEncoder", "build_model",
-           "checkpoint_file"]
+__all__ = [
+    "CHECKPOINTS",
+    "E3RS",
+    "I3RS",
+    "ModelConfig",
+    "RTFNet",
+    "RTFNetEncoder",
+    "ResNetEncoder",
+    "build_model",
+    "checkpoint_file",
+]

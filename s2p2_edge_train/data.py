@@ -24,8 +24,14 @@ class PPGDataset(Dataset):
     teacher failed on counting against the teacher.
     """
 
-    def __init__(self, root: str | Path, split: str = "train", planned_only: bool = True,
-                 max_samples: int | None = None, cache_frames: int = 16) -> None:
+    def __init__(
+        self,
+        root: str | Path,
+        split: str = "train",
+        planned_only: bool = True,
+        max_samples: int | None = None,
+        cache_frames: int = 16,
+    ) -> None:
         self.root = Path(root)
         self.manifest = ds.read_manifest(self.root)
         self.items: list[tuple[int, int]] = []
@@ -75,8 +81,9 @@ class PPGDataset(Dataset):
             "P": torch.from_numpy(projection_matrix(f.intrinsics, f.extrinsics).astype(np.float32)),
             "clearance": torch.from_numpy(f.costmap.clearance()[None]),
             "obstacle": torch.from_numpy((f.label == LABEL_OBSTACLE)[None].astype(np.float32)),
-            "grid": torch.tensor([f.costmap.grid.x_min, f.costmap.grid.y_min, f.costmap.grid.resolution],
-                                 dtype=torch.float32),
+            "grid": torch.tensor(
+                [f.costmap.grid.x_min, f.costmap.grid.y_min, f.costmap.grid.resolution], dtype=torch.float32
+            ),
         }
         self._cache[index] = tensors
         if len(self._cache) > self._cache_size:
@@ -88,13 +95,15 @@ class PPGDataset(Dataset):
         sample = ds.read_sample(self.root, index, k)
         item = dict(self._frame_tensors(index))
         nodes = np.nan_to_num(sample.nodes, nan=0.0).astype(np.float32)
-        item.update({
-            "goal_mask": torch.from_numpy(sample.goal_label[None].astype(np.float32)),
-            "path_label": torch.from_numpy(sample.path_label.astype(np.int64)),
-            "goal": torch.from_numpy(sample.goal.astype(np.float32)),
-            "nodes": torch.from_numpy(nodes),
-            "planned": torch.tensor(sample.ok),
-            "frame_index": torch.tensor(index),
-            "k": torch.tensor(k),
-        })
+        item.update(
+            {
+                "goal_mask": torch.from_numpy(sample.goal_label[None].astype(np.float32)),
+                "path_label": torch.from_numpy(sample.path_label.astype(np.int64)),
+                "goal": torch.from_numpy(sample.goal.astype(np.float32)),
+                "nodes": torch.from_numpy(nodes),
+                "planned": torch.tensor(sample.ok),
+                "frame_index": torch.tensor(index),
+                "k": torch.tensor(k),
+            }
+        )
         return item

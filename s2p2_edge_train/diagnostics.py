@@ -41,7 +41,6 @@ BLIND_NODE_DIFF_M = 0.05
 BLIND_MASK_IOU = 0.95
 
 
-
 def stream_blocks(prefix: str, encoder) -> list[tuple[str, nn.Module]]:
     """The stages of one ResNet encoder stream, named ``prefix.stage``."""
     return [(f"{prefix}.{name}", getattr(encoder, name)) for name in ("stem", "layer1", "layer2", "layer3", "layer4")]
@@ -82,6 +81,7 @@ class ActivationProbe:
             dims = [d for d in range(out.dim()) if d != 1]
             peak = out.abs().amax(dim=dims).float().cpu()
             self.peak[name] = peak if name not in self.peak else torch.maximum(self.peak[name], peak)
+
         return hook
 
     def __enter__(self) -> "ActivationProbe":
@@ -114,8 +114,11 @@ class GradientMeter:
         norms = {}
         for name, params in self.params.items():
             grads = [p.grad for p in params if p.grad is not None]
-            norms[name] = torch.linalg.vector_norm(torch.stack([torch.linalg.vector_norm(g) for g in grads])) \
-                if grads else torch.zeros(())
+            norms[name] = (
+                torch.linalg.vector_norm(torch.stack([torch.linalg.vector_norm(g) for g in grads]))
+                if grads
+                else torch.zeros(())
+            )
         for name, value in norms.items():
             self.sums[name] += float(value)
         self.steps += 1

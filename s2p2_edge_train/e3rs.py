@@ -49,8 +49,9 @@ class E3RS(nn.Module):
         from .diagnostics import stream_blocks
 
         enc = self.net.encoder
-        blocks: OrderedDict[str, nn.Module] = OrderedDict(stream_blocks("rgb", enc.stream_a)
-                                                          + stream_blocks("goal", enc.stream_b))
+        blocks: OrderedDict[str, nn.Module] = OrderedDict(
+            stream_blocks("rgb", enc.stream_a) + stream_blocks("goal", enc.stream_b)
+        )
         for i, stage in enumerate(cast(nn.Sequential, self.net.decoder[:-1])):  # a Sequential's slice is one
             blocks[f"decoder.{i}"] = stage
         return blocks

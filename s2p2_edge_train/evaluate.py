@@ -43,8 +43,17 @@ class _Frames:
 
 
 @torch.no_grad()
-def evaluate(model, kind: str, dataset: PPGDataset, device, batch_size: int = 8, progress_job: str | None = "eval",
-             tolerance_m: float = 0.5, blind: dict | None = None, dead_units: bool = False) -> dict:
+def evaluate(
+    model,
+    kind: str,
+    dataset: PPGDataset,
+    device,
+    batch_size: int = 8,
+    progress_job: str | None = "eval",
+    tolerance_m: float = 0.5,
+    blind: dict | None = None,
+    dead_units: bool = False,
+) -> dict:
     """SR/TC of the model and of its PPG teacher on every sample of ``dataset`` (scored on ground truth).
 
     ``blind`` (the mean images of :func:`s2p2_edge_train.diagnostics.mean_images`) adds the image-blind ablation on
@@ -76,8 +85,11 @@ def evaluate(model, kind: str, dataset: PPGDataset, device, batch_size: int = 8,
             output = out[i].numpy()
             nodes = spec.nodes(output, frame, goal)
             learned.add(score_path(nodes, goal, truth, tolerance_m) if nodes is not None else None)
-            teacher.add(score_path(batch["nodes"][i].numpy().astype(np.float64), goal, truth, tolerance_m)
-                        if bool(batch["planned"][i]) else None)
+            teacher.add(
+                score_path(batch["nodes"][i].numpy().astype(np.float64), goal, truth, tolerance_m)
+                if bool(batch["planned"][i])
+                else None
+            )
             if out_blind is not None:
                 blind_output = out_blind[i].numpy()
                 # a ModelKind that plans is assumed to set ablation (not enforced: one without fails here, as before)
@@ -91,15 +103,25 @@ def evaluate(model, kind: str, dataset: PPGDataset, device, batch_size: int = 8,
             progress.update(len(batch["goal"]))
     if progress:
         progress.close()
-    result: dict[str, Any] = {"samples": learned.total, "sr": learned.success_rate, "tc": learned.mean_turning_cost,
-                              "teacher_sr": teacher.success_rate, "teacher_tc": teacher.mean_turning_cost}
+    result: dict[str, Any] = {
+        "samples": learned.total,
+        "sr": learned.success_rate,
+        "tc": learned.mean_turning_cost,
+        "teacher_sr": teacher.success_rate,
+        "teacher_tc": teacher.mean_turning_cost,
+    }
     if extras is not None:
         result.update(extras.result())
     if blind is not None:
         # a ModelKind that plans is assumed to set ablation (not enforced: one without fails here, as before)
         key, _, empty = runtime.ablation  # type: ignore[misc]
-        result.update({"blind_sr": ablated.success_rate, "blind_tc": ablated.mean_turning_cost,
-                       key: apart / apart_of if apart_of else empty})
+        result.update(
+            {
+                "blind_sr": ablated.success_rate,
+                "blind_tc": ablated.mean_turning_cost,
+                key: apart / apart_of if apart_of else empty,
+            }
+        )
     if probe is not None:
         result["dead"] = probe.dead_fraction()
     return result

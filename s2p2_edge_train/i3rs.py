@@ -115,11 +115,22 @@ class I3RS(nn.Module):
     #: Its kind (s2p2_edge_train.kinds.TRAIN_KINDS, s2p2_edge.model_meta.MODEL_KINDS).
     kind = "i3rs"
 
-    def __init__(self, depth: int = 50, width: float = 1.0, modality: str = "rgbd",
-                 head: str = "many_to_many", hidden: int = 256, coord_dim: int = 64,
-                 nodes: int = 25, position_scale: float = POSITION_SCALE_M, visual_relu: bool = False,
-                 coord_relu: bool = False, visual_pool: str = "mean", image_size: tuple[int, int] | None = None,
-                 modes: int = 1):
+    def __init__(
+        self,
+        depth: int = 50,
+        width: float = 1.0,
+        modality: str = "rgbd",
+        head: str = "many_to_many",
+        hidden: int = 256,
+        coord_dim: int = 64,
+        nodes: int = 25,
+        position_scale: float = POSITION_SCALE_M,
+        visual_relu: bool = False,
+        coord_relu: bool = False,
+        visual_pool: str = "mean",
+        image_size: tuple[int, int] | None = None,
+        modes: int = 1,
+    ):
         super().__init__()
         if modality not in MODALITIES:
             raise ValueError(f"modality must be one of {MODALITIES}, got {modality!r}")
@@ -140,19 +151,24 @@ class I3RS(nn.Module):
         self.backbone: RTFNetEncoder | ResNetEncoder
         if len(MODALITY_INPUTS[modality]) == 2:
             second = MODALITY_INPUTS[modality][1]  # its channels: the runtime's tensor table
-            self.backbone = RTFNetEncoder(depth, width, in_channels_a=3,
-                                          in_channels_b=model_kind(self.kind).inputs[second][1])
+            self.backbone = RTFNetEncoder(
+                depth, width, in_channels_a=3, in_channels_b=model_kind(self.kind).inputs[second][1]
+            )
         else:
             self.backbone = ResNetEncoder(depth, width, in_channels=3 if modality == "rgb" else 1)
         if visual_pool == "spatial":
             assert self.image_size is not None  # required for 'spatial' (checked above)
             cells = (self.image_size[0] // ENCODER_STRIDE) * (self.image_size[1] // ENCODER_STRIDE)
-            self.visual = nn.Sequential(nn.Conv2d(self.backbone.out_channels, SPATIAL_CHANNELS, 1), nn.Flatten(),
-                                        nn.Linear(SPATIAL_CHANNELS * cells, hidden),
-                                        nn.ReLU(inplace=True) if visual_relu else nn.Identity())
+            self.visual = nn.Sequential(
+                nn.Conv2d(self.backbone.out_channels, SPATIAL_CHANNELS, 1),
+                nn.Flatten(),
+                nn.Linear(SPATIAL_CHANNELS * cells, hidden),
+                nn.ReLU(inplace=True) if visual_relu else nn.Identity(),
+            )
         else:
-            self.visual = nn.Sequential(nn.Linear(self.backbone.out_channels, hidden),
-                                        nn.ReLU(inplace=True) if visual_relu else nn.Identity())
+            self.visual = nn.Sequential(
+                nn.Linear(self.backbone.out_channels, hidden), nn.ReLU(inplace=True) if visual_relu else nn.Identity()
+            )
         self.goal_encoder = mlp(4, coord_dim, coord_dim, final_relu=coord_relu)
         if head == "fc":
             self.fc = mlp(hidden + coord_dim, hidden, self.nodes * 2, final_relu=False)
@@ -175,8 +191,11 @@ class I3RS(nn.Module):
         from .diagnostics import stream_blocks
 
         backbone = self.backbone
-        streams = ([("rgb", backbone.stream_a), ("depth", backbone.stream_b)] if isinstance(backbone, RTFNetEncoder)
-                   else [(self.modality, backbone)])
+        streams = (
+            [("rgb", backbone.stream_a), ("depth", backbone.stream_b)]
+            if isinstance(backbone, RTFNetEncoder)
+            else [(self.modality, backbone)]
+        )
         blocks: OrderedDict[str, nn.Module] = OrderedDict()
         for prefix, encoder in streams:
             blocks.update(stream_blocks(prefix, encoder))
@@ -217,8 +236,9 @@ class I3RS(nn.Module):
             h, w = cast("tuple[int, int]", self.image_size)  # pooled 'spatial': the image size is set
             if tuple(top.shape[2:]) != (h // ENCODER_STRIDE, w // ENCODER_STRIDE):
                 shape = cast(torch.Tensor, rgb if rgb is not None else depth).shape[2:]  # the backbone took one
-                raise ValueError(f"this I3RS was built for {h}x{w} images (its spatial visual vector), "
-                                 f"got {tuple(shape)}")
+                raise ValueError(
+                    f"this I3RS was built for {h}x{w} images (its spatial visual vector), got {tuple(shape)}"
+                )
         return self.visual(top)
 
     def encode_goal(self, goal: torch.Tensor) -> torch.Tensor:
@@ -229,8 +249,9 @@ class I3RS(nn.Module):
         feats = torch.stack([goal[:, 0] / s, goal[:, 1] / s, torch.cos(goal[:, 2]), torch.sin(goal[:, 2])], dim=1)
         return self.goal_encoder(feats)
 
-    def forward(self, rgb: torch.Tensor | None, depth: torch.Tensor | None, goal: torch.Tensor,
-                all_modes: bool = False):
+    def forward(
+        self, rgb: torch.Tensor | None, depth: torch.Tensor | None, goal: torch.Tensor, all_modes: bool = False
+    ):
         """Nodes (B, nodes, 2), metres: the path, or with several modes the best-scored mode's. ``all_modes``
         (training) returns :meth:`forward_all`'s pair instead."""
         if all_modes:
@@ -245,8 +266,9 @@ class I3RS(nn.Module):
         index = best.view(-1, 1, 1, 1).expand(-1, 1, self.nodes, 2)
         return nodes.gather(1, index).squeeze(1)
 
-    def forward_all(self, rgb: torch.Tensor | None, depth: torch.Tensor | None,
-                    goal: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward_all(
+        self, rgb: torch.Tensor | None, depth: torch.Tensor | None, goal: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """Every mode's nodes (B, modes, nodes, 2), metres, and the mode scores (B, modes), logits (a single
         mode scores 0)."""
         if self.modes == 1:
@@ -263,7 +285,7 @@ class I3RS(nn.Module):
         """The LSTM heads' loop: (B, nodes, 2) metres from the visual vector and the goal encoding."""
         h = torch.zeros_like(visual)
         c = torch.zeros_like(visual)
-        pos = torch.zeros_like(visual[:, :2])          # p_0 = (0, 0), internal units
+        pos = torch.zeros_like(visual[:, :2])  # p_0 = (0, 0), internal units
         zero_visual = torch.zeros_like(visual)
         zero_goal = torch.zeros_like(goal_feat)
         outputs = []
@@ -274,6 +296,6 @@ class I3RS(nn.Module):
             else:
                 step_in = torch.cat([zero_visual, pos_feat, zero_goal], dim=1)
             h, c = self.cell(step_in, (h, c))
-            pos = self.position_decoder(h)             # next position, fed back next step
+            pos = self.position_decoder(h)  # next position, fed back next step
             outputs.append(pos)
         return torch.stack(outputs, dim=1) * self.position_scale

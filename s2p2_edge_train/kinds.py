@@ -55,28 +55,57 @@ def _build_e3rs(config) -> nn.Module:
 
 
 def _build_i3rs(config) -> nn.Module:
-    return I3RS(depth=config.depth, width=config.width, modality=config.modality, head=config.head,
-                hidden=config.hidden, coord_dim=config.coord_dim, nodes=config.nodes, visual_relu=config.visual_relu,
-                coord_relu=config.coord_relu, visual_pool=config.visual_pool,
-                image_size=(config.input_height, config.input_width), modes=config.modes)
+    return I3RS(
+        depth=config.depth,
+        width=config.width,
+        modality=config.modality,
+        head=config.head,
+        hidden=config.hidden,
+        coord_dim=config.coord_dim,
+        nodes=config.nodes,
+        visual_relu=config.visual_relu,
+        coord_relu=config.coord_relu,
+        visual_pool=config.visual_pool,
+        image_size=(config.input_height, config.input_width),
+        modes=config.modes,
+    )
 
 
 def _e3rs_loss(out, batch: dict, cfg):
-    return e3rs_loss(out, batch["path_label"], batch["inv_depth"], batch["valid"], lambda_er=cfg.lambda_er,
-                     obstacle=batch.get("obstacle"), lambda_eo=cfg.lambda_eo)
+    return e3rs_loss(
+        out,
+        batch["path_label"],
+        batch["inv_depth"],
+        batch["valid"],
+        lambda_er=cfg.lambda_er,
+        obstacle=batch.get("obstacle"),
+        lambda_eo=cfg.lambda_eo,
+    )
 
 
 def _i3rs_loss(out, batch: dict, cfg):
     if isinstance(out, tuple):  # every mode and the scores
         modes, scores = out
-        return i3rs_modes_loss(modes, scores, batch["nodes"], batch["inv_depth"], batch["valid"], batch["P"],
-                               lambda_ir=cfg.lambda_ir)
+        return i3rs_modes_loss(
+            modes, scores, batch["nodes"], batch["inv_depth"], batch["valid"], batch["P"], lambda_ir=cfg.lambda_ir
+        )
     clearance = None
     if cfg.lambda_ic > 0:
-        clearance = {"clearance": batch["clearance"], "grid": batch["grid"], "weight": cfg.lambda_ic,
-                     "margin_m": cfg.clearance_margin_m}
-    return i3rs_loss(out, batch["nodes"], batch["inv_depth"], batch["valid"], batch["P"], lambda_ir=cfg.lambda_ir,
-                     clearance=clearance)
+        clearance = {
+            "clearance": batch["clearance"],
+            "grid": batch["grid"],
+            "weight": cfg.lambda_ic,
+            "margin_m": cfg.clearance_margin_m,
+        }
+    return i3rs_loss(
+        out,
+        batch["nodes"],
+        batch["inv_depth"],
+        batch["valid"],
+        batch["P"],
+        lambda_ir=cfg.lambda_ir,
+        clearance=clearance,
+    )
 
 
 def _i3rs_forward(model, batch: dict):
@@ -89,9 +118,12 @@ def _i3rs_forward(model, batch: dict):
 
 #: The kinds training knows, by name (each also a runtime kind: s2p2_edge.model_meta.MODEL_KINDS).
 TRAIN_KINDS: Registry[TrainKind] = Registry("trainable model kind", TrainKind, lambda k: k.name)
+
+
 def _inputs(kind: str, drop: Callable = lambda config: ()) -> Callable[..., list[str]]:
     def names(config) -> list[str]:
         return [n for n in model_kind(kind).inputs if n not in drop(config)]
+
     return names
 
 
@@ -103,8 +135,10 @@ def _mask_blind(iou: float) -> str | None:
 
 def _nodes_blind(moved_m: float) -> str | None:
     if moved_m < BLIND_NODE_DIFF_M:
-        return (f"image-blind: replacing RGB and depth by the dataset mean moves the nodes by only {moved_m:.3f} m "
-                f"(< {BLIND_NODE_DIFF_M} m)")
+        return (
+            f"image-blind: replacing RGB and depth by the dataset mean moves the nodes by only {moved_m:.3f} m "
+            f"(< {BLIND_NODE_DIFF_M} m)"
+        )
     return None
 
 
@@ -131,22 +165,40 @@ class _MaskScores:
             self.iou_n += 1
 
     def result(self) -> dict:
-        return {"mask_iou": self.iou_sum / self.iou_n if self.iou_n else float("nan"),
-                "decoder_only_sr": self.decoder_only.success_rate,
-                "decoder_only_tc": self.decoder_only.mean_turning_cost}
+        return {
+            "mask_iou": self.iou_sum / self.iou_n if self.iou_n else float("nan"),
+            "decoder_only_sr": self.decoder_only.success_rate,
+            "decoder_only_tc": self.decoder_only.mean_turning_cost,
+        }
 
 
-TRAIN_KINDS.register(TrainKind("e3rs", _build_e3rs, lambda model, b: model(b["rgb"], b["goal_mask"]), _e3rs_loss,
-                               _inputs("e3rs"), _mask_blind, _mask_nodes, _MaskScores,
-                               supports=frozenset({"obstacle"})))
-TRAIN_KINDS.register(TrainKind(
-    "i3rs", _build_i3rs, _i3rs_forward, _i3rs_loss,
-    _inputs("i3rs", lambda config: set(model_kind("i3rs").image_inputs) - set(MODALITY_INPUTS[config.modality])),
-    _nodes_blind,
-    lambda output, frame, goal: output.astype(np.float64),
-    supports=frozenset({"modality", "visual_pool", "modes", "clearance"}),
-    # written before these fields: the original layout
-    legacy={"visual_relu": True, "coord_relu": True}))
+TRAIN_KINDS.register(
+    TrainKind(
+        "e3rs",
+        _build_e3rs,
+        lambda model, b: model(b["rgb"], b["goal_mask"]),
+        _e3rs_loss,
+        _inputs("e3rs"),
+        _mask_blind,
+        _mask_nodes,
+        _MaskScores,
+        supports=frozenset({"obstacle"}),
+    )
+)
+TRAIN_KINDS.register(
+    TrainKind(
+        "i3rs",
+        _build_i3rs,
+        _i3rs_forward,
+        _i3rs_loss,
+        _inputs("i3rs", lambda config: set(model_kind("i3rs").image_inputs) - set(MODALITY_INPUTS[config.modality])),
+        _nodes_blind,
+        lambda output, frame, goal: output.astype(np.float64),
+        supports=frozenset({"modality", "visual_pool", "modes", "clearance"}),
+        # written before these fields: the original layout
+        legacy={"visual_relu": True, "coord_relu": True},
+    )
+)
 
 
 def train_kind(name: str) -> TrainKind:

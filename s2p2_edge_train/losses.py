@@ -32,8 +32,9 @@ def normalise_pixels(u: torch.Tensor, v: torch.Tensor, height: int, width: int) 
     return 2.0 * u / max(width - 1, 1) - 1.0, 2.0 * v / max(height - 1, 1) - 1.0
 
 
-def fit_plane(u: torch.Tensor, v: torch.Tensor, z: torch.Tensor, w: torch.Tensor,
-              ridge: float = RIDGE) -> tuple[torch.Tensor, torch.Tensor]:
+def fit_plane(
+    u: torch.Tensor, v: torch.Tensor, z: torch.Tensor, w: torch.Tensor, ridge: float = RIDGE
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Weighted least-squares plane z ~ c0 + c1 u + c2 v over N points per sample.
 
     Args:
@@ -47,11 +48,11 @@ def fit_plane(u: torch.Tensor, v: torch.Tensor, z: torch.Tensor, w: torch.Tensor
         sum(w r^2) / sum(w); 0 for a sample with no weight.
     """
     ones = torch.ones_like(u)
-    X = torch.stack([ones, u, v], dim=-1)                      # (B, N, 3)
+    X = torch.stack([ones, u, v], dim=-1)  # (B, N, 3)
     Xw = X * w.unsqueeze(-1)
-    A = Xw.transpose(1, 2) @ X                                  # (B, 3, 3)
-    b = (Xw * z.unsqueeze(-1)).sum(dim=1)                       # (B, 3)
-    total = w.sum(dim=1)                                        # (B,)
+    A = Xw.transpose(1, 2) @ X  # (B, 3, 3)
+    b = (Xw * z.unsqueeze(-1)).sum(dim=1)  # (B, 3)
+    total = w.sum(dim=1)  # (B,)
     eye = torch.eye(3, dtype=A.dtype, device=A.device)
     A = A + (ridge * total + _EPS).view(-1, 1, 1) * eye
     coeffs = torch.linalg.solve(A, b.unsqueeze(-1)).squeeze(-1)  # (B, 3)
@@ -60,26 +61,33 @@ def fit_plane(u: torch.Tensor, v: torch.Tensor, z: torch.Tensor, w: torch.Tensor
     return coeffs, mse
 
 
-def _image_points(inv_depth: torch.Tensor, weights: torch.Tensor, valid: torch.Tensor
-                  ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+def _image_points(
+    inv_depth: torch.Tensor, weights: torch.Tensor, valid: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """Flatten (B,1,H,W) maps to (B, H*W) normalised u, v, z and weight (invalid -> weight 0, z 0)."""
     if inv_depth.dim() != 4 or inv_depth.shape[1] != 1:
         raise ValueError(f"inv_depth must have shape (B, 1, H, W), got {tuple(inv_depth.shape)}")
     if weights.shape != inv_depth.shape or valid.shape != inv_depth.shape:
-        raise ValueError(f"weights {tuple(weights.shape)} and valid {tuple(valid.shape)} must match "
-                         f"inv_depth {tuple(inv_depth.shape)}")
+        raise ValueError(
+            f"weights {tuple(weights.shape)} and valid {tuple(valid.shape)} must match "
+            f"inv_depth {tuple(inv_depth.shape)}"
+        )
     B, _, H, W = inv_depth.shape
     valid = valid.bool()
-    vv, uu = torch.meshgrid(torch.arange(H, dtype=inv_depth.dtype, device=inv_depth.device),
-                            torch.arange(W, dtype=inv_depth.dtype, device=inv_depth.device), indexing="ij")
+    vv, uu = torch.meshgrid(
+        torch.arange(H, dtype=inv_depth.dtype, device=inv_depth.device),
+        torch.arange(W, dtype=inv_depth.dtype, device=inv_depth.device),
+        indexing="ij",
+    )
     un, vn = normalise_pixels(uu, vv, H, W)
     z = torch.where(valid, inv_depth, torch.zeros_like(inv_depth)).reshape(B, -1)
     w = torch.where(valid, weights, torch.zeros_like(weights)).reshape(B, -1)
     return un.reshape(1, -1).expand(B, -1), vn.reshape(1, -1).expand(B, -1), z, w
 
 
-def plane_fit_coefficients(inv_depth: torch.Tensor, weights: torch.Tensor, valid: torch.Tensor,
-                           ridge: float = RIDGE) -> torch.Tensor:
+def plane_fit_coefficients(
+    inv_depth: torch.Tensor, weights: torch.Tensor, valid: torch.Tensor, ridge: float = RIDGE
+) -> torch.Tensor:
     """The weighted best-fit plane of inverse depth over an image, (B, 3) = (c0, c1, c2).
 
     1/I_D(u, v) ~ c0 + c1 u_n + c2 v_n with u_n, v_n the normalised pixel coordinates
@@ -88,8 +96,9 @@ def plane_fit_coefficients(inv_depth: torch.Tensor, weights: torch.Tensor, valid
     return fit_plane(*_image_points(inv_depth, weights, valid), ridge=ridge)[0]
 
 
-def plane_fit_loss(inv_depth: torch.Tensor, weights: torch.Tensor, valid: torch.Tensor,
-                   ridge: float = RIDGE) -> torch.Tensor:
+def plane_fit_loss(
+    inv_depth: torch.Tensor, weights: torch.Tensor, valid: torch.Tensor, ridge: float = RIDGE
+) -> torch.Tensor:
     """L_ER per sample: weighted mean squared residual of the best-fit inverse-depth plane.
 
     Args:
@@ -108,8 +117,9 @@ def plane_fit_loss(inv_depth: torch.Tensor, weights: torch.Tensor, valid: torch.
     return fit_plane(*_image_points(inv_depth, weights, valid), ridge=ridge)[1]
 
 
-def project_nodes(nodes: torch.Tensor, P: torch.Tensor,
-                  eps: float = 1e-6) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def project_nodes(
+    nodes: torch.Tensor, P: torch.Tensor, eps: float = 1e-6
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Ground nodes (B, N, 2) [x, y] metres (projected body frame) -> pixels with P (B, 3, 4).
 
     [u w, v w, w] = P @ [x, y, 0, 1]. Returns u, v (B, N) pixels and ``in_front`` (B, N)
@@ -120,7 +130,7 @@ def project_nodes(nodes: torch.Tensor, P: torch.Tensor,
     if P.shape != (nodes.shape[0], 3, 4):
         raise ValueError(f"P must have shape (B, 3, 4) = ({nodes.shape[0]}, 3, 4), got {tuple(P.shape)}")
     P = P.to(nodes.dtype)
-    homog = nodes @ P[:, :, :2].transpose(1, 2) + P[:, :, 3].unsqueeze(1)   # (B, N, 3); z = 0 drops column 2
+    homog = nodes @ P[:, :, :2].transpose(1, 2) + P[:, :, 3].unsqueeze(1)  # (B, N, 3); z = 0 drops column 2
     w = homog[..., 2]
     in_front = w > eps
     w_safe = torch.where(in_front, w, torch.ones_like(w))
@@ -141,7 +151,7 @@ def sample_at_nodes(nodes: torch.Tensor, inv_depth: torch.Tensor, valid: torch.T
     u, v, in_front = project_nodes(nodes, P)
     un, vn = normalise_pixels(u, v, H, W)
     un, vn = un.clamp(-1.5, 1.5), vn.clamp(-1.5, 1.5)
-    grid = torch.stack([un, vn], dim=-1).unsqueeze(1)            # (B, 1, N, 2)
+    grid = torch.stack([un, vn], dim=-1).unsqueeze(1)  # (B, 1, N, 2)
     valid_f = valid.to(nodes.dtype)
     z_masked = torch.where(valid.bool(), inv_depth.to(nodes.dtype), torch.zeros_like(valid_f))
     num = F.grid_sample(z_masked, grid, mode="bilinear", padding_mode="zeros", align_corners=True)[:, 0, 0]
@@ -151,8 +161,9 @@ def sample_at_nodes(nodes: torch.Tensor, inv_depth: torch.Tensor, valid: torch.T
     return un, vn, z, weight
 
 
-def node_plane_loss(nodes: torch.Tensor, inv_depth: torch.Tensor, valid: torch.Tensor, P: torch.Tensor,
-                    ridge: float = RIDGE) -> torch.Tensor:
+def node_plane_loss(
+    nodes: torch.Tensor, inv_depth: torch.Tensor, valid: torch.Tensor, P: torch.Tensor, ridge: float = RIDGE
+) -> torch.Tensor:
     """L_IR per sample: the best-fit plane residual of inverse depth at the projected nodes.
 
     Args:
@@ -193,7 +204,7 @@ def sample_path(nodes: torch.Tensor, per_segment: int = CLEARANCE_SAMPLES) -> to
     start = torch.zeros_like(nodes[:, :1])
     a, b = torch.cat([start, nodes[:, :-1]], dim=1), nodes
     t = torch.arange(1, per_segment + 1, dtype=nodes.dtype, device=nodes.device) / per_segment
-    pts = a[:, :, None] + (b - a)[:, :, None] * t[None, None, :, None]          # (B, N, S, 2)
+    pts = a[:, :, None] + (b - a)[:, :, None] * t[None, None, :, None]  # (B, N, S, 2)
     return pts.reshape(nodes.shape[0], -1, 2)
 
 
@@ -203,15 +214,17 @@ def sample_clearance(points: torch.Tensor, clearance: torch.Tensor, grid: torch.
     is each map's (x_min, y_min, resolution); rows run along x, columns along y."""
     rows, cols = clearance.shape[-2:]
     x_min, y_min, res = (grid[:, i].to(points.dtype)[:, None] for i in range(3))
-    r = (points[..., 0] - x_min) / res - 0.5       # fractional row of the point (cell centres at integers)
+    r = (points[..., 0] - x_min) / res - 0.5  # fractional row of the point (cell centres at integers)
     c = (points[..., 1] - y_min) / res - 0.5
     where = torch.stack([2.0 * c / max(cols - 1, 1) - 1.0, 2.0 * r / max(rows - 1, 1) - 1.0], dim=-1)
-    return F.grid_sample(clearance.to(points.dtype), where.unsqueeze(1), mode="bilinear", padding_mode="border",
-                         align_corners=True)[:, 0, 0]
+    return F.grid_sample(
+        clearance.to(points.dtype), where.unsqueeze(1), mode="bilinear", padding_mode="border", align_corners=True
+    )[:, 0, 0]
 
 
-def path_clearance_loss(nodes: torch.Tensor, target_nodes: torch.Tensor, clearance: torch.Tensor,
-                        grid: torch.Tensor, margin_m: float) -> torch.Tensor:
+def path_clearance_loss(
+    nodes: torch.Tensor, target_nodes: torch.Tensor, clearance: torch.Tensor, grid: torch.Tensor, margin_m: float
+) -> torch.Tensor:
     """L_IC per sample: how much less clear of the labelled costmap's obstacles the path runs than its label.
 
     Both paths are sampled alike (:func:`sample_path`); at each point the predicted path pays
@@ -246,9 +259,15 @@ def mask_obstacle_loss(prob: torch.Tensor, obstacle: torch.Tensor) -> torch.Tens
     return (prob * obstacle).sum(dim=(1, 2, 3)) / obstacle.sum(dim=(1, 2, 3)).clamp_min(1.0)
 
 
-def e3rs_loss(logits: torch.Tensor, target: torch.Tensor, inv_depth: torch.Tensor, valid: torch.Tensor,
-              lambda_er: float = LAMBDA_ER, obstacle: torch.Tensor | None = None, lambda_eo: float = 0.0
-              ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+def e3rs_loss(
+    logits: torch.Tensor,
+    target: torch.Tensor,
+    inv_depth: torch.Tensor,
+    valid: torch.Tensor,
+    lambda_er: float = LAMBDA_ER,
+    obstacle: torch.Tensor | None = None,
+    lambda_eo: float = 0.0,
+) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """L_E = L_EP + lambda_ER L_ER; L_ER weighted by the softmax path probability, batch mean. With
     ``lambda_eo`` > 0 and the frames' ``obstacle`` masks, plus lambda_EO L_EO (:func:`mask_obstacle_loss`; not
     the paper's)."""
@@ -264,9 +283,15 @@ def e3rs_loss(logits: torch.Tensor, target: torch.Tensor, inv_depth: torch.Tenso
     return total, terms
 
 
-def i3rs_loss(nodes: torch.Tensor, target_nodes: torch.Tensor, inv_depth: torch.Tensor, valid: torch.Tensor,
-              P: torch.Tensor, lambda_ir: float = LAMBDA_IR, clearance: dict | None = None
-              ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+def i3rs_loss(
+    nodes: torch.Tensor,
+    target_nodes: torch.Tensor,
+    inv_depth: torch.Tensor,
+    valid: torch.Tensor,
+    P: torch.Tensor,
+    lambda_ir: float = LAMBDA_IR,
+    clearance: dict | None = None,
+) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """L_I = L_IP + lambda_IR L_IR (L_IR a batch mean), plus lambda_IC L_IC when ``clearance`` is given: a dict
     with the batch's ``clearance`` and ``grid`` tensors, ``weight`` (lambda_IC) and ``margin_m``
     (:func:`path_clearance_loss`; not the paper's, see docs/training.md)."""
@@ -274,8 +299,9 @@ def i3rs_loss(nodes: torch.Tensor, target_nodes: torch.Tensor, inv_depth: torch.
     ir = node_plane_loss(nodes, inv_depth, valid, P).mean()
     total, terms = ip + lambda_ir * ir, {"ip": ip, "ir": ir}
     if clearance is not None:
-        ic = path_clearance_loss(nodes, target_nodes, clearance["clearance"], clearance["grid"],
-                                 clearance["margin_m"]).mean()
+        ic = path_clearance_loss(
+            nodes, target_nodes, clearance["clearance"], clearance["grid"], clearance["margin_m"]
+        ).mean()
         total, terms["ic"] = total + clearance["weight"] * ic, ic
     return total, terms
 
@@ -287,9 +313,16 @@ OTHER_MODES_WEIGHT = 0.05
 LAMBDA_MODE = 0.5
 
 
-def i3rs_modes_loss(nodes: torch.Tensor, scores: torch.Tensor, target_nodes: torch.Tensor, inv_depth: torch.Tensor,
-                    valid: torch.Tensor, P: torch.Tensor, lambda_ir: float = LAMBDA_IR,
-                    lambda_mode: float = LAMBDA_MODE) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+def i3rs_modes_loss(
+    nodes: torch.Tensor,
+    scores: torch.Tensor,
+    target_nodes: torch.Tensor,
+    inv_depth: torch.Tensor,
+    valid: torch.Tensor,
+    P: torch.Tensor,
+    lambda_ir: float = LAMBDA_IR,
+    lambda_mode: float = LAMBDA_MODE,
+) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """L_I for an I3RS with several modes, winner takes all: per sample the mode nearest the label (mean node
     distance) carries L_IP and L_IR, the others share :data:`OTHER_MODES_WEIGHT` of L_IP, and the scores learn
     to pick the winner (cross entropy).
@@ -298,8 +331,10 @@ def i3rs_modes_loss(nodes: torch.Tensor, scores: torch.Tensor, target_nodes: tor
         nodes: (B, K, N, 2) every mode's nodes, metres; scores: (B, K) logits; the rest as :func:`i3rs_loss`.
     """
     if nodes.dim() != 4 or nodes.shape[:2] != scores.shape or nodes.shape[2:] != target_nodes.shape[1:]:
-        raise ValueError(f"nodes {tuple(nodes.shape)}, scores {tuple(scores.shape)} and target_nodes "
-                         f"{tuple(target_nodes.shape)} do not match")
+        raise ValueError(
+            f"nodes {tuple(nodes.shape)}, scores {tuple(scores.shape)} and target_nodes "
+            f"{tuple(target_nodes.shape)} do not match"
+        )
     dist = torch.sqrt((nodes - target_nodes[:, None]).square().sum(dim=-1) + 1e-12).mean(dim=-1)  # (B, K)
     best = dist.detach().argmin(dim=1)
     won = dist.gather(1, best[:, None]).squeeze(1)

@@ -113,8 +113,10 @@ def torch_output(model: nn.Module, inputs: dict) -> np.ndarray:
         elif isinstance(kind, str) and TRAIN_KINDS.get(kind) is not None:
             out = train_kind(kind).forward(model, x)
         else:
-            raise TypeError(f"expected a network of a trainable kind ({', '.join(TRAIN_KINDS.names())}) or a module "
-                            f"with input_names, got {type(model).__name__}")
+            raise TypeError(
+                f"expected a network of a trainable kind ({', '.join(TRAIN_KINDS.names())}) or a module "
+                f"with input_names, got {type(model).__name__}"
+            )
     return out.detach().cpu().numpy()
 
 
@@ -137,15 +139,19 @@ def synthetic_batch(height: int, width: int, batch: int = 1, seed: int = 0) -> d
     centre_y = height * (0.5 + 0.25 * torch.rand(batch, generator=g))
     centre_x = width * (0.25 + 0.5 * torch.rand(batch, generator=g))
     radius = max(2.0, height / 16)
-    mask = ((ys[None] - centre_y.view(-1, 1, 1)) ** 2 + (xs[None] - centre_x.view(-1, 1, 1)) ** 2) <= radius ** 2
+    mask = ((ys[None] - centre_y.view(-1, 1, 1)) ** 2 + (xs[None] - centre_x.view(-1, 1, 1)) ** 2) <= radius**2
     u = torch.rand(batch, 3, generator=g)
     goal = torch.stack([2.0 + 6.0 * u[:, 0], 4.0 * u[:, 1] - 2.0, u[:, 2] - 0.5], dim=1)
     valid = (depth > 0).float()
     raised = torch.rand(batch, 1, height, width, generator=g) > 0.8
     rise = valid * raised * 0.6 * torch.rand(batch, 1, height, width, generator=g)
-    return {"rgb": ((image - mean) / std).numpy(), "depth": depth.numpy(),
-            "geometry": torch.cat([depth, rise, valid], dim=1).numpy(),
-            "goal_mask": mask[:, None].float().numpy(), "goal": goal.numpy()}
+    return {
+        "rgb": ((image - mean) / std).numpy(),
+        "depth": depth.numpy(),
+        "geometry": torch.cat([depth, rise, valid], dim=1).numpy(),
+        "goal_mask": mask[:, None].float().numpy(),
+        "goal": goal.numpy(),
+    }
 
 
 def dataset_batches(dataset: quantize.Samples, sizes: Sequence[int] = (1, 2)) -> list[dict[str, np.ndarray]]:
@@ -171,8 +177,9 @@ def open_dataset(root: str | Path, config: ModelConfig, max_samples: int | None 
         raise UsageError(f"{root} holds no samples")
     size = tuple(data[0]["rgb"].shape[-2:])
     if size != (config.input_height, config.input_width):
-        raise UsageError(f"{root} has {size[0]}x{size[1]} inputs but the model takes "
-                         f"{config.input_height}x{config.input_width}")
+        raise UsageError(
+            f"{root} has {size[0]}x{size[1]} inputs but the model takes {config.input_height}x{config.input_width}"
+        )
     return data
 
 
@@ -203,8 +210,18 @@ def load_model(source: str | Path) -> tuple[nn.Module, TrainConfig, Path]:
         model, cfg, _ = load_checkpoint(path)
     except KeyError as err:
         raise UsageError(f"{path} is not an s2p2-edge checkpoint (it has no {err} entry)") from None
-    except (pickle.UnpicklingError, zipfile.BadZipFile, OSError, EOFError, RuntimeError, TypeError, ValueError,
-            AttributeError, IndexError, ImportError) as err:
+    except (
+        pickle.UnpicklingError,
+        zipfile.BadZipFile,
+        OSError,
+        EOFError,
+        RuntimeError,
+        TypeError,
+        ValueError,
+        AttributeError,
+        IndexError,
+        ImportError,
+    ) as err:
         reason = (str(err).strip().splitlines() or [""])[0][:160]
         raise UsageError(f"{path} is not an s2p2-edge checkpoint ({type(err).__name__}: {reason})") from None
     return model.eval(), cfg, path
@@ -223,10 +240,19 @@ def git_commit(repo: Path = REPO) -> str:
 def metadata_for(cfg: TrainConfig, inputs: Sequence[str], precision: str, commit: str) -> dict[str, str]:
     """The ``s2p2.*`` metadata_props for a model trained with ``cfg``."""
     m = cfg.model
-    return model_meta.build_metadata(m.kind, list(inputs), list(model_meta.model_kind(m.kind).outputs), m.input_height,
-                                     m.input_width, precision=precision, model_config=m.to_dict(),
-                                     config_hash=cfg.digest(), package_version=__version__, git_commit=commit,
-                                     nodes=m.nodes)
+    return model_meta.build_metadata(
+        m.kind,
+        list(inputs),
+        list(model_meta.model_kind(m.kind).outputs),
+        m.input_height,
+        m.input_width,
+        precision=precision,
+        model_config=m.to_dict(),
+        config_hash=cfg.digest(),
+        package_version=__version__,
+        git_commit=commit,
+        nodes=m.nodes,
+    )
 
 
 def set_metadata(model: onnx.ModelProto, props: dict[str, str]) -> None:
@@ -283,9 +309,17 @@ def trace_to_onnx(module: GraphModule, example: dict, path: Path, opset: int = D
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message=r".*legacy TorchScript-based ONNX export")
         warnings.filterwarnings("ignore", message=r"The feature will be removed")
-        torch.onnx.export(module, args, str(path), input_names=names, output_names=outputs, opset_version=opset,
-                          dynamic_axes={n: {0: BATCH_AXIS} for n in names + outputs}, do_constant_folding=True,
-                          dynamo=False)
+        torch.onnx.export(
+            module,
+            args,
+            str(path),
+            input_names=names,
+            output_names=outputs,
+            opset_version=opset,
+            dynamic_axes={n: {0: BATCH_AXIS} for n in names + outputs},
+            do_constant_folding=True,
+            dynamo=False,
+        )
 
 
 def session(path: str | Path, threads: int | None = None) -> ort.InferenceSession:
@@ -312,8 +346,14 @@ def compare(sess: ort.InferenceSession, model: nn.Module, batches: Sequence[dict
     return diff, scale
 
 
-def report(onnx_path: str | Path, torch_model: nn.Module, inputs: dict | Sequence[dict], runs: int = 20,
-           warmup: int = 2, threads: int | None = None) -> dict:
+def report(
+    onnx_path: str | Path,
+    torch_model: nn.Module,
+    inputs: dict | Sequence[dict],
+    runs: int = 20,
+    warmup: int = 2,
+    threads: int | None = None,
+) -> dict:
     """File size, onnxruntime CPU latency and parity of an exported model (for benchmarks).
 
     ``torch_model`` is the PyTorch model (E3RS, I3RS or :class:`GraphModule`); ``inputs`` one
@@ -334,20 +374,36 @@ def report(onnx_path: str | Path, torch_model: nn.Module, inputs: dict | Sequenc
         times.append(time.perf_counter() - t0)
     props = read_metadata(onnx_path)
     size = os.path.getsize(onnx_path)
-    return {"path": str(onnx_path), "precision": props.get(model_meta.PREFIX + "precision", "unknown"),
-            "size_bytes": size, "size_mb": size / 1e6, "latency_ms": 1e3 * float(np.median(times)),
-            "runs": len(times), "batch": int(feed[names[0]].shape[0]), "threads": threads,
-            "provider": "CPUExecutionProvider", "max_abs_diff": diff, "reference_max_abs": scale}
+    return {
+        "path": str(onnx_path),
+        "precision": props.get(model_meta.PREFIX + "precision", "unknown"),
+        "size_bytes": size,
+        "size_mb": size / 1e6,
+        "latency_ms": 1e3 * float(np.median(times)),
+        "runs": len(times),
+        "batch": int(feed[names[0]].shape[0]),
+        "threads": threads,
+        "provider": "CPUExecutionProvider",
+        "max_abs_diff": diff,
+        "reference_max_abs": scale,
+    }
 
 
 # --- the export ------------------------------------------------------------------------------------------------
 
 
-def export_checkpoint(source: str | Path, out: str | Path, *, precision: str = "fp32",
-                      calibration: str | Path | None = None,
-                      calibration_samples: int = DEFAULT_CALIBRATION_SAMPLES, opset: int = DEFAULT_OPSET,
-                      tolerance: float = DEFAULT_TOLERANCE, threads: int | None = None,
-                      log: Callable[[str], None] | None = None) -> ExportResult:
+def export_checkpoint(
+    source: str | Path,
+    out: str | Path,
+    *,
+    precision: str = "fp32",
+    calibration: str | Path | None = None,
+    calibration_samples: int = DEFAULT_CALIBRATION_SAMPLES,
+    opset: int = DEFAULT_OPSET,
+    tolerance: float = DEFAULT_TOLERANCE,
+    threads: int | None = None,
+    log: Callable[[str], None] | None = None,
+) -> ExportResult:
     """Export the checkpoint at ``source`` (run folder or .pt) to ``out`` at ``precision``.
 
     ``calibration`` (a PPG dataset folder) supplies the verification inputs and, for int8,
@@ -360,20 +416,30 @@ def export_checkpoint(source: str | Path, out: str | Path, *, precision: str = "
     if precision not in model_meta.PRECISIONS:
         raise UsageError(f"unknown precision '{precision}'; choose from {', '.join(model_meta.PRECISIONS)}")
     if precision == "int8" and calibration is None:
-        raise UsageError("int8 needs calibration data: pass --calibration DATASET (a folder written by "
-                         "s2p2-edge ppg at the model's input size)")
+        raise UsageError(
+            "int8 needs calibration data: pass --calibration DATASET (a folder written by "
+            "s2p2-edge ppg at the model's input size)"
+        )
     if calibration_samples < 1:
         raise UsageError(f"calibration samples must be a positive number, got {calibration_samples}")
     out = check_target(opset, out, threads)
 
     model, cfg, ckpt = load_model(source)
     m = cfg.model
-    say(f"loaded {ckpt}: {m.kind}" + (f" {m.modality} {m.head}" if "modality" in train_kind(m.kind).supports else "") +
-        f", ResNet-{m.depth} width {m.width}, {m.input_height}x{m.input_width}, config {cfg.digest()}")
+    say(
+        f"loaded {ckpt}: {m.kind}"
+        + (f" {m.modality} {m.head}" if "modality" in train_kind(m.kind).supports else "")
+        + f", ResNet-{m.depth} width {m.width}, {m.input_height}x{m.input_width}, config {cfg.digest()}"
+    )
     data = open_dataset(calibration, m, max_samples=calibration_samples) if calibration is not None else None
-    batches = dataset_batches(data) if data is not None else \
-        [synthetic_batch(m.input_height, m.input_width, 1, seed=0),
-         synthetic_batch(m.input_height, m.input_width, 2, seed=1)]
+    batches = (
+        dataset_batches(data)
+        if data is not None
+        else [
+            synthetic_batch(m.input_height, m.input_width, 1, seed=0),
+            synthetic_batch(m.input_height, m.input_width, 2, seed=1),
+        ]
+    )
     verified_on = f"dataset {calibration}" if data is not None else "synthetic inputs"
     module = GraphModule(model, m.kind, graph_inputs(m)).eval()
 
@@ -385,16 +451,21 @@ def export_checkpoint(source: str | Path, out: str | Path, *, precision: str = "
         traced = onnx.load(str(fp32))
         inputs = tuple(i.name for i in traced.graph.input)
         if not inputs or any(n not in module.input_names for n in inputs):
-            raise ExportError(f"the traced graph has inputs {list(inputs)}, expected a subset of "
-                              f"{list(module.input_names)}")
+            raise ExportError(
+                f"the traced graph has inputs {list(inputs)}, expected a subset of {list(module.input_names)}"
+            )
         fp32_diff, scale = compare(session(fp32, threads), module, batches)
         bound = tolerance * max(1.0, scale)
         sizes = "+".join(str(len(b["goal"])) for b in batches)
-        say(f"onnx.checker passed; fp32 onnxruntime vs PyTorch on batches {sizes} ({verified_on}): "
-            f"max |diff| {fp32_diff:.3g} (bound {bound:.3g}, max |output| {scale:.3g})")
+        say(
+            f"onnx.checker passed; fp32 onnxruntime vs PyTorch on batches {sizes} ({verified_on}): "
+            f"max |diff| {fp32_diff:.3g} (bound {bound:.3g}, max |output| {scale:.3g})"
+        )
         if not fp32_diff <= bound:
-            raise ExportError(f"the exported graph differs from PyTorch by {fp32_diff:.3g} (bound {bound:.3g} = "
-                              f"{tolerance:g} x max(1, max |output| {scale:.3g})); nothing written")
+            raise ExportError(
+                f"the exported graph differs from PyTorch by {fp32_diff:.3g} (bound {bound:.3g} = "
+                f"{tolerance:g} x max(1, max |output| {scale:.3g})); nothing written"
+            )
 
         diff, qdq = fp32_diff, 0
         final_path = fp32
@@ -416,13 +487,30 @@ def export_checkpoint(source: str | Path, out: str | Path, *, precision: str = "
             diff, _ = compare(session(final_path, threads), module, batches)
             if not math.isfinite(diff):
                 raise ExportError(f"the {precision} graph gives non-finite outputs; nothing written")
-            say(f"{precision} onnxruntime vs PyTorch: max |diff| {diff:.3g} (max |output| {scale:.3g}; "
-                f"fp32 was {fp32_diff:.3g})" + (f", {qdq} QDQ nodes" if qdq else ""))
+            say(
+                f"{precision} onnxruntime vs PyTorch: max |diff| {diff:.3g} (max |output| {scale:.3g}; "
+                f"fp32 was {fp32_diff:.3g})" + (f", {qdq} QDQ nodes" if qdq else "")
+            )
 
         props = metadata_for(cfg, inputs, precision, git_commit())
-        write_model(final_path, props, f"S2P2 {m.kind.upper()} exported by s2p2-edge {__version__} from "
-                    f"{ckpt.name} (config {cfg.digest()})", out)
-    return ExportResult(path=out, kind=m.kind, precision=precision, inputs=inputs,
-                        outputs=tuple(model_meta.model_kind(m.kind).outputs), size_bytes=out.stat().st_size,
-                        max_abs_diff=diff, reference_max_abs=scale, fp32_max_abs_diff=fp32_diff, bound=bound,
-                        verified_on=verified_on, metadata=props, qdq_nodes=qdq)
+        write_model(
+            final_path,
+            props,
+            f"S2P2 {m.kind.upper()} exported by s2p2-edge {__version__} from {ckpt.name} (config {cfg.digest()})",
+            out,
+        )
+    return ExportResult(
+        path=out,
+        kind=m.kind,
+        precision=precision,
+        inputs=inputs,
+        outputs=tuple(model_meta.model_kind(m.kind).outputs),
+        size_bytes=out.stat().st_size,
+        max_abs_diff=diff,
+        reference_max_abs=scale,
+        fp32_max_abs_diff=fp32_diff,
+        bound=bound,
+        verified_on=verified_on,
+        metadata=props,
+        qdq_nodes=qdq,
+    )

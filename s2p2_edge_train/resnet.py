@@ -136,9 +136,7 @@ class ResNetEncoder(nn.Module):
             stage, in_ch = _make_stage(block, in_ch, scale_channels(planes, width), n, stride=1 if i == 0 else 2)
             stages.append(stage)
         self.layer1, self.layer2, self.layer3, self.layer4 = stages
-        self.channels = tuple(
-            scale_channels(p, width) * block.expansion for p in STAGE_PLANES
-        )
+        self.channels = tuple(scale_channels(p, width) * block.expansion for p in STAGE_PLANES)
         self.out_channels = self.channels[-1]
         init_weights(self)
 

@@ -37,8 +37,7 @@ def check_image_size(height: int, width: int) -> None:
     """Raise ValueError unless both sizes are positive multiples of 32."""
     if height <= 0 or width <= 0 or height % STRIDE or width % STRIDE:
         raise ValueError(
-            f"input height and width must be positive multiples of {STRIDE} "
-            f"(e.g. 224 x 320), got {height} x {width}"
+            f"input height and width must be positive multiples of {STRIDE} (e.g. 224 x 320), got {height} x {width}"
         )
 
 
@@ -59,8 +58,9 @@ class TransBottleneck(nn.Module):
     sum (used for the logits).
     """
 
-    def __init__(self, in_ch: int, planes: int, stride: int = 1, upsample: nn.Module | None = None,
-                 final_relu: bool = True):
+    def __init__(
+        self, in_ch: int, planes: int, stride: int = 1, upsample: nn.Module | None = None, final_relu: bool = True
+    ):
         super().__init__()
         self.conv1 = nn.Conv2d(in_ch, planes, kernel_size=1, bias=False)
         self.bn1 = nn.BatchNorm2d(planes)
@@ -119,8 +119,12 @@ class RTFNetEncoder(nn.Module):
         a = a + b
         a = sa.maxpool(a)
         b = sb.maxpool(b)
-        for layer_a, layer_b in ((sa.layer1, sb.layer1), (sa.layer2, sb.layer2),
-                                 (sa.layer3, sb.layer3), (sa.layer4, sb.layer4)):
+        for layer_a, layer_b in (
+            (sa.layer1, sb.layer1),
+            (sa.layer2, sb.layer2),
+            (sa.layer3, sb.layer3),
+            (sa.layer4, sb.layer4),
+        ):
             a = layer_a(a)
             b = layer_b(b)
             a = a + b
@@ -140,8 +144,9 @@ class RTFNet(nn.Module):
     feature (B, C, H/32, W/32).
     """
 
-    def __init__(self, n_classes: int = 2, depth: int = 50, width: float = 1.0,
-                 in_channels_a: int = 3, in_channels_b: int = 1):
+    def __init__(
+        self, n_classes: int = 2, depth: int = 50, width: float = 1.0, in_channels_a: int = 3, in_channels_b: int = 1
+    ):
         super().__init__()
         self.encoder = RTFNetEncoder(depth, width, in_channels_a, in_channels_b)
         ch = self.encoder.out_channels

@@ -71,10 +71,10 @@ class SegNetConfig:
         if len(self.channels) < 2 or any(int(c) < 4 for c in self.channels):
             raise ValueError(f"channels must be at least two stages of >= 4, got {self.channels}")
         stride = 2 ** len(self.channels)
-        if self.input_height % 32 or self.input_width % 32 or self.input_height % stride or \
-                self.input_width % stride:
-            raise ValueError(f"input size must be multiples of 32 and of {stride}, got "
-                             f"{self.input_height}x{self.input_width}")
+        if self.input_height % 32 or self.input_width % 32 or self.input_height % stride or self.input_width % stride:
+            raise ValueError(
+                f"input size must be multiples of 32 and of {stride}, got {self.input_height}x{self.input_width}"
+            )
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -91,8 +91,9 @@ class SegNetConfig:
 
 
 def _conv(in_ch: int, out_ch: int, stride: int = 1) -> nn.Sequential:
-    return nn.Sequential(nn.Conv2d(in_ch, out_ch, 3, stride=stride, padding=1, bias=False), nn.BatchNorm2d(out_ch),
-                         nn.ReLU(inplace=True))
+    return nn.Sequential(
+        nn.Conv2d(in_ch, out_ch, 3, stride=stride, padding=1, bias=False), nn.BatchNorm2d(out_ch), nn.ReLU(inplace=True)
+    )
 
 
 class _Stage(nn.Sequential):
@@ -173,8 +174,11 @@ def collect(frames, labels: str, height: int, width: int, progress: Progress | N
         except GeometryError:
             mount = None  # no ground in view: no flattening for this frame
         seg = segment(unlabelled, SegmentationConfig(origin="depth"), mount)
-        grounds.append(np.zeros((height, width), np.float16) if mount is None else
-                       ground_under_pixels(frame.intrinsics.scaled(width, height), mount)[1].astype(np.float16))
+        grounds.append(
+            np.zeros((height, width), np.float16)
+            if mount is None
+            else ground_under_pixels(frame.intrinsics.scaled(width, height), mount)[1].astype(np.float16)
+        )
         if labels == "truth":
             if frame.label is None:
                 raise ValueError(f"frame {frame.seq} has no label; train on --labels depth")
@@ -194,8 +198,14 @@ def collect(frames, labels: str, height: int, width: int, progress: Progress | N
     return SegData(np.stack(images), np.stack(depths), np.stack(targets), np.stack(depth_labels), np.stack(grounds))
 
 
-def _flatten(depth: np.ndarray, target: np.ndarray, ground: np.ndarray, rng: np.random.Generator,
-             share: float = 0.5, grounded_only: bool = False) -> np.ndarray:
+def _flatten(
+    depth: np.ndarray,
+    target: np.ndarray,
+    ground: np.ndarray,
+    rng: np.random.Generator,
+    share: float = 0.5,
+    grounded_only: bool = False,
+) -> np.ndarray:
     """``depth`` with a ``share`` of the obstacle objects (8-connected) pressed into the ground: their pixels
     get the ground's depth along their rays, with the camera's noise (none where the ray meets no ground).
     ``grounded_only``: only objects whose every pixel's ray meets the ground (no object-shaped hole left in
@@ -215,8 +225,9 @@ def _flatten(depth: np.ndarray, target: np.ndarray, ground: np.ndarray, rng: np.
     return out
 
 
-def tensors(data: SegData, idx: np.ndarray, rng: np.random.Generator | None = None, flatten_p: float = 0.0,
-            flat: bool = False) -> dict[str, torch.Tensor]:
+def tensors(
+    data: SegData, idx: np.ndarray, rng: np.random.Generator | None = None, flatten_p: float = 0.0, flat: bool = False
+) -> dict[str, torch.Tensor]:
     """A batch of network inputs and targets; with ``rng``, augmented (flips, colour, dropped depth, and with
     probability ``flatten_p`` obstacles flattened into the ground). ``flat``: no augmentation, every obstacle
     flattened (the depth-flat test: what only colour can show)."""
@@ -226,8 +237,9 @@ def tensors(data: SegData, idx: np.ndarray, rng: np.random.Generator | None = No
         d = data.depth[i].astype(np.float32)
         t, dl = data.target[i], data.depth_label[i]
         if flat:
-            d = _flatten(d, t, data.ground[i].astype(np.float32), np.random.default_rng(int(i)), share=1.0,
-                         grounded_only=True)
+            d = _flatten(
+                d, t, data.ground[i].astype(np.float32), np.random.default_rng(int(i)), share=1.0, grounded_only=True
+            )
         if rng is not None:
             flipped = rng.random() < 0.5
             if flipped:
@@ -238,24 +250,30 @@ def tensors(data: SegData, idx: np.ndarray, rng: np.random.Generator | None = No
             image = np.clip((image - mean) * contrast + mean, 0, 255) * gain + rng.uniform(-20, 20)
             image = np.clip(image + rng.normal(0, rng.uniform(0, 6), image.shape), 0, 255)
             if rng.random() < flatten_p:  # objects depth cannot tell from the ground: only colour shows them
-                d = _flatten(d, t, data.ground[i].astype(np.float32)[:, ::-1] if flipped else
-                             data.ground[i].astype(np.float32), rng)
+                d = _flatten(
+                    d,
+                    t,
+                    data.ground[i].astype(np.float32)[:, ::-1] if flipped else data.ground[i].astype(np.float32),
+                    rng,
+                )
             if rng.random() < 0.5:  # holes: a D415 loses depth on dark, shiny, textureless surfaces
                 d = d.copy()
                 h, w = d.shape
                 for _ in range(int(rng.integers(1, 5))):
                     bh, bw = int(rng.integers(h // 16, h // 3)), int(rng.integers(w // 16, w // 3))
                     y, x = int(rng.integers(0, h - bh)), int(rng.integers(0, w - bw))
-                    d[y:y + bh, x:x + bw] = 0.0
-        feeds = ls.net_inputs(np.ascontiguousarray(image).astype(np.uint8), np.ascontiguousarray(d),
-                              *d.shape)
+                    d[y : y + bh, x : x + bw] = 0.0
+        feeds = ls.net_inputs(np.ascontiguousarray(image).astype(np.uint8), np.ascontiguousarray(d), *d.shape)
         rgb.append(feeds["rgb"][0])
         depth.append(feeds["depth"][0])
         target.append(np.ascontiguousarray(t))
         dlabel.append(np.ascontiguousarray(dl))
-    return {"rgb": torch.from_numpy(np.stack(rgb)), "depth": torch.from_numpy(np.stack(depth)),
-            "target": torch.from_numpy(np.stack(target).astype(np.int64)),
-            "depth_label": torch.from_numpy(np.stack(dlabel).astype(np.int64))}
+    return {
+        "rgb": torch.from_numpy(np.stack(rgb)),
+        "depth": torch.from_numpy(np.stack(depth)),
+        "target": torch.from_numpy(np.stack(target).astype(np.int64)),
+        "depth_label": torch.from_numpy(np.stack(dlabel).astype(np.int64)),
+    }
 
 
 # --------------------------------------------------------------------------- training
@@ -315,13 +333,37 @@ def mean_rgb(data: SegData) -> torch.Tensor:
 
 
 @torch.no_grad()
-def evaluate(model: SegNet, data: SegData, threshold: float = ls.DEFAULT_THRESHOLD,
-             blind_rgb: torch.Tensor | None = None, batch_size: int = 16) -> dict:
+def evaluate(
+    model: SegNet,
+    data: SegData,
+    threshold: float = ls.DEFAULT_THRESHOLD,
+    blind_rgb: torch.Tensor | None = None,
+    batch_size: int = 16,
+) -> dict:
     """Pixel scores on ``data``: the network alone, fused with the depth segmentation, and the depth alone."""
     model.eval()
-    counts = {k: 0 for k in ("obst", "net_hit", "fused_hit", "depth_hit", "missed", "missed_hit", "missed_blind",
-                             "fused_drv", "fused_drv_ok", "depth_drv", "depth_drv_ok", "drv", "net_obst",
-                             "net_obst_ok", "flat", "flat_hit", "flat_blind")}
+    counts = {
+        k: 0
+        for k in (
+            "obst",
+            "net_hit",
+            "fused_hit",
+            "depth_hit",
+            "missed",
+            "missed_hit",
+            "missed_blind",
+            "fused_drv",
+            "fused_drv_ok",
+            "depth_drv",
+            "depth_drv_ok",
+            "drv",
+            "net_obst",
+            "net_obst_ok",
+            "flat",
+            "flat_hit",
+            "flat_blind",
+        )
+    }
     for start in range(0, len(data), batch_size):
         idx = np.arange(start, min(len(data), start + batch_size))
         # The depth-flat test: every obstacle standing wholly on the ground in the image pressed into the
@@ -332,8 +374,9 @@ def evaluate(model: SegNet, data: SegData, threshold: float = ls.DEFAULT_THRESHO
         pressed = (flat["depth"][:, 0] != batch["depth"][:, 0]) & (ground > 0) & (ground <= NEAR_M)
         near = (flat["target"] == LABEL_OBSTACLE) & pressed
         counts["flat"] += int(near.sum())
-        counts["flat_hit"] += int(((torch.softmax(model(flat["rgb"], flat["depth"]), 1)[:, LABEL_OBSTACLE]
-                                    >= threshold) & near).sum())
+        counts["flat_hit"] += int(
+            ((torch.softmax(model(flat["rgb"], flat["depth"]), 1)[:, LABEL_OBSTACLE] >= threshold) & near).sum()
+        )
         if blind_rgb is not None:
             blind = model(blind_rgb.unsqueeze(0).expand_as(flat["rgb"]).contiguous(), flat["depth"])
             counts["flat_blind"] += int(((torch.softmax(blind, 1)[:, LABEL_OBSTACLE] >= threshold) & near).sum())
@@ -364,13 +407,20 @@ def evaluate(model: SegNet, data: SegData, threshold: float = ls.DEFAULT_THRESHO
             blind = model(blind_rgb.unsqueeze(0).expand_as(batch["rgb"]).contiguous(), batch["depth"])
             counts["missed_blind"] += int(((torch.softmax(blind, 1)[:, LABEL_OBSTACLE] >= threshold) & missed).sum())
     ratio = lambda a, b: counts[a] / counts[b] if counts[b] else float("nan")  # noqa: E731
-    out = {"obstacle_recall_net": ratio("net_hit", "obst"), "obstacle_precision_net": ratio("net_obst_ok", "net_obst"),
-           "obstacle_recall_depth": ratio("depth_hit", "obst"), "obstacle_recall_fused": ratio("fused_hit", "obst"),
-           "missed_recall": ratio("missed_hit", "missed"),
-           "drivable_precision_depth": ratio("depth_drv_ok", "depth_drv"),
-           "drivable_precision_fused": ratio("fused_drv_ok", "fused_drv"),
-           "drivable_recall_depth": ratio("depth_drv_ok", "drv"), "drivable_recall_fused": ratio("fused_drv_ok", "drv"),
-           "missed_pixels": counts["missed"], "flat_recall": ratio("flat_hit", "flat"), "flat_pixels": counts["flat"]}
+    out = {
+        "obstacle_recall_net": ratio("net_hit", "obst"),
+        "obstacle_precision_net": ratio("net_obst_ok", "net_obst"),
+        "obstacle_recall_depth": ratio("depth_hit", "obst"),
+        "obstacle_recall_fused": ratio("fused_hit", "obst"),
+        "missed_recall": ratio("missed_hit", "missed"),
+        "drivable_precision_depth": ratio("depth_drv_ok", "depth_drv"),
+        "drivable_precision_fused": ratio("fused_drv_ok", "fused_drv"),
+        "drivable_recall_depth": ratio("depth_drv_ok", "drv"),
+        "drivable_recall_fused": ratio("fused_drv_ok", "drv"),
+        "missed_pixels": counts["missed"],
+        "flat_recall": ratio("flat_hit", "flat"),
+        "flat_pixels": counts["flat"],
+    }
     if blind_rgb is not None:
         out["missed_recall_blind"] = ratio("missed_blind", "missed")
         out["flat_recall_blind"] = ratio("flat_blind", "flat")
@@ -388,8 +438,13 @@ def frames_for(cfg: SegTrainConfig):
             yield processing_frame(frame)
 
 
-def train(cfg: SegTrainConfig, out: str | Path, threads: int | None = None, data: SegData | None = None,
-          report: Callable[[str], None] | None = None) -> dict:
+def train(
+    cfg: SegTrainConfig,
+    out: str | Path,
+    threads: int | None = None,
+    data: SegData | None = None,
+    report: Callable[[str], None] | None = None,
+) -> dict:
     """Train into run folder ``out`` (config.json, metrics.jsonl, last.pt, best.pt); returns the best metrics.
     ``data``: frames already collected (:func:`collect`; benchmarks), instead of ``cfg.source``'s. ``report``:
     where the per-epoch lines go (the command line prints them; default: this module's log, at info)."""
@@ -409,13 +464,16 @@ def train(cfg: SegTrainConfig, out: str | Path, threads: int | None = None, data
     scene = np.arange(len(data)) // max(1, cfg.scene_frames)
     n_scenes = int(scene.max()) + 1
     if n_scenes < 2:
-        raise ValueError(f"{len(data)} frames are one scene of {cfg.scene_frames}: training needs at least two "
-                         "(one to validate on); give more frames or fewer scene frames")
-    val_scenes = set(rng.permutation(n_scenes)[:max(1, int(round(cfg.val_fraction * n_scenes)))].tolist())
+        raise ValueError(
+            f"{len(data)} frames are one scene of {cfg.scene_frames}: training needs at least two "
+            "(one to validate on); give more frames or fewer scene frames"
+        )
+    val_scenes = set(rng.permutation(n_scenes)[: max(1, int(round(cfg.val_fraction * n_scenes)))].tolist())
     is_val = np.array([s in val_scenes for s in scene])
     train_set, val_set = data.subset(np.nonzero(~is_val)[0]), data.subset(np.nonzero(is_val)[0])
-    log.info("train-seg: %d training frames, %d validation frames (%s labels)", len(train_set), len(val_set),
-             cfg.labels)
+    log.info(
+        "train-seg: %d training frames, %d validation frames (%s labels)", len(train_set), len(val_set), cfg.labels
+    )
     model = SegNet(m)
     if cfg.init:
         model.load_state_dict(load(cfg.init)[0].state_dict())
@@ -433,7 +491,7 @@ def train(cfg: SegTrainConfig, out: str | Path, threads: int | None = None, data
         running, t0 = 0.0, time.monotonic()
         with Progress(f"train-seg: epoch {epoch + 1}/{cfg.epochs}", steps_per_epoch, unit="steps") as progress:
             for k in range(steps_per_epoch):
-                idx = order[k * cfg.batch_size:(k + 1) * cfg.batch_size]
+                idx = order[k * cfg.batch_size : (k + 1) * cfg.batch_size]
                 if len(idx) == 0:
                     continue
                 for group in opt.param_groups:
@@ -450,12 +508,19 @@ def train(cfg: SegTrainConfig, out: str | Path, threads: int | None = None, data
         with ActivationProbe(model.blocks()) as probe:
             val = evaluate(model, val_set, blind_rgb=blind)
         dead = probe.dead_fraction()
-        record = {"epoch": epoch + 1, "loss": running / steps_per_epoch, "seconds": time.monotonic() - t0, **val,
-                  "dead_fraction": dead, "grad_norm": meter.means()}
+        record = {
+            "epoch": epoch + 1,
+            "loss": running / steps_per_epoch,
+            "seconds": time.monotonic() - t0,
+            **val,
+            "dead_fraction": dead,
+            "grad_norm": meter.means(),
+        }
         warnings = [f"{n}: {100 * f:.0f}% of units dead" for n, f in dead.items() if f > DEAD_FRACTION_WARN]
         if val.get("flat_recall_blind", 0) >= val["flat_recall"] - 0.15 and val["flat_pixels"]:
-            warnings.append("image-blind: with the mean RGB the network finds almost as many depth-flat obstacles "
-                            "as with the image")
+            warnings.append(
+                "image-blind: with the mean RGB the network finds almost as many depth-flat obstacles as with the image"
+            )
         record["warnings"] = warnings
         metrics_file.write(json.dumps(record, default=float) + "\n")
         metrics_file.flush()
@@ -467,9 +532,11 @@ def train(cfg: SegTrainConfig, out: str | Path, threads: int | None = None, data
         # Best: the most of depth's misses found, plus how many more depth-flat obstacles the image finds than
         # the mean colour (what colour adds), less twice the drivable recall the fusion loses, among epochs
         # whose fusion keeps the depth segmentation's drivable precision.
-        score = float(np.nan_to_num(val["missed_recall"]) +
-                      np.nan_to_num(val["flat_recall"] - val.get("flat_recall_blind", 0.0)) -
-                      2.0 * max(0.0, np.nan_to_num(val["drivable_recall_depth"] - val["drivable_recall_fused"])))
+        score = float(
+            np.nan_to_num(val["missed_recall"])
+            + np.nan_to_num(val["flat_recall"] - val.get("flat_recall_blind", 0.0))
+            - 2.0 * max(0.0, np.nan_to_num(val["drivable_recall_depth"] - val["drivable_recall_fused"]))
+        )
         if not val["drivable_precision_fused"] >= val["drivable_precision_depth"] - 0.005:
             score -= 2.0
         if best is None or score > best[0]:
@@ -483,16 +550,18 @@ def epoch_line(record: dict) -> str:
     """One epoch's summary: the loss, validation pixel scores (the network, fused, depth alone), the
     image-blind ablation on depth's misses, the worst block's dead units, and the warnings."""
     grads = record["grad_norm"]
-    return (f"epoch {record['epoch']}: loss {record['loss']:.4f} | val obstacle recall net "
-            f"{record['obstacle_recall_net']:.3f}, fused {record['obstacle_recall_fused']:.3f} (depth "
-            f"{record['obstacle_recall_depth']:.3f}) | on depth's misses {record['missed_recall']:.3f} (mean RGB "
-            f"{record.get('missed_recall_blind', float('nan')):.3f}) | depth-flat obstacles "
-            f"{record['flat_recall']:.3f} "
-            f"(mean RGB {record.get('flat_recall_blind', float('nan')):.3f}) | drivable precision fused "
-            f"{record['drivable_precision_fused']:.3f} (depth {record['drivable_precision_depth']:.3f}), recall "
-            f"{record['drivable_recall_fused']:.3f} ({record['drivable_recall_depth']:.3f}) | dead max "
-            f"{100 * max(record['dead_fraction'].values(), default=0.0):.0f}% | grad rgb.0 {grads.get('rgb.0', 0):.3g} "
-            f"depth.0 {grads.get('depth.0', 0):.3g}" + "".join(f" | WARNING {w}" for w in record["warnings"]))
+    return (
+        f"epoch {record['epoch']}: loss {record['loss']:.4f} | val obstacle recall net "
+        f"{record['obstacle_recall_net']:.3f}, fused {record['obstacle_recall_fused']:.3f} (depth "
+        f"{record['obstacle_recall_depth']:.3f}) | on depth's misses {record['missed_recall']:.3f} (mean RGB "
+        f"{record.get('missed_recall_blind', float('nan')):.3f}) | depth-flat obstacles "
+        f"{record['flat_recall']:.3f} "
+        f"(mean RGB {record.get('flat_recall_blind', float('nan')):.3f}) | drivable precision fused "
+        f"{record['drivable_precision_fused']:.3f} (depth {record['drivable_precision_depth']:.3f}), recall "
+        f"{record['drivable_recall_fused']:.3f} ({record['drivable_recall_depth']:.3f}) | dead max "
+        f"{100 * max(record['dead_fraction'].values(), default=0.0):.0f}% | grad rgb.0 {grads.get('rgb.0', 0):.3g} "
+        f"depth.0 {grads.get('depth.0', 0):.3g}" + "".join(f" | WARNING {w}" for w in record["warnings"])
+    )
 
 
 def _save(state: dict, path: Path) -> None:
@@ -521,8 +590,13 @@ def load(path: str | Path) -> tuple[SegNet, SegTrainConfig, dict]:
 def save_release(source: str | Path, out: str | Path) -> Path:
     """The checkpoint to ship: fp16 weights and the configuration (``train-seg --init`` fine-tunes from it)."""
     _, _, state = load(source)
-    slim = {"model": {k: v.half() if v.is_floating_point() else v for k, v in state["model"].items()},
-            "config": state["config"], "epoch": state.get("epoch"), "metrics": state.get("metrics"), "release": True}
+    slim = {
+        "model": {k: v.half() if v.is_floating_point() else v for k, v in state["model"].items()},
+        "config": state["config"],
+        "epoch": state.get("epoch"),
+        "metrics": state.get("metrics"),
+        "release": True,
+    }
     out = Path(out)
     _save(slim, out)
     return out

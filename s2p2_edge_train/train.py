@@ -118,8 +118,11 @@ class TrainConfig:
     LATER_FIELDS = {"lambda_ic": 0.0, "clearance_margin_m": 0.2, "lambda_eo": 0.0}
 
     def shaping(self) -> dict:
-        shape = {k: v for k, v in self.to_dict().items() if k not in self.RUNTIME_FIELDS
-                 and (k not in self.LATER_FIELDS or v != self.LATER_FIELDS[k])}
+        shape = {
+            k: v
+            for k, v in self.to_dict().items()
+            if k not in self.RUNTIME_FIELDS and (k not in self.LATER_FIELDS or v != self.LATER_FIELDS[k])
+        }
         if self.lambda_ic == 0:  # the margin shapes nothing without the term
             shape.pop("clearance_margin_m", None)
         shape["model"] = self.model.shaping()
@@ -201,13 +204,14 @@ def train(cfg: TrainConfig, resume: bool = False, report: Callable[[str], None] 
     if cfg.init and not resume:
         fresh = load_weights(model, cfg.init, cfg.model, device)["fresh_layers"]
         if fresh and rank == 0:
-            report(f"from {cfg.init}: every weight but {', '.join(fresh)} (new: another "
-                   f"{'/'.join(RESHAPING_FIELDS)})")
+            report(f"from {cfg.init}: every weight but {', '.join(fresh)} (new: another {'/'.join(RESHAPING_FIELDS)})")
     if resume:
         state = torch.load(out / "last.pt", map_location=device, weights_only=False)
         if TrainConfig.from_dict(state["config"]).digest() != cfg.digest():
-            raise ValueError(f"{out / 'last.pt'} was trained with another configuration; only the number of "
-                             "epochs and the machine settings may change on --resume")
+            raise ValueError(
+                f"{out / 'last.pt'} was trained with another configuration; only the number of "
+                "epochs and the machine settings may change on --resume"
+            )
         model.load_state_dict(state["model"])
         optimizer.load_state_dict(state["optimizer"])
         start_epoch, best = state["epoch"] + 1, state["best"]
@@ -218,8 +222,9 @@ def train(cfg: TrainConfig, resume: bool = False, report: Callable[[str], None] 
     grads = GradientMeter(gradient_blocks(model))
     visual_blocks = visual_block_names(model)
     if world > 1:
-        model = torch.nn.parallel.DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda"
-                                                          else None)
+        model = torch.nn.parallel.DistributedDataParallel(
+            model, device_ids=[device.index] if device.type == "cuda" else None
+        )
 
     train_set = PPGDataset(cfg.dataset, "train", planned_only=True)
     val_set = PPGDataset(cfg.dataset, "val", planned_only=False, max_samples=cfg.val_samples)
@@ -231,16 +236,21 @@ def train(cfg: TrainConfig, resume: bool = False, report: Callable[[str], None] 
     blind = mean_images(train_set, kind) if rank == 0 and len(val_set) else None
     metrics: dict = {}
     for epoch in range(start_epoch, cfg.epochs):
-        loader = DataLoader(train_set, batch_size=cfg.batch_size, num_workers=cfg.workers,
-                            sampler=_sampler(train_set, cfg, epoch, rank, world, weights),
-                            drop_last=len(train_set) >= 2 * cfg.batch_size)
+        loader = DataLoader(
+            train_set,
+            batch_size=cfg.batch_size,
+            num_workers=cfg.workers,
+            sampler=_sampler(train_set, cfg, epoch, rank, world, weights),
+            drop_last=len(train_set) >= 2 * cfg.batch_size,
+        )
         steps = len(loader) if cfg.max_steps_per_epoch is None else min(len(loader), cfg.max_steps_per_epoch)
         model.train()
         sums: dict = {}
         grads.reset()
         t0 = time.perf_counter()
-        progress = Progress(f"train {kind} epoch {epoch + 1}/{cfg.epochs}", steps, unit="batches") \
-            if rank == 0 else None
+        progress = (
+            Progress(f"train {kind} epoch {epoch + 1}/{cfg.epochs}", steps, unit="batches") if rank == 0 else None
+        )
         for step, batch in enumerate(loader):
             if step >= steps:
                 break
@@ -263,11 +273,27 @@ def train(cfg: TrainConfig, resume: bool = False, report: Callable[[str], None] 
             progress.close()
         if rank != 0:
             continue
-        metrics = {"epoch": epoch, "train": {k: v / max(steps, 1) for k, v in sums.items()},
-                   "train_time_s": time.perf_counter() - t0, "grad_norm": grads.means()}
+        metrics = {
+            "epoch": epoch,
+            "train": {k: v / max(steps, 1) for k, v in sums.items()},
+            "train_time_s": time.perf_counter() - t0,
+            "grad_norm": grads.means(),
+        }
         t1 = time.perf_counter()
-        metrics["val"] = evaluate(_bare(model), kind, val_set, device, cfg.batch_size, progress_job="validate",
-                                  blind=blind, dead_units=True) if len(val_set) else {}
+        metrics["val"] = (
+            evaluate(
+                _bare(model),
+                kind,
+                val_set,
+                device,
+                cfg.batch_size,
+                progress_job="validate",
+                blind=blind,
+                dead_units=True,
+            )
+            if len(val_set)
+            else {}
+        )
         metrics["dead"] = metrics["val"].pop("dead", {})
         metrics["val"]["loss"] = _val_loss(_bare(model), kind, val_set, device, cfg)
         metrics["val_time_s"] = time.perf_counter() - t1
@@ -276,8 +302,15 @@ def train(cfg: TrainConfig, resume: bool = False, report: Callable[[str], None] 
         improved = (sr > best["sr"]) or (sr == best["sr"] and metrics["val"]["loss"] < best["loss"])
         if improved or best["epoch"] < 0:
             best = {"sr": sr if sr == sr else -1.0, "loss": metrics["val"]["loss"], "epoch": epoch}
-        state = {"model": _bare(model).state_dict(), "optimizer": optimizer.state_dict(), "epoch": epoch,
-                 "config": cfg.to_dict(), "best": best, "metrics": metrics, "input_mean": blind}
+        state = {
+            "model": _bare(model).state_dict(),
+            "optimizer": optimizer.state_dict(),
+            "epoch": epoch,
+            "config": cfg.to_dict(),
+            "best": best,
+            "metrics": metrics,
+            "input_mean": blind,
+        }
         _save(state, out / "last.pt")
         if best["epoch"] == epoch:
             _save(state, out / "best.pt")
@@ -296,13 +329,18 @@ def _group(name: str) -> str:
 def epoch_line(metrics: dict, cfg: TrainConfig, is_best: bool, visual_blocks: list[str]) -> str:
     """The epoch's summary line (and a WARNING line when the visual features are dead or ignored)."""
     val, sr = metrics["val"], metrics["val"].get("sr", float("nan"))
-    text = (f"epoch {metrics['epoch'] + 1}/{cfg.epochs}: loss {metrics['train'].get('loss', float('nan')):.4f}, "
-            f"val loss {val['loss']:.4f}, val SR {100 * sr:.1f}% "
-            f"(PPG {100 * val.get('teacher_sr', float('nan')):.1f}%), "
-            f"TC {val.get('tc', float('nan')):.3f}" + (", best" if is_best else ""))
+    text = (
+        f"epoch {metrics['epoch'] + 1}/{cfg.epochs}: loss {metrics['train'].get('loss', float('nan')):.4f}, "
+        f"val loss {val['loss']:.4f}, val SR {100 * sr:.1f}% "
+        f"(PPG {100 * val.get('teacher_sr', float('nan')):.1f}%), "
+        f"TC {val.get('tc', float('nan')):.3f}" + (", best" if is_best else "")
+    )
     if "blind_sr" in val:
-        moved = (f"nodes move {val['blind_node_diff_m']:.3f} m" if "blind_node_diff_m" in val
-                 else f"mask IoU {val['blind_mask_iou']:.2f}")
+        moved = (
+            f"nodes move {val['blind_node_diff_m']:.3f} m"
+            if "blind_node_diff_m" in val
+            else f"mask IoU {val['blind_mask_iou']:.2f}"
+        )
         text += f"; image-blind SR {100 * val['blind_sr']:.1f}%, {moved}"
     dead = metrics.get("dead", {})
     if dead:
@@ -314,7 +352,7 @@ def epoch_line(metrics: dict, cfg: TrainConfig, is_best: bool, visual_blocks: li
     for name, value in metrics.get("grad_norm", {}).items():
         norms[_group(name)] = norms.get(_group(name), 0.0) + value * value
     if norms:
-        text += "; |grad| " + " ".join(f"{g} {v ** 0.5:.2g}" for g, v in norms.items())
+        text += "; |grad| " + " ".join(f"{g} {v**0.5:.2g}" for g, v in norms.items())
     for warning in metrics.get("warnings", []):
         text += f"\nWARNING: {warning}"
     return text
@@ -364,8 +402,10 @@ def load_weights(model, path: str | Path, model_config: ModelConfig, device="cpu
     mine, other = model_config.to_dict(), theirs.to_dict()
     sized = mine["visual_pool"] == other["visual_pool"] == "spatial"
     if sized and (mine["input_height"], mine["input_width"]) != (other["input_height"], other["input_width"]):
-        raise ValueError(f"{path} is a spatial-pooling I3RS for {other['input_height']}x{other['input_width']} "
-                         f"images; it cannot fine-tune at {mine['input_height']}x{mine['input_width']}")
+        raise ValueError(
+            f"{path} is a spatial-pooling I3RS for {other['input_height']}x{other['input_width']} "
+            f"images; it cannot fine-tune at {mine['input_height']}x{mine['input_width']}"
+        )
     reshaped = [k for k in RESHAPING_FIELDS if mine[k] != other[k]]
     widened = (other["modality"], mine["modality"]) in WIDENING_MODALITIES
     for name in ("input_height", "input_width", *RESHAPING_FIELDS, *(("modality",) if widened else ())):
@@ -391,11 +431,16 @@ def load_weights(model, path: str | Path, model_config: ModelConfig, device="cpu
 def _widened(theirs: torch.Tensor, mine: torch.Tensor) -> torch.Tensor:
     """``theirs`` in ``mine``'s shape where ``mine`` takes more input channels (dimension 1; zero on the new
     ones); else ``theirs`` as it is."""
-    if theirs.dim() < 2 or theirs.shape == mine.shape or theirs.shape[0] != mine.shape[0] or \
-            theirs.shape[2:] != mine.shape[2:] or theirs.shape[1] > mine.shape[1]:
+    if (
+        theirs.dim() < 2
+        or theirs.shape == mine.shape
+        or theirs.shape[0] != mine.shape[0]
+        or theirs.shape[2:] != mine.shape[2:]
+        or theirs.shape[1] > mine.shape[1]
+    ):
         return theirs
     out = torch.zeros_like(mine)
-    out[:, :theirs.shape[1]] = theirs
+    out[:, : theirs.shape[1]] = theirs
     return out
 
 
@@ -405,10 +450,15 @@ def save_release(path_or_state, out: str | Path) -> Path:
     fine-tunes with ``train --init``."""
     state = path_or_state if isinstance(path_or_state, dict) else _read_checkpoint(path_or_state)
     half = lambda t: t.half() if torch.is_tensor(t) and t.is_floating_point() else t  # noqa: E731
-    slim = {"model": {k: half(v) for k, v in state["model"].items()}, "config": state["config"],
-            "epoch": state.get("epoch"), "metrics": state.get("metrics"), "best": state.get("best"),
-            "input_mean": None if state.get("input_mean") is None
-            else {k: half(v) for k, v in state["input_mean"].items()}, "release": True}
+    slim = {
+        "model": {k: half(v) for k, v in state["model"].items()},
+        "config": state["config"],
+        "epoch": state.get("epoch"),
+        "metrics": state.get("metrics"),
+        "best": state.get("best"),
+        "input_mean": None if state.get("input_mean") is None else {k: half(v) for k, v in state["input_mean"].items()},
+        "release": True,
+    }
     out = Path(out)
     _save(slim, out)
     return out

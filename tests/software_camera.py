@@ -45,9 +45,11 @@ class SoftwareCamera:
         d_intr = _intrinsics(width // 2, height // 2, 0.5 * width)
         c_intr = _intrinsics(width, height, 1.0 * width)
         self._depth_profile = self._depth_sensor.add_video_stream(
-            _stream(rs.stream.depth, 0, rs.format.z16, 2, d_intr, fps)).as_video_stream_profile()
+            _stream(rs.stream.depth, 0, rs.format.z16, 2, d_intr, fps)
+        ).as_video_stream_profile()
         self._colour_profile = self._colour_sensor.add_video_stream(
-            _stream(rs.stream.color, 1, rs.format.bgr8, 3, c_intr, fps)).as_video_stream_profile()
+            _stream(rs.stream.color, 1, rs.format.bgr8, 3, c_intr, fps)
+        ).as_video_stream_profile()
         identity = rs.extrinsics()
         identity.rotation = [1.0, 0, 0, 0, 1.0, 0, 0, 0, 1.0]
         identity.translation = [0.0, 0.0, 0.0]
@@ -84,8 +86,10 @@ class SoftwareCamera:
             ms = time.time() * 1000.0
             depth = np.full((self.height // 2, self.width // 2), self.depth_mm + i, np.uint16)
             colour = np.full((self.height, self.width, 3), i % 256, np.uint8)
-            for sensor, profile, pixels, bpp in ((self._depth_sensor, self._depth_profile, depth, 2),
-                                                 (self._colour_sensor, self._colour_profile, colour, 3)):
+            for sensor, profile, pixels, bpp in (
+                (self._depth_sensor, self._depth_profile, depth, 2),
+                (self._colour_sensor, self._colour_profile, colour, 3),
+            ):
                 frame = rs.software_video_frame()
                 frame.pixels = pixels
                 frame.stride = pixels.shape[1] * bpp

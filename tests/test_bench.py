@@ -116,8 +116,24 @@ def i3rs_run(tmp_path_factory):
     """One small i3rs benchmark with every output, shared by the tests that read it."""
     tmp = tmp_path_factory.mktemp("bench")
     out, err = io.StringIO(), io.StringIO()
-    args = bench_args("--model", I3RS, "--camera", "synthetic:1", "--frames", 8, "--warmup", 2, "--provider", "cpu",
-                      "--json", tmp / "r.json", "--plot", tmp / "r.png", "--profile-out", tmp / "r.jsonl")
+    args = bench_args(
+        "--model",
+        I3RS,
+        "--camera",
+        "synthetic:1",
+        "--frames",
+        8,
+        "--warmup",
+        2,
+        "--provider",
+        "cpu",
+        "--json",
+        tmp / "r.json",
+        "--plot",
+        tmp / "r.png",
+        "--profile-out",
+        tmp / "r.jsonl",
+    )
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
         assert args.run(args) == 0
     return tmp, out.getvalue(), err.getvalue()
@@ -172,16 +188,44 @@ def test_bench_table_plot_profile_and_progress(i3rs_run):
 
 
 def test_bench_e3rs_and_queue_depth_one(tmp_path, capsys):
-    out = run_bench(capsys, "--model", E3RS, "--frames", 4, "--warmup", 1, "--provider", "cpu",
-                    "--queue-depth", 1, "--json", tmp_path / "e.json").out
+    out = run_bench(
+        capsys,
+        "--model",
+        E3RS,
+        "--frames",
+        4,
+        "--warmup",
+        1,
+        "--provider",
+        "cpu",
+        "--queue-depth",
+        1,
+        "--json",
+        tmp_path / "e.json",
+    ).out
     result = json.loads((tmp_path / "e.json").read_text())
     assert result["model"]["kind"] == "e3rs" and result["pipelined"]["queue_depth"] == 1
     assert result["bare_inference"]["count"] == 4 and "e3rs_small.onnx" in out
 
 
 def test_bench_classical_astar(tmp_path, capsys):
-    out = run_bench(capsys, "--model", "astar", "--frames", 3, "--warmup", 1, "--width", 160, "--height", 112,
-                    "--json", tmp_path / "a.json", "--plot", tmp_path / "a.png").out
+    out = run_bench(
+        capsys,
+        "--model",
+        "astar",
+        "--frames",
+        3,
+        "--warmup",
+        1,
+        "--width",
+        160,
+        "--height",
+        112,
+        "--json",
+        tmp_path / "a.json",
+        "--plot",
+        tmp_path / "a.png",
+    ).out
     result = json.loads((tmp_path / "a.json").read_text())
     assert result["bare_inference"] is None and result["overhead_ratio"] is None
     assert {"costmap", "inference", "end_to_end"} <= set(result["stages"])
@@ -191,16 +235,19 @@ def test_bench_classical_astar(tmp_path, capsys):
     assert cv2.imread(str(tmp_path / "a.png")) is not None
 
 
-@pytest.mark.parametrize("argv, fragment", [
-    (("--model", "missing.onnx"), "does not exist"),
-    (("--provider", "gpu,cpu"), "unknown execution provider"),
-    (("--goal", "4,x,0"), "--goal takes"),
-    (("--goal", "1,2,3,4"), "--goal takes"),
-    (("--camera", "nowhere"), "unknown camera"),
-    (("--warmup", "-1"), "--warmup"),
-    (("--json", "/nonexistent-folder/r.json"), "does not exist"),
-    (("--plot", "out.jpg"), ".png"),
-])
+@pytest.mark.parametrize(
+    "argv, fragment",
+    [
+        (("--model", "missing.onnx"), "does not exist"),
+        (("--provider", "gpu,cpu"), "unknown execution provider"),
+        (("--goal", "4,x,0"), "--goal takes"),
+        (("--goal", "1,2,3,4"), "--goal takes"),
+        (("--camera", "nowhere"), "unknown camera"),
+        (("--warmup", "-1"), "--warmup"),
+        (("--json", "/nonexistent-folder/r.json"), "does not exist"),
+        (("--plot", "out.jpg"), ".png"),
+    ],
+)
 def test_user_errors_are_one_line(argv, fragment):
     args = bench_args("--frames", 2, "--warmup", 0, "--provider", "cpu", *argv)
     with pytest.raises(S2P2Error) as info:
@@ -226,7 +273,6 @@ def test_parsers():
             parse_goal_text(bad)
     with pytest.raises(ValueError):
         parse_providers(",")
-
 
 
 def test_plot_without_matplotlib_is_one_line_before_the_run(monkeypatch, tmp_path):

@@ -84,8 +84,9 @@ def test_body_label_reaches_round_a_box_the_body_cannot_pass_straight():
     box = (np.abs(centres[..., 1]) <= 0.2) & (centres[..., 0] >= 3.0) & (centres[..., 0] <= 3.4)
     cells[box] = OCCUPIED
     costmap = replace_cells(safety.costmap, cells)
-    boxed = SafetyMap(costmap, safety.seen & ~box, safety.traversable & ~box, safety.blind_m, safety.blind,
-                      safety.footprint)
+    boxed = SafetyMap(
+        costmap, safety.seen & ~box, safety.traversable & ~box, safety.blind_m, safety.blind, safety.footprint
+    )
     goal = Pose2D(4.5, 0.0, 0.0)
     assert not check_path(boxed, resample_path(np.array([[0.0, 0.0], [4.5, 0.0]])))[0]
     path, moved, why = body_label_path(boxed, goal)

@@ -28,8 +28,14 @@ DEG, CM = math.radians(0.5), 0.01
 
 
 def cli(*args):
-    return subprocess.run([sys.executable, "-m", "s2p2_edge", *map(str, args)], capture_output=True, text=True,
-                          timeout=300, cwd=REPO, env=dict(os.environ))
+    return subprocess.run(
+        [sys.executable, "-m", "s2p2_edge", *map(str, args)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=REPO,
+        env=dict(os.environ),
+    )
 
 
 def unmounted(frames):
@@ -118,8 +124,9 @@ def test_no_path_for_a_frame_without_depth_with_or_without_a_fixed_mounting(two_
     now it gives none, whether the mounting is tracked or fixed."""
     frames, truth = two_scenes
     blank = replace(frames[1], depth=np.zeros_like(frames[1].depth))
-    tracked = GuardedPlanner(ClassicalPlanner("astar"), ClassicalPlanner("astar"), overlap=False,
-                             mounts=MountTracker(background=False))
+    tracked = GuardedPlanner(
+        ClassicalPlanner("astar"), ClassicalPlanner("astar"), overlap=False, mounts=MountTracker(background=False)
+    )
     fixed = GuardedPlanner(ClassicalPlanner("astar", extrinsics=truth[0]), ClassicalPlanner("astar"), overlap=False)
     for guard in (tracked, fixed):
         assert guard.plan(frames[0], Pose2D(3.0, 0.0, 0.0)).valid  # a frame with ground plans

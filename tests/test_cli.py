@@ -15,8 +15,14 @@ REPO = Path(__file__).resolve().parents[1]
 
 def cli(*args, timeout=120, env_extra=None):
     env = {**os.environ, **(env_extra or {})}
-    return subprocess.run([sys.executable, "-m", "s2p2_edge", *map(str, args)], capture_output=True, text=True,
-                          timeout=timeout, cwd=REPO, env=env)
+    return subprocess.run(
+        [sys.executable, "-m", "s2p2_edge", *map(str, args)],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        cwd=REPO,
+        env=env,
+    )
 
 
 def assert_user_error(result, *fragments):
@@ -70,8 +76,9 @@ def test_user_errors_are_one_line(tmp_path):
     assert_user_error(cli("info", "--camera", f"file:{bad}"), "bad.db3")
     assert_user_error(cli("preview", "--camera", "synthetic", "--out", tmp_path / "x.jpg"), ".png")
     assert_user_error(cli("record", "--camera", "synthetic", "--out", tmp_path / "x.db3"), "--frames")
-    assert_user_error(cli("record", "--camera", "synthetic", "--frames", "0", "--out", tmp_path / "x.db3"),
-                      "positive integer")
+    assert_user_error(
+        cli("record", "--camera", "synthetic", "--frames", "0", "--out", tmp_path / "x.db3"), "positive integer"
+    )
     assert_user_error(cli("info", "--camera", "synthetic", "--filters", "decimation"), "unknown filter")
 
 
@@ -99,10 +106,12 @@ def test_without_pyrealsense2(tmp_path):
 
 def test_runtime_imports_neither_torch_nor_pyrealsense2():
     """The runtime package works with torch impossible to import (blocked in sys.modules)."""
-    code = ("import sys; sys.modules['torch'] = None; "
-            "import s2p2_edge.cli, s2p2_edge.sources, s2p2_edge.geometry, s2p2_edge.viz, s2p2_edge.engine, "
-            "s2p2_edge.planner, s2p2_edge.decode, s2p2_edge.ppg.pipeline, s2p2_edge.world.render; "
-            "print(sorted(m for m in ('torch', 'pyrealsense2') if sys.modules.get(m) is not None))")
+    code = (
+        "import sys; sys.modules['torch'] = None; "
+        "import s2p2_edge.cli, s2p2_edge.sources, s2p2_edge.geometry, s2p2_edge.viz, s2p2_edge.engine, "
+        "s2p2_edge.planner, s2p2_edge.decode, s2p2_edge.ppg.pipeline, s2p2_edge.world.render; "
+        "print(sorted(m for m in ('torch', 'pyrealsense2') if sys.modules.get(m) is not None))"
+    )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=60)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == "[]"

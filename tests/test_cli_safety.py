@@ -27,8 +27,9 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def run_cli(*args, timeout=60):
-    return subprocess.run([sys.executable, "-m", "s2p2_edge", *map(str, args)], capture_output=True, text=True,
-                          timeout=timeout, cwd=REPO)
+    return subprocess.run(
+        [sys.executable, "-m", "s2p2_edge", *map(str, args)], capture_output=True, text=True, timeout=timeout, cwd=REPO
+    )
 
 
 def assert_one_line_error(result, *fragments, code=2):
@@ -89,14 +90,27 @@ SERVE = ("serve", "--camera", "synthetic:1", "--frames", "1", "--model", "astar"
 # ---- 1. secure by default ----------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("endpoint, secure", [
-    ("tcp/127.0.0.1:7447", True), ("tcp/127.8.9.10:1", True), ("tcp/[::1]:7447", True),
-    ("tcp/localhost:7447", True), ("tls/0.0.0.0:7447", True), ("quic/[::]:7447", True),
-    ("tls/192.168.10.1:7447", True), ("tcp/127.0.0.1:7447#iface=lo", True),
-    ("tcp/0.0.0.0:7447", False), ("tcp/[::]:0", False), ("tcp/192.168.10.1:7447", False),
-    ("tcp/wheelchair.local:7447", False), ("udp/10.0.0.2:7447", False), ("ws/[fd00::2]:80", False),
-    ("tcp/localhost.evil.example:7447", False), ("nonsense", False),
-])
+@pytest.mark.parametrize(
+    "endpoint, secure",
+    [
+        ("tcp/127.0.0.1:7447", True),
+        ("tcp/127.8.9.10:1", True),
+        ("tcp/[::1]:7447", True),
+        ("tcp/localhost:7447", True),
+        ("tls/0.0.0.0:7447", True),
+        ("quic/[::]:7447", True),
+        ("tls/192.168.10.1:7447", True),
+        ("tcp/127.0.0.1:7447#iface=lo", True),
+        ("tcp/0.0.0.0:7447", False),
+        ("tcp/[::]:0", False),
+        ("tcp/192.168.10.1:7447", False),
+        ("tcp/wheelchair.local:7447", False),
+        ("udp/10.0.0.2:7447", False),
+        ("ws/[fd00::2]:80", False),
+        ("tcp/localhost.evil.example:7447", False),
+        ("nonsense", False),
+    ],
+)
 def test_endpoint_security(endpoint, secure):
     from s2p2_edge.transport import is_secure_endpoint
 
@@ -138,8 +152,12 @@ def test_plain_endpoints_beyond_loopback_need_insecure(main, tmp_path):
     assert main(*SERVE, "--listen", "tcp/0.0.0.0:7447", "--insecure") == (0, "")
     config = FakeServer.configs[-1]
     assert config.insecure is True and config.zenoh.insecure is True
-    assert main(*SERVE, "--listen", "tls/0.0.0.0:7447", "--zenoh-config",
-                REPO / "deploy" / "zenoh" / "planner-tls.json5")[0] == 0
+    assert (
+        main(*SERVE, "--listen", "tls/0.0.0.0:7447", "--zenoh-config", REPO / "deploy" / "zenoh" / "planner-tls.json5")[
+            0
+        ]
+        == 0
+    )
     assert main(*SERVE)[0] == 0 and FakeServer.configs[-1].insecure is False
 
 
@@ -191,7 +209,7 @@ def _listening_sockets(pid: int) -> list[str]:
                 if v6:  # four little-endian 32-bit words
                     import ipaddress
 
-                    words = b"".join(raw[i:i + 4][::-1] for i in range(0, 16, 4))
+                    words = b"".join(raw[i : i + 4][::-1] for i in range(0, 16, 4))
                     found.append(f"[{ipaddress.IPv6Address(words)}]:{int(hex_port, 16)}")
                 else:
                     found.append(f"{'.'.join(str(b) for b in raw[::-1])}:{int(hex_port, 16)}")
@@ -241,8 +259,9 @@ def test_bad_robot_names(robot):
         Topics.for_robot(robot)
 
 
-@pytest.mark.parametrize("prefix", ["", "/", "//", "a//b", "/a", "a/", "a/*", "**", "a/$*", "a b/c", "a?", "a#b",
-                                    "s2p2/ x"])
+@pytest.mark.parametrize(
+    "prefix", ["", "/", "//", "a//b", "/a", "a/", "a/*", "**", "a/$*", "a b/c", "a?", "a#b", "s2p2/ x"]
+)
 def test_bad_prefixes(prefix):
     with pytest.raises(UsageError, match="topic prefix"):
         Topics.for_robot("wheelchair", prefix)
@@ -280,11 +299,20 @@ def test_config_file_numbers_are_checked_too(main, tmp_path):
     assert_usage(main(*SERVE, "--config", toml), "odom_timeout")
 
 
-@pytest.mark.parametrize("goal, fragment", [
-    ("", "x,y,theta"), ("100,0,0", "x 0..10 m, y -5..5 m"), ("-1,0,0", "planning window"),
-    ("5,6,0", "planning window"), ("0.1,0.1,0", "closer than 0.3 m"), ("0,0,0", "closer than"),
-    ("nan,0,0", "finite"), ("3,inf,0", "finite"), ("3,0,nan", "finite"),
-])
+@pytest.mark.parametrize(
+    "goal, fragment",
+    [
+        ("", "x,y,theta"),
+        ("100,0,0", "x 0..10 m, y -5..5 m"),
+        ("-1,0,0", "planning window"),
+        ("5,6,0", "planning window"),
+        ("0.1,0.1,0", "closer than 0.3 m"),
+        ("0,0,0", "closer than"),
+        ("nan,0,0", "finite"),
+        ("3,inf,0", "finite"),
+        ("3,0,nan", "finite"),
+    ],
+)
 def test_bad_local_goals_are_refused(main, goal, fragment):
     assert_usage(main(*SERVE, f"--goal={goal}"), "--goal", fragment)
     assert FakeServer.configs == []
@@ -335,8 +363,11 @@ def test_unreadable_config_files_are_one_line(tmp_path):
 
 
 def test_profile_out_into_a_missing_directory(main, tmp_path):
-    assert_one_line_error(run_cli("serve", "--camera", "synthetic", "--goal", "3,0,0", "--profile-out",
-                                  tmp_path / "missing" / "p.jsonl"), "--profile-out", "does not exist")
+    assert_one_line_error(
+        run_cli("serve", "--camera", "synthetic", "--goal", "3,0,0", "--profile-out", tmp_path / "missing" / "p.jsonl"),
+        "--profile-out",
+        "does not exist",
+    )
     assert_usage(main(*SERVE, "--profile-out", tmp_path), "--profile-out", "directory")
     assert_usage(main(*SERVE, "--ort-profile", tmp_path / "missing" / "ort"), "--ort-profile", "does not exist")
     assert main(*SERVE, "--ort-profile", tmp_path / "ort")[0] == 0
@@ -406,8 +437,13 @@ def _as_from_a_terminal():
 
 
 def test_an_interrupt_inside_a_weakref_callback_is_one_line_and_130():
-    proc = subprocess.run([sys.executable, "-c", _INTERRUPT_IN_A_CALLBACK], capture_output=True, text=True,
-                          timeout=60, preexec_fn=_as_from_a_terminal)
+    proc = subprocess.run(
+        [sys.executable, "-c", _INTERRUPT_IN_A_CALLBACK],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        preexec_fn=_as_from_a_terminal,
+    )
     assert "Traceback" not in proc.stderr and "Exception ignored" not in proc.stderr, proc.stderr
     assert proc.returncode == 130, (proc.returncode, proc.stderr)
     assert proc.stderr.splitlines() == ["s2p2-edge serve: interrupted"]

@@ -36,8 +36,9 @@ SERVE_TOML = DEPLOY / "config" / "serve.toml"
 EXEC = "/opt/s2p2-edge/venv/bin/s2p2-edge"
 
 # The first lines of real /etc/nv_tegra_release files: JetPack 6.0, 6.2 and 5.1.2.
-R36_3 = ("# R36 (release), REVISION: 3.0, GCID: 36191598, BOARD: generic, EABI: aarch64, "
-         "DATE: Mon May  6 17:34:21 UTC 2024")
+R36_3 = (
+    "# R36 (release), REVISION: 3.0, GCID: 36191598, BOARD: generic, EABI: aarch64, DATE: Mon May  6 17:34:21 UTC 2024"
+)
 R36_4_3 = "# R36 (release), REVISION: 4.3, GCID: 38968081, BOARD: generic, EABI: aarch64, DATE: Wed Jan  8 01:49:37 UTC"
 R35 = "# R35 (release), REVISION: 4.1, GCID: 33958178, BOARD: t186ref, EABI: aarch64, DATE: Tue Aug  1 19:57:35 UTC"
 
@@ -128,12 +129,15 @@ def test_install_refuses_on_a_non_jetson_without_dry_run(tmp_path):
 # ---- select-base.sh ----------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("line, image", [
-    (R36_3, "nvcr.io/nvidia/l4t-jetpack:r36.3.0"),
-    ("# R36 (release), REVISION: 2.0, GCID: 35084178, BOARD: generic", "nvcr.io/nvidia/l4t-jetpack:r36.2.0"),
-    ("# R36 (release), REVISION: 4.0, GCID: 37537400, BOARD: generic", "nvcr.io/nvidia/l4t-jetpack:r36.4.0"),
-    (R36_4_3, "nvcr.io/nvidia/l4t-jetpack:r36.4.0"),
-])
+@pytest.mark.parametrize(
+    "line, image",
+    [
+        (R36_3, "nvcr.io/nvidia/l4t-jetpack:r36.3.0"),
+        ("# R36 (release), REVISION: 2.0, GCID: 35084178, BOARD: generic", "nvcr.io/nvidia/l4t-jetpack:r36.2.0"),
+        ("# R36 (release), REVISION: 4.0, GCID: 37537400, BOARD: generic", "nvcr.io/nvidia/l4t-jetpack:r36.4.0"),
+        (R36_4_3, "nvcr.io/nvidia/l4t-jetpack:r36.4.0"),
+    ],
+)
 def test_select_base_image(tmp_path, line, image):
     result = sh(SELECT_BASE, release_file(tmp_path, line))
     assert result.returncode == 0 and result.stdout == image + "\n", result.stderr
@@ -143,9 +147,14 @@ def test_select_base_ort_index_and_build_args(tmp_path):
     f = release_file(tmp_path, R36_3)
     assert sh(SELECT_BASE, "--ort-index", f).stdout == "https://pypi.jetson-ai-lab.io/jp6/cu122\n"
     args = sh(SELECT_BASE, "--build-args", release_file(tmp_path, R36_4_3, "b")).stdout.split()
-    assert args == ["--build-arg", "BASE_IMAGE=nvcr.io/nvidia/l4t-jetpack:r36.4.0",
-                    "--build-arg", "ORT_INDEX_URL=https://pypi.jetson-ai-lab.io/jp6/cu126",
-                    "--build-arg", "ORT_VERSION=1.23.0"]
+    assert args == [
+        "--build-arg",
+        "BASE_IMAGE=nvcr.io/nvidia/l4t-jetpack:r36.4.0",
+        "--build-arg",
+        "ORT_INDEX_URL=https://pypi.jetson-ai-lab.io/jp6/cu126",
+        "--build-arg",
+        "ORT_VERSION=1.23.0",
+    ]
 
 
 def test_select_base_refuses_jetpack5_unknown_releases_and_non_jetsons(tmp_path):
@@ -167,8 +176,10 @@ def test_select_base_refuses_jetpack5_unknown_releases_and_non_jetsons(tmp_path)
 
 def fake_sysfs(root: Path) -> Path:
     """A RealSense (8086) with two video nodes on USB 2-1 and a Logitech webcam (046d) on 1-2."""
-    for usb, vendor, bus, dev, nodes in (("usb2/2-1", "8086", "2", "5", ("video0", "video1")),
-                                         ("usb1/1-2", "046d", "1", "3", ("video2",))):
+    for usb, vendor, bus, dev, nodes in (
+        ("usb2/2-1", "8086", "2", "5", ("video0", "video1")),
+        ("usb1/1-2", "046d", "1", "3", ("video2",)),
+    ):
         device = root / "devices" / usb
         for i, node in enumerate(nodes):
             interface = device / f"{device.name}:1.{i}"
@@ -201,8 +212,7 @@ def test_run_sh_hotplug_and_no_camera(tmp_path):
     env = {"PATH": "/usr/bin:/bin", "S2P2_SYSFS": str(tmp_path)}
     none = sh(RUN_SH, "--dry-run", env=env)
     assert none.returncode == 1 and "no RealSense camera" in none.stderr and "--hotplug" in none.stderr
-    hot = sh(RUN_SH, "--dry-run", "--hotplug", "--cache-dir", "/var/cache/s2p2-edge/trt", "--models", "/srv/m",
-             env=env)
+    hot = sh(RUN_SH, "--dry-run", "--hotplug", "--cache-dir", "/var/cache/s2p2-edge/trt", "--models", "/srv/m", env=env)
     argv = shlex.split(hot.stdout)
     pairs = list(zip(argv, argv[1:]))
     assert hot.returncode == 0
@@ -274,15 +284,22 @@ def test_systemd_verify_is_clean(verifiable_unit):
 def test_systemd_verify_would_catch_mistakes(verifiable_unit, tmp_path):
     # The verification above is only meaningful if verify reports this kind of mistake.
     broken = tmp_path / "s2p2-edge.service"
-    broken.write_text(verifiable_unit.read_text().replace("Restart=on-failure", "Restart=on-failure\nRestartz=1\n"
-                                                          "ProtectSystem=sometimes"))
+    broken.write_text(
+        verifiable_unit.read_text().replace(
+            "Restart=on-failure", "Restart=on-failure\nRestartz=1\nProtectSystem=sometimes"
+        )
+    )
     result = _verify(broken)
     assert "Unknown key 'Restartz'" in result.stderr and "protect system value" in result.stderr
 
 
 def test_systemd_exposure(verifiable_unit):
-    result = subprocess.run(["systemd-analyze", "security", "--offline=yes", "--no-pager", str(verifiable_unit)],
-                            capture_output=True, text=True, timeout=60)
+    result = subprocess.run(
+        ["systemd-analyze", "security", "--offline=yes", "--no-pager", str(verifiable_unit)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     m = re.search(r"Overall exposure level for \S+: ([\d.]+)", result.stdout + result.stderr)
     if m is None:
         pytest.skip("systemd-analyze security --offline is not available")
@@ -301,8 +318,15 @@ def test_systemd_unit_settings():
     assert "s2p2-edge/trt" in s["Service.CacheDirectory"][0]
     assert s["Service.NoNewPrivileges"] == ["yes"] and s["Service.ProtectSystem"] == ["strict"]
     # Settings that would cut the planner off from the camera or the GPU.
-    for key in ("PrivateDevices", "DeviceAllow", "DevicePolicy", "ProtectClock", "MemoryDenyWriteExecute",
-                "PrivateUsers", "PrivateNetwork"):
+    for key in (
+        "PrivateDevices",
+        "DeviceAllow",
+        "DevicePolicy",
+        "ProtectClock",
+        "MemoryDenyWriteExecute",
+        "PrivateUsers",
+        "PrivateNetwork",
+    ):
         assert f"Service.{key}" not in s, key
     # The camera wait fits in the start timeout.
     wait = int(s["Service.ExecStartPre"][0].split()[-1])
@@ -311,12 +335,45 @@ def test_systemd_unit_settings():
 
 # ---- udev --------------------------------------------------------------------------------------
 
-UDEV_TOKEN = re.compile(r'\s*(?P<key>[A-Z_]+)(?:\{(?P<attr>[^}]+)\})?\s*'
-                        r'(?P<op>==|!=|\+=|-=|:=|=)\s*"(?P<value>[^"]*)"\s*')
-UDEV_MATCH_KEYS = {"ACTION", "SUBSYSTEM", "SUBSYSTEMS", "KERNEL", "KERNELS", "DRIVER", "DRIVERS", "ATTR", "ATTRS",
-                   "ENV", "TAG", "TAGS", "DEVPATH", "NAME", "SYMLINK", "PROGRAM", "RESULT", "TEST"}
-UDEV_ASSIGN_KEYS = {"MODE", "GROUP", "OWNER", "TAG", "ENV", "SYMLINK", "RUN", "GOTO", "LABEL", "OPTIONS", "ATTR",
-                    "NAME", "IMPORT"}
+UDEV_TOKEN = re.compile(
+    r"\s*(?P<key>[A-Z_]+)(?:\{(?P<attr>[^}]+)\})?\s*"
+    r'(?P<op>==|!=|\+=|-=|:=|=)\s*"(?P<value>[^"]*)"\s*'
+)
+UDEV_MATCH_KEYS = {
+    "ACTION",
+    "SUBSYSTEM",
+    "SUBSYSTEMS",
+    "KERNEL",
+    "KERNELS",
+    "DRIVER",
+    "DRIVERS",
+    "ATTR",
+    "ATTRS",
+    "ENV",
+    "TAG",
+    "TAGS",
+    "DEVPATH",
+    "NAME",
+    "SYMLINK",
+    "PROGRAM",
+    "RESULT",
+    "TEST",
+}
+UDEV_ASSIGN_KEYS = {
+    "MODE",
+    "GROUP",
+    "OWNER",
+    "TAG",
+    "ENV",
+    "SYMLINK",
+    "RUN",
+    "GOTO",
+    "LABEL",
+    "OPTIONS",
+    "ATTR",
+    "NAME",
+    "IMPORT",
+}
 
 
 def parse_udev_rules(text: str) -> list[list[dict]]:
@@ -390,8 +447,12 @@ def test_zenoh_router_acl_policies():
     assert subjects == {"planner": ["s2p2-planner"], "controller": ["s2p2-controller"]}
 
     def allowed(subject: str, message: str, flow: str, key: str) -> bool:
-        return any(message in rules[r]["messages"] and flow in rules[r]["flows"] and key in rules[r]["key_exprs"]
-                   for p in acl["policies"] if subject in p["subjects"] for r in p["rules"])
+        return any(
+            message in rules[r]["messages"] and flow in rules[r]["flows"] and key in rules[r]["key_exprs"]
+            for p in acl["policies"]
+            if subject in p["subjects"]
+            for r in p["rules"]
+        )
 
     for key in ("s2p2/*/goal", "s2p2/*/odom"):
         assert allowed("controller", "put", "ingress", key) and not allowed("planner", "put", "ingress", key)
@@ -486,8 +547,10 @@ def test_dockerfile_lint():
 
 
 def test_dockerfile_linter_catches_the_usual_mistakes():
-    bad = ("FROM ubuntu\nFROM nvcr.io/nvidia/l4t-jetpack:latest\nRUN apt-get update && apt-get install -y curl\n"
-           "RUN pip install numpy\nENTRYPOINT s2p2-edge serve\n")
+    bad = (
+        "FROM ubuntu\nFROM nvcr.io/nvidia/l4t-jetpack:latest\nRUN apt-get update && apt-get install -y curl\n"
+        "RUN pip install numpy\nENTRYPOINT s2p2-edge serve\n"
+    )
     found = " ".join(lint_dockerfile(bad))
     for rule in ("DL3006", "DL3007", "DL3015", "DL3009", "DL3042", "DL3002", "DL3025"):
         assert rule in found, rule
@@ -557,9 +620,24 @@ def test_serve_toml_gives_the_intended_values():
 
 
 def test_command_line_flags_override_serve_toml():
-    args = serve_args(["serve", "--camera", "synthetic:3", "--config", str(SERVE_TOML), "--fps", "15",
-                              "--listen", "tcp/127.0.0.1:7000", "--listen", "tcp/127.0.0.1:7001",
-                              "--multicast-scouting", "--mode", "client"])
+    args = serve_args(
+        [
+            "serve",
+            "--camera",
+            "synthetic:3",
+            "--config",
+            str(SERVE_TOML),
+            "--fps",
+            "15",
+            "--listen",
+            "tcp/127.0.0.1:7000",
+            "--listen",
+            "tcp/127.0.0.1:7001",
+            "--multicast-scouting",
+            "--mode",
+            "client",
+        ]
+    )
     assert args.camera == "synthetic:3"  # given before --config: still wins
     assert args.fps == 15 and args.width == 640
     assert args.listen == ["tcp/127.0.0.1:7000", "tcp/127.0.0.1:7001"]  # replaces the file's list
@@ -579,8 +657,11 @@ def test_the_tls_block_of_serve_toml_applies(tmp_path):
     text = SERVE_TOML.read_text()
     block = text.split("# Replace the zenoh block above with:\n", 1)[1].split("\n# ----", 1)[0]
     lines = [line[4:].split("#")[0] for line in block.splitlines() if line.startswith("#   ")]
-    kept = [line for line in text.splitlines()
-            if not re.match(r"(mode|connect|listen|multicast_scouting|zenoh_config) = ", line)]
+    kept = [
+        line
+        for line in text.splitlines()
+        if not re.match(r"(mode|connect|listen|multicast_scouting|zenoh_config) = ", line)
+    ]
     (tmp_path / "serve.toml").write_text("\n".join(kept + lines) + "\n")
     args = serve_args(["serve", "--config", str(tmp_path / "serve.toml")])
     assert args.mode == "client" and args.listen == [] and args.connect == []
@@ -593,8 +674,11 @@ def test_the_ros2_block_of_serve_toml_applies(tmp_path):
     text = SERVE_TOML.read_text()
     block = text.split("# must not listen on it). In place of the zenoh block above, with ros2 = true:\n", 1)[1]
     lines = [line[4:].split("#")[0] for line in block.splitlines() if line.startswith("#   ")]
-    kept = [line.replace("ros2 = false", "ros2 = true") for line in text.splitlines()
-            if not re.match(r"(mode|connect|listen|multicast_scouting|zenoh_config) = ", line)]
+    kept = [
+        line.replace("ros2 = false", "ros2 = true")
+        for line in text.splitlines()
+        if not re.match(r"(mode|connect|listen|multicast_scouting|zenoh_config) = ", line)
+    ]
     (tmp_path / "serve.toml").write_text("\n".join(kept + lines) + "\n")
     args = serve_args(["serve", "--config", str(tmp_path / "serve.toml")])
     assert args.ros2 and args.mode == "client" and args.listen == [] and args.connect == []
@@ -617,21 +701,24 @@ def test_unknown_key_is_a_usage_error_naming_it(tmp_path):
     assert "zenoh_config" in message and "help" not in message.split("valid keys:")[1]
 
 
-@pytest.mark.parametrize("line, words", [
-    ("fps = \"fast\"", "fps"),
-    ("fps = 0", "fps"),
-    ("fps = true", "fps"),
-    ("deadline = \"soon\"", "deadline"),
-    ("realtime = 1", "boolean"),
-    ("connect = \"tcp/1.2.3.4:7447\"", "array"),
-    ("listen = [7447]", "listen[0]"),
-    ("robot = 5", "string"),
-    ("encoding = \"xml\"", "not one of"),
-    ("mode = \"router\"", "not one of"),
-    ("filters = \"blur\"", "unknown filter"),
-    ("zenoh_config = 3", "string"),
-    ("camera = [\"realsense\"]", "camera"),
-])
+@pytest.mark.parametrize(
+    "line, words",
+    [
+        ('fps = "fast"', "fps"),
+        ("fps = 0", "fps"),
+        ("fps = true", "fps"),
+        ('deadline = "soon"', "deadline"),
+        ("realtime = 1", "boolean"),
+        ('connect = "tcp/1.2.3.4:7447"', "array"),
+        ("listen = [7447]", "listen[0]"),
+        ("robot = 5", "string"),
+        ('encoding = "xml"', "not one of"),
+        ('mode = "router"', "not one of"),
+        ('filters = "blur"', "unknown filter"),
+        ("zenoh_config = 3", "string"),
+        ('camera = ["realsense"]', "camera"),
+    ],
+)
 def test_wrong_types_are_usage_errors(tmp_path, line, words):
     f = tmp_path / "c.toml"
     f.write_text(line + "\n")
@@ -642,8 +729,9 @@ def test_wrong_types_are_usage_errors(tmp_path, line, words):
 
 def test_numbers_and_paths_convert_like_the_command_line(tmp_path):
     f = tmp_path / "c.toml"
-    f.write_text('deadline = 1\nframes = 7\nzenoh_config = "/x.json5"\nfilters = "temporal,spatial"\n'
-                 'multicast_scouting = true\n')
+    f.write_text(
+        'deadline = 1\nframes = 7\nzenoh_config = "/x.json5"\nfilters = "temporal,spatial"\nmulticast_scouting = true\n'
+    )
     args = serve_args(["serve", "--config", str(f)])
     assert args.deadline == 1.0 and isinstance(args.deadline, float) and args.frames == 7
     assert args.zenoh_config == Path("/x.json5") and args.filters == ("temporal", "spatial")
@@ -661,7 +749,7 @@ def test_bad_files_are_usage_errors(tmp_path):
 
 def test_config_problem_through_the_cli_is_one_line_and_exit_2(tmp_path, capsys):
     f = tmp_path / "c.toml"
-    f.write_text("fps = \"fast\"\n")
+    f.write_text('fps = "fast"\n')
     from s2p2_edge.cli import main
 
     assert main(["serve", "--config", str(f)]) == 2
@@ -714,15 +802,40 @@ def test_serve_runs_with_serve_toml(tmp_path):
         port = s.getsockname()[1]
     profile = tmp_path / "profile.jsonl"
     result = subprocess.run(
-        [sys.executable, "-c", REGISTERED_CLI, "serve", "--config", str(SERVE_TOML), "--camera", "synthetic:1",
-         "--frames", "3", "--model", str(REPO / "s2p2_edge" / "weights" / "i3rs_small.onnx"),
-         "--listen", f"tcp/127.0.0.1:{port}",
-         "--goal", "4,0,0", "--profile-out", str(profile)],
-        capture_output=True, text=True, timeout=120, cwd=REPO)
+        [
+            sys.executable,
+            "-c",
+            REGISTERED_CLI,
+            "serve",
+            "--config",
+            str(SERVE_TOML),
+            "--camera",
+            "synthetic:1",
+            "--frames",
+            "3",
+            "--model",
+            str(REPO / "s2p2_edge" / "weights" / "i3rs_small.onnx"),
+            "--listen",
+            f"tcp/127.0.0.1:{port}",
+            "--goal",
+            "4,0,0",
+            "--profile-out",
+            str(profile),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=REPO,
+    )
     assert result.returncode == 0, result.stderr
     assert len(profile.read_text().splitlines()) == 3
-    doctor_run = subprocess.run([sys.executable, "-c", REGISTERED_CLI, "doctor", "--no-camera", "--only", "model"],
-                                capture_output=True, text=True, timeout=120, cwd=REPO)
+    doctor_run = subprocess.run(
+        [sys.executable, "-c", REGISTERED_CLI, "doctor", "--no-camera", "--only", "model"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=REPO,
+    )
     assert doctor_run.returncode == 0 and doctor_run.stdout.startswith("OK   model"), doctor_run.stderr
 
 

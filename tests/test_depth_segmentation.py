@@ -51,8 +51,15 @@ def cast(boxes=(), intr=INTR, mount=MOUNT, noise=True, seed=0):
 
 def frame_of(depth, label=None, intr=INTR, mount=MOUNT):
     h, w = depth.shape
-    return Frame(image=np.full((h, w, 3), 128, np.uint8), depth=depth, intrinsics=intr, timestamp_ns=0, seq=0,
-                 label=label, extrinsics=mount)
+    return Frame(
+        image=np.full((h, w, 3), 128, np.uint8),
+        depth=depth,
+        intrinsics=intr,
+        timestamp_ns=0,
+        seq=0,
+        label=label,
+        extrinsics=mount,
+    )
 
 
 def label_of(depth, which):
@@ -115,8 +122,9 @@ def test_a_region_without_depth_inside_the_road_is_an_obstacle_placed_where_it_m
     under = depth[132, 150:162]
     assert np.allclose(filled[hole].reshape(12, 12), under[None, :], rtol=0.02)
     built = build_costmap(frame_of(filled), label, MOUNT, SAFETY_COSTMAP)
-    cells = built.costmap.grid.to_cells(camera_to_body(depth_to_point_cloud(filled, INTR, mask=hole).points,
-                                                       MOUNT)[:, :2])
+    cells = built.costmap.grid.to_cells(
+        camera_to_body(depth_to_point_cloud(filled, INTR, mask=hole).points, MOUNT)[:, :2]
+    )
     assert built.occupied_raw[cells].mean() > 0.9
     # speckle (one pixel) and the image's border bands without depth are not obstacles: unknown
     depth2, _ = cast(noise=False)
@@ -191,8 +199,12 @@ def test_eval_seg_prints_both_segmentations_and_writes_pictures(tmp_path):
     r = cli("eval-seg", "--camera", "synthetic:3", "--frames", 2, "--png", tmp_path, "--json", tmp_path / "r.json")
     assert r.returncode == 0, r.stderr
     assert "segmentation 'depth'" in r.stdout and "segmentation 'geometric'" in r.stdout
-    assert sorted(p.name for p in tmp_path.glob("*.png")) == ["000000_depth.png", "000000_geometric.png",
-                                                             "000001_depth.png", "000001_geometric.png"]
+    assert sorted(p.name for p in tmp_path.glob("*.png")) == [
+        "000000_depth.png",
+        "000000_geometric.png",
+        "000001_depth.png",
+        "000001_geometric.png",
+    ]
     import json
 
     data = json.loads((tmp_path / "r.json").read_text())

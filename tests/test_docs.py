@@ -118,78 +118,130 @@ class Exercised:
 
 DEPLOY_TESTS = "tests/test_deploy.py"
 OTHER_PROGRAMS: dict[str, Exercised] = {
-    "make run": Exercised("its recipe's s2p2-edge commands parse (make -n run); serve and a controller run in "
-                          "test_controller_example_against_serve",
-                          ("tests/test_docs.py::test_make_run_recipe_parses",)),
+    "make run": Exercised(
+        "its recipe's s2p2-edge commands parse (make -n run); serve and a controller run in "
+        "test_controller_example_against_serve",
+        ("tests/test_docs.py::test_make_run_recipe_parses",),
+    ),
     "make test": Exercised("CI's entry point", (".ci/run",)),
     "make test-long": Exercised("runs the tests marked long (pytest -m long)", ("tests/test_long_run.py",)),
     "deploy/install-jetson.sh --dry-run": Exercised(
-        "run with --dry-run here", (f"{DEPLOY_TESTS}::test_install_dry_run_prints_the_whole_plan_here",)),
+        "run with --dry-run here", (f"{DEPLOY_TESTS}::test_install_dry_run_prints_the_whole_plan_here",)
+    ),
     "sudo deploy/install-jetson.sh": Exercised(
         "its plan for JetPack 6 release files, with --build-librealsense --start, as --dry-run; its refusal off a "
         "Jetson; the real install needs a board",
-        (f"{DEPLOY_TESTS}::test_install_dry_run_follows_the_board_release",
-         f"{DEPLOY_TESTS}::test_install_refuses_on_a_non_jetson_without_dry_run")),
+        (
+            f"{DEPLOY_TESTS}::test_install_dry_run_follows_the_board_release",
+            f"{DEPLOY_TESTS}::test_install_refuses_on_a_non_jetson_without_dry_run",
+        ),
+    ),
     "deploy/docker/select-base.sh": Exercised(
-        "run on L4T release files", (f"{DEPLOY_TESTS}::test_select_base_image",
-                                     f"{DEPLOY_TESTS}::test_select_base_ort_index_and_build_args")),
+        "run on L4T release files",
+        (f"{DEPLOY_TESTS}::test_select_base_image", f"{DEPLOY_TESTS}::test_select_base_ort_index_and_build_args"),
+    ),
     "docker build -f deploy/docker/Dockerfile": Exercised(
         "the Dockerfile is linted and checked; the build itself needs a Jetson (aarch64, L4T base image)",
-        (f"{DEPLOY_TESTS}::test_dockerfile_lint", f"{DEPLOY_TESTS}::test_hadolint_if_installed",
-         f"{DEPLOY_TESTS}::test_dockerfile_contents")),
+        (
+            f"{DEPLOY_TESTS}::test_dockerfile_lint",
+            f"{DEPLOY_TESTS}::test_hadolint_if_installed",
+            f"{DEPLOY_TESTS}::test_dockerfile_contents",
+        ),
+    ),
     "deploy/docker/run.sh": Exercised(
-        "run with --dry-run on a fake sysfs", (f"{DEPLOY_TESTS}::test_run_sh_passes_exactly_the_realsense_devices",
-                                              f"{DEPLOY_TESTS}::test_run_sh_hotplug_and_no_camera")),
+        "run with --dry-run on a fake sysfs",
+        (
+            f"{DEPLOY_TESTS}::test_run_sh_passes_exactly_the_realsense_devices",
+            f"{DEPLOY_TESTS}::test_run_sh_hotplug_and_no_camera",
+        ),
+    ),
     "deploy/zenoh/make-certs.sh": Exercised(
-        "run; the certificates then carry the TLS tests", (
+        "run; the certificates then carry the TLS tests",
+        (
             "tests/test_zenoh_security.py::test_make_certs_writes_a_verifiable_set",
-            f"{DEPLOY_TESTS}::test_make_certs_refuses_to_overwrite")),
+            f"{DEPLOY_TESTS}::test_make_certs_refuses_to_overwrite",
+        ),
+    ),
     "zenohd -c /etc/s2p2-edge/zenoh/router-tls.json5": Exercised(
         "the same router-tls.json5 runs as a router in-process (zenohd itself is not installed here)",
-        ("tests/test_zenoh_security.py::test_planner_and_controller_talk_through_the_tls_router",
-         "tests/test_zenoh_security.py::test_acl_the_controller_certificate_cannot_publish_paths")),
+        (
+            "tests/test_zenoh_security.py::test_planner_and_controller_talk_through_the_tls_router",
+            "tests/test_zenoh_security.py::test_acl_the_controller_certificate_cannot_publish_paths",
+        ),
+    ),
     "sudo systemctl start s2p2-edge": Exercised(
         "the unit is verified with systemd-analyze; starting it needs the board",
-        (f"{DEPLOY_TESTS}::test_systemd_verify_is_clean", f"{DEPLOY_TESTS}::test_systemd_unit_settings")),
+        (f"{DEPLOY_TESTS}::test_systemd_verify_is_clean", f"{DEPLOY_TESTS}::test_systemd_unit_settings"),
+    ),
     "journalctl -u s2p2-edge": Exercised(
         "the unit logs to the journal under this name (checked in the unit); reading it needs the board",
-        (f"{DEPLOY_TESTS}::test_systemd_unit_settings",)),
+        (f"{DEPLOY_TESTS}::test_systemd_unit_settings",),
+    ),
     "ros2 run rmw_zenoh_cpp rmw_zenohd": Exercised(
         "the router's file (deploy/zenoh/ros2-router.json5) runs as a router in-process with serve --ros2 and "
         "intruders (ROS 2 is not installed here)",
-        ("tests/test_zenoh_security.py::test_the_ros2_router_keeps_the_steering_to_the_controller",
-         "tests/test_zenoh_security.py::test_serve_ros2_plans_on_the_controllers_goals_through_rmw_zenohd")),
+        (
+            "tests/test_zenoh_security.py::test_the_ros2_router_keeps_the_steering_to_the_controller",
+            "tests/test_zenoh_security.py::test_serve_ros2_plans_on_the_controllers_goals_through_rmw_zenohd",
+        ),
+    ),
     "export": Exercised("sets the environment of the ros2 commands that follow it", ("tests/test_ros2.py",)),
-    "ros2 node list": Exercised("the node token serve declares is checked byte for byte and seen by a graph "
-                                "subscriber", ("tests/test_ros2.py::test_serve_speaks_rmw_zenoh_end_to_end",)),
+    "ros2 node list": Exercised(
+        "the node token serve declares is checked byte for byte and seen by a graph subscriber",
+        ("tests/test_ros2.py::test_serve_speaks_rmw_zenoh_end_to_end",),
+    ),
     "ros2 topic echo": Exercised(
         "what it reads (the path and diagnostics keys, CDR, the attachment) is read by an rmw_zenoh-like "
-        "subscriber and by rosbags", ("tests/test_ros2.py::test_serve_speaks_rmw_zenoh_end_to_end",
-                                      "tests/test_ros2.py::test_ros_path_and_diagnostics_read_back")),
-    "rviz2": Exercised("its 2D Goal Pose (CDR PoseStamped with the attachment, no encoding, on /goal_pose) steers "
-                       "serve", ("tests/test_ros2.py::test_serve_speaks_rmw_zenoh_end_to_end",)),
-    "ssh -L": Exercised("forwards the Foxglove server's loopback port; the server itself is tested on loopback",
-                        ("tests/test_live_view.py::test_the_foxglove_server_streams_to_a_client_on_loopback",)),
-    "sudo nvpmodel": Exercised("a Jetson tool; doctor's reading of the power mode is tested on a fake board",
-                               ("tests/test_doctor.py::test_jetson_check_on_a_fake_board",)),
-    "sudo jetson_clocks": Exercised("a Jetson tool; doctor's reading of the clocks is tested on a fake board",
-                                    ("tests/test_doctor.py::test_jetson_check_on_a_fake_board",)),
-    "torchrun": Exercised("two CPU ranks train under torch.distributed.run -m s2p2_edge train",
-                          ("tests/test_training.py::test_distributed_data_parallel_under_torchrun",), wraps_cli=True),
-    "python controller.py": Exercised("docs/messages.md's controller block runs against serve",
-                                      ("tests/test_docs.py::test_controller_example_against_serve",)),
+        "subscriber and by rosbags",
+        (
+            "tests/test_ros2.py::test_serve_speaks_rmw_zenoh_end_to_end",
+            "tests/test_ros2.py::test_ros_path_and_diagnostics_read_back",
+        ),
+    ),
+    "rviz2": Exercised(
+        "its 2D Goal Pose (CDR PoseStamped with the attachment, no encoding, on /goal_pose) steers serve",
+        ("tests/test_ros2.py::test_serve_speaks_rmw_zenoh_end_to_end",),
+    ),
+    "ssh -L": Exercised(
+        "forwards the Foxglove server's loopback port; the server itself is tested on loopback",
+        ("tests/test_live_view.py::test_the_foxglove_server_streams_to_a_client_on_loopback",),
+    ),
+    "sudo nvpmodel": Exercised(
+        "a Jetson tool; doctor's reading of the power mode is tested on a fake board",
+        ("tests/test_doctor.py::test_jetson_check_on_a_fake_board",),
+    ),
+    "sudo jetson_clocks": Exercised(
+        "a Jetson tool; doctor's reading of the clocks is tested on a fake board",
+        ("tests/test_doctor.py::test_jetson_check_on_a_fake_board",),
+    ),
+    "torchrun": Exercised(
+        "two CPU ranks train under torch.distributed.run -m s2p2_edge train",
+        ("tests/test_training.py::test_distributed_data_parallel_under_torchrun",),
+        wraps_cli=True,
+    ),
+    "python controller.py": Exercised(
+        "docs/messages.md's controller block runs against serve",
+        ("tests/test_docs.py::test_controller_example_against_serve",),
+    ),
     "python benchmarks/pipeline_overhead.py": Exercised(
         "its arguments parse with the script's own parser (a run exports full-size models: minutes)",
-        ("tests/test_docs.py::test_benchmark_commands_parse",)),
+        ("tests/test_docs.py::test_benchmark_commands_parse",),
+    ),
     "python benchmarks/seg_domain_shift.py": Exercised(
         "its arguments parse (a run trains two networks: about 10 minutes); the network's own training, export "
         "and fine-tuning from a release with depth labels run in test_segnet",
-        ("tests/test_docs.py::test_benchmark_commands_parse",
-         "tests/test_segnet.py::test_fine_tuning_from_the_release_on_depth_labels")),
+        (
+            "tests/test_docs.py::test_benchmark_commands_parse",
+            "tests/test_segnet.py::test_fine_tuning_from_the_release_on_depth_labels",
+        ),
+    ),
     "python benchmarks/realism.py": Exercised(
         "its arguments parse; the same statistics and bounds run in test_realism (on the real frames when present)",
-        ("tests/test_docs.py::test_benchmark_commands_parse",
-         "tests/test_realism.py::test_synthetic_statistics_match_the_real_d415_frames")),
+        (
+            "tests/test_docs.py::test_benchmark_commands_parse",
+            "tests/test_realism.py::test_synthetic_statistics_match_the_real_d415_frames",
+        ),
+    ),
 }
 
 
@@ -198,7 +250,7 @@ def program_entry(tokens: list[str]) -> tuple[str, Exercised] | None:
     best = None
     for key, entry in OTHER_PROGRAMS.items():
         k = key.split()
-        if tokens[:len(k)] == k and (best is None or len(k) > len(best[0].split())):
+        if tokens[: len(k)] == k and (best is None or len(k) > len(best[0].split())):
             best = (key, entry)
     return best
 
@@ -208,8 +260,9 @@ def check_reference(ref: str, key: str) -> None:
     path = REPO / file
     assert path.is_file(), f"{key!r} is said to be exercised by {ref}, but {file} does not exist"
     if name:
-        assert re.search(rf"^def {re.escape(name)}\(", path.read_text(), re.M), \
+        assert re.search(rf"^def {re.escape(name)}\(", path.read_text(), re.M), (
             f"{key!r} is said to be exercised by {ref}, but {file} has no test {name}"
+        )
     if file == ".ci/run":
         assert key in path.read_text(), f".ci/run does not run {key!r}"
 
@@ -224,8 +277,9 @@ def parse_cli(argv: list[str], where: str) -> argparse.Namespace:
         with contextlib.redirect_stderr(err):
             return build_parser().parse_args(argv)
     except SystemExit as exit_:
-        pytest.fail(f"{where}: `s2p2-edge {shlex.join(argv)}` does not parse (exit {exit_.code}): "
-                    f"{err.getvalue().strip()}")
+        pytest.fail(
+            f"{where}: `s2p2-edge {shlex.join(argv)}` does not parse (exit {exit_.code}): {err.getvalue().strip()}"
+        )
 
 
 def repo_paths(tokens: list[str]) -> list[str]:
@@ -240,7 +294,7 @@ def repo_paths(tokens: list[str]) -> list[str]:
             value = value.split("=", 1)[1]
         for scheme in ("file:", "dir:", "folder:"):
             if value.startswith(scheme):
-                value = value[len(scheme):]
+                value = value[len(scheme) :]
         if value.startswith(REPO_PREFIXES):
             found.append(value)
     return found
@@ -285,8 +339,15 @@ def test_results_keep_their_two_sections():
 
 def test_there_are_commands_in_every_doc():
     by_doc = {c.doc for c in ALL_COMMANDS}
-    for name in ("README.md", "docs/architecture.md", "docs/messages.md", "docs/training.md", "docs/jetson.md",
-                 "docs/latency.md", "docs/results.md"):
+    for name in (
+        "README.md",
+        "docs/architecture.md",
+        "docs/messages.md",
+        "docs/training.md",
+        "docs/jetson.md",
+        "docs/latency.md",
+        "docs/results.md",
+    ):
         assert name in by_doc, f"{name} has no ```sh commands"
 
 
@@ -295,8 +356,9 @@ def test_every_documented_command_is_parsed_or_exercised(command, monkeypatch):
     monkeypatch.chdir(REPO)  # relative paths such as --config deploy/config/serve.toml
     tokens = command.tokens
     assert tokens, f"{command.where}: an empty command"
-    assert not tokens[0].startswith((".venv/", "./.venv/")), \
+    assert not tokens[0].startswith((".venv/", "./.venv/")), (
         f"{command.where}: write `s2p2-edge ...` in the docs, not {tokens[0]}"
+    )
     operators = SHELL_OPERATORS.intersection(tokens)
     assert not operators, f"{command.where}: one command per line, without {' '.join(sorted(operators))}"
     missing = [path for path in repo_paths(tokens) if not (REPO / path).exists()]
@@ -310,21 +372,26 @@ def test_every_documented_command_is_parsed_or_exercised(command, monkeypatch):
         return
     entry = program_entry(tokens)
     if entry is None:
-        pytest.fail(f"{command.where}: `{command.text}` is neither s2p2-edge nor in OTHER_PROGRAMS of "
-                    f"tests/test_docs.py; add it there with the test or CI step that runs it")
+        pytest.fail(
+            f"{command.where}: `{command.text}` is neither s2p2-edge nor in OTHER_PROGRAMS of "
+            f"tests/test_docs.py; add it there with the test or CI step that runs it"
+        )
     key, exercised = entry
     for ref in exercised.refs:
         check_reference(ref, key)
     if exercised.wraps_cli:
-        at = next((i for i in range(len(tokens) - 1) if tokens[i:i + 2] == ["-m", "s2p2_edge"]), None)
+        at = next((i for i in range(len(tokens) - 1) if tokens[i : i + 2] == ["-m", "s2p2_edge"]), None)
         assert at is not None, f"{command.where}: {key} should run `-m s2p2_edge ...`"
-        parse_cli(tokens[at + 2:], command.where)
+        parse_cli(tokens[at + 2 :], command.where)
 
 
 def test_every_other_program_is_still_documented_and_referenced():
     """No stale entries: each key is used by some documented command, and its references exist."""
-    used = {program_entry(c.tokens)[0] for c in ALL_COMMANDS
-            if c.tokens[0] != "s2p2-edge" and c.tokens[:3] != ["python", "-m", "s2p2_edge"] and program_entry(c.tokens)}
+    used = {
+        program_entry(c.tokens)[0]
+        for c in ALL_COMMANDS
+        if c.tokens[0] != "s2p2-edge" and c.tokens[:3] != ["python", "-m", "s2p2_edge"] and program_entry(c.tokens)
+    }
     assert set(OTHER_PROGRAMS) == used, f"entries no doc uses: {sorted(set(OTHER_PROGRAMS) - used)}"
     for key, exercised in OTHER_PROGRAMS.items():
         for ref in exercised.refs:
@@ -357,16 +424,23 @@ RUN_SEQUENCE = [
     ("docs/training.md", "s2p2-edge record --camera synthetic:1 --frames 10 --out run.db3", ""),
     ("docs/training.md", "s2p2-edge info --camera file:run.db3", ""),
     ("docs/architecture.md", "s2p2-edge info --camera file:run.db3 --json", '"frames"'),
-    ("docs/training.md", "s2p2-edge ppg --camera file:run.db3 --segmentation depth --frames 4 "
-                         "--goals-per-frame 2 --input-size 128x192 --out ds/", ""),
+    (
+        "docs/training.md",
+        "s2p2-edge ppg --camera file:run.db3 --segmentation depth --frames 4 "
+        "--goals-per-frame 2 --input-size 128x192 --out ds/",
+        "",
+    ),
     ("docs/training.md", "s2p2-edge record --camera synthetic:1 --frames 10 --out rec/", ""),
-    ("docs/training.md", "s2p2-edge ppg --camera dir:rec/ --segmentation depth --frames 4 --goals-per-frame 2 "
-                         "--input-size 128x192 --out ds_labelled/", ""),
+    (
+        "docs/training.md",
+        "s2p2-edge ppg --camera dir:rec/ --segmentation depth --frames 4 --goals-per-frame 2 "
+        "--input-size 128x192 --out ds_labelled/",
+        "",
+    ),
     ("docs/training.md", "s2p2-edge eval-ppg --dataset ds_labelled/ --split all", "SR"),
     ("docs/architecture.md", "s2p2-edge eval-seg --camera dir:rec/ --frames 2", "segmentation 'depth'"),
     ("docs/training.md", "s2p2-edge eval --model i3rs --dataset ds_labelled/ --split all", "SR"),
-    ("docs/training.md", "s2p2-edge bench --model i3rs --camera synthetic --frames 20 --warmup 2",
-     "end-to-end"),
+    ("docs/training.md", "s2p2-edge bench --model i3rs --camera synthetic --frames 20 --warmup 2", "end-to-end"),
     ("docs/architecture.md", "s2p2-edge sim --planner astar --episodes 1", "SR"),
     ("docs/jetson.md", "s2p2-edge doctor --no-camera", "all required checks passed"),
     ("docs/jetson.md", "s2p2-edge doctor --only onnxruntime,gpu,trt-cache,model --json", '"checks"'),
@@ -381,7 +455,7 @@ def rewrite_outputs(tokens: list[str], tmp: Path) -> list[str]:
     out = []
     for token in tokens:
         scheme = next((s for s in ("file:", "dir:") if token.startswith(s)), "")
-        value = token[len(scheme):]
+        value = token[len(scheme) :]
         if value in OUTPUTS:
             token = scheme + str(tmp / value) + ("/" if value.endswith("/") else "")
         out.append(token)
@@ -390,8 +464,15 @@ def rewrite_outputs(tokens: list[str], tmp: Path) -> list[str]:
 
 def run_cli(argv: list[str], timeout: float = 120, **kw) -> subprocess.CompletedProcess:
     env = {**os.environ, "PYTHONPATH": str(REPO)}
-    return subprocess.run([sys.executable, "-m", "s2p2_edge", *argv], capture_output=True, text=True,
-                          timeout=timeout, cwd=REPO, env=env, **kw)
+    return subprocess.run(
+        [sys.executable, "-m", "s2p2_edge", *argv],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        cwd=REPO,
+        env=env,
+        **kw,
+    )
 
 
 def test_the_documented_sequence_runs(tmp_path):
@@ -410,8 +491,11 @@ def test_the_documented_sequence_runs(tmp_path):
 
 
 def controller_block() -> str:
-    blocks = [lines for lang, _, lines in fenced_blocks((REPO / "docs" / "messages.md").read_text())
-              if lang == "python" and any("zenoh.open" in line for line in lines)]
+    blocks = [
+        lines
+        for lang, _, lines in fenced_blocks((REPO / "docs" / "messages.md").read_text())
+        if lang == "python" and any("zenoh.open" in line for line in lines)
+    ]
     assert len(blocks) == 1, "docs/messages.md should hold one Python controller example"
     return "\n".join(blocks[0]) + "\n"
 
@@ -436,11 +520,22 @@ def test_controller_example_against_serve(tmp_path):
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     log = tmp_path / "serve.log"
     with open(log, "w") as log_file:  # a file, not a pipe: serve must never block on its own output
-        serve = subprocess.Popen([sys.executable, "-m", "s2p2_edge", "serve", "--camera", "synthetic", "--realtime",
-                                  "--listen", endpoint], cwd=REPO, env=env, stdout=log_file, stderr=subprocess.STDOUT)
+        serve = subprocess.Popen(
+            [sys.executable, "-m", "s2p2_edge", "serve", "--camera", "synthetic", "--realtime", "--listen", endpoint],
+            cwd=REPO,
+            env=env,
+            stdout=log_file,
+            stderr=subprocess.STDOUT,
+        )
         try:
-            controller = subprocess.run([sys.executable, str(script), endpoint, "8"], capture_output=True,
-                                        text=True, timeout=60, cwd=tmp_path, env=env)
+            controller = subprocess.run(
+                [sys.executable, str(script), endpoint, "8"],
+                capture_output=True,
+                text=True,
+                timeout=60,
+                cwd=tmp_path,
+                env=env,
+            )
         finally:
             serve.send_signal(signal.SIGTERM)
             try:
@@ -452,7 +547,7 @@ def test_controller_example_against_serve(tmp_path):
     assert controller.returncode == 0, controller.stderr[-2000:]
     summary = [line for line in controller.stdout.splitlines() if line.startswith("summary ")]
     assert summary, f"no summary line:\n{controller.stdout[-2000:]}\nserve:\n{serve_err[-2000:]}"
-    seen = json.loads(summary[-1][len("summary "):])
+    seen = json.loads(summary[-1][len("summary ") :])
     assert seen["alive"] is True and seen["status"] >= 2, seen
     assert seen["valid_paths"] > 10, f"{seen}\nserve:\n{serve_err[-2000:]}"
     assert "MOVE along 25 points" in controller.stdout
@@ -480,8 +575,9 @@ class _Parsed(Exception):
     pass
 
 
-BENCHMARK_COMMANDS = [c for c in ALL_COMMANDS
-                      if c.tokens[0] == "python" and len(c.tokens) > 1 and c.tokens[1].startswith("benchmarks/")]
+BENCHMARK_COMMANDS = [
+    c for c in ALL_COMMANDS if c.tokens[0] == "python" and len(c.tokens) > 1 and c.tokens[1].startswith("benchmarks/")
+]
 
 
 @pytest.mark.parametrize("command", BENCHMARK_COMMANDS, ids=lambda c: c.where)
@@ -508,5 +604,6 @@ def test_benchmark_commands_parse(command, monkeypatch):
         try:
             module.main()
         except SystemExit as exit_:
-            pytest.fail(f"{command.where}: `{command.text}` does not parse (exit {exit_.code}): "
-                        f"{err.getvalue().strip()}")
+            pytest.fail(
+                f"{command.where}: `{command.text}` does not parse (exit {exit_.code}): {err.getvalue().strip()}"
+            )

@@ -39,8 +39,9 @@ def _cameras_here() -> int:
 
 def run_cli(*args: str, timeout: float = 60) -> subprocess.CompletedProcess:
     """The real command line, ``s2p2-edge doctor``."""
-    return subprocess.run([sys.executable, "-m", "s2p2_edge", "doctor", *args], capture_output=True, text=True,
-                          timeout=timeout, cwd=REPO)
+    return subprocess.run(
+        [sys.executable, "-m", "s2p2_edge", "doctor", *args], capture_output=True, text=True, timeout=timeout, cwd=REPO
+    )
 
 
 # ---- the command on this machine ---------------------------------------------------------------
@@ -164,9 +165,19 @@ class FakeDevice:
 def fake_rs(devices_over_time):
     """A stand-in for pyrealsense2 whose context lists ``devices_over_time[i]`` on the i-th query."""
     calls = {"n": 0}
-    camera_info = types.SimpleNamespace(**{k: k for k in ("name", "serial_number", "firmware_version",
-                                                          "recommended_firmware_version", "usb_type_descriptor",
-                                                          "physical_port")})
+    camera_info = types.SimpleNamespace(
+        **{
+            k: k
+            for k in (
+                "name",
+                "serial_number",
+                "firmware_version",
+                "recommended_firmware_version",
+                "usb_type_descriptor",
+                "physical_port",
+            )
+        }
+    )
 
     class Context:
         def query_devices(self):
@@ -177,8 +188,13 @@ def fake_rs(devices_over_time):
     return types.SimpleNamespace(context=Context, camera_info=camera_info), calls
 
 
-D435 = dict(name="Intel RealSense D435", serial_number="123456789012", firmware_version="5.16.0.1",
-            recommended_firmware_version="5.16.0.1", usb_type_descriptor="3.2")
+D435 = dict(
+    name="Intel RealSense D435",
+    serial_number="123456789012",
+    firmware_version="5.16.0.1",
+    recommended_firmware_version="5.16.0.1",
+    usb_type_descriptor="3.2",
+)
 
 
 def test_camera_check_reports_name_serial_and_firmware():
@@ -244,8 +260,11 @@ def test_zenoh_check():
     assert ok.status == "OK" and ok.required, ok.message
 
 
-def _fake_jetson(root: Path, release: str = "# R36 (release), REVISION: 3.0, GCID: 36191598, BOARD: generic, "
-                                             "EABI: aarch64, DATE: Mon May  6 17:34:21 UTC 2024") -> Path:
+def _fake_jetson(
+    root: Path,
+    release: str = "# R36 (release), REVISION: 3.0, GCID: 36191598, BOARD: generic, "
+    "EABI: aarch64, DATE: Mon May  6 17:34:21 UTC 2024",
+) -> Path:
     (root / "etc").mkdir(parents=True)
     (root / "etc/nv_tegra_release").write_text(release + "\n")
     (root / "proc/device-tree").mkdir(parents=True)
@@ -268,8 +287,10 @@ def _fake_jetson(root: Path, release: str = "# R36 (release), REVISION: 3.0, GCI
 def test_jetson_check_on_a_fake_board(tmp_path):
     check = doctor.check_jetson(_fake_jetson(tmp_path / "orin"))
     assert check.status == "OK", check.message
-    assert check.message == ("NVIDIA Jetson AGX Orin Developer Kit, L4T 36.3.0, power mode id 0, 2 CPUs at "
-                             "729-2201 MHz of 2201 (schedutil), GPU at 306 MHz of 1300")
+    assert check.message == (
+        "NVIDIA Jetson AGX Orin Developer Kit, L4T 36.3.0, power mode id 0, 2 CPUs at "
+        "729-2201 MHz of 2201 (schedutil), GPU at 306 MHz of 1300"
+    )
     old = doctor.check_jetson(_fake_jetson(tmp_path / "xavier", "# R35 (release), REVISION: 4.1, GCID: 1"))
     assert old.status == "WARN" and "not JetPack 6" in old.message
 

@@ -30,25 +30,39 @@ def straight_i3rs(path, height=H, width=W, metadata=True, inputs=("rgb", "depth"
     weights[0, 0::2] = k  # node_k = k/25 * (x, y)
     weights[1, 1::2] = k
     images = [n for n in inputs if n != "goal"]  # each image input reaches the output (times zero)
-    nodes = [helper.make_node("MatMul", ["goal", "W"], ["flat"]),
-             helper.make_node("Reshape", ["flat", "shape"], ["raw_nodes"]),
-             *[helper.make_node("ReduceMean", [n], [f"m_{n}"], keepdims=0) for n in images],
-             helper.make_node("Sum", [f"m_{n}" for n in images], ["m"]),
-             helper.make_node("Mul", ["m", "zero"], ["z"]),
-             helper.make_node("Add", ["raw_nodes", "z"], ["path_nodes"])]
+    nodes = [
+        helper.make_node("MatMul", ["goal", "W"], ["flat"]),
+        helper.make_node("Reshape", ["flat", "shape"], ["raw_nodes"]),
+        *[helper.make_node("ReduceMean", [n], [f"m_{n}"], keepdims=0) for n in images],
+        helper.make_node("Sum", [f"m_{n}" for n in images], ["m"]),
+        helper.make_node("Mul", ["m", "zero"], ["z"]),
+        helper.make_node("Add", ["raw_nodes", "z"], ["path_nodes"]),
+    ]
     shapes = MODEL_KINDS.get("i3rs").inputs
     graph = helper.make_graph(
-        nodes, "straight",
+        nodes,
+        "straight",
         [helper.make_tensor_value_info(n, TensorProto.FLOAT, ["B", shapes[n][1], height, width]) for n in images]
         + [helper.make_tensor_value_info("goal", TensorProto.FLOAT, ["B", 3])],
         [helper.make_tensor_value_info("path_nodes", TensorProto.FLOAT, ["B", 25, 2])],
-        [helper.make_tensor("W", TensorProto.FLOAT, [3, 50], weights.ravel()),
-         helper.make_tensor("shape", TensorProto.INT64, [3], [-1, 25, 2]),
-         helper.make_tensor("zero", TensorProto.FLOAT, [], [0.0])])
+        [
+            helper.make_tensor("W", TensorProto.FLOAT, [3, 50], weights.ravel()),
+            helper.make_tensor("shape", TensorProto.INT64, [3], [-1, 25, 2]),
+            helper.make_tensor("zero", TensorProto.FLOAT, [], [0.0]),
+        ],
+    )
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
     if metadata:
-        props = build_metadata(kind, list(inputs), ["path_nodes"], height, width, config_hash="abc123",
-                               package_version="test", git_commit="deadbeef")
+        props = build_metadata(
+            kind,
+            list(inputs),
+            ["path_nodes"],
+            height,
+            width,
+            config_hash="abc123",
+            package_version="test",
+            git_commit="deadbeef",
+        )
         helper.set_model_props(model, props)
     onnx.checker.check_model(model)
     onnx.save(model, path)
@@ -160,7 +174,7 @@ def test_depth_check_rejects_a_path_through_an_obstacle(model_file):
     planner = make_path_planner(str(model_file))
     with SyntheticSource(SyntheticConfig(seed=0, scene_kinds=("corridor",), depth_noise=False)) as src:
         for f in read_frames(src, 60):
-            wall_ahead = np.median(f.depth[: f.height // 3, f.width // 3: 2 * f.width // 3])
+            wall_ahead = np.median(f.depth[: f.height // 3, f.width // 3 : 2 * f.width // 3])
             if 1.5 < wall_ahead < 6.0:
                 break
     plan = planner.plan(f, Pose2D(9.5, 0.0, 0.0))  # beyond the wall
@@ -218,10 +232,31 @@ def test_eval_command_runs_onnx_models_and_classical_planners(tmp_path):
 
     repo = Path(__file__).resolve().parents[1]
     data = tmp_path / "ds"
-    run = lambda *a: subprocess.run([sys.executable, "-m", "s2p2_edge", *map(str, a)], capture_output=True,  # noqa
-                                    text=True, timeout=300, cwd=repo)
-    r = run("ppg", "--camera", "synthetic:8", "--frames", 6, "--goals-per-frame", 2, "--input-size", "64x96",
-            "--workers", 1, "--out", data)
+
+    def run(*a):
+        return subprocess.run(
+            [sys.executable, "-m", "s2p2_edge", *map(str, a)],
+            capture_output=True,  # noqa
+            text=True,
+            timeout=300,
+            cwd=repo,
+        )
+
+    r = run(
+        "ppg",
+        "--camera",
+        "synthetic:8",
+        "--frames",
+        6,
+        "--goals-per-frame",
+        2,
+        "--input-size",
+        "64x96",
+        "--workers",
+        1,
+        "--out",
+        data,
+    )
     assert r.returncode == 0, r.stderr
     model = straight_i3rs(tmp_path / "straight.onnx")
     for name in (model, "astar"):
@@ -241,31 +276,45 @@ def test_eval_command_runs_onnx_models_and_classical_planners(tmp_path):
 # --------------------------------------------------------------------------- output and input shapes at load (issue 12)
 
 
-def i3rs_graph(path, dims=(25, 2), declared=None, out_type=TensorProto.FLOAT, goal_type=TensorProto.FLOAT,
-               rgb_shape=("B", 3, H, W), nodes=25):
+def i3rs_graph(
+    path,
+    dims=(25, 2),
+    declared=None,
+    out_type=TensorProto.FLOAT,
+    goal_type=TensorProto.FLOAT,
+    rgb_shape=("B", 3, H, W),
+    nodes=25,
+):
     """An I3RS-labelled graph whose path_nodes output is Reshape(goal @ W) to (-1, *dims), declared ``declared``."""
     size = int(np.prod(dims))
-    ops = [helper.make_node("Cast", ["goal"], ["goal_f"], to=TensorProto.FLOAT),
-           helper.make_node("MatMul", ["goal_f", "W"], ["flat"]),
-           helper.make_node("Reshape", ["flat", "shape"], ["raw"]),
-           helper.make_node("ReduceMean", ["rgb"], ["m_rgb"], keepdims=0),
-           helper.make_node("ReduceMean", ["depth"], ["m_depth"], keepdims=0),
-           helper.make_node("Add", ["m_rgb", "m_depth"], ["m"]),
-           helper.make_node("Mul", ["m", "zero"], ["z"]),
-           helper.make_node("Add", ["raw", "z"], ["sum"]),
-           helper.make_node("Cast", ["sum"], ["path_nodes"], to=out_type)]
+    ops = [
+        helper.make_node("Cast", ["goal"], ["goal_f"], to=TensorProto.FLOAT),
+        helper.make_node("MatMul", ["goal_f", "W"], ["flat"]),
+        helper.make_node("Reshape", ["flat", "shape"], ["raw"]),
+        helper.make_node("ReduceMean", ["rgb"], ["m_rgb"], keepdims=0),
+        helper.make_node("ReduceMean", ["depth"], ["m_depth"], keepdims=0),
+        helper.make_node("Add", ["m_rgb", "m_depth"], ["m"]),
+        helper.make_node("Mul", ["m", "zero"], ["z"]),
+        helper.make_node("Add", ["raw", "z"], ["sum"]),
+        helper.make_node("Cast", ["sum"], ["path_nodes"], to=out_type),
+    ]
     graph = helper.make_graph(
-        ops, "i3rs_shapes",
-        [helper.make_tensor_value_info("rgb", TensorProto.FLOAT, list(rgb_shape)),
-         helper.make_tensor_value_info("depth", TensorProto.FLOAT, ["B", 1, H, W]),
-         helper.make_tensor_value_info("goal", goal_type, ["B", 3])],
+        ops,
+        "i3rs_shapes",
+        [
+            helper.make_tensor_value_info("rgb", TensorProto.FLOAT, list(rgb_shape)),
+            helper.make_tensor_value_info("depth", TensorProto.FLOAT, ["B", 1, H, W]),
+            helper.make_tensor_value_info("goal", goal_type, ["B", 3]),
+        ],
         [helper.make_tensor_value_info("path_nodes", out_type, list(declared or ("B", *dims)))],
-        [helper.make_tensor("W", TensorProto.FLOAT, [3, size], np.ones(3 * size, np.float32)),
-         helper.make_tensor("shape", TensorProto.INT64, [1 + len(dims)], [-1, *dims]),
-         helper.make_tensor("zero", TensorProto.FLOAT, [], [0.0])])
+        [
+            helper.make_tensor("W", TensorProto.FLOAT, [3, size], np.ones(3 * size, np.float32)),
+            helper.make_tensor("shape", TensorProto.INT64, [1 + len(dims)], [-1, *dims]),
+            helper.make_tensor("zero", TensorProto.FLOAT, [], [0.0]),
+        ],
+    )
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
-    helper.set_model_props(model, build_metadata("i3rs", ["rgb", "depth", "goal"], ["path_nodes"], H, W,
-                                                 nodes=nodes))
+    helper.set_model_props(model, build_metadata("i3rs", ["rgb", "depth", "goal"], ["path_nodes"], H, W, nodes=nodes))
     onnx.checker.check_model(model)
     onnx.save(model, path)
     return path
@@ -273,20 +322,27 @@ def i3rs_graph(path, dims=(25, 2), declared=None, out_type=TensorProto.FLOAT, go
 
 def e3rs_graph(path, channels=2, pool=1, image=("B", 3, H, W)):
     """An E3RS-labelled graph: path_logits = the first ``channels`` image channels, average-pooled by ``pool``."""
-    ops = [helper.make_node("Slice", ["rgb", "starts", "ends", "axes"], ["sliced"]),
-           helper.make_node("Mul", ["goal_mask", "zero"], ["z"]),
-           helper.make_node("Add", ["sliced", "z"], ["logits"]),
-           helper.make_node("AveragePool", ["logits"], ["path_logits"], kernel_shape=[pool, pool],
-                            strides=[pool, pool])]
+    ops = [
+        helper.make_node("Slice", ["rgb", "starts", "ends", "axes"], ["sliced"]),
+        helper.make_node("Mul", ["goal_mask", "zero"], ["z"]),
+        helper.make_node("Add", ["sliced", "z"], ["logits"]),
+        helper.make_node("AveragePool", ["logits"], ["path_logits"], kernel_shape=[pool, pool], strides=[pool, pool]),
+    ]
     graph = helper.make_graph(
-        ops, "e3rs_shapes",
-        [helper.make_tensor_value_info("rgb", TensorProto.FLOAT, list(image)),
-         helper.make_tensor_value_info("goal_mask", TensorProto.FLOAT, [image[0], 1, *image[2:]])],
+        ops,
+        "e3rs_shapes",
+        [
+            helper.make_tensor_value_info("rgb", TensorProto.FLOAT, list(image)),
+            helper.make_tensor_value_info("goal_mask", TensorProto.FLOAT, [image[0], 1, *image[2:]]),
+        ],
         [helper.make_tensor_value_info("path_logits", TensorProto.FLOAT, ["B", "C", "OH", "OW"])],  # inferred
-        [helper.make_tensor("starts", TensorProto.INT64, [1], [0]),
-         helper.make_tensor("ends", TensorProto.INT64, [1], [channels]),
-         helper.make_tensor("axes", TensorProto.INT64, [1], [1]),
-         helper.make_tensor("zero", TensorProto.FLOAT, [], [0.0])])
+        [
+            helper.make_tensor("starts", TensorProto.INT64, [1], [0]),
+            helper.make_tensor("ends", TensorProto.INT64, [1], [channels]),
+            helper.make_tensor("axes", TensorProto.INT64, [1], [1]),
+            helper.make_tensor("zero", TensorProto.FLOAT, [], [0.0]),
+        ],
+    )
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
     helper.set_model_props(model, build_metadata("e3rs", ["rgb", "goal_mask"], ["path_logits"], H, W))
     onnx.checker.check_model(model)
@@ -294,12 +350,15 @@ def e3rs_graph(path, channels=2, pool=1, image=("B", 3, H, W)):
     return path
 
 
-@pytest.mark.parametrize("dims,declared,match", [
-    ((10, 3), None, r"output path_nodes has shape \(B, 10, 3\), but an i3rs model must output \(batch, 25, 2\)"),
-    ((25, 3), None, r"shape \(B, 25, 3\).*\(batch, 25, 2\): 25 path nodes"),
-    ((50,), None, r"shape \(B, 50\)"),
-    ((25, 2), (4, 25, 2), r"shape \(4, 25, 2\)"),  # a fixed batch of 4: the runtime feeds one frame
-])
+@pytest.mark.parametrize(
+    "dims,declared,match",
+    [
+        ((10, 3), None, r"output path_nodes has shape \(B, 10, 3\), but an i3rs model must output \(batch, 25, 2\)"),
+        ((25, 3), None, r"shape \(B, 25, 3\).*\(batch, 25, 2\): 25 path nodes"),
+        ((50,), None, r"shape \(B, 50\)"),
+        ((25, 2), (4, 25, 2), r"shape \(4, 25, 2\)"),  # a fixed batch of 4: the runtime feeds one frame
+    ],
+)
 def test_i3rs_outputs_of_the_wrong_shape_are_refused_at_load(tmp_path, dims, declared, match):
     """Issue 12: a (B, 10, 3) model loaded, and then every frame silently fell back."""
     model = i3rs_graph(tmp_path / "bad.onnx", dims, declared)
@@ -311,8 +370,11 @@ def test_i3rs_outputs_of_the_wrong_shape_are_refused_at_load(tmp_path, dims, dec
 
 def test_shapes_and_types_that_fit_load(tmp_path):
     cpu = EngineConfig(providers=("cpu",), threads=1)
-    for name, kwargs in {"plain": {}, "batch1": dict(declared=(1, 25, 2)),
-                         "open_image": dict(rgb_shape=("B", 3, "h", "w"))}.items():
+    for name, kwargs in {
+        "plain": {},
+        "batch1": dict(declared=(1, 25, 2)),
+        "open_image": dict(rgb_shape=("B", 3, "h", "w")),
+    }.items():
         engine = InferenceEngine(i3rs_graph(tmp_path / f"{name}.onnx", **kwargs), cpu)
         assert engine.run(engine.zero_inputs()).shape == (1, 25, 2)
     engine = InferenceEngine(e3rs_graph(tmp_path / "e3rs.onnx"), cpu)
@@ -324,20 +386,30 @@ def test_shapes_and_types_that_fit_load(tmp_path):
 def test_e3rs_outputs_and_bad_inputs_are_refused_at_load(tmp_path):
     cpu = EngineConfig(providers=("cpu",), threads=1)
     cases = [
-        (e3rs_graph(tmp_path / "one.onnx", channels=1),
-         rf"output path_logits has shape \(B, 1, {H}, {W}\), but an e3rs model must output \(batch, 2, {H}, {W}\): "
-         r"two-class path logits at the input resolution"),
+        (
+            e3rs_graph(tmp_path / "one.onnx", channels=1),
+            rf"output path_logits has shape \(B, 1, {H}, {W}\), but an e3rs model must output \(batch, 2, {H}, {W}\): "
+            r"two-class path logits at the input resolution",
+        ),
         (e3rs_graph(tmp_path / "half.onnx", pool=2), rf"shape \(B, 2, {H // 2}, {W // 2}\)"),
-        (e3rs_graph(tmp_path / "half_open.onnx", pool=2, image=("B", 3, "h", "w")),
-         rf"gave \(on a test run\) shape \(1, 2, {H // 2}, {W // 2}\)"),
-        (e3rs_graph(tmp_path / "wrong_input.onnx", image=("B", 3, H, 2 * W)),
-         rf"input rgb has shape \(B, 3, {H}, {2 * W}\), expected \(batch, 3, {H}, {W}\) for {H}x{W} images"),
+        (
+            e3rs_graph(tmp_path / "half_open.onnx", pool=2, image=("B", 3, "h", "w")),
+            rf"gave \(on a test run\) shape \(1, 2, {H // 2}, {W // 2}\)",
+        ),
+        (
+            e3rs_graph(tmp_path / "wrong_input.onnx", image=("B", 3, H, 2 * W)),
+            rf"input rgb has shape \(B, 3, {H}, {2 * W}\), expected \(batch, 3, {H}, {W}\) for {H}x{W} images",
+        ),
         (e3rs_graph(tmp_path / "batch2.onnx", image=(2, 3, H, W)), r"input rgb has shape \(2, 3,"),
         (i3rs_graph(tmp_path / "int_out.onnx", out_type=TensorProto.INT64), r"output path_nodes is tensor\(int64\)"),
-        (i3rs_graph(tmp_path / "double_in.onnx", goal_type=TensorProto.DOUBLE),
-         r"input goal is tensor\(double\); the runtime feeds tensor\(float\)"),
-        (i3rs_graph(tmp_path / "ten_nodes.onnx", dims=(10, 2), nodes=10),
-         r"has 10 path nodes; this runtime decodes 25"),
+        (
+            i3rs_graph(tmp_path / "double_in.onnx", goal_type=TensorProto.DOUBLE),
+            r"input goal is tensor\(double\); the runtime feeds tensor\(float\)",
+        ),
+        (
+            i3rs_graph(tmp_path / "ten_nodes.onnx", dims=(10, 2), nodes=10),
+            r"has 10 path nodes; this runtime decodes 25",
+        ),
     ]
     for model, match in cases:
         with pytest.raises(ModelError, match=match):
@@ -370,10 +442,17 @@ def test_a_new_model_kind_is_one_registration_for_the_runtime(tmp_path):
     from s2p2_edge.decode import nodes_to_path
     from s2p2_edge.model_meta import MODEL_KINDS, ModelKind, model_kind
 
-    spec = ModelKind("straight", inputs=dict(model_kind("i3rs").inputs), outputs={"path_nodes": ("B", 25, 2)},
-                     output_meaning={"path_nodes": "25 nodes to the goal"}, plans=True, extra_metadata=("nodes",),
-                     image_inputs=("rgb", "depth"), decode=lambda out, small, mount, goal: nodes_to_path(out),
-                     ablation=("blind_node_diff_m", lambda a, b: (float(np.abs(a - b).max()), 1.0), float("nan")))
+    spec = ModelKind(
+        "straight",
+        inputs=dict(model_kind("i3rs").inputs),
+        outputs={"path_nodes": ("B", 25, 2)},
+        output_meaning={"path_nodes": "25 nodes to the goal"},
+        plans=True,
+        extra_metadata=("nodes",),
+        image_inputs=("rgb", "depth"),
+        decode=lambda out, small, mount, goal: nodes_to_path(out),
+        ablation=("blind_node_diff_m", lambda a, b: (float(np.abs(a - b).max()), 1.0), float("nan")),
+    )
     MODEL_KINDS.register(spec)
     path = straight_i3rs(tmp_path / "straight.onnx", kind="straight")  # its exporter writes its metadata
     MODEL_KINDS.unregister("straight")

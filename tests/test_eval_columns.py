@@ -29,15 +29,36 @@ H, W = 128, 192  # the embedded models' input size
 
 
 def cli(*args):
-    return subprocess.run([sys.executable, "-m", "s2p2_edge", *map(str, args)], capture_output=True, text=True,
-                          timeout=300, cwd=REPO, env=dict(os.environ))
+    return subprocess.run(
+        [sys.executable, "-m", "s2p2_edge", *map(str, args)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=REPO,
+        env=dict(os.environ),
+    )
 
 
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory):
     out = tmp_path_factory.mktemp("cols") / "ds"
-    r = cli("ppg", "--camera", "synthetic:8", "--scene-frames", 1, "--frames", 4, "--goals-per-frame", 2,
-            "--input-size", f"{H}x{W}", "--workers", 1, "--out", out)  # four scenes: a mean image unlike each
+    r = cli(
+        "ppg",
+        "--camera",
+        "synthetic:8",
+        "--scene-frames",
+        1,
+        "--frames",
+        4,
+        "--goals-per-frame",
+        2,
+        "--input-size",
+        f"{H}x{W}",
+        "--workers",
+        1,
+        "--out",
+        out,
+    )  # four scenes: a mean image unlike each
     assert r.returncode == 0, r.stderr
     return out
 
@@ -49,30 +70,49 @@ def rgb_i3rs(path, gain: float = 1.0):
     weights = np.zeros((3, 50), np.float32)
     weights[0, 0::2] = k
     weights[1, 1::2] = k
-    nodes = [helper.make_node("MatMul", ["goal", "W"], ["flat"]),
-             helper.make_node("Reshape", ["flat", "shape"], ["raw_nodes"]),
-             helper.make_node("Mul", ["rgb", "rgb"], ["sq"]),
-             helper.make_node("ReduceMean", ["sq"], ["m_rgb"], axes=[1, 2, 3], keepdims=0),
-             helper.make_node("ReduceMean", ["depth"], ["m_depth"], axes=[1, 2, 3], keepdims=0),
-             helper.make_node("Mul", ["m_depth", "zero"], ["z"]),
-             helper.make_node("Mul", ["m_rgb", "gain"], ["g_rgb"]),
-             helper.make_node("Add", ["g_rgb", "z"], ["m"]),
-             helper.make_node("Reshape", ["m", "bshape"], ["mb"]),
-             helper.make_node("Add", ["raw_nodes", "mb"], ["path_nodes"])]
+    nodes = [
+        helper.make_node("MatMul", ["goal", "W"], ["flat"]),
+        helper.make_node("Reshape", ["flat", "shape"], ["raw_nodes"]),
+        helper.make_node("Mul", ["rgb", "rgb"], ["sq"]),
+        helper.make_node("ReduceMean", ["sq"], ["m_rgb"], axes=[1, 2, 3], keepdims=0),
+        helper.make_node("ReduceMean", ["depth"], ["m_depth"], axes=[1, 2, 3], keepdims=0),
+        helper.make_node("Mul", ["m_depth", "zero"], ["z"]),
+        helper.make_node("Mul", ["m_rgb", "gain"], ["g_rgb"]),
+        helper.make_node("Add", ["g_rgb", "z"], ["m"]),
+        helper.make_node("Reshape", ["m", "bshape"], ["mb"]),
+        helper.make_node("Add", ["raw_nodes", "mb"], ["path_nodes"]),
+    ]
     graph = helper.make_graph(
-        nodes, "rgb_shift",
-        [helper.make_tensor_value_info("rgb", TensorProto.FLOAT, ["B", 3, H, W]),
-         helper.make_tensor_value_info("depth", TensorProto.FLOAT, ["B", 1, H, W]),
-         helper.make_tensor_value_info("goal", TensorProto.FLOAT, ["B", 3])],
+        nodes,
+        "rgb_shift",
+        [
+            helper.make_tensor_value_info("rgb", TensorProto.FLOAT, ["B", 3, H, W]),
+            helper.make_tensor_value_info("depth", TensorProto.FLOAT, ["B", 1, H, W]),
+            helper.make_tensor_value_info("goal", TensorProto.FLOAT, ["B", 3]),
+        ],
         [helper.make_tensor_value_info("path_nodes", TensorProto.FLOAT, ["B", 25, 2])],
-        [helper.make_tensor("W", TensorProto.FLOAT, [3, 50], weights.ravel()),
-         helper.make_tensor("shape", TensorProto.INT64, [3], [-1, 25, 2]),
-         helper.make_tensor("bshape", TensorProto.INT64, [3], [-1, 1, 1]),
-         helper.make_tensor("zero", TensorProto.FLOAT, [], [0.0]),
-         helper.make_tensor("gain", TensorProto.FLOAT, [], [gain])])
+        [
+            helper.make_tensor("W", TensorProto.FLOAT, [3, 50], weights.ravel()),
+            helper.make_tensor("shape", TensorProto.INT64, [3], [-1, 25, 2]),
+            helper.make_tensor("bshape", TensorProto.INT64, [3], [-1, 1, 1]),
+            helper.make_tensor("zero", TensorProto.FLOAT, [], [0.0]),
+            helper.make_tensor("gain", TensorProto.FLOAT, [], [gain]),
+        ],
+    )
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
-    helper.set_model_props(model, build_metadata("i3rs", ["rgb", "depth", "goal"], ["path_nodes"], H, W,
-                                                 config_hash="abc123", package_version="test", git_commit="deadbeef"))
+    helper.set_model_props(
+        model,
+        build_metadata(
+            "i3rs",
+            ["rgb", "depth", "goal"],
+            ["path_nodes"],
+            H,
+            W,
+            config_hash="abc123",
+            package_version="test",
+            git_commit="deadbeef",
+        ),
+    )
     onnx.checker.check_model(model)
     onnx.save(model, path)
     return path
@@ -126,8 +166,19 @@ def test_a_dataset_without_ground_truth_says_so_and_still_reports_the_ablation(t
     rec = tmp_path / "run.db3"
     assert cli("record", "--camera", "synthetic:2", "--scene-frames", 1, "--frames", 3, "--out", rec).returncode == 0
     data = tmp_path / "ds"
-    r = cli("ppg", "--camera", f"file:{rec}", "--segmentation", "geometric", "--goals-per-frame", 2,
-            "--input-size", f"{H}x{W}", "--out", data)
+    r = cli(
+        "ppg",
+        "--camera",
+        f"file:{rec}",
+        "--segmentation",
+        "geometric",
+        "--goals-per-frame",
+        2,
+        "--input-size",
+        f"{H}x{W}",
+        "--out",
+        data,
+    )
     assert r.returncode == 0, r.stderr
     out = tmp_path / "r.json"
     r = cli("eval", "--model", EMBEDDED / "i3rs_small.onnx", "--dataset", data, "--split", "all", "--json", out)
@@ -174,5 +225,7 @@ def test_sr_is_split_by_whether_the_straight_line_to_the_goal_is_blocked(dataset
     assert split["clear"]["blind_sr"] == 1.0  # its ablation is the same line
     r = cli("eval", "--model", tmp_path / "line.onnx", "--dataset", dataset, "--split", "all", "--no-ablation")
     assert r.returncode == 0, r.stderr
-    assert (f"straight line to the goal blocked {split['blocked']['samples']}: model 0.0%" in r.stdout
-            and f"clear {split['clear']['samples']}: model 100.0%" in r.stdout)
+    assert (
+        f"straight line to the goal blocked {split['blocked']['samples']}: model 0.0%" in r.stdout
+        and f"clear {split['clear']['samples']}: model 100.0%" in r.stdout
+    )

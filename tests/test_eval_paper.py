@@ -11,18 +11,47 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def cli(*args, timeout=600):
-    return subprocess.run([sys.executable, "-m", "s2p2_edge", *map(str, args)], capture_output=True, text=True,
-                          cwd=REPO, timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-m", "s2p2_edge", *map(str, args)], capture_output=True, text=True, cwd=REPO, timeout=timeout
+    )
 
 
 def test_eval_paper_writes_tables_and_the_fig5_png(tmp_path):
     ds = tmp_path / "ds"
-    r = cli("ppg", "--camera", "synthetic:6", "--frames", 10, "--goals-per-frame", 3, "--input-size", "128x192",
-            "--noise", "0.05", "--out", ds)
+    r = cli(
+        "ppg",
+        "--camera",
+        "synthetic:6",
+        "--frames",
+        10,
+        "--goals-per-frame",
+        3,
+        "--input-size",
+        "128x192",
+        "--noise",
+        "0.05",
+        "--out",
+        ds,
+    )
     assert r.returncode == 0, r.stderr
     out = tmp_path / "paper"
-    r = cli("eval-paper", "--dataset", ds, "--split", "all", "--max-samples", 12, "--episodes", 1,
-            "--local", "apf,astar", "--scenes", "indoor", "--out", out)
+    r = cli(
+        "eval-paper",
+        "--dataset",
+        ds,
+        "--split",
+        "all",
+        "--max-samples",
+        12,
+        "--episodes",
+        1,
+        "--local",
+        "apf,astar",
+        "--scenes",
+        "indoor",
+        "--out",
+        out,
+    )
     assert r.returncode == 0, r.stderr
     data = json.loads((out / "results.json").read_text())
     table = data["table_ii"]

@@ -31,8 +31,17 @@ TOL = 1e-4
 
 
 def tiny_config(kind="i3rs", modality="rgbd", head="many_to_many") -> ModelConfig:
-    return ModelConfig(kind=kind, depth=18, width=0.125, input_height=H, input_width=W, hidden=32, coord_dim=16,
-                       modality=modality, head=head)
+    return ModelConfig(
+        kind=kind,
+        depth=18,
+        width=0.125,
+        input_height=H,
+        input_width=W,
+        hidden=32,
+        coord_dim=16,
+        modality=modality,
+        head=head,
+    )
 
 
 def save_checkpoint(folder: Path, config: ModelConfig, seed: int = 0) -> TrainConfig:
@@ -42,8 +51,17 @@ def save_checkpoint(folder: Path, config: ModelConfig, seed: int = 0) -> TrainCo
     cfg = TrainConfig(model=config, dataset="tiny", out=str(folder), epochs=1)
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "config.json").write_text(json.dumps(cfg.to_dict()))
-    torch.save({"model": model.state_dict(), "optimizer": {}, "epoch": 0, "config": cfg.to_dict(),
-                "best": {"sr": -1.0, "loss": 1.0, "epoch": 0}, "metrics": {}}, folder / "best.pt")
+    torch.save(
+        {
+            "model": model.state_dict(),
+            "optimizer": {},
+            "epoch": 0,
+            "config": cfg.to_dict(),
+            "best": {"sr": -1.0, "loss": 1.0, "epoch": 0},
+            "metrics": {},
+        },
+        folder / "best.pt",
+    )
     return cfg
 
 
@@ -57,15 +75,21 @@ def random_batches(seed: int = 7) -> list[dict]:
     g = torch.Generator().manual_seed(seed)
     batches = []
     for b in (1, 2):
-        batches.append({"rgb": torch.randn(b, 3, H, W, generator=g).numpy(),
-                        "depth": torch.rand(b, 1, H, W, generator=g).numpy(),
-                        "goal_mask": (torch.rand(b, 1, H, W, generator=g) > 0.97).float().numpy(),
-                        "goal": (torch.rand(b, 3, generator=g) * torch.tensor([6.0, 4.0, 1.0])
-                                 + torch.tensor([2.0, -2.0, -0.5])).numpy()})
+        batches.append(
+            {
+                "rgb": torch.randn(b, 3, H, W, generator=g).numpy(),
+                "depth": torch.rand(b, 1, H, W, generator=g).numpy(),
+                "goal_mask": (torch.rand(b, 1, H, W, generator=g) > 0.97).float().numpy(),
+                "goal": (
+                    torch.rand(b, 3, generator=g) * torch.tensor([6.0, 4.0, 1.0]) + torch.tensor([2.0, -2.0, -0.5])
+                ).numpy(),
+            }
+        )
     for batch in batches:  # drawn last, so the other inputs stay what they were
         depth = batch["depth"]
-        batch["geometry"] = np.concatenate([depth, torch.rand(depth.shape, generator=g).numpy(),
-                                            (depth > 0.05).astype(np.float32)], axis=1)
+        batch["geometry"] = np.concatenate(
+            [depth, torch.rand(depth.shape, generator=g).numpy(), (depth > 0.05).astype(np.float32)], axis=1
+        )
     return batches
 
 
@@ -84,10 +108,31 @@ def cli(*argv: str) -> int:
 @pytest.fixture(scope="module")
 def tiny_dataset(tmp_path_factory):
     out = tmp_path_factory.mktemp("ppg") / "ds"
-    r = subprocess.run([sys.executable, "-m", "s2p2_edge", "ppg", "--camera", "synthetic:3", "--frames", "6",
-                        "--goals-per-frame", "2", "--input-size", f"{H}x{W}", "--workers", "1", "--out", str(out)],
-                       capture_output=True, text=True, timeout=300, cwd=REPO,
-                       env={**os.environ, "OMP_NUM_THREADS": "1"})
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "s2p2_edge",
+            "ppg",
+            "--camera",
+            "synthetic:3",
+            "--frames",
+            "6",
+            "--goals-per-frame",
+            "2",
+            "--input-size",
+            f"{H}x{W}",
+            "--workers",
+            "1",
+            "--out",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=REPO,
+        env={**os.environ, "OMP_NUM_THREADS": "1"},
+    )
     assert r.returncode == 0, r.stderr
     return out
 
@@ -101,9 +146,15 @@ def i3rs_export(tmp_path_factory):
     return root, cfg, result
 
 
-CASES = [("e3rs", "rgbd", "many_to_many"), ("i3rs", "rgbd", "many_to_many"), ("i3rs", "rgb", "many_to_many"),
-         ("i3rs", "depth", "many_to_many"), ("i3rs", "rgbd", "fc"), ("i3rs", "rgbd", "one_to_many"),
-         ("i3rs", "rgbg", "many_to_many")]
+CASES = [
+    ("e3rs", "rgbd", "many_to_many"),
+    ("i3rs", "rgbd", "many_to_many"),
+    ("i3rs", "rgb", "many_to_many"),
+    ("i3rs", "depth", "many_to_many"),
+    ("i3rs", "rgbd", "fc"),
+    ("i3rs", "rgbd", "one_to_many"),
+    ("i3rs", "rgbg", "many_to_many"),
+]
 
 
 @pytest.mark.parametrize("kind,modality,head", CASES)
@@ -114,9 +165,16 @@ def test_export_matches_pytorch(tmp_path, kind, modality, head):
     result = onnx_export.export_checkpoint(tmp_path / "run", out, threads=1)
     onnx.checker.check_model(str(out))
     meta = model_meta.parse_metadata(onnx_export.read_metadata(out), str(out))
-    expected = {"rgbd": ("rgb", "depth", "goal"), "rgb": ("rgb", "goal"), "depth": ("depth", "goal"),
-                "rgbg": ("rgb", "geometry", "goal")}[modality] \
-        if kind == "i3rs" else ("rgb", "goal_mask")
+    expected = (
+        {
+            "rgbd": ("rgb", "depth", "goal"),
+            "rgb": ("rgb", "goal"),
+            "depth": ("depth", "goal"),
+            "rgbg": ("rgb", "geometry", "goal"),
+        }[modality]
+        if kind == "i3rs"
+        else ("rgb", "goal_mask")
+    )
     graph = onnx.load(str(out))
     assert tuple(i.name for i in graph.graph.input) == expected == meta.inputs == result.inputs
     assert meta.kind == kind and meta.outputs == tuple(model_meta.model_kind(kind).outputs)
@@ -180,8 +238,23 @@ def test_fp16(tmp_path, kind):
 def test_int8_command(tmp_path, tiny_dataset, capsys, kind):
     save_checkpoint(tmp_path / "run", tiny_config(kind))
     out = tmp_path / "int8.onnx"
-    assert cli("--run", str(tmp_path / "run"), "--out", str(out), "--precision", "int8",
-               "--calibration", str(tiny_dataset), "--calibration-samples", "8", "--threads", "1") == 0
+    assert (
+        cli(
+            "--run",
+            str(tmp_path / "run"),
+            "--out",
+            str(out),
+            "--precision",
+            "int8",
+            "--calibration",
+            str(tiny_dataset),
+            "--calibration-samples",
+            "8",
+            "--threads",
+            "1",
+        )
+        == 0
+    )
     printed = capsys.readouterr()
     assert f"wrote {out}: {kind} int8" in printed.out and "QDQ nodes" in printed.err
     assert "export: tracing to ONNX" in printed.err and "Traceback" not in printed.err
@@ -229,8 +302,7 @@ def test_user_errors_are_one_line(tmp_path):
 
 
 def test_calibration_at_another_size_is_refused(tmp_path, tiny_dataset):
-    config = ModelConfig(kind="i3rs", depth=18, width=0.125, input_height=H, input_width=2 * W, hidden=32,
-                         coord_dim=16)
+    config = ModelConfig(kind="i3rs", depth=18, width=0.125, input_height=H, input_width=2 * W, hidden=32, coord_dim=16)
     save_checkpoint(tmp_path / "run", config)
     with pytest.raises(UsageError, match="inputs but the model takes"):
         onnx_export.export_checkpoint(tmp_path / "run", tmp_path / "m.onnx", calibration=tiny_dataset)

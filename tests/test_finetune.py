@@ -14,13 +14,21 @@ import pytest
 torch = pytest.importorskip("torch", reason="the training extra (torch) is not installed")
 
 REPO = Path(__file__).resolve().parents[1]
-SHIPPED = {"i3rs": REPO / "s2p2_edge_train" / "checkpoints" / "i3rs_small.pt",
-           "e3rs": REPO / "s2p2_edge_train" / "checkpoints" / "e3rs_small.pt"}
+SHIPPED = {
+    "i3rs": REPO / "s2p2_edge_train" / "checkpoints" / "i3rs_small.pt",
+    "e3rs": REPO / "s2p2_edge_train" / "checkpoints" / "e3rs_small.pt",
+}
 
 
 def cli(*args, timeout=600):
-    return subprocess.run([sys.executable, "-m", "s2p2_edge", *map(str, args)], capture_output=True, text=True,
-                          timeout=timeout, cwd=REPO, env=dict(os.environ))
+    return subprocess.run(
+        [sys.executable, "-m", "s2p2_edge", *map(str, args)],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        cwd=REPO,
+        env=dict(os.environ),
+    )
 
 
 def test_shipped_checkpoints_are_small_fp16_and_match_the_embedded_models():
@@ -49,8 +57,9 @@ def test_shipped_checkpoints_are_small_fp16_and_match_the_embedded_models():
         feeds = {k: v for k, v in synthetic_batch(meta.input_height, meta.input_width).items() if k in meta.inputs}
         with torch.no_grad():
             want = train_kind(kind).forward(model, {k: torch.from_numpy(v) for k, v in feeds.items()}).numpy()
-        session = ort.InferenceSession(str(REPO / "s2p2_edge" / "weights" / f"{kind}_small.onnx"),
-                                       providers=["CPUExecutionProvider"])
+        session = ort.InferenceSession(
+            str(REPO / "s2p2_edge" / "weights" / f"{kind}_small.onnx"), providers=["CPUExecutionProvider"]
+        )
         got = session.run(None, feeds)[0]
         assert abs(got - want).max() < 0.05, (kind, abs(got - want).max())
 
@@ -60,13 +69,45 @@ def test_fine_tuning_on_a_users_own_recording(tmp_path):
     r = cli("record", "--camera", "synthetic:31", "--scene-frames", 4, "--frames", 8, "--out", rec)
     assert r.returncode == 0, r.stderr
     data = tmp_path / "my_labels"
-    r = cli("ppg", "--camera", f"file:{rec}", "--segmentation", "geometric", "--goals-per-frame", 3,
-            "--input-size", "128x192", "--workers", 1, "--out", data)
+    r = cli(
+        "ppg",
+        "--camera",
+        f"file:{rec}",
+        "--segmentation",
+        "geometric",
+        "--goals-per-frame",
+        3,
+        "--input-size",
+        "128x192",
+        "--workers",
+        1,
+        "--out",
+        data,
+    )
     assert r.returncode == 0, r.stderr
     assert "ppg: 8 frames" in r.stderr  # progress (a recording's length is known only at its end)
     run = tmp_path / "my_i3rs"
-    r = cli("train", "--model", "i3rs", "--dataset", data, "--out", run, "--init", SHIPPED["i3rs"], "--epochs", 1,
-            "--max-steps-per-epoch", 3, "--batch-size", 2, "--val-samples", 4, "--threads", 1)
+    r = cli(
+        "train",
+        "--model",
+        "i3rs",
+        "--dataset",
+        data,
+        "--out",
+        run,
+        "--init",
+        SHIPPED["i3rs"],
+        "--epochs",
+        1,
+        "--max-steps-per-epoch",
+        3,
+        "--batch-size",
+        2,
+        "--val-samples",
+        4,
+        "--threads",
+        1,
+    )
     assert r.returncode == 0, r.stderr
     assert "fine-tuning from" in r.stdout and "train i3rs epoch 1/1" in r.stderr
     assert json.loads((run / "config.json").read_text())["init"] == str(SHIPPED["i3rs"])

@@ -46,8 +46,11 @@ def _grey(planner: LearnedPlanner) -> dict:
     """Every image input of the model blanked: a mean-grey image (0 after normalisation), no depth (0) and, for
     the geometry input, no measurement anywhere (all three channels 0)."""
     shapes = planner.engine.meta.spec.inputs
-    return {n: np.zeros((1, shapes[n][1], 1, 1), np.float32) for n in planner.engine.meta.inputs
-            if n in planner.engine.meta.spec.image_inputs}
+    return {
+        n: np.zeros((1, shapes[n][1], 1, 1), np.float32)
+        for n in planner.engine.meta.inputs
+        if n in planner.engine.meta.spec.image_inputs
+    }
 
 
 def test_i3rs_nodes_for_one_goal_follow_the_scene(scenes):
@@ -83,15 +86,37 @@ def test_no_block_is_more_than_half_dead(kind, tmp_path):
     from s2p2_edge_train.train import load_checkpoint
 
     data = tmp_path / "ds"
-    args = ["ppg", "--camera", "synthetic:9", "--scene-frames", 2, "--frames", 12, "--goals-per-frame", 2,
-            "--input-size", "128x192", "--workers", 1, "--out", data]
-    r = subprocess.run([sys.executable, "-m", "s2p2_edge", *map(str, args)], capture_output=True, text=True,
-                       cwd=REPO, env=dict(os.environ), timeout=300)
+    args = [
+        "ppg",
+        "--camera",
+        "synthetic:9",
+        "--scene-frames",
+        2,
+        "--frames",
+        12,
+        "--goals-per-frame",
+        2,
+        "--input-size",
+        "128x192",
+        "--workers",
+        1,
+        "--out",
+        data,
+    ]
+    r = subprocess.run(
+        [sys.executable, "-m", "s2p2_edge", *map(str, args)],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        env=dict(os.environ),
+        timeout=300,
+    )
     assert r.returncode == 0, r.stderr
     model, cfg, _ = load_checkpoint(CHECKPOINTS / f"{kind}_small.pt")
     torch.set_num_threads(1)
-    result = evaluate(model, kind, PPGDataset(data, "all", planned_only=False), "cpu", progress_job=None,
-                      dead_units=True)
+    result = evaluate(
+        model, kind, PPGDataset(data, "all", planned_only=False), "cpu", progress_job=None, dead_units=True
+    )
     worst = max(result["dead"].items(), key=lambda kv: kv[1])
     assert worst[1] <= 0.5, worst
 
@@ -125,8 +150,10 @@ def test_i3rs_bends_round_an_object_straight_ahead():
     config = SyntheticConfig(seed=5, scene_kinds=("clutter",))
     renderer = Renderer(config.intrinsics())
     goal = Pose2D(4.5, 0.0, 0.0)
-    makers = (lambda x, y: Cylinder(x, y, 0.15, 0.5, (0.1, 0.4, 0.9), "cone"),
-              lambda x, y: Box(x, y, 0.5, 0.5, 0.5, 0.0, (0.3, 0.3, 0.6), "box"))
+    makers = (
+        lambda x, y: Cylinder(x, y, 0.15, 0.5, (0.1, 0.4, 0.9), "cone"),
+        lambda x, y: Box(x, y, 0.5, 0.5, 0.5, 0.0, (0.3, 0.3, 0.6), "box"),
+    )
     offsets: dict[str, list[float]] = {"object": [], "clear": []}
     for seed in range(4):
         run = build_scene_run(dataclasses.replace(config, seed=seed), 0)
@@ -135,8 +162,15 @@ def test_i3rs_bends_round_an_object_straight_ahead():
         for name, objects in [("clear", ())] + [("object", (make(float(x), float(y)),)) for make in makers]:
             world = dataclasses.replace(run.world, objects=objects)
             out = renderer.render(world, pose, run.mount, seed, RenderSettings())
-            frame = Frame(image=out.image, depth=out.depth, intrinsics=renderer.intrinsics, timestamp_ns=1, seq=seed,
-                          label=out.label, extrinsics=run.mount)
+            frame = Frame(
+                image=out.image,
+                depth=out.depth,
+                intrinsics=renderer.intrinsics,
+                timestamp_ns=1,
+                seq=seed,
+                label=out.label,
+                extrinsics=run.mount,
+            )
             nodes = _raw(planner, frame, goal)
             offsets[name].append(float(abs(nodes[np.argmin(np.abs(nodes[:, 0] - 2.0)), 1])))
     assert np.median(offsets["object"]) > 0.3 and np.median(offsets["clear"]) < 0.2, offsets

@@ -60,8 +60,19 @@ def test_serve_records_every_channel_to_mcap(tmp_path, controller):
     from zenoh_peer import serve
 
     mcap = tmp_path / "run.mcap"
-    proc = serve(controller.port, "--camera", "synthetic:3", "--goal", "3,0.5,0", "--frames", 25, "--encoding", "ros2",
-                 "--record-mcap", mcap)
+    proc = serve(
+        controller.port,
+        "--camera",
+        "synthetic:3",
+        "--goal",
+        "3,0.5,0",
+        "--frames",
+        25,
+        "--encoding",
+        "ros2",
+        "--record-mcap",
+        mcap,
+    )
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 0, err[-2000:]
     found = _read_mcap(mcap)
@@ -101,15 +112,27 @@ def test_the_foxglove_server_streams_to_a_client_on_loopback(controller):
     from zenoh_peer import free_port, serve
 
     port = free_port()
-    proc = serve(controller.port, "--camera", "synthetic:3", "--goal", "3,0,0", "--realtime", "--fps", 10,
-                 "--frames", 600, "--foxglove", port)
+    proc = serve(
+        controller.port,
+        "--camera",
+        "synthetic:3",
+        "--goal",
+        "3,0,0",
+        "--realtime",
+        "--fps",
+        10,
+        "--frames",
+        600,
+        "--foxglove",
+        port,
+    )
     try:
         deadline = time.monotonic() + 60
         while True:  # the server starts with serve
             try:
-                ws = ws_client.connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1",
-                                                                               "foxglove.websocket.v1"],
-                                       open_timeout=2)
+                ws = ws_client.connect(
+                    f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"], open_timeout=2
+                )
                 break
             except OSError:
                 assert time.monotonic() < deadline and proc.poll() is None, proc.stderr.read()[-2000:]
@@ -136,19 +159,35 @@ def test_the_foxglove_server_streams_to_a_client_on_loopback(controller):
         proc.communicate(timeout=30)
 
 
-@pytest.mark.parametrize("args, fragment", [(["--foxglove", "0"], "port"), (["--foxglove", "http"], "port"),
-                                            (["--record-mcap", "/nonexistent/x.mcap"], "does not exist")])
+@pytest.mark.parametrize(
+    "args, fragment",
+    [
+        (["--foxglove", "0"], "port"),
+        (["--foxglove", "http"], "port"),
+        (["--record-mcap", "/nonexistent/x.mcap"], "does not exist"),
+    ],
+)
 def test_live_view_mistakes_are_one_line(args, fragment):
-    r = subprocess.run([sys.executable, "-m", "s2p2_edge", "serve", "--camera", "synthetic", *args],
-                       capture_output=True, text=True, timeout=60, cwd=REPO)
+    r = subprocess.run(
+        [sys.executable, "-m", "s2p2_edge", "serve", "--camera", "synthetic", *args],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=REPO,
+    )
     assert r.returncode == 2 and "Traceback" not in r.stderr and fragment in r.stderr, r.stderr
 
 
 def test_an_existing_mcap_file_is_not_overwritten(tmp_path):
     target = tmp_path / "keep.mcap"
     target.write_bytes(b"precious")
-    r = subprocess.run([sys.executable, "-m", "s2p2_edge", "serve", "--camera", "synthetic", "--record-mcap",
-                        str(target)], capture_output=True, text=True, timeout=60, cwd=REPO)
+    r = subprocess.run(
+        [sys.executable, "-m", "s2p2_edge", "serve", "--camera", "synthetic", "--record-mcap", str(target)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=REPO,
+    )
     assert r.returncode == 2 and "exists" in r.stderr and target.read_bytes() == b"precious"
 
 
@@ -168,8 +207,16 @@ def test_the_costmap_grid_is_laid_out_as_foxglove_reads_it(tmp_path):
     costmap = Costmap(grid, cells)
     intr = Intrinsics(width=64, height=48, fx=50.0, fy=50.0, cx=31.5, cy=23.5)
     frame = S(image=np.zeros((48, 64, 3), np.uint8), intrinsics=intr)
-    msg = PathMessage(seq=1, capture_ns=5, publish_ns=0, goal=(3.0, 0.0, 0.0), valid=True, reason="", model="m",
-                      points=np.array([(0.2 * i, 0.0, 0.0) for i in range(1, 26)], np.float32))
+    msg = PathMessage(
+        seq=1,
+        capture_ns=5,
+        publish_ns=0,
+        goal=(3.0, 0.0, 0.0),
+        valid=True,
+        reason="",
+        model="m",
+        points=np.array([(0.2 * i, 0.0, 0.0) for i in range(1, 26)], np.float32),
+    )
     stop = PathMessage(seq=2, capture_ns=6, publish_ns=0, goal=(3.0, 0.0, 0.0), valid=False, reason="stop", model="m")
     view = LiveView(None, tmp_path / "g.mcap")
     view.offer(frame, msg, Extrinsics(height=0.5, pitch=0.2, roll=0.0), S(costmap=costmap), {"inference": 1.0})

@@ -8,8 +8,10 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 
-SNIPPET = ("import logging; from s2p2_edge.logs import configure; configure(); log = logging.getLogger('s2p2_edge.x');"
-           " log.debug('quiet'); log.info('planning'); log.warning('late frame'); log.error('bad\\nsecond line')")
+SNIPPET = (
+    "import logging; from s2p2_edge.logs import configure; configure(); log = logging.getLogger('s2p2_edge.x');"
+    " log.debug('quiet'); log.info('planning'); log.warning('late frame'); log.error('bad\\nsecond line')"
+)
 
 
 def _run(tmp_path, env_extra, *argv, journal=False):
@@ -20,16 +22,21 @@ def _run(tmp_path, env_extra, *argv, journal=False):
         if journal:
             st = os.fstat(fh.fileno())
             env["JOURNAL_STREAM"] = f"{st.st_dev}:{st.st_ino}"
-        code = subprocess.run([sys.executable, *argv], cwd=REPO, stdout=subprocess.DEVNULL, stderr=fh, env=env,
-                              timeout=120).returncode
+        code = subprocess.run(
+            [sys.executable, *argv], cwd=REPO, stdout=subprocess.DEVNULL, stderr=fh, env=env, timeout=120
+        ).returncode
     return code, err.read_text()
 
 
 def test_under_systemd_each_line_carries_its_priority(tmp_path):
     code, err = _run(tmp_path, {"S2P2_LOG_LEVEL": "info"}, "-c", SNIPPET, journal=True)
     assert code == 0
-    assert err.splitlines() == ["<6>s2p2_edge.x: planning", "<4>s2p2_edge.x: late frame", "<3>s2p2_edge.x: bad",
-                                "<3>second line"]
+    assert err.splitlines() == [
+        "<6>s2p2_edge.x: planning",
+        "<4>s2p2_edge.x: late frame",
+        "<3>s2p2_edge.x: bad",
+        "<3>second line",
+    ]
 
 
 def test_on_a_terminal_the_level_is_named_and_warnings_are_the_default(tmp_path):

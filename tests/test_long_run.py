@@ -33,9 +33,25 @@ def test_twenty_thousand_real_frames_with_flat_memory(tmp_path, gmrpd):
     recording = tmp_path / "real.db3"
     # the three frames ten times over (140 MB): a loop reopens the playback at every end, and each reopening
     # costs a few hundred ms (the SDK's end of stream), which a 3-frame loop would pay every third frame
-    made = subprocess.run([sys.executable, "-m", "s2p2_edge", "record", "--camera", f"dir:{gmrpd}", "--loop",
-                           "--frames", "30", "--out", str(recording)], cwd=REPO, capture_output=True, text=True,
-                          timeout=600)
+    made = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "s2p2_edge",
+            "record",
+            "--camera",
+            f"dir:{gmrpd}",
+            "--loop",
+            "--frames",
+            "30",
+            "--out",
+            str(recording),
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert made.returncode == 0, made.stderr
     # a generous deadline: every frame is planned even when the machine is busy (memory is the subject here; a
     # frame older than the deadline is published invalid without being planned, by design)
@@ -44,9 +60,28 @@ def test_twenty_thousand_real_frames_with_flat_memory(tmp_path, gmrpd):
 
 def flat_memory(tmp_path, camera: list[str], frames: int = 20000) -> None:
     profile = tmp_path / "profile.jsonl"
-    proc = subprocess.Popen([sys.executable, "-m", "s2p2_edge", "serve", *camera, "--frames", str(frames),
-                             "--goal", "3,0,0", "--robot", "longrun", "--profile-out", str(profile)], cwd=REPO,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=dict(os.environ))
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "s2p2_edge",
+            "serve",
+            *camera,
+            "--frames",
+            str(frames),
+            "--goal",
+            "3,0,0",
+            "--robot",
+            "longrun",
+            "--profile-out",
+            str(profile),
+        ],
+        cwd=REPO,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=dict(os.environ),
+    )
     samples = []  # (frames done, RSS MB)
     try:
         while proc.poll() is None:

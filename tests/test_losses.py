@@ -8,8 +8,20 @@ import torch
 import torch.nn.functional as F
 
 from s2p2_edge_train.losses import (  # noqa: E402
-    LAMBDA_ER, LAMBDA_IR, e3rs_loss, fit_plane, i3rs_loss, node_l2_loss, node_plane_loss, path_ce_loss,
-    path_clearance_loss, plane_fit_coefficients, plane_fit_loss, project_nodes, sample_at_nodes, sample_clearance,
+    LAMBDA_ER,
+    LAMBDA_IR,
+    e3rs_loss,
+    fit_plane,
+    i3rs_loss,
+    node_l2_loss,
+    node_plane_loss,
+    path_ce_loss,
+    path_clearance_loss,
+    plane_fit_coefficients,
+    plane_fit_loss,
+    project_nodes,
+    sample_at_nodes,
+    sample_clearance,
     sample_path,
 )
 from s2p2_edge.geometry import OCCUPIED, GridSpec  # noqa: E402
@@ -19,6 +31,7 @@ H, W = 64, 96
 
 
 # --------------------------------------------------------------------------- a pinhole camera
+
 
 def camera(height_m=0.5, pitch_deg=12.0, roll_deg=0.0, f=80.0):
     """K (3x3), the body->camera rotation R (3x3) and the camera centre in the body frame.
@@ -43,9 +56,9 @@ def projection(K, R, centre):
 def ground_inverse_depth(K, R, centre):
     """Inverse depth (H, W) of the ground plane z = 0 seen by the camera; 0 above the horizon."""
     vv, uu = np.mgrid[0:H, 0:W].astype(float)
-    rays = np.linalg.inv(K) @ np.stack([uu.ravel(), vv.ravel(), np.ones(H * W)])   # z_c = 1
-    down = R @ np.array([0.0, 0.0, -1.0])                                            # gravity in camera
-    inv = (down @ rays) / centre[2]                                                  # 1 / z_c on the ground
+    rays = np.linalg.inv(K) @ np.stack([uu.ravel(), vv.ravel(), np.ones(H * W)])  # z_c = 1
+    down = R @ np.array([0.0, 0.0, -1.0])  # gravity in camera
+    inv = (down @ rays) / centre[2]  # 1 / z_c on the ground
     return np.clip(inv, 0.0, None).reshape(H, W)
 
 
@@ -57,7 +70,7 @@ def scene(roll_deg=0.0, box=False):
     """
     K, R, c = camera(roll_deg=roll_deg)
     inv = ground_inverse_depth(K, R, c)
-    valid = inv > 0.05                      # ground closer than 20 m
+    valid = inv > 0.05  # ground closer than 20 m
     weights = np.zeros((H, W))
     weights[40:, 30:66] = 0.9
     weights[40:, 40:56] = 1.0
@@ -74,10 +87,11 @@ def oracle_plane(u, v, z, w):
     sw = np.sqrt(w)
     coeffs = np.linalg.lstsq(X * sw[:, None], z * sw, rcond=None)[0]
     r = z - X @ coeffs
-    return coeffs, float((w * r ** 2).sum() / w.sum())
+    return coeffs, float((w * r**2).sum() / w.sum())
 
 
 # --------------------------------------------------------------------------- L_ER
+
 
 def test_fit_plane_matches_numpy_oracle():
     torch.manual_seed(0)
@@ -116,8 +130,8 @@ def test_ground_plane_path_scores_zero_and_box_scores_higher(roll_deg):
     on_plane = plane_fit_loss(inv, weights, valid).item()
     inv_box, _, _ = scene(roll_deg, box=True)
     off_plane = plane_fit_loss(inv_box, weights, valid).item()
-    assert on_plane < 1e-10           # ~0 up to the 1e-6 relative ridge
-    assert off_plane > 1e-3          # inverse depth is O(0.1 - 1) 1/m; the box adds O(0.5)
+    assert on_plane < 1e-10  # ~0 up to the 1e-6 relative ridge
+    assert off_plane > 1e-3  # inverse depth is O(0.1 - 1) 1/m; the box adds O(0.5)
     # and in float32, as training runs
     on32 = plane_fit_loss(inv.float(), weights.float(), valid).item()
     off32 = plane_fit_loss(inv_box.float(), weights.float(), valid).item()
@@ -131,7 +145,7 @@ def test_plane_family_of_the_paper_is_the_fitted_plane():
     a0, a1, phi = c0, math.hypot(c1, c2), math.atan2(-c1, c2)
     for u, v in ((-0.3, 0.4), (0.7, 0.9)):
         assert a0 + a1 * (-u * math.sin(phi) + v * math.cos(phi)) == pytest.approx(c0 + c1 * u + c2 * v)
-    assert abs(c1) > 1e-3            # the roll shows up as a u-slope
+    assert abs(c1) > 1e-3  # the roll shows up as a u-slope
 
 
 def test_invalid_depth_pixels_are_ignored():
@@ -160,8 +174,8 @@ def test_er_gradient_flows_to_the_path_probability():
     plane_fit_loss(inv.float(), prob, valid).sum().backward()
     g = logits.grad[:, 1]
     assert torch.isfinite(logits.grad).all() and g.abs().sum() > 0
-    assert g[0, 44:54, 42:54].mean() > 0            # more path weight on the box raises L_ER
-    assert g[0, 56:, 40:56].mean() < 0              # more on the ground plane lowers it
+    assert g[0, 44:54, 42:54].mean() > 0  # more path weight on the box raises L_ER
+    assert g[0, 56:, 40:56].mean() < 0  # more on the ground plane lowers it
     assert torch.equal(g[~valid[:, 0]], torch.zeros_like(g[~valid[:, 0]]))
 
 
@@ -172,6 +186,7 @@ def test_no_weight_gives_zero_loss():
 
 
 # --------------------------------------------------------------------------- L_IR
+
 
 def _ground_P(batch=1, roll_deg=0.0):
     K, R, c = camera(roll_deg=roll_deg)
@@ -221,7 +236,7 @@ def test_ir_sampling_averages_only_valid_neighbours():
     inv[0, 0, 10, 21] = 0.8
     valid = torch.ones(1, 1, H, W, dtype=torch.bool)
     valid[0, 0, 10, 20] = False
-    inv[0, 0, 10, 20] = 123.0                                   # must not leak in
+    inv[0, 0, 10, 20] = 123.0  # must not leak in
     P = torch.tensor([[[1.0, 0, 0, 0], [0, 1.0, 0, 0], [0, 0, 0, 1.0]]], dtype=torch.float64)  # u=x, v=y
     nodes = torch.tensor([[[20.5, 10.0], [30.0, 40.0]]], dtype=torch.float64)
     _, _, z, weight = sample_at_nodes(nodes, inv, valid, P)
@@ -237,7 +252,7 @@ def test_ir_ground_nodes_score_zero_and_nodes_through_an_obstacle_higher():
     # an obstacle in front: its pixels are nearer than the ground behind them
     u, v, _ = project_nodes(nodes, P)
     inv_obstacle = inv.clone()
-    inv_obstacle[0, 0, int(v[0, 12]) - 6:int(v[0, 12]) + 1, :] = 1.0 / 1.5     # a 1.5 m wall strip
+    inv_obstacle[0, 0, int(v[0, 12]) - 6 : int(v[0, 12]) + 1, :] = 1.0 / 1.5  # a 1.5 m wall strip
     assert node_plane_loss(nodes, inv_obstacle, valid, P).item() > 1e-3
 
 
@@ -246,12 +261,12 @@ def test_ir_ignores_nodes_off_image_behind_camera_and_on_holes():
     P = _ground_P()
     good = _straight_nodes(y=0.1, n=15)
     base = node_plane_loss(good, inv, valid, P)
-    assert base.item() > 1e-4                                       # the box makes it non-trivial
+    assert base.item() > 1e-4  # the box makes it non-trivial
 
     hole_node = torch.tensor([[[2.0, -0.8]]], dtype=torch.float64)
     u, v, _ = project_nodes(hole_node, P)
     holes = valid.clone()
-    holes[0, 0, int(v) - 3:int(v) + 4, int(u) - 3:int(u) + 4] = False
+    holes[0, 0, int(v) - 3 : int(v) + 4, int(u) - 3 : int(u) + 4] = False
     others = torch.tensor([[[1.5, 30.0], [-2.0, 0.5], [0.1, 0.0]]], dtype=torch.float64)  # off-image, behind, below
     for junk in (others, others * 1.7):
         nodes = torch.cat([good, hole_node, junk], dim=1)
@@ -271,13 +286,19 @@ def test_ir_gradient_flows_to_node_positions():
     assert nodes.grad.abs().sum() > 0
     # float32, batch 2, through the total loss
     nodes32 = _straight_nodes(y=0.05).float().repeat(2, 1, 1).requires_grad_(True)
-    total, parts = i3rs_loss(nodes32, torch.zeros_like(nodes32), inv.float().repeat(2, 1, 1, 1),
-                             valid.repeat(2, 1, 1, 1), _ground_P(2).float())
+    total, parts = i3rs_loss(
+        nodes32,
+        torch.zeros_like(nodes32),
+        inv.float().repeat(2, 1, 1, 1),
+        valid.repeat(2, 1, 1, 1),
+        _ground_P(2).float(),
+    )
     total.backward()
     assert torch.isfinite(nodes32.grad).all() and parts["ir"].item() > 0
 
 
 # --------------------------------------------------------------------------- L_EP, L_IP and totals
+
 
 def test_ep_is_cross_entropy():
     torch.manual_seed(0)
@@ -333,6 +354,7 @@ def test_shape_errors_are_clear():
 
 # --------------------------------------------------------------------------- L_IC, the clearance term
 
+
 def _block_ahead():
     """A 10 x 10 m grid with an (inflated) obstacle 3-4 m ahead across y in [-0.5, 0.5]."""
     grid = GridSpec.ahead(10.0, 5.0, 0.1)
@@ -351,8 +373,9 @@ def _line(y_mid, n=25, length=6.0):
 
 def test_clearance_is_signed_distance_to_the_occupied_cells():
     clearance, grid = _block_ahead()
-    at = sample_clearance(torch.tensor([[[3.5, 0.0], [2.0, 0.0], [3.5, 1.5], [12.0, 0.0]]], dtype=torch.float64),
-                          clearance, grid)[0]
+    at = sample_clearance(
+        torch.tensor([[[3.5, 0.0], [2.0, 0.0], [3.5, 1.5], [12.0, 0.0]]], dtype=torch.float64), clearance, grid
+    )[0]
     assert at[0] == pytest.approx(-0.5, abs=0.06)  # the block's middle: 0.5 m from its edge, inside
     assert at[1] == pytest.approx(1.0, abs=0.06) and at[2] == pytest.approx(1.0, abs=0.06)
     assert at[3] == pytest.approx(float(clearance[0, 0, -1, 50]), abs=1e-6)  # off the grid: its border
@@ -385,8 +408,9 @@ def test_the_clearance_term_is_added_to_l_i_only_when_asked():
     P = _ground_P()
     plain, terms = i3rs_loss(nodes, label, inv, valid, P)
     assert "ic" not in terms
-    total, terms = i3rs_loss(nodes, label, inv, valid, P,
-                             clearance={"clearance": clearance, "grid": grid, "weight": 2.0, "margin_m": 0.2})
+    total, terms = i3rs_loss(
+        nodes, label, inv, valid, P, clearance={"clearance": clearance, "grid": grid, "weight": 2.0, "margin_m": 0.2}
+    )
     assert terms["ic"].item() > 0
     assert total.item() == pytest.approx(plain.item() + 2.0 * terms["ic"].item(), rel=1e-9)
 

@@ -36,8 +36,9 @@ class Straight(PathPlanner):
     def plan_mounted(self, frame, goal, mount, timings=None):
         from s2p2_edge.decode import DecodedPath
 
-        return DecodedPath(np.stack([np.linspace(0.12, 3.0, 25), np.zeros(25), np.zeros(25)], axis=1)
-                           .astype(np.float32), True)
+        return DecodedPath(
+            np.stack([np.linspace(0.12, 3.0, 25), np.zeros(25), np.zeros(25)], axis=1).astype(np.float32), True
+        )
 
 
 def crosses_box(points, x_robot):
@@ -85,8 +86,10 @@ def test_what_the_camera_sees_now_wins_where_it_sees():
     assert gone.valid and gone.source == "planner" and crosses_box(gone.path.points, 0.3), gone.reason
 
 
-@pytest.mark.parametrize("later,travel,obstacle,ground", [(1.0, 0.0, True, True), (3.5, 0.0, True, False),
-                                                          (31.0, 0.0, False, False), (1.0, 5.0, False, False)])
+@pytest.mark.parametrize(
+    "later,travel,obstacle,ground",
+    [(1.0, 0.0, True, True), (3.5, 0.0, True, False), (31.0, 0.0, False, False), (1.0, 5.0, False, False)],
+)
 def test_old_or_far_driven_memories_are_forgotten(later, travel, obstacle, ground):
     """Free ground is forgotten after 3 s, obstacles here after 30 s, both after 4 m of driving."""
     memory = GroundMemory(MemoryConfig(horizon_s=3.0, obstacle_horizon_s=30.0, max_travel_m=4.0))

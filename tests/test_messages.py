@@ -7,15 +7,32 @@ import struct
 import numpy as np
 import pytest
 
-from s2p2_edge.messages import (AGE_UNKNOWN, MessageError, PathMessage, decode_binary, decode_json,
-                                decode_ros_pose_stamped, encode_binary, encode_json, encode_ros_path, parse_goal)
+from s2p2_edge.messages import (
+    AGE_UNKNOWN,
+    MessageError,
+    PathMessage,
+    decode_binary,
+    decode_json,
+    decode_ros_pose_stamped,
+    encode_binary,
+    encode_json,
+    encode_ros_path,
+    parse_goal,
+)
 
 
 def _msg(valid=True):
     pts = np.stack([np.linspace(0.2, 5.0, 25), np.linspace(0, 1, 25), np.zeros(25)], axis=1).astype(np.float32)
-    return PathMessage(seq=42, capture_ns=1_700_000_000_123_456_789, publish_ns=1_700_000_000_200_000_000,
-                       goal=(5.0, 1.0, 0.3), valid=valid, reason="" if valid else "blocked", model="i3rs:x.onnx",
-                       points=pts if valid else np.zeros((0, 3), np.float32))
+    return PathMessage(
+        seq=42,
+        capture_ns=1_700_000_000_123_456_789,
+        publish_ns=1_700_000_000_200_000_000,
+        goal=(5.0, 1.0, 0.3),
+        valid=valid,
+        reason="" if valid else "blocked",
+        model="i3rs:x.onnx",
+        points=pts if valid else np.zeros((0, 3), np.float32),
+    )
 
 
 @pytest.mark.parametrize("valid", [True, False])
@@ -23,8 +40,14 @@ def test_own_schema_round_trips(valid):
     msg = _msg(valid)
     for enc, dec in ((encode_json, decode_json), (encode_binary, decode_binary)):
         back = dec(enc(msg))
-        assert (back.seq, back.capture_ns, back.publish_ns, back.valid, back.reason, back.model) == \
-               (msg.seq, msg.capture_ns, msg.publish_ns, msg.valid, msg.reason, msg.model)
+        assert (back.seq, back.capture_ns, back.publish_ns, back.valid, back.reason, back.model) == (
+            msg.seq,
+            msg.capture_ns,
+            msg.publish_ns,
+            msg.valid,
+            msg.reason,
+            msg.model,
+        )
         np.testing.assert_allclose(back.goal, msg.goal, rtol=1e-6)
         np.testing.assert_allclose(back.points, msg.points, atol=1e-5)
         assert len(back.points) == (25 if valid else 0)
@@ -39,7 +62,7 @@ def test_the_outcome_code_round_trips_and_older_layouts_decode_without_it():
     v3 = encode_binary(msg)
     assert decode_binary(v3).code == "unsafe"
     # version 2 (no code): the same without len(code) and the code's bytes
-    v2 = v3[:4] + struct.pack("<H", 2) + v3[6:60] + v3[62:-len("unsafe")]
+    v2 = v3[:4] + struct.pack("<H", 2) + v3[6:60] + v3[62 : -len("unsafe")]
     old = decode_binary(v2)
     assert old.code == "" and old.reason == msg.reason and old.model == msg.model and old.age_ns == msg.age_ns
     d = json.loads(encode_json(msg))
@@ -116,19 +139,28 @@ def test_goals_json_and_cdr():
     T = store.types
     pose = T["geometry_msgs/msg/PoseStamped"](
         header=T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=1, nanosec=2), frame_id="map"),
-        pose=T["geometry_msgs/msg/Pose"](position=T["geometry_msgs/msg/Point"](x=4.0, y=0.5, z=0.0),
-                                         orientation=T["geometry_msgs/msg/Quaternion"](
-                                             x=0.0, y=0.0, z=math.sin(0.35), w=math.cos(0.35))))
+        pose=T["geometry_msgs/msg/Pose"](
+            position=T["geometry_msgs/msg/Point"](x=4.0, y=0.5, z=0.0),
+            orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=math.sin(0.35), w=math.cos(0.35)),
+        ),
+    )
     data = store.serialize_cdr(pose, "geometry_msgs/msg/PoseStamped")
     x, y, yaw, frame = decode_ros_pose_stamped(bytes(data))
     assert (x, y, frame) == (4.0, 0.5, "map") and math.isclose(yaw, 0.7, abs_tol=1e-9)
     assert parse_goal(bytes(data), "application/cdr").frame == "world"
 
 
-@pytest.mark.parametrize("payload,reason", [
-    (b"not json", "not valid JSON"), (b'{"y": 1}', "lacks"), (b'{"x": "a", "y": 1}', "numbers"),
-    (b'{"x": NaN, "y": 1}', "NaN"), (b'{"x": 1, "y": 1, "frame": "moon"}', "frame"), (b"[1, 2]", "JSON object"),
-])
+@pytest.mark.parametrize(
+    "payload,reason",
+    [
+        (b"not json", "not valid JSON"),
+        (b'{"y": 1}', "lacks"),
+        (b'{"x": "a", "y": 1}', "numbers"),
+        (b'{"x": NaN, "y": 1}', "NaN"),
+        (b'{"x": 1, "y": 1, "frame": "moon"}', "frame"),
+        (b"[1, 2]", "JSON object"),
+    ],
+)
 def test_bad_goals_say_why(payload, reason):
     with pytest.raises(MessageError, match=reason):
         parse_goal(payload, "application/json")
@@ -141,8 +173,8 @@ def test_every_outcome_code_is_documented_and_every_documented_code_exists():
     from s2p2_edge.outcomes import Outcome
 
     doc = (Path(__file__).resolve().parents[1] / "docs" / "messages.md").read_text()
-    table = doc[doc.index("### Outcome codes"):]
-    table = table[:table.index("\n\n", table.index("| code |"))]
+    table = doc[doc.index("### Outcome codes") :]
+    table = table[: table.index("\n\n", table.index("| code |"))]
     rows = [line.split("|")[1:3] for line in table.splitlines() if line.startswith("| `")]
     documented = {code: valid.strip() for cell, valid in rows for code in re.findall(r"`([a-z_]+)`", cell)}
     assert set(documented) == {o.value for o in Outcome}
@@ -161,15 +193,30 @@ def test_echo_counts_a_valid_path_only_while_its_frame_is_young():
     points = np.tile(np.array([[1.0, 0.5, 0.0]], np.float32), (25, 1))
 
     def path(valid, age_ns):
-        return codec.encode(PathMessage(seq=4, capture_ns=1, publish_ns=2, goal=(3.0, 0.0, 0.0), valid=valid,
-                                        reason="" if valid else "unsafe", model="m", age_ns=age_ns,
-                                        points=points if valid else np.zeros((0, 3), np.float32)))
+        return codec.encode(
+            PathMessage(
+                seq=4,
+                capture_ns=1,
+                publish_ns=2,
+                goal=(3.0, 0.0, 0.0),
+                valid=valid,
+                reason="" if valid else "unsafe",
+                model="m",
+                age_ns=age_ns,
+                points=points if valid else np.zeros((0, 3), np.float32),
+            )
+        )
+
     line, fresh = describe_path(path(True, 100_000_000), codec.encoding, 0.3)
     assert fresh and line.startswith("path 4: VALID -> (1.00, 0.50) age 100 ms")
-    assert describe_path(path(True, 400_000_000), codec.encoding, 0.3) == ("path 4: STALE -> (1.00, 0.50) age 400 ms",
-                                                                          False)
+    assert describe_path(path(True, 400_000_000), codec.encoding, 0.3) == (
+        "path 4: STALE -> (1.00, 0.50) age 400 ms",
+        False,
+    )
     assert describe_path(path(True, -1), codec.encoding, 0.3)[1] is False  # a publisher that does not say
     assert describe_path(path(False, 0), codec.encoding, 0.3) == ("path 4: invalid age 0 ms unsafe", False)
     assert describe_path(b"{not json", codec.encoding, 0.3)[0].startswith("path: malformed")
-    assert describe_path(b"\x00" * 7, "application/octet-stream", 0.3) == ("path: 7 bytes of application/octet-stream",
-                                                                         False)
+    assert describe_path(b"\x00" * 7, "application/octet-stream", 0.3) == (
+        "path: 7 bytes of application/octet-stream",
+        False,
+    )

@@ -9,20 +9,51 @@ import time
 
 import pytest
 
-from s2p2_edge.messages import (MAX_BODY_M, MAX_FRAME_ID_BYTES, MAX_INPUT_BYTES, MAX_STAMP_NS, MAX_WORLD_M,
-                                GoalMessage, MessageError, PathMessage, PoseMessage, _CdrWriter, decode_binary,
-                                decode_json, decode_ros_pose_stamped, encode_binary, encode_json, parse_goal,
-                                parse_odometry)
+from s2p2_edge.messages import (
+    MAX_BODY_M,
+    MAX_FRAME_ID_BYTES,
+    MAX_INPUT_BYTES,
+    MAX_STAMP_NS,
+    MAX_WORLD_M,
+    GoalMessage,
+    MessageError,
+    PathMessage,
+    PoseMessage,
+    _CdrWriter,
+    decode_binary,
+    decode_json,
+    decode_ros_pose_stamped,
+    encode_binary,
+    encode_json,
+    parse_goal,
+    parse_odometry,
+)
 
 LEVEL = (0.0, 0.0, 0.0, 1.0)
 CDR = "application/cdr"
 CDR_POSE = "application/cdr;geometry_msgs/msg/PoseStamped"
 CDR_ODOM = "application/cdr;nav_msgs/msg/Odometry"
 JSON = "application/json"
-ENCODINGS = [JSON, CDR, CDR_POSE, CDR_ODOM, "zenoh/bytes", "", "application/octet-stream", "text/plain;charset=utf-8",
-             "application/cdr;sensor_msgs/msg/Imu", "application/json;s2p2/Goal/1", "APPLICATION/CDR", ";", "cdr;",
-             "zenoh/bytes;nav_msgs/msg/Odometry", "application/cdr;geometry_msgs::msg::dds_::PoseStamped_",
-             "x" * 300, "\udcff\x00", "application/cdr;" + "\u00e9" * 100]
+ENCODINGS = [
+    JSON,
+    CDR,
+    CDR_POSE,
+    CDR_ODOM,
+    "zenoh/bytes",
+    "",
+    "application/octet-stream",
+    "text/plain;charset=utf-8",
+    "application/cdr;sensor_msgs/msg/Imu",
+    "application/json;s2p2/Goal/1",
+    "APPLICATION/CDR",
+    ";",
+    "cdr;",
+    "zenoh/bytes;nav_msgs/msg/Odometry",
+    "application/cdr;geometry_msgs::msg::dds_::PoseStamped_",
+    "x" * 300,
+    "\udcff\x00",
+    "application/cdr;" + "\u00e9" * 100,
+]
 
 
 def yaw_q(yaw):
@@ -88,8 +119,14 @@ def test_issue_12_goals():
     rejected(parse_goal, b'{"x": 1, "y": null}', JSON, "null")
     rejected(parse_goal, goal_json(theta=1e300), JSON, "theta")
     rejected(parse_goal, goal_json(theta="0.5"), JSON, "theta is a string")
-    for q in ((0.0, 0.0, 0.0, 0.0), (0.0, 0.0, math.inf, 1.0), (-math.inf,) * 4, (0.0, 0.0, math.nan, 1.0),
-              (0.0, 0.0, 0.0, 2.0), (0.0, 0.0, 0.0, 0.98)):
+    for q in (
+        (0.0, 0.0, 0.0, 0.0),
+        (0.0, 0.0, math.inf, 1.0),
+        (-math.inf,) * 4,
+        (0.0, 0.0, math.nan, 1.0),
+        (0.0, 0.0, 0.0, 2.0),
+        (0.0, 0.0, 0.0, 0.98),
+    ):
         rejected(parse_goal, pose_stamped(q=q), CDR_POSE, "orientation")
 
 
@@ -125,21 +162,29 @@ def test_odometry_reads_what_rosbags_writes():
     store = rosbags.get_typestore(rosbags.Stores.ROS2_HUMBLE)
     T = store.types
     header = T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=1, nanosec=2), frame_id="odom")
-    pose = T["geometry_msgs/msg/Pose"](position=T["geometry_msgs/msg/Point"](x=12.3, y=-4.5, z=0.0),
-                                       orientation=T["geometry_msgs/msg/Quaternion"](*yaw_q(0.5)))
+    pose = T["geometry_msgs/msg/Pose"](
+        position=T["geometry_msgs/msg/Point"](x=12.3, y=-4.5, z=0.0),
+        orientation=T["geometry_msgs/msg/Quaternion"](*yaw_q(0.5)),
+    )
     zero = T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0)
     msg = T["nav_msgs/msg/Odometry"](
-        header=header, child_frame_id="base_link",
+        header=header,
+        child_frame_id="base_link",
         pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=pose, covariance=np.full(36, 0.01)),
-        twist=T["geometry_msgs/msg/TwistWithCovariance"](twist=T["geometry_msgs/msg/Twist"](linear=zero, angular=zero),
-                                                         covariance=np.zeros(36)))
+        twist=T["geometry_msgs/msg/TwistWithCovariance"](
+            twist=T["geometry_msgs/msg/Twist"](linear=zero, angular=zero), covariance=np.zeros(36)
+        ),
+    )
     data = bytes(store.serialize_cdr(msg, "nav_msgs/msg/Odometry"))
     assert len(data) == len(odometry())  # the test's own builder has the same layout
     for enc in (CDR, CDR_ODOM, ""):
         got = parse_odometry(data, enc)
         assert (got.x, got.y, got.stamp_ns) == (12.3, -4.5, 1_000_000_002) and math.isclose(got.theta, 0.5)
-    ps = bytes(store.serialize_cdr(T["geometry_msgs/msg/PoseStamped"](header=header, pose=pose),
-                                   "geometry_msgs/msg/PoseStamped"))
+    ps = bytes(
+        store.serialize_cdr(
+            T["geometry_msgs/msg/PoseStamped"](header=header, pose=pose), "geometry_msgs/msg/PoseStamped"
+        )
+    )
     assert ps == pose_stamped(12.3, -4.5, q=yaw_q(0.5), frame_id="odom")
     assert parse_odometry(ps, "") == PoseMessage(12.3, -4.5, parse_odometry(ps, CDR).theta, 1_000_000_002)
 
@@ -162,10 +207,18 @@ def test_goal_json_keys_frames_and_bounds():
     assert isinstance(parse_goal(b'{"x": 1, "y": -0}', JSON).y, float)
 
 
-@pytest.mark.parametrize("theta,expected", [
-    (0.5, 0.5), (math.pi, math.pi), (-math.pi, math.pi), (1.5 * math.pi, -0.5 * math.pi), (4 * math.pi, 0.0),
-    (-3.5 * math.pi, 0.5 * math.pi), (2 * math.pi + 0.25, 0.25),
-])
+@pytest.mark.parametrize(
+    "theta,expected",
+    [
+        (0.5, 0.5),
+        (math.pi, math.pi),
+        (-math.pi, math.pi),
+        (1.5 * math.pi, -0.5 * math.pi),
+        (4 * math.pi, 0.0),
+        (-3.5 * math.pi, 0.5 * math.pi),
+        (2 * math.pi + 0.25, 0.25),
+    ],
+)
 def test_theta_is_normalised_to_minus_pi_pi(theta, expected):
     for parse, payload in ((parse_goal, goal_json(theta=theta)), (parse_odometry, odom_json(theta=theta))):
         got = parse(payload, JSON).theta
@@ -305,16 +358,36 @@ def _mutations(rng, seed: bytes, count: int):
             b[i:i] = bytes(rng.randrange(256) for _ in range(rng.randint(1, 9)))
         elif op == 3 and b:  # delete
             i = rng.randrange(len(b))
-            del b[i:i + rng.randint(1, 9)]
+            del b[i : i + rng.randint(1, 9)]
         elif op == 4:  # a hostile number, key or structure spliced in
             i = rng.randrange(len(b) + 1)
-            b[i:i] = rng.choice([b"1e309", b"-0", b"1" * 30, b"true", b"null", b'"', b"\\", b"[", b"{", b"}",
-                                 b"NaN", b'"x":', b",", b"\xff", b"\x00", b"\xff\xff\xff\x7f", b"\x00\x00\xf0\x7f"])
+            b[i:i] = rng.choice(
+                [
+                    b"1e309",
+                    b"-0",
+                    b"1" * 30,
+                    b"true",
+                    b"null",
+                    b'"',
+                    b"\\",
+                    b"[",
+                    b"{",
+                    b"}",
+                    b"NaN",
+                    b'"x":',
+                    b",",
+                    b"\xff",
+                    b"\x00",
+                    b"\xff\xff\xff\x7f",
+                    b"\x00\x00\xf0\x7f",
+                ]
+            )
         else:  # an aligned double or length replaced by a hostile one
             if len(b) >= 12:
                 i = rng.randrange(4, len(b) - 7) & ~3
-                b[i:i + 8] = struct.pack("<d", rng.choice([math.nan, math.inf, -math.inf, 1e300, -1e300, 0.0,
-                                                           5e-324, 1.0, -1.0]))
+                b[i : i + 8] = struct.pack(
+                    "<d", rng.choice([math.nan, math.inf, -math.inf, 1e300, -1e300, 0.0, 5e-324, 1.0, -1.0])
+                )
         yield bytes(b)
 
 
@@ -334,11 +407,18 @@ def _check_pose(p):
 
 def test_fuzz_goal_and_odometry_parsers_raise_only_message_error():
     rng = random.Random(12)
-    seeds = [goal_json(), goal_json(frame="world"), odom_json(), b'{"x":1,"y":2,"theta":0}',
-             pose_stamped(), pose_stamped(frame_id="base_link", q=yaw_q(2.0)), odometry(), odometry(child="")]
+    seeds = [
+        goal_json(),
+        goal_json(frame="world"),
+        odom_json(),
+        b'{"x":1,"y":2,"theta":0}',
+        pose_stamped(),
+        pose_stamped(frame_id="base_link", q=yaw_q(2.0)),
+        odometry(),
+        odometry(child=""),
+    ]
     cases = [bytes(rng.randrange(256) for _ in range(rng.randrange(0, 900))) for _ in range(300)]
-    cases += [b"\x00\x01\x00\x00" + bytes(rng.randrange(256) for _ in range(rng.randrange(0, 800)))
-              for _ in range(300)]
+    cases += [b"\x00\x01\x00\x00" + bytes(rng.randrange(256) for _ in range(rng.randrange(0, 800))) for _ in range(300)]
     for seed in seeds:
         cases += list(_mutations(rng, seed, 350))
     cases += [b"{" * n + b"}" * n for n in (1, 10, 17, 999, 5000)] + [b'{"x": ' * 300 + b"1" + b"}" * 300]
@@ -363,9 +443,17 @@ def _path(valid=True, age_ns=1_234_567):
     import numpy as np
 
     pts = np.stack([np.linspace(0.2, 5.0, 25), np.linspace(0, 1, 25), np.zeros(25)], axis=1).astype(np.float32)
-    return PathMessage(seq=7, capture_ns=1_700_000_000_000_000_000, publish_ns=1_700_000_000_020_000_000,
-                       goal=(5.0, 1.0, 0.3), valid=valid, reason="" if valid else "blocked", model="i3rs:x.onnx",
-                       points=pts if valid else np.zeros((0, 3), np.float32), age_ns=age_ns)
+    return PathMessage(
+        seq=7,
+        capture_ns=1_700_000_000_000_000_000,
+        publish_ns=1_700_000_000_020_000_000,
+        goal=(5.0, 1.0, 0.3),
+        valid=valid,
+        reason="" if valid else "blocked",
+        model="i3rs:x.onnx",
+        points=pts if valid else np.zeros((0, 3), np.float32),
+        age_ns=age_ns,
+    )
 
 
 def test_fuzz_path_decoders_raise_only_message_error():
@@ -382,8 +470,13 @@ def test_fuzz_path_decoders_raise_only_message_error():
     cases = [bytes(rng.randrange(256) for _ in range(rng.randrange(0, 500))) for _ in range(200)]
     for seed in seeds:
         cases += list(_mutations(rng, seed, 400))
-    cases += [b"[" * 100_000, b'{"schema": "s2p2/Path/1", "points": ' + b"[" * 50_000 + b"]" * 50_000 + b"}",
-              b"S2P2\x02\x00\x01\x00" + b"\xff" * 52, b"S2P2\x04\x00" + v3[6:], b"\0" * 1_000_000]
+    cases += [
+        b"[" * 100_000,
+        b'{"schema": "s2p2/Path/1", "points": ' + b"[" * 50_000 + b"]" * 50_000 + b"}",
+        b"S2P2\x02\x00\x01\x00" + b"\xff" * 52,
+        b"S2P2\x04\x00" + v3[6:],
+        b"\0" * 1_000_000,
+    ]
     start = time.perf_counter()
     for data in cases:
         for decode in (decode_json, decode_binary):
@@ -401,19 +494,38 @@ def test_fuzz_path_decoders_raise_only_message_error():
 
 def test_path_decoders_are_strict():
     d = json.loads(encode_json(_path()))
-    for key, value in (("seq", True), ("seq", -1), ("seq", "7"), ("age_ns", -2), ("age_ns", 1.5), ("valid", 1),
-                       ("reason", None), ("points", [[1, 2]]), ("points", [[1, 2, "3"]]), ("points", []),
-                       ("points", [[1e39, 0, 0]]), ("goal", {"x": 1, "y": 2}), ("capture_ns", 2**63),
-                       ("code", 5), ("code", "No Path"), ("code", "x" * 100)):
+    for key, value in (
+        ("seq", True),
+        ("seq", -1),
+        ("seq", "7"),
+        ("age_ns", -2),
+        ("age_ns", 1.5),
+        ("valid", 1),
+        ("reason", None),
+        ("points", [[1, 2]]),
+        ("points", [[1, 2, "3"]]),
+        ("points", []),
+        ("points", [[1e39, 0, 0]]),
+        ("goal", {"x": 1, "y": 2}),
+        ("capture_ns", 2**63),
+        ("code", 5),
+        ("code", "No Path"),
+        ("code", "x" * 100),
+    ):
         with pytest.raises(MessageError):
             decode_json(json.dumps({**d, key: value}).encode())
     assert decode_json(json.dumps({**d, "future_field": 1}).encode()).seq == 7  # extra keys are ignored
     v3 = bytearray(encode_binary(_path()))
-    for offset, patch in ((6, b"\x03\x00"), (6, b"\x00\x00"), (32, struct.pack("<q", -2)),
-                          (62, struct.pack("<f", math.nan)), (40, struct.pack("<f", math.inf)),
-                          (60, struct.pack("<H", 1))):  # a code length the message does not hold
+    for offset, patch in (
+        (6, b"\x03\x00"),
+        (6, b"\x00\x00"),
+        (32, struct.pack("<q", -2)),
+        (62, struct.pack("<f", math.nan)),
+        (40, struct.pack("<f", math.inf)),
+        (60, struct.pack("<H", 1)),
+    ):  # a code length the message does not hold
         bad = bytearray(v3)
-        bad[offset:offset + len(patch)] = patch
+        bad[offset : offset + len(patch)] = patch
         with pytest.raises(MessageError):
             decode_binary(bytes(bad))
     bad = bytearray(v3)

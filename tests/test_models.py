@@ -11,8 +11,8 @@ from s2p2_edge_train.onnx_export import GraphModule  # noqa: E402
 from s2p2_edge_train.resnet import ResNetEncoder, scale_channels  # noqa: E402
 from s2p2_edge_train.rtfnet import RTFNet  # noqa: E402
 
-H, W = 64, 96          # smallest handy multiple-of-32 input
-TINY = 0.125           # width multiplier for fast tests
+H, W = 64, 96  # smallest handy multiple-of-32 input
+TINY = 0.125  # width multiplier for fast tests
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -41,6 +41,7 @@ def inputs(batch: int = 2, seed: int = 0):
 
 # --------------------------------------------------------------------------- shapes / config
 
+
 @pytest.mark.parametrize("depth", [18, 50])
 def test_e3rs_forward_shape(depth):
     torch.manual_seed(0)
@@ -55,8 +56,9 @@ def test_e3rs_forward_shape(depth):
 @pytest.mark.parametrize("head", HEADS)
 def test_i3rs_forward_shape(modality, head):
     torch.manual_seed(0)
-    model = build_model(ModelConfig(kind="i3rs", depth=18, width=TINY, modality=modality, head=head,
-                                    hidden=32, coord_dim=16))
+    model = build_model(
+        ModelConfig(kind="i3rs", depth=18, width=TINY, modality=modality, head=head, hidden=32, coord_dim=16)
+    )
     rgb, depth, _, goal = inputs()
     if modality == "rgbg":  # its second stream takes the 3-channel geometry input
         depth = torch.cat([depth, torch.rand_like(depth), (depth > 0).float()], dim=1)
@@ -97,8 +99,16 @@ def test_config_roundtrip_and_validation():
     cfg = ModelConfig(kind="i3rs", depth=34, width=0.25, modality="depth", head="fc", hidden=128)
     assert ModelConfig.from_dict(cfg.to_dict()) == cfg
     assert cfg.to_dict()["input_height"] == 224 and cfg.to_dict()["input_width"] == 320
-    bad = [dict(kind="segnet"), dict(depth=101), dict(width=0.0), dict(width="1"), dict(nodes=0),
-           dict(modality="thermal"), dict(head="gru"), dict(hidden=1.5)]
+    bad = [
+        dict(kind="segnet"),
+        dict(depth=101),
+        dict(width=0.0),
+        dict(width="1"),
+        dict(nodes=0),
+        dict(modality="thermal"),
+        dict(head="gru"),
+        dict(hidden=1.5),
+    ]
     for changes in bad:
         with pytest.raises(ValueError):
             ModelConfig(**changes)
@@ -117,7 +127,7 @@ def test_visual_vector_cannot_die():
     variation across images. Behind Linear + ReLU (the first embedded I3RS) about half the units are then
     zero on every image from the start; the default visual vector ends in the Linear layer."""
     torch.manual_seed(0)
-    pooled = 2.0 + 0.3 * torch.randn(64, 64).abs()     # 64 "images" x 64 channels, as measured: mean ~2, std ~0.3
+    pooled = 2.0 + 0.3 * torch.randn(64, 64).abs()  # 64 "images" x 64 channels, as measured: mean ~2, std ~0.3
     old = I3RS(18, TINY, hidden=256, visual_relu=True)
     new = I3RS(18, TINY, hidden=256)
     assert old.visual[0].in_features == 64 and isinstance(new.visual[1], torch.nn.Identity)
@@ -146,6 +156,7 @@ def test_resnet_stages_channels_and_strides():
 
 # --------------------------------------------------------------------------- RTFNet fusion
 
+
 def test_rtfnet_second_stream_changes_output():
     torch.manual_seed(0)
     net = RTFNet(n_classes=2, depth=18, width=TINY).eval()
@@ -156,7 +167,7 @@ def test_rtfnet_second_stream_changes_output():
         out1, out2 = net(a, b1), net(a, b2)
         top1, top2 = net.encode(a, b1), net.encode(a, b2)
         same = net(a, b1.clone())
-    assert torch.equal(out1, same)                      # deterministic in eval mode
+    assert torch.equal(out1, same)  # deterministic in eval mode
     assert (out1 - out2).abs().max() > 1e-3 * out1.abs().max()
     assert (top1 - top2).abs().max() > 1e-3 * top1.abs().max()
     assert out1.shape == (1, 2, H, W) and top1.shape == (1, net.encoder.out_channels, H // 32, W // 32)
@@ -184,6 +195,7 @@ def test_rtfnet_fuses_after_stem_and_after_layer4():
 
 
 # --------------------------------------------------------------------------- I3RS behaviour
+
 
 def test_i3rs_inputs_that_matter():
     torch.manual_seed(0)
@@ -230,7 +242,7 @@ def test_lstm_heads_feed_back_their_outputs(head):
     handle.remove()
     hid = visual.shape[1]
     for k, x in enumerate(step_inputs):
-        context = torch.cat([x[:, :hid], x[:, -goal_feat.shape[1]:]], dim=1)
+        context = torch.cat([x[:, :hid], x[:, -goal_feat.shape[1] :]], dim=1)
         if k == 0 or head == "many_to_many":
             assert torch.allclose(context, torch.cat([visual, goal_feat], dim=1))
         else:
@@ -267,6 +279,7 @@ def test_lstm_heads_feed_back_their_outputs(head):
 
 # --------------------------------------------------------------------------- training
 
+
 def _ground_batch(batch: int = 2):
     inv_depth = torch.linspace(0.1, 1.0, H).view(1, 1, H, 1).expand(batch, 1, H, W).contiguous()
     valid = torch.ones(batch, 1, H, W, dtype=torch.bool)
@@ -299,7 +312,7 @@ def test_i3rs_few_steps_lower_loss(head):
     torch.manual_seed(0)
     model = I3RS(18, TINY, head=head)
     rgb, depth, _, goal = inputs()
-    target = torch.linspace(0, 1, 26)[1:].view(1, 25, 1) * goal[:, None, :2]   # straight line to the goal
+    target = torch.linspace(0, 1, 26)[1:].view(1, 25, 1) * goal[:, None, :2]  # straight line to the goal
     inv_depth, valid, P = _ground_batch()
     opt = torch.optim.Adam(model.parameters(), lr=1e-3)
     losses = []
@@ -317,13 +330,13 @@ def test_i3rs_few_steps_lower_loss(head):
 
 #: Parameter counts at width 1.0 (computed once with this code; see the report).
 E3RS_50_PARAMS = 185_232_964
-I3RS_50_PARAMS = 48_201_090     # rgbd, many_to_many, hidden 256, coord_dim 64
-RESNET50_ENCODER = 23_508_032   # torchvision's resnet50 (25,557,032) minus its fc (2,049,000)
-RESNET18_ENCODER = 11_176_512   # torchvision's resnet18 (11,689,512) minus its fc (513,000)
+I3RS_50_PARAMS = 48_201_090  # rgbd, many_to_many, hidden 256, coord_dim 64
+RESNET50_ENCODER = 23_508_032  # torchvision's resnet50 (25,557,032) minus its fc (2,049,000)
+RESNET18_ENCODER = 11_176_512  # torchvision's resnet18 (11,689,512) minus its fc (513,000)
 
 
 def test_rtfnet50_parameter_counts():
-    with torch.device("meta"):   # full-size models without allocating their weights
+    with torch.device("meta"):  # full-size models without allocating their weights
         e3rs = E3RS(depth=50, width=1.0)
         i3rs = I3RS(depth=50, width=1.0)
         r18 = ResNetEncoder(18, 1.0)
@@ -347,8 +360,7 @@ def test_spatial_visual_vector_keeps_the_cells_and_the_image_size():
         swapped = top.flip(dims=(3,))  # the same cells, left and right exchanged
         assert not torch.allclose(m.visual(top), m.visual(swapped), atol=1e-4)
         pooled = I3RS(18, TINY, image_size=(H, W)).eval()  # mean pooling cannot tell them apart
-        assert torch.allclose(pooled.visual(top.mean(dim=(2, 3))), pooled.visual(swapped.mean(dim=(2, 3))),
-                              atol=1e-5)
+        assert torch.allclose(pooled.visual(top.mean(dim=(2, 3))), pooled.visual(swapped.mean(dim=(2, 3))), atol=1e-5)
     with pytest.raises(ValueError, match="built for 64x96"):
         m(torch.zeros(1, 3, H + 32, W), torch.zeros(1, 1, H + 32, W), goal[:1])
     with pytest.raises(ValueError, match="image_size"):
@@ -389,7 +401,7 @@ def test_the_modes_loss_trains_the_mode_nearest_the_label_and_the_scores_to_pick
     scores = torch.zeros(2, 3, requires_grad=True)
     valid = torch.zeros(2, 1, H, W, dtype=torch.bool)  # no depth: the plane term is zero
     total, terms = i3rs_modes_loss(nodes, scores, target, torch.zeros(2, 1, H, W), valid, torch.zeros(2, 3, 4))
-    assert abs(float(terms["ip"]) - 0.01 * 2 ** 0.5) < 1e-4  # mode 1 won
+    assert abs(float(terms["ip"]) - 0.01 * 2**0.5) < 1e-4  # mode 1 won
     total.backward()
     per_mode = nodes.grad.abs().sum(dim=(0, 2, 3))
     assert per_mode[1] > 5 * per_mode[0] and per_mode[0] > 0  # the winner gets the pull; the others a little
@@ -413,8 +425,11 @@ def test_fine_tuning_into_spatial_pooling_loads_every_other_weight(tmp_path):
     assert all(torch.equal(mine[k], theirs[k]) for k in mine if not k.startswith("visual."))
     assert load_weights(build_model(base), ckpt, base)["fresh_layers"] == []
     with pytest.raises(ValueError, match="another network"):  # other differences still refuse
-        load_weights(build_model(ModelConfig(**{**base.to_dict(), "head": "fc"})), ckpt,
-                     ModelConfig(**{**base.to_dict(), "head": "fc"}))
+        load_weights(
+            build_model(ModelConfig(**{**base.to_dict(), "head": "fc"})),
+            ckpt,
+            ModelConfig(**{**base.to_dict(), "head": "fc"}),
+        )
 
 
 def test_widening_rgbd_into_rgbg_starts_as_the_rgbd_model_and_learns_from_the_height(tmp_path):
@@ -449,7 +464,7 @@ def test_widening_rgbd_into_rgbg_starts_as_the_rgbd_model_and_learns_from_the_he
         load_weights(build_model(narrow), ckpt, narrow)
 
 
-@pytest.mark.filterwarnings("ignore::DeprecationWarning")   # the legacy exporter announces its removal
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")  # the legacy exporter announces its removal
 @pytest.mark.parametrize("kind", ["e3rs", "i3rs", "i3rs_spatial", "i3rs_modes"])
 def test_onnx_export_matches_torch(kind, tmp_path):
     onnx = pytest.importorskip("onnx")
@@ -465,8 +480,16 @@ def test_onnx_export_matches_torch(kind, tmp_path):
     path = tmp_path / f"{kind}.onnx"
     # through the exporter's own wrapper: the graph's inputs positional, I3RS's all_modes left at its default
     traced = GraphModule(model, "e3rs" if kind == "e3rs" else "i3rs", names).eval()
-    torch.onnx.export(traced, args, str(path), dynamo=False, opset_version=17, input_names=names,
-                      output_names=["out"], dynamic_axes={n: {0: "batch"} for n in names + ["out"]})
+    torch.onnx.export(
+        traced,
+        args,
+        str(path),
+        dynamo=False,
+        opset_version=17,
+        input_names=names,
+        output_names=["out"],
+        dynamic_axes={n: {0: "batch"} for n in names + ["out"]},
+    )
     onnx.checker.check_model(onnx.load(str(path)))
     session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
     got = session.run(None, {n: a.numpy() for n, a in zip(names, args)})[0]

@@ -107,8 +107,13 @@ def test_the_body_planner_keeps_the_body_clear_along_its_moves():
     depth, _ = cast([(1.5, 1.8, -0.3, 0.3, 0.4)])
     safety = build_safety_map(frame_of(depth), MOUNT)
     grid, fp, fine = safety.grid, safety.footprint, safety.body_grid
-    allowed = coarse_allowed(safety.body_allowed, footprint_table(fp, fine.resolution).pad, grid,
-                             kernel_pad(fp, grid.resolution), BODY_SUBDIVISION)
+    allowed = coarse_allowed(
+        safety.body_allowed,
+        footprint_table(fp, fine.resolution).pad,
+        grid,
+        kernel_pad(fp, grid.resolution),
+        BODY_SUBDIVISION,
+    )
     for goal in (Pose2D(3.0, -1.0), Pose2D(3.0, 0.9), Pose2D(0.7, 0.0)):
         cells, moved, why = plan_for_body(allowed, fp, grid, goal)
         assert cells is not None, why
@@ -121,7 +126,12 @@ def test_the_body_planner_keeps_the_body_clear_along_its_moves():
     # on open ground it goes straight to the goal
     depth, _ = cast([])
     open_ground = build_safety_map(frame_of(depth), MOUNT)
-    allowed = coarse_allowed(open_ground.body_allowed, footprint_table(fp, fine.resolution).pad, grid,
-                             kernel_pad(fp, grid.resolution), BODY_SUBDIVISION)
+    allowed = coarse_allowed(
+        open_ground.body_allowed,
+        footprint_table(fp, fine.resolution).pad,
+        grid,
+        kernel_pad(fp, grid.resolution),
+        BODY_SUBDIVISION,
+    )
     cells, moved, _ = plan_for_body(allowed, fp, grid, Pose2D(3.0, 0.0))
     assert not moved and np.abs(cells[:, 1]).max() < 0.1 + 1e-9 and math.isclose(cells[-1, 0], 3.05)

@@ -130,10 +130,19 @@ def test_invalid_goal_and_velocity(planner):
         planner.plan(np.zeros((10, 10)), (3.0, 0.0))
 
 
-@pytest.mark.parametrize("make", [lambda: APFConfig(step_m=0.0), lambda: APFConfig(max_steps=0),
-                                  lambda: APFConfig(influence_m=math.nan), lambda: DWAConfig(v_samples=0),
-                                  lambda: DWAConfig(dt=-0.1), lambda: DWAConfig(horizon_s=0.05),
-                                  lambda: DWAConfig(heading_weight=-1.0), lambda: DWAConfig(model="chair")])
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda: APFConfig(step_m=0.0),
+        lambda: APFConfig(max_steps=0),
+        lambda: APFConfig(influence_m=math.nan),
+        lambda: DWAConfig(v_samples=0),
+        lambda: DWAConfig(dt=-0.1),
+        lambda: DWAConfig(horizon_s=0.05),
+        lambda: DWAConfig(heading_weight=-1.0),
+        lambda: DWAConfig(model="chair"),
+    ],
+)
 def test_bad_configs_raise(make):
     with pytest.raises(UsageError):
         make()

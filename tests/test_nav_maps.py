@@ -14,8 +14,18 @@ from s2p2_edge.errors import UsageError
 from s2p2_edge.geometry import FREE, OCCUPIED, UNKNOWN, Extrinsics, GridSpec, Intrinsics, Pose2D
 from s2p2_edge.nav import GlobalPlanner, OccupancyMap, load_map, save_ros_map
 from s2p2_edge.nav.global_planner import CODES
-from s2p2_edge.nav.navigator import (GoalOccupied, GoalOffMap, GoalTooFar, InvalidPose, Navigator, NoRouteFound,
-                                     PlannerTimedOut, RouteError, StartBlocked, StartOffMap)
+from s2p2_edge.nav.navigator import (
+    GoalOccupied,
+    GoalOffMap,
+    GoalTooFar,
+    InvalidPose,
+    Navigator,
+    NoRouteFound,
+    PlannerTimedOut,
+    RouteError,
+    StartBlocked,
+    StartOffMap,
+)
 from s2p2_edge.ppg.path import pad_mask, path_collision_free, segments_free
 from s2p2_edge.world import make_scene
 
@@ -23,12 +33,15 @@ RES = 0.1
 ORIGIN = (1.0, -2.0)
 
 # A 4-row x 5-column image (row 0 at the top). Values: 0 black, 254 white, 205 ROS's unknown grey.
-IMAGE = np.array([
-    [0, 254, 254, 254, 254],
-    [254, 254, 205, 254, 254],
-    [254, 254, 254, 254, 254],
-    [254, 254, 254, 254, 100],
-], dtype=np.uint8)
+IMAGE = np.array(
+    [
+        [0, 254, 254, 254, 254],
+        [254, 254, 205, 254, 254],
+        [254, 254, 254, 254, 254],
+        [254, 254, 254, 254, 100],
+    ],
+    dtype=np.uint8,
+)
 
 
 def pixel_centre(row, col, height=4):
@@ -40,8 +53,14 @@ def pixel_centre(row, col, height=4):
 def write_ros_map(tmp_path, image, name="map", image_name=None, **fields):
     image_name = image_name or f"{name}.pgm"
     assert cv2.imwrite(str(tmp_path / image_name), image)
-    meta = {"image": image_name, "resolution": RES, "origin": [ORIGIN[0], ORIGIN[1], 0.0], "negate": 0,
-            "occupied_thresh": 0.65, "free_thresh": 0.196}
+    meta = {
+        "image": image_name,
+        "resolution": RES,
+        "origin": [ORIGIN[0], ORIGIN[1], 0.0],
+        "negate": 0,
+        "occupied_thresh": 0.65,
+        "free_thresh": 0.196,
+    }
     meta.update(fields)
     lines = [f"{k}: {v}" for k, v in meta.items() if v is not None]
     (tmp_path / f"{name}.yaml").write_text("\n".join(lines) + "\n")
@@ -55,11 +74,13 @@ def test_ros_map_pixels_land_at_their_world_cells(tmp_path):
     m = load_map(write_ros_map(tmp_path, IMAGE))
     assert m.grid == GridSpec(x_min=1.0, y_min=-2.0, rows=5, cols=4, resolution=RES)
     assert m.cells.dtype == np.int8 and not m.cells.flags.writeable
-    checks = {(0, 0): OCCUPIED,  # top-left: black
-              (3, 0): FREE,  # bottom-left: at the origin
-              (1, 2): UNKNOWN,  # 205: p = 0.196 < p < 0.65
-              (3, 4): UNKNOWN,  # 100: p = 0.61, between the thresholds
-              (0, 4): FREE}
+    checks = {
+        (0, 0): OCCUPIED,  # top-left: black
+        (3, 0): FREE,  # bottom-left: at the origin
+        (1, 2): UNKNOWN,  # 205: p = 0.196 < p < 0.65
+        (3, 4): UNKNOWN,  # 100: p = 0.61, between the thresholds
+        (0, 4): FREE,
+    }
     for (row, col), value in checks.items():
         assert m.lookup(pixel_centre(row, col))[0] == value, (row, col)
     # the bottom-left pixel is cell (0, 0); the top-left one is cell (0, H - 1)
@@ -124,20 +145,23 @@ def test_round_trip_of_a_world_map(tmp_path):
     assert image[-1, 0] == {FREE: 254, OCCUPIED: 0, UNKNOWN: 205}[int(m.cells[0, 0])]
 
 
-@pytest.mark.parametrize("case, match", [
-    ("missing yaml", "not found"),
-    ("missing image", "map image not found"),
-    ("corrupt image", "corrupt"),
-    ("empty image", "corrupt"),
-    ("missing resolution", "lacks the key 'resolution'"),
-    ("nonzero yaw", "yaw 0.5 rad is not supported.*ROS itself ignores"),
-    ("bad yaml", "not valid YAML"),
-    ("not a mapping", "YAML mapping"),
-    ("bad mode", "mode must be one of"),
-    ("bad thresholds", "free_thresh"),
-    ("bad origin", "origin"),
-    ("bad suffix", "unknown format"),
-])
+@pytest.mark.parametrize(
+    "case, match",
+    [
+        ("missing yaml", "not found"),
+        ("missing image", "map image not found"),
+        ("corrupt image", "corrupt"),
+        ("empty image", "corrupt"),
+        ("missing resolution", "lacks the key 'resolution'"),
+        ("nonzero yaw", "yaw 0.5 rad is not supported.*ROS itself ignores"),
+        ("bad yaml", "not valid YAML"),
+        ("not a mapping", "YAML mapping"),
+        ("bad mode", "mode must be one of"),
+        ("bad thresholds", "free_thresh"),
+        ("bad origin", "origin"),
+        ("bad suffix", "unknown format"),
+    ],
+)
 def test_bad_map_files_give_clear_usage_errors(tmp_path, case, match):
     path = write_ros_map(tmp_path, IMAGE)
     if case == "missing yaml":
@@ -336,9 +360,9 @@ def serpentine(size_m=30.0, res=0.05, pitch_m=1.5, gap_m=0.8):
     cells[:, [0, -1]] = OCCUPIED
     step, gap = int(round(pitch_m / res)), int(round(gap_m / res))
     for k, r in enumerate(range(step, n - 2, step)):
-        cells[r:r + 2, :] = OCCUPIED
+        cells[r : r + 2, :] = OCCUPIED
         door = slice(1, 1 + gap) if k % 2 else slice(n - 1 - gap, n - 1)
-        cells[r:r + 2, door] = FREE
+        cells[r : r + 2, door] = FREE
     return OccupancyMap(grid, cells)
 
 
@@ -367,8 +391,13 @@ def test_navigator_failures_on_a_map_are_typed_and_quick(kind):
         (nav, Pose2D(-3.0, 2.0), Pose2D(8.0, 2.0), StartOffMap, r"start \(-3.00, 2.00\) is off the map"),
         (nav, Pose2D(0.05, 3.0), Pose2D(8.0, 2.0), StartBlocked, r"start .* inside an obstacle"),
         (Navigator(shut, GlobalPlanner(kind, inflate_m=0.3)), start, Pose2D(8.0, 2.0), NoRouteFound, r"no path"),
-        (Navigator(m, GlobalPlanner(kind, inflate_m=0.5, max_start_snap_m=0.1)), Pose2D(1.0, 0.35),
-         Pose2D(3.0, 3.0), StartBlocked, r"start not connected"),
+        (
+            Navigator(m, GlobalPlanner(kind, inflate_m=0.5, max_start_snap_m=0.1)),
+            Pose2D(1.0, 0.35),
+            Pose2D(3.0, 3.0),
+            StartBlocked,
+            r"start not connected",
+        ),
     ]
     for navigator, s, goal, cls, match in cases:
         err, route, _ = plan_within(navigator, s, goal, 2.0)
@@ -402,8 +431,13 @@ def test_global_path_failure_codes():
     m = split_map()
     planner = GlobalPlanner("astar", inflate_m=0.3)
     start = Pose2D(2.0, 2.0)
-    codes = {Pose2D(4.95, 2.0): "goal_occupied", Pose2D(5.3, 2.0): "goal_near_obstacle",
-             Pose2D(7.5, 1.5): "goal_unknown", Pose2D(1e300, -1e300): "goal_off_map", Pose2D(NAN, 0.0): "invalid_goal"}
+    codes = {
+        Pose2D(4.95, 2.0): "goal_occupied",
+        Pose2D(5.3, 2.0): "goal_near_obstacle",
+        Pose2D(7.5, 1.5): "goal_unknown",
+        Pose2D(1e300, -1e300): "goal_off_map",
+        Pose2D(NAN, 0.0): "invalid_goal",
+    }
     for goal, code in codes.items():
         result = planner.plan(m, start, goal)
         assert not result.ok and result.code == code and result.code in CODES, (goal, result)

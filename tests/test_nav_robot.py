@@ -24,8 +24,17 @@ def test_footprint_dimensions_and_orientation():
     assert RobotModel().circumradius == pytest.approx(math.hypot(0.5, 0.25))
 
 
-@pytest.mark.parametrize("bad", [dict(length=0.0), dict(width=-1.0), dict(max_speed=math.nan),
-                                 dict(max_reverse=-0.1), dict(max_accel=0.0), dict(max_yaw_rate=math.inf)])
+@pytest.mark.parametrize(
+    "bad",
+    [
+        dict(length=0.0),
+        dict(width=-1.0),
+        dict(max_speed=math.nan),
+        dict(max_reverse=-0.1),
+        dict(max_accel=0.0),
+        dict(max_yaw_rate=math.inf),
+    ],
+)
 def test_model_rejects_bad_values(bad):
     with pytest.raises(UsageError):
         RobotModel(**bad)
@@ -65,8 +74,11 @@ def test_exact_arc_matches_fine_integration():
     exact = integrate(pose, 0.8, -0.9, 1.7)
     fine = pose
     for _ in range(20000):  # Euler with tiny steps converges to the arc
-        fine = Pose2D(fine.x + 0.8 * math.cos(fine.theta) * 8.5e-5, fine.y + 0.8 * math.sin(fine.theta) * 8.5e-5,
-                      fine.theta - 0.9 * 8.5e-5)
+        fine = Pose2D(
+            fine.x + 0.8 * math.cos(fine.theta) * 8.5e-5,
+            fine.y + 0.8 * math.sin(fine.theta) * 8.5e-5,
+            fine.theta - 0.9 * 8.5e-5,
+        )
     assert math.hypot(exact.x - fine.x, exact.y - fine.y) < 1e-3
     dx, dy, _ = arc_offsets(1.0, 1e-12, 2.0)  # a tiny yaw rate is a straight line, no cancellation
     assert float(dx) == pytest.approx(2.0) and abs(float(dy)) < 1e-9
@@ -100,8 +112,9 @@ def test_external_velocity_beyond_limits_brakes_hard():
     assert vel[0] == pytest.approx(2.0 - 0.08)
 
 
-@pytest.mark.parametrize("args", [((0.0, 0.0), (0.5, 0.0), 0.0), ((0.0, 0.0), (math.nan, 0.0), 0.1),
-                                  ((0.0,), (0.5, 0.0), 0.1)])
+@pytest.mark.parametrize(
+    "args", [((0.0, 0.0), (0.5, 0.0), 0.0), ((0.0, 0.0), (math.nan, 0.0), 0.1), ((0.0,), (0.5, 0.0), 0.1)]
+)
 def test_step_rejects_bad_input(args):
     with pytest.raises(UsageError):
         DiffDrive().step(Pose2D(0, 0, 0), *args)
@@ -176,8 +189,13 @@ def test_closed_loop_follows_an_l_shaped_path_to_its_end():
             break
         pose, vel = drive.step(pose, vel, command, 0.1)
         p = np.array([pose.x, pose.y])
-        deviation = max(deviation, min(abs(p[1]) if p[0] <= 3.0 else np.hypot(*(p - [3.0, 0.0])),
-                                       abs(p[0] - 3.0) if 0.0 <= p[1] <= 2.0 else np.inf))
+        deviation = max(
+            deviation,
+            min(
+                abs(p[1]) if p[0] <= 3.0 else np.hypot(*(p - [3.0, 0.0])),
+                abs(p[0] - 3.0) if 0.0 <= p[1] <= 2.0 else np.inf,
+            ),
+        )
     else:
         pytest.fail("the robot did not stop")
     assert math.hypot(pose.x - 3.0, pose.y - 2.0) <= pp.goal_tolerance_m

@@ -11,8 +11,15 @@ import pytest
 
 from s2p2_edge.errors import UsageError
 from s2p2_edge.geometry import Extrinsics, Intrinsics, Pose2D, ground_under_pixels
-from s2p2_edge.nav import (GlobalPlanner, OccupancyMap, RouteFollower, Visibility, densify, intermediate_goals,
-                           plan_route)
+from s2p2_edge.nav import (
+    GlobalPlanner,
+    OccupancyMap,
+    RouteFollower,
+    Visibility,
+    densify,
+    intermediate_goals,
+    plan_route,
+)
 from s2p2_edge.nav.navigator import GoalTooFar, InvalidPose, Navigator, RouteError, RouteTooLong
 from s2p2_edge.nav.route import path_headings
 from s2p2_edge.world import make_scene
@@ -46,8 +53,9 @@ def test_visibility_of_ground_points():
     # the robot's pose matters: facing +y from (5, 5)
     turned = Pose2D(5.0, 5.0, math.pi / 2)
     assert VIS((5.0, 9.0), turned) and not VIS((9.0, 5.0), turned)
-    np.testing.assert_array_equal(VIS.visible_many(np.array([[5.0, 9.0], [9.0, 5.0], [5.0, 5.2]]), turned),
-                                  [True, False, False])
+    np.testing.assert_array_equal(
+        VIS.visible_many(np.array([[5.0, 9.0], [9.0, 5.0], [5.0, 5.2]]), turned), [True, False, False]
+    )
 
 
 # --------------------------------------------------------------------------- densify
@@ -137,8 +145,9 @@ def test_an_l_shaped_route_gets_a_goal_where_it_leaves_the_view():
 
 def test_headings_follow_the_path():
     pts = np.array([[0.0, 0.0], [3.0, 3.0], [3.0, 3.0], [0.0, 6.0]])
-    np.testing.assert_allclose(path_headings(pts, 1.0), [math.pi / 4, 3 * math.pi / 4, 3 * math.pi / 4,
-                                                         3 * math.pi / 4])
+    np.testing.assert_allclose(
+        path_headings(pts, 1.0), [math.pi / 4, 3 * math.pi / 4, 3 * math.pi / 4, 3 * math.pi / 4]
+    )
     start, goal = Pose2D(0.0, 0.0, math.pi / 4), Pose2D(0.0, 12.0, 2.0)
     goals = plan_route(np.array([[0.0, 0.0], [6.0, 6.0], [0.0, 12.0]]), start, goal, VIS, R)
     for g in goals[:-1]:
@@ -230,18 +239,21 @@ def assert_route_error(nav, start, goal, cls, match, seconds=2.0):
 NAN, INF = float("nan"), float("inf")
 
 
-@pytest.mark.parametrize("goal,cls,match", [
-    (Pose2D(1e300, 0.0), GoalTooFar, r"1e\+300.*farther than the 200 m"),
-    (Pose2D(-1e300, 1e300), GoalTooFar, r"max_distance_m"),
-    (Pose2D(1e12, 0.0), GoalTooFar, r"1e\+12 m from the robot"),
-    (Pose2D(0.0, 1e5), GoalTooFar, r"100000.0 m from the robot"),
-    (Pose2D(200.5, 0.0), GoalTooFar, r"200.5 m"),
-    (Pose2D(NAN, 0.0), InvalidPose, r"finite.*nan"),
-    (Pose2D(5.0, 0.0, NAN), InvalidPose, r"finite"),
-    (Pose2D(INF, 0.0), InvalidPose, r"finite.*inf"),
-    (Pose2D(10 ** 400, 0.0), InvalidPose, r"finite"),
-    ((5.0, 0.0), InvalidPose, r"must be a Pose2D"),
-])
+@pytest.mark.parametrize(
+    "goal,cls,match",
+    [
+        (Pose2D(1e300, 0.0), GoalTooFar, r"1e\+300.*farther than the 200 m"),
+        (Pose2D(-1e300, 1e300), GoalTooFar, r"max_distance_m"),
+        (Pose2D(1e12, 0.0), GoalTooFar, r"1e\+12 m from the robot"),
+        (Pose2D(0.0, 1e5), GoalTooFar, r"100000.0 m from the robot"),
+        (Pose2D(200.5, 0.0), GoalTooFar, r"200.5 m"),
+        (Pose2D(NAN, 0.0), InvalidPose, r"finite.*nan"),
+        (Pose2D(5.0, 0.0, NAN), InvalidPose, r"finite"),
+        (Pose2D(INF, 0.0), InvalidPose, r"finite.*inf"),
+        (Pose2D(10**400, 0.0), InvalidPose, r"finite"),
+        ((5.0, 0.0), InvalidPose, r"must be a Pose2D"),
+    ],
+)
 def test_navigator_refuses_bad_goals_without_a_map(goal, cls, match):
     assert_route_error(Navigator(), Pose2D(0.0, 0.0, 0.0), goal, cls, match)
 
@@ -256,8 +268,14 @@ def test_navigator_refuses_a_bad_start_and_caps_the_route_length():
     assert_route_error(short, Pose2D(0.0, 0.0), Pose2D(30.0, 0.0), RouteTooLong, r"121 points")
     route = short.plan(Pose2D(0.0, 0.0), Pose2D(24.0, 0.0), INTRINSICS, MOUNT)  # 97 points
     assert route.goals[-1] == Pose2D(24.0, 0.0)
-    for bad in (dict(max_distance_m=0.0), dict(max_distance_m=NAN), dict(max_route_points=1),
-                dict(max_route_points=2.5), dict(spacing=0.0), dict(range_m=INF)):
+    for bad in (
+        dict(max_distance_m=0.0),
+        dict(max_distance_m=NAN),
+        dict(max_route_points=1),
+        dict(max_route_points=2.5),
+        dict(spacing=0.0),
+        dict(range_m=INF),
+    ):
         with pytest.raises(UsageError):
             Navigator(**bad)
     with pytest.raises(UsageError, match="OccupancyMap"):

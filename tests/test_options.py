@@ -55,14 +55,24 @@ def test_every_default_written_in_a_file_reads_back_as_itself(command, tmp_path)
 
 
 def test_a_file_s_values_are_checked_and_the_command_line_wins(tmp_path):
-    table = Options([Option("deadline", parse=float, default=None), Option("listen", kind=LIST, default=()),
-                     Option("insecure", kind=FLAG, default=False), Option("mode", choices=("peer", "client"))])
+    table = Options(
+        [
+            Option("deadline", parse=float, default=None),
+            Option("listen", kind=LIST, default=()),
+            Option("insecure", kind=FLAG, default=False),
+            Option("mode", choices=("peer", "client")),
+        ]
+    )
     f = tmp_path / "c.toml"
     f.write_text('deadline = 0.3\nlisten = ["a", "b"]\ninsecure = true\nmode = "client"\n')
-    assert table.resolve(f, {"listen": ["c"]}) == {"deadline": 0.3, "listen": ["c"], "insecure": True,
-                                                   "mode": "client"}
-    for line, words in (('mode = "router"', "not one of"), ("deadline = true", "number"), ('listen = "a"', "array"),
-                        ("insecure = 1", "boolean"), ('unknown = 1', "unknown key")):
+    assert table.resolve(f, {"listen": ["c"]}) == {"deadline": 0.3, "listen": ["c"], "insecure": True, "mode": "client"}
+    for line, words in (
+        ('mode = "router"', "not one of"),
+        ("deadline = true", "number"),
+        ('listen = "a"', "array"),
+        ("insecure = 1", "boolean"),
+        ("unknown = 1", "unknown key"),
+    ):
         f.write_text(line + "\n")
         with pytest.raises(UsageError, match=words):
             table.from_toml(f)
@@ -72,8 +82,10 @@ def test_a_file_s_values_are_checked_and_the_command_line_wins(tmp_path):
 
 def test_bench_and_sim_configurations_come_from_a_file(tmp_path):
     f = tmp_path / "bench.toml"
-    f.write_text('model = "astar"\ncamera = "synthetic:2"\nframes = 3\nwarmup = 0\ngoal = "3,1"\nprovider = "cpu"\n'
-                 "no_overlap = true\n")
+    f.write_text(
+        'model = "astar"\ncamera = "synthetic:2"\nframes = 3\nwarmup = 0\ngoal = "3,1"\nprovider = "cpu"\n'
+        "no_overlap = true\n"
+    )
     config = BenchConfig.from_toml(f, {"frames": 5})
     assert (config.model, config.camera, config.frames, config.warmup) == ("astar", "synthetic:2", 5, 0)
     assert (config.goal.x, config.goal.y, config.providers, config.overlap) == (3.0, 1.0, ("cpu",), False)
@@ -84,7 +96,12 @@ def test_bench_and_sim_configurations_come_from_a_file(tmp_path):
     f.write_text('scene = "outdoor"\nseed = 3\nnoise = 0.05\nfollower = "pursuit"\nglobal_planner = "astar"\n')
     world = SimConfig.from_toml(f)
     assert (world.scene, world.seed, world.label_noise, world.follower, world.global_planner) == (
-        "outdoor", 3, 0.05, "pursuit", "astar")
+        "outdoor",
+        3,
+        0.05,
+        "pursuit",
+        "astar",
+    )
     f.write_text("noise = 2\n")
     with pytest.raises(UsageError, match="noise"):
         SimConfig.from_toml(f)

@@ -25,11 +25,19 @@ def installed(tmp_path_factory):
     env_dir = root / "venv"
     venv.EnvBuilder(with_pip=False).create(env_dir)
     py = env_dir / "bin" / "python"
-    site = Path(subprocess.check_output([py, "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
-                                        text=True).strip())
+    site = Path(
+        subprocess.check_output(
+            [py, "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"], text=True
+        ).strip()
+    )
     (site / "deps.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")  # numpy, onnxruntime, zenoh, pip...
-    run = subprocess.run([py, "-m", "pip", "install", "--no-deps", "--no-build-isolation", "--no-index", "-q",
-                          str(REPO)], cwd=root, capture_output=True, text=True, timeout=600)
+    run = subprocess.run(
+        [py, "-m", "pip", "install", "--no-deps", "--no-build-isolation", "--no-index", "-q", str(REPO)],
+        cwd=root,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert run.returncode == 0, run.stderr[-3000:]
     away = root / "elsewhere"
     away.mkdir()
@@ -39,8 +47,9 @@ def installed(tmp_path_factory):
 def _run(env_dir, cwd, *args, timeout=300):
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
     env["PATH"] = f"{env_dir / 'bin'}:{env.get('PATH', '/usr/bin:/bin')}"
-    return subprocess.run([str(env_dir / "bin" / "s2p2-edge"), *args], cwd=cwd, capture_output=True, text=True,
-                          timeout=timeout, env=env)
+    return subprocess.run(
+        [str(env_dir / "bin" / "s2p2-edge"), *args], cwd=cwd, capture_output=True, text=True, timeout=timeout, env=env
+    )
 
 
 def test_the_wheel_holds_two_names_and_the_embedded_models(installed):
@@ -48,13 +57,27 @@ def test_the_wheel_holds_two_names_and_the_embedded_models(installed):
     top = {p.name for p in site.iterdir()}
     assert {"s2p2_edge", "s2p2_edge_train"} <= top and not {"models", "export"} & top
     assert sorted(p.name for p in (site / "s2p2_edge" / "weights").glob("*.onnx")) == [
-        "e3rs_small.onnx", "i3rs_small.onnx", "segnet_small.onnx"]
+        "e3rs_small.onnx",
+        "i3rs_small.onnx",
+        "segnet_small.onnx",
+    ]
     assert sorted(p.name for p in (site / "s2p2_edge_train" / "checkpoints").glob("*.pt")) == [
-        "e3rs_small.pt", "i3rs_small.pt", "segnet_small.pt"]
-    where = subprocess.run([str(env_dir / "bin" / "python"), "-c",
-                            "import s2p2_edge, s2p2_edge.weights as w; print(s2p2_edge.__file__); "
-                            "print(w.embedded_path(w.DEFAULT_MODEL))"],
-                           cwd=away, capture_output=True, text=True, timeout=60)
+        "e3rs_small.pt",
+        "i3rs_small.pt",
+        "segnet_small.pt",
+    ]
+    where = subprocess.run(
+        [
+            str(env_dir / "bin" / "python"),
+            "-c",
+            "import s2p2_edge, s2p2_edge.weights as w; print(s2p2_edge.__file__); "
+            "print(w.embedded_path(w.DEFAULT_MODEL))",
+        ],
+        cwd=away,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert where.returncode == 0, where.stderr
     package, model = where.stdout.split()
     assert package.startswith(str(site)) and model.startswith(str(site)) and str(REPO) not in where.stdout
@@ -68,8 +91,19 @@ def test_bench_serve_and_doctor_work_from_any_directory(installed):
     port = free_port()
     controller = Controller(port, robot="installed")
     try:
-        serve = _run(env_dir, away, "serve", "--frames", "3", "--goal", "3,0,0", "--connect",
-                     f"tcp/127.0.0.1:{port}", "--robot", "installed")
+        serve = _run(
+            env_dir,
+            away,
+            "serve",
+            "--frames",
+            "3",
+            "--goal",
+            "3,0,0",
+            "--connect",
+            f"tcp/127.0.0.1:{port}",
+            "--robot",
+            "installed",
+        )
         assert serve.returncode == 0, serve.stderr[-2000:]
         assert controller.wait_for(lambda: len(controller.paths) >= 3, 20)
         models = {m.model for _, m in controller.paths}

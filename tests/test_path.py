@@ -7,8 +7,18 @@ import pytest
 
 from s2p2_edge.geometry import FREE, OCCUPIED, UNKNOWN, GridSpec
 from s2p2_edge.ppg.costmap import Costmap
-from s2p2_edge.ppg.path import (N_NODES, pad_mask, path_collision_free, path_length, resample_path,
-                                segment_cells, segment_free_flat, segments_free, turning_angles, turning_cost)
+from s2p2_edge.ppg.path import (
+    N_NODES,
+    pad_mask,
+    path_collision_free,
+    path_length,
+    resample_path,
+    segment_cells,
+    segment_free_flat,
+    segments_free,
+    turning_angles,
+    turning_cost,
+)
 
 GRID = GridSpec(x_min=0.0, y_min=-1.0, rows=20, cols=20, resolution=0.1)
 
@@ -22,7 +32,7 @@ def arc_position(path, point):
         length = float(np.hypot(*seg))
         if length == 0.0:
             continue
-        t = np.clip(np.dot(point - a, seg) / length ** 2, 0.0, 1.0)
+        t = np.clip(np.dot(point - a, seg) / length**2, 0.0, 1.0)
         d = float(np.hypot(*(a + t * seg - point)))
         if d < best[0]:
             best = (d, s + t * length)
@@ -40,11 +50,14 @@ def test_path_length():
     assert path_length(np.zeros((0, 2))) == 0.0
 
 
-@pytest.mark.parametrize("path", [
-    np.array([[0.0, 0.0], [10.0, 0.0]]),
-    np.array([[0.0, 0.0], [5.0, 0.0], [5.0, 5.0]]),
-    np.array([[0.0, 0.0], [1.0, 2.0], [1.0, 2.0], [4.0, -1.0], [6.5, 3.0]]),  # a repeated point too
-])
+@pytest.mark.parametrize(
+    "path",
+    [
+        np.array([[0.0, 0.0], [10.0, 0.0]]),
+        np.array([[0.0, 0.0], [5.0, 0.0], [5.0, 5.0]]),
+        np.array([[0.0, 0.0], [1.0, 2.0], [1.0, 2.0], [4.0, -1.0], [6.5, 3.0]]),  # a repeated point too
+    ],
+)
 def test_resample_gives_25_points_at_equal_arc_length_ending_at_the_goal(path):
     nodes = resample_path(path)
     assert nodes.shape == (N_NODES + 1, 2) == (25, 2)
@@ -108,7 +121,11 @@ def test_segment_cells_through_corners_and_along_rows():
     centre = lambda r, c: GRID.cell_centres(r, c)  # noqa: E731
     # diagonal neighbours: the segment passes exactly through the shared corner -> all four cells
     assert {tuple(c) for c in segment_cells(GRID, centre(3, 3), centre(4, 4)).tolist()} == {
-        (3, 3), (3, 4), (4, 3), (4, 4)}
+        (3, 3),
+        (3, 4),
+        (4, 3),
+        (4, 4),
+    }
     # along a row of centres: just that row
     np.testing.assert_array_equal(segment_cells(GRID, centre(5, 2), centre(5, 6)), [[5, c] for c in range(2, 7)])
     # a knight's move misses every corner: a 4-connected chain

@@ -56,12 +56,13 @@ def dijkstra_cost(costmap, start, goal):
         b = (slice(r0 + dr, r1 + dr), slice(c0 + dc, c1 + dc))
         ok = trav[a] & trav[b]
         if dr and dc:  # no corner cutting: both orthogonal neighbours free
-            ok &= trav[r0 + dr:r1 + dr, c0:c1] & trav[r0:r1, c0 + dc:c1 + dc]
+            ok &= trav[r0 + dr : r1 + dr, c0:c1] & trav[r0:r1, c0 + dc : c1 + dc]
         src.append(index[a][ok])
         dst.append(index[b][ok])
         weight.append(np.full(int(ok.sum()), costmap.grid.resolution * math.hypot(dr, dc)))
-    graph = sparse.csr_matrix((np.concatenate(weight), (np.concatenate(src), np.concatenate(dst))),
-                              shape=(rows * cols, rows * cols))
+    graph = sparse.csr_matrix(
+        (np.concatenate(weight), (np.concatenate(src), np.concatenate(dst))), shape=(rows * cols, rows * cols)
+    )
     (sr, sc), (gr, gc) = (np.array(costmap.grid.to_cells(p)).astype(int) for p in (start, goal))
     return float(csgraph.dijkstra(graph, directed=False, indices=index[sr, sc])[index[gr, gc]])
 
@@ -110,8 +111,10 @@ def test_astar_cost_equals_a_dijkstra_oracle_on_random_grids():
 
 def test_jps_cost_equals_astar_cost_on_random_grids():
     cases = list(random_cases(seed=1, count=120))
-    cases += [(c, (0.05, 0.05), free_centre(c, np.random.default_rng(s))) for s, c in
-              enumerate(ppg_like_costmap(s) for s in range(10))]
+    cases += [
+        (c, (0.05, 0.05), free_centre(c, np.random.default_rng(s)))
+        for s, c in enumerate(ppg_like_costmap(s) for s in range(10))
+    ]
     compared = 0
     for costmap, start, goal in cases:
         a, j = AStar().plan(costmap, start, goal), JPS().plan(costmap, start, goal)

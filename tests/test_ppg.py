@@ -7,10 +7,25 @@ import numpy as np
 import pytest
 
 from s2p2_edge.frame import Frame
-from s2p2_edge.geometry import (FREE, OCCUPIED, UNKNOWN, Extrinsics, GridSpec, Intrinsics, Pose2D,
-                                estimate_ground_plane, ground_under_pixels)
-from s2p2_edge.ppg.build import (CostmapConfig, _hull_fill, build_costmap, inflate_and_constrict,
-                                 statistical_outliers, truth_costmap)
+from s2p2_edge.geometry import (
+    FREE,
+    OCCUPIED,
+    UNKNOWN,
+    Extrinsics,
+    GridSpec,
+    Intrinsics,
+    Pose2D,
+    estimate_ground_plane,
+    ground_under_pixels,
+)
+from s2p2_edge.ppg.build import (
+    CostmapConfig,
+    _hull_fill,
+    build_costmap,
+    inflate_and_constrict,
+    statistical_outliers,
+    truth_costmap,
+)
 from s2p2_edge.ppg.costmap import Costmap
 from s2p2_edge.ppg.labels import LabelProjector
 from s2p2_edge.ppg.metrics import costmap_distance, score_path
@@ -24,7 +39,7 @@ from s2p2_edge.sources.synthetic import SyntheticConfig
 
 
 def _disk_mask(shape, centre, radius):
-    r, c = np.mgrid[0:shape[0], 0:shape[1]]
+    r, c = np.mgrid[0 : shape[0], 0 : shape[1]]
     return (r - centre[0]) ** 2 + (c - centre[1]) ** 2 <= radius**2
 
 
@@ -64,9 +79,15 @@ def test_statistical_outlier_removal():
 
 def test_empty_depth_gives_an_unknown_costmap_and_no_path():
     intr = Intrinsics(160, 112, 120.0, 120.0, 79.5, 55.5)
-    frame = Frame(image=np.zeros((112, 160, 3), np.uint8), depth=np.zeros((112, 160), np.float32), intrinsics=intr,
-                  timestamp_ns=1, seq=0, label=np.ones((112, 160), np.uint8),
-                  extrinsics=Extrinsics(0.5, math.radians(10)))
+    frame = Frame(
+        image=np.zeros((112, 160, 3), np.uint8),
+        depth=np.zeros((112, 160), np.float32),
+        intrinsics=intr,
+        timestamp_ns=1,
+        seq=0,
+        label=np.ones((112, 160), np.uint8),
+        extrinsics=Extrinsics(0.5, math.radians(10)),
+    )
     build = build_costmap(frame, frame.label, frame.extrinsics)
     assert (build.costmap.cells == UNKNOWN).all()
     result = make_planner("astar").plan(build.costmap, (0.0, 0.0), Pose2D(4.0, 0.0, 0.0))
@@ -218,8 +239,9 @@ def test_real_frames_give_free_space_and_valid_paths(gmrpd):
             seg = segment(small, SegmentationConfig(origin=origin), extr)
             costmap = build_costmap(small, seg.label, extr, depth=seg.depth).costmap
             assert costmap.traversable.sum() > 50, (origin, f.seq)
-            goals = sample_goals(costmap, small.intrinsics, extr, 6, GoalSampling(infeasible_fraction=0.0),
-                                 np.random.default_rng(0))
+            goals = sample_goals(
+                costmap, small.intrinsics, extr, 6, GoalSampling(infeasible_fraction=0.0), np.random.default_rng(0)
+            )
             results = [planner.plan(costmap, (0.0, 0.0), g) for g in goals]
             planned[origin] = sum(r.ok for r in results)
             for r in results:
@@ -253,7 +275,7 @@ def test_costmap_distance_grows_with_perception_error():
     distances = []
     for shift in (1, 3, 6):
         moved = np.full(grid.shape, FREE, np.int8)
-        moved[40 + shift:45 + shift, 45:55] = OCCUPIED
+        moved[40 + shift : 45 + shift, 45:55] = OCCUPIED
         distances.append(costmap_distance(Costmap(grid, moved), truth))
     assert distances == sorted(distances) and distances[0] > 0
 
@@ -291,14 +313,18 @@ def test_detour_goals_lie_behind_obstacles_and_their_paths_bend():
         ends = np.array([[g.x, g.y] for g in goals])
         return ~segments_free(clear, grid, np.zeros_like(ends), ends)
 
-    hidden = sample_goals(costmap, intr, mount, 40, GoalSampling(infeasible_fraction=0.0, detour_fraction=1.0),
-                          np.random.default_rng(0))
+    hidden = sample_goals(
+        costmap, intr, mount, 40, GoalSampling(infeasible_fraction=0.0, detour_fraction=1.0), np.random.default_rng(0)
+    )
     plain = sample_goals(costmap, intr, mount, 40, GoalSampling(infeasible_fraction=0.0), np.random.default_rng(0))
     # (a goal is jittered within its cell, so a rare one lands where the line just clears the wall)
     assert blocked(hidden).mean() >= 0.9 and blocked(plain).mean() < 0.5
     planner = make_planner("astar")
-    bends = [path_deviation(resample_path(r.path)) for r in (planner.plan(costmap, (0.0, 0.0), g) for g in hidden[:10])
-             if r.ok]
+    bends = [
+        path_deviation(resample_path(r.path))
+        for r in (planner.plan(costmap, (0.0, 0.0), g) for g in hidden[:10])
+        if r.ok
+    ]
     assert len(bends) >= 8 and min(bends) > 0.3
     with pytest.raises(ValueError, match="detour_fraction"):
         GoalSampling(detour_fraction=1.5)

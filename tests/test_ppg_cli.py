@@ -16,8 +16,14 @@ FRAMES = 12
 
 
 def cli(*args, timeout=300):
-    return subprocess.run([sys.executable, "-m", "s2p2_edge", *map(str, args)], capture_output=True, text=True,
-                          timeout=timeout, cwd=REPO, env=dict(os.environ))
+    return subprocess.run(
+        [sys.executable, "-m", "s2p2_edge", *map(str, args)],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        cwd=REPO,
+        env=dict(os.environ),
+    )
 
 
 def _ppg(out, *extra):
@@ -81,8 +87,9 @@ def test_shards_merge_into_the_same_dataset(tmp_path, dataset):
     merged = tmp_path / "merged"
     r = cli("ppg", "--camera", "synthetic:4", "--out", merged, "--merge", *parts)
     assert r.returncode == 0, r.stderr
-    assert sorted(p.name for p in (merged / "samples").iterdir()) == \
-        sorted(p.name for p in (dataset / "samples").iterdir())
+    assert sorted(p.name for p in (merged / "samples").iterdir()) == sorted(
+        p.name for p in (dataset / "samples").iterdir()
+    )
     a, b = ds.read_manifest(merged), ds.read_manifest(dataset)
     assert a["frames"] == b["frames"]  # same frames, same splits
     s_merged, s_single = ds.read_sample(merged, 3, 1), ds.read_sample(dataset, 3, 1)
@@ -105,7 +112,7 @@ def test_split_groups_keep_a_scene_on_one_side():
     in the same proportions, so near-duplicates are never both trained on and tested on."""
     splits = [ds.split_of(i, 0, 10) for i in range(50000)]
     for g in range(0, 50000, 10):
-        assert len(set(splits[g:g + 10])) == 1
+        assert len(set(splits[g : g + 10])) == 1
     for name, share in ds.SPLITS:
         assert abs(splits.count(name) / len(splits) - share) < 0.03
     assert [ds.split_of(i, 0, 1) for i in range(100)] == [ds.split_of(i, 0) for i in range(100)]
@@ -133,8 +140,7 @@ def test_eval_ppg_refuses_a_dataset_without_ground_truth(tmp_path):
     rec = tmp_path / "run.db3"
     assert cli("record", "--camera", "synthetic:2", "--frames", 2, "--out", rec).returncode == 0
     ds_dir = tmp_path / "ds"
-    r = cli("ppg", "--camera", f"file:{rec}", "--segmentation", "geometric", "--goals-per-frame", 2,
-            "--out", ds_dir)
+    r = cli("ppg", "--camera", f"file:{rec}", "--segmentation", "geometric", "--goals-per-frame", 2, "--out", ds_dir)
     assert r.returncode == 0, r.stderr
     r = cli("eval-ppg", "--dataset", ds_dir, "--split", "all")
     assert r.returncode == 2 and "no ground-truth costmaps" in r.stderr and "Traceback" not in r.stderr

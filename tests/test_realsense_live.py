@@ -18,8 +18,9 @@ def camera():
 
 
 def _config(**kw):
-    return RealSenseConfig(width=64, height=48, depth_width=32, depth_height=24, fps=30, frame_timeout_s=0.5,
-                           reconnect_initial_s=0.1, **kw)
+    return RealSenseConfig(
+        width=64, height=48, depth_width=32, depth_height=24, fps=30, frame_timeout_s=0.5, reconnect_initial_s=0.1, **kw
+    )
 
 
 def test_live_frames_are_aligned_and_fresh(camera):

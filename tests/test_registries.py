@@ -13,8 +13,18 @@ import pytest
 
 from s2p2_edge.errors import UsageError
 from s2p2_edge.messages import CODECS, Codec, MessageError, PathMessage, codec_for, get_codec
-from s2p2_edge.sources import (END_OF_STREAM, Backend, FrameSource, SourceInfo, SourceOptions, camera_help,
-                               make_source, parse_camera, register_backend, unregister_backend)
+from s2p2_edge.sources import (
+    END_OF_STREAM,
+    Backend,
+    FrameSource,
+    SourceInfo,
+    SourceOptions,
+    camera_help,
+    make_source,
+    parse_camera,
+    register_backend,
+    unregister_backend,
+)
 from s2p2_edge.registry import Registry
 
 zenoh = pytest.importorskip("zenoh")
@@ -38,8 +48,14 @@ class RepeatCamera(FrameSource):
     def _open_impl(self) -> None:
         with self._inner as inner:
             self._cache = [inner.read() for _ in range(3)]
-        self._info = SourceInfo(kind=self.kind, description="repeat camera", width=96, height=64,
-                                intrinsics=self._cache[0].intrinsics, depth_scale=0.001)
+        self._info = SourceInfo(
+            kind=self.kind,
+            description="repeat camera",
+            width=96,
+            height=64,
+            intrinsics=self._cache[0].intrinsics,
+            depth_scale=0.001,
+        )
 
     def _read_impl(self):
         if self.reads >= self.frames:
@@ -63,10 +79,18 @@ def _frames_argument(text: str):
 @pytest.fixture
 def repeat_backends():
     """``repeat-live:N`` and ``repeat-file:N``: the same fake camera, live or not."""
-    made = [register_backend(Backend(f"repeat_{mode}", lambda arg, opts, live=(mode == "live"):
-                                     RepeatCamera(int(arg or 40), live), usage=f"repeat_{mode}[:N]",
-                                     argument_name="N", check_argument=_frames_argument))
-            for mode in ("live", "file")]
+    made = [
+        register_backend(
+            Backend(
+                f"repeat_{mode}",
+                lambda arg, opts, live=(mode == "live"): RepeatCamera(int(arg or 40), live),
+                usage=f"repeat_{mode}[:N]",
+                argument_name="N",
+                check_argument=_frames_argument,
+            )
+        )
+        for mode in ("live", "file")
+    ]
     yield made
     for backend in made:
         unregister_backend(backend.scheme)
@@ -90,8 +114,17 @@ def _serve(source, port, encoding="s2p2-json"):
     from s2p2_edge.serve import ServeConfig, Server
     from s2p2_edge.transport import ZenohOptions
 
-    server = Server(ServeConfig(model="astar", robot="testchair", goal=Pose2D(2.5, 0.0, 0.0), deadline_s=2.0,
-                                encoding=encoding, zenoh=ZenohOptions(connect=[f"tcp/127.0.0.1:{port}"])), source)
+    server = Server(
+        ServeConfig(
+            model="astar",
+            robot="testchair",
+            goal=Pose2D(2.5, 0.0, 0.0),
+            deadline_s=2.0,
+            encoding=encoding,
+            zenoh=ZenohOptions(connect=[f"tcp/127.0.0.1:{port}"]),
+        ),
+        source,
+    )
     with source:
         assert server.run() == 0
     return server
@@ -135,8 +168,17 @@ def _csv_decode(data: bytes) -> PathMessage:
         head, *rows = data.decode().split("\n")
         seq, capture, publish, age, valid, reason = head.split(",", 5)
         points = np.array([[float(v) for v in r.split(",")] for r in rows]).reshape(-1, 3)
-        return PathMessage(seq=int(seq), capture_ns=int(capture), publish_ns=int(publish), age_ns=int(age),
-                           goal=(0.0, 0.0, 0.0), valid=valid == "1", reason=reason, model="", points=points)
+        return PathMessage(
+            seq=int(seq),
+            capture_ns=int(capture),
+            publish_ns=int(publish),
+            age_ns=int(age),
+            goal=(0.0, 0.0, 0.0),
+            valid=valid == "1",
+            reason=reason,
+            model="",
+            points=points,
+        )
     except ValueError as err:
         raise MessageError(f"bad csv path: {err}") from None
 
@@ -182,7 +224,7 @@ def test_registries_refuse_what_is_not_theirs():
         Backend("My Cam", lambda a, o: None, usage="?")
 
 
-PLUGIN = '''
+PLUGIN = """
 import time
 from s2p2_edge.sources import Backend, END_OF_STREAM, FrameSource, SourceInfo, make_source, SourceOptions
 from s2p2_edge.messages import Codec, encode_json, decode_json
@@ -210,7 +252,7 @@ def codec():
 
 def broken():
     raise RuntimeError("this plugin is broken")
-'''
+"""
 
 
 def test_an_installed_package_adds_a_camera_and_a_codec_through_entry_points(tmp_path):
@@ -220,15 +262,29 @@ def test_an_installed_package_adds_a_camera_and_a_codec_through_entry_points(tmp
     info = tmp_path / "s2p2_plugged-0.1.dist-info"
     info.mkdir()
     (info / "METADATA").write_text("Metadata-Version: 2.1\nName: s2p2-plugged\nVersion: 0.1\n")
-    (info / "entry_points.txt").write_text("[s2p2_edge.sources]\nplugged = s2p2_plugged:camera\n"
-                                           "broken = s2p2_plugged:broken\n\n"
-                                           "[s2p2_edge.codecs]\nplugged-json = s2p2_plugged:codec\n")
+    (info / "entry_points.txt").write_text(
+        "[s2p2_edge.sources]\nplugged = s2p2_plugged:camera\n"
+        "broken = s2p2_plugged:broken\n\n"
+        "[s2p2_edge.codecs]\nplugged-json = s2p2_plugged:codec\n"
+    )
     env = {"PYTHONPATH": f"{tmp_path}:{REPO}", "PATH": "/usr/bin:/bin"}
-    run = subprocess.run([sys.executable, "-m", "s2p2_edge", "info", "--camera", "plugged", "--json"], cwd=tmp_path,
-                         capture_output=True, text=True, timeout=120, env=env)
+    run = subprocess.run(
+        [sys.executable, "-m", "s2p2_edge", "info", "--camera", "plugged", "--json"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env=env,
+    )
     assert run.returncode == 0, run.stderr
     assert json.loads(run.stdout)["description"] == "a camera from an installed plugin"
     assert "broken" in run.stderr and "this plugin is broken" in run.stderr and "Traceback" not in run.stderr
-    usage = subprocess.run([sys.executable, "-m", "s2p2_edge", "serve", "--help"], cwd=tmp_path,
-                           capture_output=True, text=True, timeout=120, env=env)
+    usage = subprocess.run(
+        [sys.executable, "-m", "s2p2_edge", "serve", "--help"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env=env,
+    )
     assert usage.returncode == 0 and "plugged-json" in usage.stdout and "plugged" in usage.stdout

@@ -38,8 +38,13 @@ def test_the_table_holds_every_cell_the_body_can_touch_within_the_contract():
 
 
 def test_a_bad_footprint_is_a_usage_error():
-    for bad in (dict(length_m=0.0), dict(width_m=float("nan")), dict(margin_m=-0.1), dict(bins=0),
-                dict(heading_tol_deg=60.0)):
+    for bad in (
+        dict(length_m=0.0),
+        dict(width_m=float("nan")),
+        dict(margin_m=-0.1),
+        dict(bins=0),
+        dict(heading_tol_deg=60.0),
+    ):
         with pytest.raises(UsageError):
             Footprint(**bad)
 
@@ -111,8 +116,24 @@ def test_serve_takes_the_chairs_footprint_and_refuses_a_bad_one():
     assert Footprint.parse("1.2,0.6,0.1") == Footprint(1.2, 0.6, 0.1)
     repo = Path(__file__).resolve().parents[1]
     for bad in ("1.0", "1.0,x", "1.0,-0.5", "nan,0.5"):
-        r = subprocess.run([sys.executable, "-m", "s2p2_edge", "serve", "--camera", "synthetic", "--goal", "3,0,0",
-                            "--footprint", bad], capture_output=True, text=True, cwd=repo, timeout=60)
+        r = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "s2p2_edge",
+                "serve",
+                "--camera",
+                "synthetic",
+                "--goal",
+                "3,0,0",
+                "--footprint",
+                bad,
+            ],
+            capture_output=True,
+            text=True,
+            cwd=repo,
+            timeout=60,
+        )
         assert r.returncode == 2 and "footprint" in r.stderr and "Traceback" not in r.stderr, r.stderr
 
 
@@ -165,10 +186,15 @@ def test_the_flat_gather_reads_exactly_the_cells_of_the_two_dimensional_one():
     for footprint in (Footprint(), Footprint(1.2, 0.7, 0.1)):
         table = footprint_table(footprint, grid.resolution)
         mask = rng.random((grid.rows + 2 * table.pad, grid.cols + 2 * table.pad)) < 0.5
-        points = np.stack([rng.uniform(grid.x_min, grid.x_max - 1e-9, 4000),
-                           rng.uniform(grid.y_min, grid.y_max - 1e-9, 4000)], axis=1)
-        points[:4] = [[grid.x_min, grid.y_min], [grid.x_max - 1e-9, grid.y_max - 1e-9],
-                      [grid.x_min, grid.y_max - 1e-9], [grid.x_max - 1e-9, grid.y_min]]
+        points = np.stack(
+            [rng.uniform(grid.x_min, grid.x_max - 1e-9, 4000), rng.uniform(grid.y_min, grid.y_max - 1e-9, 4000)], axis=1
+        )
+        points[:4] = [
+            [grid.x_min, grid.y_min],
+            [grid.x_max - 1e-9, grid.y_max - 1e-9],
+            [grid.x_min, grid.y_max - 1e-9],
+            [grid.x_max - 1e-9, grid.y_min],
+        ]
         heading = rng.uniform(-np.pi, np.pi, len(points))
         rows, cols, idx = table.index(points, heading, grid)
         off = table.offsets[idx]

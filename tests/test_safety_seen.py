@@ -11,8 +11,14 @@ import pytest
 from s2p2_edge.frame import LABEL_DRIVABLE, LABEL_OBSTACLE, Frame
 from s2p2_edge.geometry import Extrinsics, Intrinsics, Pose2D, ground_under_pixels, project_body_points
 from s2p2_edge.planner import ClassicalPlanner
-from s2p2_edge.safety import (MAX_BLIND_ZONE_M, SAFETY_COSTMAP, GuardedPlanner, blind_zone_m, build_safety_map,
-                              check_path)
+from s2p2_edge.safety import (
+    MAX_BLIND_ZONE_M,
+    SAFETY_COSTMAP,
+    GuardedPlanner,
+    blind_zone_m,
+    build_safety_map,
+    check_path,
+)
 from s2p2_edge.sources import make_source
 
 from test_safety import Fixed
@@ -26,8 +32,15 @@ def flat_ground(mount=MOUNT, intr=INTR) -> Frame:
     _, depth = ground_under_pixels(intr, mount)
     label = np.where(depth > 0, LABEL_DRIVABLE, 0).astype(np.uint8)
     image = np.full((intr.height, intr.width, 3), 128, np.uint8)
-    return Frame(image=image, depth=depth.astype(np.float32), intrinsics=intr, timestamp_ns=0, seq=0, label=label,
-                 extrinsics=mount)
+    return Frame(
+        image=image,
+        depth=depth.astype(np.float32),
+        intrinsics=intr,
+        timestamp_ns=0,
+        seq=0,
+        label=label,
+        extrinsics=mount,
+    )
 
 
 def straight(x_end, y_end=0.0, n=25):
@@ -54,13 +67,16 @@ def test_flat_floor_straight_ahead_is_valid_and_uses_only_the_blind_zone():
     assert check_path(safety, straight(4.0)) == (True, "")
 
 
-@pytest.mark.parametrize("path, why", [
-    (straight(-2.0), "behind the robot"),
-    (straight(12.0), "outside the camera's planning window"),
-    # beside the robot, out of view (its first stretch is seen ground, then it turns back into the blind zone)
-    (np.array([[1.0, 0.0, 0.0], [1.0, 4.5, 0.0]]), "blind zone"),
-    (straight(4.0, 3.5), "unseen"),  # out of the field of view
-])
+@pytest.mark.parametrize(
+    "path, why",
+    [
+        (straight(-2.0), "behind the robot"),
+        (straight(12.0), "outside the camera's planning window"),
+        # beside the robot, out of view (its first stretch is seen ground, then it turns back into the blind zone)
+        (np.array([[1.0, 0.0, 0.0], [1.0, 4.5, 0.0]]), "blind zone"),
+        (straight(4.0, 3.5), "unseen"),  # out of the field of view
+    ],
+)
 def test_paths_over_ground_not_in_view_are_refused(path, why):
     safety = build_safety_map(flat_ground(), MOUNT)
     ok, reason = check_path(safety, path)
@@ -159,11 +175,14 @@ def test_valid_plans_on_camera_frames_lie_on_seen_ground(spec, request):
     assert checked or spec.startswith("dir:")  # real frames: obstacles close ahead may block every goal
 
 
-@pytest.mark.parametrize("nodes", [
-    [(1.5, 0.0), (0.6, 0.6)],  # forward onto seen ground, then back into the blind zone
-    [(1.5, 0.0), (0.6, -0.6), (0.6, 0.6), (1.5, 0.0)],  # forward, then sideways across the blind zone
-    [(1.0, 0.0), (0.3, 0.0), (1.0, 0.0), (0.3, 0.0)],  # back and forth
-])
+@pytest.mark.parametrize(
+    "nodes",
+    [
+        [(1.5, 0.0), (0.6, 0.6)],  # forward onto seen ground, then back into the blind zone
+        [(1.5, 0.0), (0.6, -0.6), (0.6, 0.6), (1.5, 0.0)],  # forward, then sideways across the blind zone
+        [(1.0, 0.0), (0.3, 0.0), (1.0, 0.0), (0.3, 0.0)],  # back and forth
+    ],
+)
 def test_a_path_may_not_return_into_the_blind_zone(nodes):
     safety = build_safety_map(flat_ground(), MOUNT)
     pts = np.array([[x, y, 0.0] for x, y in nodes])

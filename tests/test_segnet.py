@@ -27,8 +27,9 @@ SHIPPED = REPO / "s2p2_edge" / "weights" / "segnet_small.onnx"
 
 
 def cli(*args, timeout=600):
-    return subprocess.run([sys.executable, "-m", "s2p2_edge", *map(str, args)], capture_output=True, text=True,
-                          cwd=REPO, timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-m", "s2p2_edge", *map(str, args)], capture_output=True, text=True, cwd=REPO, timeout=timeout
+    )
 
 
 def frames(camera: str, n: int, scene_frames: int | None = None):
@@ -72,8 +73,23 @@ def tiny_segnet(tmp_path_factory):
     pytest.importorskip("torch", reason="the training extra (torch) is not installed")
     pytest.importorskip("onnx", reason="the training extra (onnx) is not installed")
     folder = tmp_path_factory.mktemp("segnet")
-    r = cli("train-seg", "--camera", "synthetic:5", "--frames", 16, "--scene-frames", 4, "--epochs", 1,
-            "--batch-size", 8, "--out", folder / "run", "--threads", 2)
+    r = cli(
+        "train-seg",
+        "--camera",
+        "synthetic:5",
+        "--frames",
+        16,
+        "--scene-frames",
+        4,
+        "--epochs",
+        1,
+        "--batch-size",
+        8,
+        "--out",
+        folder / "run",
+        "--threads",
+        2,
+    )
     assert r.returncode == 0, r.stderr[-2000:]
     assert "epoch 1: loss" in r.stdout and "on depth's misses" in r.stdout and "dead max" in r.stdout
     record = json.loads((folder / "run" / "metrics.jsonl").read_text().splitlines()[0])
@@ -148,12 +164,38 @@ def test_hostile_frames_give_labels_not_crashes(tiny_segnet):
 
 
 def test_serve_bench_and_ppg_take_the_network(tiny_segnet, tmp_path):
-    r = cli("bench", "--model", "astar", "--camera", "synthetic:1", "--frames", 3, "--warmup", 1, "--seg-model",
-            tiny_segnet, "--json", tmp_path / "b.json")
+    r = cli(
+        "bench",
+        "--model",
+        "astar",
+        "--camera",
+        "synthetic:1",
+        "--frames",
+        3,
+        "--warmup",
+        1,
+        "--seg-model",
+        tiny_segnet,
+        "--json",
+        tmp_path / "b.json",
+    )
     assert r.returncode == 0, r.stderr[-2000:]
     assert json.loads((tmp_path / "b.json").read_text())["config"]["seg_model"] == str(tiny_segnet)
-    r = cli("ppg", "--camera", "synthetic:1", "--frames", 2, "--out", tmp_path / "d", "--segmentation", "fused",
-            "--seg-model", tiny_segnet, "--workers", 1)
+    r = cli(
+        "ppg",
+        "--camera",
+        "synthetic:1",
+        "--frames",
+        2,
+        "--out",
+        tmp_path / "d",
+        "--segmentation",
+        "fused",
+        "--seg-model",
+        tiny_segnet,
+        "--workers",
+        1,
+    )
     assert r.returncode == 0, r.stderr[-2000:]
     r = cli("ppg", "--camera", "synthetic:1", "--frames", 2, "--out", tmp_path / "e", "--seg-model", tiny_segnet)
     assert r.returncode == 2 and "--segmentation fused" in r.stderr
@@ -162,8 +204,25 @@ def test_serve_bench_and_ppg_take_the_network(tiny_segnet, tmp_path):
 
 
 def test_fine_tuning_from_the_release_on_depth_labels(tiny_segnet, tmp_path):
-    r = cli("train-seg", "--camera", "synthetic:6", "--frames", 8, "--scene-frames", 4, "--epochs", 1,
-            "--labels", "depth", "--init", tiny_segnet.with_suffix(".pt"), "--out", tmp_path / "ft", "--threads", 2)
+    r = cli(
+        "train-seg",
+        "--camera",
+        "synthetic:6",
+        "--frames",
+        8,
+        "--scene-frames",
+        4,
+        "--epochs",
+        1,
+        "--labels",
+        "depth",
+        "--init",
+        tiny_segnet.with_suffix(".pt"),
+        "--out",
+        tmp_path / "ft",
+        "--threads",
+        2,
+    )
     assert r.returncode == 0, r.stderr[-2000:]
     assert "fine-tuning from" in r.stdout
     r = cli("train-seg", "--camera", "synthetic:6", "--out", tmp_path / "x", "--init", tmp_path / "none.pt")
@@ -246,8 +305,9 @@ def test_the_guard_checks_paths_against_what_the_network_marks(tiny_segnet, tmp_
     assert unlabelled and all(f.label is None for f in unlabelled)
 
     def guard():
-        return GuardedPlanner(ClassicalPlanner("astar", seg_net=tiny_segnet),
-                              ClassicalPlanner("astar", seg_net=tiny_segnet), overlap=True)
+        return GuardedPlanner(
+            ClassicalPlanner("astar", seg_net=tiny_segnet), ClassicalPlanner("astar", seg_net=tiny_segnet), overlap=True
+        )
 
     net = ls.load_segnet(tiny_segnet)
     reach, seen = {}, {}

@@ -17,8 +17,19 @@ from s2p2_edge.outcomes import outcome_of  # noqa: E402
 
 
 def test_every_frame_gets_a_path_in_order(controller):
-    proc = serve(controller.port, "--camera", "synthetic:3", "--frames", 15, "--goal", "3.5,0,0",
-                 "--encoding", "s2p2-binary", "--deadline", "2")
+    proc = serve(
+        controller.port,
+        "--camera",
+        "synthetic:3",
+        "--frames",
+        15,
+        "--goal",
+        "3.5,0,0",
+        "--encoding",
+        "s2p2-binary",
+        "--deadline",
+        "2",
+    )
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 0, err
     assert controller.wait_for(lambda: len([m for _, m in controller.paths if m.seq < 2**31]) >= 15, 10)
@@ -34,8 +45,9 @@ def test_every_frame_gets_a_path_in_order(controller):
         # the typed outcome: a code this version knows, which says whether there is a path
         assert outcome_of(m.code) is not None and outcome_of(m.code).valid == m.valid, (m.code, m.reason)
     assert any(m.valid for m in frames)
-    assert controller.status and {"state", "latency_ms", "dropped_frames", "model", "provider", "code"} <= \
-        set(controller.status[-1])
+    assert controller.status and {"state", "latency_ms", "dropped_frames", "model", "provider", "code"} <= set(
+        controller.status[-1]
+    )
 
 
 def test_goals_over_zenoh_and_malformed_goals(controller):
@@ -52,8 +64,9 @@ def test_goals_over_zenoh_and_malformed_goals(controller):
         reasons = " ".join(controller.status[-1]["rejected"]) + controller.notes()
         assert "NaN" in reasons and "outside the planning window" in reasons and "not valid JSON" in reasons
         controller.send_goal(b'{"x": 3.0, "y": 0.5, "theta": 0.2}')
-        assert controller.wait_for(lambda: any(m.goal == pytest.approx((3.0, 0.5, 0.2), abs=1e-6)
-                                               for _, m in controller.paths), 30)
+        assert controller.wait_for(
+            lambda: any(m.goal == pytest.approx((3.0, 0.5, 0.2), abs=1e-6) for _, m in controller.paths), 30
+        )
         assert controller.alive and controller.alive[0] == "SampleKind.PUT"
     finally:
         proc.send_signal(signal.SIGTERM)
@@ -74,11 +87,21 @@ def test_liveliness_token_vanishes_when_serve_is_killed(controller):
 
 
 def test_bad_serve_arguments_are_one_line(controller):
-    r = subprocess.run([sys.executable, "-m", "s2p2_edge", "serve", "--goal", "1,2,3,4", "--camera", "synthetic"],
-                       capture_output=True, text=True, cwd=REPO, timeout=60)
+    r = subprocess.run(
+        [sys.executable, "-m", "s2p2_edge", "serve", "--goal", "1,2,3,4", "--camera", "synthetic"],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        timeout=60,
+    )
     assert r.returncode == 2 and "x,y,theta" in r.stderr and "Traceback" not in r.stderr
-    r = subprocess.run([sys.executable, "-m", "s2p2_edge", "serve", "--model", "/nope.onnx", "--goal", "1,0,0"],
-                       capture_output=True, text=True, cwd=REPO, timeout=60)
+    r = subprocess.run(
+        [sys.executable, "-m", "s2p2_edge", "serve", "--model", "/nope.onnx", "--goal", "1,0,0"],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        timeout=60,
+    )
     assert r.returncode == 2 and "does not exist" in r.stderr and "Traceback" not in r.stderr
 
 
@@ -86,12 +109,28 @@ def test_serve_from_a_recording_with_ros2_paths_and_profile(controller, tmp_path
     rosbags = pytest.importorskip("rosbags.typesys")
     store = rosbags.get_typestore(rosbags.Stores.ROS2_HUMBLE)
     rec = tmp_path / "run.db3"
-    r = subprocess.run([sys.executable, "-m", "s2p2_edge", "record", "--camera", "synthetic:5", "--frames", "8",
-                        "--out", str(rec)], capture_output=True, text=True, cwd=REPO, timeout=120)
+    r = subprocess.run(
+        [sys.executable, "-m", "s2p2_edge", "record", "--camera", "synthetic:5", "--frames", "8", "--out", str(rec)],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        timeout=120,
+    )
     assert r.returncode == 0, r.stderr
     profile = tmp_path / "profile.jsonl"
-    proc = serve(controller.port, "--camera", f"file:{rec}", "--goal", "3,0,0", "--encoding", "ros2",
-                 "--profile-out", profile, "--deadline", "2")
+    proc = serve(
+        controller.port,
+        "--camera",
+        f"file:{rec}",
+        "--goal",
+        "3,0,0",
+        "--encoding",
+        "ros2",
+        "--profile-out",
+        profile,
+        "--deadline",
+        "2",
+    )
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 0, err
     assert controller.wait_for(lambda: len(controller.cdr) >= 8, 10)
@@ -106,8 +145,20 @@ def test_serve_from_a_recording_with_ros2_paths_and_profile(controller, tmp_path
 
 def test_a_stalled_pipeline_publishes_a_stop(controller):
     """Frames arrive once a second (a stalled camera); with a 0.3 s deadline stops go out in between."""
-    proc = serve(controller.port, "--camera", "synthetic:3", "--frames", 4, "--realtime", "--fps", 1,
-                 "--goal", "3,0,0", "--deadline", "0.3")
+    proc = serve(
+        controller.port,
+        "--camera",
+        "synthetic:3",
+        "--frames",
+        4,
+        "--realtime",
+        "--fps",
+        1,
+        "--goal",
+        "3,0,0",
+        "--deadline",
+        "0.3",
+    )
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 0, err
     stops = [m for _, m in controller.paths if not m.valid and "stop" in m.reason]
@@ -120,9 +171,13 @@ def _ros_pose_stamped(x, y, yaw, frame_id):
     t = store.types
     msg = t["geometry_msgs/msg/PoseStamped"](
         header=t["std_msgs/msg/Header"](stamp=t["builtin_interfaces/msg/Time"](sec=1, nanosec=0), frame_id=frame_id),
-        pose=t["geometry_msgs/msg/Pose"](position=t["geometry_msgs/msg/Point"](x=x, y=y, z=0.0),
-                                         orientation=t["geometry_msgs/msg/Quaternion"](
-                                             x=0.0, y=0.0, z=float(np.sin(yaw / 2)), w=float(np.cos(yaw / 2)))))
+        pose=t["geometry_msgs/msg/Pose"](
+            position=t["geometry_msgs/msg/Point"](x=x, y=y, z=0.0),
+            orientation=t["geometry_msgs/msg/Quaternion"](
+                x=0.0, y=0.0, z=float(np.sin(yaw / 2)), w=float(np.cos(yaw / 2))
+            ),
+        ),
+    )
     return bytes(store.serialize_cdr(msg, "geometry_msgs/msg/PoseStamped"))
 
 
@@ -130,17 +185,35 @@ def test_cdr_goals_over_zenoh_and_a_zenoh_config_file(controller, tmp_path):
     """A ROS 2 PoseStamped goal (as zenoh-bridge-ros2dds forwards it) changes the path's goal; serve's zenoh
     settings come from a JSON5 file passed through as is."""
     config = tmp_path / "planner.json5"
-    config.write_text('{ mode: "peer", connect: { endpoints: ["tcp/127.0.0.1:%d"] },\n'
-                      '  scouting: { multicast: { enabled: false } } }\n' % controller.port)
-    cmd = [sys.executable, "-m", "s2p2_edge", "serve", "--robot", "testchair", "--zenoh-config", str(config),
-           "--camera", "synthetic:3", "--frames", 400, "--realtime", "--fps", 15]
+    config.write_text(
+        '{ mode: "peer", connect: { endpoints: ["tcp/127.0.0.1:%d"] },\n'
+        "  scouting: { multicast: { enabled: false } } }\n" % controller.port
+    )
+    cmd = [
+        sys.executable,
+        "-m",
+        "s2p2_edge",
+        "serve",
+        "--robot",
+        "testchair",
+        "--zenoh-config",
+        str(config),
+        "--camera",
+        "synthetic:3",
+        "--frames",
+        400,
+        "--realtime",
+        "--fps",
+        15,
+    ]
     proc = subprocess.Popen(list(map(str, cmd)), cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         assert controller.wait_for(lambda: any(s["state"] == "no goal" for s in controller.status), 60)
         cdr = zenoh.Encoding.APPLICATION_CDR.with_schema("geometry_msgs/msg/PoseStamped")
         controller.send_goal(_ros_pose_stamped(3.0, -0.5, 0.3, "base_link"), cdr)
-        assert controller.wait_for(lambda: any(m.goal == pytest.approx((3.0, -0.5, 0.3), abs=1e-5)
-                                               for _, m in controller.paths), 30)
+        assert controller.wait_for(
+            lambda: any(m.goal == pytest.approx((3.0, -0.5, 0.3), abs=1e-5) for _, m in controller.paths), 30
+        )
         controller.send_goal(b"\x00\x01\x00\x00\x01", cdr)  # truncated CDR
         assert controller.wait_for(lambda: "goal rejected" in controller.notes(), 20)
         assert "truncated" in controller.notes()
@@ -181,9 +254,18 @@ def test_a_camera_that_disappears_is_reported_and_serving_resumes():
     try:
         source = Flaky()
         source.inner.open()
-        server = Server(ServeConfig(model="astar", robot="testchair", goal=Pose2D(3.0, 0.0, 0.0), frames=40,
-                                    deadline_s=0.3, status_period_s=0.2,
-                                    zenoh=ZenohOptions(connect=[f"tcp/127.0.0.1:{port}"])), source)
+        server = Server(
+            ServeConfig(
+                model="astar",
+                robot="testchair",
+                goal=Pose2D(3.0, 0.0, 0.0),
+                frames=40,
+                deadline_s=0.3,
+                status_period_s=0.2,
+                zenoh=ZenohOptions(connect=[f"tcp/127.0.0.1:{port}"]),
+            ),
+            source,
+        )
         assert server.run() == 0
         source.inner.close()
         assert c.wait_for(lambda: len(c.paths) >= 20, 10)
@@ -192,7 +274,7 @@ def test_a_camera_that_disappears_is_reported_and_serving_resumes():
         stops = [i for i, s in enumerate(seqs) if s == 2**32 - 1]
         assert stops, "no stop while the camera was gone"
         assert {c.paths[i][1].code for i in stops} == {"deadline"}  # the watchdog's stops say so
-        assert any(m.valid for _, m in c.paths[stops[-1]:]), "no valid path after the camera came back"
+        assert any(m.valid for _, m in c.paths[stops[-1] :]), "no valid path after the camera came back"
     finally:
         c.close()
 
@@ -239,8 +321,19 @@ def test_status_says_which_mounting_serve_plans_with(controller, gmrpd):
     assert 0.45 < height < 0.6 and 3.0 < pitch < 16.0 and abs(roll) < 3.0  # the D415 on the wheelchair
     assert mounting["misfits"] >= 1  # the three frames are three mountings: the others get their own ground
     controller.status.clear()
-    proc = serve(controller.port, "--camera", f"dir:{gmrpd}", "--frames", 1, "--goal", "3,0,0", "--deadline", "2",
-                 "--mount", "0.52,10")
+    proc = serve(
+        controller.port,
+        "--camera",
+        f"dir:{gmrpd}",
+        "--frames",
+        1,
+        "--goal",
+        "3,0,0",
+        "--deadline",
+        "2",
+        "--mount",
+        "0.52,10",
+    )
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 0, err
     assert controller.wait_for(lambda: any("mounting" in s for s in controller.status), 10)
@@ -251,8 +344,19 @@ def test_status_says_which_mounting_serve_plans_with(controller, gmrpd):
 def test_serve_runs_the_local_baselines_under_its_check(controller, planner):
     """The paper's local baselines (nav/) run in serve as any planner does: on the frame's costmap, every path
     checked, each message with its outcome code (APF's local minima come out as no_path or the fallback's)."""
-    proc = serve(controller.port, "--planner", planner, "--camera", "synthetic:3", "--frames", 8, "--goal",
-                 "3,0,0", "--deadline", "2")
+    proc = serve(
+        controller.port,
+        "--planner",
+        planner,
+        "--camera",
+        "synthetic:3",
+        "--frames",
+        8,
+        "--goal",
+        "3,0,0",
+        "--deadline",
+        "2",
+    )
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 0, err
     assert controller.wait_for(lambda: len([m for _, m in controller.paths if m.seq < 2**31]) >= 8, 10)

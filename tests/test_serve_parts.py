@@ -47,18 +47,30 @@ def _decode(payload: bytes, encoding: str = "s2p2-json") -> PathMessage:
 
 def _path(seq: int, valid: bool = True) -> PathMessage:
     points = np.zeros((25, 3), np.float32) if valid else np.zeros((0, 3), np.float32)
-    return PathMessage(seq=seq, capture_ns=time.time_ns(), publish_ns=0, goal=(3.0, 0.0, 0.0), valid=valid,
-                       reason="", model="astar", points=points, code=(Outcome.OK if valid else Outcome.UNSAFE).value)
+    return PathMessage(
+        seq=seq,
+        capture_ns=time.time_ns(),
+        publish_ns=0,
+        goal=(3.0, 0.0, 0.0),
+        valid=valid,
+        reason="",
+        model="astar",
+        points=points,
+        code=(Outcome.OK if valid else Outcome.UNSAFE).value,
+    )
 
 
 # -- the publisher ----------------------------------------------------------------------
+
 
 def test_the_publisher_sends_every_message_on_every_topic_in_one_order_and_counts_it():
     pub, out, ros_out = _publisher(ros=True)
     before = pub.counters()
     assert before.count == 0
-    threads = [threading.Thread(target=lambda k=k: [pub.publish(_path(100 * k + i, valid=i % 2 == 0))
-                                                    for i in range(50)]) for k in range(4)]
+    threads = [
+        threading.Thread(target=lambda k=k: [pub.publish(_path(100 * k + i, valid=i % 2 == 0)) for i in range(50)])
+        for k in range(4)
+    ]
     for t in threads:
         t.start()
     for t in threads:
@@ -99,6 +111,7 @@ def test_a_stop_is_invalid_and_belongs_to_no_frame():
 
 # -- the watchdog -----------------------------------------------------------------------
 
+
 def _watchdog(goal=Pose2D(3.0, 0.0, 0.0), deadline=0.3):
     state = ServeState(goal)
     pub, out, _ = _publisher()
@@ -106,6 +119,7 @@ def _watchdog(goal=Pose2D(3.0, 0.0, 0.0), deadline=0.3):
 
     def stop(reason, code):
         pub.stop(reason, code)
+
     dog = Watchdog(state, pub, lambda: deadline, stop, lambda: statuses.append(time.monotonic()), 1.0)
     return dog, state, pub, out, statuses
 
@@ -144,6 +158,7 @@ def test_the_watchdog_thread_ends_on_its_event():
 
 
 # -- the capture -----------------------------------------------------------------------
+
 
 class _Script:
     """A source that returns what it is given, in turn (frames, errors to raise, END_OF_STREAM)."""
@@ -187,8 +202,13 @@ def test_a_recording_waits_its_turn_and_a_live_camera_drops_stale_frames(frame):
 
 def test_a_failing_source_ends_the_capture_with_its_error_and_an_unavailable_camera_is_retried(frame):
     state, frames, stop = ServeState(), queue.Queue(maxsize=4), threading.Event()
-    capture = Capture(_Script([SourceUnavailable("unplugged"), frame, SourceError("corrupt frame 2"), frame]),
-                      frames, state, stop, 1 / 30)
+    capture = Capture(
+        _Script([SourceUnavailable("unplugged"), frame, SourceError("corrupt frame 2"), frame]),
+        frames,
+        state,
+        stop,
+        1 / 30,
+    )
     capture.run()
     assert state.reason == "unplugged" and state.state == "camera unavailable"
     assert isinstance(capture.error, SourceError) and "corrupt" in str(capture.error)
@@ -213,6 +233,7 @@ def test_a_capture_whose_reader_is_gone_does_not_wait_for_ever_to_end(frame):
 
 
 # -- the shared state ------------------------------------------------------------------
+
 
 def test_rejections_are_counted_bounded_and_their_notes_rate_limited():
     state = ServeState()
@@ -241,6 +262,7 @@ def test_the_first_failure_is_the_one_reported():
 
 # -- the inbox -------------------------------------------------------------------------
 
+
 def _inbox(**config):
     state, notes = ServeState(), []
     return Inbox(ServeConfig(model="astar", **config), state, notes.append, "chair/odom"), state, notes
@@ -248,13 +270,20 @@ def _inbox(**config):
 
 def test_hostile_goals_are_counted_and_never_raise():
     inbox, state, notes = _inbox()
-    hostile = [b"[" * 100_000, b"\xff\xfe", b'{"x": true, "y": 0}', b'{"x": 3, "y": 0, "theta": 1e300}',
-               b'{"x": 100, "y": 0}', b'{"x": 3, "y": 0, "frame": "world"}']
+    hostile = [
+        b"[" * 100_000,
+        b"\xff\xfe",
+        b'{"x": true, "y": 0}',
+        b'{"x": 3, "y": 0, "theta": 1e300}',
+        b'{"x": 100, "y": 0}',
+        b'{"x": 3, "y": 0, "frame": "world"}',
+    ]
     for data in hostile:
         inbox.goal(lambda data=data: data, "application/json")
 
     def broken():
         raise MessageError("put on another key")
+
     inbox.goal(broken, "application/json")
     assert state.snapshot()["rejected_total"] == len(hostile) + 1
     assert state.goals() == type(state.goals())()  # none taken
@@ -277,6 +306,7 @@ def test_a_world_goal_needs_fresh_odometry_and_a_resent_one_keeps_its_route():
 
 
 # -- the route tracker ------------------------------------------------------------------
+
 
 class _Navigator:
     def __init__(self, route=None, error=None):
@@ -343,6 +373,7 @@ def test_without_odometry_or_mounting_the_route_holds_and_says_why(frame):
 
     def no_mounting(frame):
         raise GeometryError("no ground")
+
     tracker, state, notes = _tracker(_Navigator(), mounting=no_mounting)
     hold = tracker.local_goal(frame, world)
     assert hold.code is Outcome.NO_MOUNTING and state.goals().world is None
@@ -359,6 +390,7 @@ def test_a_route_planner_that_crashes_drops_the_goal_and_says_so(frame):
 
 
 # -- the planning step -----------------------------------------------------------------
+
 
 class _Guard:
     """A guard whose plan takes ``seconds`` and gives ``plan``."""
@@ -378,8 +410,9 @@ def _planning(guard, goal=Pose2D(3.0, 0.0, 0.0), deadline=0.3):
     state = ServeState(goal)
     pub, out, _ = _publisher()
     tracker = RouteTracker(state, _Navigator(), lambda: None, lambda f: f.extrinsics, lambda n: None, "stale")
-    planning = Planning(state, guard, tracker, pub, FrameProfiler(capacity=16), lambda: None, lambda: deadline,
-                        lambda n: None)
+    planning = Planning(
+        state, guard, tracker, pub, FrameProfiler(capacity=16), lambda: None, lambda: deadline, lambda n: None
+    )
     return planning, state, out
 
 

@@ -30,8 +30,22 @@ def test_straight_route_goals_follow_algorithm_2():
 
 
 def test_route_mode_follows_intermediate_goals_with_odometry(controller):
-    proc = serve(controller.port, "--camera", "synthetic:3", "--frames", 3000, "--realtime", "--fps", 10,
-                 "--model", "astar", "--goal-world", "25,0,0", "--odom-timeout", "1.0")
+    proc = serve(
+        controller.port,
+        "--camera",
+        "synthetic:3",
+        "--frames",
+        3000,
+        "--realtime",
+        "--fps",
+        10,
+        "--model",
+        "astar",
+        "--goal-world",
+        "25,0,0",
+        "--odom-timeout",
+        "1.0",
+    )
     c = controller
     try:
         # no odometry yet: every frame's path is invalid and says why
@@ -40,10 +54,12 @@ def test_route_mode_follows_intermediate_goals_with_odometry(controller):
         positions = [(0.0, 0.0), (9.8, 0.0), (19.8, 0.1), (24.8, 0.0)]
         seen = []
         for k, (x, y) in enumerate(positions[:-1]):
+
             def current_goal_is(index, x=x, y=y):
                 c.send_odom(x, y, 0.0)
                 routes = _route_of(c.status)
                 return bool(routes) and routes[-1]["goal_index"] == index
+
             assert c.wait_for(lambda k=k: current_goal_is(k), 30), (k, _route_of(c.status)[-3:], c.notes())
             route = _route_of(c.status)[-1]
             assert route["goals"] == 3
@@ -51,8 +67,13 @@ def test_route_mode_follows_intermediate_goals_with_odometry(controller):
             seen.append((gx, gy))
             # the path messages carry the goal in the robot's projected body frame
             want = (gx - x, gy - y)
-            assert c.wait_for(lambda x=x, y=y, want=want: (c.send_odom(x, y, 0.0), any(
-                np.allclose(m.goal[:2], want, atol=0.05) for _, m in list(c.paths)[-5:]))[1], 20)
+            assert c.wait_for(
+                lambda x=x, y=y, want=want: (
+                    c.send_odom(x, y, 0.0),
+                    any(np.allclose(m.goal[:2], want, atol=0.05) for _, m in list(c.paths)[-5:]),
+                )[1],
+                20,
+            )
         assert [round(g[0]) for g in seen] == [10, 20, 25]
         x, y = positions[-1]
         assert c.wait_for(lambda: (c.send_odom(x, y, 0.0), "goal reached" in c.notes())[1], 30)
@@ -64,8 +85,9 @@ def test_route_mode_follows_intermediate_goals_with_odometry(controller):
 
 
 def test_world_goals_over_zenoh_need_odometry(controller):
-    proc = serve(controller.port, "--camera", "synthetic:3", "--frames", 3000, "--realtime", "--fps", 10,
-                 "--model", "astar")
+    proc = serve(
+        controller.port, "--camera", "synthetic:3", "--frames", 3000, "--realtime", "--fps", 10, "--model", "astar"
+    )
     c = controller
     try:
         assert c.wait_for(lambda: any(s["state"] == "no goal" for s in c.status), 60)
@@ -75,8 +97,13 @@ def test_world_goals_over_zenoh_need_odometry(controller):
         c.session.put("s2p2/testchair/odom", b'{"x": 1, "y": "north"}')
         assert c.wait_for(lambda: "odometry rejected" in c.notes(), 20)
         c.send_goal(b'{"x": 6, "y": 1, "theta": 0, "frame": "world"}')
-        assert c.wait_for(lambda: (c.send_odom(1.0, 1.0, 0.0), any(
-            m.goal[:2] == pytest.approx((5.0, 0.0), abs=1e-3) for _, m in c.paths))[1], 30), c.notes()
+        assert c.wait_for(
+            lambda: (
+                c.send_odom(1.0, 1.0, 0.0),
+                any(m.goal[:2] == pytest.approx((5.0, 0.0), abs=1e-3) for _, m in c.paths),
+            )[1],
+            30,
+        ), c.notes()
     finally:
         proc.send_signal(signal.SIGTERM)
         proc.wait(timeout=20)
@@ -92,8 +119,22 @@ def test_a_route_that_cannot_be_planned_is_reported(controller, tmp_path):
     cells = np.full(grid.shape, FREE, np.int8)
     cells[120:140, 40:60] = OCCUPIED  # a block around (11, 0)
     yaml_path, _ = save_ros_map(OccupancyMap(grid, cells), tmp_path / "map.yaml")
-    proc = serve(controller.port, "--camera", "synthetic:3", "--frames", 3000, "--realtime", "--fps", 10,
-                 "--model", "astar", "--map", yaml_path, "--global-planner", "astar")
+    proc = serve(
+        controller.port,
+        "--camera",
+        "synthetic:3",
+        "--frames",
+        3000,
+        "--realtime",
+        "--fps",
+        10,
+        "--model",
+        "astar",
+        "--map",
+        yaml_path,
+        "--global-planner",
+        "astar",
+    )
     c = controller
     try:
         assert c.wait_for(lambda: any(s["state"] == "no goal" for s in c.status), 60)
@@ -105,8 +146,9 @@ def test_a_route_that_cannot_be_planned_is_reported(controller, tmp_path):
         assert "obstacle" in c.notes()
         c.send_goal(b'{"x": 6.0, "y": 2.0, "theta": 0, "frame": "world"}')  # a reachable one: planned
         assert c.wait_for(lambda: (c.send_odom(0.0, 0.0, 0.0), "route planned" in c.notes())[1], 30), c.notes()
-        assert c.wait_for(lambda: (c.send_odom(0.0, 0.0, 0.0), any(
-            m.valid and m.goal[0] > 0 for _, m in list(c.paths)[-5:]))[1], 30)
+        assert c.wait_for(
+            lambda: (c.send_odom(0.0, 0.0, 0.0), any(m.valid and m.goal[0] > 0 for _, m in list(c.paths)[-5:]))[1], 30
+        )
     finally:
         proc.send_signal(signal.SIGTERM)
         out, err = proc.communicate(timeout=20)

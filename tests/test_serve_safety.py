@@ -42,8 +42,22 @@ def _stop(proc):
 def test_a_frozen_process_never_publishes_a_valid_path_on_an_old_frame(controller):
     """SIGSTOP for 1.5 s, then SIGCONT: the frame waiting in the queue is 1.5 s old and goes out invalid;
     every valid path carries its frame's age, never above the deadline."""
-    proc = serve(controller.port, "--camera", "synthetic:3", "--frames", 2000, "--realtime", "--fps", 15,
-                 "--model", "astar", "--goal", "3,0,0", "--deadline", DEADLINE)
+    proc = serve(
+        controller.port,
+        "--camera",
+        "synthetic:3",
+        "--frames",
+        2000,
+        "--realtime",
+        "--fps",
+        15,
+        "--model",
+        "astar",
+        "--goal",
+        "3,0,0",
+        "--deadline",
+        DEADLINE,
+    )
     try:
         assert controller.wait_for(lambda: sum(m.valid for m in _frames(controller)) >= 5, 90), controller.notes()
         proc.send_signal(signal.SIGSTOP)
@@ -55,8 +69,7 @@ def test_a_frozen_process_never_publishes_a_valid_path_on_an_old_frame(controlle
         _stop(proc)
     frames = _frames(controller)
     assert not controller.malformed
-    assert all(0 <= m.age_ns <= DEADLINE * 1e9 for m in frames if m.valid), \
-        max(m.age_ns for m in frames if m.valid)
+    assert all(0 <= m.age_ns <= DEADLINE * 1e9 for m in frames if m.valid), max(m.age_ns for m in frames if m.valid)
     assert any(m.valid for m in frames[before:])  # and planning resumed
 
 
@@ -75,16 +88,21 @@ def test_a_frame_older_than_the_deadline_goes_out_invalid_with_its_age():
         msg = c.paths[-1][1]
         assert not msg.valid and "frame too old" in msg.reason and msg.age_ns >= 1e9
         # captured 2 s ago (a live camera's stale buffer), read just now: its age counts from the capture
-        server.planning.step(replace(frame, timestamp_ns=now - 2_000_000_000), 0.0,
-                     Arrival(time.time_ns(), time.monotonic(), capture_clock=True))
+        server.planning.step(
+            replace(frame, timestamp_ns=now - 2_000_000_000),
+            0.0,
+            Arrival(time.time_ns(), time.monotonic(), capture_clock=True),
+        )
         assert c.wait_for(lambda: len(c.paths) >= 2, 10)
         msg = c.paths[-1][1]
         assert not msg.valid and "frame too old" in msg.reason and msg.age_ns >= 2e9
         # a recording's frame (recorded seconds or days ago, read now) counts from when it was read
-        server.planning.step(replace(frame, timestamp_ns=now - 3 * 10**9), 0.0,
-                             Arrival(time.time_ns(), time.monotonic()))
-        server.planning.step(replace(frame, timestamp_ns=time.time_ns()), 0.0,
-                             Arrival(time.time_ns(), time.monotonic()))
+        server.planning.step(
+            replace(frame, timestamp_ns=now - 3 * 10**9), 0.0, Arrival(time.time_ns(), time.monotonic())
+        )
+        server.planning.step(
+            replace(frame, timestamp_ns=time.time_ns()), 0.0, Arrival(time.time_ns(), time.monotonic())
+        )
         assert c.wait_for(lambda: len(c.paths) >= 4, 10)
         for _, msg in c.paths[2:4]:
             assert "frame too old" not in msg.reason and 0 <= msg.age_ns < DEADLINE * 1e9
@@ -98,8 +116,22 @@ def test_a_frame_older_than_the_deadline_goes_out_invalid_with_its_age():
 def test_route_mode_facing_away_from_the_route_publishes_nothing_valid(controller):
     """Odometry with theta = pi: the route's goal lies behind the robot. The old check let off-grid cells
     pass, and 90 of 90 paths behind the robot went out valid."""
-    proc = serve(controller.port, "--camera", "synthetic:3", "--frames", 2000, "--realtime", "--fps", 15,
-                 "--model", "astar", "--goal-world", "25,0,0", "--odom-timeout", "1.0")
+    proc = serve(
+        controller.port,
+        "--camera",
+        "synthetic:3",
+        "--frames",
+        2000,
+        "--realtime",
+        "--fps",
+        15,
+        "--model",
+        "astar",
+        "--goal-world",
+        "25,0,0",
+        "--odom-timeout",
+        "1.0",
+    )
     c = controller
     try:
         end = time.monotonic() + 60
@@ -116,8 +148,20 @@ def test_route_mode_facing_away_from_the_route_publishes_nothing_valid(controlle
 
 def test_far_world_goals_are_refused_and_route_failures_reported(controller):
     c = controller
-    proc = serve(c.port, "--camera", "synthetic:3", "--frames", 3000, "--realtime", "--fps", 10,
-                 "--model", "astar", "--odom-timeout", "2.0")
+    proc = serve(
+        c.port,
+        "--camera",
+        "synthetic:3",
+        "--frames",
+        3000,
+        "--realtime",
+        "--fps",
+        10,
+        "--model",
+        "astar",
+        "--odom-timeout",
+        "2.0",
+    )
     try:
         assert c.wait_for(lambda: any(s["state"] == "no goal" for s in c.status), 60)
 
@@ -144,12 +188,31 @@ def test_a_valid_goal_takes_effect_within_a_frame_or_two_under_a_flood(controlle
     1.95 s median, and 656 of 6,000 malformed goals crashed the callback)."""
     c = controller
     fps = 15
-    proc = serve(c.port, "--camera", "synthetic:3", "--frames", 3000, "--realtime", "--fps", fps, "--model", "astar",
-                 "--deadline", "1.0")
+    proc = serve(
+        c.port,
+        "--camera",
+        "synthetic:3",
+        "--frames",
+        3000,
+        "--realtime",
+        "--fps",
+        fps,
+        "--model",
+        "astar",
+        "--deadline",
+        "1.0",
+    )
     stop = threading.Event()
     sent = [0]
-    hostile = [b'{"x": 1' + b"0" * 400 + b"}", b"[" * 100_000, b'{"x": true, "y": 0}', b'{"x": "3", "y": 0}',
-               b'{"x": 3, "y": 0, "theta": 1e300}', b"\xff\xfe garbage", b'{"x": 0, "y": 0}']
+    hostile = [
+        b'{"x": 1' + b"0" * 400 + b"}",
+        b"[" * 100_000,
+        b'{"x": true, "y": 0}',
+        b'{"x": "3", "y": 0}',
+        b'{"x": 3, "y": 0, "theta": 1e300}',
+        b"\xff\xfe garbage",
+        b'{"x": 0, "y": 0}',
+    ]
 
     def flood():
         period = 1.0 / 650
@@ -209,9 +272,18 @@ class _Source:
 def _in_process(source, **config):
     port = free_port()
     c = Controller(port)
-    server = Server(ServeConfig(model="astar", robot="testchair", goal=Pose2D(3.0, 0.0, 0.0), frames=200,
-                                status_period_s=0.2, zenoh=ZenohOptions(connect=[f"tcp/127.0.0.1:{port}"]),
-                                **config), source)
+    server = Server(
+        ServeConfig(
+            model="astar",
+            robot="testchair",
+            goal=Pose2D(3.0, 0.0, 0.0),
+            frames=200,
+            status_period_s=0.2,
+            zenoh=ZenohOptions(connect=[f"tcp/127.0.0.1:{port}"]),
+            **config,
+        ),
+        source,
+    )
     return c, server
 
 
@@ -265,17 +337,29 @@ def test_the_default_deadline_leaves_room_for_the_fallback():
     server.guard.close()
 
 
-@pytest.mark.parametrize("field, value", [("deadline_s", math.nan), ("deadline_s", math.inf), ("deadline_s", -1.0),
-                                          ("deadline_s", 100_000.0), ("deadline_s", 1e-9), ("odom_timeout_s", 1e9),
-                                          ("odom_timeout_s", math.inf), ("range_m", 0.0), ("range_m", 1e300),
-                                          ("deadline_s", True)])
+@pytest.mark.parametrize(
+    "field, value",
+    [
+        ("deadline_s", math.nan),
+        ("deadline_s", math.inf),
+        ("deadline_s", -1.0),
+        ("deadline_s", 100_000.0),
+        ("deadline_s", 1e-9),
+        ("odom_timeout_s", 1e9),
+        ("odom_timeout_s", math.inf),
+        ("range_m", 0.0),
+        ("range_m", 1e300),
+        ("deadline_s", True),
+    ],
+)
 def test_serve_config_refuses_values_that_would_turn_the_safety_net_off(field, value):
     with pytest.raises(ValueError, match=field):
         ServeConfig(model="astar", **{field: value})
 
 
-@pytest.mark.parametrize("goal", [Pose2D(100.0, 0.0, 0.0), Pose2D(-2.0, 0.0, 0.0), Pose2D(0.1, 0.0, 0.0),
-                                  Pose2D(3.0, 0.0, 1e300)])
+@pytest.mark.parametrize(
+    "goal", [Pose2D(100.0, 0.0, 0.0), Pose2D(-2.0, 0.0, 0.0), Pose2D(0.1, 0.0, 0.0), Pose2D(3.0, 0.0, 1e300)]
+)
 def test_serve_config_refuses_goals_outside_the_planning_window(goal):
     with pytest.raises(Exception, match="goal"):
         ServeConfig(model="astar", goal=goal)
@@ -310,8 +394,9 @@ def test_a_re_sent_world_goal_does_not_restart_its_route_and_one_route_job_runs_
             server.state.set_odometry(PoseMessage(0.0, 0.0, 0.0))
             goal = (20.0, 0.0) if k < 20 else (25.0, 1.0)  # the same goal 20 times, then another 10 times
             server.inbox.accept_goal(GoalMessage(*goal, 0.0, "world"))
-            server.planning.step(replace(frame, timestamp_ns=time.time_ns()), 0.0,
-                             Arrival(time.time_ns(), time.monotonic()))
+            server.planning.step(
+                replace(frame, timestamp_ns=time.time_ns()), 0.0, Arrival(time.time_ns(), time.monotonic())
+            )
             time.sleep(0.05)
         assert c.wait_for(lambda: server.state.route() is not None and server.state.route().goals[-1].x == 25.0, 10)
         assert most[0] == 1 and calls[0] == 2, (most, calls)

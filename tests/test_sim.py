@@ -62,8 +62,10 @@ def test_episode_setup_is_far_apart_and_reachable():
     for scene in ("indoor", "outdoor"):
         ep = make_episode(SimConfig(scene=scene), 0)
         assert math.hypot(ep.goal.x - ep.start.x, ep.goal.y - ep.start.y) >= 6.0
-        assert ep.route.goals[-1] == ep.goal and ep.kind in {"indoor": ("indoor_room", "corridor"),
-                                                              "outdoor": ("plaza", "sidewalk")}[scene]
+        assert (
+            ep.route.goals[-1] == ep.goal
+            and ep.kind in {"indoor": ("indoor_room", "corridor"), "outdoor": ("plaza", "sidewalk")}[scene]
+        )
 
 
 def test_trajectory_turning_cost():
@@ -85,9 +87,30 @@ def test_unknown_planner_and_bad_config_are_usage_errors():
 
 def test_sim_cli_writes_json_and_pictures(tmp_path):
     out = tmp_path / "sim.json"
-    r = subprocess.run([sys.executable, "-m", "s2p2_edge", "sim", "--planner", "astar", "--episodes", "1",
-                        "--first", "3", "--json", str(out), "--video", str(tmp_path / "episode.mp4"),
-                        "--png", str(tmp_path / "png")], capture_output=True, text=True, cwd=REPO, timeout=300)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "s2p2_edge",
+            "sim",
+            "--planner",
+            "astar",
+            "--episodes",
+            "1",
+            "--first",
+            "3",
+            "--json",
+            str(out),
+            "--video",
+            str(tmp_path / "episode.mp4"),
+            "--png",
+            str(tmp_path / "png"),
+        ],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        timeout=300,
+    )
     assert r.returncode == 0, r.stderr
     data = json.loads(out.read_text())
     assert data["summary"]["episodes"] == 1 and data["episodes"][0]["outcome"] == "success"
@@ -160,9 +183,11 @@ def test_the_contract_follower_keeps_the_contract_that_pure_pursuit_breaks(shape
     from s2p2_edge.ppg.path import resample_path
 
     xs = np.linspace(0.0, 3.0, 40)
-    raw = {"corner": np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 1.5], [3.5, 1.5]]),
-           "diagonal": np.array([[0.0, 0.0], [1.5, 1.5]]),
-           "curve": np.column_stack([xs, 0.5 * np.sin(xs)])}[shape]
+    raw = {
+        "corner": np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 1.5], [3.5, 1.5]]),
+        "diagonal": np.array([[0.0, 0.0], [1.5, 1.5]]),
+        "curve": np.column_stack([xs, 0.5 * np.sin(xs)]),
+    }[shape]
     path = np.vstack([[0.0, 0.0], resample_path(raw)])  # 25 nodes, as a planner publishes them
     steps, off, end = _follow(ContractFollower(), path)
     assert off == 0, (shape, off, steps)

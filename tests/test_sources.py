@@ -7,8 +7,15 @@ import numpy as np
 import pytest
 
 from s2p2_edge.geometry import depth_to_raw
-from s2p2_edge.sources import (END_OF_STREAM, SourceError, SourceNotOpenError, SourceOptions, make_source,
-                               parse_camera, read_frames)
+from s2p2_edge.sources import (
+    END_OF_STREAM,
+    SourceError,
+    SourceNotOpenError,
+    SourceOptions,
+    make_source,
+    parse_camera,
+    read_frames,
+)
 from s2p2_edge.sources.directory import DirectoryWriter
 from s2p2_edge.sources.realsense import RealSenseRecorder
 from s2p2_edge.errors import UsageError
@@ -172,10 +179,16 @@ def test_directory_loop(frame_dir):
     np.testing.assert_array_equal(frames[N_RECORDED].image, frames[0].image)
 
 
-@pytest.mark.parametrize("text,message", [
-    ("webcam", "unknown camera"), ("file", "needs a path"), ("dir:", "nothing after"),
-    ("synthetic:x", "seed"), ("", "unknown camera"),
-])
+@pytest.mark.parametrize(
+    "text,message",
+    [
+        ("webcam", "unknown camera"),
+        ("file", "needs a path"),
+        ("dir:", "nothing after"),
+        ("synthetic:x", "seed"),
+        ("", "unknown camera"),
+    ],
+)
 def test_bad_camera_arguments(text, message):
     with pytest.raises(UsageError, match=message):
         parse_camera(text)

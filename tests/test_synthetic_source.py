@@ -20,8 +20,13 @@ SMALL = dict(width=160, height=112, frames_per_scene=12)
 
 
 def _same(a: Frame, b: Frame) -> bool:
-    return (np.array_equal(a.image, b.image) and np.array_equal(a.depth, b.depth)
-            and np.array_equal(a.label, b.label) and a.extrinsics == b.extrinsics and a.seq == b.seq)
+    return (
+        np.array_equal(a.image, b.image)
+        and np.array_equal(a.depth, b.depth)
+        and np.array_equal(a.label, b.label)
+        and a.extrinsics == b.extrinsics
+        and a.seq == b.seq
+    )
 
 
 def test_a_source_that_is_not_open_refuses():
@@ -117,8 +122,15 @@ def test_scene_kinds_follow_the_config():
 
 
 def test_bad_configurations_are_refused():
-    for bad in (dict(scene_kinds=("moon",)), dict(scene_kinds=()), dict(fps=0), dict(seed=-1),
-                dict(frames_per_scene=0), dict(camera_height_m=(0.6, 0.4)), dict(width=2)):
+    for bad in (
+        dict(scene_kinds=("moon",)),
+        dict(scene_kinds=()),
+        dict(fps=0),
+        dict(seed=-1),
+        dict(frames_per_scene=0),
+        dict(camera_height_m=(0.6, 0.4)),
+        dict(width=2),
+    ):
         with pytest.raises(UsageError):
             SyntheticConfig(**bad)
     with pytest.raises(UsageError):
@@ -169,8 +181,9 @@ def test_objects_ahead_stand_in_the_robots_way_and_the_robot_stops_short_of_them
     touched = 0
     for index in range(6):
         plain, run = build_scene_run(base, index), build_scene_run(ahead, index)
-        assert plain.world == build_scene_run(SyntheticConfig(seed=4, frames_per_scene=6, objects_ahead=0.0),
-                                              index).world
+        assert (
+            plain.world == build_scene_run(SyntheticConfig(seed=4, frames_per_scene=6, objects_ahead=0.0), index).world
+        )
         new = [o for o in run.world.objects if o not in plain.world.objects]
         if not new:
             assert run.world == plain.world and run.poses == plain.poses

@@ -22,15 +22,34 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def cli(*args, env=None, timeout=300):
-    return subprocess.run([sys.executable, "-m", "s2p2_edge", *map(str, args)], capture_output=True, text=True,
-                          timeout=timeout, cwd=REPO, env={**os.environ, **(env or {})})
+    return subprocess.run(
+        [sys.executable, "-m", "s2p2_edge", *map(str, args)],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        cwd=REPO,
+        env={**os.environ, **(env or {})},
+    )
 
 
 @pytest.fixture(scope="module")
 def tiny_dataset(tmp_path_factory):
     out = tmp_path_factory.mktemp("tiny") / "ds"
-    r = cli("ppg", "--camera", "synthetic:21", "--frames", 24, "--goals-per-frame", 2, "--input-size", "64x96",
-            "--workers", 1, "--out", out)
+    r = cli(
+        "ppg",
+        "--camera",
+        "synthetic:21",
+        "--frames",
+        24,
+        "--goals-per-frame",
+        2,
+        "--input-size",
+        "64x96",
+        "--workers",
+        1,
+        "--out",
+        out,
+    )
     assert r.returncode == 0, r.stderr
     assert "mix (all):" in r.stdout and "straight" in r.stdout and "detours" in r.stdout
     return out
@@ -39,15 +58,27 @@ def tiny_dataset(tmp_path_factory):
 def _config(dataset, out, kind, epochs, **kw):
     model = ModelConfig(kind=kind, depth=18, width=0.125, input_height=64, input_width=96, hidden=32, coord_dim=16)
     kw = {"lr": 1e-3, **kw}
-    return TrainConfig(model=model, dataset=str(dataset), out=str(out), epochs=epochs, batch_size=4,
-                       max_steps_per_epoch=3, val_samples=6, threads=2, **kw)
+    return TrainConfig(
+        model=model,
+        dataset=str(dataset),
+        out=str(out),
+        epochs=epochs,
+        batch_size=4,
+        max_steps_per_epoch=3,
+        val_samples=6,
+        threads=2,
+        **kw,
+    )
 
 
 def test_old_run_configs_read_as_what_they_trained_with(tmp_path):
     cfg = _config(tmp_path, tmp_path / "run", "i3rs", epochs=1)
     assert cfg.optimizer == "adamw" and TrainConfig.from_dict(cfg.to_dict()) == cfg
-    old = {k: v for k, v in cfg.to_dict().items() if k not in ("optimizer", "warmup_steps", "grad_clip",
-                                                               "detour_weight", "detour_threshold_m")}
+    old = {
+        k: v
+        for k, v in cfg.to_dict().items()
+        if k not in ("optimizer", "warmup_steps", "grad_clip", "detour_weight", "detour_threshold_m")
+    }
     old["model"] = {k: v for k, v in old["model"].items() if k != "visual_relu"}
     old = {k: v for k, v in old.items() if k not in ("lr_schedule", "init")}
     old["model"] = {k: v for k, v in old["model"].items() if k != "coord_relu"}
@@ -101,17 +132,53 @@ def test_release_checkpoint_is_fp16_and_fine_tuning_starts_from_it(tiny_dataset,
 
 def test_train_init_from_the_command_line(tiny_dataset, tmp_path):
     run = tmp_path / "base"
-    r = cli("train", "--model", "i3rs", "--dataset", tiny_dataset, "--out", run, "--epochs", 1, "--width", 0.125,
-            "--max-steps-per-epoch", 2, "--val-samples", 4, "--batch-size", 2)
+    r = cli(
+        "train",
+        "--model",
+        "i3rs",
+        "--dataset",
+        tiny_dataset,
+        "--out",
+        run,
+        "--epochs",
+        1,
+        "--width",
+        0.125,
+        "--max-steps-per-epoch",
+        2,
+        "--val-samples",
+        4,
+        "--batch-size",
+        2,
+    )
     assert r.returncode == 0, r.stderr
-    r = cli("train", "--model", "i3rs", "--dataset", tiny_dataset, "--out", tmp_path / "tuned", "--epochs", 1,
-            "--init", run, "--max-steps-per-epoch", 2, "--val-samples", 4, "--batch-size", 2)
+    r = cli(
+        "train",
+        "--model",
+        "i3rs",
+        "--dataset",
+        tiny_dataset,
+        "--out",
+        tmp_path / "tuned",
+        "--epochs",
+        1,
+        "--init",
+        run,
+        "--max-steps-per-epoch",
+        2,
+        "--val-samples",
+        4,
+        "--batch-size",
+        2,
+    )
     assert r.returncode == 0, r.stderr
     assert "fine-tuning from" in r.stdout and "width 0.125" in r.stdout
     assert json.loads((tmp_path / "tuned" / "config.json").read_text())["init"] == str(run)
-    for args, message in ((("--model", "e3rs"), "is an I3RS checkpoint"), (("--model", "i3rs", "--width", 0.5),
-                                                                           "leave out the flags"),
-                          (("--model", "i3rs", "--init", tmp_path / "nothing.pt"), "no checkpoint at")):
+    for args, message in (
+        (("--model", "e3rs"), "is an I3RS checkpoint"),
+        (("--model", "i3rs", "--width", 0.5), "leave out the flags"),
+        (("--model", "i3rs", "--init", tmp_path / "nothing.pt"), "no checkpoint at"),
+    ):
         init = () if "--init" in args else ("--init", run)
         r = cli("train", *args, *init, "--dataset", tiny_dataset, "--out", tmp_path / "x", "--epochs", 1)
         assert r.returncode == 2 and message in r.stderr and "Traceback" not in r.stderr, r.stderr
@@ -159,12 +226,16 @@ def test_resume_gives_identical_weights(tiny_dataset, tmp_path, kind):
     assert cfg.model.kind == kind and not model.training
 
 
-@pytest.mark.parametrize("kind, field, term, base, other", [
-    ("i3rs", "lambda_ic", "ic", "ip", "e3rs"),  # the clearance term (nodes)
-    ("e3rs", "lambda_eo", "eo", "ep", "i3rs"),  # the obstacle term (the path mask)
-])
-def test_a_term_beyond_the_paper_trains_is_logged_and_keeps_old_digests(tiny_dataset, tmp_path, kind, field, term,
-                                                                          base, other):
+@pytest.mark.parametrize(
+    "kind, field, term, base, other",
+    [
+        ("i3rs", "lambda_ic", "ic", "ip", "e3rs"),  # the clearance term (nodes)
+        ("e3rs", "lambda_eo", "eo", "ep", "i3rs"),  # the obstacle term (the path mask)
+    ],
+)
+def test_a_term_beyond_the_paper_trains_is_logged_and_keeps_old_digests(
+    tiny_dataset, tmp_path, kind, field, term, base, other
+):
     cfg = _config(tiny_dataset, tmp_path / "run", kind, epochs=1, **{field: 2.0})
     train(cfg)
     line = json.loads((tmp_path / "run" / "metrics.jsonl").read_text().splitlines()[-1])
@@ -174,8 +245,9 @@ def test_a_term_beyond_the_paper_trains_is_logged_and_keeps_old_digests(tiny_dat
     assert field not in before.shaping() and field in cfg.shaping()
     with pytest.raises(ValueError, match=kind.upper()):  # the other kind has no such term
         _config(tiny_dataset, tmp_path / "o", other, epochs=1, **{field: 1.0})
-    r = cli("train", "--model", kind, "--dataset", tiny_dataset, "--out", tmp_path / "x",
-            "--" + field.replace("_", "-"), -1)
+    r = cli(
+        "train", "--model", kind, "--dataset", tiny_dataset, "--out", tmp_path / "x", "--" + field.replace("_", "-"), -1
+    )
     assert r.returncode == 2 and field in r.stderr and "Traceback" not in r.stderr
 
 
@@ -189,8 +261,25 @@ def test_training_lowers_the_loss(tiny_dataset, tmp_path):
 
 def test_train_and_eval_commands(tiny_dataset, tmp_path):
     run = tmp_path / "cli_run"
-    r = cli("train", "--model", "e3rs", "--dataset", tiny_dataset, "--out", run, "--epochs", 1, "--width", 0.125,
-            "--max-steps-per-epoch", 2, "--val-samples", 4, "--batch-size", 2)
+    r = cli(
+        "train",
+        "--model",
+        "e3rs",
+        "--dataset",
+        tiny_dataset,
+        "--out",
+        run,
+        "--epochs",
+        1,
+        "--width",
+        0.125,
+        "--max-steps-per-epoch",
+        2,
+        "--val-samples",
+        4,
+        "--batch-size",
+        2,
+    )
     assert r.returncode == 0, r.stderr
     assert "train e3rs epoch 1/1" in r.stderr and (run / "best.pt").is_file()
     r = cli("eval", "--model", run, "--dataset", tiny_dataset, "--split", "all", "--max-samples", 6)
@@ -209,18 +298,52 @@ def test_train_without_torch_says_how_to_install(tmp_path):
     blocker = tmp_path / "block"
     blocker.mkdir()
     (blocker / "torch.py").write_text("raise ImportError('blocked for this test')\n")
-    r = cli("train", "--model", "i3rs", "--dataset", tmp_path, "--out", tmp_path / "x",
-            env={"PYTHONPATH": f"{blocker}{os.pathsep}{REPO}"})
+    r = cli(
+        "train",
+        "--model",
+        "i3rs",
+        "--dataset",
+        tmp_path,
+        "--out",
+        tmp_path / "x",
+        env={"PYTHONPATH": f"{blocker}{os.pathsep}{REPO}"},
+    )
     assert r.returncode == 2 and "training extra" in r.stderr and "Traceback" not in r.stderr
 
 
 def test_distributed_data_parallel_under_torchrun(tiny_dataset, tmp_path):
     """Two CPU processes (gloo) through PyTorch's own launcher train one model; rank 0 writes the run."""
     run = tmp_path / "ddp"
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2", "--master-port", "29581",
-           "-m", "s2p2_edge", "train", "--model", "i3rs", "--dataset", str(tiny_dataset), "--out", str(run),
-           "--epochs", "1", "--width", "0.125", "--max-steps-per-epoch", "2", "--val-samples", "4",
-           "--batch-size", "2", "--threads", "1"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
+        "--nproc-per-node",
+        "2",
+        "--master-port",
+        "29581",
+        "-m",
+        "s2p2_edge",
+        "train",
+        "--model",
+        "i3rs",
+        "--dataset",
+        str(tiny_dataset),
+        "--out",
+        str(run),
+        "--epochs",
+        "1",
+        "--width",
+        "0.125",
+        "--max-steps-per-epoch",
+        "2",
+        "--val-samples",
+        "4",
+        "--batch-size",
+        "2",
+        "--threads",
+        "1",
+    ]
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=REPO)
     assert r.returncode == 0, r.stderr[-2000:]
     lines = (run / "metrics.jsonl").read_text().splitlines()
@@ -228,6 +351,7 @@ def test_distributed_data_parallel_under_torchrun(tiny_dataset, tmp_path):
 
 
 # --------------------------------------------------------------------------- instruments (issue 13)
+
 
 def _lines(run):
     return [json.loads(x) for x in (Path(run) / "metrics.jsonl").read_text().splitlines()]
@@ -264,8 +388,9 @@ def test_image_blind_ablation_differs_when_the_model_uses_the_image(tiny_dataset
     """The ablation replaces the image inputs by the training split's mean: a model that reads the image
     gives other outputs, one that cannot see it (its image streams zeroed) gives the same."""
     torch.manual_seed(0)
-    model = build_model(ModelConfig(kind=kind, depth=18, width=0.125, input_height=64, input_width=96, hidden=32,
-                                    coord_dim=16))
+    model = build_model(
+        ModelConfig(kind=kind, depth=18, width=0.125, input_height=64, input_width=96, hidden=32, coord_dim=16)
+    )
     train_set = PPGDataset(tiny_dataset, "train")
     val = PPGDataset(tiny_dataset, "val", planned_only=False, max_samples=6)
     mean = mean_images(train_set, kind)
@@ -304,7 +429,7 @@ def _write_fake_dataset(root):
     grid = GridSpec.ahead()
     cells = np.full(grid.shape, FREE, np.int8)
     rows, cols = grid.to_cells(np.array([[1.8, -0.4], [2.2, 0.4]]))
-    cells[rows[0]:rows[1] + 1, cols[0]:cols[1] + 1] = OCCUPIED
+    cells[rows[0] : rows[1] + 1, cols[0] : cols[1] + 1] = OCCUPIED
     (root / "frames").mkdir(parents=True)
     (root / "samples").mkdir()
     np.savez(ds.frame_path(root, 0), cells=cells, truth_cells=cells, grid=json.dumps(grid.__dict__))
@@ -315,11 +440,23 @@ def _write_fake_dataset(root):
     detour = np.where(t < 0.5, 2 * t * via, via + (2 * t - 1) * (np.array([4.0, 0.0]) - via))
     shape = np.array([8, 8])
     for k, (goal, nodes) in enumerate([((3.0, 2.0, 0.6), straight), ((4.0, 0.0, 0.0), detour)]):
-        np.savez(ds.sample_path(root, 0, k), goal=np.array(goal), nodes=nodes.astype(np.float32), ok=True, reason="",
-                 goal_used=np.array(goal[:2]), goal_replaced=False, path_label=np.packbits(np.zeros(64, np.uint8)),
-                 goal_label=np.packbits(np.zeros(64, np.uint8)), shape=shape)
-    (root / "manifest.json").write_text(json.dumps({"format": ds.FORMAT_VERSION, "frames": [
-        {"index": 0, "split": "train", "samples": 2, "planned": 2}]}))
+        np.savez(
+            ds.sample_path(root, 0, k),
+            goal=np.array(goal),
+            nodes=nodes.astype(np.float32),
+            ok=True,
+            reason="",
+            goal_used=np.array(goal[:2]),
+            goal_replaced=False,
+            path_label=np.packbits(np.zeros(64, np.uint8)),
+            goal_label=np.packbits(np.zeros(64, np.uint8)),
+            shape=shape,
+        )
+    (root / "manifest.json").write_text(
+        json.dumps(
+            {"format": ds.FORMAT_VERSION, "frames": [{"index": 0, "split": "train", "samples": 2, "planned": 2}]}
+        )
+    )
     return root
 
 

@@ -9,10 +9,34 @@ import numpy as np
 import pytest
 
 from s2p2_edge.frame import LABEL_DRIVABLE, LABEL_OBSTACLE, LABEL_OTHER
-from s2p2_edge.geometry import (FREE, OCCUPIED, Extrinsics, GridSpec, Intrinsics, Pose2D, camera_to_body,
-                                depth_to_point_cloud, estimate_ground_plane, pixels_to_points, points_to_pixels)
-from s2p2_edge.world import (SCENE_KINDS, Box, Cylinder, DepthNoise, FloorRegion, LabelNoise, Renderer,
-                             RenderSettings, World, make_scene, perturb_labels, wander, world_to_camera)
+from s2p2_edge.geometry import (
+    FREE,
+    OCCUPIED,
+    Extrinsics,
+    GridSpec,
+    Intrinsics,
+    Pose2D,
+    camera_to_body,
+    depth_to_point_cloud,
+    estimate_ground_plane,
+    pixels_to_points,
+    points_to_pixels,
+)
+from s2p2_edge.world import (
+    SCENE_KINDS,
+    Box,
+    Cylinder,
+    DepthNoise,
+    FloorRegion,
+    LabelNoise,
+    Renderer,
+    RenderSettings,
+    World,
+    make_scene,
+    perturb_labels,
+    wander,
+    world_to_camera,
+)
 from s2p2_edge.world.scenes import ANOMALY_HEIGHT_M
 
 INTR = Intrinsics.from_fov(320, 224, math.radians(69.0))
@@ -232,7 +256,7 @@ def test_depth_noise_grows_with_the_square_of_distance(renderer):
     std = {z: float(np.std(np.concatenate(e))) for z, e in errors.items()}
     assert std[4.0] > 8.0 * std[1.0]
     for z, s in std.items():  # the model: z^2 * subpixel / (f * baseline), plus 1 mm quantisation
-        expected = math.sqrt(noise.sigma(z) ** 2 + 0.001 ** 2 / 12.0)
+        expected = math.sqrt(noise.sigma(z) ** 2 + 0.001**2 / 12.0)
         assert abs(s - expected) < 0.25 * expected, (z, s, expected)
 
 
@@ -259,15 +283,22 @@ def test_depth_has_the_d415_invalid_bands_holes_and_range_limit(scenes, renderer
 
 
 def test_depth_has_the_stereo_shadow_left_of_near_objects_and_a_wider_band_up_close():
-    noise = DepthNoise(hole_fraction=0.0, big_hole_fraction=0.0, far_dropout=0.0, flying_fraction=0.0,
-                       right_band_fraction=0.0, bottom_band_fraction=0.0, left_band_fraction=0.0)
+    noise = DepthNoise(
+        hole_fraction=0.0,
+        big_hole_fraction=0.0,
+        far_dropout=0.0,
+        flying_fraction=0.0,
+        right_band_fraction=0.0,
+        bottom_band_fraction=0.0,
+        left_band_fraction=0.0,
+    )
     z = np.full((40, 320), 4.0, np.float32)
     z[:, 200:220] = 1.0  # a post 1 m away in front of a wall 4 m away
     out = noise.apply(z, np.random.default_rng(0))
     shadow = noise.disparity_px(1.0, 320) - noise.disparity_px(4.0, 320)  # about 10 px
     assert 8 < shadow < 12
-    assert (out[:, 200 - int(shadow) + 1:200] == 0).all()  # hidden from the right imager
-    assert (out[:, 200 - int(shadow) - 3:200 - int(shadow) - 1] > 0).all()
+    assert (out[:, 200 - int(shadow) + 1 : 200] == 0).all()  # hidden from the right imager
+    assert (out[:, 200 - int(shadow) - 3 : 200 - int(shadow) - 1] > 0).all()
     assert (out[:, 200:220] > 0).all() and (out[:, 221:] > 0).all()  # nothing hidden right of it
     # The left edge: a surface at 1 m needs a match about 14 px further left than exists.
     near = noise.apply(np.full((10, 320), 1.0, np.float32), np.random.default_rng(0))
@@ -277,8 +308,16 @@ def test_depth_has_the_stereo_shadow_left_of_near_objects_and_a_wider_band_up_cl
 
 
 def test_depth_has_flying_pixels_between_surfaces_and_glare_dropouts():
-    noise = DepthNoise(hole_fraction=0.0, big_hole_fraction=0.0, far_dropout=0.0, stereo_occlusion=False,
-                       right_band_fraction=0.0, bottom_band_fraction=0.0, left_band_fraction=0.0, subpixel=0.0)
+    noise = DepthNoise(
+        hole_fraction=0.0,
+        big_hole_fraction=0.0,
+        far_dropout=0.0,
+        stereo_occlusion=False,
+        right_band_fraction=0.0,
+        bottom_band_fraction=0.0,
+        left_band_fraction=0.0,
+        subpixel=0.0,
+    )
     z = np.full((40, 320), 4.0, np.float32)
     z[:, 100:] = 2.0
     out = noise.apply(z, np.random.default_rng(1))
@@ -294,8 +333,13 @@ def test_depth_has_flying_pixels_between_surfaces_and_glare_dropouts():
 def test_ground_plane_is_recovered_from_noisy_frames(scenes, renderer):
     for kind in SCENE_KINDS:
         world, poses = scenes[kind][0]
-        for k, mount in enumerate([MOUNT, Extrinsics(height=0.46, pitch=math.radians(14.0), roll=math.radians(-1.0)),
-                                   Extrinsics(height=0.54, pitch=math.radians(6.0), roll=math.radians(2.0))]):
+        for k, mount in enumerate(
+            [
+                MOUNT,
+                Extrinsics(height=0.46, pitch=math.radians(14.0), roll=math.radians(-1.0)),
+                Extrinsics(height=0.54, pitch=math.radians(6.0), roll=math.radians(2.0)),
+            ]
+        ):
             out = renderer.render(world, poses[k % len(poses)], mount, k, RenderSettings())
             plane = estimate_ground_plane(out.depth, INTR, mask=out.label == LABEL_DRIVABLE)
             assert abs(plane.height - mount.height) < 0.02, kind
@@ -381,8 +425,10 @@ def test_label_noise_is_deterministic_and_valid(labels):
 
 def test_label_noise_disagreement_grows_with_strength(labels):
     strengths = [0.0, 0.25, 0.5, 0.75, 1.0]
-    disagreement = [np.mean([(perturb_labels(label, s, seed) != label).mean()
-                             for label in labels for seed in range(3)]) for s in strengths]
+    disagreement = [
+        np.mean([(perturb_labels(label, s, seed) != label).mean() for label in labels for seed in range(3)])
+        for s in strengths
+    ]
     assert disagreement[0] == 0.0
     assert all(b > a for a, b in zip(disagreement, disagreement[1:])), disagreement
     assert disagreement[-1] > 0.02

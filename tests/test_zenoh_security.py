@@ -77,8 +77,16 @@ def foreign_certs(tmp_path_factory) -> Path:
     return out
 
 
-def tls_config(name: str, certs: Path, endpoint: str, identity: str | None = None, *, ca: Path | None = None,
-               fail_fast: bool = False, mtls: bool | None = None):
+def tls_config(
+    name: str,
+    certs: Path,
+    endpoint: str,
+    identity: str | None = None,
+    *,
+    ca: Path | None = None,
+    fail_fast: bool = False,
+    mtls: bool | None = None,
+):
     """deploy/zenoh/NAME.json5 with the test's certificates and endpoint."""
     config = zenoh.Config.from_file(str(ZENOH_DIR / f"{name}.json5"))
     tls = {"root_ca_certificate": str(ca or certs / "ca.pem")}
@@ -90,8 +98,9 @@ def tls_config(name: str, certs: Path, endpoint: str, identity: str | None = Non
         if identity is None:
             tls.update(connect_private_key=None, connect_certificate=None)
         else:
-            tls.update(connect_private_key=str(certs / f"{identity}.key"),
-                       connect_certificate=str(certs / f"{identity}.pem"))
+            tls.update(
+                connect_private_key=str(certs / f"{identity}.key"), connect_certificate=str(certs / f"{identity}.pem")
+            )
     if mtls is not None:
         tls["enable_mtls"] = mtls
     for key, value in tls.items():
@@ -187,8 +196,10 @@ def delivered(stream: Stream, inbox: Inbox, window: float) -> str:
     settled = [seq for seq, t in stream.sent if t >= SETTLE_S]
     late = [seq for seq, t in stream.sent if t >= window - LATE_S]
     n_settled, n_late = sum(s in got for s in settled), sum(s in got for s in late)
-    counts = (f"{stream.sender} -> {inbox.key}: {len(got)} of {len(stream.sent)} arrived, {n_settled} of "
-              f"{len(settled)} after {SETTLE_S} s, {n_late} of {len(late)} in the last {LATE_S} s")
+    counts = (
+        f"{stream.sender} -> {inbox.key}: {len(got)} of {len(stream.sent)} arrived, {n_settled} of "
+        f"{len(settled)} after {SETTLE_S} s, {n_late} of {len(late)} in the last {LATE_S} s"
+    )
     assert settled and late, counts
     assert n_settled >= MIN_FRACTION * len(settled) and n_late >= MIN_FRACTION * len(late), counts
     return counts
@@ -218,13 +229,24 @@ def test_make_certs_writes_a_verifiable_set(certs):
         assert (certs / f"{name}.pem").is_file() and (certs / f"{name}.key").is_file()
         assert (certs / f"{name}.key").stat().st_mode & 0o077 == 0, f"{name}.key is readable by others"
     for name, cn in (("router", "s2p2-router"), ("planner", "s2p2-planner"), ("controller", "s2p2-controller")):
-        subject = subprocess.run(["openssl", "x509", "-in", str(certs / f"{name}.pem"), "-noout", "-subject"],
-                                 capture_output=True, text=True, check=True).stdout
+        subject = subprocess.run(
+            ["openssl", "x509", "-in", str(certs / f"{name}.pem"), "-noout", "-subject"],
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout
         assert f"CN = {cn}" in subject or f"CN={cn}" in subject
-        subprocess.run(["openssl", "verify", "-CAfile", str(certs / "ca.pem"), str(certs / f"{name}.pem")],
-                       check=True, capture_output=True)
-    sans = subprocess.run(["openssl", "x509", "-in", str(certs / "router.pem"), "-noout", "-ext", "subjectAltName"],
-                          capture_output=True, text=True, check=True).stdout
+        subprocess.run(
+            ["openssl", "verify", "-CAfile", str(certs / "ca.pem"), str(certs / f"{name}.pem")],
+            check=True,
+            capture_output=True,
+        )
+    sans = subprocess.run(
+        ["openssl", "x509", "-in", str(certs / "router.pem"), "-noout", "-ext", "subjectAltName"],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
     assert "DNS:localhost" in sans and "IP Address:127.0.0.1" in sans
 
 
@@ -250,22 +272,31 @@ def test_planner_and_controller_talk_through_the_tls_router(router, certs, sessi
     # Liveliness: only the planner's token reaches the controller, only the controller sees it.
     seen: list[tuple[str, str]] = []
     spied: list[str] = []
-    controller.liveliness().declare_subscriber(alive, lambda s: seen.append((str(s.kind), str(s.key_expr))),
-                                               history=True)
+    controller.liveliness().declare_subscriber(
+        alive, lambda s: seen.append((str(s.kind), str(s.key_expr))), history=True
+    )
     norole.liveliness().declare_subscriber(alive, lambda s: spied.append(str(s.key_expr)), history=True)
     fake_tokens = [rogue_controller.liveliness().declare_token(alive)]
     time.sleep(SETTLE_S)
     assert not seen, f"a token from a session without the planner's role reached the controller: {seen}"
     token = planner.liveliness().declare_token(alive)
-    assert wait_for(lambda: ("PUT", alive) in {(k.rpartition(".")[2], e) for k, e in seen}), \
+    assert wait_for(lambda: ("PUT", alive) in {(k.rpartition(".")[2], e) for k, e in seen}), (
         f"the controller did not see the planner's liveliness token: {seen}"
+    )
 
-    legit = [Stream.on(planner, path, "planner", 30), Stream.on(planner, status, "planner", 20),
-             Stream.on(controller, goal, "controller", 10), Stream.on(controller, odom, "controller", 10)]
+    legit = [
+        Stream.on(planner, path, "planner", 30),
+        Stream.on(planner, status, "planner", 20),
+        Stream.on(controller, goal, "controller", 10),
+        Stream.on(controller, odom, "controller", 10),
+    ]
     rogue = [Stream.on(norole, key, "norole", 10) for key in (goal, odom, path, status)]
-    rogue += [Stream.on(rogue_planner, goal, "rogue-planner", 10), Stream.on(rogue_planner, odom, "rogue-planner", 10),
-              Stream.on(rogue_controller, path, "rogue-controller", 10),
-              Stream.on(rogue_controller, status, "rogue-controller", 10)]
+    rogue += [
+        Stream.on(rogue_planner, goal, "rogue-planner", 10),
+        Stream.on(rogue_planner, odom, "rogue-planner", 10),
+        Stream.on(rogue_controller, path, "rogue-controller", 10),
+        Stream.on(rogue_controller, status, "rogue-controller", 10),
+    ]
     run_window(legit + rogue, window)
 
     for stream, inbox in zip(legit, (paths, statuses, goals, odoms)):
@@ -286,8 +317,9 @@ def test_planner_and_controller_talk_through_the_tls_router(router, certs, sessi
     for fake in fake_tokens:
         fake.undeclare()
     token.undeclare()
-    assert wait_for(lambda: any(k.endswith("DELETE") for k, _ in seen)), \
+    assert wait_for(lambda: any(k.endswith("DELETE") for k, _ in seen)), (
         "the controller did not see the planner's token go"
+    )
 
 
 def _assert_isolated(config, router, certs, sessions, robot: str, window: float = 1.5) -> str:
@@ -405,15 +437,35 @@ def test_serve_plans_on_the_controllers_goals_through_the_tls_router(router, cer
     rogue_pub = rogue.declare_publisher(topics["goal"], encoding=zenoh.Encoding.APPLICATION_JSON)
 
     out, err = tmp_path / "serve.out", tmp_path / "serve.err"
-    cmd = [sys.executable, "-m", "s2p2_edge", "serve", "--camera", "synthetic:3", "--frames", "300", "--realtime",
-           "--fps", "15", "--robot", "tlschair", "--zenoh-config", str(config_file), "--mode", "client",
-           "--deadline", "1"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "s2p2_edge",
+        "serve",
+        "--camera",
+        "synthetic:3",
+        "--frames",
+        "300",
+        "--realtime",
+        "--fps",
+        "15",
+        "--robot",
+        "tlschair",
+        "--zenoh-config",
+        str(config_file),
+        "--mode",
+        "client",
+        "--deadline",
+        "1",
+    ]
     with out.open("w") as stdout, err.open("w") as stderr:
         proc = subprocess.Popen(cmd, cwd=REPO, stdout=stdout, stderr=stderr, text=True)
     try:
         started = wait_for(lambda: proc.poll() is not None or any(s.get("state") == "no goal" for s in statuses), 40)
-        assert proc.poll() is None, (f"serve exited with {proc.returncode} and the controller got {len(statuses)} "
-                                     f"status messages: {err.read_text()[-2000:]}")
+        assert proc.poll() is None, (
+            f"serve exited with {proc.returncode} and the controller got {len(statuses)} "
+            f"status messages: {err.read_text()[-2000:]}"
+        )
         assert started, f"no 'no goal' status from serve within 40 s: {statuses[-3:]}; {err.read_text()[-2000:]}"
         assert not paths, "serve published paths before any goal"
         window, start = 4.0, time.monotonic()
@@ -463,8 +515,10 @@ def test_plain_router_planner_and_controller_configs(sessions):
     planner, controller = clients
     window = 1.5
     paths, goals = Inbox(controller, "s2p2/plain/path"), Inbox(planner, "s2p2/plain/goal")
-    streams = [Stream.on(planner, "s2p2/plain/path", "planner", 30),
-               Stream.on(controller, "s2p2/plain/goal", "controller", 10)]
+    streams = [
+        Stream.on(planner, "s2p2/plain/path", "planner", 30),
+        Stream.on(controller, "s2p2/plain/goal", "controller", 10),
+    ]
     run_window(streams, window)
     delivered(streams[0], paths, window)
     delivered(streams[1], goals, window)
@@ -473,8 +527,14 @@ def test_plain_router_planner_and_controller_configs(sessions):
 # --------------------------------------------------------------------------- ROS 2: rmw_zenohd's router
 
 
-def ros2_config(name: str, endpoint: str, *, credentials: Path | None = None, user: tuple[str, str] | None = None,
-                fail_fast: bool = False):
+def ros2_config(
+    name: str,
+    endpoint: str,
+    *,
+    credentials: Path | None = None,
+    user: tuple[str, str] | None = None,
+    fail_fast: bool = False,
+):
     """deploy/zenoh/ros2-NAME.json5 on the test's endpoint (and for the router, its credentials file)."""
     config = zenoh.Config.from_file(str(ZENOH_DIR / f"ros2-{name}.json5"))
     if name == "router":
@@ -523,10 +583,18 @@ def test_the_ros2_router_keeps_the_steering_to_the_controller(tmp_path, sessions
     time.sleep(SETTLE_S)
 
     window = 2.5
-    legit = [Stream.on(controller, goal, "controller", 10), Stream.on(controller, odom, "controller", 10),
-             Stream.on(planner, path, "planner", 30), Stream.on(other, chatter, "other", 10)]
-    rogue = [Stream.on(other, goal, "other", 10), Stream.on(other, odom, "other", 10),
-             Stream.on(other, path, "other", 10), Stream.on(second_planner, goal, "planner-2", 10)]
+    legit = [
+        Stream.on(controller, goal, "controller", 10),
+        Stream.on(controller, odom, "controller", 10),
+        Stream.on(planner, path, "planner", 30),
+        Stream.on(other, chatter, "other", 10),
+    ]
+    rogue = [
+        Stream.on(other, goal, "other", 10),
+        Stream.on(other, odom, "other", 10),
+        Stream.on(other, path, "other", 10),
+        Stream.on(second_planner, goal, "planner-2", 10),
+    ]
     # puts on wildcards that cover the keys: with a default-allow ACL and deny rules these got through
     wildcards = ("**", "0/**", "0/*/geometry_msgs::msg::dds_::PoseStamped_/*", "0/s2p2/**", "*/*/path/**", "s2p2/**")
     rogue += [Stream.on(other, key, f"other{key}", 5) for key in wildcards]
@@ -590,16 +658,37 @@ def test_serve_ros2_plans_on_the_controllers_goals_through_rmw_zenohd(tmp_path, 
     controller.declare_subscriber(ros2.topic_key(0, "/s2p2/path", "nav_msgs/msg/Path"), on_path)
     controller.declare_subscriber("s2p2/*/path", on_s2p2_path)
     diagnostics: list[bytes] = []
-    controller.declare_subscriber(ros2.topic_key(0, "/diagnostics", "diagnostic_msgs/msg/DiagnosticArray"),
-                                  lambda s: diagnostics.append(s.payload.to_bytes()))
+    controller.declare_subscriber(
+        ros2.topic_key(0, "/diagnostics", "diagnostic_msgs/msg/DiagnosticArray"),
+        lambda s: diagnostics.append(s.payload.to_bytes()),
+    )
     err = tmp_path / "serve.err"
-    cmd = [sys.executable, "-m", "s2p2_edge", "serve", "--camera", "synthetic:3", "--frames", "300", "--realtime",
-           "--fps", "15", "--ros2", "--zenoh-config", str(config_file), "--mode", "client", "--deadline", "1"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "s2p2_edge",
+        "serve",
+        "--camera",
+        "synthetic:3",
+        "--frames",
+        "300",
+        "--realtime",
+        "--fps",
+        "15",
+        "--ros2",
+        "--zenoh-config",
+        str(config_file),
+        "--mode",
+        "client",
+        "--deadline",
+        "1",
+    ]
     with err.open("w") as stderr:
         proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=stderr, text=True)
     try:
-        assert wait_for(lambda: proc.poll() is not None or diagnostics, 40) and proc.poll() is None, \
-            err.read_text()[-2000:]
+        assert wait_for(lambda: proc.poll() is not None or diagnostics, 40) and proc.poll() is None, err.read_text()[
+            -2000:
+        ]
         attach = ros2.Attachment(1, time.time_ns(), bytes(16)).to_bytes()
         other_pub, goal_pub = other.declare_publisher(goal_key), controller.declare_publisher(goal_key)
         for _ in range(20):  # another node's goal first, for a second: nothing moves

@@ -46,10 +46,12 @@ class Controller:
         self.lock = threading.Lock()
         self.subs = [
             self.session.declare_subscriber(f"{self.prefix}/path", self._on_path),
-            self.session.declare_subscriber(f"{self.prefix}/status",
-                                            lambda s: self.status.append(json.loads(s.payload.to_bytes()))),
-            self.session.liveliness().declare_subscriber(f"{self.prefix}/alive",
-                                                         lambda s: self.alive.append(str(s.kind))),
+            self.session.declare_subscriber(
+                f"{self.prefix}/status", lambda s: self.status.append(json.loads(s.payload.to_bytes()))
+            ),
+            self.session.liveliness().declare_subscriber(
+                f"{self.prefix}/alive", lambda s: self.alive.append(str(s.kind))
+            ),
         ]
 
     def _on_path(self, sample):
@@ -73,8 +75,11 @@ class Controller:
         self.session.put(f"{self.prefix}/goal", payload, encoding=encoding or zenoh.Encoding.APPLICATION_JSON)
 
     def send_odom(self, x: float, y: float, theta: float):
-        self.session.put(f"{self.prefix}/odom", json.dumps({"x": x, "y": y, "theta": theta}).encode(),
-                         encoding=zenoh.Encoding.APPLICATION_JSON)
+        self.session.put(
+            f"{self.prefix}/odom",
+            json.dumps({"x": x, "y": y, "theta": theta}).encode(),
+            encoding=zenoh.Encoding.APPLICATION_JSON,
+        )
 
     def notes(self) -> str:
         return " | ".join(s["note"] for s in list(self.status))
@@ -89,7 +94,17 @@ class Controller:
 
 
 def serve(port, *extra):
-    cmd = [sys.executable, "-m", "s2p2_edge", "serve", "--robot", "testchair", "--connect",
-           f"tcp/127.0.0.1:{port}", *map(str, extra)]
-    return subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env=dict(os.environ))
+    cmd = [
+        sys.executable,
+        "-m",
+        "s2p2_edge",
+        "serve",
+        "--robot",
+        "testchair",
+        "--connect",
+        f"tcp/127.0.0.1:{port}",
+        *map(str, extra),
+    ]
+    return subprocess.Popen(
+        cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=dict(os.environ)
+    )

@@ -24,8 +24,25 @@ from ..logs import configure as configure_logging
 from ..logs import set_level as set_log_level
 
 #: The subcommand modules under s2p2_edge.cli, in the order ``--help`` lists them.
-COMMAND_NAMES = ("info", "preview", "record", "ppg", "eval_ppg", "eval_seg", "train", "train_seg", "eval_model",
-                 "export", "calibrate", "serve", "echo", "bench", "sim", "eval_paper", "doctor")
+COMMAND_NAMES = (
+    "info",
+    "preview",
+    "record",
+    "ppg",
+    "eval_ppg",
+    "eval_seg",
+    "train",
+    "train_seg",
+    "eval_model",
+    "export",
+    "calibrate",
+    "serve",
+    "echo",
+    "bench",
+    "sim",
+    "eval_paper",
+    "doctor",
+)
 
 #: Exit codes: 0 success, 1 the job ran but failed its goal, 2 a user or input error, 130 interrupted.
 EXIT_USAGE = 2
@@ -48,12 +65,17 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="s2p2-edge",
-                     description="Self-supervised goal-directed path planning for robotic wheelchairs.")
+    parser = _Parser(
+        prog="s2p2-edge", description="Self-supervised goal-directed path planning for robotic wheelchairs."
+    )
     parser.add_argument("--version", action="version", version=f"s2p2-edge {__version__}")
-    parser.add_argument("--log-level", type=_log_level, metavar="LEVEL",
-                        help=f"the library's log lines on stderr from this level up: {', '.join(LEVELS)} (default: "
-                             f"${ENV_LEVEL}, else warning); under systemd they carry journald's priority prefix")
+    parser.add_argument(
+        "--log-level",
+        type=_log_level,
+        metavar="LEVEL",
+        help=f"the library's log lines on stderr from this level up: {', '.join(LEVELS)} (default: "
+        f"${ENV_LEVEL}, else warning); under systemd they carry journald's priority prefix",
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
     for module in sys.modules[__name__].COMMANDS:
@@ -88,10 +110,12 @@ def _unraisable(previous):
     propagate it (a weakref callback, e.g. importlib's module-lock cleanup, or a ``__del__``): Python would
     print it as "Exception ignored ... Traceback". The interrupt is not lost: ``_state`` remembers it and
     :func:`raise_if_interrupted` (or main()'s checks) act on it. Anything else goes to ``previous``."""
+
     def hook(unraisable):
         if isinstance(unraisable.exc_value, KeyboardInterrupt) and _state["sigint"]:
             return
         previous(unraisable)
+
     return hook
 
 
@@ -105,6 +129,7 @@ def _exit_on_sigint(prog: str, report: bool) -> None:
     """From now on Ctrl-C exits at once with 130 (after one ``interrupted`` line when ``report``): for the
     moments after a command returned, while Python shuts down (threads, atexit), where a KeyboardInterrupt
     would print a traceback. An inherited SIG_IGN (a background job) stays."""
+
     def exit_now(signum, frame):
         if report and not _state["reported"]:
             os.write(2, f"{prog}: interrupted\n".encode())

@@ -14,17 +14,22 @@ from .options import add_options, resolve
 
 def add_parser(sub):
     p = sub.add_parser(
-        "bench", help="benchmark a planner's latency and throughput on a frame source",
+        "bench",
+        help="benchmark a planner's latency and throughput on a frame source",
         description="MLPerf-style single-stream benchmark: frames are read first (timed as capture), then an "
-                    "untimed warm-up, then N plans one after another as serve makes them (planner, safety check on the "
-                    "frame's own costmap, fallback) with every stage timed; then the bare "
-                    "InferenceSession.run on the same tensors, and a pipelined run (preprocess and inference on "
-                    "two threads). Prints a table; --json keeps everything, --plot draws it.")
+        "untimed warm-up, then N plans one after another as serve makes them (planner, safety check on the "
+        "frame's own costmap, fallback) with every stage timed; then the bare "
+        "InferenceSession.run on the same tensors, and a pipelined run (preprocess and inference on "
+        "two threads). Prints a table; --json keeps everything, --plot draws it.",
+    )
     add_options(p, BENCH_OPTIONS, config=True)
     p.add_argument("--json", dest="json_out", metavar="OUT.json", help="write the full result as JSON")
-    p.add_argument("--plot", metavar="OUT.png",
-                   help="draw the per-frame stage breakdown, the latency histogram (p50, p99) and the timeline "
-                        "(needs matplotlib: the plot extra)")
+    p.add_argument(
+        "--plot",
+        metavar="OUT.png",
+        help="draw the per-frame stage breakdown, the latency histogram (p50, p99) and the timeline "
+        "(needs matplotlib: the plot extra)",
+    )
     p.add_argument("--profile-out", metavar="OUT.jsonl", help="write every timed frame's stages as a JSON line")
     return p
 

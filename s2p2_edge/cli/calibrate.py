@@ -14,15 +14,21 @@ from .common import add_source_arguments, check_output_file, source_from_args
 
 
 def add_parser(sub):
-    p = sub.add_parser("calibrate", help="measure the camera's mounting once (for serve's --mount)",
-                       description="Fit the ground plane to each of --frames frames and take the median of the "
-                                   "camera's height, pitch and roll, with their spread. Point the camera as "
-                                   "mounted on the chair at open floor. serve with that --mount (or its TOML "
-                                   "file's mount key, --write) fits nothing per frame.")
+    p = sub.add_parser(
+        "calibrate",
+        help="measure the camera's mounting once (for serve's --mount)",
+        description="Fit the ground plane to each of --frames frames and take the median of the "
+        "camera's height, pitch and roll, with their spread. Point the camera as "
+        "mounted on the chair at open floor. serve with that --mount (or its TOML "
+        "file's mount key, --write) fits nothing per frame.",
+    )
     add_source_arguments(p, frames_default=60, camera_default="realsense")
-    p.add_argument("--write", metavar="SERVE.toml",
-                   help="set mount = \"HEIGHT,PITCH,ROLL\" in this serve configuration file (the line replaced, "
-                        "or added; the file made if missing)")
+    p.add_argument(
+        "--write",
+        metavar="SERVE.toml",
+        help='set mount = "HEIGHT,PITCH,ROLL" in this serve configuration file (the line replaced, '
+        "or added; the file made if missing)",
+    )
     return p
 
 
@@ -36,16 +42,23 @@ def run(args) -> int:
                 result = calibrate(read_frames(source, args.frames), progress=progress)
             except GeometryError as err:
                 raise UsageError(str(err)) from None
-    print(f"mounting: {format_mount(result.extrinsics)} (median of {result.frames} frames"
-          + (f", {result.failed} without enough ground" if result.failed else "") + ")")
-    print(f"spread (standard deviation): height {100 * result.height_sd_m:.1f} cm, pitch "
-          f"{math.degrees(result.pitch_sd):.2f} deg, roll {math.degrees(result.roll_sd):.2f} deg")
+    print(
+        f"mounting: {format_mount(result.extrinsics)} (median of {result.frames} frames"
+        + (f", {result.failed} without enough ground" if result.failed else "")
+        + ")"
+    )
+    print(
+        f"spread (standard deviation): height {100 * result.height_sd_m:.1f} cm, pitch "
+        f"{math.degrees(result.pitch_sd):.2f} deg, roll {math.degrees(result.roll_sd):.2f} deg"
+    )
     if result.frames < 10:
         print(f"note: {result.frames} frames; 30 or more give a steadier median")
     spread = not result.consistent()
     if spread:
-        print(f"warning: a spread above {100 * SPREAD_M:.0f} cm or {SPREAD_DEG:g} deg: these frames do not share one "
-              "mounting, or some show little flat ground; check the camera and calibrate again before using this")
+        print(
+            f"warning: a spread above {100 * SPREAD_M:.0f} cm or {SPREAD_DEG:g} deg: these frames do not share one "
+            "mounting, or some show little flat ground; check the camera and calibrate again before using this"
+        )
     print(f'serve --mount {result.mount_text()}   (TOML: mount = "{result.mount_text()}")')
     if args.write:
         if spread:

@@ -15,8 +15,9 @@ positive_int = argument_type(options.positive_int)
 check_output_file = options.check_output_file
 
 
-def add_source_arguments(parser: argparse.ArgumentParser, *, frames_default: int | None,
-                         camera_default: str | None = "synthetic") -> None:
+def add_source_arguments(
+    parser: argparse.ArgumentParser, *, frames_default: int | None, camera_default: str | None = "synthetic"
+) -> None:
     """The frame-source options (:func:`s2p2_edge.sources.options.source_options`) with their defaults."""
     add_options(parser, source_opts.source_options(frames_default, camera_default), defaults=True)
 

@@ -14,21 +14,30 @@ from .train import import_training
 
 
 def add_parser(sub):
-    p = sub.add_parser("eval", help="SR and TC of a model or planner on a dataset's test split",
-                       description="Score a trained E3RS/I3RS (a run folder or checkpoint: needs torch), an exported "
-                                   "ONNX model or a PPG planner (astar, jps, prm, rrtstar: through the runtime, no "
-                                   "torch) and the PPG planner that made the labels on the ground truth, in the "
-                                   "layout of the paper's Table II.")
-    p.add_argument("--model", required=True,
-                   help="a run folder (its best.pt), a checkpoint .pt, an exported .onnx, an embedded model (i3rs, "
-                        f"e3rs) or a planner on the frame's costmap ({', '.join(FRAME_PLANNERS.names())})")
+    p = sub.add_parser(
+        "eval",
+        help="SR and TC of a model or planner on a dataset's test split",
+        description="Score a trained E3RS/I3RS (a run folder or checkpoint: needs torch), an exported "
+        "ONNX model or a PPG planner (astar, jps, prm, rrtstar: through the runtime, no "
+        "torch) and the PPG planner that made the labels on the ground truth, in the "
+        "layout of the paper's Table II.",
+    )
+    p.add_argument(
+        "--model",
+        required=True,
+        help="a run folder (its best.pt), a checkpoint .pt, an exported .onnx, an embedded model (i3rs, "
+        f"e3rs) or a planner on the frame's costmap ({', '.join(FRAME_PLANNERS.names())})",
+    )
     p.add_argument("--dataset", required=True, help="a folder written by s2p2-edge ppg")
     p.add_argument("--split", default="test", choices=["train", "val", "test", "all"])
     p.add_argument("--max-samples", type=positive_int)
     p.add_argument("--batch-size", type=positive_int, default=8)
-    p.add_argument("--no-ablation", action="store_true",
-                   help="skip the image-blind ablation of a learned model (it runs the model a second time on "
-                        "every sample, with its image inputs replaced by the split's mean image)")
+    p.add_argument(
+        "--no-ablation",
+        action="store_true",
+        help="skip the image-blind ablation of a learned model (it runs the model a second time on "
+        "every sample, with its image inputs replaced by the split's mean image)",
+    )
     p.add_argument("--json", help="also write the result to this JSON file")
     return p
 
@@ -62,10 +71,17 @@ def run(args) -> int:
     if blind is not None:
         from s2p2_edge_train.kinds import train_kind
 
-        result.update({"blind_samples": result["samples"], "mean_images_s": mean_s,
-                       "blind_inputs": [n for n in train_kind(cfg.model.kind).graph_inputs(cfg.model) if n in blind]})
-    result["ground_truth"] = all(ds.read_frame(Path(args.dataset), index).truth is not None
-                                 for index in dict.fromkeys(index for index, _ in data.items))
+        result.update(
+            {
+                "blind_samples": result["samples"],
+                "mean_images_s": mean_s,
+                "blind_inputs": [n for n in train_kind(cfg.model.kind).graph_inputs(cfg.model) if n in blind],
+            }
+        )
+    result["ground_truth"] = all(
+        ds.read_frame(Path(args.dataset), index).truth is not None
+        for index in dict.fromkeys(index for index, _ in data.items)
+    )
     result.update(oracle_on_samples(args.dataset, data.items))
     _print(args, cfg.model.kind.upper(), data.manifest["config"]["planner"], result)
     return 0
@@ -95,5 +111,17 @@ def _print(args, name: str, teacher: str, result: dict) -> None:
     print(table(name, teacher, result))
     if args.json:
         rows = {"rows": result_rows(result)} if any(k in result for k in ("oracle_sr", "oracle_unavailable")) else {}
-        Path(args.json).write_text(json.dumps({"model": args.model, "dataset": args.dataset, "split": args.split,
-                                               "planner": teacher, **result, **rows}, indent=2) + "\n")
+        Path(args.json).write_text(
+            json.dumps(
+                {
+                    "model": args.model,
+                    "dataset": args.dataset,
+                    "split": args.split,
+                    "planner": teacher,
+                    **result,
+                    **rows,
+                },
+                indent=2,
+            )
+            + "\n"
+        )

@@ -19,8 +19,9 @@ from .common import check_output_file, positive_int
 
 
 def add_parser(sub):
-    p = sub.add_parser("eval-ppg", help="SR and TC of the PPG planners and RCM on a dataset (Table II)",
-                       description=__doc__)
+    p = sub.add_parser(
+        "eval-ppg", help="SR and TC of the PPG planners and RCM on a dataset (Table II)", description=__doc__
+    )
     p.add_argument("--dataset", required=True, help="a folder written by s2p2-edge ppg")
     p.add_argument("--split", default="test", choices=["train", "val", "test", "all"])
     p.add_argument("--planners", default=",".join(PAPER_ORDER), help="comma-separated (default: all four)")
@@ -44,17 +45,35 @@ def run(args) -> int:
     except ValueError:
         raise UsageError(f"--rcm takes risk bounds like 0.01,0.1, got '{args.rcm}'") from None
     ds.read_manifest(root)  # a clear error for a folder that is not a dataset
-    out = compare_on_dataset(root, args.split, planners, deltas, max_samples=args.max_samples,
-                             tolerance_m=args.tolerance)
+    out = compare_on_dataset(
+        root, args.split, planners, deltas, max_samples=args.max_samples, tolerance_m=args.tolerance
+    )
     columns, tallies = out["columns"], out["tallies"]
     print(format_table_ii(columns, tallies))
     curve = quality_curve(out["per_sample"], columns, args.bins)
     print()
     print(curve["text"])
     if args.json:
-        Path(args.json).write_text(json.dumps({
-            "dataset": str(root), "split": args.split, "samples": out["samples"],
-            "results": [{"group": g, "planner": n, "delta": d, "sr": tallies[(g, n, d)].success_rate,
-                         "tc": tallies[(g, n, d)].mean_turning_cost} for g, n, d in columns],
-            "quality_curve": curve["data"]}, indent=2) + "\n")
+        Path(args.json).write_text(
+            json.dumps(
+                {
+                    "dataset": str(root),
+                    "split": args.split,
+                    "samples": out["samples"],
+                    "results": [
+                        {
+                            "group": g,
+                            "planner": n,
+                            "delta": d,
+                            "sr": tallies[(g, n, d)].success_rate,
+                            "tc": tallies[(g, n, d)].mean_turning_cost,
+                        }
+                        for g, n, d in columns
+                    ],
+                    "quality_curve": curve["data"],
+                },
+                indent=2,
+            )
+            + "\n"
+        )
     return 0

@@ -22,17 +22,28 @@ from ..ppg.segmentation import ORIGINS, SegmentationConfig
 from ..progress import Progress
 from ..sources import read_frames
 from ..viz import write_png
-from .common import (add_seg_model_argument, add_source_arguments, check_output_file, positive_int, seg_model_path,
-                     source_from_args)
+from .common import (
+    add_seg_model_argument,
+    add_source_arguments,
+    check_output_file,
+    positive_int,
+    seg_model_path,
+    source_from_args,
+)
 
 
 def add_parser(sub):
-    p = sub.add_parser("eval-seg", help="obstacle and ground detection of the depth segmentations on labelled frames",
-                       description=__doc__)
+    p = sub.add_parser(
+        "eval-seg",
+        help="obstacle and ground detection of the depth segmentations on labelled frames",
+        description=__doc__,
+    )
     add_source_arguments(p, frames_default=None, camera_default=None)
-    p.add_argument("--segmentation", default=None,
-                   help="comma-separated origins to compare (default: depth,geometric, and fused first when "
-                        "--seg-model is given)")
+    p.add_argument(
+        "--segmentation",
+        default=None,
+        help="comma-separated origins to compare (default: depth,geometric, and fused first when --seg-model is given)",
+    )
     add_seg_model_argument(p)
     p.add_argument("--every", type=positive_int, default=1, help="score every N-th frame (default: 1)")
     p.add_argument("--png", metavar="DIR", help="write a picture per frame and segmentation into this folder")
@@ -46,8 +57,9 @@ def run(args) -> int:
     origins = [o.strip() for o in text.split(",") if o.strip()]
     bad = [o for o in origins if o not in ORIGINS or o == "folder"]
     if bad or not origins:
-        raise UsageError(f"--segmentation takes origins from {', '.join(o for o in ORIGINS if o != 'folder')}, "
-                         f"got '{text}'")
+        raise UsageError(
+            f"--segmentation takes origins from {', '.join(o for o in ORIGINS if o != 'folder')}, got '{text}'"
+        )
     if "fused" in origins and net is None:
         raise UsageError("--segmentation fused needs --seg-model SEGNET.onnx")
     if net is not None:
@@ -80,11 +92,31 @@ def run(args) -> int:
         print(format_scores(scores[origin], origin))
         print()
     if args.json:
-        Path(args.json).write_text(json.dumps({
-            origin: {"summary": summary(s), "frames": [
-                {"name": f.name, "obstacle_recall": f.obstacle_recall, "drivable_precision": f.drivable_precision,
-                 "drivable_recall": f.drivable_recall, "seconds": f.seconds,
-                 "objects": [{"range_m": o.range_m, "coverage": o.coverage, "footprint_cells": o.footprint_cells}
-                             for o in f.objects]} for f in s]}
-            for origin, s in scores.items()}, indent=2, default=float) + "\n")
+        Path(args.json).write_text(
+            json.dumps(
+                {
+                    origin: {
+                        "summary": summary(s),
+                        "frames": [
+                            {
+                                "name": f.name,
+                                "obstacle_recall": f.obstacle_recall,
+                                "drivable_precision": f.drivable_precision,
+                                "drivable_recall": f.drivable_recall,
+                                "seconds": f.seconds,
+                                "objects": [
+                                    {"range_m": o.range_m, "coverage": o.coverage, "footprint_cells": o.footprint_cells}
+                                    for o in f.objects
+                                ],
+                            }
+                            for f in s
+                        ],
+                    }
+                    for origin, s in scores.items()
+                },
+                indent=2,
+                default=float,
+            )
+            + "\n"
+        )
     return 0

@@ -8,8 +8,11 @@ from .common import add_source_arguments, source_from_args
 
 
 def add_parser(sub):
-    p = sub.add_parser("info", help="print what a frame source holds",
-                       description="Print a source's resolution, frame rate, intrinsics, depth scale and frame count.")
+    p = sub.add_parser(
+        "info",
+        help="print what a frame source holds",
+        description="Print a source's resolution, frame rate, intrinsics, depth scale and frame count.",
+    )
     add_source_arguments(p, frames_default=None)
     p.add_argument("--json", action="store_true", help="print JSON instead of text")
     return p

@@ -13,11 +13,13 @@ from ..options import FLAG, LIST, OPTIONAL, Option, Options
 def argument_type(parse: Callable[[str], Any]) -> Callable[[str], Any]:
     """A library parser (its ValueError says why) as an argparse type: the ValueError becomes argparse's
     one-line error with the parser's own message (argparse would say only 'invalid value')."""
+
     def convert(text: str) -> Any:
         try:
             return parse(text)
         except ValueError as err:
             raise argparse.ArgumentTypeError(str(err)) from None
+
     convert.__name__ = getattr(parse, "__name__", "value")
     return convert
 
@@ -28,8 +30,13 @@ def _help(option: Option) -> str:
     return option.help.replace("%(default)s", shown).replace("%", "%%")
 
 
-def add_options(parser: argparse.ArgumentParser, options: Options | list[Option], groups: dict[str, str] | None = None,
-                config: bool = False, defaults: bool = False) -> argparse.ArgumentParser:
+def add_options(
+    parser: argparse.ArgumentParser,
+    options: Options | list[Option],
+    groups: dict[str, str] | None = None,
+    config: bool = False,
+    defaults: bool = False,
+) -> argparse.ArgumentParser:
     """Every option of ``options`` as an argument of ``parser`` (under its group's heading, described by
     ``groups``), and with ``config`` a ``--config FILE`` option. Without ``defaults`` no argument has an
     argparse default: the namespace holds what the command line gave, and :func:`resolve` adds the file's and
@@ -42,9 +49,13 @@ def add_options(parser: argparse.ArgumentParser, options: Options | list[Option]
             if option.group not in headings:
                 headings[option.group] = parser.add_argument_group(option.group, (groups or {}).get(option.group))
             where = headings[option.group]
-        kwargs: dict[str, Any] = {"dest": option.target, "help": _help(option),
-                                  "default": (list(option.default or []) if option.kind == LIST else option.default)
-                                  if defaults else argparse.SUPPRESS}
+        kwargs: dict[str, Any] = {
+            "dest": option.target,
+            "help": _help(option),
+            "default": (list(option.default or []) if option.kind == LIST else option.default)
+            if defaults
+            else argparse.SUPPRESS,
+        }
         if defaults and option.required:
             kwargs["required"] = True
         if option.metavar is not None:
@@ -62,9 +73,14 @@ def add_options(parser: argparse.ArgumentParser, options: Options | list[Option]
                 kwargs["choices"] = list(allowed)
         where.add_argument(option.flag, *option.aliases, **kwargs)
     if config:
-        parser.add_argument("--config", metavar="FILE", type=Path, default=None,
-                            help="read options from this TOML file (keys: the long option names with dashes as "
-                                 "underscores); flags on the command line override it")
+        parser.add_argument(
+            "--config",
+            metavar="FILE",
+            type=Path,
+            default=None,
+            help="read options from this TOML file (keys: the long option names with dashes as "
+            "underscores); flags on the command line override it",
+        )
     return parser
 
 

@@ -16,33 +16,57 @@ from .common import add_seg_model_argument, add_source_arguments, positive_int, 
 
 
 def add_parser(sub):
-    p = sub.add_parser("ppg", help="generate self-supervised path labels (PPG) from a source",
-                       description="Plan paths to random goals on costmaps built from RGB-D frames (S2P2 Algorithm 1) "
-                                   "and write the path and goal labels, costmaps and 25-node paths as a dataset.")
+    p = sub.add_parser(
+        "ppg",
+        help="generate self-supervised path labels (PPG) from a source",
+        description="Plan paths to random goals on costmaps built from RGB-D frames (S2P2 Algorithm 1) "
+        "and write the path and goal labels, costmaps and 25-node paths as a dataset.",
+    )
     add_source_arguments(p, frames_default=None)
     p.add_argument("--out", required=True, help="dataset folder (created; an existing one is resumed)")
     p.add_argument("--planner", choices=sorted(PLANNERS), default="astar", help="planner (default: %(default)s)")
     p.add_argument("--goals-per-frame", type=positive_int, default=4, help="random goals per frame (default: 4)")
-    p.add_argument("--detour-goals", type=float, default=0.0, metavar="FRACTION",
-                   help="share of feasible goals drawn behind or beside obstacles, where a straight line from the "
-                        "robot is blocked and the path must bend: data that needs the image (0..1, default: 0)")
-    p.add_argument("--safe-labels", action="store_true",
-                   help="plan on the runtime safety check's traversable cells (ground seen free in the frame, the "
-                        "robot's footprint on it, the blind zone ahead) instead of Algorithm 1's free cells: every "
-                        "label is then a path serve's check accepts on the frame as PPG saw it (others are dropped)")
-    p.add_argument("--label-margin", type=float, default=0.2, metavar="M",
-                   help="with --safe-labels: plan first M metres inside the traversable cells (beyond the blind "
-                        "zone), then, where that finds no path the check accepts, on all of them: labels with room "
-                        "to the check's limits (default: %(default)s; 0: none)")
-    p.add_argument("--split-group", type=positive_int, default=1, metavar="N",
-                   help="every N consecutive frames share a split: a synthetic source's --scene-frames, or about 150 "
-                        "(five seconds) for a recording, so that near-duplicate frames are never both trained on "
-                        "and tested on (default: 1, by frame)")
-    p.add_argument("--segmentation", default="label",
-                   help="drivable/obstacle pixels from: label (the source's), depth (depth only, as SSLG: what a "
-                        "camera uses), fused (depth plus --seg-model's obstacles), geometric (the first depth "
-                        "heuristic, for comparison) or folder:PATH (label PNGs NNNNNN.png by frame number) "
-                        "(default: %(default)s)")
+    p.add_argument(
+        "--detour-goals",
+        type=float,
+        default=0.0,
+        metavar="FRACTION",
+        help="share of feasible goals drawn behind or beside obstacles, where a straight line from the "
+        "robot is blocked and the path must bend: data that needs the image (0..1, default: 0)",
+    )
+    p.add_argument(
+        "--safe-labels",
+        action="store_true",
+        help="plan on the runtime safety check's traversable cells (ground seen free in the frame, the "
+        "robot's footprint on it, the blind zone ahead) instead of Algorithm 1's free cells: every "
+        "label is then a path serve's check accepts on the frame as PPG saw it (others are dropped)",
+    )
+    p.add_argument(
+        "--label-margin",
+        type=float,
+        default=0.2,
+        metavar="M",
+        help="with --safe-labels: plan first M metres inside the traversable cells (beyond the blind "
+        "zone), then, where that finds no path the check accepts, on all of them: labels with room "
+        "to the check's limits (default: %(default)s; 0: none)",
+    )
+    p.add_argument(
+        "--split-group",
+        type=positive_int,
+        default=1,
+        metavar="N",
+        help="every N consecutive frames share a split: a synthetic source's --scene-frames, or about 150 "
+        "(five seconds) for a recording, so that near-duplicate frames are never both trained on "
+        "and tested on (default: 1, by frame)",
+    )
+    p.add_argument(
+        "--segmentation",
+        default="label",
+        help="drivable/obstacle pixels from: label (the source's), depth (depth only, as SSLG: what a "
+        "camera uses), fused (depth plus --seg-model's obstacles), geometric (the first depth "
+        "heuristic, for comparison) or folder:PATH (label PNGs NNNNNN.png by frame number) "
+        "(default: %(default)s)",
+    )
     add_seg_model_argument(p)
     p.add_argument("--noise", type=float, default=0.0, help="perception-noise strength in [0, 1] on the segmentation")
     p.add_argument("--input-size", default="224x320", help="HxW the labels are made at (the model's input)")
@@ -62,12 +86,23 @@ def _config(args) -> PPGConfig:
     net = seg_model_path(args)
     if net is not None and origin != "fused":
         raise UsageError("--seg-model is used by --segmentation fused only")
-    seg = SegmentationConfig(origin=origin, folder=Path(folder) if folder else None, noise=args.noise,
-                             noise_seed=args.seed, net=net)
-    return PPGConfig(width=w, height=h, planner=args.planner, planner_options={"seed": args.seed}
-                     if args.planner in ("prm", "rrtstar") else {}, goals_per_frame=args.goals_per_frame,
-                     seed=args.seed, costmap=CostmapConfig(), segmentation=seg, goals=_goals(args),
-                     safe_labels=args.safe_labels, label_margin_m=_margin(args), split_group=args.split_group)
+    seg = SegmentationConfig(
+        origin=origin, folder=Path(folder) if folder else None, noise=args.noise, noise_seed=args.seed, net=net
+    )
+    return PPGConfig(
+        width=w,
+        height=h,
+        planner=args.planner,
+        planner_options={"seed": args.seed} if args.planner in ("prm", "rrtstar") else {},
+        goals_per_frame=args.goals_per_frame,
+        seed=args.seed,
+        costmap=CostmapConfig(),
+        segmentation=seg,
+        goals=_goals(args),
+        safe_labels=args.safe_labels,
+        label_margin_m=_margin(args),
+        split_group=args.split_group,
+    )
 
 
 def _margin(args) -> float:
@@ -93,12 +128,13 @@ def run(args) -> int:
     shard = parse_shard(args.shard)
     source_name = str(args.camera) + (f" (scene frames {args.scene_frames})" if args.scene_frames else "")
     with source_from_args(args) as source:
-        done = build_dataset(source, out, config, source_name, frames=args.frames, workers=args.workers,
-                             shard=shard)
+        done = build_dataset(source, out, config, source_name, frames=args.frames, workers=args.workers, shard=shard)
     manifest = done.manifest
-    print(f"wrote {out}: {done.planned} goals on {done.planned // max(config.goals_per_frame, 1)} new frames, "
-          f"{done.ok} planned, {done.skipped} frames skipped (other shards or done before), {done.failed} frames "
-          f"without a ground plane; dataset now {manifest['total_samples']} samples {manifest['samples']}")
+    print(
+        f"wrote {out}: {done.planned} goals on {done.planned // max(config.goals_per_frame, 1)} new frames, "
+        f"{done.ok} planned, {done.skipped} frames skipped (other shards or done before), {done.failed} frames "
+        f"without a ground plane; dataset now {manifest['total_samples']} samples {manifest['samples']}"
+    )
     if done.stages:
         print(f"time per stage: {done.stage_shares()}")
     if manifest["total_samples"]:

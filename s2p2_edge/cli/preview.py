@@ -9,8 +9,11 @@ from .common import add_source_arguments, positive_int, source_from_args
 
 
 def add_parser(sub):
-    p = sub.add_parser("preview", help="write RGB | depth | label of a frame as PNG",
-                       description="Write the RGB image, the colourised depth and the label of frames side by side.")
+    p = sub.add_parser(
+        "preview",
+        help="write RGB | depth | label of a frame as PNG",
+        description="Write the RGB image, the colourised depth and the label of frames side by side.",
+    )
     add_source_arguments(p, frames_default=1)
     p.add_argument("--out", required=True, help="PNG file to write")
     p.add_argument("--max-width", type=positive_int, default=640, help="widest panel in pixels (default: %(default)s)")

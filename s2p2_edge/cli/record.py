@@ -17,10 +17,13 @@ if TYPE_CHECKING:
 
 
 def add_parser(sub):
-    p = sub.add_parser("record", help="record a source into a RealSense .db3 file (or a frame folder)",
-                       description="Write frames of any source into a genuine RealSense recording through "
-                                   "pyrealsense2's software device and recorder (OUT ending in .db3), or into a "
-                                   "folder in the GMRPD layout (any other OUT).")
+    p = sub.add_parser(
+        "record",
+        help="record a source into a RealSense .db3 file (or a frame folder)",
+        description="Write frames of any source into a genuine RealSense recording through "
+        "pyrealsense2's software device and recorder (OUT ending in .db3), or into a "
+        "folder in the GMRPD layout (any other OUT).",
+    )
     add_source_arguments(p, frames_default=None)
     p.add_argument("--out", required=True, help="x.db3 for a RealSense recording, or a folder")
     return p
@@ -51,7 +54,9 @@ def run(args) -> int:
                 dropped_labels |= frame.label is not None and out.suffix.lower() == ".db3"
                 progress.update()
     if dropped_labels:
-        print("note: a RealSense recording holds colour and depth only; the source's labels were not kept",
-              file=sys.stderr)
+        print(
+            "note: a RealSense recording holds colour and depth only; the source's labels were not kept",
+            file=sys.stderr,
+        )
     print(f"wrote {writer.frames_written} frames to {out}")
     return 0

@@ -18,18 +18,24 @@ from . import raise_if_interrupted
 from .options import add_options, resolve
 
 #: echo's options: how long to listen, its own deadline, and the session's.
-ECHO_OPTIONS = Options([
-    Option("seconds", "listen this long (default: %(default)s)", positive_float, 10.0),
-    Option("deadline", "seconds without a valid path before STOP is shown (default: %(default)s)", positive_float,
-           0.5),
-    *ZENOH_OPTIONS,
-    *ros2_options(echo=True),
-])
+ECHO_OPTIONS = Options(
+    [
+        Option("seconds", "listen this long (default: %(default)s)", positive_float, 10.0),
+        Option(
+            "deadline", "seconds without a valid path before STOP is shown (default: %(default)s)", positive_float, 0.5
+        ),
+        *ZENOH_OPTIONS,
+        *ros2_options(echo=True),
+    ]
+)
 
 
 def add_parser(sub):
-    p = sub.add_parser("serve", help="plan a path on every frame and publish it over zenoh",
-                       description="Source -> plan -> safety check -> publish, for every frame.")
+    p = sub.add_parser(
+        "serve",
+        help="plan a path on every frame and publish it over zenoh",
+        description="Source -> plan -> safety check -> publish, for every frame.",
+    )
     return add_options(p, SERVE_OPTIONS, GROUPS, config=True)
 
 
@@ -48,9 +54,12 @@ def run(args) -> int:
 
 
 def add_echo_parser(sub):
-    p = sub.add_parser("echo", help="print the paths and status a planner publishes (a reference controller side)",
-                       description="Subscribe to a planner's path and status topics and print them; warns when no "
-                                   "valid path arrived within --deadline, as a real controller must enforce itself.")
+    p = sub.add_parser(
+        "echo",
+        help="print the paths and status a planner publishes (a reference controller side)",
+        description="Subscribe to a planner's path and status topics and print them; warns when no "
+        "valid path arrived within --deadline, as a real controller must enforce itself.",
+    )
     return add_options(p, ECHO_OPTIONS, {**SESSION_GROUPS, ROS2: ECHO_ROS2})
 
 

@@ -14,12 +14,14 @@ from .options import add_options, resolve
 
 def add_parser(sub):
     p = sub.add_parser(
-        "sim", help="closed-loop navigation episodes: global PRM + Algorithm 2 + a local planner",
+        "sim",
+        help="closed-loop navigation episodes: global PRM + Algorithm 2 + a local planner",
         description="Runs episodes in the synthetic world: random start and goal far apart, a global path on the "
-                    "world map, intermediate goals by Algorithm 2, the local planner on what the camera renders, "
-                    "a path follower (--follower) on a differential-drive wheelchair with its 1 m x 0.5 m "
-                    "footprint. Reports success (the goal reached without collision in time), collisions, "
-                    "time, length and turning cost. Deterministic from --seed.")
+        "world map, intermediate goals by Algorithm 2, the local planner on what the camera renders, "
+        "a path follower (--follower) on a differential-drive wheelchair with its 1 m x 0.5 m "
+        "footprint. Reports success (the goal reached without collision in time), collisions, "
+        "time, length and turning cost. Deterministic from --seed.",
+    )
     add_options(p, SIM_OPTIONS, config=True)
     p.add_argument("--video", help="draw the first episode: an .mp4 file, or a folder for PNG frames")
     p.add_argument("--png", help="draw every episode's end as PNG into this folder")
@@ -42,23 +44,39 @@ def run(args) -> int:
                 draw = (args.video is not None and k == 0) or png_dir is not None
                 result = run_episode(planner, config, index, record=draw)
                 results.append(result)
-                print(f"episode {index} ({result.scene}): {result.outcome} in {result.time_s:.1f} s, "
-                      f"{result.path_length_m:.1f} m driven of a {result.global_length_m:.1f} m route, "
-                      f"{result.goals} goals, TC {result.turning_cost:.3f}, {result.failed_plans}/{result.plans} "
-                      f"plans failed", flush=True)
+                print(
+                    f"episode {index} ({result.scene}): {result.outcome} in {result.time_s:.1f} s, "
+                    f"{result.path_length_m:.1f} m driven of a {result.global_length_m:.1f} m route, "
+                    f"{result.goals} goals, TC {result.turning_cost:.3f}, {result.failed_plans}/{result.plans} "
+                    f"plans failed",
+                    flush=True,
+                )
                 if draw:
                     _draw(result, args.video if k == 0 else None, png_dir)
                 bar.update(status=f"SR {sum(r.success for r in results)}/{len(results)}")
     finally:
         planner.close()
     summary = summarise(results)
-    print(f"{planner.name} {config.scene}: SR {100 * summary['sr']:.1f}% ({run_.episodes} episodes), collisions "
-          f"{100 * summary['collision_rate']:.1f}%, timeouts {summary['timeouts']}; on success: "
-          f"{summary['time_s']:.1f} s, {summary['path_length_m']:.1f} m, TC {summary['turning_cost']:.3f}")
+    print(
+        f"{planner.name} {config.scene}: SR {100 * summary['sr']:.1f}% ({run_.episodes} episodes), collisions "
+        f"{100 * summary['collision_rate']:.1f}%, timeouts {summary['timeouts']}; on success: "
+        f"{summary['time_s']:.1f} s, {summary['path_length_m']:.1f} m, TC {summary['turning_cost']:.3f}"
+    )
     if args.json:
-        Path(args.json).write_text(json.dumps({"planner": planner.name, "scene": config.scene, "seed": config.seed,
-                                               "noise": config.label_noise, "summary": summary,
-                                               "episodes": [r.to_dict() for r in results]}, indent=2) + "\n")
+        Path(args.json).write_text(
+            json.dumps(
+                {
+                    "planner": planner.name,
+                    "scene": config.scene,
+                    "seed": config.seed,
+                    "noise": config.label_noise,
+                    "summary": summary,
+                    "episodes": [r.to_dict() for r in results],
+                },
+                indent=2,
+            )
+            + "\n"
+        )
     return 0
 
 

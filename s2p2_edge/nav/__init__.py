@@ -14,6 +14,15 @@ from .maps import OccupancyMap, load_map, save_ros_map
 from .route import RouteFollower, RouteState, Visibility, densify, intermediate_goals, plan_route
 
 __all__ = [
-    "GlobalPath", "GlobalPlanner", "OccupancyMap", "RouteFollower", "RouteState", "Visibility", "densify",
-    "intermediate_goals", "load_map", "plan_route", "save_ros_map",
+    "GlobalPath",
+    "GlobalPlanner",
+    "OccupancyMap",
+    "RouteFollower",
+    "RouteState",
+    "Visibility",
+    "densify",
+    "intermediate_goals",
+    "load_map",
+    "plan_route",
+    "save_ros_map",
 ]

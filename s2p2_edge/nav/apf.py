@@ -54,8 +54,15 @@ class APFConfig:
     min_progress_m: float = 0.5
 
     def __post_init__(self) -> None:
-        for name in ("attractive_gain", "conic_radius_m", "repulsive_gain", "influence_m", "step_m",
-                     "goal_tolerance_m", "stall_progress_m"):
+        for name in (
+            "attractive_gain",
+            "conic_radius_m",
+            "repulsive_gain",
+            "influence_m",
+            "step_m",
+            "goal_tolerance_m",
+            "stall_progress_m",
+        ):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise UsageError(f"APFConfig.{name} must be finite and > 0, got {value!r}")
@@ -94,7 +101,7 @@ class APF(LocalPlanner):
             norm = float(np.hypot(*away))
             if norm > 0.0:
                 d_eff = max(d, 1e-3)
-                f = f + cfg.repulsive_gain * (1.0 / d_eff - 1.0 / cfg.influence_m) / d_eff ** 2 * away / norm
+                f = f + cfg.repulsive_gain * (1.0 / d_eff - 1.0 / cfg.influence_m) / d_eff**2 * away / norm
         return f
 
     def _plan(self, costmap, goal: Pose2D, velocity) -> LocalPlan:
@@ -141,5 +148,5 @@ class APF(LocalPlanner):
                 why = "local minimum"
                 break
         if start_dist - best_dist >= cfg.min_progress_m:
-            return LocalPlan(True, path=np.array(path[:best_index + 1]), reason=f"partial: {why}")
-        return LocalPlan(False, path=np.array(path[:best_index + 1]), reason=why, code=Outcome.NO_PATH)
+            return LocalPlan(True, path=np.array(path[: best_index + 1]), reason=f"partial: {why}")
+        return LocalPlan(False, path=np.array(path[: best_index + 1]), reason=why, code=Outcome.NO_PATH)

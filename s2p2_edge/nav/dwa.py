@@ -161,8 +161,9 @@ class DWA(LocalPlanner):
         x, y, theta = arc_offsets(v[:, None], w[:, None], t[None, :])  # (K, n_h + 1)
         horizon_pts = np.stack([x, y], axis=-1)
         k = len(v)
-        touches = ~field.segments_free(horizon_pts[:, :-1].reshape(-1, 2),
-                                       horizon_pts[:, 1:].reshape(-1, 2)).reshape(k, n_h).all(axis=1)
+        touches = ~field.segments_free(horizon_pts[:, :-1].reshape(-1, 2), horizon_pts[:, 1:].reshape(-1, 2)).reshape(
+            k, n_h
+        ).all(axis=1)
         dist = self.arc_distance(field, v, w)
         clearance = field.nearest(horizon_pts.reshape(-1, 2))[0].reshape(k, n_h + 1).min(axis=1)
         start_clearance = float(field.nearest(np.zeros((1, 2)))[0][0])
@@ -182,8 +183,10 @@ class DWA(LocalPlanner):
         # A turn in place meets nothing but makes no progress: it scores the lowest dist, so that
         # standing still never wins on clearance over moving on a free arc.
         dist_score = np.where(np.abs(v[idx]) > 1e-12, np.minimum(dist[idx], cfg.clearance_cap_m), 0.0)
-        score = (cfg.heading_weight * _normalised(heading)
-                 + cfg.clearance_weight * _normalised(dist_score)
-                 + cfg.velocity_weight * _normalised(v[idx]))
+        score = (
+            cfg.heading_weight * _normalised(heading)
+            + cfg.clearance_weight * _normalised(dist_score)
+            + cfg.velocity_weight * _normalised(v[idx])
+        )
         best = int(idx[int(np.argmax(score))])
         return LocalPlan(True, path=horizon_pts[best].copy(), command=(float(v[best]), float(w[best])))

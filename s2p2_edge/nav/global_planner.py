@@ -52,8 +52,20 @@ if TYPE_CHECKING:
 
 KINDS = ("prm", "astar", "jps")
 #: ``GlobalPath.code`` of a failed plan: what was wrong, in a word a program can test.
-CODES = ("invalid_start", "invalid_goal", "start_off_map", "start_occupied", "start_blocked", "goal_off_map",
-         "goal_occupied", "goal_unknown", "goal_near_obstacle", "no_path", "timed_out", "internal")
+CODES = (
+    "invalid_start",
+    "invalid_goal",
+    "start_off_map",
+    "start_occupied",
+    "start_blocked",
+    "goal_off_map",
+    "goal_occupied",
+    "goal_unknown",
+    "goal_near_obstacle",
+    "no_path",
+    "timed_out",
+    "internal",
+)
 #: The default time budget of one plan, seconds.
 DEFAULT_TIME_LIMIT_S = 2.0
 
@@ -118,10 +130,21 @@ class GlobalPlanner:
     k: int
     max_edge_m: float
 
-    def __init__(self, kind: str = "prm", inflate_m: float = 0.5, seed: int = 0, max_start_snap_m: float = 0.5,
-                 smooth: bool = True, samples_per_m2: float = 4.0, min_samples: int = 300, max_batch: int = 1500,
-                 max_samples: int = 3000, time_limit_s: float = DEFAULT_TIME_LIMIT_S, k: int = 10,
-                 max_edge_m: float = 3.0) -> None:
+    def __init__(
+        self,
+        kind: str = "prm",
+        inflate_m: float = 0.5,
+        seed: int = 0,
+        max_start_snap_m: float = 0.5,
+        smooth: bool = True,
+        samples_per_m2: float = 4.0,
+        min_samples: int = 300,
+        max_batch: int = 1500,
+        max_samples: int = 3000,
+        time_limit_s: float = DEFAULT_TIME_LIMIT_S,
+        k: int = 10,
+        max_edge_m: float = 3.0,
+    ) -> None:
         if kind not in KINDS:
             raise UsageError(f"unknown global planner {kind!r}; expected one of {', '.join(KINDS)}")
         if not (inflate_m >= 0 and math.isfinite(inflate_m)):
@@ -135,8 +158,12 @@ class GlobalPlanner:
         self.kind, self.inflate_m, self.seed = kind, float(inflate_m), int(seed)
         self.max_start_snap_m, self.smooth = float(max_start_snap_m), bool(smooth)
         self.samples_per_m2, self.min_samples, self.max_batch = float(samples_per_m2), int(min_samples), int(max_batch)
-        self.max_samples, self.time_limit_s, self.k, self.max_edge_m = int(max_samples), float(time_limit_s), int(k), \
-            float(max_edge_m)
+        self.max_samples, self.time_limit_s, self.k, self.max_edge_m = (
+            int(max_samples),
+            float(time_limit_s),
+            int(k),
+            float(max_edge_m),
+        )
         self._cache: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
     # -- costmaps -----------------------------------------------------------------------
@@ -147,7 +174,7 @@ class GlobalPlanner:
 
     def prm_samples(self, occupancy_map: OccupancyMap) -> int:
         """PRM's batch size for this map (see the class docstring)."""
-        area = float(np.count_nonzero(self.costmap(occupancy_map).traversable)) * occupancy_map.resolution ** 2
+        area = float(np.count_nonzero(self.costmap(occupancy_map).traversable)) * occupancy_map.resolution**2
         return int(min(max(math.ceil(self.samples_per_m2 * area), self.min_samples), self.max_batch))
 
     def _costs(self, occupancy_map: OccupancyMap) -> _MapCosts:
@@ -167,9 +194,16 @@ class GlobalPlanner:
         if self.kind != "prm":
             return make_planner(self.kind, max_start_snap_m=self.max_start_snap_m, time_limit_s=self.time_limit_s)
         batch = self.prm_samples(occupancy_map)
-        return make_planner("prm", samples=batch, max_samples=max(batch, self.max_samples), seed=self.seed,
-                            time_limit_s=self.time_limit_s, k=self.k, max_edge_m=self.max_edge_m,
-                            max_start_snap_m=self.max_start_snap_m)
+        return make_planner(
+            "prm",
+            samples=batch,
+            max_samples=max(batch, self.max_samples),
+            seed=self.seed,
+            time_limit_s=self.time_limit_s,
+            k=self.k,
+            max_edge_m=self.max_edge_m,
+            max_start_snap_m=self.max_start_snap_m,
+        )
 
     # -- planning -----------------------------------------------------------------------
 
@@ -185,8 +219,9 @@ class GlobalPlanner:
         costs = self._costs(occupancy_map)
         for name, pose in (("start", start), ("goal", goal)):
             if not isinstance(pose, Pose2D) or not all(math.isfinite(v) for v in (pose.x, pose.y, pose.theta)):
-                return GlobalPath(False, reason=f"invalid {name}: {pose!r} (a finite Pose2D is needed)",
-                                  code=f"invalid_{name}")
+                return GlobalPath(
+                    False, reason=f"invalid {name}: {pose!r} (a finite Pose2D is needed)", code=f"invalid_{name}"
+                )
         code, goal_problem = self._point_problem(occupancy_map, costs.costmap, goal, "goal", check_inflated=True)
         if goal_problem:
             return GlobalPath(False, reason=goal_problem, code=code)
@@ -211,16 +246,18 @@ class GlobalPlanner:
             path = shortcut(path, costs.costmap, keep_first_segment=result.start_snapped)
         if result.start_snapped:
             # the first segment may cross the inflated band (never a raw obstacle), the rest may not
-            valid = path_collision_free(costs.planning, path, allow_unknown_first_segment=True) and \
-                path_collision_free(costs.costmap, path[1:])
+            valid = path_collision_free(costs.planning, path, allow_unknown_first_segment=True) and path_collision_free(
+                costs.costmap, path[1:]
+            )
         else:
             valid = path_collision_free(costs.costmap, path)
         if not valid:  # a bug, not a situation: say so rather than hand out a colliding path
             return GlobalPath(False, reason="internal error: the planned path is not collision-free", code="internal")
         return GlobalPath(True, points=path, length=path_length(path), start_snapped=result.start_snapped)
 
-    def _point_problem(self, occupancy_map: OccupancyMap, costmap: Costmap, pose: Pose2D, name: str,
-                       check_inflated: bool) -> tuple[str, str]:
+    def _point_problem(
+        self, occupancy_map: OccupancyMap, costmap: Costmap, pose: Pose2D, name: str, check_inflated: bool
+    ) -> tuple[str, str]:
         """(code, why) ``pose`` cannot be a start / goal; ('', '') when it can."""
         grid = occupancy_map.grid
         where = f"{name} {format_xy(pose.x, pose.y)}"
@@ -228,8 +265,10 @@ class GlobalPlanner:
         u = (pose.x - grid.x_min) / grid.resolution
         v = (pose.y - grid.y_min) / grid.resolution
         if not (0.0 <= u < grid.rows and 0.0 <= v < grid.cols):
-            return (f"{name}_off_map", f"{where} is off the map (x {grid.x_min:.2f}..{grid.x_max:.2f}, "
-                                       f"y {grid.y_min:.2f}..{grid.y_max:.2f})")
+            return (
+                f"{name}_off_map",
+                f"{where} is off the map (x {grid.x_min:.2f}..{grid.x_max:.2f}, y {grid.y_min:.2f}..{grid.y_max:.2f})",
+            )
         row, col = min(int(math.floor(u)), grid.rows - 1), min(int(math.floor(v)), grid.cols - 1)
         raw = int(occupancy_map.cells[row, col])
         if raw == OCCUPIED:
@@ -237,8 +276,11 @@ class GlobalPlanner:
         if raw == UNKNOWN and check_inflated:
             return (f"{name}_unknown", f"{where} is in unknown space")
         if check_inflated and costmap.cells[row, col] != FREE:
-            return (f"{name}_near_obstacle", f"{where} is within the robot radius ({self.inflate_m:g} m) of an "
-                                             f"obstacle; choose a goal farther from obstacles")
+            return (
+                f"{name}_near_obstacle",
+                f"{where} is within the robot radius ({self.inflate_m:g} m) of an "
+                f"obstacle; choose a goal farther from obstacles",
+            )
         return "", ""
 
 

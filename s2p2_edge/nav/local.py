@@ -132,8 +132,9 @@ class ObstacleField:
         self.has_obstacles = bool(occupied.any())
         self._near_row = self._near_col = None
         if self.has_obstacles:
-            _, labels = cv2.distanceTransformWithLabels((~occupied).astype(np.uint8), cv2.DIST_L2,
-                                                        cv2.DIST_MASK_5, labelType=cv2.DIST_LABEL_PIXEL)
+            _, labels = cv2.distanceTransformWithLabels(
+                (~occupied).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_5, labelType=cv2.DIST_LABEL_PIXEL
+            )
             rows, cols = np.nonzero(occupied)
             lut_r = np.zeros(int(labels.max()) + 1, dtype=np.int64)
             lut_c = np.zeros_like(lut_r)
@@ -170,5 +171,7 @@ class ObstacleField:
         assert self._near_row is not None and self._near_col is not None  # callers return early without obstacles
         rows, cols = g.to_cells(pts)
         rows, cols = np.clip(rows, 0, g.rows - 1), np.clip(cols, 0, g.cols - 1)
-        return np.stack([g.x_min + self._near_row[rows, cols] * g.resolution,
-                         g.y_min + self._near_col[rows, cols] * g.resolution], axis=1)
+        return np.stack(
+            [g.x_min + self._near_row[rows, cols] * g.resolution, g.y_min + self._near_col[rows, cols] * g.resolution],
+            axis=1,
+        )

@@ -59,8 +59,9 @@ class FramePlanner:
     name = "frame"
     reactive = False
 
-    def plan(self, frame: Frame, goal: Pose2D, velocity: tuple[float, float] = (0.0, 0.0),
-             odom: Pose2D | None = None) -> LocalPlan:
+    def plan(
+        self, frame: Frame, goal: Pose2D, velocity: tuple[float, float] = (0.0, 0.0), odom: Pose2D | None = None
+    ) -> LocalPlan:
         """``odom``: the robot's odometry pose at the frame (a guarded planner remembers what it saw)."""
         raise NotImplementedError
 
@@ -79,8 +80,11 @@ class FramePlanner:
 
 def _from_decoded(path: DecodedPath | None, reason: str = "", code: Outcome | None = None) -> LocalPlan:
     if path is None or not path.ok:
-        return LocalPlan(False, reason=reason or (path.reason if path is not None else "no path"),
-                         code=code or (path.code if path is not None else Outcome.NO_PATH))
+        return LocalPlan(
+            False,
+            reason=reason or (path.reason if path is not None else "no path"),
+            code=code or (path.code if path is not None else Outcome.NO_PATH),
+        )
     return LocalPlan(True, np.vstack([[0.0, 0.0], np.asarray(path.points, dtype=np.float64)[:, :2]]))
 
 
@@ -156,8 +160,9 @@ def make_local_planner(name: str, guarded: bool = False, start_snap_m: float = 3
             raise UsageError(f"an RCM planner is named rcm-DELTA, e.g. rcm-0.01; got '{name}'") from None
         if not 0.0 < delta < 1.0:
             raise UsageError(f"the RCM risk bound must lie in (0, 1), got {delta}")
-        return CostmapLocal(key, make_planner("astar", max_start_snap_m=start_snap_m, reachable_goal=True),
-                            RCMConfig(delta=delta))
+        return CostmapLocal(
+            key, make_planner("astar", max_start_snap_m=start_snap_m, reachable_goal=True), RCMConfig(delta=delta)
+        )
     if key in PLANNERS:
         return S2P2Local(ClassicalPlanner(key, start_snap_m=start_snap_m, reachable_goal=True), key, guarded)
     path = EMBEDDED.get(key, Path(name))

@@ -106,7 +106,7 @@ class OccupancyMap:
 
     def free_area_m2(self) -> float:
         """Area of the FREE cells in square metres."""
-        return float(np.count_nonzero(self.cells == FREE)) * self.grid.resolution ** 2
+        return float(np.count_nonzero(self.cells == FREE)) * self.grid.resolution**2
 
     def lookup(self, points_w: np.ndarray) -> np.ndarray:
         """Cell values at (N, 2) world points (metres); UNKNOWN off the map."""
@@ -125,16 +125,18 @@ class OccupancyMap:
         """
         if not (inflate_m >= 0 and math.isfinite(inflate_m)):
             raise UsageError(f"inflate_m must be finite and >= 0, got {inflate_m}")
-        cells = inflate_and_constrict(self.cells == FREE, self.cells == OCCUPIED, self.grid.resolution,
-                                      0.0, float(inflate_m))
+        cells = inflate_and_constrict(
+            self.cells == FREE, self.cells == OCCUPIED, self.grid.resolution, 0.0, float(inflate_m)
+        )
         return Costmap(self.grid, cells)
 
 
 # --------------------------------------------------------------------------- loading
 
 
-def load_map(path: str | Path, resolution: float | None = None,
-             origin: tuple[float, float] = (0.0, 0.0)) -> OccupancyMap:
+def load_map(
+    path: str | Path, resolution: float | None = None, origin: tuple[float, float] = (0.0, 0.0)
+) -> OccupancyMap:
     """Read a ROS map (``.yaml`` + image) or a bare ``.png`` / ``.pgm`` image (see the module docstring).
 
     ``resolution`` (metres per pixel) and ``origin`` (world x, y of the bottom-left pixel's
@@ -144,19 +146,21 @@ def load_map(path: str | Path, resolution: float | None = None,
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix not in YAML_SUFFIXES + IMAGE_SUFFIXES:
-        raise UsageError(f"map file {path}: unknown format {path.suffix!r}; expected a ROS map "
-                         f"YAML file (.yaml) or an image (.png, .pgm)")
+        raise UsageError(
+            f"map file {path}: unknown format {path.suffix!r}; expected a ROS map "
+            f"YAML file (.yaml) or an image (.png, .pgm)"
+        )
     if not path.is_file():
         raise UsageError(f"map file not found: {path}")
     if suffix in YAML_SUFFIXES:
         return _load_ros_yaml(path)
     if resolution is None:
-        raise UsageError(f"map image {path} has no YAML file, so its resolution (metres per pixel) "
-                         f"must be given")
+        raise UsageError(f"map image {path} has no YAML file, so its resolution (metres per pixel) must be given")
     res = _positive(resolution, "resolution", path)
     ox, oy, _ = _origin(origin, path)
-    cells = image_to_cells(_read_image(path, path), "trinary", False, DEFAULT_OCCUPIED_THRESH,
-                           DEFAULT_FREE_THRESH, path)
+    cells = image_to_cells(
+        _read_image(path, path), "trinary", False, DEFAULT_OCCUPIED_THRESH, DEFAULT_FREE_THRESH, path
+    )
     return _map_from_image_cells(cells, ox, oy, res)
 
 
@@ -173,16 +177,19 @@ def _load_ros_yaml(path: Path) -> OccupancyMap:
         raise UsageError(f"map file {path} must hold a YAML mapping with the keys image, resolution and origin")
     for key in ("image", "resolution", "origin"):
         if key not in data:
-            raise UsageError(f"map file {path} lacks the key {key!r} (ROS map_server needs image, "
-                             f"resolution and origin)")
+            raise UsageError(
+                f"map file {path} lacks the key {key!r} (ROS map_server needs image, resolution and origin)"
+            )
     if not isinstance(data["image"], str) or not data["image"]:
         raise UsageError(f"map file {path}: 'image' must be a file name, got {data['image']!r}")
     res = _positive(data["resolution"], "resolution", path)
     ox, oy, yaw = _origin(data["origin"], path)
     if abs(yaw) > 1e-9:
-        raise UsageError(f"map file {path}: origin yaw {yaw:g} rad is not supported; only unrotated maps "
-                         f"(yaw 0) can be used (ROS itself ignores the yaw in most places); set it to 0 "
-                         f"or rotate the image")
+        raise UsageError(
+            f"map file {path}: origin yaw {yaw:g} rad is not supported; only unrotated maps "
+            f"(yaw 0) can be used (ROS itself ignores the yaw in most places); set it to 0 "
+            f"or rotate the image"
+        )
     mode = data.get("mode", "trinary")
     if mode not in MODES:
         raise UsageError(f"map file {path}: mode must be one of {', '.join(MODES)}, got {mode!r}")
@@ -220,8 +227,9 @@ def _read_image(image_path: Path, named_by: Path) -> np.ndarray:
     return image
 
 
-def image_to_cells(image: np.ndarray, mode: str, negate: bool, occupied_thresh: float, free_thresh: float,
-                   source: Path | str = "image") -> np.ndarray:
+def image_to_cells(
+    image: np.ndarray, mode: str, negate: bool, occupied_thresh: float, free_thresh: float, source: Path | str = "image"
+) -> np.ndarray:
     """Image pixels -> FREE / OCCUPIED / UNKNOWN in image layout (row 0 at the top), per the module docstring."""
     img = np.asarray(image)
     if img.dtype == np.uint8:
@@ -229,8 +237,10 @@ def image_to_cells(image: np.ndarray, mode: str, negate: bool, occupied_thresh: 
     elif img.dtype == np.uint16 and mode != "raw":
         scale = 255.0 / 65535.0
     else:
-        raise UsageError(f"map image {source}: unsupported pixel type {img.dtype} for mode {mode} "
-                         f"(expected 8-bit{'' if mode == 'raw' else ' or 16-bit'} pixels)")
+        raise UsageError(
+            f"map image {source}: unsupported pixel type {img.dtype} for mode {mode} "
+            f"(expected 8-bit{'' if mode == 'raw' else ' or 16-bit'} pixels)"
+        )
     alpha = None
     if img.ndim == 2:
         value = img.astype(np.float64)
@@ -320,9 +330,15 @@ def save_ros_map(occupancy_map: OccupancyMap, yaml_path: str | Path) -> tuple[Pa
     if not ok:
         raise UsageError(f"cannot encode the map as PGM for {image_path}")
     grid = occupancy_map.grid
-    meta = {"image": image_path.name, "mode": "trinary", "resolution": float(grid.resolution),
-            "origin": [float(grid.x_min), float(grid.y_min), 0.0], "negate": 0,
-            "occupied_thresh": DEFAULT_OCCUPIED_THRESH, "free_thresh": DEFAULT_FREE_THRESH}
+    meta = {
+        "image": image_path.name,
+        "mode": "trinary",
+        "resolution": float(grid.resolution),
+        "origin": [float(grid.x_min), float(grid.y_min), 0.0],
+        "negate": 0,
+        "occupied_thresh": DEFAULT_OCCUPIED_THRESH,
+        "free_thresh": DEFAULT_FREE_THRESH,
+    }
     try:
         yaml_path.parent.mkdir(parents=True, exist_ok=True)
         image_path.write_bytes(encoded.tobytes())

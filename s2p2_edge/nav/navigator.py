@@ -128,10 +128,17 @@ class RouteTooLong(RouteError):
 
 #: GlobalPath.code -> the RouteError subclass it becomes.
 _FAILURES = {
-    "invalid_start": InvalidPose, "invalid_goal": InvalidPose, "start_off_map": StartOffMap,
-    "start_occupied": StartBlocked, "start_blocked": StartBlocked, "goal_off_map": GoalOffMap,
-    "goal_occupied": GoalOccupied, "goal_unknown": GoalOccupied, "goal_near_obstacle": GoalOccupied,
-    "no_path": NoRouteFound, "timed_out": PlannerTimedOut,
+    "invalid_start": InvalidPose,
+    "invalid_goal": InvalidPose,
+    "start_off_map": StartOffMap,
+    "start_occupied": StartBlocked,
+    "start_blocked": StartBlocked,
+    "goal_off_map": GoalOffMap,
+    "goal_occupied": GoalOccupied,
+    "goal_unknown": GoalOccupied,
+    "goal_near_obstacle": GoalOccupied,
+    "no_path": NoRouteFound,
+    "timed_out": PlannerTimedOut,
 }
 
 
@@ -158,11 +165,18 @@ class Route:
 
     def progress(self, state: RouteState) -> dict:
         """What serve's status topic reports about the route."""
-        return {"goal_index": state.index, "goals": state.count, "done": state.done,
-                "distance_to_goal_m": round(state.distance_to_goal, 3),
-                "goal_world": [round(state.goal_world.x, 3), round(state.goal_world.y, 3),
-                               round(state.goal_world.theta, 4)],
-                "global_path_m": round(self.length_m, 3)}
+        return {
+            "goal_index": state.index,
+            "goals": state.count,
+            "done": state.done,
+            "distance_to_goal_m": round(state.distance_to_goal, 3),
+            "goal_world": [
+                round(state.goal_world.x, 3),
+                round(state.goal_world.y, 3),
+                round(state.goal_world.theta, 4),
+            ],
+            "global_path_m": round(self.length_m, 3),
+        }
 
 
 class Navigator:
@@ -189,14 +203,25 @@ class Navigator:
     max_distance_m: float
     max_route_points: int
 
-    def __init__(self, occupancy_map: OccupancyMap | None = None, planner: GlobalPlanner | None = None,
-                 range_m: float = DEFAULT_RANGE_M, reach_m: float = 0.5, final_reach_m: float = 0.5,
-                 spacing: float = 0.25, max_distance_m: float = DEFAULT_MAX_DISTANCE_M,
-                 max_route_points: int = DEFAULT_MAX_ROUTE_POINTS) -> None:
+    def __init__(
+        self,
+        occupancy_map: OccupancyMap | None = None,
+        planner: GlobalPlanner | None = None,
+        range_m: float = DEFAULT_RANGE_M,
+        reach_m: float = 0.5,
+        final_reach_m: float = 0.5,
+        spacing: float = 0.25,
+        max_distance_m: float = DEFAULT_MAX_DISTANCE_M,
+        max_route_points: int = DEFAULT_MAX_ROUTE_POINTS,
+    ) -> None:
         if occupancy_map is not None and not isinstance(occupancy_map, OccupancyMap):
             raise UsageError(f"Navigator needs an OccupancyMap or None, got {type(occupancy_map).__name__}")
-        for name, value in (("range_m", range_m), ("reach_m", reach_m), ("final_reach_m", final_reach_m),
-                            ("spacing", spacing)):
+        for name, value in (
+            ("range_m", range_m),
+            ("reach_m", reach_m),
+            ("final_reach_m", final_reach_m),
+            ("spacing", spacing),
+        ):
             if not (isinstance(value, numbers.Real) and 0 < value < math.inf):
                 raise UsageError(f"{name} must be positive and finite, got {value!r}")
         if not (isinstance(max_distance_m, numbers.Real) and max_distance_m > 0):
@@ -223,8 +248,10 @@ class Navigator:
     def _failure(self, result: GlobalPath, goal: Pose2D) -> RouteError:
         cls = _FAILURES.get(result.code, RouteError)
         if cls is PlannerTimedOut:
-            return cls(f"global planner timed out: {result.planner or 'the planner'} found no path to "
-                       f"{format_xy(goal.x, goal.y)} within its time budget ({result.reason})")
+            return cls(
+                f"global planner timed out: {result.planner or 'the planner'} found no path to "
+                f"{format_xy(goal.x, goal.y)} within its time budget ({result.reason})"
+            )
         return cls(f"no global path to {format_xy(goal.x, goal.y)}: {result.reason}")
 
     def plan(self, start: Pose2D, goal: Pose2D, intrinsics: Intrinsics, mount: Extrinsics) -> Route:
@@ -245,25 +272,32 @@ class Navigator:
             if not isinstance(pose, Pose2D):
                 raise InvalidPose(f"the {name} must be a Pose2D, got {type(pose).__name__}")
             if not all(_finite(v) for v in (pose.x, pose.y, pose.theta)):
-                raise InvalidPose(f"start and goal must be finite poses; the {name} is "
-                                  f"({pose.x!r:.40}, {pose.y!r:.40}, {pose.theta!r:.40})")
+                raise InvalidPose(
+                    f"start and goal must be finite poses; the {name} is "
+                    f"({pose.x!r:.40}, {pose.y!r:.40}, {pose.theta!r:.40})"
+                )
         # floats from here on (a Python int may be too large for one: _finite refused those)
-        start, goal = (p if all(type(v) is float for v in (p.x, p.y, p.theta))
-                       else Pose2D(float(p.x), float(p.y), float(p.theta)) for p in (start, goal))
+        start, goal = (
+            p if all(type(v) is float for v in (p.x, p.y, p.theta)) else Pose2D(float(p.x), float(p.y), float(p.theta))
+            for p in (start, goal)
+        )
         distance = math.hypot(goal.x - start.x, goal.y - start.y)  # inf when the difference overflows
         if not distance <= self.max_distance_m:
-            raise GoalTooFar(f"the goal {format_xy(goal.x, goal.y)} is {_amount(distance)} m from the robot, "
-                             f"farther than the {self.max_distance_m:g} m a route may span (max_distance_m)")
+            raise GoalTooFar(
+                f"the goal {format_xy(goal.x, goal.y)} is {_amount(distance)} m from the robot, "
+                f"farther than the {self.max_distance_m:g} m a route may span (max_distance_m)"
+            )
         path = self.global_path(start, goal)
         points = route_points(path, self.spacing)  # counted in floats, before anything is allocated
         if points > self.max_route_points:
             with np.errstate(over="ignore"):
                 length = float(np.sum(np.hypot(*np.diff(path, axis=0).T)))
-            raise RouteTooLong(f"the global path is {_amount(length)} m long: {_count(points)} points at "
-                               f"{self.spacing:g} m spacing, more than max_route_points={self.max_route_points}")
+            raise RouteTooLong(
+                f"the global path is {_amount(length)} m long: {_count(points)} points at "
+                f"{self.spacing:g} m spacing, more than max_route_points={self.max_route_points}"
+            )
         aligned = Pose2D(start.x, start.y, departure_heading(path, start.theta))
-        goals = plan_route(path, aligned, goal, Visibility(intrinsics, mount, self.range_m), self.range_m,
-                           self.spacing)
+        goals = plan_route(path, aligned, goal, Visibility(intrinsics, mount, self.range_m), self.range_m, self.spacing)
         return Route(path, goals, RouteFollower(goals, self.reach_m, self.final_reach_m))
 
 

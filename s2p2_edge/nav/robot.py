@@ -234,7 +234,7 @@ class PurePursuit:
             u = np.where(dd > 0.0, np.clip(-np.einsum("ij,ij->i", a, d) / dd, 0.0, 1.0), 0.0)
         near = a + u[:, None] * d
         k = int(np.argmin(np.einsum("ij,ij->i", near, near)))
-        radius2 = self.lookahead_m ** 2
+        radius2 = self.lookahead_m**2
         if float(near[k] @ near[k]) >= radius2:
             return near[k]
         for j in range(k, len(d)):
@@ -276,8 +276,18 @@ class ContractFollower:
     at_node_m: float = 0.03  # this near a node where the path turns, the robot turns there
 
     def __post_init__(self) -> None:
-        for name in ("speed", "max_yaw_rate", "max_accel", "dt", "goal_tolerance_m", "turn_above_rad",
-                     "k_heading", "k_offset", "min_len", "at_node_m"):
+        for name in (
+            "speed",
+            "max_yaw_rate",
+            "max_accel",
+            "dt",
+            "goal_tolerance_m",
+            "turn_above_rad",
+            "k_heading",
+            "k_offset",
+            "min_len",
+            "at_node_m",
+        ):
             _positive(name, getattr(self, name))
 
     def turns_first(self, path_pb) -> bool:
@@ -298,7 +308,7 @@ class ContractFollower:
             return 0.0, 0.0
         a, d = pts[:-1], np.diff(pts, axis=0)
         length = np.hypot(d[:, 0], d[:, 1])
-        u = np.clip(-np.einsum("ij,ij->i", a, d) / length ** 2, 0.0, 1.0)
+        u = np.clip(-np.einsum("ij,ij->i", a, d) / length**2, 0.0, 1.0)
         near = a + u[:, None] * d
         k = int(np.argmin(np.hypot(near[:, 0], near[:, 1])))
         heading = segment_headings(pts, self.min_len)
@@ -310,9 +320,12 @@ class ContractFollower:
             return 0.0, math.copysign(min(self.max_yaw_rate, max(0.3, 2.0 * abs(error))), error)
         # the distance along the path to the next node where it turns by more than turn_above_rad (node j + 1
         # ends segment j), where the robot must stop to turn in place
-        left = to_end + np.concatenate([[0.0], np.cumsum(length[k + 1:])])  # to the nodes ending k, k+1, ...
-        stop = [float(left[j - k]) for j in range(k, len(d) - 1)
-                if abs(math.remainder(float(heading[j + 1] - heading[j]), math.tau)) > self.turn_above_rad][:1]
+        left = to_end + np.concatenate([[0.0], np.cumsum(length[k + 1 :])])  # to the nodes ending k, k+1, ...
+        stop = [
+            float(left[j - k])
+            for j in range(k, len(d) - 1)
+            if abs(math.remainder(float(heading[j + 1] - heading[j]), math.tau)) > self.turn_above_rad
+        ][:1]
         if final:
             stop.append(float(left[-1]))  # the path's end
         v = self.speed

@@ -118,8 +118,9 @@ def path_headings(points: np.ndarray, last_heading: float) -> np.ndarray:
     return out
 
 
-def intermediate_goals(path_w: np.ndarray, start: Pose2D, goal: Pose2D, visible: VisibleFn,
-                       range_m: float = DEFAULT_RANGE_M) -> list[Pose2D]:
+def intermediate_goals(
+    path_w: np.ndarray, start: Pose2D, goal: Pose2D, visible: VisibleFn, range_m: float = DEFAULT_RANGE_M
+) -> list[Pose2D]:
     """S2P2's Algorithm 2 (exactly; see the module docstring): the goal poses for the local planner.
 
     ``path_w`` (N >= 2, 2): the global path from the start to the goal, world metres,
@@ -150,8 +151,14 @@ def intermediate_goals(path_w: np.ndarray, start: Pose2D, goal: Pose2D, visible:
     return goals
 
 
-def plan_route(global_path_w: np.ndarray, start: Pose2D, goal: Pose2D, visibility: VisibleFn,
-               range_m: float = DEFAULT_RANGE_M, spacing: float = 0.25) -> list[Pose2D]:
+def plan_route(
+    global_path_w: np.ndarray,
+    start: Pose2D,
+    goal: Pose2D,
+    visibility: VisibleFn,
+    range_m: float = DEFAULT_RANGE_M,
+    spacing: float = 0.25,
+) -> list[Pose2D]:
     """Densify the global path (``spacing`` metres) and run Algorithm 2 on it; see :func:`intermediate_goals`."""
     return intermediate_goals(densify(global_path_w, spacing), start, goal, visibility, range_m)
 
@@ -215,8 +222,14 @@ class RouteFollower:
             if self._distance(robot, self.goals[last]) <= self.final_reach_m:
                 self.index, self.done = last, True
         goal = self.goals[self.index]
-        return RouteState(index=self.index, count=len(self.goals), goal_world=goal, goal_pb=robot.relative(goal),
-                          done=self.done, distance_to_goal=self._distance(robot, goal))
+        return RouteState(
+            index=self.index,
+            count=len(self.goals),
+            goal_world=goal,
+            goal_pb=robot.relative(goal),
+            done=self.done,
+            distance_to_goal=self._distance(robot, goal),
+        )
 
     @staticmethod
     def _distance(robot: Pose2D, goal: Pose2D) -> float:

@@ -53,10 +53,12 @@ from .robot import ContractFollower, DiffDrive, PurePursuit, RobotModel
 SCENES = {"indoor": ("indoor_room", "corridor"), "outdoor": ("plaza", "sidewalk")}
 #: Path followers by name: (config, robot model) -> an object with ``command(path_pb, final) -> (v, w)``.
 FOLLOWERS: dict[str, Callable[[SimConfig, RobotModel], ContractFollower | PurePursuit]] = {
-    "contract": lambda config, model: ContractFollower(speed=config.speed, max_yaw_rate=model.max_yaw_rate,
-                                                       max_accel=model.max_accel, dt=config.dt),
-    "pursuit": lambda config, model: PurePursuit(lookahead_m=config.lookahead_m, speed=config.speed,
-                                                 max_yaw_rate=model.max_yaw_rate),
+    "contract": lambda config, model: ContractFollower(
+        speed=config.speed, max_yaw_rate=model.max_yaw_rate, max_accel=model.max_accel, dt=config.dt
+    ),
+    "pursuit": lambda config, model: PurePursuit(
+        lookahead_m=config.lookahead_m, speed=config.speed, max_yaw_rate=model.max_yaw_rate
+    ),
 }
 #: The simulator's camera is the synthetic source's: the wheelchair's D415 the models were trained on,
 #: mounted in the middle of the ranges its real frames show.
@@ -98,8 +100,16 @@ class SimConfig:
     def __post_init__(self) -> None:
         if self.scene not in SCENES:
             raise UsageError(f"unknown scene '{self.scene}'; choose from {', '.join(SCENES)}")
-        for name in ("dt", "plan_period_s", "min_distance_m", "range_m", "reach_m", "final_reach_m", "speed",
-                     "stuck_s"):
+        for name in (
+            "dt",
+            "plan_period_s",
+            "min_distance_m",
+            "range_m",
+            "reach_m",
+            "final_reach_m",
+            "speed",
+            "stuck_s",
+        ):
             if not getattr(self, name) > 0:
                 raise UsageError(f"{name} must be positive, got {getattr(self, name)}")
         if self.follower not in FOLLOWERS:
@@ -170,8 +180,13 @@ def make_episode(config: SimConfig, index: int, max_tries: int = 50) -> Episode:
         kind = kinds[int(rng.integers(len(kinds)))]
         world = make_scene(kind, rng)
         occupancy = OccupancyMap.from_world(world, 0.05)
-        navigator = Navigator(occupancy, GlobalPlanner(config.global_planner, seed=index, time_limit_s=2.0),
-                              config.range_m, config.reach_m, config.final_reach_m)
+        navigator = Navigator(
+            occupancy,
+            GlobalPlanner(config.global_planner, seed=index, time_limit_s=2.0),
+            config.range_m,
+            config.reach_m,
+            config.final_reach_m,
+        )
         for _ in range(20):
             try:
                 start = world.sample_free_pose(rng, clearance=1.0, within_spawn=False)
@@ -185,20 +200,37 @@ def make_episode(config: SimConfig, index: int, max_tries: int = 50) -> Episode:
             except RouteError:
                 continue
             return Episode(index, kind, world, occupancy, start, goal, route)
-    raise UsageError(f"no start and goal {config.min_distance_m} m apart with a global path found in "
-                     f"{max_tries} {config.scene} worlds")
+    raise UsageError(
+        f"no start and goal {config.min_distance_m} m apart with a global path found in "
+        f"{max_tries} {config.scene} worlds"
+    )
 
 
-def render_frame(config: SimConfig, renderer: Renderer, world: World, pose: Pose2D, seq: int,
-                 rng: np.random.Generator, t: float = 0.0) -> Frame:
+def render_frame(
+    config: SimConfig,
+    renderer: Renderer,
+    world: World,
+    pose: Pose2D,
+    seq: int,
+    rng: np.random.Generator,
+    t: float = 0.0,
+) -> Frame:
     """What the camera sees at ``pose``; the label is the perceived segmentation (noisy when asked)."""
     mount = config.mount()
     settings = RenderSettings(depth_noise=RenderSettings().depth_noise if config.depth_noise else None)
     out = renderer.render(world, pose, mount, rng, settings)
     label = perturb_labels(out.label, config.label_noise, rng) if config.label_noise > 0 else out.label
-    return Frame(image=out.image, depth=out.depth, intrinsics=renderer.intrinsics, timestamp_ns=int(round(t * 1e9)),
-                 seq=seq,
-                 label=label, extrinsics=mount, depth_scale=DEFAULT_DEPTH_SCALE_M, truth=world.truth(pose, mount))
+    return Frame(
+        image=out.image,
+        depth=out.depth,
+        intrinsics=renderer.intrinsics,
+        timestamp_ns=int(round(t * 1e9)),
+        seq=seq,
+        label=label,
+        extrinsics=mount,
+        depth_scale=DEFAULT_DEPTH_SCALE_M,
+        truth=world.truth(pose, mount),
+    )
 
 
 def run_episode(planner: FramePlanner, config: SimConfig, index: int, record: bool = False) -> EpisodeResult:
@@ -222,8 +254,11 @@ def run_episode(planner: FramePlanner, config: SimConfig, index: int, record: bo
     contract = Footprint(length_m=model.length, width_m=model.width)
     tracked = off = 0
     max_offset = max_heading = 0.0
-    trace: dict[str, Any] | None = {"poses": [], "local_paths": [], "plan_times": [], "images": [], "reasons": [],
-                                    "goals_pb": []} if record else None
+    trace: dict[str, Any] | None = (
+        {"poses": [], "local_paths": [], "plan_times": [], "images": [], "reasons": [], "goals_pb": []}
+        if record
+        else None
+    )
     progress_at, progress_pose = 0.0, pose
     outcome, collided_while = "timeout", ""
     while t < limit:
@@ -251,8 +286,13 @@ def run_episode(planner: FramePlanner, config: SimConfig, index: int, record: bo
                 # path every plan period that starts off again would keep it turning on the spot. So a valid
                 # new path that starts with a turn waits while the robot follows the last one (checked on an
                 # earlier frame) for at most ``hold_path_s``; a stop (no valid path) always takes effect.
-                hold = (new_w is not None and path_w is not None and t - path_since < config.hold_path_s
-                        and follow.turns_first(plan.path) and _remaining_m(pose.to_local(path_w)) > 0.3)
+                hold = (
+                    new_w is not None
+                    and path_w is not None
+                    and t - path_since < config.hold_path_s
+                    and follow.turns_first(plan.path)
+                    and _remaining_m(pose.to_local(path_w)) > 0.3
+                )
                 if not hold:
                     path_w, path_since = new_w, t
                     planned_theta = pose.theta  # the heading the check tested the path's start turn from
@@ -263,14 +303,28 @@ def run_episode(planner: FramePlanner, config: SimConfig, index: int, record: bo
                     trace["images"].append(frame.image)
                     trace["reasons"].append(plan.reason)
                     trace["goals_pb"].append(state.goal_pb)
-        if recovery is None and failing_since is not None and t - failing_since >= config.recovery_after_s \
-                and planner.may_recover() and planner.can_turn_in_place():
+        if (
+            recovery is None
+            and failing_since is not None
+            and t - failing_since >= config.recovery_after_s
+            and planner.may_recover()
+            and planner.can_turn_in_place()
+        ):
             recovery = recovery_heading(ep.route.global_path, pose, bearing)
             failing_since = None
         if recovery is not None and abs(wrap_angle(recovery - pose.theta)) < 0.05:
             recovery = None
-        phase = "recovery" if recovery is not None else "turning to the goal" if turning else \
-            "reactive" if planner.reactive else "following a path" if path_w is not None else "stopped"
+        phase = (
+            "recovery"
+            if recovery is not None
+            else "turning to the goal"
+            if turning
+            else "reactive"
+            if planner.reactive
+            else "following a path"
+            if path_w is not None
+            else "stopped"
+        )
         if recovery is not None:
             error = float(wrap_angle(recovery - pose.theta))
             command = (0.0, math.copysign(min(model.max_yaw_rate, 2.0 * abs(error)), error))
@@ -305,14 +359,25 @@ def run_episode(planner: FramePlanner, config: SimConfig, index: int, record: bo
     length = float(np.sum(np.hypot(*np.diff(traj, axis=0).T)))
     if trace is not None:
         trace.update(episode=ep, trajectory=traj, outcome=outcome, dt=config.dt, planner=planner.name)
-    return EpisodeResult(index=index, scene=ep.kind, planner=planner.name, success=outcome == "success",
-                         outcome=outcome, time_s=round(t, 3), path_length_m=round(length, 3),
-                         turning_cost=round(trajectory_turning_cost(traj, ep.start.theta), 4),
-                         global_length_m=round(global_length, 3), goals=len(ep.route.goals), plans=plans,
-                         failed_plans=failed, max_offset_m=round(max_offset, 3),
-                         max_heading_error_deg=round(math.degrees(max_heading), 1),
-                         off_contract=round(off / tracked, 4) if tracked else 0.0, collided_while=collided_while,
-                         trace=trace)
+    return EpisodeResult(
+        index=index,
+        scene=ep.kind,
+        planner=planner.name,
+        success=outcome == "success",
+        outcome=outcome,
+        time_s=round(t, 3),
+        path_length_m=round(length, 3),
+        turning_cost=round(trajectory_turning_cost(traj, ep.start.theta), 4),
+        global_length_m=round(global_length, 3),
+        goals=len(ep.route.goals),
+        plans=plans,
+        failed_plans=failed,
+        max_offset_m=round(max_offset, 3),
+        max_heading_error_deg=round(math.degrees(max_heading), 1),
+        off_contract=round(off / tracked, 4) if tracked else 0.0,
+        collided_while=collided_while,
+        trace=trace,
+    )
 
 
 def _remaining_m(path_pb: np.ndarray) -> float:
@@ -325,8 +390,9 @@ def _remaining_m(path_pb: np.ndarray) -> float:
     return float(seg[k:].sum())
 
 
-def tracking_error(path_pb: np.ndarray, start_heading: float | None = None, node_m: float = Footprint.margin_m
-                   ) -> tuple[float, float]:
+def tracking_error(
+    path_pb: np.ndarray, start_heading: float | None = None, node_m: float = Footprint.margin_m
+) -> tuple[float, float]:
     """How far the robot (the origin, facing +x) is from the (N, 2) path, and its heading error (radians) to the
     direction of the path's segment there, as the safety check takes it (:func:`~s2p2_edge.footprint.
     segment_headings`). At a node any heading between the directions before and after it is on the contract
@@ -343,7 +409,7 @@ def tracking_error(path_pb: np.ndarray, start_heading: float | None = None, node
     if not len(keep):
         return float(np.hypot(*pts[0])), 0.0
     a, dk, lk = pts[:-1][keep], d[keep], length[keep]
-    u = np.clip(-np.einsum("ij,ij->i", a, dk) / lk ** 2, 0.0, 1.0)
+    u = np.clip(-np.einsum("ij,ij->i", a, dk) / lk**2, 0.0, 1.0)
     near = a + u[:, None] * dk
     dist = np.hypot(near[:, 0], near[:, 1])
     k = int(np.argmin(dist))
@@ -401,11 +467,17 @@ def summarise(results: list[EpisodeResult]) -> dict:
     """SR, collision rate, and the means over successful episodes (time, length, TC)."""
     n = len(results)
     ok = [r for r in results if r.success]
+
     def mean(key: str) -> float:
         return float(np.mean([getattr(r, key) for r in ok])) if ok else float("nan")
 
-    return {"episodes": n, "sr": len(ok) / n if n else float("nan"),
-            "collision_rate": sum(r.outcome == "collision" for r in results) / n if n else float("nan"),
-            "timeouts": sum(r.outcome in ("timeout", "stuck") for r in results),
-            "time_s": mean("time_s"), "path_length_m": mean("path_length_m"), "turning_cost": mean("turning_cost"),
-            "off_contract": float(np.mean([r.off_contract for r in results])) if n else float("nan")}
+    return {
+        "episodes": n,
+        "sr": len(ok) / n if n else float("nan"),
+        "collision_rate": sum(r.outcome == "collision" for r in results) / n if n else float("nan"),
+        "timeouts": sum(r.outcome in ("timeout", "stuck") for r in results),
+        "time_s": mean("time_s"),
+        "path_length_m": mean("path_length_m"),
+        "turning_cost": mean("turning_cost"),
+        "off_contract": float(np.mean([r.off_contract for r in results])) if n else float("nan"),
+    }

@@ -23,23 +23,45 @@ def _fraction(text: str) -> float:
     return value
 
 
-SIM_OPTIONS = Options([
-    Option("planner", "e3rs, i3rs (the embedded models), an .onnx file, astar, jps, prm, rrtstar, rcm-0.01, rcm-0.1, "
-           "apf or dwa (default: %(default)s)", default="i3rs"),
-    Option("scene", "the synthetic world's kind of scene (default: %(default)s)", default="indoor",
-           choices=tuple(sorted(SCENES))),
-    Option("episodes", "episodes to run (default: %(default)s)", positive_int, 5),
-    Option("first", "index of the first episode (default: %(default)s)", non_negative_int, 0),
-    Option("seed", "the world's seed (default: %(default)s)", non_negative_int, 0),
-    Option("noise", "perception noise on the segmentation, 0..1 (default: %(default)s)", _fraction, 0.0),
-    Option("global-planner", "global planner on the world map (default: %(default)s)", default="prm",
-           choices=GLOBAL_PLANNERS),
-    Option("follower", "contract: keeps the tracking contract the safety check assumes (turns in place where the path "
-           "turns); pursuit: pure pursuit, which cuts corners (default: %(default)s)", default=SimConfig.follower,
-           choices=tuple(sorted(FOLLOWERS))),
-    Option("guarded", "run the planner as serve does: safety check and A* fallback on every plan", kind=FLAG,
-           default=False),
-])
+SIM_OPTIONS = Options(
+    [
+        Option(
+            "planner",
+            "e3rs, i3rs (the embedded models), an .onnx file, astar, jps, prm, rrtstar, rcm-0.01, rcm-0.1, "
+            "apf or dwa (default: %(default)s)",
+            default="i3rs",
+        ),
+        Option(
+            "scene",
+            "the synthetic world's kind of scene (default: %(default)s)",
+            default="indoor",
+            choices=tuple(sorted(SCENES)),
+        ),
+        Option("episodes", "episodes to run (default: %(default)s)", positive_int, 5),
+        Option("first", "index of the first episode (default: %(default)s)", non_negative_int, 0),
+        Option("seed", "the world's seed (default: %(default)s)", non_negative_int, 0),
+        Option("noise", "perception noise on the segmentation, 0..1 (default: %(default)s)", _fraction, 0.0),
+        Option(
+            "global-planner",
+            "global planner on the world map (default: %(default)s)",
+            default="prm",
+            choices=GLOBAL_PLANNERS,
+        ),
+        Option(
+            "follower",
+            "contract: keeps the tracking contract the safety check assumes (turns in place where the path "
+            "turns); pursuit: pure pursuit, which cuts corners (default: %(default)s)",
+            default=SimConfig.follower,
+            choices=tuple(sorted(FOLLOWERS)),
+        ),
+        Option(
+            "guarded",
+            "run the planner as serve does: safety check and A* fallback on every plan",
+            kind=FLAG,
+            default=False,
+        ),
+    ]
+)
 
 
 @dataclass(frozen=True)
@@ -57,8 +79,13 @@ class SimRun:
 def sim_run(values: Mapping[str, Any]) -> SimRun:
     """The :class:`SimRun` of :data:`SIM_OPTIONS`' values; a one-line UsageError for one sim refuses."""
     try:
-        config = SimConfig(scene=values["scene"], seed=values["seed"], label_noise=values["noise"],
-                           global_planner=values["global_planner"], follower=values["follower"])
+        config = SimConfig(
+            scene=values["scene"],
+            seed=values["seed"],
+            label_noise=values["noise"],
+            global_planner=values["global_planner"],
+            follower=values["follower"],
+        )
     except ValueError as err:
         raise UsageError(str(err)) from None
     return SimRun(values["planner"], values["episodes"], values["first"], bool(values.get("guarded")), config)

@@ -17,8 +17,15 @@ from ..errors import UsageError
 from ..geometry import FREE, OCCUPIED, Pose2D
 from .robot import RobotModel
 
-GREEN, MAGENTA, RED, BLUE, ORANGE, CYAN, BLACK = ((40, 160, 40), (200, 40, 200), (40, 40, 220), (200, 80, 30),
-                                                  (0, 140, 255), (200, 200, 0), (20, 20, 20))
+GREEN, MAGENTA, RED, BLUE, ORANGE, CYAN, BLACK = (
+    (40, 160, 40),
+    (200, 40, 200),
+    (40, 40, 220),
+    (200, 80, 30),
+    (0, 140, 255),
+    (200, 200, 0),
+    (20, 20, 20),
+)
 
 
 class MapCanvas:
@@ -31,8 +38,10 @@ class MapCanvas:
         img[cells == FREE] = 255
         img[cells == OCCUPIED] = 60
         img = np.ascontiguousarray(img.transpose(1, 0, 2)[::-1])  # rows along y (up), columns along x
-        size = (int(round(self.grid.rows * self.grid.resolution * scale)),
-                int(round(self.grid.cols * self.grid.resolution * scale)))
+        size = (
+            int(round(self.grid.rows * self.grid.resolution * scale)),
+            int(round(self.grid.cols * self.grid.resolution * scale)),
+        )
         self.base = cv2.resize(img, size, interpolation=cv2.INTER_NEAREST)
 
     def px(self, points_w: np.ndarray) -> np.ndarray:
@@ -78,8 +87,16 @@ def draw_episode(trace: dict, step: int | None = None, scale: float = 20.0) -> n
         if w < img.shape[1] // 2:
             img[:h, -w:] = cv2.resize(inset, (w, h), interpolation=cv2.INTER_AREA)
     label = f"{trace.get('planner', '')} {trace['outcome'] if step is None or k == len(poses) else ''}".strip()
-    cv2.putText(img, f"t={_time_of(trace, k):.1f} s {label}", (8, img.shape[0] - 10), cv2.FONT_HERSHEY_SIMPLEX,
-                0.5, BLACK, 1, cv2.LINE_AA)
+    cv2.putText(
+        img,
+        f"t={_time_of(trace, k):.1f} s {label}",
+        (8, img.shape[0] - 10),
+        cv2.FONT_HERSHEY_SIMPLEX,
+        0.5,
+        BLACK,
+        1,
+        cv2.LINE_AA,
+    )
     return img
 
 

@@ -67,8 +67,9 @@ class CostmapConfig:
 
     @property
     def grid(self) -> GridSpec:
-        return GridSpec.ahead(forward=self.forward_m, side=self.side_m, resolution=self.resolution_m,
-                              behind=self.behind_m)
+        return GridSpec.ahead(
+            forward=self.forward_m, side=self.side_m, resolution=self.resolution_m, behind=self.behind_m
+        )
 
 
 @dataclass
@@ -87,8 +88,13 @@ class CostmapBuild:
     timings: dict = field(default_factory=dict)
 
 
-def build_costmap(frame: Frame, label: np.ndarray, extrinsics: Extrinsics,
-                  config: CostmapConfig = CostmapConfig(), depth: np.ndarray | None = None) -> CostmapBuild:
+def build_costmap(
+    frame: Frame,
+    label: np.ndarray,
+    extrinsics: Extrinsics,
+    config: CostmapConfig = CostmapConfig(),
+    depth: np.ndarray | None = None,
+) -> CostmapBuild:
     """Algorithm 1 on one frame with its segmentation ``label`` and camera ``extrinsics``; ``depth`` in place of
     the frame's (a segmentation's, :class:`~s2p2_edge.ppg.segmentation.Segmented`)."""
     t0 = time.perf_counter()
@@ -110,13 +116,19 @@ def build_costmap(frame: Frame, label: np.ndarray, extrinsics: Extrinsics,
     inside = grid.contains(rows, cols)
     low = body[:, 2] <= config.obstacle_max_height_m
     counts = {}
-    for name, cls, extra in (("drivable", LABEL_DRIVABLE, None), ("obstacle", LABEL_OBSTACLE, low),
-                             ("other", LABEL_OTHER, np.abs(body[:, 2]) < 0.15)):
+    for name, cls, extra in (
+        ("drivable", LABEL_DRIVABLE, None),
+        ("obstacle", LABEL_OBSTACLE, low),
+        ("other", LABEL_OTHER, np.abs(body[:, 2]) < 0.15),
+    ):
         sel = inside & (classes == cls)
         if extra is not None:
             sel &= extra
-        counts[name] = np.bincount(rows[sel] * grid.cols + cols[sel], minlength=grid.rows * grid.cols
-                                   ).reshape(grid.shape).astype(np.int32)
+        counts[name] = (
+            np.bincount(rows[sel] * grid.cols + cols[sel], minlength=grid.rows * grid.cols)
+            .reshape(grid.shape)
+            .astype(np.int32)
+        )
     t3 = time.perf_counter()
 
     obstacle_sel = inside & (classes == LABEL_OBSTACLE) & low
@@ -126,20 +138,35 @@ def build_costmap(frame: Frame, label: np.ndarray, extrinsics: Extrinsics,
     else:
         free = cv2.morphologyEx(drivable.astype(np.uint8), cv2.MORPH_CLOSE, disk(1)).astype(bool)
     free &= ~(counts["other"] > counts["drivable"])
-    occupied = _hull_fill(counts["obstacle"] >= config.min_points_per_cell,
-                          gap_cells=int(round(config.cluster_gap_m / grid.resolution)),
-                          tile_cells=max(1, int(round(config.hull_tile_m / grid.resolution))),
-                          weights=counts["obstacle"], min_weight=config.min_cluster_points)
+    occupied = _hull_fill(
+        counts["obstacle"] >= config.min_points_per_cell,
+        gap_cells=int(round(config.cluster_gap_m / grid.resolution)),
+        tile_cells=max(1, int(round(config.hull_tile_m / grid.resolution))),
+        weights=counts["obstacle"],
+        min_weight=config.min_cluster_points,
+    )
     t4 = time.perf_counter()
 
     cells = inflate_and_constrict(free, occupied, grid.resolution, config.constrict_m, config.inflate_m)
     t5 = time.perf_counter()
     return CostmapBuild(
-        costmap=Costmap(grid, cells), drivable_counts=counts["drivable"], obstacle_counts=counts["obstacle"],
-        other_counts=counts["other"], free_raw=free, occupied_raw=occupied, obstacle_xy=body[obstacle_sel, :2],
-        points_in=len(cloud), outliers=int((~keep).sum()),
-        timings={"point_cloud": t1 - t0, "outlier_removal": t2 - t1, "projection": t3 - t2,
-                 "hulls": t4 - t3, "inflation": t5 - t4})
+        costmap=Costmap(grid, cells),
+        drivable_counts=counts["drivable"],
+        obstacle_counts=counts["obstacle"],
+        other_counts=counts["other"],
+        free_raw=free,
+        occupied_raw=occupied,
+        obstacle_xy=body[obstacle_sel, :2],
+        points_in=len(cloud),
+        outliers=int((~keep).sum()),
+        timings={
+            "point_cloud": t1 - t0,
+            "outlier_removal": t2 - t1,
+            "projection": t3 - t2,
+            "hulls": t4 - t3,
+            "inflation": t5 - t4,
+        },
+    )
 
 
 def flying_pixels(depth: np.ndarray, rel: float, floor: float = 0.0) -> np.ndarray:
@@ -168,12 +195,13 @@ def statistical_outliers(points: np.ndarray, k: int, alpha: float) -> np.ndarray
 
 def disk(radius_cells: float) -> np.ndarray:
     r = int(np.ceil(radius_cells))
-    y, x = np.mgrid[-r:r + 1, -r:r + 1]
+    y, x = np.mgrid[-r : r + 1, -r : r + 1]
     return (x * x + y * y <= radius_cells * radius_cells + 1e-9).astype(np.uint8)
 
 
-def inflate_and_constrict(free: np.ndarray, occupied: np.ndarray, resolution: float,
-                          constrict_m: float, inflate_m: float) -> np.ndarray:
+def inflate_and_constrict(
+    free: np.ndarray, occupied: np.ndarray, resolution: float, constrict_m: float, inflate_m: float
+) -> np.ndarray:
     """FREE / OCCUPIED / UNKNOWN cells after shrinking ``free`` and growing ``occupied`` by disks.
 
     Outside the grid counts as not free, so free space also keeps its distance from the
@@ -191,8 +219,9 @@ def inflate_and_constrict(free: np.ndarray, occupied: np.ndarray, resolution: fl
     return cells
 
 
-def _hull_fill(mask: np.ndarray, gap_cells: int, tile_cells: int, weights: np.ndarray | None = None,
-               min_weight: int = 0) -> np.ndarray:
+def _hull_fill(
+    mask: np.ndarray, gap_cells: int, tile_cells: int, weights: np.ndarray | None = None, min_weight: int = 0
+) -> np.ndarray:
     """Fill the convex hull of each connected group of cells (optionally cut into square tiles).
 
     With ``weights`` (points per cell), connected groups holding fewer than ``min_weight``
@@ -210,8 +239,11 @@ def _hull_fill(mask: np.ndarray, gap_cells: int, tile_cells: int, weights: np.nd
     group = components[r, c].astype(np.int64)
     if tile_cells > 0:
         tiles_per_row = mask.shape[1] // tile_cells + 1
-        group = group * (mask.shape[0] // tile_cells + 1) * tiles_per_row + (r // tile_cells) * tiles_per_row \
+        group = (
+            group * (mask.shape[0] // tile_cells + 1) * tiles_per_row
+            + (r // tile_cells) * tiles_per_row
             + c // tile_cells
+        )
     order = np.argsort(group, kind="stable")
     group, r, c = group[order], r[order], c[order]
     starts = np.flatnonzero(np.r_[True, group[1:] != group[:-1]])

@@ -51,9 +51,16 @@ def _work(item):
     return index, sum(s.ok for s in result.samples), len(result.samples), result.timings, ""
 
 
-def build_dataset(source: FrameSource, out: Path, config: PPGConfig, source_name: str, frames: int | None = None,
-                  workers: int = 1, shard: tuple[int, int] = (0, 1),
-                  progress: Callable[[int | None], Progress] | None = None) -> BuildSummary:
+def build_dataset(
+    source: FrameSource,
+    out: Path,
+    config: PPGConfig,
+    source_name: str,
+    frames: int | None = None,
+    workers: int = 1,
+    shard: tuple[int, int] = (0, 1),
+    progress: Callable[[int | None], Progress] | None = None,
+) -> BuildSummary:
     """PPG on the first ``frames`` frames of the open ``source`` (all: None) into the dataset folder ``out``
     (created; an existing one must have been made with the same ``config`` and source, and is resumed), this
     shard's frames only (``shard`` = (i, n): every n-th from the i-th), on ``workers`` processes with at most

@@ -58,8 +58,9 @@ class Costmap:
         if not occupied.any():
             return np.full(self.grid.shape, np.hypot(*self.grid.shape) * res, dtype=np.float32)
         outside = cv2.distanceTransform((~occupied).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-        inside = cv2.distanceTransform(np.pad(occupied, 1).astype(np.uint8), cv2.DIST_L2,
-                                       cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
+        inside = cv2.distanceTransform(np.pad(occupied, 1).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[
+            1:-1, 1:-1
+        ]
         # a cell next to the edge is one cell (centre to centre) from it: half a cell from the edge itself
         return (np.where(occupied, 0.5 - inside, outside - 0.5) * res).astype(np.float32)
 

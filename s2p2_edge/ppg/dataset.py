@@ -69,7 +69,8 @@ def sample_path(root: Path, index: int, k: int) -> Path:
 
 def is_complete(root: Path, index: int, samples_per_frame: int) -> bool:
     return frame_path(root, index).is_file() and all(
-        sample_path(root, index, k).is_file() for k in range(samples_per_frame))
+        sample_path(root, index, k).is_file() for k in range(samples_per_frame)
+    )
 
 
 def write_frame(root: Path, index: int, result: FrameResult) -> None:
@@ -78,26 +79,49 @@ def write_frame(root: Path, index: int, result: FrameResult) -> None:
     (root / "samples").mkdir(parents=True, exist_ok=True)
     f = result.frame
     for k, s in enumerate(result.samples):
-        _atomic_savez(sample_path(root, index, k), goal=s.goal, nodes=s.nodes.astype(np.float32), ok=s.ok,
-                      reason=s.reason, goal_used=s.goal_used, goal_replaced=s.goal_replaced, planner=s.planner,
-                      path_label=np.packbits(s.path_label if s.path_label is not None
-                                             else np.zeros(f.depth.shape, np.uint8)),
-                      goal_label=np.packbits(s.goal_label), shape=np.array(f.depth.shape))
+        _atomic_savez(
+            sample_path(root, index, k),
+            goal=s.goal,
+            nodes=s.nodes.astype(np.float32),
+            ok=s.ok,
+            reason=s.reason,
+            goal_used=s.goal_used,
+            goal_replaced=s.goal_replaced,
+            planner=s.planner,
+            path_label=np.packbits(s.path_label if s.path_label is not None else np.zeros(f.depth.shape, np.uint8)),
+            goal_label=np.packbits(s.goal_label),
+            shape=np.array(f.depth.shape),
+        )
     grid = result.build.costmap.grid
-    meta = {"index": index, "seq": f.seq, "intrinsics": f.intrinsics.to_dict(),
-            "extrinsics": result.extrinsics.to_dict(), "planned": [bool(s.ok) for s in result.samples],
-            "has_truth": result.truth is not None}
+    meta = {
+        "index": index,
+        "seq": f.seq,
+        "intrinsics": f.intrinsics.to_dict(),
+        "extrinsics": result.extrinsics.to_dict(),
+        "planned": [bool(s.ok) for s in result.samples],
+        "has_truth": result.truth is not None,
+    }
     tmp = frame_path(root, index).with_suffix(".json.tmp")
     tmp.write_text(json.dumps(meta))
     os.replace(tmp, frame_path(root, index).with_suffix(".json"))
     extra = {} if result.truth is None else {"truth_cells": result.truth.cells}
-    _atomic_savez(frame_path(root, index), image=f.image, depth=depth_to_raw(f.depth, 0.001), label=result.label,
-                  cells=result.build.costmap.cells, reference_cells=result.reference.cells,
-                  drivable_counts=result.build.drivable_counts,
-                  obstacle_counts=result.build.obstacle_counts, free_raw=result.build.free_raw,
-                  occupied_raw=result.build.occupied_raw,
-                  intrinsics=json.dumps(f.intrinsics.to_dict()), extrinsics=json.dumps(result.extrinsics.to_dict()),
-                  grid=json.dumps(grid.__dict__), seq=f.seq, **extra)
+    _atomic_savez(
+        frame_path(root, index),
+        image=f.image,
+        depth=depth_to_raw(f.depth, 0.001),
+        label=result.label,
+        cells=result.build.costmap.cells,
+        reference_cells=result.reference.cells,
+        drivable_counts=result.build.drivable_counts,
+        obstacle_counts=result.build.obstacle_counts,
+        free_raw=result.build.free_raw,
+        occupied_raw=result.build.occupied_raw,
+        intrinsics=json.dumps(f.intrinsics.to_dict()),
+        extrinsics=json.dumps(result.extrinsics.to_dict()),
+        grid=json.dumps(grid.__dict__),
+        seq=f.seq,
+        **extra,
+    )
 
 
 @dataclass
@@ -136,24 +160,39 @@ def read_frame(root: Path, index: int) -> StoredFrame:
     with np.load(frame_path(root, index)) as z:
         grid = GridSpec(**json.loads(str(z["grid"])))
         return StoredFrame(
-            index=index, image=z["image"], depth=z["depth"].astype(np.float32) * np.float32(0.001), label=z["label"],
-            costmap=Costmap(grid, z["cells"]), reference=Costmap(grid, z["reference_cells"]),
+            index=index,
+            image=z["image"],
+            depth=z["depth"].astype(np.float32) * np.float32(0.001),
+            label=z["label"],
+            costmap=Costmap(grid, z["cells"]),
+            reference=Costmap(grid, z["reference_cells"]),
             truth=Costmap(grid, z["truth_cells"]) if "truth_cells" in z else None,
-            drivable_counts=z["drivable_counts"], obstacle_counts=z["obstacle_counts"],
-            free_raw=z["free_raw"], occupied_raw=z["occupied_raw"],
+            drivable_counts=z["drivable_counts"],
+            obstacle_counts=z["obstacle_counts"],
+            free_raw=z["free_raw"],
+            occupied_raw=z["occupied_raw"],
             intrinsics=Intrinsics.from_dict(json.loads(str(z["intrinsics"]))),
-            extrinsics=Extrinsics.from_dict(json.loads(str(z["extrinsics"]))))
+            extrinsics=Extrinsics.from_dict(json.loads(str(z["extrinsics"]))),
+        )
 
 
 def read_sample(root: Path, index: int, k: int) -> StoredSample:
     with np.load(sample_path(root, index, k)) as z:
         shape = tuple(int(v) for v in z["shape"])
         n = shape[0] * shape[1]
-        return StoredSample(index=index, k=k, goal=z["goal"], nodes=z["nodes"].astype(np.float64), ok=bool(z["ok"]),
-                            reason=str(z["reason"]), goal_used=z["goal_used"], goal_replaced=bool(z["goal_replaced"]),
-                            path_label=np.unpackbits(z["path_label"])[:n].reshape(shape),
-                            goal_label=np.unpackbits(z["goal_label"])[:n].reshape(shape),
-                            planner=str(z["planner"]) if "planner" in z else "")
+        return StoredSample(
+            index=index,
+            k=k,
+            goal=z["goal"],
+            nodes=z["nodes"].astype(np.float64),
+            ok=bool(z["ok"]),
+            reason=str(z["reason"]),
+            goal_used=z["goal_used"],
+            goal_replaced=bool(z["goal_replaced"]),
+            path_label=np.unpackbits(z["path_label"])[:n].reshape(shape),
+            goal_label=np.unpackbits(z["goal_label"])[:n].reshape(shape),
+            planner=str(z["planner"]) if "planner" in z else "",
+        )
 
 
 def write_manifest(root: Path, config: dict, source: str, seed: int) -> dict:
@@ -163,13 +202,29 @@ def write_manifest(root: Path, config: dict, source: str, seed: int) -> dict:
     for path in sorted((root / "frames").glob("*.npz")):
         index = int(path.stem)
         meta = json.loads(path.with_suffix(".json").read_text())
-        frames.append({"index": index, "split": split_of(index, seed, group), "samples": len(meta["planned"]),
-                       "planned": sum(meta["planned"]), "seq": meta["seq"], "extrinsics": meta["extrinsics"]})
+        frames.append(
+            {
+                "index": index,
+                "split": split_of(index, seed, group),
+                "samples": len(meta["planned"]),
+                "planned": sum(meta["planned"]),
+                "seq": meta["seq"],
+                "extrinsics": meta["extrinsics"],
+            }
+        )
         camera = meta["intrinsics"]
     counts = {name: sum(f["samples"] for f in frames if f["split"] == name) for name, _ in SPLITS}
-    manifest = {"format": FORMAT_VERSION, "package_version": __version__, "source": source, "seed": seed,
-                "config": config, "camera": camera, "frames": frames, "samples": counts,
-                "total_samples": sum(counts.values())}
+    manifest = {
+        "format": FORMAT_VERSION,
+        "package_version": __version__,
+        "source": source,
+        "seed": seed,
+        "config": config,
+        "camera": camera,
+        "frames": frames,
+        "samples": counts,
+        "total_samples": sum(counts.values()),
+    }
     tmp = root / "manifest.json.tmp"
     tmp.write_text(json.dumps(manifest, indent=1) + "\n")
     os.replace(tmp, root / "manifest.json")
@@ -196,8 +251,10 @@ def check_compatible(root: Path, config: dict, source: str) -> None:
         return
     old = read_manifest(root)
     if old["config"] != config or old["source"] != source:
-        raise UsageError(f"{root} holds a dataset made with another configuration or source; "
-                         "use a new --out folder (or the same arguments to resume)")
+        raise UsageError(
+            f"{root} holds a dataset made with another configuration or source; "
+            "use a new --out folder (or the same arguments to resume)"
+        )
 
 
 def merge(out: Path, parts: list[Path]) -> dict:
@@ -282,10 +339,18 @@ def path_mix(root: Path, split: str = "all", threshold_m: float = DETOUR_THRESHO
             blocked += not bool(segments_free(clear, grid, np.zeros((1, 2)), nodes[-1:, :2]).all())
     planned = len(deviations)
     detour = sum(d > threshold_m for _, _, d in deviations)
-    mix = {"split": split, "samples": samples, "planned": planned, "straight": planned - detour, "detour": detour,
-           "detour_share": detour / planned if planned else float("nan"), "threshold_m": threshold_m,
-           "straight_blocked": blocked, "straight_blocked_share": blocked / planned if planned else float("nan"),
-           "deviations": deviations}
+    mix = {
+        "split": split,
+        "samples": samples,
+        "planned": planned,
+        "straight": planned - detour,
+        "detour": detour,
+        "detour_share": detour / planned if planned else float("nan"),
+        "threshold_m": threshold_m,
+        "straight_blocked": blocked,
+        "straight_blocked_share": blocked / planned if planned else float("nan"),
+        "deviations": deviations,
+    }
     if has_truth and samples:
         mix.update({"straight_line_sr": line.success_rate, "teacher_sr": teacher.success_rate})
     return mix
@@ -295,11 +360,15 @@ def format_mix(mix: dict) -> str:
     """One line for a person: the straight/detour mix and, with ground truth, straight line vs teacher."""
     if not mix["planned"]:
         return f"mix ({mix['split']}): no planned samples"
-    text = (f"mix ({mix['split']}): {mix['planned']} planned paths, {mix['straight']} straight, "
-            f"{mix['detour']} detours ({100 * mix['detour_share']:.0f}%, > {mix['threshold_m']:g} m off the straight "
-            f"line); the straight line to the goal is blocked on the labelled costmap for "
-            f"{100 * mix['straight_blocked_share']:.0f}%")
+    text = (
+        f"mix ({mix['split']}): {mix['planned']} planned paths, {mix['straight']} straight, "
+        f"{mix['detour']} detours ({100 * mix['detour_share']:.0f}%, > {mix['threshold_m']:g} m off the straight "
+        f"line); the straight line to the goal is blocked on the labelled costmap for "
+        f"{100 * mix['straight_blocked_share']:.0f}%"
+    )
     if "straight_line_sr" in mix:
-        text += (f"; SR of a straight line to the goal {100 * mix['straight_line_sr']:.1f}% vs the teacher's "
-                 f"{100 * mix['teacher_sr']:.1f}% over {mix['samples']} samples")
+        text += (
+            f"; SR of a straight line to the goal {100 * mix['straight_line_sr']:.1f}% vs the teacher's "
+            f"{100 * mix['teacher_sr']:.1f}% over {mix['samples']} samples"
+        )
     return text

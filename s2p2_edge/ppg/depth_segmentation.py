@@ -108,8 +108,18 @@ def _design(u, v, cx, cy, fy):
     return np.stack([u - cx, np.ones_like(s), s, s * s], axis=1)
 
 
-def refine_road(d: np.ndarray, u: np.ndarray, v: np.ndarray, base: RoadModel, cx: float, cy: float, fx: float,
-                fy: float, sigma_d: float, config: DepthSegConfig) -> RoadModel:
+def refine_road(
+    d: np.ndarray,
+    u: np.ndarray,
+    v: np.ndarray,
+    base: RoadModel,
+    cx: float,
+    cy: float,
+    fx: float,
+    fy: float,
+    sigma_d: float,
+    config: DepthSegConfig,
+) -> RoadModel:
     """The road model refined on this frame's pixels near ``base`` (see the module docstring, step 2)."""
     dg = base.disparity(u, v, cx, cy, fy)
     ok = dg > 0
@@ -138,8 +148,11 @@ def refine_road(d: np.ndarray, u: np.ndarray, v: np.ndarray, base: RoadModel, cx
     # Within the ground the refinement was fitted on (and at most 5 m away), it must stay near the plane.
     within = d >= fx * config.stereo.baseline_m / 5.0
     diff = base.height_m * (model.disparity(u, v, cx, cy, fy) - a @ np.array([base.a1, *base.c])) / d
-    if not within.any() or not np.all(np.isfinite(diff)) or \
-            np.percentile(np.abs(diff[within]), 95) > config.max_refinement_m:
+    if (
+        not within.any()
+        or not np.all(np.isfinite(diff))
+        or np.percentile(np.abs(diff[within]), 95) > config.max_refinement_m
+    ):
         return base
     return model
 
@@ -153,8 +166,9 @@ def _pixel_grid(width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
     return u, v
 
 
-def depth_segmentation(frame: Frame, mount: Extrinsics, config: DepthSegConfig = DepthSegConfig(),
-                       learned: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+def depth_segmentation(
+    frame: Frame, mount: Extrinsics, config: DepthSegConfig = DepthSegConfig(), learned: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """The (H, W) uint8 label (0 other, 1 drivable, 2 obstacle) and the depth Algorithm 1 should use with it
     (the frame's, plus the road's depth under road anomalies that have none).
 
@@ -174,11 +188,14 @@ def depth_segmentation(frame: Frame, mount: Extrinsics, config: DepthSegConfig =
         from .build import flying_pixels
 
         # (deviations within 3 sigma of the disparity noise are noise, however far away)
-        valid &= ~flying_pixels(np.where(valid, depth, 0.0).astype(np.float32), config.flying_pixel_rel,
-                                floor=config.k_sigma * sigma_d / fb)
+        valid &= ~flying_pixels(
+            np.where(valid, depth, 0.0).astype(np.float32), config.flying_pixel_rel, floor=config.k_sigma * sigma_d / fb
+        )
     if config.island_max_fraction > 0 and valid.any():
-        n, comp, stats, _ = cast("tuple[int, np.ndarray, np.ndarray, np.ndarray]",  # comp: int32 labels
-                                 cv2.connectedComponentsWithStats(valid.astype(np.uint8), connectivity=4))
+        n, comp, stats, _ = cast(
+            "tuple[int, np.ndarray, np.ndarray, np.ndarray]",  # comp: int32 labels
+            cv2.connectedComponentsWithStats(valid.astype(np.uint8), connectivity=4),
+        )
         small = stats[:, cv2.CC_STAT_AREA] <= config.island_max_fraction * valid.size
         small[0] = False  # (the pixels without depth)
         if small.any():
@@ -197,9 +214,18 @@ def depth_segmentation(frame: Frame, mount: Extrinsics, config: DepthSegConfig =
     s = config.fit_stride
     sub = valid[::s, ::s]
     vs, us = np.nonzero(sub)
-    model = refine_road(d[::s, ::s][sub].astype(np.float64), (us * s).astype(np.float64), (vs * s).astype(np.float64),
-                        plane_model(mount, intr.fx, intr.fy, config.stereo.baseline_m),
-                        intr.cx, intr.cy, intr.fx, intr.fy, sigma_d, config)
+    model = refine_road(
+        d[::s, ::s][sub].astype(np.float64),
+        (us * s).astype(np.float64),
+        (vs * s).astype(np.float64),
+        plane_model(mount, intr.fx, intr.fy, config.stereo.baseline_m),
+        intr.cx,
+        intr.cy,
+        intr.fx,
+        intr.fy,
+        sigma_d,
+        config,
+    )
     u, v = _pixel_grid(wid, hgt)
     dg = model.disparity(u, v, np.float32(intr.cx), np.float32(intr.cy), np.float32(intr.fy)).astype(np.float32)
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -222,8 +248,9 @@ def depth_segmentation(frame: Frame, mount: Extrinsics, config: DepthSegConfig =
     return label, out_depth
 
 
-def _mark_anomalies(label: np.ndarray, depth: np.ndarray, model: RoadModel, intr, fb: float,
-                    config: DepthSegConfig) -> None:
+def _mark_anomalies(
+    label: np.ndarray, depth: np.ndarray, model: RoadModel, intr, fb: float, config: DepthSegConfig
+) -> None:
     """SSLG's holes: non-drivable regions enclosed by the drivable area become obstacles (in place)."""
     road = label == LABEL_DRIVABLE
     if not road.any():
@@ -261,10 +288,10 @@ def _mark_anomalies(label: np.ndarray, depth: np.ndarray, model: RoadModel, intr
         depth[v[missing], u[missing]] = fill.astype(np.float32)
 
 
-def noise_threshold_m(z: np.ndarray, height_m: float, focal_px: float, config: DepthSegConfig = DepthSegConfig()
-                      ) -> np.ndarray:
+def noise_threshold_m(
+    z: np.ndarray, height_m: float, focal_px: float, config: DepthSegConfig = DepthSegConfig()
+) -> np.ndarray:
     """The height above the road at which ground ``z`` metres away counts as an obstacle (for docs, tests)."""
     sigma_d = config.stereo.disparity_sigma_px(focal_px)
     d = focal_px * config.stereo.baseline_m / np.asarray(z, dtype=np.float64)
     return np.maximum(config.floor_m, config.k_sigma * height_m * sigma_d / d)
-

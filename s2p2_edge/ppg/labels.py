@@ -30,8 +30,13 @@ class Footprint:
 class LabelProjector:
     """Draws labels for one camera (intrinsics + extrinsics); the per-pixel ground points are computed once."""
 
-    def __init__(self, intrinsics: Intrinsics, extrinsics: Extrinsics, footprint: Footprint = Footprint(),
-                 occlusion_tolerance: float = 0.05) -> None:
+    def __init__(
+        self,
+        intrinsics: Intrinsics,
+        extrinsics: Extrinsics,
+        footprint: Footprint = Footprint(),
+        occlusion_tolerance: float = 0.05,
+    ) -> None:
         self.intrinsics, self.extrinsics, self.footprint = intrinsics, extrinsics, footprint
         self.ground, self.ground_depth = ground_under_pixels(intrinsics, extrinsics)
         self._sees_ground = self.ground_depth > 0
@@ -50,8 +55,13 @@ class LabelProjector:
         half = self.footprint.width_m / 2.0
         lo, hi = pts.min(axis=0) - half, pts.max(axis=0) + half
         g = self.ground
-        near = self.visible(depth) & (g[..., 0] >= lo[0]) & (g[..., 0] <= hi[0]) & (g[..., 1] >= lo[1]) \
-            & (g[..., 1] <= hi[1])  # only pixels in the path's bounding box can be on it
+        near = (
+            self.visible(depth)
+            & (g[..., 0] >= lo[0])
+            & (g[..., 0] <= hi[0])
+            & (g[..., 1] >= lo[1])
+            & (g[..., 1] <= hi[1])
+        )  # only pixels in the path's bounding box can be on it
         # Draw the band (round joins and caps, i.e. distance <= half width) on a fine ground raster
         # over the bounding box, then look every candidate pixel's ground point up in it.
         res = _BAND_RESOLUTION_M
@@ -71,8 +81,9 @@ class LabelProjector:
         reach = np.hypot(self.footprint.length_m, self.footprint.width_m) / 2.0
         vis &= np.hypot(self.ground[..., 0] - goal.x, self.ground[..., 1] - goal.y) <= reach
         local = goal.to_local(self.ground[vis])
-        inside = (np.abs(local[:, 0]) <= self.footprint.length_m / 2.0) & \
-                 (np.abs(local[:, 1]) <= self.footprint.width_m / 2.0)
+        inside = (np.abs(local[:, 0]) <= self.footprint.length_m / 2.0) & (
+            np.abs(local[:, 1]) <= self.footprint.width_m / 2.0
+        )
         out = np.zeros(vis.shape, dtype=np.uint8)
         out[vis] = inside
         return out

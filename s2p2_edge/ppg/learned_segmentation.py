@@ -46,8 +46,7 @@ DEFAULT_THRESHOLD = 0.5
 RECENT_FRAMES = 4
 
 
-def resize_inputs(image_bgr: np.ndarray, depth_m: np.ndarray, height: int, width: int
-                  ) -> tuple[np.ndarray, np.ndarray]:
+def resize_inputs(image_bgr: np.ndarray, depth_m: np.ndarray, height: int, width: int) -> tuple[np.ndarray, np.ndarray]:
     """The image and depth at the network's size (depth nearest-neighbour: no depth is invented at edges)."""
     h, w = depth_m.shape
     if (h, w) != (height, width):
@@ -57,8 +56,9 @@ def resize_inputs(image_bgr: np.ndarray, depth_m: np.ndarray, height: int, width
     return image_bgr, depth_m
 
 
-def net_inputs(image_bgr: np.ndarray, depth_m: np.ndarray, height: int = INPUT_HEIGHT, width: int = INPUT_WIDTH
-               ) -> dict[str, np.ndarray]:
+def net_inputs(
+    image_bgr: np.ndarray, depth_m: np.ndarray, height: int = INPUT_HEIGHT, width: int = INPUT_WIDTH
+) -> dict[str, np.ndarray]:
     """The network's feeds for one frame: {"rgb": (1, 3, H, W), "depth": (1, 1, H, W)} float32."""
     image, depth = resize_inputs(image_bgr, np.asarray(depth_m, dtype=np.float32), height, width)
     return {"rgb": rgb_tensor(image)[None], "depth": depth_tensor(depth)[None]}
@@ -95,8 +95,9 @@ class SegNet:
         prob = softmax(logits)[OBSTACLE]
         broken = ~np.isfinite(prob)
         if broken.any():  # a model that breaks must not hide obstacles: where it did, everything is one
-            log.error("%s gave non-finite logits on %d pixels; they count as obstacles", self.engine.path,
-                      int(broken.sum()))
+            log.error(
+                "%s gave non-finite logits on %d pixels; they count as obstacles", self.engine.path, int(broken.sum())
+            )
             prob[broken] = 1.0
         h, w = depth_m.shape
         if prob.shape != (h, w):

@@ -32,8 +32,7 @@ class PathScore:
     turning_cost: float
 
 
-def score_path(nodes: np.ndarray, goal, truth: Costmap, goal_tolerance_m: float = 0.5,
-               start=(0.0, 0.0)) -> PathScore:
+def score_path(nodes: np.ndarray, goal, truth: Costmap, goal_tolerance_m: float = 0.5, start=(0.0, 0.0)) -> PathScore:
     """Success, collision and TC of a 25-node path against the ground-truth costmap."""
     pts = np.asarray(nodes, dtype=np.float64).reshape(-1, 2)
     if len(pts) == 0 or not np.all(np.isfinite(pts)):

@@ -163,8 +163,10 @@ def segment_free_flat(free: list, width: int, u0: float, v0: float, u1: float, v
     row width ``width``); the end points are in cell units (u = (x - x_min) / res,
     v likewise) and must lie on the grid. Same cells as :func:`segments_free`.
     """
-    if not (free[(math.floor(u0) + 1) * width + math.floor(v0) + 1]
-            and free[(math.floor(u1) + 1) * width + math.floor(v1) + 1]):
+    if not (
+        free[(math.floor(u0) + 1) * width + math.floor(v0) + 1]
+        and free[(math.floor(u1) + 1) * width + math.floor(v1) + 1]
+    ):
         return False
     du, dv = u1 - u0, v1 - v0
     if du != 0.0:

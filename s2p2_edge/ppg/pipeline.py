@@ -113,8 +113,11 @@ def frame_extrinsics(frame: Frame) -> Extrinsics:
     """The frame's camera mounting: the source's own, else fitted to the ground in its depth."""
     if frame.extrinsics is not None:
         return frame.extrinsics
-    mask = frame.label == LABEL_DRIVABLE if frame.label is not None and (frame.label == LABEL_DRIVABLE).sum() > 200 \
+    mask = (
+        frame.label == LABEL_DRIVABLE
+        if frame.label is not None and (frame.label == LABEL_DRIVABLE).sum() > 200
         else None
+    )
     try:
         return estimate_ground_plane(frame.depth, frame.intrinsics, mask=mask).to_extrinsics()
     except GeometryError as err:
@@ -133,8 +136,9 @@ def hidden_goal_cells(costmap: Costmap, cells: np.ndarray) -> np.ndarray:
     return cells[~segments_free(clear, grid, np.zeros_like(ends), ends)]
 
 
-def sample_goals(costmap: Costmap, intrinsics, extrinsics: Extrinsics, count: int, config: GoalSampling,
-                 rng: np.random.Generator) -> list[Pose2D]:
+def sample_goals(
+    costmap: Costmap, intrinsics, extrinsics: Extrinsics, count: int, config: GoalSampling, rng: np.random.Generator
+) -> list[Pose2D]:
     """``count`` goal poses in the camera's view (see :class:`GoalSampling`)."""
     grid = costmap.grid
     ground, depth = ground_under_pixels(intrinsics, extrinsics)
@@ -150,8 +154,11 @@ def sample_goals(costmap: Costmap, intrinsics, extrinsics: Extrinsics, count: in
     hidden = hidden_goal_cells(costmap, feasible) if config.detour_fraction > 0 else feasible[:0]
     goals = []
     for _ in range(count):
-        pool = infeasible if (rng.random() < config.infeasible_fraction and len(infeasible)) or not len(feasible) \
+        pool = (
+            infeasible
+            if (rng.random() < config.infeasible_fraction and len(infeasible)) or not len(feasible)
             else feasible
+        )
         if pool is feasible and len(hidden) and rng.random() < config.detour_fraction:
             pool = hidden
         if not len(pool):
@@ -163,8 +170,13 @@ def sample_goals(costmap: Costmap, intrinsics, extrinsics: Extrinsics, count: in
     return goals
 
 
-def run_ppg(frame: Frame, config: PPGConfig, truth_occupancy: np.ndarray | None = None,
-            name: str | None = None, index: int | None = None) -> FrameResult:
+def run_ppg(
+    frame: Frame,
+    config: PPGConfig,
+    truth_occupancy: np.ndarray | None = None,
+    name: str | None = None,
+    index: int | None = None,
+) -> FrameResult:
     """Everything PPG does for one frame.
 
     The ground-truth costmap for scoring comes from ``truth_occupancy`` (the simulator's, on
@@ -181,8 +193,11 @@ def run_ppg(frame: Frame, config: PPGConfig, truth_occupancy: np.ndarray | None 
     build = build_costmap(frame, label, extrinsics, config.costmap, depth=seg_depth)
     perceived_from_truth = config.segmentation.origin == "label" and config.segmentation.noise == 0
     # the paper's ground-truth costmap: Algorithm 1 on the ground-truth labels
-    reference = build.costmap if perceived_from_truth or frame.label is None else \
-        build_costmap(frame, frame.label, extrinsics, config.costmap).costmap
+    reference = (
+        build.costmap
+        if perceived_from_truth or frame.label is None
+        else build_costmap(frame, frame.label, extrinsics, config.costmap).costmap
+    )
     truth: Costmap | None
     if truth_occupancy is not None:  # the simulator knows better: its true occupancy, inflated
         truth = truth_costmap(truth_occupancy, build.costmap.grid, config.costmap)
@@ -220,14 +235,32 @@ def run_ppg(frame: Frame, config: PPGConfig, truth_occupancy: np.ndarray | None 
         goal_label = projector.goal_label(goal, frame.depth)
         label_time += time.perf_counter() - t_plan
         plan_time += t_plan - t
-        samples.append(Sample(goal=goal_arr, ok=result.ok, reason=result.reason, nodes=nodes,
-                              goal_used=np.asarray(result.goal, dtype=np.float64), goal_replaced=result.goal_replaced,
-                              path_label=path_label, goal_label=goal_label, plan_time_s=t_plan - t,
-                              path=result.path, planner=result.planner if result.ok else ""))
+        samples.append(
+            Sample(
+                goal=goal_arr,
+                ok=result.ok,
+                reason=result.reason,
+                nodes=nodes,
+                goal_used=np.asarray(result.goal, dtype=np.float64),
+                goal_replaced=result.goal_replaced,
+                path_label=path_label,
+                goal_label=goal_label,
+                plan_time_s=t_plan - t,
+                path=result.path,
+                planner=result.planner if result.ok else "",
+            )
+        )
     timings = {"segmentation": t1 - t0, **build.timings, "planning": plan_time, "labels": label_time}
-    return FrameResult(frame=frame, label=label, extrinsics=extrinsics, build=build, truth=truth, reference=reference,
-                       samples=samples,
-                       timings=timings)
+    return FrameResult(
+        frame=frame,
+        label=label,
+        extrinsics=extrinsics,
+        build=build,
+        truth=truth,
+        reference=reference,
+        samples=samples,
+        timings=timings,
+    )
 
 
 def _body_label(safety, goal: Pose2D, point: PlanResult) -> PlanResult:
@@ -238,11 +271,24 @@ def _body_label(safety, goal: Pose2D, point: PlanResult) -> PlanResult:
     path, moved, why = body_label_path(safety, goal)
     if path is None:
         reason = "the path fails the safety check" if point.ok else point.reason
-        return dataclasses.replace(point, ok=False, path=np.zeros((0, 2)), cost=math.inf, reason=f"{reason}; {why}",
-                                   code=point.code if not point.ok else Outcome.UNSAFE)
+        return dataclasses.replace(
+            point,
+            ok=False,
+            path=np.zeros((0, 2)),
+            cost=math.inf,
+            reason=f"{reason}; {why}",
+            code=point.code if not point.ok else Outcome.UNSAFE,
+        )
     length = float(np.hypot(*np.diff(path, axis=0).T).sum())
-    return PlanResult(True, path, cost=length, goal=path[-1].copy(), goal_replaced=moved, planner="body astar",
-                      goal_theta=point.goal_theta)
+    return PlanResult(
+        True,
+        path,
+        cost=length,
+        goal=path[-1].copy(),
+        goal_replaced=moved,
+        planner="body astar",
+        goal_theta=point.goal_theta,
+    )
 
 
 def _passes(safety, path: np.ndarray) -> bool:

@@ -31,8 +31,9 @@ class RCMConfig:
     robot_radius_m: float = 0.5
 
 
-def occupancy_probability(obstacle_counts: np.ndarray, resolution: float,
-                          config: RCMConfig = RCMConfig()) -> np.ndarray:
+def occupancy_probability(
+    obstacle_counts: np.ndarray, resolution: float, config: RCMConfig = RCMConfig()
+) -> np.ndarray:
     """Per-cell probability that an obstacle occupies it, position uncertainty included."""
     p: np.ndarray = 1.0 - np.exp(-obstacle_counts.astype(np.float64) / config.points_for_certainty)
     sigma = config.position_sigma_m / resolution
@@ -48,8 +49,13 @@ def collision_risk(probability: np.ndarray, resolution: float, robot_radius_m: f
     return 1.0 - np.exp(summed)
 
 
-def rcm_costmap(grid: GridSpec, free_raw: np.ndarray, occupied_raw: np.ndarray, obstacle_counts: np.ndarray,
-                config: RCMConfig = RCMConfig()) -> Costmap:
+def rcm_costmap(
+    grid: GridSpec,
+    free_raw: np.ndarray,
+    occupied_raw: np.ndarray,
+    obstacle_counts: np.ndarray,
+    config: RCMConfig = RCMConfig(),
+) -> Costmap:
     """The chance-constrained costmap: free where the footprint lies in known space and the risk is within delta.
 
     ``free_raw`` and ``occupied_raw`` are Algorithm 1's hulls before constriction and inflation
@@ -59,8 +65,10 @@ def rcm_costmap(grid: GridSpec, free_raw: np.ndarray, occupied_raw: np.ndarray, 
     """
     res = grid.resolution
     footprint = disk(config.robot_radius_m / res)
-    known = cv2.erode((free_raw | occupied_raw).astype(np.uint8), footprint, borderType=cv2.BORDER_CONSTANT,
-                      borderValue=0) > 0
+    known = (
+        cv2.erode((free_raw | occupied_raw).astype(np.uint8), footprint, borderType=cv2.BORDER_CONSTANT, borderValue=0)
+        > 0
+    )
     risk = collision_risk(occupancy_probability(obstacle_counts, res, config), res, config.robot_radius_m)
     cells = np.full(grid.shape, UNKNOWN, dtype=np.int8)
     base = known & free_raw & ~occupied_raw

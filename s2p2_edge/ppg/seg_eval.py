@@ -146,9 +146,15 @@ def world_objects(frame: Frame, grid: GridSpec) -> list[tuple[np.ndarray, float]
     return out
 
 
-def score_frame(frame: Frame, truth_mount: Extrinsics, segmentation: SegmentationConfig, name: str = "",
-                max_range_m: float = 5.0, near_m: float = 0.2,
-                costmap: CostmapConfig | None = None) -> FrameScore:
+def score_frame(
+    frame: Frame,
+    truth_mount: Extrinsics,
+    segmentation: SegmentationConfig,
+    name: str = "",
+    max_range_m: float = 5.0,
+    near_m: float = 0.2,
+    costmap: CostmapConfig | None = None,
+) -> FrameScore:
     """Score ``segmentation`` on the labelled ``frame`` (already at processing width) against its label."""
     from ..planner import frame_mounting
     from ..safety import SAFETY_COSTMAP
@@ -180,25 +186,47 @@ def score_frame(frame: Frame, truth_mount: Extrinsics, segmentation: Segmentatio
     objects, obs_hit, obs_all = [], 0, 0
     known = world_objects(frame, grid)
     if known is not None:
-        objects = [ObjectScore(pixels=0, range_m=rng, footprint_cells=len(cells), coverage=float(near[cells].mean()),
-                               pixel_recall=float("nan"), depth_fraction=float("nan")) for cells, rng in known]
+        objects = [
+            ObjectScore(
+                pixels=0,
+                range_m=rng,
+                footprint_cells=len(cells),
+                coverage=float(near[cells].mean()),
+                pixel_recall=float("nan"),
+                depth_fraction=float("nan"),
+            )
+            for cells, rng in known
+        ]
     for mask in object_masks(truth):
         cells, rng = object_footprint(mask, frame, truth_mount, grid)
         hit = int((predicted.label[mask] == LABEL_OBSTACLE).sum())
         if known is None:
-            objects.append(ObjectScore(pixels=int(mask.sum()), range_m=rng, footprint_cells=len(cells),
-                                       coverage=float(near[cells].mean()) if len(cells) else 0.0,
-                                       pixel_recall=hit / int(mask.sum()),
-                                       depth_fraction=float((frame.depth[mask] > 0).mean())))
+            objects.append(
+                ObjectScore(
+                    pixels=int(mask.sum()),
+                    range_m=rng,
+                    footprint_cells=len(cells),
+                    coverage=float(near[cells].mean()) if len(cells) else 0.0,
+                    pixel_recall=hit / int(mask.sum()),
+                    depth_fraction=float((frame.depth[mask] > 0).mean()),
+                )
+            )
         if rng <= max_range_m:
             obs_hit, obs_all = obs_hit + hit, obs_all + int(mask.sum())
     pred_drv, true_drv = predicted.label == LABEL_DRIVABLE, truth == LABEL_DRIVABLE
     both = int((pred_drv & true_drv).sum())
-    return FrameScore(name=name, objects=objects, obstacle_recall=_ratio(obs_hit, obs_all),
-                      drivable_precision=_ratio(both, int(pred_drv.sum())),
-                      drivable_recall=_ratio(both, int(true_drv.sum())), seconds=seconds, mount_seconds=t1 - t0,
-                      max_range_m=max_range_m,
-                      label=predicted.label, occupied=built.occupied_raw)
+    return FrameScore(
+        name=name,
+        objects=objects,
+        obstacle_recall=_ratio(obs_hit, obs_all),
+        drivable_precision=_ratio(both, int(pred_drv.sum())),
+        drivable_recall=_ratio(both, int(true_drv.sum())),
+        seconds=seconds,
+        mount_seconds=t1 - t0,
+        max_range_m=max_range_m,
+        label=predicted.label,
+        occupied=built.occupied_raw,
+    )
 
 
 def summary(scores: list[FrameScore], min_coverage: float = 0.7) -> dict:
@@ -209,32 +237,43 @@ def summary(scores: list[FrameScore], min_coverage: float = 0.7) -> dict:
         values = [v for v in values if v == v]
         return float(np.mean(values)) if values else float("nan")
 
-    return {"frames": len(scores), "objects": len(objects),
-            "detected": sum(o.detected(min_coverage) for o in objects),
-            "min_coverage": min((o.coverage for o in objects), default=float("nan")),
-            "obstacle_recall": mean(s.obstacle_recall for s in scores),
-            "drivable_precision": mean(s.drivable_precision for s in scores),
-            "drivable_recall": mean(s.drivable_recall for s in scores),
-            "ms_p50": 1e3 * float(np.median([s.seconds for s in scores])) if scores else float("nan"),
-            "mount_ms_p50": 1e3 * float(np.median([s.mount_seconds for s in scores])) if scores else float("nan")}
+    return {
+        "frames": len(scores),
+        "objects": len(objects),
+        "detected": sum(o.detected(min_coverage) for o in objects),
+        "min_coverage": min((o.coverage for o in objects), default=float("nan")),
+        "obstacle_recall": mean(s.obstacle_recall for s in scores),
+        "drivable_precision": mean(s.drivable_precision for s in scores),
+        "drivable_recall": mean(s.drivable_recall for s in scores),
+        "ms_p50": 1e3 * float(np.median([s.seconds for s in scores])) if scores else float("nan"),
+        "mount_ms_p50": 1e3 * float(np.median([s.mount_seconds for s in scores])) if scores else float("nan"),
+    }
 
 
 def format_scores(scores: list[FrameScore], origin: str) -> str:
-    lines = [f"segmentation '{origin}':",
-             f"{'frame':<14} {'objects in 5 m':>14} {'min coverage':>12} {'obstacle px':>11} "
-             f"{'drivable P':>10} {'drivable R':>10} {'seg ms':>7} {'fit ms':>7}"]
+    lines = [
+        f"segmentation '{origin}':",
+        f"{'frame':<14} {'objects in 5 m':>14} {'min coverage':>12} {'obstacle px':>11} "
+        f"{'drivable P':>10} {'drivable R':>10} {'seg ms':>7} {'fit ms':>7}",
+    ]
     for s in scores:
         inr = s.in_range()
         cover = min((o.coverage for o in inr), default=float("nan"))
-        lines.append(f"{s.name[:14]:<14} {sum(o.detected() for o in inr):>7}/{len(inr):<6} {cover:>12.2f} "
-                     f"{s.obstacle_recall:>11.2f} {s.drivable_precision:>10.3f} {s.drivable_recall:>10.3f} "
-                     f"{1e3 * s.seconds:>7.1f} {1e3 * s.mount_seconds:>7.1f}")
+        lines.append(
+            f"{s.name[:14]:<14} {sum(o.detected() for o in inr):>7}/{len(inr):<6} {cover:>12.2f} "
+            f"{s.obstacle_recall:>11.2f} {s.drivable_precision:>10.3f} {s.drivable_recall:>10.3f} "
+            f"{1e3 * s.seconds:>7.1f} {1e3 * s.mount_seconds:>7.1f}"
+        )
     t = summary(scores)
-    lines.append(f"{'all':<14} {t['detected']:>7}/{t['objects']:<6} {t['min_coverage']:>12.2f} "
-                 f"{t['obstacle_recall']:>11.2f} {t['drivable_precision']:>10.3f} {t['drivable_recall']:>10.3f} "
-                 f"{t['ms_p50']:>7.1f} {t['mount_ms_p50']:>7.1f} (p50)")
-    lines.append("(seg ms: the segmentation, its mounting given; fit ms: fitting the mounting to the frame's depth, "
-                 "which a calibrated camera does not need)")
+    lines.append(
+        f"{'all':<14} {t['detected']:>7}/{t['objects']:<6} {t['min_coverage']:>12.2f} "
+        f"{t['obstacle_recall']:>11.2f} {t['drivable_precision']:>10.3f} {t['drivable_recall']:>10.3f} "
+        f"{t['ms_p50']:>7.1f} {t['mount_ms_p50']:>7.1f} (p50)"
+    )
+    lines.append(
+        "(seg ms: the segmentation, its mounting given; fit ms: fitting the mounting to the frame's depth, "
+        "which a calibrated camera does not need)"
+    )
     return "\n".join(lines)
 
 

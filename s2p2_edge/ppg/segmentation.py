@@ -29,8 +29,13 @@ import numpy as np
 
 from ..errors import UsageError
 from ..frame import LABEL_DRIVABLE, LABEL_OBSTACLE, LABEL_OTHER, Frame
-from ..geometry import (Extrinsics, GeometryError, depth_to_point_cloud, estimate_ground_plane,
-                        ground_normal_from_extrinsics)
+from ..geometry import (
+    Extrinsics,
+    GeometryError,
+    depth_to_point_cloud,
+    estimate_ground_plane,
+    ground_normal_from_extrinsics,
+)
 
 ORIGINS = ("label", "folder", "depth", "fused", "geometric")
 #: What a frame without a label is segmented by: on a camera, in serve, bench and the safety check (``fused``
@@ -78,8 +83,9 @@ def camera_segmentation(frame: Frame, net: Path | None = None) -> SegmentationCo
     return SegmentationConfig(origin="fused", net=net) if net is not None else SegmentationConfig(origin=CAMERA_ORIGIN)
 
 
-def segment(frame: Frame, config: SegmentationConfig, extrinsics: Extrinsics | None = None,
-            name: str | None = None) -> Segmented:
+def segment(
+    frame: Frame, config: SegmentationConfig, extrinsics: Extrinsics | None = None, name: str | None = None
+) -> Segmented:
     """The label (0 other, 1 drivable, 2 obstacle) PPG uses for ``frame``, and the depth to build with it."""
     depth = frame.depth
     if config.origin == "label":

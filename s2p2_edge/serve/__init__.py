@@ -50,12 +50,32 @@ runs them.
 """
 
 from .capture import Arrival
-from .config import (BOUNDS, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, MIN_DEFAULT_DEADLINE_S, REJECT_NOTE_PERIOD_S,
-                     SAME_CLOCK_S, ServeConfig)
+from .config import (
+    BOUNDS,
+    EXIT_FAILED,
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    MIN_DEFAULT_DEADLINE_S,
+    REJECT_NOTE_PERIOD_S,
+    SAME_CLOCK_S,
+    ServeConfig,
+)
 from .planning import latency_origin
 from .server import Server, install_signal_handlers
 from .state import ServeState
 
-__all__ = ["Arrival", "BOUNDS", "EXIT_FAILED", "EXIT_INTERRUPTED", "EXIT_OK", "MIN_DEFAULT_DEADLINE_S",
-           "REJECT_NOTE_PERIOD_S", "SAME_CLOCK_S", "ServeConfig", "ServeState", "Server", "install_signal_handlers",
-           "latency_origin"]
+__all__ = [
+    "Arrival",
+    "BOUNDS",
+    "EXIT_FAILED",
+    "EXIT_INTERRUPTED",
+    "EXIT_OK",
+    "MIN_DEFAULT_DEADLINE_S",
+    "REJECT_NOTE_PERIOD_S",
+    "SAME_CLOCK_S",
+    "ServeConfig",
+    "ServeState",
+    "Server",
+    "install_signal_handlers",
+    "latency_origin",
+]

@@ -39,8 +39,16 @@ class Capture:
     (:class:`~s2p2_edge.sources.SourceError`) ends the capture and is kept in ``error``.
     """
 
-    def __init__(self, source: FrameSource, frames: queue.Queue, state: ServeState, stop: threading.Event,
-                 period_s: float, realtime: bool = False, max_frames: int | None = None) -> None:
+    def __init__(
+        self,
+        source: FrameSource,
+        frames: queue.Queue,
+        state: ServeState,
+        stop: threading.Event,
+        period_s: float,
+        realtime: bool = False,
+        max_frames: int | None = None,
+    ) -> None:
         self.source, self.frames, self.state, self.stop = source, frames, state, stop
         self.period_s, self.realtime, self.max_frames = period_s, realtime, max_frames
         self.error: SourceError | None = None
@@ -90,8 +98,9 @@ class Capture:
     def _offer(self, frame: Frame, host_clock: bool, drop: bool) -> None:
         while not self.stop.is_set():
             try:
-                self.frames.put((frame, Arrival(time.time_ns(), time.monotonic(), host_clock)),
-                                timeout=0.1 if not drop else 0)
+                self.frames.put(
+                    (frame, Arrival(time.time_ns(), time.monotonic(), host_clock)), timeout=0.1 if not drop else 0
+                )
                 return
             except queue.Full:
                 if drop:

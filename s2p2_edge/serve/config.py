@@ -23,8 +23,14 @@ from ..transport import ZenohOptions
 MIN_DEFAULT_DEADLINE_S = 0.25
 #: The range each timing and distance of ServeConfig must lie in (a deadline of an hour, or odometry
 #: trusted for a day, would turn the safety net off as surely as infinity).
-BOUNDS = {"deadline_s": (0.02, 2.0), "odom_timeout_s": (0.01, 5.0), "range_m": (0.5, 30.0), "reach_m": (0.05, 5.0),
-          "status_period_s": (0.01, 60.0), "max_world_goal_m": (1.0, 10_000.0)}
+BOUNDS = {
+    "deadline_s": (0.02, 2.0),
+    "odom_timeout_s": (0.01, 5.0),
+    "range_m": (0.5, 30.0),
+    "reach_m": (0.05, 5.0),
+    "status_period_s": (0.01, 60.0),
+    "max_world_goal_m": (1.0, 10_000.0),
+}
 #: Odometry stamps within this of the host's clock are taken as on the same clock: the pose's age is then
 #: the older of its stamp's and its arrival's. Others (sim time, a clock never set) count by arrival only.
 SAME_CLOCK_S = 3600.0

@@ -58,12 +58,16 @@ class Inbox:
         if goal.frame == "world":
             robot = self.state.fresh_odometry(self.config.odom_timeout_s)
             if robot is None:
-                raise MessageError(f"a world-frame goal needs the robot's pose on {self.odom_topic} "
-                                   f"(none newer than {self.config.odom_timeout_s:g} s)")
+                raise MessageError(
+                    f"a world-frame goal needs the robot's pose on {self.odom_topic} "
+                    f"(none newer than {self.config.odom_timeout_s:g} s)"
+                )
             distance = math.hypot(goal.x - robot.x, goal.y - robot.y)
             if distance > self.config.max_world_goal_m:
-                raise GoalError(f"world goal is {distance:.0f} m from the robot, beyond the limit of "
-                                f"{self.config.max_world_goal_m:g} m")
+                raise GoalError(
+                    f"world goal is {distance:.0f} m from the robot, beyond the limit of "
+                    f"{self.config.max_world_goal_m:g} m"
+                )
             if distance < self.config.reach_m:
                 raise GoalError(f"world goal is {distance:.2f} m from the robot: already reached")
             target = Pose2D(goal.x, goal.y, goal.theta)

@@ -36,9 +36,17 @@ class Planning:
     """``odometry()`` is the robot's fresh pose or None; ``deadline_s()`` the deadline now; ``note(text)`` a
     status note."""
 
-    def __init__(self, state: ServeState, guard: GuardedPlanner, route: RouteTracker, publisher: PathPublisher,
-                 profiler: FrameProfiler, odometry: Callable[[], Pose2D | None], deadline_s: Callable[[], float],
-                 note: Callable[[str], None]) -> None:
+    def __init__(
+        self,
+        state: ServeState,
+        guard: GuardedPlanner,
+        route: RouteTracker,
+        publisher: PathPublisher,
+        profiler: FrameProfiler,
+        odometry: Callable[[], Pose2D | None],
+        deadline_s: Callable[[], float],
+        note: Callable[[str], None],
+    ) -> None:
         self.state, self.guard, self.route, self.publisher = state, guard, route, publisher
         self.profiler, self.odometry, self.deadline_s, self.note = profiler, odometry, deadline_s, note
 
@@ -64,8 +72,11 @@ class Planning:
         if goals.active and age > deadline:
             # A frame older than the deadline (a frozen process, a stalled loop, a camera's stale buffer) is
             # not what the camera sees now: never planned on as valid.
-            self._hold(frame, Hold("stale frame", f"frame too old: {age:.2f} s > deadline {deadline:.2f} s",
-                                   Outcome.STALE_FRAME), arrival)
+            self._hold(
+                frame,
+                Hold("stale frame", f"frame too old: {age:.2f} s > deadline {deadline:.2f} s", Outcome.STALE_FRAME),
+                arrival,
+            )
             return
         goal = goals.local
         if goals.world is not None:
@@ -84,12 +95,19 @@ class Planning:
         for stage, seconds in plan.timings.items():
             timer.add(stage, seconds)
         valid = plan.path is not None
-        msg = PathMessage(seq=frame.seq, capture_ns=frame.timestamp_ns, publish_ns=0,
-                          goal=(goal.x, goal.y, goal.theta), valid=valid, reason=plan.reason,
-                          model=self.publisher.model,
-                          points=cast("DecodedPath", plan.path).points.astype(np.float32) if valid  # valid: a path
-                          else np.zeros((0, 3), np.float32),
-                          code=plan.code.value)
+        msg = PathMessage(
+            seq=frame.seq,
+            capture_ns=frame.timestamp_ns,
+            publish_ns=0,
+            goal=(goal.x, goal.y, goal.theta),
+            valid=valid,
+            reason=plan.reason,
+            model=self.publisher.model,
+            points=cast("DecodedPath", plan.path).points.astype(np.float32)
+            if valid  # valid: a path
+            else np.zeros((0, 3), np.float32),
+            code=plan.code.value,
+        )
         with timer.stage("serialise"):
             payload = self.publisher.stamp_and_encode(msg, arrival.age_s(frame), deadline)
         with timer.stage("publish"):
@@ -100,8 +118,13 @@ class Planning:
         self.profiler.record(timer.durations, seq=frame.seq, valid=msg.valid)
         live = self.publisher.live
         if live is not None:
-            live.offer(frame, msg, plan.extrinsics, self.guard.last_map,
-                       {k: round(v * 1e3, 3) for k, v in timer.durations.items()})
+            live.offer(
+                frame,
+                msg,
+                plan.extrinsics,
+                self.guard.last_map,
+                {k: round(v * 1e3, 3) for k, v in timer.durations.items()},
+            )
 
     def _hold(self, frame: Frame, hold: Hold, arrival: Arrival) -> None:
         """This frame's path goes out invalid with the hold's reason and code (the controller stops)."""

@@ -33,8 +33,13 @@ class Published:
 
 
 class PathPublisher:
-    def __init__(self, codec: Codec, model: str, put: Callable[[bytes], object] | None = None,
-                 ros_put: Callable[[bytes], object] | None = None) -> None:
+    def __init__(
+        self,
+        codec: Codec,
+        model: str,
+        put: Callable[[bytes], object] | None = None,
+        ros_put: Callable[[bytes], object] | None = None,
+    ) -> None:
         self.codec, self.model = codec, model
         self.put, self.ros_put = put, ros_put
         # the Foxglove live view / MCAP recording, which records every path that goes out
@@ -89,11 +94,31 @@ class PathPublisher:
 
     def stop(self, reason: str, code: Outcome, goal=(0.0, 0.0, 0.0)) -> None:
         """A stop that belongs to no frame (the deadline, a failure): ``STOP_SEQ``, invalid."""
-        self.publish(PathMessage(seq=STOP_SEQ, capture_ns=time.time_ns(), publish_ns=0,
-                                 goal=cast("tuple[float, float, float]", tuple(map(float, goal))),  # (x, y, theta)
-                                 valid=False, reason=reason, model=self.model, code=code.value))
+        self.publish(
+            PathMessage(
+                seq=STOP_SEQ,
+                capture_ns=time.time_ns(),
+                publish_ns=0,
+                goal=cast("tuple[float, float, float]", tuple(map(float, goal))),  # (x, y, theta)
+                valid=False,
+                reason=reason,
+                model=self.model,
+                code=code.value,
+            )
+        )
 
     def invalid(self, seq: int, capture_ns: int, reason: str, code: Outcome, age_ns: int = 0) -> None:
         """A frame's path message, invalid (the controller stops), with the reason and its code."""
-        self.publish(PathMessage(seq=seq, capture_ns=capture_ns, publish_ns=0, goal=(0.0, 0.0, 0.0), valid=False,
-                                 reason=reason, model=self.model, age_ns=age_ns, code=code.value))
+        self.publish(
+            PathMessage(
+                seq=seq,
+                capture_ns=capture_ns,
+                publish_ns=0,
+                goal=(0.0, 0.0, 0.0),
+                valid=False,
+                reason=reason,
+                model=self.model,
+                age_ns=age_ns,
+                code=code.value,
+            )
+        )

@@ -34,8 +34,15 @@ class RouteTracker:
     """``odometry()`` is the robot's fresh pose in the world or None; ``mounting(frame)`` the camera's
     mounting (raises GeometryError when unknown); ``note(text)`` a status note (from any thread)."""
 
-    def __init__(self, state: ServeState, navigator: Navigator, odometry: Callable[[], Pose2D | None],
-                 mounting: Callable[[Frame], Extrinsics], note: Callable[[str], None], stale_reason: str) -> None:
+    def __init__(
+        self,
+        state: ServeState,
+        navigator: Navigator,
+        odometry: Callable[[], Pose2D | None],
+        mounting: Callable[[Frame], Extrinsics],
+        note: Callable[[str], None],
+        stale_reason: str,
+    ) -> None:
         self.state, self.navigator, self.odometry, self.mounting = state, navigator, odometry, mounting
         self.note, self.stale_reason = note, stale_reason
 
@@ -53,8 +60,9 @@ class RouteTracker:
                     why = f"no camera mounting: {err}"
                     self.failed(world_goal, why, Outcome.NO_MOUNTING.value)
                     return Hold("route failed", f"route failed: {why}", Outcome.NO_MOUNTING)
-                worker = threading.Thread(target=self._plan, args=(robot, world_goal, frame.intrinsics, mount),
-                                          name="route", daemon=True)
+                worker = threading.Thread(
+                    target=self._plan, args=(robot, world_goal, frame.intrinsics, mount), name="route", daemon=True
+                )
                 self.state.start_route_job(world_goal, worker)
                 worker.start()
             return Hold("planning route", "planning the route", Outcome.ROUTE_PLANNING)
@@ -65,8 +73,11 @@ class RouteTracker:
             return Hold("goal reached", "goal reached", Outcome.GOAL_REACHED, note="goal reached")
         goal = progress.goal_pb
         if goal.x <= 0.0:  # behind or beside the robot: the controller turns toward it first
-            return Hold("turn toward the route", f"route's local goal not plannable: ({goal.x:.2f}, {goal.y:.2f}) "
-                        "is behind the robot; turn toward it", Outcome.GOAL_BEHIND)
+            return Hold(
+                "turn toward the route",
+                f"route's local goal not plannable: ({goal.x:.2f}, {goal.y:.2f}) is behind the robot; turn toward it",
+                Outcome.GOAL_BEHIND,
+            )
         # A goal ahead but a little beyond the window (Algorithm 2 spaces goals by the camera's range) is
         # planned toward: the planner moves it to the nearest ground it saw, and the check still applies.
         return goal

@@ -15,8 +15,15 @@ from dataclasses import replace
 from ..calibration import MountTracker, mount_values
 from ..geometry import Pose2D
 from ..memory import GroundMemory
-from ..messages import (DIAGNOSTIC_ERROR, DIAGNOSTIC_OK, DIAGNOSTIC_WARN, ODOMETRY, POSE_STAMPED,
-                        encode_ros_diagnostics, get_codec)
+from ..messages import (
+    DIAGNOSTIC_ERROR,
+    DIAGNOSTIC_OK,
+    DIAGNOSTIC_WARN,
+    ODOMETRY,
+    POSE_STAMPED,
+    encode_ros_diagnostics,
+    get_codec,
+)
 from ..nav.global_planner import GlobalPlanner
 from ..nav.navigator import Navigator
 from ..outcomes import Outcome
@@ -42,27 +49,53 @@ class Server:
     def __init__(self, config: ServeConfig, source: FrameSource) -> None:
         self.config, self.source = config, source
         engine = replace(config.engine, profile_prefix=config.ort_profile) if config.ort_profile else config.engine
-        self.planner = make_path_planner(config.model, extrinsics=config.mount, engine=engine,
-                                         seg_net=config.seg_model)
+        self.planner = make_path_planner(config.model, extrinsics=config.mount, engine=engine, seg_net=config.seg_model)
         self.profiler = FrameProfiler(capacity=1024, jsonl_path=config.profile_out)
         fallback = ClassicalPlanner(config.fallback) if config.fallback != "blocked" else None
         # With odometry on the odom topic, the check remembers what the camera saw (s2p2_edge.memory).
         # Without --mount, the mounting is fitted to the first frame's ground and tracked (s2p2_edge.calibration).
-        self.guard = GuardedPlanner(self.planner, fallback, config.costmap, footprint=config.footprint,
-                                    memory=GroundMemory(), mounts=MountTracker() if config.mount is None else None)
+        self.guard = GuardedPlanner(
+            self.planner,
+            fallback,
+            config.costmap,
+            footprint=config.footprint,
+            memory=GroundMemory(),
+            mounts=MountTracker() if config.mount is None else None,
+        )
         self.topics = Topics.for_robot(config.robot, config.prefix)
         self.state = ServeState(config.goal, config.world_goal)
         self.publisher = PathPublisher(get_codec(config.encoding), self.planner.name)  # attached in _open
         self.inbox = Inbox(config, state=self.state, note=self.note, odom_topic=self.topics.odom)
-        self.navigator = Navigator(config.route_map, GlobalPlanner(config.global_planner), config.range_m,
-                                   config.reach_m, config.reach_m, max_distance_m=config.max_world_goal_m)
+        self.navigator = Navigator(
+            config.route_map,
+            GlobalPlanner(config.global_planner),
+            config.range_m,
+            config.reach_m,
+            config.reach_m,
+            max_distance_m=config.max_world_goal_m,
+        )
         stale = f"odometry stale: no pose on {self.topics.odom} newer than {config.odom_timeout_s:g} s"
-        self.route = RouteTracker(self.state, self.navigator, self.fresh_odometry, self.guard.mounting, self.note,
-                                  stale)
-        self.planning = Planning(self.state, self.guard, self.route, self.publisher, self.profiler,
-                                 self.fresh_odometry, lambda: self.deadline_s, self.note)
-        self.watchdog = Watchdog(self.state, self.publisher, lambda: self.deadline_s, self.publish_stop,
-                                 self.publish_status, config.status_period_s)
+        self.route = RouteTracker(
+            self.state, self.navigator, self.fresh_odometry, self.guard.mounting, self.note, stale
+        )
+        self.planning = Planning(
+            self.state,
+            self.guard,
+            self.route,
+            self.publisher,
+            self.profiler,
+            self.fresh_odometry,
+            lambda: self.deadline_s,
+            self.note,
+        )
+        self.watchdog = Watchdog(
+            self.state,
+            self.publisher,
+            lambda: self.deadline_s,
+            self.publish_stop,
+            self.publish_status,
+            config.status_period_s,
+        )
         self.capture: Capture | None = None  # made in run(), once the source's frame rate is known
         self.ros: Ros2Node | None = None  # the ROS 2 node, once the session is open (config.ros2)
         self.stop_event = threading.Event()
@@ -95,17 +128,25 @@ class Server:
         self.session = open_session(self.config.zenoh)
         encoding = zenoh.Encoding(self.publisher.codec.encoding)
         path_pub = self.session.declare_publisher(
-            self.topics.path, encoding=encoding, congestion_control=zenoh.CongestionControl.DROP,
-            priority=zenoh.Priority.INTERACTIVE_HIGH, express=True)
+            self.topics.path,
+            encoding=encoding,
+            congestion_control=zenoh.CongestionControl.DROP,
+            priority=zenoh.Priority.INTERACTIVE_HIGH,
+            express=True,
+        )
         self.status_pub = self.session.declare_publisher(
-            self.topics.status, encoding=zenoh.Encoding.APPLICATION_JSON.with_schema("s2p2/Status/1"),
-            congestion_control=zenoh.CongestionControl.DROP)
+            self.topics.status,
+            encoding=zenoh.Encoding.APPLICATION_JSON.with_schema("s2p2/Status/1"),
+            congestion_control=zenoh.CongestionControl.DROP,
+        )
         self.goal_sub = self.session.declare_subscriber(
-            self.topics.goal, lambda sample: self.inbox.goal(lambda: sample_bytes(sample, self.topics.goal),
-                                                             str(sample.encoding)))
+            self.topics.goal,
+            lambda sample: self.inbox.goal(lambda: sample_bytes(sample, self.topics.goal), str(sample.encoding)),
+        )
         self.odom_sub = self.session.declare_subscriber(
-            self.topics.odom, lambda sample: self.inbox.odometry(lambda: sample_bytes(sample, self.topics.odom),
-                                                                 str(sample.encoding)))
+            self.topics.odom,
+            lambda sample: self.inbox.odometry(lambda: sample_bytes(sample, self.topics.odom), str(sample.encoding)),
+        )
         self.token = self.session.liveliness().declare_token(self.topics.alive)
         ros_put = None
         if self.config.ros2 is not None:
@@ -120,11 +161,19 @@ class Server:
         node = Ros2Node(self.session, options)
         ros_path = node.publisher(options.path_topic, "nav_msgs/msg/Path", QoS(depth=1), express=True)
         self.ros_status = node.publisher(options.status_topic, "diagnostic_msgs/msg/DiagnosticArray", QoS(depth=10))
-        for topic, kind, handle, qos in ((options.goal_topic, POSE_STAMPED, self.inbox.goal, QoS(depth=5)),
-                                         (options.odom_topic, ODOMETRY, self.inbox.odometry, QoS())):
+        for topic, kind, handle, qos in (
+            (options.goal_topic, POSE_STAMPED, self.inbox.goal, QoS(depth=5)),
+            (options.odom_topic, ODOMETRY, self.inbox.odometry, QoS()),
+        ):
             key = topic_key(options.domain_id, topic, kind)
-            node.subscriber(topic, kind, lambda sample, key=key, handle=handle, kind=kind:
-                            handle(lambda: sample_bytes(sample, key), f"application/cdr;{kind}"), qos)
+            node.subscriber(
+                topic,
+                kind,
+                lambda sample, key=key, handle=handle, kind=kind: handle(
+                    lambda: sample_bytes(sample, key), f"application/cdr;{kind}"
+                ),
+                qos,
+            )
         return node, ros_path
 
     # -- status and stops ------------------------------------------------------------
@@ -151,19 +200,25 @@ class Server:
         mounting, route = snap.pop("mounting"), snap.pop("route")
         published = self.publisher.counters()
         deadline = self.deadline_s
-        status = {"state": snap["state"], "note": note or "", "reason": snap["reason"], "code": published.last_code,
-                  "published": published.count, **{k: snap[k] for k in ("dropped_frames", "rejected",
-                                                                         "rejected_total", "failure")},
-                  "mounting": {"source": "fixed", "estimate": mount_values(self.config.mount)}
-                  if self.config.mount is not None
-                  else {"source": "tracked", **(mounting or {"estimate": None, "frames": 0})},
-                  "model": self.planner.name,
-                  "provider": getattr(getattr(self.planner, "engine", None), "provider", "classical"),
-                  "insecure": self.config.insecure, "deadline_s": round(deadline, 4),
-                  "pipeline_slower_than_deadline": bool(p99 is not None and p99 / 1e3 > deadline),
-                  "latency_ms": {k: e2e.get(f"{k}_ms") for k in ("p50", "p90", "p99", "max")},
-                  "stages_p50_ms": {name: st["p50_ms"] for name, st in summary.items()},
-                  "fps": self.profiler.throughput() or 0.0}
+        status = {
+            "state": snap["state"],
+            "note": note or "",
+            "reason": snap["reason"],
+            "code": published.last_code,
+            "published": published.count,
+            **{k: snap[k] for k in ("dropped_frames", "rejected", "rejected_total", "failure")},
+            "mounting": {"source": "fixed", "estimate": mount_values(self.config.mount)}
+            if self.config.mount is not None
+            else {"source": "tracked", **(mounting or {"estimate": None, "frames": 0})},
+            "model": self.planner.name,
+            "provider": getattr(getattr(self.planner, "engine", None), "provider", "classical"),
+            "insecure": self.config.insecure,
+            "deadline_s": round(deadline, 4),
+            "pipeline_slower_than_deadline": bool(p99 is not None and p99 / 1e3 > deadline),
+            "latency_ms": {k: e2e.get(f"{k}_ms") for k in ("p50", "p90", "p99", "max")},
+            "stages_p50_ms": {name: st["p50_ms"] for name, st in summary.items()},
+            "fps": self.profiler.throughput() or 0.0,
+        }
         if route is not None:
             status["route"] = route
         return status
@@ -180,23 +235,31 @@ class Server:
     def _diagnostics(self, status: dict) -> bytes:
         """serve's status as one diagnostic_msgs/DiagnosticStatus: ERROR after a failure, WARN while the chair
         gets no path, else OK; every status field a key-value (JSON for the nested ones)."""
-        level = (DIAGNOSTIC_ERROR if status["failure"] else DIAGNOSTIC_WARN if status["state"] in self.WARN_STATES
-                 else DIAGNOSTIC_OK)
+        level = (
+            DIAGNOSTIC_ERROR
+            if status["failure"]
+            else DIAGNOSTIC_WARN
+            if status["state"] in self.WARN_STATES
+            else DIAGNOSTIC_OK
+        )
         message = status["state"] + (f": {status['reason']}" if status["reason"] else "")
         values = {k: v if isinstance(v, str) else json.dumps(v) for k, v in status.items()}
-        return encode_ros_diagnostics(time.time_ns(), "s2p2_edge: planner", level, message[:200],
-                                      self.config.robot, values)
+        return encode_ros_diagnostics(
+            time.time_ns(), "s2p2_edge: planner", level, message[:200], self.config.robot, values
+        )
 
     # -- threads ----------------------------------------------------------------------
 
     def _thread(self, target, name: str) -> threading.Thread:
         """A daemon thread whose failure stops serve: a stop goes out, status says why, run() returns 1."""
+
         def run() -> None:
             try:
                 target()
             except Exception as err:  # noqa: BLE001 - any failure of a thread is fatal, and said so
                 log.exception("the %s thread failed", name)
                 self._fail(f"the {name} thread failed: {type(err).__name__}: {err}")
+
         return threading.Thread(target=run, name=name, daemon=True)
 
     def _fail(self, why: str) -> None:
@@ -225,10 +288,19 @@ class Server:
         info = self.source.info()
         self.period_s = 1.0 / (info.fps or 30.0)
         frames: queue.Queue = queue.Queue(maxsize=1)
-        self.capture = Capture(self.source, frames, self.state, self.stop_event, self.period_s,
-                               realtime=self.config.realtime, max_frames=self.config.frames)
-        threads = [self._thread(self.capture.run, "capture"),
-                   self._thread(lambda: self.watchdog.run(self.stop_event), "watchdog")]
+        self.capture = Capture(
+            self.source,
+            frames,
+            self.state,
+            self.stop_event,
+            self.period_s,
+            realtime=self.config.realtime,
+            max_frames=self.config.frames,
+        )
+        threads = [
+            self._thread(self.capture.run, "capture"),
+            self._thread(lambda: self.watchdog.run(self.stop_event), "watchdog"),
+        ]
         for t in threads:
             t.start()
         self.state.set_state("running")
@@ -280,5 +352,6 @@ def install_signal_handlers(server: Server) -> None:
     def stop(signum, _frame):
         server.signal = signum
         server.stop_event.set()
+
     signal.signal(signal.SIGINT, stop)
     signal.signal(signal.SIGTERM, stop)

@@ -191,6 +191,13 @@ class ServeState:
         """Status's fields that this state holds, taken at one instant (``mounting`` and ``route`` as they
         are: the caller says what a missing one means)."""
         with self._lock:
-            return {"state": self._state, "reason": self._reason, "dropped_frames": self._dropped,
-                    "rejected": dict(self._rejected), "rejected_total": sum(self._rejected.values()),
-                    "failure": self._failure, "mounting": self._mounting, "route": self._route_status}
+            return {
+                "state": self._state,
+                "reason": self._reason,
+                "dropped_frames": self._dropped,
+                "rejected": dict(self._rejected),
+                "rejected_total": sum(self._rejected.values()),
+                "failure": self._failure,
+                "mounting": self._mounting,
+                "route": self._route_status,
+            }

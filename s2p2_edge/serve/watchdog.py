@@ -19,8 +19,15 @@ TICK_S = 0.02
 
 
 class Watchdog:
-    def __init__(self, state: ServeState, publisher: PathPublisher, deadline_s: Callable[[], float],
-                 stop: Callable[[str, Outcome], None], status: Callable[[], None], status_period_s: float) -> None:
+    def __init__(
+        self,
+        state: ServeState,
+        publisher: PathPublisher,
+        deadline_s: Callable[[], float],
+        stop: Callable[[str, Outcome], None],
+        status: Callable[[], None],
+        status_period_s: float,
+    ) -> None:
         self.state, self.publisher, self.deadline_s = state, publisher, deadline_s
         self.publish_stop, self.publish_status, self.status_period_s = stop, status, status_period_s
         self.last_stop = -float("inf")

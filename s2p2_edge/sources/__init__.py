@@ -19,16 +19,46 @@ from typing import Iterator, cast
 
 from ..errors import UsageError
 from ..frame import Frame
-from .base import (END_OF_STREAM, EndOfStream, FrameSource, SourceError, SourceInfo, SourceNotOpenError,
-                   SourceUnavailable)
-from .registry import (Backend, SourceOptions, SourceSpec, backends, camera_help, get_backend, register_backend,
-                       unregister_backend)
+from .base import (
+    END_OF_STREAM,
+    EndOfStream,
+    FrameSource,
+    SourceError,
+    SourceInfo,
+    SourceNotOpenError,
+    SourceUnavailable,
+)
+from .registry import (
+    Backend,
+    SourceOptions,
+    SourceSpec,
+    backends,
+    camera_help,
+    get_backend,
+    register_backend,
+    unregister_backend,
+)
 from . import builtin  # noqa: F401,E402 - registers realsense, file, dir and synthetic
 
 __all__ = [
-    "Backend", "END_OF_STREAM", "EndOfStream", "FrameSource", "SourceError", "SourceInfo", "SourceNotOpenError",
-    "SourceOptions", "SourceSpec", "SourceUnavailable", "backends", "camera_help", "get_backend", "make_source",
-    "parse_camera", "read_frames", "register_backend", "unregister_backend",
+    "Backend",
+    "END_OF_STREAM",
+    "EndOfStream",
+    "FrameSource",
+    "SourceError",
+    "SourceInfo",
+    "SourceNotOpenError",
+    "SourceOptions",
+    "SourceSpec",
+    "SourceUnavailable",
+    "backends",
+    "camera_help",
+    "get_backend",
+    "make_source",
+    "parse_camera",
+    "read_frames",
+    "register_backend",
+    "unregister_backend",
 ]
 
 
@@ -41,8 +71,9 @@ def parse_camera(text: str) -> SourceSpec:
         raise UsageError(f"unknown camera '{text}'; use {camera_help()}")
     if not sep:
         if backend.argument == "required":
-            raise UsageError(f"camera '{scheme}' needs a {backend.argument_name.lower()}, "
-                             f"e.g. {scheme}:{backend.argument_name}")
+            raise UsageError(
+                f"camera '{scheme}' needs a {backend.argument_name.lower()}, e.g. {scheme}:{backend.argument_name}"
+            )
         return SourceSpec(scheme)
     if backend.argument == "none":
         raise UsageError(f"camera '{scheme}' takes nothing after the colon; use {camera_help()}")

@@ -24,11 +24,24 @@ class _SyntheticSize(TypedDict, total=False):
 def _realsense(serial: str | None, file: str | None, opts: SourceOptions):
     from .realsense import RealSenseConfig, RealSenseSource
 
-    sized = {k: v for k, v in (("width", opts.width), ("height", opts.height),
-                               ("fps", None if opts.fps is None else int(opts.fps))) if v is not None}
+    sized = {
+        k: v
+        for k, v in (
+            ("width", opts.width),
+            ("height", opts.height),
+            ("fps", None if opts.fps is None else int(opts.fps)),
+        )
+        if v is not None
+    }
     try:
-        config = RealSenseConfig(serial=serial, file=None if file is None else Path(file), realtime=opts.realtime,
-                                 loop=opts.loop, filters=tuple(opts.filters), **sized)
+        config = RealSenseConfig(
+            serial=serial,
+            file=None if file is None else Path(file),
+            realtime=opts.realtime,
+            loop=opts.loop,
+            filters=tuple(opts.filters),
+            **sized,
+        )
     except ValueError as err:
         raise UsageError(str(err)) from None
     return RealSenseSource(config)
@@ -37,16 +50,28 @@ def _realsense(serial: str | None, file: str | None, opts: SourceOptions):
 def _directory(path: str | None, opts: SourceOptions):
     from .directory import DirectoryConfig, DirectorySource
 
-    return DirectorySource(DirectoryConfig(path=Path(path or "."), loop=opts.loop,
-                                           **({"fps": opts.fps} if opts.fps else {})))
+    return DirectorySource(
+        DirectoryConfig(path=Path(path or "."), loop=opts.loop, **({"fps": opts.fps} if opts.fps else {}))
+    )
 
 
 def _synthetic(seed: str | None, opts: SourceOptions):
     from .synthetic import SyntheticConfig, SyntheticSource
 
-    sized = cast(_SyntheticSize, {k: v for k, v in (("width", opts.width), ("height", opts.height), ("fps", opts.fps),
-                                                     ("frames_per_scene", opts.scene_frames),
-                                                     ("objects_ahead", opts.objects_ahead)) if v is not None})
+    sized = cast(
+        _SyntheticSize,
+        {
+            k: v
+            for k, v in (
+                ("width", opts.width),
+                ("height", opts.height),
+                ("fps", opts.fps),
+                ("frames_per_scene", opts.scene_frames),
+                ("objects_ahead", opts.objects_ahead),
+            )
+            if v is not None
+        },
+    )
     return SyntheticSource(SyntheticConfig(seed=int(seed or 0), **sized))
 
 
@@ -55,13 +80,21 @@ def _seed(text: str) -> str | None:
 
 
 BUILTIN = (
-    Backend("realsense", lambda serial, opts: _realsense(serial, None, opts), usage="realsense, realsense:SERIAL",
-            argument_name="SERIAL"),
-    Backend("file", lambda path, opts: _realsense(None, path, opts), usage="file:PATH.db3 (or .bag)",
-            argument="required", argument_name="PATH"),
+    Backend(
+        "realsense",
+        lambda serial, opts: _realsense(serial, None, opts),
+        usage="realsense, realsense:SERIAL",
+        argument_name="SERIAL",
+    ),
+    Backend(
+        "file",
+        lambda path, opts: _realsense(None, path, opts),
+        usage="file:PATH.db3 (or .bag)",
+        argument="required",
+        argument_name="PATH",
+    ),
     Backend("dir", _directory, usage="dir:PATH", argument="required", argument_name="PATH"),
-    Backend("synthetic", _synthetic, usage="synthetic or synthetic:SEED", argument_name="SEED",
-            check_argument=_seed),
+    Backend("synthetic", _synthetic, usage="synthetic or synthetic:SEED", argument_name="SEED", check_argument=_seed),
 )
 
 for _backend in BUILTIN:

@@ -18,7 +18,24 @@ from .shapes import Box, Cylinder, FloorRegion
 from .scenes import SCENE_KINDS, make_scene
 
 __all__ = [
-    "Box", "Cylinder", "DepthNoise", "DriveParams", "FloorRegion", "ImageNoise", "LabelNoise", "Lighting",
-    "Renderer", "RenderSettings", "Rendering", "SCENE_KINDS", "World", "WorldMap", "WorldTruth", "free_run",
-    "make_scene", "perturb_labels", "wander", "world_to_camera",
+    "Box",
+    "Cylinder",
+    "DepthNoise",
+    "DriveParams",
+    "FloorRegion",
+    "ImageNoise",
+    "LabelNoise",
+    "Lighting",
+    "Renderer",
+    "RenderSettings",
+    "Rendering",
+    "SCENE_KINDS",
+    "World",
+    "WorldMap",
+    "WorldTruth",
+    "free_run",
+    "make_scene",
+    "perturb_labels",
+    "wander",
+    "world_to_camera",
 ]

@@ -34,8 +34,9 @@ class DriveParams:
     start_margin: float = 0.4  # m of clearance beyond ``radius`` wanted at the start
 
 
-def free_run(world: World, position: np.ndarray, headings: np.ndarray, radius: float, lookahead: float,
-             step: float = 0.1) -> np.ndarray:
+def free_run(
+    world: World, position: np.ndarray, headings: np.ndarray, radius: float, lookahead: float, step: float = 0.1
+) -> np.ndarray:
     """For each heading, how far (m, up to ``lookahead``) a disc of ``radius`` can go straight from ``position``."""
     s = np.arange(step, lookahead + step / 2, step)
     pts = position[None, None, :] + s[None, :, None] * np.stack([np.cos(headings), np.sin(headings)], -1)[:, None, :]
@@ -45,8 +46,9 @@ def free_run(world: World, position: np.ndarray, headings: np.ndarray, radius: f
     return np.where(first > 0, s[np.maximum(first - 1, 0)], 0.0)
 
 
-def wander(world: World, rng: np.random.Generator, count: int, params: DriveParams = DriveParams(),
-           start: Pose2D | None = None) -> list[Pose2D]:
+def wander(
+    world: World, rng: np.random.Generator, count: int, params: DriveParams = DriveParams(), start: Pose2D | None = None
+) -> list[Pose2D]:
     """``count`` consecutive poses (``params.dt`` apart) of a robot driving around ``world``."""
     if start is None:
         start = _start_pose(world, rng, params)

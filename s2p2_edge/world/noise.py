@@ -152,12 +152,14 @@ class DepthNoise:
         if self.quantum_m > 0:
             out = np.round(out * np.float32(1.0 / self.quantum_m)) * np.float32(self.quantum_m)
         valid &= (out >= self.min_range_m) & (out <= self.max_range_m)
-        for fraction, size_px in ((self.hole_fraction, self.hole_size_px),
-                                  (self.big_hole_fraction, self.big_hole_size_px)):
+        for fraction, size_px in (
+            (self.hole_fraction, self.hole_size_px),
+            (self.big_hole_fraction, self.big_hole_size_px),
+        ):
             if fraction > 0:
                 valid &= ~_blobs((h, w), fraction, size_px * w / REFERENCE_WIDTH, rng)
         if self.far_dropout > 0:
-            p_drop = np.float32(self.far_dropout / self.max_range_m ** 2) * z * z
+            p_drop = np.float32(self.far_dropout / self.max_range_m**2) * z * z
             valid &= rng.random(z.shape, dtype=np.float32) >= p_drop
         if image is not None and self.glare_dropout > 0:
             grey = cv2.cvtColor(np.clip(np.asarray(image, dtype=np.float32), 0, 255), cv2.COLOR_BGR2GRAY) / 255.0
@@ -168,10 +170,10 @@ class DepthNoise:
         valid[:, : self.left_band_px(w)] = False
         right = self.right_band_px(w)
         if right > 0:
-            valid[:, w - right:] = False
+            valid[:, w - right :] = False
         bottom = int(round(self.bottom_band_fraction * h))
         if bottom > 0:
-            valid[h - bottom:, :] = False
+            valid[h - bottom :, :] = False
         return np.where(valid, out, np.float32(0.0)).astype(np.float32)
 
     def _flying(self, z: np.ndarray, valid: np.ndarray, out: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -215,7 +217,7 @@ class ImageNoise:
     blur_sigma_px: float = 0.6
 
     #: Standard deviation of the sum of two uniform int8 draws.
-    _TRIANGULAR_STD = math.sqrt(2.0 * (256.0 ** 2 - 1.0) / 12.0)
+    _TRIANGULAR_STD = math.sqrt(2.0 * (256.0**2 - 1.0) / 12.0)
 
     def apply(self, image: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """Float (H, W, 3) in 0..255 -> uint8 BGR."""

@@ -101,15 +101,20 @@ def frame_stats(frame: Frame, min_points: int = 200) -> FrameStats:
         sigmas.append(sigma_h * zc / plane.height)
         zs.append((zc, sigmas[-1]))
     # sigma = k z^2: the median over the bins of sigma / z^2 (each bin counts alike, in relative terms).
-    noise_k = float(np.median([s / zc ** 2 for zc, s in zs])) if zs else float("nan")
+    noise_k = float(np.median([s / zc**2 for zc, s in zs])) if zs else float("nan")
     return FrameStats(
         invalid_fraction=float((~valid).mean()),
         ground_invalid_near=float((~valid[near]).mean()) if near.any() else float("nan"),
         ground_invalid_far=float((~valid[far]).mean()) if far.any() else float("nan"),
-        left_band=_band(invalid_cols) / w, right_band=_band(invalid_cols[::-1]) / w,
+        left_band=_band(invalid_cols) / w,
+        right_band=_band(invalid_cols[::-1]) / w,
         bottom_band=_band((~valid).mean(axis=1)[::-1]) / frame.height,
-        height_m=plane.height, pitch_rad=plane.pitch, roll_rad=plane.roll,
-        depth_sigma_m=tuple(sigmas), noise_k=noise_k)
+        height_m=plane.height,
+        pitch_rad=plane.pitch,
+        roll_rad=plane.roll,
+        depth_sigma_m=tuple(sigmas),
+        noise_k=noise_k,
+    )
 
 
 def summarize(stats: list[FrameStats]) -> dict:
@@ -118,16 +123,25 @@ def summarize(stats: list[FrameStats]) -> dict:
         raise ValueError("no frame statistics to summarise")
     out: dict[str, Any] = {}
     values: np.ndarray | list[float]
-    for name in ("invalid_fraction", "ground_invalid_near", "ground_invalid_far", "left_band", "right_band",
-                 "bottom_band", "height_m", "pitch_rad", "roll_rad", "noise_k"):
+    for name in (
+        "invalid_fraction",
+        "ground_invalid_near",
+        "ground_invalid_far",
+        "left_band",
+        "right_band",
+        "bottom_band",
+        "height_m",
+        "pitch_rad",
+        "roll_rad",
+        "noise_k",
+    ):
         values = np.array([getattr(s, name) for s in stats], dtype=float)
         out[name] = float(np.nanmedian(values)) if np.isfinite(values).any() else float("nan")
     for name in ("height_m", "pitch_rad"):
         values = [getattr(s, name) for s in stats]
         out[name + "_range"] = (float(min(values)), float(max(values)))
     bins = np.array([s.depth_sigma_m for s in stats], dtype=float)
-    out["depth_sigma_m"] = tuple(float(np.nanmedian(col)) if np.isfinite(col).any() else float("nan")
-                                 for col in bins.T)
+    out["depth_sigma_m"] = tuple(float(np.nanmedian(col)) if np.isfinite(col).any() else float("nan") for col in bins.T)
     out["frames"] = len(stats)
     return out
 
@@ -174,10 +188,16 @@ def compare(real: dict, synthetic: dict) -> list[Check]:
     for name, unit, scale, slack in (("height_m", "m", 1.0, 0.01), ("pitch_rad", "deg", math.degrees(1.0), 2.0)):
         rlo, rhi = real[name + "_range"]
         slo, shi = synthetic[name + "_range"]
-        checks.append(Check(f"real {name.split('_')[0]} range inside synthetic ({unit})", rlo * scale, slo * scale,
-                            f"real [{rlo * scale:.2f}, {rhi * scale:.2f}] in synthetic [{slo * scale:.2f}, "
-                            f"{shi * scale:.2f}] + {slack:g}",
-                            bool(slo * scale - slack <= rlo * scale and rhi * scale <= shi * scale + slack)))
+        checks.append(
+            Check(
+                f"real {name.split('_')[0]} range inside synthetic ({unit})",
+                rlo * scale,
+                slo * scale,
+                f"real [{rlo * scale:.2f}, {rhi * scale:.2f}] in synthetic [{slo * scale:.2f}, "
+                f"{shi * scale:.2f}] + {slack:g}",
+                bool(slo * scale - slack <= rlo * scale and rhi * scale <= shi * scale + slack),
+            )
+        )
     return checks
 
 

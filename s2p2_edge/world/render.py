@@ -23,8 +23,16 @@ from typing import cast
 import numpy as np
 
 from ..frame import LABEL_DRIVABLE, LABEL_OBSTACLE, LABEL_OTHER
-from ..geometry import (DEFAULT_MAX_RANGE_M, Extrinsics, Intrinsics, Pose2D, body_to_camera,
-                        camera_pose_in_world, points_to_pixels, projected_to_body)
+from ..geometry import (
+    DEFAULT_MAX_RANGE_M,
+    Extrinsics,
+    Intrinsics,
+    Pose2D,
+    body_to_camera,
+    camera_pose_in_world,
+    points_to_pixels,
+    projected_to_body,
+)
 from . import textures
 from .noise import DepthNoise, ImageNoise, as_rng
 from .scene import World, WorldMap
@@ -32,8 +40,7 @@ from .shapes import Box, Cylinder
 
 HIT_SKY, HIT_GROUND, HIT_CEILING = -1, 0, 1  # object k gets hit id 2 + k
 _NEAR_M = 0.02
-_EDGES = np.array([[0, 1], [1, 2], [2, 3], [3, 0], [4, 5], [5, 6], [6, 7], [7, 4],
-                   [0, 4], [1, 5], [2, 6], [3, 7]])
+_EDGES = np.array([[0, 1], [1, 2], [2, 3], [3, 0], [4, 5], [5, 6], [6, 7], [7, 4], [0, 4], [1, 5], [2, 6], [3, 7]])
 
 
 def world_to_camera(points_w: np.ndarray, robot: Pose2D, extrinsics: Extrinsics) -> np.ndarray:
@@ -69,9 +76,12 @@ class Lighting:
         d = np.asarray(world.light_direction, dtype=np.float64) + rng.normal(0.0, 0.08, size=3)
         d[2] = abs(d[2]) + 0.05
         d /= np.linalg.norm(d)
-        return cls(gain=float(rng.uniform(0.7, 1.25)), temperature=float(rng.uniform(-1.0, 1.0)),
-                   ambient=float(rng.uniform(0.35, 0.6)),
-                   direction=cast("tuple[float, float, float]", tuple(float(v) for v in d)))  # d is (3,)
+        return cls(
+            gain=float(rng.uniform(0.7, 1.25)),
+            temperature=float(rng.uniform(-1.0, 1.0)),
+            ambient=float(rng.uniform(0.35, 0.6)),
+            direction=cast("tuple[float, float, float]", tuple(float(v) for v in d)),
+        )  # d is (3,)
 
     def white_balance(self) -> np.ndarray:
         """BGR channel gains: a cool light lifts blue and lowers red."""
@@ -138,16 +148,23 @@ class Renderer:
             objs = world.objects
             corners = np.stack([o.corners_3d() for o in objs]) if objs else np.zeros((0, 8, 3))
             self._prepared = _Prepared(
-                world=world, corners=corners,
+                world=world,
+                corners=corners,
                 centres=np.array([[o.x, o.y] for o in objs]).reshape(-1, 2),
                 radii=np.array([o.bounding_radius for o in objs]),
                 surface_drivable=np.array([s.drivable for s in world.surfaces]),
-                object_distance=world.object_distance_map())
+                object_distance=world.object_distance_map(),
+            )
         return self._prepared
 
-    def render(self, world: World, pose: Pose2D, extrinsics: Extrinsics,
-               rng: np.random.Generator | int | None = None,
-               settings: RenderSettings | None = None) -> Rendering:
+    def render(
+        self,
+        world: World,
+        pose: Pose2D,
+        extrinsics: Extrinsics,
+        rng: np.random.Generator | int | None = None,
+        settings: RenderSettings | None = None,
+    ) -> Rendering:
         """Render ``world`` seen from the camera mounted with ``extrinsics`` on a robot at ``pose`` (world frame).
 
         Random draws (lighting, then image noise, then depth noise) come from
@@ -179,8 +196,7 @@ class Renderer:
             depth = settings.depth_noise.apply(depth_true, rng, image=image)
         else:
             depth = depth_true.copy()
-        return Rendering(image=image, depth=depth, depth_true=depth_true, label=label.reshape(h, w),
-                         lighting=lighting)
+        return Rendering(image=image, depth=depth, depth_true=depth_true, label=label.reshape(h, w), lighting=lighting)
 
     # -- tracing ---------------------------------------------------------------
 
@@ -244,7 +260,7 @@ class Renderer:
         label = np.zeros(n_pix, dtype=np.uint8)
         fx = self.intrinsics.fx
         for hid in range(HIT_SKY, 2 + len(world.objects)):
-            pix = order[starts[hid - HIT_SKY]:starts[hid - HIT_SKY + 1]]
+            pix = order[starts[hid - HIT_SKY] : starts[hid - HIT_SKY + 1]]
             if len(pix) == 0:
                 continue
             tp = tf[pix]
@@ -268,8 +284,11 @@ class Renderer:
                 shade[pix] = max(float(light[2]), 0.0) * _contact_shadow(prep.object_distance, gx, gy)
             elif hid == HIT_CEILING:
                 fp = tp * ray_len / (fx * np.maximum(dp[2] / ray_len, 0.02))
-                _put(albedo, pix, textures.ceiling_albedo(world.ceiling_colour, cam[0] + tp * dp[0],
-                                                          cam[1] + tp * dp[1], fp))
+                _put(
+                    albedo,
+                    pix,
+                    textures.ceiling_albedo(world.ceiling_colour, cam[0] + tp * dp[0], cam[1] + tp * dp[1], fp),
+                )
                 shade[pix] = 0.8
             else:
                 obj = world.objects[hid - 2]
@@ -355,7 +374,7 @@ def _intersect_cylinder(cyl: Cylinder, cam: np.ndarray, dw: list[np.ndarray], ho
     """Distance along each ray to where it enters an upright cylinder, side or top cap (inf where it misses)."""
     ox, oy, oz = float(cam[0] - cyl.x), float(cam[1] - cyl.y), float(cam[2])
     b = ox * dw[0] + oy * dw[1]
-    cc = ox * ox + oy * oy - cyl.radius ** 2
+    cc = ox * ox + oy * oy - cyl.radius**2
     disc = b * b - horiz * cc
     t_side = (-b - np.sqrt(np.maximum(disc, 0.0))) / horiz
     z_side = oz + t_side * dw[2]
@@ -364,7 +383,7 @@ def _intersect_cylinder(cyl: Cylinder, cam: np.ndarray, dw: list[np.ndarray], ho
     if oz > cyl.height:
         t_top = (cyl.height - oz) / dw[2]
         px, py = ox + t_top * dw[0], oy + t_top * dw[1]
-        top = (t_top > _NEAR_M) & (px * px + py * py <= cyl.radius ** 2)
+        top = (t_top > _NEAR_M) & (px * px + py * py <= cyl.radius**2)
         tn = np.where(top & ~side, t_top, tn)
     return tn.astype(np.float32, copy=False)
 

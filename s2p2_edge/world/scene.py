@@ -114,8 +114,18 @@ class World:
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, World):
             return NotImplemented
-        keys = ("kind", "bounds", "ground", "regions", "objects", "ceiling_height",
-                "ceiling_colour", "sky_colour", "light_direction", "spawn")
+        keys = (
+            "kind",
+            "bounds",
+            "ground",
+            "regions",
+            "objects",
+            "ceiling_height",
+            "ceiling_colour",
+            "sky_colour",
+            "light_direction",
+            "spawn",
+        )
         return all(getattr(self, k) == getattr(other, k) for k in keys)
 
     __hash__ = None  # type: ignore[assignment]
@@ -173,8 +183,9 @@ class World:
         free = (self.distance_to_objects(pts) > radius) & self.is_drivable(pts)
         if radius > 0:
             ang = np.linspace(0.0, 2.0 * np.pi, 16, endpoint=False)
-            ring = np.concatenate([radius * np.c_[np.cos(ang), np.sin(ang)],
-                                   0.5 * radius * np.c_[np.cos(ang[::2]), np.sin(ang[::2])]])
+            ring = np.concatenate(
+                [radius * np.c_[np.cos(ang), np.sin(ang)], 0.5 * radius * np.c_[np.cos(ang[::2]), np.sin(ang[::2])]]
+            )
             samples = pts[:, None, :] + ring[None, :, :]
             free &= self.is_drivable(samples.reshape(-1, 2)).reshape(len(pts), -1).all(axis=1)
         return free.reshape(np.asarray(points).shape[:-1])
@@ -193,8 +204,7 @@ class World:
         gy = np.arange(lo[1], hi[1] + spacing, spacing)
         grid = np.stack(np.meshgrid(gx, gy, indexing="ij"), axis=-1).reshape(-1, 2)
         keep = _points_in_polygon(grid, poly)
-        edges = np.concatenate([_sample_segment(poly[i], poly[(i + 1) % len(poly)], spacing)
-                                for i in range(len(poly))])
+        edges = np.concatenate([_sample_segment(poly[i], poly[(i + 1) % len(poly)], spacing) for i in range(len(poly))])
         samples = pose.to_world(np.concatenate([grid[keep], edges]))
         return bool(np.any(self.point_in_collision(samples)))
 
@@ -234,10 +244,13 @@ class World:
     def world_grid(self, resolution: float = WORLD_MAP_RESOLUTION, margin: float = 1.0) -> GridSpec:
         """The world-frame grid covering :attr:`bounds` plus ``margin`` metres."""
         x0, y0, x1, y1 = self.bounds
-        return GridSpec(x_min=x0 - margin, y_min=y0 - margin,
-                        rows=int(math.ceil((x1 - x0 + 2 * margin) / resolution)),
-                        cols=int(math.ceil((y1 - y0 + 2 * margin) / resolution)),
-                        resolution=resolution)
+        return GridSpec(
+            x_min=x0 - margin,
+            y_min=y0 - margin,
+            rows=int(math.ceil((x1 - x0 + 2 * margin) / resolution)),
+            cols=int(math.ceil((y1 - y0 + 2 * margin) / resolution)),
+            resolution=resolution,
+        )
 
     def occupancy_map(self, resolution: float = WORLD_MAP_RESOLUTION, margin: float = 1.0) -> WorldMap:
         """The whole-world occupancy map (world frame), cached per (resolution, margin)."""
@@ -283,8 +296,9 @@ class World:
         """Approximate clearance in metres at (N, 2) world points, from :meth:`clearance_map` (0 off the map)."""
         return self.clearance_map().lookup(points, outside=0.0)
 
-    def sample_free_pose(self, rng: np.random.Generator, clearance: float = 0.4, max_tries: int = 200,
-                         within_spawn: bool = True) -> Pose2D:
+    def sample_free_pose(
+        self, rng: np.random.Generator, clearance: float = 0.4, max_tries: int = 200, within_spawn: bool = True
+    ) -> Pose2D:
         """A random pose whose disc of ``clearance`` metres is collision-free, with a uniform heading.
 
         Positions are uniform over the qualifying cells of :meth:`clearance_map`

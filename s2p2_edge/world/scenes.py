@@ -20,20 +20,43 @@ from .shapes import Box, Cylinder, FloorRegion, Obstacle
 
 SCENE_KINDS = ("indoor_room", "corridor", "plaza", "sidewalk", "clutter")
 
-WALL_COLOURS = [(0.80, 0.86, 0.90), (0.88, 0.88, 0.86), (0.70, 0.80, 0.85), (0.86, 0.80, 0.72),
-                (0.78, 0.78, 0.78), (0.72, 0.84, 0.80)]
-INDOOR_FLOORS = [("tiles", (0.70, 0.74, 0.76), 0.5), ("tiles", (0.62, 0.68, 0.74), 0.3),
-                 ("wood", (0.30, 0.45, 0.60), 0.15), ("wood", (0.40, 0.55, 0.68), 0.12),
-                 ("carpet", (0.50, 0.42, 0.38), 0.3), ("carpet", (0.45, 0.48, 0.50), 0.3),
-                 ("lino", (0.60, 0.66, 0.62), 0.6), ("concrete", (0.62, 0.63, 0.64), 1.2)]
-FURNITURE_COLOURS = [(0.25, 0.35, 0.48), (0.20, 0.28, 0.38), (0.85, 0.85, 0.85), (0.35, 0.35, 0.38),
-                     (0.55, 0.30, 0.20), (0.25, 0.25, 0.60), (0.30, 0.55, 0.35), (0.62, 0.66, 0.70)]
-PAVING = [("paving", (0.55, 0.58, 0.60), 0.24), ("paving", (0.35, 0.42, 0.62), 0.2),
-          ("concrete", (0.66, 0.68, 0.70), 1.5), ("tiles", (0.62, 0.64, 0.66), 0.6),
-          ("paving", (0.48, 0.50, 0.52), 0.3)]
+WALL_COLOURS = [
+    (0.80, 0.86, 0.90),
+    (0.88, 0.88, 0.86),
+    (0.70, 0.80, 0.85),
+    (0.86, 0.80, 0.72),
+    (0.78, 0.78, 0.78),
+    (0.72, 0.84, 0.80),
+]
+INDOOR_FLOORS = [
+    ("tiles", (0.70, 0.74, 0.76), 0.5),
+    ("tiles", (0.62, 0.68, 0.74), 0.3),
+    ("wood", (0.30, 0.45, 0.60), 0.15),
+    ("wood", (0.40, 0.55, 0.68), 0.12),
+    ("carpet", (0.50, 0.42, 0.38), 0.3),
+    ("carpet", (0.45, 0.48, 0.50), 0.3),
+    ("lino", (0.60, 0.66, 0.62), 0.6),
+    ("concrete", (0.62, 0.63, 0.64), 1.2),
+]
+FURNITURE_COLOURS = [
+    (0.25, 0.35, 0.48),
+    (0.20, 0.28, 0.38),
+    (0.85, 0.85, 0.85),
+    (0.35, 0.35, 0.38),
+    (0.55, 0.30, 0.20),
+    (0.25, 0.25, 0.60),
+    (0.30, 0.55, 0.35),
+    (0.62, 0.66, 0.70),
+]
+PAVING = [
+    ("paving", (0.55, 0.58, 0.60), 0.24),
+    ("paving", (0.35, 0.42, 0.62), 0.2),
+    ("concrete", (0.66, 0.68, 0.70), 1.5),
+    ("tiles", (0.62, 0.64, 0.66), 0.6),
+    ("paving", (0.48, 0.50, 0.52), 0.3),
+]
 SKIES = [(0.90, 0.72, 0.45), (0.82, 0.80, 0.78), (0.92, 0.82, 0.65), (0.95, 0.70, 0.40)]
-BUILDING_COLOURS = [(0.62, 0.68, 0.72), (0.45, 0.52, 0.65), (0.70, 0.70, 0.68), (0.35, 0.40, 0.50),
-                    (0.55, 0.60, 0.58)]
+BUILDING_COLOURS = [(0.62, 0.68, 0.72), (0.45, 0.52, 0.65), (0.70, 0.70, 0.68), (0.35, 0.40, 0.50), (0.55, 0.60, 0.58)]
 GRASS = (0.22, 0.50, 0.32)
 ASPHALT = (0.30, 0.31, 0.32)
 KERB = (0.70, 0.72, 0.73)
@@ -60,8 +83,14 @@ class _Builder:
     def add(self, *objs: Obstacle) -> None:
         self.objects.extend(objs)
 
-    def fits(self, obj: Obstacle, gap: float, inside: FloorRegion | None = None, wall_gap: float | None = None,
-             drivable_only: bool = False) -> bool:
+    def fits(
+        self,
+        obj: Obstacle,
+        gap: float,
+        inside: FloorRegion | None = None,
+        wall_gap: float | None = None,
+        drivable_only: bool = False,
+    ) -> bool:
         """Whether ``obj`` lies inside ``inside`` and keeps ``gap`` metres from everything placed.
 
         Walls, buildings, kerbs and hedges need only ``wall_gap`` (default ``gap``);
@@ -75,8 +104,9 @@ class _Builder:
         if any(_overlap(obj, samples, other, 0.0) for other in self.keep_out):
             return False
         wall_gap = gap if wall_gap is None else wall_gap
-        return not any(_overlap(obj, samples, other, wall_gap if other.kind in WALL_KINDS else gap)
-                       for other in self.objects)
+        return not any(
+            _overlap(obj, samples, other, wall_gap if other.kind in WALL_KINDS else gap) for other in self.objects
+        )
 
     def try_add(self, obj: Obstacle, gap: float, inside: FloorRegion | None = None, **kw) -> bool:
         """Add ``obj`` if it :meth:`fits`; report success."""
@@ -109,18 +139,41 @@ class _Builder:
     def anomaly(self, x: float, y: float) -> Obstacle:
         """A small object on the ground (5-20 cm high): a brick, a bag, debris, a cable cover."""
         h = float(self.rng.uniform(*ANOMALY_HEIGHT_M))
-        col = self.pick([(0.25, 0.30, 0.55), (0.15, 0.15, 0.15), (0.55, 0.55, 0.50), (0.20, 0.50, 0.70),
-                         (0.70, 0.30, 0.25), (0.35, 0.60, 0.75)])
+        col = self.pick(
+            [
+                (0.25, 0.30, 0.55),
+                (0.15, 0.15, 0.15),
+                (0.55, 0.55, 0.50),
+                (0.20, 0.50, 0.70),
+                (0.70, 0.30, 0.25),
+                (0.35, 0.60, 0.75),
+            ]
+        )
         if self.rng.random() < 0.35:
             return Cylinder(x, y, float(self.rng.uniform(0.05, 0.25)), h, col, "anomaly")
-        return Box(x, y, float(self.rng.uniform(0.12, 0.6)), float(self.rng.uniform(0.08, 0.4)), h,
-                   float(self.rng.uniform(-math.pi, math.pi)), col, "anomaly")
-
+        return Box(
+            x,
+            y,
+            float(self.rng.uniform(0.12, 0.6)),
+            float(self.rng.uniform(0.08, 0.4)),
+            h,
+            float(self.rng.uniform(-math.pi, math.pi)),
+            col,
+            "anomaly",
+        )
 
     def person(self, x: float, y: float) -> Cylinder:
         """A standing person: 0.2-0.3 m radius, 1.5-1.9 m tall, in clothing colours."""
-        col = self.pick([(0.15, 0.15, 0.18), (0.45, 0.25, 0.20), (0.20, 0.30, 0.55), (0.70, 0.70, 0.72),
-                         (0.25, 0.45, 0.30), (0.15, 0.20, 0.60)])
+        col = self.pick(
+            [
+                (0.15, 0.15, 0.18),
+                (0.45, 0.25, 0.20),
+                (0.20, 0.30, 0.55),
+                (0.70, 0.70, 0.72),
+                (0.25, 0.45, 0.30),
+                (0.15, 0.20, 0.60),
+            ]
+        )
         return Cylinder(x, y, float(self.rng.uniform(0.2, 0.3)), float(self.rng.uniform(1.5, 1.9)), col, "person")
 
     def cone(self, x: float, y: float) -> Cylinder:
@@ -131,8 +184,16 @@ class _Builder:
     def brick_row(self, x: float, y: float) -> Box:
         """A row of bricks or a low barrier across the way: 0.6-2.5 m long, 6-15 cm high."""
         col = self.pick([(0.25, 0.30, 0.65), (0.30, 0.35, 0.55), (0.55, 0.55, 0.52), (0.20, 0.25, 0.45)])
-        return Box(x, y, float(self.rng.uniform(0.6, 2.5)), float(self.rng.uniform(0.1, 0.25)),
-                   float(self.rng.uniform(0.06, 0.15)), float(self.rng.uniform(-math.pi, math.pi)), col, "anomaly")
+        return Box(
+            x,
+            y,
+            float(self.rng.uniform(0.6, 2.5)),
+            float(self.rng.uniform(0.1, 0.25)),
+            float(self.rng.uniform(0.06, 0.15)),
+            float(self.rng.uniform(-math.pi, math.pi)),
+            col,
+            "anomaly",
+        )
 
 
 def _region_point(region: FloorRegion, lx: float, ly: float) -> tuple[float, float]:
@@ -162,8 +223,17 @@ def _overlap(obj: Obstacle, samples: np.ndarray, other: Obstacle, gap: float) ->
     return bool(other.distance(samples).min() < gap or obj.distance(_outline(other)).min() < gap)
 
 
-def _walls(x0: float, y0: float, x1: float, y1: float, thickness: float, height: float, colour,
-           doors: Sequence[tuple[float, float]] = (), kind: str = "wall") -> list[Box]:
+def _walls(
+    x0: float,
+    y0: float,
+    x1: float,
+    y1: float,
+    thickness: float,
+    height: float,
+    colour,
+    doors: Sequence[tuple[float, float]] = (),
+    kind: str = "wall",
+) -> list[Box]:
     """Wall segments from (x0, y0) to (x1, y1) (centre line), with door openings (distance along, width).
 
     Segments are extended by half the thickness at the wall's ends so corners close.
@@ -185,8 +255,12 @@ def _rect_walls(cx, cy, lx, ly, thickness, height, colour, doors_by_side=None) -
     """Four walls around a rectangle (inner size lx x ly centred at cx, cy); sides 0..3 = +y, -y, +x, -x."""
     doors_by_side = doors_by_side or {}
     hx, hy = lx / 2 + thickness / 2, ly / 2 + thickness / 2
-    sides = [(cx - hx, cy + hy, cx + hx, cy + hy), (cx - hx, cy - hy, cx + hx, cy - hy),
-             (cx + hx, cy - hy, cx + hx, cy + hy), (cx - hx, cy - hy, cx - hx, cy + hy)]
+    sides = [
+        (cx - hx, cy + hy, cx + hx, cy + hy),
+        (cx - hx, cy - hy, cx + hx, cy - hy),
+        (cx + hx, cy - hy, cx + hx, cy + hy),
+        (cx - hx, cy - hy, cx - hx, cy + hy),
+    ]
     out = []
     for i, (a, b, c, d) in enumerate(sides):
         # Door positions are given from the inner corner; the centre line starts half a wall earlier.
@@ -211,8 +285,13 @@ def _furniture_against(b: _Builder, room: FloorRegion, count: int, colour_choice
         for _ in range(20):
             kind = b.pick(["cabinet", "shelf", "sofa", "desk", "radiator"])
             length = float(b.rng.uniform(0.6, 2.0))
-            depth, height = {"cabinet": (0.5, 0.9), "shelf": (0.35, 1.9), "sofa": (0.85, 0.8),
-                             "desk": (0.7, 0.75), "radiator": (0.12, 0.6)}[kind]
+            depth, height = {
+                "cabinet": (0.5, 0.9),
+                "shelf": (0.35, 1.9),
+                "sofa": (0.85, 0.8),
+                "desk": (0.7, 0.75),
+                "radiator": (0.12, 0.6),
+            }[kind]
             height *= float(b.rng.uniform(0.9, 1.1))
             side = int(b.rng.integers(4))
             along_x = side < 2
@@ -265,27 +344,75 @@ def indoor_room(rng: np.random.Generator) -> World:
     b.regions += [hall, room]
     inner = FloorRegion(0.0, 0.0, lx, ly, True)
     if rng.random() < 0.5:  # a rug: drivable, another texture
-        b.regions.append(FloorRegion(float(rng.uniform(-1, 1)), float(rng.uniform(-1, 1)), float(rng.uniform(1.5, 3.0)),
-                                     float(rng.uniform(1.2, 2.2)), True, "carpet", b.pick(FURNITURE_COLOURS), 0.2))
+        b.regions.append(
+            FloorRegion(
+                float(rng.uniform(-1, 1)),
+                float(rng.uniform(-1, 1)),
+                float(rng.uniform(1.5, 3.0)),
+                float(rng.uniform(1.2, 2.2)),
+                True,
+                "carpet",
+                b.pick(FURNITURE_COLOURS),
+                0.2,
+            )
+        )
 
     _furniture_against(b, inner, int(rng.integers(2, 6)), FURNITURE_COLOURS)
-    table = lambda x, y: Box(x, y, float(rng.uniform(0.8, 1.6)), float(rng.uniform(0.6, 1.0)),  # noqa: E731
-                             float(rng.uniform(0.72, 0.78)), float(rng.choice([0.0, math.pi / 2])),
-                             b.pick(FURNITURE_COLOURS), "furniture")
+
+    def table(x, y):
+        return Box(
+            x,
+            y,
+            float(rng.uniform(0.8, 1.6)),
+            float(rng.uniform(0.6, 1.0)),
+            float(rng.uniform(0.72, 0.78)),
+            float(rng.choice([0.0, math.pi / 2])),
+            b.pick(FURNITURE_COLOURS),
+            "furniture",
+        )
+
     b.scatter(table, int(rng.integers(0, 3)), 0.9, inner)
-    chair = lambda x, y: Box(x, y, 0.45, 0.45, float(rng.uniform(0.45, 0.9)),  # noqa: E731
-                             float(rng.uniform(-math.pi, math.pi)), b.pick(FURNITURE_COLOURS), "furniture")
+
+    def chair(x, y):
+        return Box(
+            x,
+            y,
+            0.45,
+            0.45,
+            float(rng.uniform(0.45, 0.9)),
+            float(rng.uniform(-math.pi, math.pi)),
+            b.pick(FURNITURE_COLOURS),
+            "furniture",
+        )
+
     b.scatter(chair, int(rng.integers(0, 4)), 0.8, inner)
-    round_thing = lambda x, y: Cylinder(x, y, float(rng.uniform(0.12, 0.3)), float(rng.uniform(0.3, 1.1)),  # noqa: E731
-                                        b.pick(FURNITURE_COLOURS), "furniture")
+
+    def round_thing(x, y):
+        return Cylinder(
+            x,
+            y,
+            float(rng.uniform(0.12, 0.3)),
+            float(rng.uniform(0.3, 1.1)),
+            b.pick(FURNITURE_COLOURS),
+            "furniture",
+        )
+
     b.scatter(round_thing, int(rng.integers(1, 4)), 0.8, inner)
     b.scatter(b.anomaly, int(rng.integers(1, 3)), 0.8, inner, drivable_only=True)
     hall_inner = FloorRegion(0.0, 0.0, hall_x, hall_y, True)
     b.scatter(round_thing, int(rng.integers(1, 4)), 0.8, hall_inner)
 
     base = FloorRegion(0.0, 0.0, math.inf, math.inf, False, "concrete", (0.5, 0.5, 0.5), 1.0)
-    return World("indoor_room", (-hall_x / 2, -hall_y / 2, hall_x / 2, hall_y / 2), base, tuple(b.regions),
-                 tuple(b.objects), ceiling_height=hc, light_direction=_indoor_light(rng), spawn=(inner,))
+    return World(
+        "indoor_room",
+        (-hall_x / 2, -hall_y / 2, hall_x / 2, hall_y / 2),
+        base,
+        tuple(b.regions),
+        tuple(b.objects),
+        ceiling_height=hc,
+        light_direction=_indoor_light(rng),
+        spawn=(inner,),
+    )
 
 
 def corridor(rng: np.random.Generator) -> World:
@@ -301,8 +428,9 @@ def corridor(rng: np.random.Generator) -> World:
             dw = float(rng.uniform(0.85, 1.2))
             if rng.random() < 0.65:
                 doors.append((s, dw))
-                b.keep_out.append(Box(-length / 2 + s, sign * (half_w + t / 2), dw + 0.3, 2.8, 1.0, 0.0, (0, 0, 0),
-                                      "keep_out"))
+                b.keep_out.append(
+                    Box(-length / 2 + s, sign * (half_w + t / 2), dw + 0.3, 2.8, 1.0, 0.0, (0, 0, 0), "keep_out")
+                )
             s += float(rng.uniform(2.5, 6.0))
         y = sign * (half_w + t / 2)
         b.add(*_walls(-length / 2, y, length / 2, y, t, hc, wall_col, doors))
@@ -317,8 +445,10 @@ def corridor(rng: np.random.Generator) -> World:
 
     tex, col, scale = b.pick(INDOOR_FLOORS)
     rtex, rcol, rscale = b.pick(INDOOR_FLOORS)
-    b.regions += [FloorRegion(0.0, 0.0, length, total_w, True, rtex, rcol, rscale),
-                  FloorRegion(0.0, 0.0, length, w + t, True, tex, col, scale)]
+    b.regions += [
+        FloorRegion(0.0, 0.0, length, total_w, True, rtex, rcol, rscale),
+        FloorRegion(0.0, 0.0, length, w + t, True, tex, col, scale),
+    ]
     inner = FloorRegion(0.0, 0.0, length, w, True)
     # Along the walls: benches, bins, extinguishers, radiators, plants, leaving >= 0.9 m of passage.
     room_depth = min((w - 0.9) / 2, 0.5)
@@ -329,19 +459,42 @@ def corridor(rng: np.random.Generator) -> World:
                 x = float(rng.uniform(-length / 2 + 0.5, length / 2 - 0.5))
                 if rng.random() < 0.5:
                     dep = float(rng.uniform(0.1, room_depth))
-                    obj: Box | Cylinder = Box(x, sign * (half_w - dep / 2 - 0.01), float(rng.uniform(0.5, 1.8)),
-                                              dep, float(rng.uniform(0.45, 1.2)), 0.0, b.pick(FURNITURE_COLOURS),
-                                              "furniture")
+                    obj: Box | Cylinder = Box(
+                        x,
+                        sign * (half_w - dep / 2 - 0.01),
+                        float(rng.uniform(0.5, 1.8)),
+                        dep,
+                        float(rng.uniform(0.45, 1.2)),
+                        0.0,
+                        b.pick(FURNITURE_COLOURS),
+                        "furniture",
+                    )
                 else:
                     r = float(rng.uniform(0.08, max(room_depth / 2, 0.09)))
-                    obj = Cylinder(x, sign * (half_w - r - 0.01), r, float(rng.uniform(0.4, 1.2)),
-                                   b.pick(FURNITURE_COLOURS + [(0.1, 0.1, 0.75)]), "furniture")
+                    obj = Cylinder(
+                        x,
+                        sign * (half_w - r - 0.01),
+                        r,
+                        float(rng.uniform(0.4, 1.2)),
+                        b.pick(FURNITURE_COLOURS + [(0.1, 0.1, 0.75)]),
+                        "furniture",
+                    )
                 if b.try_add(obj, 0.3, inner, wall_gap=0.0):
                     break
     if w > 2.2 and rng.random() < 0.5:  # a trolley or wet-floor sign in the middle, passable on one side
-        cart = lambda x, y: Box(x, float(rng.uniform(-0.15, 0.15)) * w, float(rng.uniform(0.3, 1.0)),  # noqa: E731
-                                float(rng.uniform(0.3, 0.6)), float(rng.uniform(0.6, 1.0)), 0.0,
-                                b.pick(FURNITURE_COLOURS), "furniture")
+
+        def cart(x, y):
+            return Box(
+                x,
+                float(rng.uniform(-0.15, 0.15)) * w,
+                float(rng.uniform(0.3, 1.0)),
+                float(rng.uniform(0.3, 0.6)),
+                float(rng.uniform(0.6, 1.0)),
+                0.0,
+                b.pick(FURNITURE_COLOURS),
+                "furniture",
+            )
+
         b.scatter(cart, 1, 0.85, inner)
     b.scatter(b.anomaly, int(rng.integers(1, 3)), 0.8, inner, drivable_only=True)
     for sign in (1.0, -1.0):  # something in the side rooms, seen through the doors
@@ -349,8 +502,16 @@ def corridor(rng: np.random.Generator) -> World:
         _furniture_against(b, side, int(rng.integers(1, 4)), FURNITURE_COLOURS)
 
     base = FloorRegion(0.0, 0.0, math.inf, math.inf, False, "concrete", (0.5, 0.5, 0.5), 1.0)
-    return World("corridor", (-length / 2, -total_w / 2, length / 2, total_w / 2), base, tuple(b.regions),
-                 tuple(b.objects), ceiling_height=hc, light_direction=_indoor_light(rng), spawn=(inner,))
+    return World(
+        "corridor",
+        (-length / 2, -total_w / 2, length / 2, total_w / 2),
+        base,
+        tuple(b.regions),
+        tuple(b.objects),
+        ceiling_height=hc,
+        light_direction=_indoor_light(rng),
+        spawn=(inner,),
+    )
 
 
 # --------------------------------------------------------------------------- outdoor
@@ -383,8 +544,12 @@ def plaza(rng: np.random.Generator) -> World:
     square = FloorRegion(0.0, 0.0, sx, sy, True, tex, col, scale)
     b.regions.append(square)
     road_w = float(rng.uniform(6.0, 9.0))
-    sides = [((-sx / 2, sy / 2), (sx / 2, sy / 2), (0, 1)), ((-sx / 2, -sy / 2), (sx / 2, -sy / 2), (0, -1)),
-             ((sx / 2, -sy / 2), (sx / 2, sy / 2), (1, 0)), ((-sx / 2, -sy / 2), (-sx / 2, sy / 2), (-1, 0))]
+    sides = [
+        ((-sx / 2, sy / 2), (sx / 2, sy / 2), (0, 1)),
+        ((-sx / 2, -sy / 2), (sx / 2, -sy / 2), (0, -1)),
+        ((sx / 2, -sy / 2), (sx / 2, sy / 2), (1, 0)),
+        ((-sx / 2, -sy / 2), (-sx / 2, sy / 2), (-1, 0)),
+    ]
     kerb_h = float(rng.uniform(0.1, 0.16))
     for (x0, y0), (x1, y1), out in sides:
         along_x = out[1] != 0
@@ -395,8 +560,11 @@ def plaza(rng: np.random.Generator) -> World:
             kx, ky = (x0 + x1) / 2 + out[0] * 0.075, (y0 + y1) / 2 + out[1] * 0.075
             b.add(Box(kx, ky, n if along_x else 0.15, 0.15 if along_x else n, kerb_h, 0.0, KERB, "kerb"))
             rx, ry = (x0 + x1) / 2 + out[0] * (0.15 + road_w / 2), (y0 + y1) / 2 + out[1] * (0.15 + road_w / 2)
-            b.regions.append(FloorRegion(rx, ry, n + 2 * road_w, road_w, False, "road", ASPHALT, 1.0,
-                                         0.0 if along_x else math.pi / 2))
+            b.regions.append(
+                FloorRegion(
+                    rx, ry, n + 2 * road_w, road_w, False, "road", ASPHALT, 1.0, 0.0 if along_x else math.pi / 2
+                )
+            )
             off = 0.15 + road_w + 2.0
             _buildings_along(b, x0 + out[0] * off, y0 + out[1] * off, x1 + out[0] * off, y1 + out[1] * off, out)
     inner = FloorRegion(0.0, 0.0, sx - 1.0, sy - 1.0, True)
@@ -408,35 +576,82 @@ def plaza(rng: np.random.Generator) -> World:
         if rng.random() < 0.7:
             b.add(_tree(b, gx, gy))
     if rng.random() < 0.4:  # a fountain basin
-        b.scatter(lambda x, y: Cylinder(x, y, float(rng.uniform(1.2, 2.5)), float(rng.uniform(0.4, 0.7)),
-                                        (0.7, 0.72, 0.72), "fountain"), 1, 1.5, inner)
+        b.scatter(
+            lambda x, y: Cylinder(
+                x, y, float(rng.uniform(1.2, 2.5)), float(rng.uniform(0.4, 0.7)), (0.7, 0.72, 0.72), "fountain"
+            ),
+            1,
+            1.5,
+            inner,
+        )
     for _ in range(int(rng.integers(1, 3))):  # a row of bollards
         x, y = float(rng.uniform(-sx / 3, sx / 3)), float(rng.uniform(-sy / 3, sy / 3))
         ang, step = float(rng.uniform(-math.pi, math.pi)), float(rng.uniform(1.2, 2.0))
         h, r = float(rng.uniform(0.8, 1.0)), float(rng.uniform(0.06, 0.12))
         bcol = b.pick([(0.2, 0.2, 0.2), (0.15, 0.6, 0.75), (0.55, 0.55, 0.55)])
         for k in range(int(rng.integers(3, 8))):
-            b.try_add(Cylinder(x + k * step * math.cos(ang), y + k * step * math.sin(ang), r, h, bcol, "post"), 0.9,
-                      inner)
-    b.scatter(lambda x, y: Cylinder(x, y, 0.07, float(rng.uniform(4.0, 5.5)), (0.3, 0.3, 0.3), "post"),
-              int(rng.integers(3, 7)), 1.0, inner)
-    b.scatter(lambda x, y: Box(x, y, float(rng.uniform(1.4, 2.0)), 0.5, 0.45, float(rng.uniform(-math.pi, math.pi)),
-                               b.pick([(0.2, 0.35, 0.5), (0.3, 0.3, 0.3)]), "furniture"),
-              int(rng.integers(1, 5)), 1.0, inner)
-    b.scatter(lambda x, y: Box(x, y, float(rng.uniform(0.8, 2.0)), float(rng.uniform(0.6, 1.2)),
-                               float(rng.uniform(0.4, 0.8)), float(rng.choice([0.0, math.pi / 2])),
-                               (0.55, 0.58, 0.6), "planter"), int(rng.integers(1, 4)), 1.0, inner)
-    b.scatter(lambda x, y: Cylinder(x, y, float(rng.uniform(0.2, 0.3)), float(rng.uniform(0.8, 1.0)),
-                                    (0.2, 0.4, 0.2), "bin"), int(rng.integers(0, 3)), 1.0, inner)
+            b.try_add(
+                Cylinder(x + k * step * math.cos(ang), y + k * step * math.sin(ang), r, h, bcol, "post"), 0.9, inner
+            )
+    b.scatter(
+        lambda x, y: Cylinder(x, y, 0.07, float(rng.uniform(4.0, 5.5)), (0.3, 0.3, 0.3), "post"),
+        int(rng.integers(3, 7)),
+        1.0,
+        inner,
+    )
+    b.scatter(
+        lambda x, y: Box(
+            x,
+            y,
+            float(rng.uniform(1.4, 2.0)),
+            0.5,
+            0.45,
+            float(rng.uniform(-math.pi, math.pi)),
+            b.pick([(0.2, 0.35, 0.5), (0.3, 0.3, 0.3)]),
+            "furniture",
+        ),
+        int(rng.integers(1, 5)),
+        1.0,
+        inner,
+    )
+    b.scatter(
+        lambda x, y: Box(
+            x,
+            y,
+            float(rng.uniform(0.8, 2.0)),
+            float(rng.uniform(0.6, 1.2)),
+            float(rng.uniform(0.4, 0.8)),
+            float(rng.choice([0.0, math.pi / 2])),
+            (0.55, 0.58, 0.6),
+            "planter",
+        ),
+        int(rng.integers(1, 4)),
+        1.0,
+        inner,
+    )
+    b.scatter(
+        lambda x, y: Cylinder(x, y, float(rng.uniform(0.2, 0.3)), float(rng.uniform(0.8, 1.0)), (0.2, 0.4, 0.2), "bin"),
+        int(rng.integers(0, 3)),
+        1.0,
+        inner,
+    )
     b.scatter(b.anomaly, int(rng.integers(3, 9)), 0.8, inner, drivable_only=True)
     b.scatter(b.person, int(rng.integers(0, 4)), 0.9, inner)
     b.scatter(b.cone, int(rng.integers(0, 3)), 0.85, inner, drivable_only=True)
 
     base = FloorRegion(0.0, 0.0, math.inf, math.inf, False, "asphalt", ASPHALT, 1.0)
     m = road_w + 0.5
-    return World("plaza", (-sx / 2 - m, -sy / 2 - m, sx / 2 + m, sy / 2 + m), base, tuple(b.regions),
-                 tuple(b.objects), ceiling_height=None, sky_colour=b.pick(SKIES), light_direction=_sun(rng),
-                 spawn=(square,))
+    return World(
+        "plaza",
+        (-sx / 2 - m, -sy / 2 - m, sx / 2 + m, sy / 2 + m),
+        base,
+        tuple(b.regions),
+        tuple(b.objects),
+        ceiling_height=None,
+        sky_colour=b.pick(SKIES),
+        light_direction=_sun(rng),
+        spawn=(square,),
+    )
 
 
 def sidewalk(rng: np.random.Generator) -> World:
@@ -466,19 +681,44 @@ def sidewalk(rng: np.random.Generator) -> World:
         _buildings_along(b, -length / 2, w + verge + 4.0, length / 2, w + verge + 4.0, (0, 1))
     # Parked cars along the kerb.
     for _ in range(int(rng.integers(0, 5))):
-        b.scatter(lambda x, y: Box(x, -0.15 - 1.1, float(rng.uniform(3.8, 4.6)), 1.8, float(rng.uniform(1.4, 1.6)),
-                                   0.0, b.pick(FURNITURE_COLOURS), "vehicle"), 1, 0.5, road, wall_gap=0.1)
+        b.scatter(
+            lambda x, y: Box(
+                x,
+                -0.15 - 1.1,
+                float(rng.uniform(3.8, 4.6)),
+                1.8,
+                float(rng.uniform(1.4, 1.6)),
+                0.0,
+                b.pick(FURNITURE_COLOURS),
+                "vehicle",
+            ),
+            1,
+            0.5,
+            road,
+            wall_gap=0.1,
+        )
     # Street furniture in a band by the kerb (and by the facade when the sidewalk is wide).
     kerb_band = FloorRegion(0.0, 0.45, length - 1.0, 0.5, True)
     s = float(rng.uniform(-length / 2 + 2, -length / 2 + 10))
     while s < length / 2 - 1:
         b.try_add(Cylinder(s, 0.4, 0.08, float(rng.uniform(4.5, 6.0)), (0.3, 0.3, 0.3), "post"), 0.3, wall_gap=0.1)
         s += float(rng.uniform(12.0, 25.0))
-    b.scatter(lambda x, y: Cylinder(x, y, 0.04, 2.5, (0.55, 0.55, 0.55), "post"), int(rng.integers(1, 4)), 1.0,
-              kerb_band, wall_gap=0.1)
-    b.scatter(lambda x, y: Cylinder(x, y, float(rng.uniform(0.06, 0.1)), float(rng.uniform(0.8, 1.0)),
-                                    (0.2, 0.2, 0.2), "post"), int(rng.integers(0, 5)), 1.0, kerb_band,
-              wall_gap=0.1)
+    b.scatter(
+        lambda x, y: Cylinder(x, y, 0.04, 2.5, (0.55, 0.55, 0.55), "post"),
+        int(rng.integers(1, 4)),
+        1.0,
+        kerb_band,
+        wall_gap=0.1,
+    )
+    b.scatter(
+        lambda x, y: Cylinder(
+            x, y, float(rng.uniform(0.06, 0.1)), float(rng.uniform(0.8, 1.0)), (0.2, 0.2, 0.2), "post"
+        ),
+        int(rng.integers(0, 5)),
+        1.0,
+        kerb_band,
+        wall_gap=0.1,
+    )
     for _ in range(int(rng.integers(0, 3))):  # trees in soil pits
         tx = float(rng.uniform(-length / 2 + 2, length / 2 - 2))
         if b.fits(Box(tx, 0.65, 1.0, 1.0, 0.3, 0.0, (0, 0, 0), "keep_out"), 0.8, wall_gap=0.1):
@@ -486,10 +726,20 @@ def sidewalk(rng: np.random.Generator) -> World:
             b.add(_tree(b, tx, 0.65))
     if w > 2.6:
         facade_band = FloorRegion(0.0, w - 0.35, length - 1.0, 0.6, True)
-        b.scatter(lambda x, y: Box(x, w - 0.3, float(rng.uniform(1.2, 1.8)), 0.5, 0.45, 0.0, (0.25, 0.35, 0.45),
-                                   "furniture"), int(rng.integers(0, 3)), 1.0, facade_band, wall_gap=0.0)
-        b.scatter(lambda x, y: Cylinder(x, y, 0.25, 0.9, (0.2, 0.4, 0.2), "bin"), int(rng.integers(0, 3)), 1.0,
-                  facade_band, wall_gap=0.0)
+        b.scatter(
+            lambda x, y: Box(x, w - 0.3, float(rng.uniform(1.2, 1.8)), 0.5, 0.45, 0.0, (0.25, 0.35, 0.45), "furniture"),
+            int(rng.integers(0, 3)),
+            1.0,
+            facade_band,
+            wall_gap=0.0,
+        )
+        b.scatter(
+            lambda x, y: Cylinder(x, y, 0.25, 0.9, (0.2, 0.4, 0.2), "bin"),
+            int(rng.integers(0, 3)),
+            1.0,
+            facade_band,
+            wall_gap=0.0,
+        )
     inner = FloorRegion(0.0, w / 2, length - 1.0, w - 0.2, True)
     b.scatter(b.anomaly, int(rng.integers(2, 7)), 0.8, inner, drivable_only=True)
     b.scatter(b.person, int(rng.integers(0, 3)), 0.9, inner)
@@ -497,8 +747,17 @@ def sidewalk(rng: np.random.Generator) -> World:
 
     base = FloorRegion(0.0, 0.0, math.inf, math.inf, False, "asphalt", ASPHALT, 1.0)
     bounds = (-length / 2, -0.3 - road_w - w - 0.5, length / 2, w + verge + 1.5)
-    return World("sidewalk", bounds, base, tuple(b.regions), tuple(b.objects), ceiling_height=None,
-                 sky_colour=b.pick(SKIES), light_direction=_sun(rng), spawn=(walk,))
+    return World(
+        "sidewalk",
+        bounds,
+        base,
+        tuple(b.regions),
+        tuple(b.objects),
+        ceiling_height=None,
+        sky_colour=b.pick(SKIES),
+        light_direction=_sun(rng),
+        spawn=(walk,),
+    )
 
 
 def clutter(rng: np.random.Generator) -> World:
@@ -524,18 +783,38 @@ def clutter(rng: np.random.Generator) -> World:
         while px < sx / 2 - 1.5:
             b.try_add(Box(px, py, w, w, float(rng.uniform(3.0, 4.5)), 0.0, pcol, "post"), 1.0, inner)
             px += step
-    b.scatter(lambda x, y: Box(x, y, float(rng.uniform(1.4, 2.4)), float(rng.uniform(0.5, 0.8)), 0.45,
-                               float(rng.choice([0.0, math.pi / 2])), b.pick([(0.75, 0.76, 0.76), (0.3, 0.3, 0.3)]),
-                               "furniture"), int(rng.integers(0, 3)), 1.0, inner)
+    b.scatter(
+        lambda x, y: Box(
+            x,
+            y,
+            float(rng.uniform(1.4, 2.4)),
+            float(rng.uniform(0.5, 0.8)),
+            0.45,
+            float(rng.choice([0.0, math.pi / 2])),
+            b.pick([(0.75, 0.76, 0.76), (0.3, 0.3, 0.3)]),
+            "furniture",
+        ),
+        int(rng.integers(0, 3)),
+        1.0,
+        inner,
+    )
     b.scatter(b.person, int(rng.integers(0, 4)), 0.9, inner)
     b.scatter(b.cone, int(rng.integers(1, 6)), 0.85, inner, drivable_only=True)
     b.scatter(b.brick_row, int(rng.integers(1, 4)), 0.9, inner, drivable_only=True)
     b.scatter(b.anomaly, int(rng.integers(4, 12)), 0.85, inner, drivable_only=True)
 
     base = FloorRegion(0.0, 0.0, math.inf, math.inf, False, "asphalt", ASPHALT, 1.0)
-    return World("clutter", (-sx / 2 - 1.0, -sy / 2 - 1.0, sx / 2 + 1.0, sy / 2 + 6.0), base, tuple(b.regions),
-                 tuple(b.objects), ceiling_height=None, sky_colour=b.pick(SKIES), light_direction=_sun(rng),
-                 spawn=(walk,))
+    return World(
+        "clutter",
+        (-sx / 2 - 1.0, -sy / 2 - 1.0, sx / 2 + 1.0, sy / 2 + 6.0),
+        base,
+        tuple(b.regions),
+        tuple(b.objects),
+        ceiling_height=None,
+        sky_colour=b.pick(SKIES),
+        light_direction=_sun(rng),
+        spawn=(walk,),
+    )
 
 
 #: Where :func:`objects_ahead` puts the first object: metres ahead of the robot, and at most this far to the side.
@@ -563,15 +842,36 @@ def objects_ahead(world: World, pose, rng: np.random.Generator) -> World:
 
     def in_the_way(obj: Obstacle) -> bool:
         offset = np.array([obj.x - pose.x, obj.y - pose.y])
-        return obj.kind not in WALL_KINDS and 0.0 < offset @ heading < AHEAD_CLEARED_M[0] and \
-            abs(offset @ left) < AHEAD_CLEARED_M[1]
+        return (
+            obj.kind not in WALL_KINDS
+            and 0.0 < offset @ heading < AHEAD_CLEARED_M[0]
+            and abs(offset @ left) < AHEAD_CLEARED_M[1]
+        )
 
     b = _Builder(rng, objects=[o for o in world.objects if not in_the_way(o)], regions=list(world.regions))
-    bottle = lambda x, y: Cylinder(x, y, float(rng.uniform(0.03, 0.05)), float(rng.uniform(0.2, 0.35)),  # noqa: E731
-                                   b.pick([(0.2, 0.6, 0.3), (0.7, 0.7, 0.75), (0.1, 0.5, 0.8)]), "anomaly")
-    box = lambda x, y: Box(x, y, float(rng.uniform(0.3, 0.6)), float(rng.uniform(0.3, 0.6)),  # noqa: E731
-                           float(rng.uniform(0.25, 0.6)), float(rng.uniform(-math.pi, math.pi)),
-                           b.pick([(0.35, 0.5, 0.65), (0.3, 0.3, 0.3), (0.6, 0.6, 0.55)]), "box")
+
+    def bottle(x, y):
+        return Cylinder(
+            x,
+            y,
+            float(rng.uniform(0.03, 0.05)),
+            float(rng.uniform(0.2, 0.35)),
+            b.pick([(0.2, 0.6, 0.3), (0.7, 0.7, 0.75), (0.1, 0.5, 0.8)]),
+            "anomaly",
+        )
+
+    def box(x, y):
+        return Box(
+            x,
+            y,
+            float(rng.uniform(0.3, 0.6)),
+            float(rng.uniform(0.3, 0.6)),
+            float(rng.uniform(0.25, 0.6)),
+            float(rng.uniform(-math.pi, math.pi)),
+            b.pick([(0.35, 0.5, 0.65), (0.3, 0.3, 0.3), (0.6, 0.6, 0.55)]),
+            "box",
+        )
+
     makers = (b.cone, bottle, b.anomaly, box, b.person)
     placed = 0
     for i in range(int(rng.integers(1, 4))):
@@ -587,8 +887,13 @@ def objects_ahead(world: World, pose, rng: np.random.Generator) -> World:
     return world if not placed else replace(world, objects=tuple(b.objects))
 
 
-GENERATORS = {"indoor_room": indoor_room, "corridor": corridor, "plaza": plaza, "sidewalk": sidewalk,
-              "clutter": clutter}
+GENERATORS = {
+    "indoor_room": indoor_room,
+    "corridor": corridor,
+    "plaza": plaza,
+    "sidewalk": sidewalk,
+    "clutter": clutter,
+}
 
 
 def make_scene(kind: str, rng: np.random.Generator | int) -> World:

@@ -178,12 +178,14 @@ def overlaps_cells(obj: Obstacle, centres: np.ndarray, half: float) -> np.ndarra
     if isinstance(obj, Cylinder):
         ex = np.maximum(np.abs(dx) - half, 0.0)
         ey = np.maximum(np.abs(dy) - half, 0.0)
-        return ex * ex + ey * ey <= obj.radius ** 2
+        return ex * ex + ey * ey <= obj.radius**2
     a, b = obj.half_extents
     c, s = abs(math.cos(obj.yaw)), abs(math.sin(obj.yaw))
     cy, sy = math.cos(obj.yaw), math.sin(obj.yaw)
     eps = 1e-9
-    return ((np.abs(dx) <= half + a * c + b * s + eps)
-            & (np.abs(dy) <= half + a * s + b * c + eps)
-            & (np.abs(dx * cy + dy * sy) <= a + half * (c + s) + eps)
-            & (np.abs(-dx * sy + dy * cy) <= b + half * (c + s) + eps))
+    return (
+        (np.abs(dx) <= half + a * c + b * s + eps)
+        & (np.abs(dy) <= half + a * s + b * c + eps)
+        & (np.abs(dx * cy + dy * sy) <= a + half * (c + s) + eps)
+        & (np.abs(-dx * sy + dy * cy) <= b + half * (c + s) + eps)
+    )

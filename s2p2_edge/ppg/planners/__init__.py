@@ -34,5 +34,16 @@ def make_planner(name: str, **options) -> Planner:
         raise UsageError(f"bad options for planner {name!r}: {err}") from None
 
 
-__all__ = ["AStar", "DEFAULT_MAX_START_SNAP_M", "JPS", "PLANNERS", "PRM", "PlanResult", "Planner", "RRTStar",
-           "Search", "make_planner", "nearest_traversable_cell"]
+__all__ = [
+    "AStar",
+    "DEFAULT_MAX_START_SNAP_M",
+    "JPS",
+    "PLANNERS",
+    "PRM",
+    "PlanResult",
+    "Planner",
+    "RRTStar",
+    "Search",
+    "make_planner",
+    "nearest_traversable_cell",
+]

@@ -155,8 +155,9 @@ class Planner:
         grid: GridSpec = costmap.grid
         trav = costmap.traversable
         if not trav.any():
-            return PlanResult(False, reason="no free space", code=Outcome.NO_FREE_SPACE, goal=np.array([gx, gy]),
-                              goal_theta=theta)
+            return PlanResult(
+                False, reason="no free space", code=Outcome.NO_FREE_SPACE, goal=np.array([gx, gy]), goal_theta=theta
+            )
 
         goal_pt = np.array([gx, gy])
         goal_cell = self._cell_of(grid, trav, goal_pt)
@@ -174,10 +175,15 @@ class Planner:
         if snapped:
             start_cell = self._snap_start(costmap, trav, labels, start_pt, labels[goal_cell])
             if start_cell is None:
-                return PlanResult(False, reason=f"start not connected: no traversable cell within "
-                                  f"{self.max_start_snap_m:g} m is reachable in a straight line "
-                                  f"without crossing an obstacle", code=Outcome.START_NOT_CONNECTED, start_snapped=True,
-                                  **fail)
+                return PlanResult(
+                    False,
+                    reason=f"start not connected: no traversable cell within "
+                    f"{self.max_start_snap_m:g} m is reachable in a straight line "
+                    f"without crossing an obstacle",
+                    code=Outcome.START_NOT_CONNECTED,
+                    start_snapped=True,
+                    **fail,
+                )
         assert start_cell is not None  # the start's cell, else the one it snapped to (or returned above)
         if labels[start_cell] != labels[goal_cell]:
             if not self.reachable_goal:
@@ -186,9 +192,11 @@ class Planner:
                     rows, cols = np.nonzero(labels == labels[goal_cell])
                     centres = grid.cell_centres(rows, cols)
                     gap = float(np.hypot(centres[:, 0] - start_pt[0], centres[:, 1] - start_pt[1]).min())
-                    reason += (f" (the start snapped to free space not connected to the goal; the goal's free "
-                               f"area is {gap:.2f} m from the start, beyond max_start_snap_m="
-                               f"{self.max_start_snap_m:g} or behind obstacles)")
+                    reason += (
+                        f" (the start snapped to free space not connected to the goal; the goal's free "
+                        f"area is {gap:.2f} m from the start, beyond max_start_snap_m="
+                        f"{self.max_start_snap_m:g} or behind obstacles)"
+                    )
                 return PlanResult(False, reason=reason, code=Outcome.NO_PATH, start_snapped=snapped, **fail)
             goal_cell = nearest_traversable_cell(grid, labels == labels[start_cell], np.array([gx, gy]))
             goal_pt, goal_replaced = grid.cell_centres(*goal_cell), True
@@ -200,14 +208,17 @@ class Planner:
             search = self._search(trav, start_cell, goal_cell, grid)
         if search.points is None:
             reason = "no path" + (f" ({search.reason})" if search.reason else "")
-            return PlanResult(False, reason=reason, code=Outcome.NO_PATH, start_snapped=snapped,
-                              expansions=search.expansions, **fail)
+            return PlanResult(
+                False, reason=reason, code=Outcome.NO_PATH, start_snapped=snapped, expansions=search.expansions, **fail
+            )
         path = self._attach_ends(costmap, search.points, start_pt, snapped, goal_pt, goal_replaced)
-        return PlanResult(True, path=path, cost=path_length(path), start_snapped=snapped,
-                          expansions=search.expansions, **fail)
+        return PlanResult(
+            True, path=path, cost=path_length(path), start_snapped=snapped, expansions=search.expansions, **fail
+        )
 
-    def _search(self, traversable: np.ndarray, start_cell: tuple[int, int], goal_cell: tuple[int, int],
-                grid: GridSpec) -> Search:
+    def _search(
+        self, traversable: np.ndarray, start_cell: tuple[int, int], goal_cell: tuple[int, int], grid: GridSpec
+    ) -> Search:
         """Plan between two distinct traversable cells (row, col) of one component; see :class:`Search`."""
         raise NotImplementedError
 
@@ -237,7 +248,7 @@ class Planner:
         not_occupied = pad_mask(costmap.cells != OCCUPIED, outside=True)
         batch = 64  # check in batches: the first candidate usually passes
         for i in range(0, len(near), batch):
-            idx = near[i:i + batch]
+            idx = near[i : i + batch]
             ok = segments_free(not_occupied, grid, np.repeat(start_pt[None, :], len(idx), axis=0), centres[idx])
             if ok.any():
                 k = idx[int(np.argmax(ok))]

@@ -26,13 +26,19 @@ from ..path import pad_mask, segments_free
 from .base import Planner, Search
 
 
-def sample_free_points(rng: np.random.Generator, free_rows: np.ndarray, free_cols: np.ndarray, grid,
-                       count: int) -> np.ndarray:
+def sample_free_points(
+    rng: np.random.Generator, free_rows: np.ndarray, free_cols: np.ndarray, grid, count: int
+) -> np.ndarray:
     """``count`` points (metres) uniform over the traversable cells (row, col lists)."""
     k = rng.integers(len(free_rows), size=count)
     jitter = rng.random((count, 2))
-    return np.stack([grid.x_min + (free_rows[k] + jitter[:, 0]) * grid.resolution,
-                     grid.y_min + (free_cols[k] + jitter[:, 1]) * grid.resolution], axis=1)
+    return np.stack(
+        [
+            grid.x_min + (free_rows[k] + jitter[:, 0]) * grid.resolution,
+            grid.y_min + (free_cols[k] + jitter[:, 1]) * grid.resolution,
+        ],
+        axis=1,
+    )
 
 
 class PRM(Planner):
@@ -40,8 +46,16 @@ class PRM(Planner):
 
     name = "prm"
 
-    def __init__(self, samples: int = 300, k: int = 10, max_edge_m: float = 3.0, max_samples: int = 1200,
-                 seed: int = 0, time_limit_s: float = 0.5, **base) -> None:
+    def __init__(
+        self,
+        samples: int = 300,
+        k: int = 10,
+        max_edge_m: float = 3.0,
+        max_samples: int = 1200,
+        seed: int = 0,
+        time_limit_s: float = 0.5,
+        **base,
+    ) -> None:
         super().__init__(**base)
         if samples < 1 or max_samples < samples:
             raise UsageError(f"PRM needs 1 <= samples <= max_samples, got {samples} and {max_samples}")
@@ -79,7 +93,7 @@ class PRM(Planner):
         nearest = np.argpartition(d2, k - 1, axis=1)[:, :k]
         i = np.repeat(np.arange(n), k)
         j = nearest.ravel()
-        keep = d2[i, j] <= self.max_edge_m ** 2
+        keep = d2[i, j] <= self.max_edge_m**2
         i, j = i[keep], j[keep]
         pairs = np.unique(np.stack([np.minimum(i, j), np.maximum(i, j)], axis=1), axis=0)
         pairs = np.vstack([[[0, 1]], pairs]) if not ((pairs[:, 0] == 0) & (pairs[:, 1] == 1)).any() else pairs

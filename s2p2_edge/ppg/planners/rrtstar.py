@@ -35,9 +35,17 @@ class RRTStar(Planner):
 
     name = "rrtstar"
 
-    def __init__(self, max_iter: int = 1500, improve_iter: int = 300, step_m: float = 1.0,
-                 goal_bias: float = 0.1, gamma: float | None = None, seed: int = 0,
-                 time_limit_s: float = 0.5, **base) -> None:
+    def __init__(
+        self,
+        max_iter: int = 1500,
+        improve_iter: int = 300,
+        step_m: float = 1.0,
+        goal_bias: float = 0.1,
+        gamma: float | None = None,
+        seed: int = 0,
+        time_limit_s: float = 0.5,
+        **base,
+    ) -> None:
         super().__init__(**base)
         if max_iter < 1 or improve_iter < 0:
             raise UsageError(f"RRT* needs max_iter >= 1 and improve_iter >= 0, got {max_iter}, {improve_iter}")
@@ -120,7 +128,7 @@ class RRTStar(Planner):
                 if first_link is None:
                     first_link = it
         if not goal_links:
-            why = (f"time limit {self.time_limit_s:g} s reached" if timed_out else "iteration budget spent")
+            why = f"time limit {self.time_limit_s:g} s reached" if timed_out else "iteration budget spent"
             return Search(None, iterations, f"{why} after {iterations} samples without reaching the goal")
         end, dg = min(goal_links, key=lambda link: cost[link[0]] + link[1])
         chain = [end]
@@ -129,12 +137,20 @@ class RRTStar(Planner):
         points = nodes[chain[::-1]]
         if dg > 0.0:
             points = np.vstack([points, goal[None, :]])
-        return Search(np.column_stack([grid.x_min + points[:, 0] * res, grid.y_min + points[:, 1] * res]),
-                      iterations)
+        return Search(np.column_stack([grid.x_min + points[:, 0] * res, grid.y_min + points[:, 1] * res]), iterations)
 
     @staticmethod
-    def _rewire(new: int, near: np.ndarray, dist: np.ndarray, cost: np.ndarray, parent: list[int],
-                children: list[list[int]], nodes: np.ndarray, free: list, width: int) -> None:
+    def _rewire(
+        new: int,
+        near: np.ndarray,
+        dist: np.ndarray,
+        cost: np.ndarray,
+        parent: list[int],
+        children: list[list[int]],
+        nodes: np.ndarray,
+        free: list,
+        width: int,
+    ) -> None:
         """Re-parent the near nodes onto ``new`` where that is cheaper and the edge is free."""
         nu, nv = float(nodes[new, 0]), float(nodes[new, 1])
         better = cost[new] + dist < cost[near] - 1e-12

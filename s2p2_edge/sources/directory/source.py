@@ -33,8 +33,9 @@ class DirectorySource(FrameSource):
             raise SourceError(f"folder {root} does not exist")
         for sub in ("rgb", "depth_u16"):
             if not (root / sub).is_dir():
-                raise SourceError(f"folder {root} has no {sub}/ (expected rgb/, depth_u16/, optional label/, "
-                                  f"camera.json)")
+                raise SourceError(
+                    f"folder {root} has no {sub}/ (expected rgb/, depth_u16/, optional label/, camera.json)"
+                )
         camera_file = root / "camera.json"
         if not camera_file.is_file():
             raise SourceError(f"folder {root} has no camera.json with the intrinsics")
@@ -52,8 +53,9 @@ class DirectorySource(FrameSource):
             raise SourceError(f"{root / 'rgb'} holds no images")
         missing = [n for n in self._rgb_files if not (root / "depth_u16" / f"{n}.png").is_file()]
         if missing:
-            raise SourceError(f"{len(missing)} image(s) in {root / 'rgb'} have no depth_u16/NAME.png, e.g. "
-                              f"{missing[0]}")
+            raise SourceError(
+                f"{len(missing)} image(s) in {root / 'rgb'} have no depth_u16/NAME.png, e.g. {missing[0]}"
+            )
         self._names = sorted(self._rgb_files)
         self._has_label = (root / "label").is_dir()
         self._index = 0
@@ -86,23 +88,41 @@ class DirectorySource(FrameSource):
         k = self.intrinsics
         for what, arr in (("image", image), ("depth", raw), ("label", label)):
             if arr is not None and arr.shape[:2] != (k.height, k.width):
-                raise SourceError(f"{name}: {what} is {arr.shape[1]}x{arr.shape[0]} but camera.json says "
-                                  f"{k.width}x{k.height}")
-        frame = Frame(image=image, depth=depth_from_raw(raw, self.depth_scale, self.max_range), intrinsics=k,
-                      timestamp_ns=time.time_ns(), seq=self._seq, label=label, extrinsics=extrinsics,
-                      depth_scale=self.depth_scale)
+                raise SourceError(
+                    f"{name}: {what} is {arr.shape[1]}x{arr.shape[0]} but camera.json says {k.width}x{k.height}"
+                )
+        frame = Frame(
+            image=image,
+            depth=depth_from_raw(raw, self.depth_scale, self.max_range),
+            intrinsics=k,
+            timestamp_ns=time.time_ns(),
+            seq=self._seq,
+            label=label,
+            extrinsics=extrinsics,
+            depth_scale=self.depth_scale,
+        )
         self._seq += 1
         return frame
 
     def _info_impl(self) -> SourceInfo:
         k = self.intrinsics
-        return SourceInfo(kind=self.kind, description=f"folder {self.config.path}", width=k.width, height=k.height,
-                          intrinsics=k, depth_scale=self.depth_scale, fps=self.config.fps,
-                          frames=None if self.config.loop else len(self._names), endless=self.config.loop,
-                          has_label=self._has_label,
-                          extra={"names": self._names[:5] + (["..."] if len(self._names) > 5 else []),
-                                 "max_range_m": self.max_range,
-                                 "extrinsics": self.extrinsics.to_dict() if self.extrinsics else None})
+        return SourceInfo(
+            kind=self.kind,
+            description=f"folder {self.config.path}",
+            width=k.width,
+            height=k.height,
+            intrinsics=k,
+            depth_scale=self.depth_scale,
+            fps=self.config.fps,
+            frames=None if self.config.loop else len(self._names),
+            endless=self.config.loop,
+            has_label=self._has_label,
+            extra={
+                "names": self._names[:5] + (["..."] if len(self._names) > 5 else []),
+                "max_range_m": self.max_range,
+                "extrinsics": self.extrinsics.to_dict() if self.extrinsics else None,
+            },
+        )
 
 
 def _imread(path: Path, flags: int, dtype, ndim: int) -> np.ndarray:
@@ -112,8 +132,10 @@ def _imread(path: Path, flags: int, dtype, ndim: int) -> np.ndarray:
     if img is None:
         raise SourceError(f"cannot decode {path} (corrupt or not an image)")
     if img.dtype != dtype or img.ndim != ndim:
-        raise SourceError(f"{path} is {img.dtype} with {img.ndim} dimension(s); expected {np.dtype(dtype).name} "
-                          f"{'colour' if ndim == 3 else 'single-channel'}")
+        raise SourceError(
+            f"{path} is {img.dtype} with {img.ndim} dimension(s); expected {np.dtype(dtype).name} "
+            f"{'colour' if ndim == 3 else 'single-channel'}"
+        )
     return img
 
 

@@ -5,4 +5,3 @@ from .recorder import RealSenseRecorder
 from .source import RealSenseSource
 
 __all__ = ["FILTER_ORDER", "PLAYBACK_SUFFIXES", "RealSenseConfig", "RealSenseRecorder", "RealSenseSource"]
-

@@ -10,10 +10,14 @@ def import_pyrealsense2():
     try:
         import pyrealsense2 as rs
     except ImportError as err:
-        hint = ("install the system library libusb-1.0-0 (apt-get install libusb-1.0-0)"
-                if "libusb" in str(err) else "pip install pyrealsense2")
-        raise MissingDependencyError(f"RealSense support needs pyrealsense2, which did not import ({err}); "
-                                     f"{hint}") from None
+        hint = (
+            "install the system library libusb-1.0-0 (apt-get install libusb-1.0-0)"
+            if "libusb" in str(err)
+            else "pip install pyrealsense2"
+        )
+        raise MissingDependencyError(
+            f"RealSense support needs pyrealsense2, which did not import ({err}); {hint}"
+        ) from None
     return rs
 
 

@@ -34,8 +34,10 @@ def find_device(rs, serial: str | None):
 
 def select_profiles(rs, device, colour_size: tuple[int, int], depth_size: tuple[int, int], fps: int) -> dict:
     """{'depth': (sensor, profile), 'colour': (sensor, profile)} for z16 depth and bgr8 colour at the modes asked."""
-    wanted = {"depth": (rs.stream.depth, rs.format.z16, depth_size),
-              "colour": (rs.stream.color, rs.format.bgr8, colour_size)}
+    wanted = {
+        "depth": (rs.stream.depth, rs.format.z16, depth_size),
+        "colour": (rs.stream.color, rs.format.bgr8, colour_size),
+    }
     chosen: dict = {}
     modes: dict = {"depth": set(), "colour": set()}
     for sensor in device.query_sensors():
@@ -51,8 +53,9 @@ def select_profiles(rs, device, colour_size: tuple[int, int], depth_size: tuple[
     for name in ("depth", "colour"):
         if name not in chosen:
             (width, height), listed = wanted[name][2], ", ".join(f"{w}x{h}@{f}" for w, h, f in sorted(modes[name]))
-            raise SourceError(f"the RealSense camera has no {name} stream at {width}x{height}@{fps}; "
-                              f"it offers {listed or 'none'}")
+            raise SourceError(
+                f"the RealSense camera has no {name} stream at {width}x{height}@{fps}; it offers {listed or 'none'}"
+            )
     return chosen
 
 

@@ -46,8 +46,10 @@ class PlaybackReader:
         self._stall_timeout_s = stall_timeout_s
         self._cond = threading.Condition()
         self._incoming: collections.deque = collections.deque()
-        self._pending: dict[str, collections.deque] = {"depth": collections.deque(maxlen=30),
-                                                       "colour": collections.deque(maxlen=30)}
+        self._pending: dict[str, collections.deque] = {
+            "depth": collections.deque(maxlen=30),
+            "colour": collections.deque(maxlen=30),
+        }
         self._played = False
         self._ended = False
         self._closing = False
@@ -178,8 +180,9 @@ class PlaybackReader:
                     if now - ended_at >= _END_GRACE_S:
                         return None
                 elif now > deadline:
-                    raise SourceError(f"recording {self._path} stopped delivering frames before its end "
-                                      "(truncated or corrupt?)")
+                    raise SourceError(
+                        f"recording {self._path} stopped delivering frames before its end (truncated or corrupt?)"
+                    )
                 self._cond.wait(0.05)
             item = self._incoming.popleft()
             self._cond.notify_all()

@@ -29,8 +29,15 @@ class RealSenseRecorder:
     milliseconds in the SDK) and must increase.
     """
 
-    def __init__(self, path: str | Path, *, fps: int = 30, depth_scale: float | None = None,
-                 name: str = "s2p2-edge software camera", serial: str = "S2P2-SOFTWARE") -> None:
+    def __init__(
+        self,
+        path: str | Path,
+        *,
+        fps: int = 30,
+        depth_scale: float | None = None,
+        name: str = "s2p2-edge software camera",
+        serial: str = "S2P2-SOFTWARE",
+    ) -> None:
         self.path = Path(path)
         if self.path.suffix.lower() != ".db3":
             raise UsageError(f"RealSense recordings are written as rosbag2 .db3 files; got {self.path.name}")
@@ -88,8 +95,10 @@ class RealSenseRecorder:
         except RuntimeError as err:
             raise SourceError(f"cannot record to {self.path}: {sdk_message(err)}") from None
         self._device = device
-        self._sensors = ((depth_sensor, depth_profile.as_video_stream_profile()),
-                         (colour_sensor, colour_profile.as_video_stream_profile()))
+        self._sensors = (
+            (depth_sensor, depth_profile.as_video_stream_profile()),
+            (colour_sensor, colour_profile.as_video_stream_profile()),
+        )
 
     def _stream(self, kind, uid: int, fmt, bpp: int, intr):
         s = self._rs.video_stream()
@@ -102,8 +111,10 @@ class RealSenseRecorder:
         if self._sensors is None:
             self._start(frame)
         elif frame.intrinsics != self._intrinsics:
-            raise SourceError(f"frame {frame.seq} has intrinsics {frame.intrinsics} but the recording holds "
-                              f"{self._intrinsics}; a recording keeps one camera model")
+            raise SourceError(
+                f"frame {frame.seq} has intrinsics {frame.intrinsics} but the recording holds "
+                f"{self._intrinsics}; a recording keeps one camera model"
+            )
         rs = self._rs
         ms = frame.timestamp_ns / 1e6
         if ms <= self._last_ms:
@@ -112,8 +123,10 @@ class RealSenseRecorder:
         assert self._sensors is not None and self.depth_scale is not None  # set by _start
         (depth_sensor, depth_profile), (colour_sensor, colour_profile) = self._sensors
         raw = depth_to_raw(frame.depth, self.depth_scale)
-        for sensor, profile, pixels, bpp in ((depth_sensor, depth_profile, raw, 2),
-                                             (colour_sensor, colour_profile, np.ascontiguousarray(frame.image), 3)):
+        for sensor, profile, pixels, bpp in (
+            (depth_sensor, depth_profile, raw, 2),
+            (colour_sensor, colour_profile, np.ascontiguousarray(frame.image), 3),
+        ):
             out = rs.software_video_frame()
             out.pixels = pixels
             out.stride = frame.width * bpp

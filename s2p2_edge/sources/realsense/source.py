@@ -17,6 +17,7 @@ from .config import PLAYBACK_SUFFIXES, RealSenseConfig
 from .live import LiveCamera, find_device, select_profiles
 from .playback import PlaybackReader
 
+
 class _FrameDecoder:
     """Turns depth and colour frames of one stream configuration into :class:`Frame`.
 
@@ -48,8 +49,9 @@ class _FrameDecoder:
             frameset = block.process(frameset).as_frameset()
         if not self._registered:
             frameset = self._align.process(frameset)
-        return self._convert_pair(frameset.get_depth_frame(), frameset.get_color_frame(),
-                                  frameset.get_timestamp(), seq, registered=True)
+        return self._convert_pair(
+            frameset.get_depth_frame(), frameset.get_color_frame(), frameset.get_timestamp(), seq, registered=True
+        )
 
     def decode_pair(self, depth_frame, colour_frame, timestamp_ms: float, seq: int) -> Frame:
         """A recording's depth and colour frames: filter, register, convert."""
@@ -64,13 +66,20 @@ class _FrameDecoder:
         depth = depth_from_raw(np.asanyarray(depth_frame.get_data()), units, self._max_range)
         if not registered:
             rotation, translation = self._extrinsics
-            depth = register_depth(depth, self.depth_intrinsics, self.intrinsics, rotation, translation,
-                                   self._max_range)
+            depth = register_depth(
+                depth, self.depth_intrinsics, self.intrinsics, rotation, translation, self._max_range
+            )
         image = self._convert(np.asanyarray(colour_frame.get_data()))
         if depth.shape != image.shape[:2]:
             raise SourceError(f"depth {depth.shape[::-1]} and colour {image.shape[1::-1]} differ in size")
-        return Frame(image=image, depth=depth, intrinsics=self.intrinsics,
-                     timestamp_ns=int(round(timestamp_ms * 1e6)), seq=seq, depth_scale=units)
+        return Frame(
+            image=image,
+            depth=depth,
+            intrinsics=self.intrinsics,
+            timestamp_ns=int(round(timestamp_ms * 1e6)),
+            seq=seq,
+            depth_scale=units,
+        )
 
 
 def _registration(depth, colour) -> tuple[bool, tuple[np.ndarray, np.ndarray]]:
@@ -172,8 +181,9 @@ class RealSenseSource(FrameSource):
             raise SourceError(f"{path}: RealSense recordings end in {' or '.join(PLAYBACK_SUFFIXES)}")
         if not path.is_file():
             raise SourceError(f"recording {path} does not exist")
-        reader = PlaybackReader(self._rs, path, realtime=self.config.realtime,
-                                stall_timeout_s=self.config.file_stall_timeout_s)
+        reader = PlaybackReader(
+            self._rs, path, realtime=self.config.realtime, stall_timeout_s=self.config.file_stall_timeout_s
+        )
         try:
             (_, depth), (_, colour) = reader.profiles["depth"], reader.profiles["colour"]
             self._decoder = _FrameDecoder(self._rs, depth, colour, self.config)
@@ -188,8 +198,11 @@ class RealSenseSource(FrameSource):
         if self._reader_finalizer is not None:
             self._reader_finalizer.detach()
         self._reader_finalizer = weakref.finalize(self, reader.close)
-        self._device_info = {"file": str(path), "duration_s": reader.playback.get_duration().total_seconds(),
-                             **_camera_info(self._rs, reader.playback)}
+        self._device_info = {
+            "file": str(path),
+            "duration_s": reader.playback.get_duration().total_seconds(),
+            **_camera_info(self._rs, reader.playback),
+        }
 
     def _read_file(self) -> Frame | EndOfStream:
         assert self._decoder is not None and self._reader is not None  # set by _start_file (open)
@@ -243,8 +256,9 @@ class RealSenseSource(FrameSource):
         except SourceError as err:
             self._backoff_s = min(self._backoff_s * 2.0, self.config.reconnect_max_s)
             self._next_attempt = time.monotonic() + self._backoff_s
-            raise SourceUnavailable(f"RealSense camera still unavailable, next attempt in {self._backoff_s:.1f} s: "
-                                    f"{err}") from None
+            raise SourceUnavailable(
+                f"RealSense camera still unavailable, next attempt in {self._backoff_s:.1f} s: {err}"
+            ) from None
         self.reconnects += 1
 
     def _read_live(self) -> Frame:
@@ -255,8 +269,9 @@ class RealSenseSource(FrameSource):
         if frameset is None:
             self._disconnect()
             self._next_attempt = time.monotonic() + self._backoff_s
-            raise SourceUnavailable(f"the RealSense camera delivered no frame for {self.config.frame_timeout_s} s; "
-                                    "reconnecting")
+            raise SourceUnavailable(
+                f"the RealSense camera delivered no frame for {self.config.frame_timeout_s} s; reconnecting"
+            )
         try:
             frame = self._decoder.decode_frameset(frameset, self._seq)
         except RuntimeError as err:
@@ -283,17 +298,31 @@ class RealSenseSource(FrameSource):
         else:
             description = f"RealSense {self._device_info.get('name', '')} {self._device_info.get('serial', '')}".strip()
         return SourceInfo(
-            kind=self.kind, description=description, width=d.intrinsics.width, height=d.intrinsics.height,
-            intrinsics=d.intrinsics, depth_scale=self._depth_scale(), fps=d.fps, frames=None,
+            kind=self.kind,
+            description=description,
+            width=d.intrinsics.width,
+            height=d.intrinsics.height,
+            intrinsics=d.intrinsics,
+            depth_scale=self._depth_scale(),
+            fps=d.fps,
+            frames=None,
             endless=self.config.file is None or self.config.loop,
-            extra={**self._device_info, "colour_format": str(d.colour_format), "depth_format": str(d.depth_format),
-                   "registered_here": d.aligns, "filters": list(self.config.filters)},
+            extra={
+                **self._device_info,
+                "colour_format": str(d.colour_format),
+                "depth_format": str(d.depth_format),
+                "registered_here": d.aligns,
+                "filters": list(self.config.filters),
+            },
         )
 
     def _depth_scale(self) -> float:
         rs = self._rs
-        device = self._reader.playback if self._reader is not None else (
-            self._camera.device if self._camera is not None else None)
+        device = (
+            self._reader.playback
+            if self._reader is not None
+            else (self._camera.device if self._camera is not None else None)
+        )
         try:
             # (device None: the AttributeError below answers the default)
             return float(device.first_depth_sensor().get_option(rs.option.depth_units))  # type: ignore[union-attr]
@@ -303,8 +332,12 @@ class RealSenseSource(FrameSource):
 
 def _camera_info(rs, device) -> dict:
     info = {}
-    for key, field_ in (("name", rs.camera_info.name), ("serial", rs.camera_info.serial_number),
-                        ("firmware", rs.camera_info.firmware_version), ("usb", rs.camera_info.usb_type_descriptor)):
+    for key, field_ in (
+        ("name", rs.camera_info.name),
+        ("serial", rs.camera_info.serial_number),
+        ("firmware", rs.camera_info.firmware_version),
+        ("usb", rs.camera_info.usb_type_descriptor),
+    ):
         if device.supports(field_):
             info[key] = device.get_info(field_)
     return info

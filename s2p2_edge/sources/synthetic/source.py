@@ -57,7 +57,8 @@ class SyntheticSource(FrameSource):
         self._settings = RenderSettings(
             vary_lighting=self.config.lighting_variation,
             image_noise=ImageNoise() if self.config.image_noise else None,
-            depth_noise=DepthNoise() if self.config.depth_noise else None)
+            depth_noise=DepthNoise() if self.config.depth_noise else None,
+        )
         self._scenes: OrderedDict[int, SceneRun] = OrderedDict()
         self._next = 0
 
@@ -81,10 +82,21 @@ class SyntheticSource(FrameSource):
         return SourceInfo(
             kind="synthetic",
             description=f"synthetic {'/'.join(cfg.scene_kinds)} scenes, seed {cfg.seed}",
-            width=cfg.width, height=cfg.height, intrinsics=cfg.intrinsics(),
-            depth_scale=DEFAULT_DEPTH_SCALE_M, fps=cfg.fps, frames=None, endless=True, has_label=True,
-            extra={"seed": cfg.seed, "frames_per_scene": cfg.frames_per_scene,
-                   "scene_kinds": list(cfg.scene_kinds), "next_index": self._next})
+            width=cfg.width,
+            height=cfg.height,
+            intrinsics=cfg.intrinsics(),
+            depth_scale=DEFAULT_DEPTH_SCALE_M,
+            fps=cfg.fps,
+            frames=None,
+            endless=True,
+            has_label=True,
+            extra={
+                "seed": cfg.seed,
+                "frames_per_scene": cfg.frames_per_scene,
+                "scene_kinds": list(cfg.scene_kinds),
+                "next_index": self._next,
+            },
+        )
 
     # -- random access -----------------------------------------------------------
 
@@ -116,13 +128,22 @@ class SyntheticSource(FrameSource):
         pose = run.poses[index % cfg.frames_per_scene]
         rng = np.random.default_rng([cfg.seed, _FRAME_STREAM, index])
         jitter = math.radians(cfg.mount_jitter_deg)
-        extrinsics = run.mount.with_offsets(pitch=run.mount.pitch + float(rng.normal(0.0, jitter)),
-                                            roll=run.mount.roll + float(rng.normal(0.0, jitter)))
+        extrinsics = run.mount.with_offsets(
+            pitch=run.mount.pitch + float(rng.normal(0.0, jitter)), roll=run.mount.roll + float(rng.normal(0.0, jitter))
+        )
         assert self._renderer is not None  # set while the source is open (checked above)
         out = self._renderer.render(run.world, pose, extrinsics, rng, self._settings)
-        return Frame(image=out.image, depth=out.depth, intrinsics=self._renderer.intrinsics,
-                     timestamp_ns=time.time_ns(), seq=index, label=out.label, extrinsics=extrinsics,
-                     depth_scale=DEFAULT_DEPTH_SCALE_M, truth=run.world.truth(pose, extrinsics))
+        return Frame(
+            image=out.image,
+            depth=out.depth,
+            intrinsics=self._renderer.intrinsics,
+            timestamp_ns=time.time_ns(),
+            seq=index,
+            label=out.label,
+            extrinsics=extrinsics,
+            depth_scale=DEFAULT_DEPTH_SCALE_M,
+            truth=run.world.truth(pose, extrinsics),
+        )
 
 
 def build_scene_run(config: SyntheticConfig, scene_index: int) -> SceneRun:
@@ -130,11 +151,12 @@ def build_scene_run(config: SyntheticConfig, scene_index: int) -> SceneRun:
     rng = np.random.default_rng([config.seed, _SCENE_STREAM, scene_index])
     kind = config.scene_kinds[int(rng.integers(len(config.scene_kinds)))]
     world = make_scene(kind, rng)
-    mount = Extrinsics(height=float(rng.uniform(*config.camera_height_m)),
-                       pitch=math.radians(float(rng.uniform(*config.camera_pitch_deg))),
-                       roll=math.radians(float(rng.uniform(-config.camera_roll_deg, config.camera_roll_deg))))
-    params = DriveParams(radius=config.robot_radius_m, speed=float(rng.uniform(*config.speed_mps)),
-                         dt=1.0 / config.fps)
+    mount = Extrinsics(
+        height=float(rng.uniform(*config.camera_height_m)),
+        pitch=math.radians(float(rng.uniform(*config.camera_pitch_deg))),
+        roll=math.radians(float(rng.uniform(-config.camera_roll_deg, config.camera_roll_deg))),
+    )
+    params = DriveParams(radius=config.robot_radius_m, speed=float(rng.uniform(*config.speed_mps)), dt=1.0 / config.fps)
     poses = tuple(wander(world, rng, config.frames_per_scene, params))
     if config.objects_ahead > 0:  # its own generator: the scenes without objects ahead stay what they were
         ahead = np.random.default_rng([config.seed, _AHEAD_STREAM, scene_index])
@@ -152,5 +174,5 @@ def _objects_ahead(world: World, poses: tuple[Pose2D, ...], rng: np.random.Gener
         return world, poses
     centres = np.array([[o.x, o.y] for o in new])
     near = [np.hypot(*(centres - [p.x, p.y]).T).min() <= _STOP_SHORT_M for p in poses]
-    kept = list(poses[:near.index(True)] if True in near else poses) or [poses[0]]
+    kept = list(poses[: near.index(True)] if True in near else poses) or [poses[0]]
     return placed, tuple(kept + [kept[-1]] * (len(poses) - len(kept)))
