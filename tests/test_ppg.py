@@ -328,3 +328,62 @@ def test_detour_goals_lie_behind_obstacles_and_their_paths_bend():
     assert len(bends) >= 8 and min(bends) > 0.3
     with pytest.raises(ValueError, match="detour_fraction"):
         GoalSampling(detour_fraction=1.5)
+
+
+# --------------------------------------------------------------------------- labels with room to the obstacles
+
+
+def _min_clearance(costmap: Costmap, path: np.ndarray, skip_m: float = 0.0) -> float:
+    """The least clearance (metres, :meth:`Costmap.clearance`) of the cells under ``path`` past ``skip_m``."""
+    pts = np.concatenate([np.linspace(a, b, 20) for a, b in zip(path[:-1], path[1:])])
+    pts = pts[np.hypot(*pts.T) > skip_m]
+    rows, cols = costmap.grid.to_cells(pts)
+    return float(costmap.clearance()[rows, cols].min())
+
+
+def test_labels_keep_room_to_the_obstacles_but_never_move_the_goal_for_it():
+    from s2p2_edge.ppg.pipeline import plan_label
+
+    grid = GridSpec.ahead()
+    cells = np.full(grid.shape, FREE, np.int8)
+    cells[18:26, 45:55] = OCCUPIED  # an (inflated) obstacle 1.8-2.6 m straight ahead, 1 m wide
+    costmap = Costmap(grid, cells)
+    roomy = costmap.with_margin(0.2)
+    assert costmap.with_margin(0.0) is costmap
+    assert (roomy.cells == OCCUPIED).sum() == (cells == OCCUPIED).sum()  # obstacles stay as they are
+    band = (cells == FREE) & (roomy.cells != FREE)
+    assert band.any() and (costmap.clearance()[band] < 0.2).all() and (roomy.cells[band] == UNKNOWN).all()
+    planner = make_planner("astar")
+    behind = Pose2D(4.0, 0.0)
+    shortest = plan_label(planner, [costmap], behind)
+    spared = plan_label(planner, [roomy, costmap], behind)
+    assert shortest.ok and spared.ok
+    assert _min_clearance(costmap, shortest.path) < 0.1  # A*'s shortest path runs along the edge
+    assert _min_clearance(costmap, spared.path) >= 0.2 - 1e-6
+    assert spared.cost < shortest.cost + 0.5  # room, not a detour
+    # a goal right behind the obstacle, inside the room it would keep: reached itself, without the room
+    tight = Pose2D(2.7, 0.1)
+    label = plan_label(planner, [roomy, costmap], tight)
+    assert label.ok and not label.goal_replaced
+    np.testing.assert_allclose(label.path[-1], [tight.x, tight.y], atol=1e-9)
+
+
+def test_ppg_labels_keep_room_where_the_frame_has_it(synthetic_frames):
+    """On synthetic frames, the default labels (0.2 m of room) stay clearer of the perceived obstacles than
+    the paper's shortest paths (``label_margin_m`` 0), to the same goals (those with room round them)."""
+    clear = {}
+    for margin in (0.0, 0.2):
+        clear[margin] = []
+        config = PPGConfig(goals_per_frame=4, seed=1, label_margin_m=margin)
+        for f in synthetic_frames[:16]:
+            result = run_ppg(f, config)
+            room = result.build.costmap.clearance()
+            for s in result.samples:
+                goal_room = room[result.build.costmap.grid.to_cells(s.goal[None, :2])][0]
+                if s.ok and not s.goal_replaced and goal_room >= 0.3:
+                    clear[margin].append(_min_clearance(result.build.costmap, s.path, skip_m=1.0))
+    assert len(clear[0.2]) == len(clear[0.0]) >= 12
+    edge, roomy = np.array(clear[0.0]), np.array(clear[0.2])
+    assert (edge < 0.15).sum() >= 3, edge  # shortest paths that run along an obstacle's edge
+    assert (roomy >= 0.2 - 1e-6).all(), roomy  # where the goal has room, its label keeps it all the way
+    assert (roomy >= edge - 1e-6).all()

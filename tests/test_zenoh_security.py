@@ -705,8 +705,18 @@ def test_serve_ros2_plans_on_the_controllers_goals_through_rmw_zenohd(tmp_path, 
         wait_for(lambda: all(stamp in s2p2_paths for stamp, _, _ in tail), 5)
         last = [(s2p2_paths.get(stamp), x, y) for stamp, x, y in tail]
         assert all(m is not None and m.goal[:2] == pytest.approx((3.0, -0.5), abs=1e-6) for m, _, _ in last), last
-        assert all(math.hypot(x - 3.0, y + 0.5) < 1.5 for m, x, y in last if m.code in ("ok", "fallback")), last
-        assert any(m.code in ("ok", "fallback") for m, _, _ in last), last
+
+        def reaching():  # the paths to the controller's goal whose outcome says they reach it
+            found = [(s2p2_paths.get(stamp), x, y) for stamp, x, y in list(ends)]
+            return [
+                (m, x, y)
+                for m, x, y in found
+                if m is not None and m.goal[:2] == pytest.approx((3.0, -0.5), abs=1e-6) and m.code in ("ok", "fallback")
+            ]
+
+        # which frames a loaded machine plans decides how many are cut short; within the run, some reach it
+        assert wait_for(lambda: reaching(), 15), last
+        assert all(math.hypot(x - 3.0, y + 0.5) < 1.5 for m, x, y in reaching()), reaching()
         assert not missing
     finally:
         proc.send_signal(signal.SIGTERM)

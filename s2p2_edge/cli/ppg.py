@@ -46,9 +46,10 @@ def add_parser(sub):
         type=float,
         default=0.2,
         metavar="M",
-        help="with --safe-labels: plan first M metres inside the traversable cells (beyond the blind "
-        "zone), then, where that finds no path the check accepts, on all of them: labels with room "
-        "to the check's limits (default: %(default)s; 0: none)",
+        help="plan first with M metres of room to the inflated obstacles (with --safe-labels: M metres "
+        "inside the traversable cells), then, where that finds no path to the goal itself (or none the check "
+        "accepts), without: labels a model can deviate from a little and stay clear (default: "
+        "%(default)s; 0: the paper's shortest paths, along the obstacles' edge)",
     )
     p.add_argument(
         "--split-group",

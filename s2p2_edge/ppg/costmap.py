@@ -64,5 +64,15 @@ class Costmap:
         # a cell next to the edge is one cell (centre to centre) from it: half a cell from the edge itself
         return (np.where(occupied, 0.5 - inside, outside - 0.5) * res).astype(np.float32)
 
+    def with_margin(self, margin_m: float) -> "Costmap":
+        """This costmap with its FREE cells nearer than ``margin_m`` (metres, cell centre to the occupied
+        area's edge, :meth:`clearance`) to an OCCUPIED cell made UNKNOWN: a planner on it keeps that much
+        room beyond the inflation by the robot's radius, where a shortest path would run along its edge."""
+        if not margin_m > 0:
+            return self
+        cells = self.cells.copy()
+        cells[(cells == FREE) & (self.clearance() < margin_m)] = UNKNOWN
+        return Costmap(self.grid, cells)
+
     def free_fraction(self) -> float:
         return float(self.traversable.mean())

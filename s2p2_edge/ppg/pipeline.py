@@ -68,9 +68,11 @@ class PPGConfig:
     #: footprint on it, the blind zone ahead; :mod:`s2p2_edge.safety`) instead of Algorithm 1's free
     #: cells, so that every label is a path serve's check accepts and a model learns paths it will publish.
     safe_labels: bool = False
-    #: With ``safe_labels``: plan first this far inside the traversable cells (then, where that finds no
-    #: path the check accepts, on all of them), so that a model's small deviations from a label stay
-    #: inside what the check accepts; A*'s shortest paths otherwise run along the very edge.
+    #: Plan first with this much room (metres) to the obstacles, then, where that finds no path to the goal
+    #: itself (or, with ``safe_labels``, none the check accepts), without it: a shortest path otherwise runs
+    #: along the very edge of the inflated obstacles (of the check's traversable cells with ``safe_labels``),
+    #: and a model's small deviations from such a label enter them. Without ``safe_labels`` the room is to
+    #: Algorithm 1's occupied cells (:meth:`~s2p2_edge.ppg.costmap.Costmap.with_margin`); 0: the paper's labels.
     label_margin_m: float = 0.2
     #: Consecutive frames that share a split (train/val/test); see :func:`~s2p2_edge.ppg.dataset.split_of`.
     split_group: int = 1
@@ -207,24 +209,18 @@ def run_ppg(
     rng = np.random.default_rng([config.seed, frame.seq if index is None else index])
     goals = sample_goals(build.costmap, frame.intrinsics, extrinsics, config.goals_per_frame, config.goals, rng)
     planner = make_planner(config.planner, max_start_snap_m=config.start_snap_m, **config.planner_options)
-    plan_on, safety = [build.costmap], None
+    margins = (config.label_margin_m, 0.0) if config.label_margin_m > 0 else (0.0,)
+    plan_on, safety = [build.costmap.with_margin(m) for m in margins], None
     if config.safe_labels:
         from ..safety import build_safety_map  # safety builds on the planners, which build on this module
 
         safety = build_safety_map(dataclasses.replace(frame, label=label), extrinsics)
-        margins = (config.label_margin_m, 0.0) if config.label_margin_m > 0 else (0.0,)
         plan_on = [safety.planning_costmap(m) for m in margins]
     projector = LabelProjector(frame.intrinsics, extrinsics, config.footprint)
     samples, plan_time, label_time = [], 0.0, 0.0
     for goal in goals:
         t = time.perf_counter()
-        for costmap in plan_on:
-            result = planner.plan(costmap, (0.0, 0.0), goal)
-            passed = result.ok and (safety is None or _passes(safety, result.path))
-            if passed:
-                break
-        if safety is not None and not passed:  # the body's own planner, then never a label the check refuses
-            result = _body_label(safety, goal, result)
+        result = plan_label(planner, plan_on, goal, safety)
         t_plan = time.perf_counter()
         goal_arr = goal.as_array()
         if result.ok:
@@ -261,6 +257,19 @@ def run_ppg(
         samples=samples,
         timings=timings,
     )
+
+
+def plan_label(planner, costmaps: list[Costmap], goal: Pose2D, safety=None) -> PlanResult:
+    """A label's plan: on each of ``costmaps`` in turn (the first ones with room to the obstacles, the last
+    without), the first path to the goal itself (the last costmap's may replace an unreachable goal, as the
+    planner does) that, with a ``safety`` map, the runtime check accepts; with ``safety`` and none of them
+    accepted, the body's own planner (never a label the check refuses)."""
+    for i, costmap in enumerate(costmaps):
+        result = planner.plan(costmap, (0.0, 0.0), goal)
+        passed = result.ok and (safety is None or _passes(safety, result.path))
+        if passed and not (i < len(costmaps) - 1 and result.goal_replaced):  # room must not move the goal
+            return result
+    return _body_label(safety, goal, result) if safety is not None else result
 
 
 def _body_label(safety, goal: Pose2D, point: PlanResult) -> PlanResult:
