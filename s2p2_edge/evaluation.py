@@ -529,3 +529,28 @@ def table(name: str, planner: str, result: dict) -> str:
             f"{result['model_s']:.1f} s; --no-ablation skips it)"
         )
     return "\n".join(lines)
+
+
+def evaluate_model(
+    model: str, dataset: str | Path, split: str = "test", max_samples: int | None = None, ablation: bool = True
+) -> tuple[str, str, dict]:
+    """``s2p2-edge eval`` of an exported ONNX model (a file, or an embedded model by name) or a planner on the
+    frame's costmap, through the runtime's one planning call (no torch): its Table II name, the teacher's
+    planner and :func:`evaluate_planner`'s result on ``split``."""
+    from .planner import make_path_planner
+
+    manifest = ds.read_manifest(Path(dataset))
+    if model.endswith(".onnx") and not Path(model).is_file():
+        raise UsageError(f"{model} does not exist")
+    planner = make_path_planner(model)
+    result = evaluate_planner(planner, dataset, split, max_samples, ablation=ablation)
+    if result["samples"] == 0:
+        raise UsageError(f"the {split} split of {dataset} holds no samples")
+    name = planner.engine.meta.kind.upper() if isinstance(planner, LearnedPlanner) else model
+    return name, manifest["config"]["planner"], result
+
+
+def result_json(model: str, dataset: str | Path, split: str, teacher: str, result: dict) -> dict:
+    """What ``eval --json`` writes: the run's names, the result, and with the oracle its Table II rows."""
+    rows = {"rows": result_rows(result)} if any(k in result for k in ("oracle_sr", "oracle_unavailable")) else {}
+    return {"model": model, "dataset": str(dataset), "split": split, "planner": teacher, **result, **rows}

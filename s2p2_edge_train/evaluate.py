@@ -2,20 +2,25 @@
 
 from __future__ import annotations
 
+import time
 from collections import OrderedDict
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
 from torch.utils.data import DataLoader
 
-from s2p2_edge.model_meta import model_kind
-from s2p2_edge.ppg.metrics import Tally, score_path
+from s2p2_edge.errors import UsageError
+from s2p2_edge.evaluation import oracle_on_samples
 from s2p2_edge.evaluation import table  # noqa: F401  (the one Table II layout)
+from s2p2_edge.model_meta import model_kind
+from s2p2_edge.ppg import dataset as ds
+from s2p2_edge.ppg.metrics import Tally, score_path
 from s2p2_edge.progress import Progress
 
 from .data import PPGDataset
-from .diagnostics import ActivationProbe, activation_blocks, blind_batch
+from .diagnostics import ActivationProbe, activation_blocks, blind_batch, mean_images
 from .kinds import train_kind
 
 if TYPE_CHECKING:
@@ -125,3 +130,45 @@ def evaluate(
     if probe is not None:
         result["dead"] = probe.dead_fraction()
     return result
+
+
+def evaluate_checkpoint(
+    path: str | Path,
+    dataset: str | Path,
+    split: str = "test",
+    max_samples: int | None = None,
+    batch_size: int = 8,
+    ablation: bool = True,
+) -> tuple[str, str, dict]:
+    """``s2p2-edge eval`` of a trained checkpoint (a run folder's best.pt or a .pt): the model's kind (its Table II
+    name), the teacher's planner and :func:`evaluate`'s result on ``split``, with the image-blind ablation
+    (``ablation``), the oracle on the same samples and whether SR was scored on ground truth."""
+    from .train import load_checkpoint  # train imports this module
+
+    path = Path(path)
+    if not path.exists():
+        raise UsageError(f"{path} does not exist")
+    model, cfg, _ = load_checkpoint(path)
+    kind = cfg.model.kind
+    data = PPGDataset(dataset, split, planned_only=False, max_samples=max_samples)
+    if len(data) == 0:
+        raise UsageError(f"the {split} split of {dataset} holds no samples")
+    blind, mean_s = None, 0.0
+    if ablation:
+        t = time.perf_counter()
+        blind = mean_images(PPGDataset(dataset, split, planned_only=False), kind)
+        mean_s = time.perf_counter() - t
+    result = evaluate(model, kind, data, "cpu", batch_size, blind=blind)
+    if blind is not None:
+        result.update(
+            {
+                "blind_samples": result["samples"],
+                "mean_images_s": mean_s,
+                "blind_inputs": [n for n in train_kind(kind).graph_inputs(cfg.model) if n in blind],
+            }
+        )
+    result["ground_truth"] = all(
+        ds.read_frame(Path(dataset), index).truth is not None for index in dict.fromkeys(i for i, _ in data.items)
+    )
+    result.update(oracle_on_samples(dataset, data.items))
+    return kind.upper(), data.manifest["config"]["planner"], result

@@ -46,15 +46,14 @@ from s2p2_edge_train.data import PPGDataset
 from s2p2_edge_train.train import TrainConfig, load_checkpoint
 from s2p2_edge import __version__, model_meta, preprocess
 from s2p2_edge.errors import S2P2Error, UsageError
+from s2p2_edge.export_options import DEFAULT_CALIBRATION_SAMPLES, DEFAULT_OPSET
 
 from . import quantize
 from .kinds import TRAIN_KINDS, train_kind
 
-DEFAULT_OPSET = 17
 #: Opsets accepted: per-channel QDQ needs 13; 20 is the TorchScript exporter's newest.
 OPSETS = range(13, 21)
 DEFAULT_TOLERANCE = 1e-4
-DEFAULT_CALIBRATION_SAMPLES = 64
 REPO = Path(__file__).resolve().parents[1]
 BATCH_AXIS = "B"
 

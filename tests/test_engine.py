@@ -252,6 +252,8 @@ def test_eval_command_runs_onnx_models_and_classical_planners(tmp_path):
         2,
         "--input-size",
         "64x96",
+        "--label-margin",  # the paper's labels: A*'s shortest paths, as astar below plans them
+        0,
         "--workers",
         1,
         "--out",
@@ -269,6 +271,13 @@ def test_eval_command_runs_onnx_models_and_classical_planners(tmp_path):
     # astar through the facade plans on the teacher's own costmaps (the stored segmentation): same results
     assert result["sr"] == pytest.approx(result["teacher_sr"], abs=1e-9)
     assert result["tc"] == pytest.approx(result["teacher_tc"], abs=1e-6)  # nodes are stored as float32
+    # the same run from a configuration file (eval --config): the same result
+    config = tmp_path / "eval.toml"
+    config.write_text(f'model = "astar"\ndataset = "{data}"\nsplit = "all"\n')
+    r = run("eval", "--config", config, "--json", tmp_path / "from_file.json")
+    assert r.returncode == 0, r.stderr
+    from_file = json.loads((tmp_path / "from_file.json").read_text())
+    assert {k: from_file[k] for k in ("samples", "sr", "tc")} == {k: result[k] for k in ("samples", "sr", "tc")}
     r = run("eval", "--model", tmp_path / "missing.onnx", "--dataset", data)
     assert r.returncode == 2 and "does not exist" in r.stderr
 

@@ -122,3 +122,47 @@ def test_serve_config_from_a_file_refuses_what_serve_refuses(tmp_path):
     config = ServeConfig.from_toml(f)
     assert config.mount.height == 0.52 and math.isclose(config.mount.pitch, math.radians(10))
     assert config.footprint.length_m == 1.1 and config.footprint.width_m == 0.6
+
+
+def test_ppg_eval_and_export_configurations_come_from_a_file(tmp_path):
+    from s2p2_edge.eval_options import EVAL_OPTIONS
+    from s2p2_edge.export_options import EXPORT_OPTIONS, export_request
+    from s2p2_edge.ppg.options import PPG_OPTIONS, ppg_config
+
+    f = tmp_path / "ppg.toml"
+    f.write_text(
+        'camera = "synthetic:3"\nout = "ds"\ninput_size = "128x192"\nsafe_labels = true\nlabel_margin = 0.3\n'
+        "detour_goals = 0.6\nnoise = 0.05\n"
+    )
+    values = PPG_OPTIONS.resolve(f, {"goals_per_frame": 2})
+    config = ppg_config(values)
+    assert (config.height, config.width, config.safe_labels, config.label_margin_m) == (128, 192, True, 0.3)
+    assert (config.goals_per_frame, config.goals.detour_fraction, config.segmentation.noise) == (2, 0.6, 0.05)
+    assert values["camera"] == "synthetic:3" and values["out"] == "ds"
+    f.write_text('out = "ds"\nlabel_margin = 2\n')
+    with pytest.raises(UsageError, match="label_margin"):
+        PPG_OPTIONS.resolve(f)
+    f.write_text('out = "ds"\ninput_size = "128"\n')
+    with pytest.raises(UsageError, match="input-size"):
+        ppg_config(PPG_OPTIONS.resolve(f))
+    with pytest.raises(UsageError, match="--out"):
+        PPG_OPTIONS.resolve(None, {})
+
+    f = tmp_path / "eval.toml"
+    f.write_text('model = "astar"\ndataset = "ds"\nsplit = "all"\nno_ablation = true\n')
+    values = EVAL_OPTIONS.resolve(f, {"max_samples": 5})
+    assert (values["model"], values["split"], values["no_ablation"], values["max_samples"]) == ("astar", "all", True, 5)
+    f.write_text('model = "astar"\ndataset = "ds"\nsplit = "everything"\n')
+    with pytest.raises(UsageError, match="split"):
+        EVAL_OPTIONS.resolve(f)
+
+    f = tmp_path / "export.toml"
+    f.write_text('checkpoint = "x.pt"\nout = "x.onnx"\nprecision = "fp16"\nopset = 18\n')
+    request = export_request(EXPORT_OPTIONS.resolve(f))
+    assert (request.source, request.out, request.precision, request.opset) == ("x.pt", "x.onnx", "fp16", 18)
+    f.write_text('checkpoint = "x.pt"\nout = "x.onnx"\nprecision = "int8"\n')
+    with pytest.raises(UsageError, match="calibration"):
+        export_request(EXPORT_OPTIONS.resolve(f))
+    f.write_text('run = "runs/a"\ncheckpoint = "x.pt"\nout = "x.onnx"\n')
+    with pytest.raises(UsageError, match="one of --run"):
+        export_request(EXPORT_OPTIONS.resolve(f))

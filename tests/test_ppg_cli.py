@@ -101,6 +101,25 @@ def test_other_configuration_is_refused(dataset):
     assert r.returncode == 2 and "another configuration" in r.stderr and "Traceback" not in r.stderr
 
 
+def test_a_configuration_file_sets_what_the_flags_set(dataset, tmp_path):
+    """`ppg --config FILE`: the file's settings are the flags' (the fixture's dataset resumes as done, where
+    another configuration is refused), the command line overrides the file, and a bad key is one line."""
+    f = tmp_path / "ppg.toml"
+    f.write_text(f'camera = "synthetic:4"\nframes = {FRAMES}\ngoals_per_frame = 5\nout = "{dataset}"\nworkers = 1\n')
+    r = cli("ppg", "--config", f, "--goals-per-frame", 3)
+    assert r.returncode == 0, r.stderr
+    assert f"{FRAMES} frames skipped" in r.stdout
+    r = cli("ppg", "--config", f)
+    assert r.returncode == 2 and "another configuration" in r.stderr and "Traceback" not in r.stderr
+    f.write_text('camera = "synthetic:4"\nout = "x"\ngoal_per_frame = 3\n')
+    r = cli("ppg", "--config", f)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert "goal_per_frame" in r.stderr and "goals_per_frame" in r.stderr  # the valid keys are listed
+    f.write_text('label_margin = 3\nout = "x"\n')
+    r = cli("ppg", "--config", f)
+    assert r.returncode == 2 and "label_margin" in r.stderr and "Traceback" not in r.stderr
+
+
 def test_split_proportions():
     splits = [ds.split_of(i, 0) for i in range(20000)]
     for name, share in ds.SPLITS:
