@@ -150,6 +150,17 @@ def positive_float(text: str) -> float:
     return value
 
 
+def finite_float(text: str) -> float:
+    """A finite number (``nan`` and ``inf`` are refused)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise ValueError(f"expected a number, got '{text}'") from None
+    if not math.isfinite(value):
+        raise ValueError(f"expected a finite number, got {text.strip()}")
+    return value
+
+
 def bounded_float(low: float, high: float) -> Callable[[str], float]:
     """A finite number in ``low..high`` (``nan``, ``inf`` and values outside refused)."""
 
@@ -174,7 +185,7 @@ def port_number(text: str) -> int:
     return port
 
 
-for _parse in (integer, non_negative_int, positive_int, positive_float, port_number, int, float):
+for _parse in (integer, non_negative_int, positive_int, positive_float, finite_float, port_number, int, float):
     if _parse not in (int, float):
         numeric(_parse)
 

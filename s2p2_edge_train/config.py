@@ -6,7 +6,7 @@ from dataclasses import asdict, dataclass, fields
 
 from torch import nn
 
-from .i3rs import HEADS, MODALITIES, VISUAL_POOLS
+from s2p2_edge.train_options import HEADS, MODALITIES, VISUAL_POOLS
 from .resnet import RESNET_LAYOUTS
 from .rtfnet import check_image_size
 

@@ -56,16 +56,19 @@ import torch
 from torch import nn
 
 from s2p2_edge.model_meta import model_kind
+from s2p2_edge.train_options import HEADS, MODALITIES, VISUAL_POOLS  # the one list each (the CLI's choices)
 
 from .resnet import ResNetEncoder
 from .rtfnet import RTFNetEncoder, check_image
 
-MODALITIES = ("rgbd", "rgb", "depth", "rgbg")
 #: The graph's image inputs for each modality (``s2p2_edge.model_meta``'s tensor names): the first goes to
 #: ``forward``'s ``rgb``, the second (or a single non-RGB one) to its ``depth`` argument.
-MODALITY_INPUTS = {"rgbd": ("rgb", "depth"), "rgb": ("rgb",), "depth": ("depth",), "rgbg": ("rgb", "geometry")}
-HEADS = ("many_to_many", "one_to_many", "fc")
-VISUAL_POOLS = ("mean", "spatial")
+MODALITY_INPUTS: dict[str, tuple[str, ...]] = {
+    "rgbd": ("rgb", "depth"),
+    "rgb": ("rgb",),
+    "depth": ("depth",),
+    "rgbg": ("rgb", "geometry"),
+}
 #: Channels per cell of the ``spatial`` visual vector's reduced top feature.
 SPATIAL_CHANNELS = 16
 #: The encoders' total stride: the top feature is (H / 32) x (W / 32).

@@ -32,6 +32,7 @@ import torch
 import torch.distributed as dist
 from torch.utils.data import DataLoader, DistributedSampler, RandomSampler, WeightedRandomSampler
 
+from s2p2_edge.train_options import LR_SCHEDULES, OPTIMIZERS  # the one list each (the CLI's choices)
 from s2p2_edge.progress import Progress
 
 from .config import ModelConfig, build_model
@@ -43,8 +44,6 @@ from .kinds import train_kind
 log = logging.getLogger(__name__)
 
 
-OPTIMIZERS = ("adamw", "sgd")
-LR_SCHEDULES = ("cosine", "constant")
 #: The cosine schedule ends at this fraction of the initial learning rate.
 COSINE_FLOOR = 0.05
 

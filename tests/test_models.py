@@ -5,7 +5,8 @@ import torch
 
 from s2p2_edge_train.config import ModelConfig, build_model  # noqa: E402
 from s2p2_edge_train.e3rs import E3RS  # noqa: E402
-from s2p2_edge_train.i3rs import HEADS, MODALITIES, I3RS  # noqa: E402
+from s2p2_edge.train_options import HEADS, MODALITIES  # noqa: E402
+from s2p2_edge_train.i3rs import I3RS  # noqa: E402
 from s2p2_edge_train.losses import e3rs_loss, i3rs_loss  # noqa: E402
 from s2p2_edge_train.onnx_export import GraphModule  # noqa: E402
 from s2p2_edge_train.resnet import ResNetEncoder, scale_channels  # noqa: E402

@@ -294,6 +294,32 @@ def test_user_errors(tiny_dataset, tmp_path):
     assert r.returncode == 2 and "nothing to resume" in r.stderr
 
 
+def test_a_configuration_file_sets_what_the_flags_set(tiny_dataset, tmp_path):
+    """`train --config FILE`: the file's settings become the TrainConfig (the flags over the file), a fine-tune
+    takes its shape from the --init checkpoint, and a bad file is a one-line error before torch trains."""
+    from s2p2_edge.train_options import DEPTHS, TRAIN_OPTIONS
+    from s2p2_edge_train.job import train_config
+    from s2p2_edge_train.resnet import RESNET_LAYOUTS
+
+    assert set(DEPTHS) == set(RESNET_LAYOUTS)  # the CLI's choices are the depths the encoder builds
+    f = tmp_path / "train.toml"
+    f.write_text(
+        f'model = "i3rs"\ndataset = "{tiny_dataset}"\nout = "{tmp_path / "run"}"\nepochs = 3\nlr = 5e-4\n'
+        'init = "i3rs"\nmodality = "rgbg"\nlambda_ic = 2\nwarmup_steps = 100\ndetour_weight = 2\n'
+    )
+    cfg = train_config(TRAIN_OPTIONS.resolve(f, {"epochs": 4}))
+    assert (cfg.epochs, cfg.lr, cfg.lambda_ic, cfg.warmup_steps, cfg.detour_weight) == (4, 5e-4, 2.0, 100, 2.0)
+    shipped = load_checkpoint(cfg.init)[1].model
+    assert (cfg.model.modality, cfg.model.depth, cfg.model.width) == ("rgbg", shipped.depth, shipped.width)
+    assert (cfg.model.input_height, cfg.model.input_width) == (64, 96)  # the dataset's size
+    f.write_text(f'model = "i3rs"\ndataset = "{tiny_dataset}"\nout = "x"\nlr = -1\n')
+    r = cli("train", "--config", f)
+    assert r.returncode == 2 and "lr" in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    f.write_text(f'model = "i3rs"\ndataset = "{tiny_dataset}"\nout = "x"\ninit = "e3rs"\n')
+    r = cli("train", "--config", f)
+    assert r.returncode == 2 and "E3RS checkpoint, not I3RS" in r.stderr and "Traceback" not in r.stderr
+
+
 def test_train_without_torch_says_how_to_install(tmp_path):
     blocker = tmp_path / "block"
     blocker.mkdir()
