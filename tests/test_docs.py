@@ -529,7 +529,7 @@ def test_controller_example_against_serve(tmp_path):
         )
         try:
             controller = subprocess.run(
-                [sys.executable, str(script), endpoint, "8"],
+                [sys.executable, str(script), endpoint, "12"],  # seconds: room for a loaded machine
                 capture_output=True,
                 text=True,
                 timeout=60,

@@ -24,13 +24,26 @@ def add_parser(sub):
     p.add_argument("--dataset", help="a PPG dataset with ground truth (synthetic) for Table II and Fig. 5")
     p.add_argument("--split", default="test", choices=["train", "val", "test", "all"])
     p.add_argument("--max-samples", type=positive_int, default=400)
-    p.add_argument("--e3rs", default="e3rs", help="E3RS model (.onnx) trained on A* labels (default: the embedded one)")
-    p.add_argument("--i3rs", default="i3rs", help="I3RS model (.onnx) trained on A* labels (default: the embedded one)")
+    p.add_argument(
+        "--e3rs",
+        default="e3rs",
+        help="Table II's E3RS model (.onnx) trained on A* labels (default: the embedded one); Table III runs the "
+        "planners --local names",
+    )
+    p.add_argument(
+        "--i3rs",
+        default="i3rs",
+        help="Table II's I3RS model (.onnx) trained on A* labels (default: the embedded one); Table III runs the "
+        "planners --local names",
+    )
     p.add_argument(
         "--episodes", type=int, default=10, help="closed-loop episodes per planner and scene (0: no Table III)"
     )
     p.add_argument(
-        "--local", default="apf,dwa,e3rs,i3rs,astar", help="local planners for Table III (default: %(default)s)"
+        "--local",
+        default="apf,dwa,e3rs,i3rs,astar",
+        help="local planners for Table III, comma-separated: names (e3rs and i3rs: the embedded models), exported "
+        ".onnx files, each with +guard for serve's check (default: %(default)s)",
     )
     p.add_argument("--scenes", default="indoor,outdoor")
     p.add_argument("--noise", type=float, default=0.05, help="perception noise in the closed-loop runs")
