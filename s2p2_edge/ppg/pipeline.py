@@ -210,12 +210,13 @@ def run_ppg(
     goals = sample_goals(build.costmap, frame.intrinsics, extrinsics, config.goals_per_frame, config.goals, rng)
     planner = make_planner(config.planner, max_start_snap_m=config.start_snap_m, **config.planner_options)
     margins = (config.label_margin_m, 0.0) if config.label_margin_m > 0 else (0.0,)
-    plan_on, safety = [build.costmap.with_margin(m) for m in margins], None
     if config.safe_labels:
         from ..safety import build_safety_map  # safety builds on the planners, which build on this module
 
         safety = build_safety_map(dataclasses.replace(frame, label=label), extrinsics)
         plan_on = [safety.planning_costmap(m) for m in margins]
+    else:
+        safety, plan_on = None, [build.costmap.with_margin(m) for m in margins]
     projector = LabelProjector(frame.intrinsics, extrinsics, config.footprint)
     samples, plan_time, label_time = [], 0.0, 0.0
     for goal in goals:
