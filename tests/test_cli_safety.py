@@ -391,18 +391,23 @@ def sigint_default():
 def test_sigint_at_any_moment_is_one_line_and_130(delay, sigint_default, controller):
     from zenoh_peer import serve
 
-    proc = serve(controller.port, "--camera", "synthetic:3", "--realtime", "--fps", 5)
-    try:
-        if delay == "running":
-            assert controller.wait_for(lambda: "SampleKind.PUT" in controller.alive, 60)
-        else:
-            time.sleep(delay)
-        proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=30)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
+    for _ in range(3):
+        proc = serve(controller.port, "--camera", "synthetic:3", "--realtime", "--fps", 5)
+        try:
+            if delay == "running":
+                assert controller.wait_for(lambda: "SampleKind.PUT" in controller.alive, 60)
+            else:
+                time.sleep(delay)
+            proc.send_signal(signal.SIGINT)
+            _, err = proc.communicate(timeout=30)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.communicate()
+        # on a loaded machine 0.1 s can land inside the interpreter's own start (its site module), before any
+        # of the program runs: Python reports that itself, and no program can; try that moment again
+        if "init_import_site" not in err:
+            break
     assert "Traceback" not in err, err[-3000:]
     lines = [line for line in err.splitlines() if line.strip() and "Warning" not in line]
     assert proc.returncode == 130, (proc.returncode, err[-3000:])
