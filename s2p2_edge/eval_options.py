@@ -6,8 +6,10 @@ from __future__ import annotations
 
 from .options import FLAG, Option, Options, positive_int
 from .planner import FRAME_PLANNERS
+from .ppg.dataset import SPLITS as DATASET_SPLITS
 
-SPLITS = ("train", "val", "test", "all")
+#: The splits a command may score: a dataset's own (:data:`s2p2_edge.ppg.dataset.SPLITS`), or all of them.
+SPLITS = (*(name for name, _ in DATASET_SPLITS), "all")
 
 EVAL_OPTIONS = Options(
     [

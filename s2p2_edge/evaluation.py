@@ -16,7 +16,7 @@ from .planner import ClassicalPlanner, LearnedPlanner, PathPlanner, frame_mounti
 from .ppg import dataset as ds
 from .ppg.metrics import Tally, costmap_distance, score_path
 from .ppg.path import resample_path
-from .ppg.planners import make_planner
+from .ppg.planners import make_planner, seed_options
 from .ppg.rcm import RCMConfig, rcm_costmap
 from .preprocess import image_tensors
 from .progress import Progress
@@ -70,10 +70,7 @@ def compare_on_dataset(
     learned = learned or {}
     seed = manifest["seed"]
     snap = manifest["config"].get("start_snap_m", 3.0)
-    instances = {
-        name: make_planner(name, max_start_snap_m=snap, **({"seed": seed} if name in ("prm", "rrtstar") else {}))
-        for name in planners
-    }
+    instances = {name: make_planner(name, max_start_snap_m=snap, **seed_options(name, seed)) for name in planners}
     columns = (
         [("PPG", name, None) for name in planners]
         + [(g, n, None) for g, n in learned]
@@ -219,7 +216,7 @@ def oracle_on_samples(
     instance = make_planner(
         name,
         max_start_snap_m=manifest["config"].get("start_snap_m", 3.0),
-        **({"seed": manifest["seed"]} if name in ("prm", "rrtstar") else {}),
+        **seed_options(name, manifest["seed"]),
     )
     tally, truth, current = Tally(), None, None
     for index, k in items:

@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 from ..errors import UsageError
+from ..eval_options import SPLITS
 from ..nav.sim import FOLLOWERS, SimConfig
 from ..paper import PaperReport
 from .common import positive_int
@@ -22,7 +23,7 @@ def add_parser(sub):
         "OUT/results.md.",
     )
     p.add_argument("--dataset", help="a PPG dataset with ground truth (synthetic) for Table II and Fig. 5")
-    p.add_argument("--split", default="test", choices=["train", "val", "test", "all"])
+    p.add_argument("--split", default="test", choices=SPLITS)
     p.add_argument("--max-samples", type=positive_int, default=400)
     p.add_argument(
         "--e3rs",

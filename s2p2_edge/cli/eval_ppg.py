@@ -12,6 +12,7 @@ import json
 from pathlib import Path
 
 from ..errors import UsageError
+from ..eval_options import SPLITS
 from ..evaluation import PAPER_ORDER, compare_on_dataset, format_table_ii, quality_curve
 from ..ppg import dataset as ds
 from ..ppg.planners import PLANNERS
@@ -23,7 +24,7 @@ def add_parser(sub):
         "eval-ppg", help="SR and TC of the PPG planners and RCM on a dataset (Table II)", description=__doc__
     )
     p.add_argument("--dataset", required=True, help="a folder written by s2p2-edge ppg")
-    p.add_argument("--split", default="test", choices=["train", "val", "test", "all"])
+    p.add_argument("--split", default="test", choices=SPLITS)
     p.add_argument("--planners", default=",".join(PAPER_ORDER), help="comma-separated (default: all four)")
     p.add_argument("--rcm", default="0.01,0.1", help="RCM risk bounds, comma-separated ('' for none)")
     p.add_argument("--max-samples", type=positive_int, help="evaluate at most this many samples")

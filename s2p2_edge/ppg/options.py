@@ -15,11 +15,8 @@ from ..sources.options import seg_model_option, source_options
 from ..weights import existing_model
 from .build import CostmapConfig
 from .pipeline import GoalSampling, PPGConfig
-from .planners import PLANNERS
+from .planners import PLANNERS, seed_options
 from .segmentation import SegmentationConfig
-
-#: Planners whose plans draw random samples: ``--seed`` seeds them too.
-SAMPLING_PLANNERS = ("prm", "rrtstar")
 
 PPG_OPTIONS = Options(
     [
@@ -119,7 +116,7 @@ def ppg_config(values: Mapping[str, Any]) -> PPGConfig:
         width=w,
         height=h,
         planner=values["planner"],
-        planner_options={"seed": seed} if values["planner"] in SAMPLING_PLANNERS else {},
+        planner_options=seed_options(values["planner"], seed),
         goals_per_frame=values["goals_per_frame"],
         seed=seed,
         costmap=CostmapConfig(),

@@ -18,6 +18,13 @@ from .rrtstar import RRTStar
 
 #: Planner classes by name.
 PLANNERS = {"astar": AStar, "jps": JPS, "prm": PRM, "rrtstar": RRTStar}
+#: The planners that draw random samples, and so take a ``seed``.
+SAMPLING_PLANNERS = ("prm", "rrtstar")
+
+
+def seed_options(name: str, seed: int) -> dict:
+    """``make_planner``'s options that seed planner ``name``: ``{"seed": seed}`` for a sampling planner, else none."""
+    return {"seed": seed} if str(name).lower() in SAMPLING_PLANNERS else {}
 
 
 def make_planner(name: str, **options) -> Planner:
@@ -43,7 +50,9 @@ __all__ = [
     "PlanResult",
     "Planner",
     "RRTStar",
+    "SAMPLING_PLANNERS",
     "Search",
     "make_planner",
+    "seed_options",
     "nearest_traversable_cell",
 ]
