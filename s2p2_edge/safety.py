@@ -26,9 +26,11 @@ every node, stays
    ``constrict_m``; the robot's own footprint where it stands and the inflated obstacles count as
    known there);
 4. with one exception, the **blind zone**: the ground just ahead of the robot, out of the camera's
-   view (below the lower edge of the depth's view: the image's, raised by the bottom rows without any
-   depth, as a registered D415 stream has, up to 3.5 % of the height; a cell at the view's edge counts
-   when none of its points with depth shows anything but drivable ground), no deeper than
+   view (outside the depth's view: below the image's lower edge raised by the bottom rows without any
+   depth, as a registered D415 stream has, up to 3.5 % of the height, or in the columns at the image's
+   sides that lack depth where the blind zone's ground is imaged, up to 10 % of the width each side,
+   :attr:`SeenConfig.depth_side_band`; a cell at the view's edge counts when none of its points with
+   depth shows anything but drivable ground), no deeper than
    :func:`blind_zone_m` plus the robot's reach (its radius or its body's, whichever is larger; at most
    :data:`MAX_BLIND_ZONE_M`) and no wider than that reach plus the field of view's wedge, and the
    out-of-view ground within one cell beyond that reach of where the robot stands (what its body
@@ -144,6 +146,17 @@ class SeenConfig:
     #: real frames): the colour camera's vertical field of view is the wider. Ground there is as
     #: unobservable as below the image, so it is blind zone; a source without the band has none.
     depth_bottom_band: float = 0.035
+    #: At most this fraction of the image's columns, at each side, may count as the depth's side band: the
+    #: columns at the left and right edges where fewer than ``side_band_valid`` of the pixels that image the
+    #: blind zone's ground (the rows below its far edge, above the bottom band) have depth, measured on each
+    #: frame. A D415's depth registered to its colour image lacks 3-7 % of the columns at each side there
+    #: (the left imager's band, and the registration's shadow at the right; all three real frames): the
+    #: colour camera sees wider than the stereo pair overlaps. Ground imaged only there is as unobservable as
+    #: below the image, so it is blind zone where it lies in the blind zone's reach, and never seen; without
+    #: the band the blind zone's corridor ended 0.3 m short of the seen ground on each side, and no path could
+    #: turn round an obstacle 2 m ahead before reaching it. A source without the band has none.
+    depth_side_band: float = 0.1
+    side_band_valid: float = 0.5
     #: Holes of at most this many cells (4-connected) that are not seen only for want of depth count as
     #: seen when every neighbour is seen ground or blind zone: every point of the hole is segmented
     #: drivable (the colour image shows ground there) and none with depth shows anything but ground. A
@@ -336,6 +349,39 @@ def bottom_band_rows(depth: np.ndarray, config: SeenConfig = SeenConfig()) -> in
     return rows
 
 
+def side_band_cols(
+    depth: np.ndarray, top_row: int, bottom_rows: int, config: SeenConfig = SeenConfig()
+) -> tuple[int, int]:
+    """The columns at the left and right edges of ``depth`` that lack depth where the blind zone's ground is
+    imaged (rows ``top_row`` down to above the ``bottom_rows`` of the bottom band): contiguous from each edge,
+    fewer than ``config.side_band_valid`` of those rows with depth, at most ``config.depth_side_band`` of the
+    width each side."""
+    height, width = depth.shape
+    top = int(min(max(top_row, 0), height - bottom_rows - 1))
+    rows = np.asarray(depth[top : height - bottom_rows])
+    if rows.size == 0:
+        return 0, 0
+    with np.errstate(invalid="ignore"):
+        valid = (np.isfinite(rows) & (rows > 0)).mean(axis=0)
+    cap = int(math.floor(config.depth_side_band * width))
+    sparse = valid < config.side_band_valid
+
+    def run(flags: np.ndarray) -> int:  # leading sparse columns, capped
+        dense = np.flatnonzero(~flags[:cap])
+        return int(dense[0]) if len(dense) else cap
+
+    return run(sparse), run(sparse[::-1])
+
+
+def ground_row(intrinsics: Intrinsics, mount: Extrinsics, x_m: float) -> int:
+    """The image row where the ground ``x_m`` ahead of the robot (straight ahead) is imaged; the image's height
+    when it is not (behind the camera, or below the image)."""
+    u, v, _ = project_body_points(np.array([[x_m, 0.0, 0.0]]), mount, intrinsics)
+    if not (np.isfinite(v[0]) and np.isfinite(u[0])):
+        return intrinsics.height
+    return int(min(max(math.floor(v[0]), 0), intrinsics.height))
+
+
 @functools.lru_cache(maxsize=16)
 def _seen_geometry(
     intr: Intrinsics, mount: Extrinsics, grid: GridSpec, config: SeenConfig, band_rows: int = 0
@@ -386,11 +432,20 @@ def seen_ground(
     grid: GridSpec,
     config: SeenConfig = SeenConfig(),
     band_rows: int | None = None,
+    band_cols: tuple[int, int] = (0, 0),
 ) -> SeenCells:
     """Which cells this frame's camera saw free, and which it saw at all (:class:`SeenCells`). ``band_rows``:
-    the depth's empty bottom rows (:func:`bottom_band_rows` of the frame when left out)."""
+    the depth's empty bottom rows (:func:`bottom_band_rows` of the frame when left out); ``band_cols``: its
+    sparse left and right columns (:func:`side_band_cols`), out of the depth's view as the bottom band is (a
+    point there with depth still counts: it may show ground, or something that is not)."""
     band_rows = bottom_band_rows(frame.depth, config) if band_rows is None else band_rows
     geo = _seen_geometry(frame.intrinsics, mount, grid, config, band_rows)
+    in_view, whole_view = geo.in_view, geo.whole_view
+    if any(band_cols):
+        u = geo.pixel % frame.intrinsics.width
+        viewed = (u >= band_cols[0]) & (u < frame.intrinsics.width - band_cols[1])
+        count = np.bincount(geo.cell[viewed], minlength=grid.rows * grid.cols).reshape(grid.shape)
+        in_view, whole_view = count >= config.min_good, count == config.samples
     d = np.asarray(frame.depth, dtype=np.float64).ravel()[geo.pixel]
     with np.errstate(invalid="ignore"):
         measured = np.isfinite(d) & (d > 0)
@@ -407,7 +462,7 @@ def seen_ground(
     any_bad = np.bincount(geo.cell[bad], minlength=n_cells) > 0
     any_undrivable = np.bincount(geo.cell[~drivable], minlength=n_cells) > 0
     seen = ((n_good >= config.min_good) & ~any_bad).reshape(grid.shape)
-    return SeenCells(seen, geo.in_view, geo.whole_view, any_bad.reshape(grid.shape), any_undrivable.reshape(grid.shape))
+    return SeenCells(seen, in_view, whole_view, any_bad.reshape(grid.shape), any_undrivable.reshape(grid.shape))
 
 
 def build_safety_map(
@@ -435,10 +490,11 @@ def build_safety_map(
     costmap = built.costmap
     grid = costmap.grid
     band = bottom_band_rows(small.depth, seen_config)
-    cells = seen_ground(small, label, mount, grid, seen_config, band)
-    seen = cells.seen
     body = max(config.constrict_m, footprint.reach_m) + grid.resolution  # how far the robot reaches, at most
     depth = min(MAX_BLIND_ZONE_M, blind_zone_m(small.intrinsics, mount, band / small.height) + body)
+    sides = side_band_cols(small.depth, ground_row(small.intrinsics, mount, depth), band, seen_config)
+    cells = seen_ground(small, label, mount, grid, seen_config, band, sides)
+    seen = cells.seen
     centres = grid.all_centres()
     # The blind zone is what the robot drives into before the camera sees it: not wholly in view (a cell
     # at the view's edge is partly out of it), ahead of the robot and no wider than the robot's reach plus

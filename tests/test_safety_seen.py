@@ -252,6 +252,76 @@ def test_the_depths_empty_bottom_rows_are_blind_zone_but_only_where_there_is_no_
     assert not check_path(build_safety_map(tall, MOUNT), straight(4.0))[0]
 
 
+D415_MOUNT = Extrinsics(height=0.52, pitch=math.radians(10.0))
+D415_INTR = Intrinsics.from_fov(320, 180, math.radians(69.0))  # a D415's 16:9 colour view at processing width
+
+
+def _side_banded(frame, top, cols=16):
+    """``frame`` without depth in its ``cols`` leftmost and rightmost columns from row ``top`` down (5 % of 320
+    each: a D415's depth registered to its colour image lacks 4-9 % there on the real frames)."""
+    depth = frame.depth.copy()
+    depth[top:, :cols] = 0
+    depth[top:, -cols:] = 0
+    return replace(frame, depth=depth)
+
+
+def _detour(y, x_turn=0.9):
+    from s2p2_edge.ppg.path import resample_path
+
+    return resample_path(np.array([[0.0, 0.0], [x_turn, y], [3.5, y]]))
+
+
+def test_the_depths_empty_side_columns_are_blind_zone_where_the_blind_zone_reaches():
+    from s2p2_edge.safety import SeenConfig, ground_row, side_band_cols
+
+    frame = flat_ground(D415_MOUNT, D415_INTR)
+    whole = build_safety_map(frame, D415_MOUNT)
+    top = ground_row(D415_INTR, D415_MOUNT, whole.blind_m)
+    banded = _side_banded(frame, top - 10)
+    assert side_band_cols(frame.depth, top, 0) == (0, 0)
+    assert side_band_cols(banded.depth, top, 0) == (16, 16)
+    with_band = build_safety_map(banded, D415_MOUNT)
+    without = build_safety_map(banded, D415_MOUNT, seen_config=SeenConfig(depth_side_band=0.0))
+    # paths that turn aside 1 m ahead (round an obstacle 2 m ahead) pass on the whole floor and with the band;
+    # read as ground the camera looked at and did not see, the band closed the blind zone's corridor
+    for y in (0.5, -0.5, 0.6):
+        for x_turn in (0.9, 1.2):
+            path = _detour(y, x_turn)
+            assert check_path(whole, path)[0]
+            assert check_path(with_band, path) == (True, "")
+            ok, reason = check_path(without, path)
+            assert not ok and "did not see" in reason, reason
+    # beyond the blind zone's reach the band is not assumed: the cells there stay unseen
+    beyond = whole.grid.all_centres()[..., 0] > whole.blind_m
+    assert not (with_band.blind & beyond).any()
+    assert (with_band.seen & beyond).sum() < (whole.seen & beyond).sum()
+
+
+def test_an_obstacle_the_side_band_shows_still_blocks_and_the_band_is_capped():
+    from s2p2_edge.safety import SeenConfig, ground_row, side_band_cols
+
+    frame = flat_ground(D415_MOUNT, D415_INTR)
+    top = ground_row(D415_INTR, D415_MOUNT, build_safety_map(frame, D415_MOUNT).blind_m)
+    banded = _side_banded(frame, top - 10)
+    # a few of the band's pixels see something standing 1 m ahead on the left: the band is still a band, and
+    # what it shows is an obstacle
+    patch = (slice(top + 5, top + 25), slice(2, 12))
+    depth, label = banded.depth.copy(), banded.label.copy()
+    depth[patch] = 0.8 * frame.depth[patch]
+    label[patch] = LABEL_OBSTACLE
+    seen_object = replace(banded, depth=depth, label=label)
+    assert side_band_cols(seen_object.depth, top, 0) == (16, 16)
+    safety = build_safety_map(seen_object, D415_MOUNT)
+    ok, reason = check_path(safety, _detour(0.5))
+    assert not ok and "obstacle" in reason, reason
+    assert check_path(safety, _detour(-0.5)) == (True, "")
+    # an empty region wider than a D415's band counts only up to the cap; the rest is ground not seen
+    wide = frame.depth.copy()
+    wide[:, : int(0.3 * frame.width)] = 0
+    cap = int(SeenConfig().depth_side_band * frame.width)
+    assert side_band_cols(wide, top, 0) == (cap, 0)
+
+
 def test_the_label_margin_keeps_planned_paths_inside_the_traversable_cells():
     safety = build_safety_map(flat_ground(), MOUNT)
     plain, inner = safety.planning_costmap(), safety.planning_costmap(0.2)
