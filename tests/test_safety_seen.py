@@ -351,3 +351,30 @@ def test_safe_labels_are_paths_the_check_accepts():
                 else:
                     assert sample.reason
     assert checked >= 4
+
+
+def test_on_a_real_d415_frame_the_guarded_path_passes_beside_an_object_2_m_ahead(gmrpd):
+    """The first real frame (a bottle 2 m straight ahead on open paving), segmented from depth as a camera is,
+    and a planner that drives straight at the bottle: the fallback's path goes past the bottle, which it could
+    not while the depth's empty side columns counted as ground the camera looked at and did not see (it
+    stopped 1.25 m ahead, short of the bottle)."""
+    from s2p2_edge.planner import frame_mounting
+    from s2p2_edge.safety import SeenConfig
+
+    with make_source(f"dir:{gmrpd}") as src:
+        frame = replace(src.read(), label=None)
+    mount = frame_mounting(frame)
+    planner = Fixed(straight(4.0))
+    guard = GuardedPlanner(planner, ClassicalPlanner("astar"), overlap=False)
+    try:
+        ends = []
+        for config in (SeenConfig(), SeenConfig(depth_side_band=0.0)):
+            safety = build_safety_map(frame, mount, seen_config=config)
+            goal = Pose2D(4.0, 0.0, 0.0)
+            plan = guard.check(frame, goal, mount, safety, planner.plan_mounted(frame, goal, mount))
+            assert plan.valid and plan.source == "fallback", plan.reason
+            assert check_path(safety, plan.path.points)[0]
+            ends.append(float(plan.path.points[-1, 0]))
+    finally:
+        guard.close()
+    assert ends[0] > 2.3 and ends[1] < 1.5, ends  # past the bottle (2.0-2.4 m ahead) / short of it
