@@ -1,12 +1,17 @@
-"""One call, frame + goal -> path, for serve, bench and evaluation alike.
+"""The one local-planner interface: frame + goal -> path, for serve, bench, evaluation and the simulator alike.
 
 ``make_path_planner("i3rs.onnx")`` runs an exported E3RS or I3RS model (``"i3rs"``, ``"e3rs"``: the
 embedded ones); a name from the registry :data:`FRAME_PLANNERS` runs a classical planner on the frame's
-costmap: ``astar`` (or jps, prm, rrtstar) PPG's own pipeline, ``apf`` and ``dwa`` the paper's local
-baselines, so every comparison goes through the same call, and serve runs any of them under its safety
-check. Every plan returns a
-:class:`~s2p2_edge.decode.DecodedPath` (25 x 3 metres in the body frame, a validity flag and a
-reason) with the time each stage took.
+costmap: ``astar`` (or jps, prm, rrtstar) PPG's own pipeline, ``rcm-DELTA`` A* on the risk-contour map,
+``apf`` and ``dwa`` the paper's local baselines, so every comparison goes through the same call, and serve
+(:class:`~s2p2_edge.safety.GuardedPlanner`) and the simulator run any of them, under the safety check or
+alone. ``PathPlanner.plan(frame, goal, velocity)`` returns a :class:`Plan`: its typed outcome
+(:class:`~s2p2_edge.outcomes.Outcome`), the detail a person reads, the path (a
+:class:`~s2p2_edge.decode.DecodedPath`, 25 x 3 metres in the body frame), the time each stage took, and, from
+a reactive planner (DWA), the velocity it chose. Below this interface two families plan on a costmap, each
+with its own result: PPG's searches (:class:`~s2p2_edge.ppg.planners.Planner`, ``PlanResult``: the cells,
+the goal it planned to) and the classical local planners (:class:`~s2p2_edge.nav.local.LocalPlanner`,
+``LocalPlan``: the command); both carry the same :class:`~s2p2_edge.outcomes.Outcome`.
 """
 
 from __future__ import annotations
@@ -20,6 +25,7 @@ import numpy as np
 
 from .decode import DecodedPath, nodes_to_path
 from .engine import EngineConfig, InferenceEngine
+from .errors import UsageError
 from .frame import Frame
 from .geometry import Extrinsics, GeometryError, Pose2D, project_body_points
 from .model_meta import ModelError
@@ -36,9 +42,22 @@ from .registry import Registry
 
 @dataclass
 class Plan:
+    """One frame's plan: ``path`` (25 nodes, ``path.ok``), why it is what it is (:attr:`outcome`, in a word;
+    :attr:`detail`, for a person), the seconds each stage took, the camera mounting it was planned with, and a
+    reactive planner's own velocity (``command``, (v m/s, w rad/s) for one control period; None for the rest)."""
+
     path: DecodedPath
     timings: dict = field(default_factory=dict)  # seconds per stage
     extrinsics: Extrinsics | None = None
+    command: tuple[float, float] | None = None
+
+    @property
+    def outcome(self) -> Outcome:
+        return self.path.code
+
+    @property
+    def detail(self) -> str:
+        return self.path.reason
 
 
 #: Costmaps and ground-plane fits run at this image width at most (the paper's 320): a 640 or 1280 wide
@@ -72,8 +91,13 @@ def frame_mounting(frame: Frame, fixed: Extrinsics | None = None) -> Extrinsics:
 
 
 class PathPlanner:
+    """The local-planner interface (see the module docstring); subclasses implement :meth:`plan_mounted`."""
+
     kind = "planner"
     name = ""
+    #: Whether the planner chooses the robot's velocity itself, one control period at a time (DWA): its
+    #: ``Plan.command`` is then what to execute, and :meth:`plan` uses the robot's velocity.
+    reactive = False
 
     def __init__(self, extrinsics: Extrinsics | None = None, seg_net: Path | None = None) -> None:
         self.extrinsics = extrinsics
@@ -81,7 +105,9 @@ class PathPlanner:
         #: planner's costmap and by the safety check that guards it; None: depth alone.
         self.seg_net = seg_net
 
-    def plan(self, frame: Frame, goal: Pose2D) -> Plan:
+    def plan(self, frame: Frame, goal: Pose2D, velocity: tuple[float, float] = (0.0, 0.0)) -> Plan:
+        """The plan toward ``goal`` (projected body frame) on ``frame``, for a robot moving at ``velocity`` (v m/s,
+        w rad/s; only a reactive planner uses it)."""
         t0 = time.perf_counter()
         try:
             mount = frame_mounting(frame, self.extrinsics)
@@ -91,12 +117,19 @@ class PathPlanner:
                 {"calibration": time.perf_counter() - t0},
             )
         timings = {"calibration": time.perf_counter() - t0}
-        path = self.plan_mounted(frame, goal, mount, timings)
-        return Plan(path, timings, mount)
+        path, command = self.plan_moving(frame, goal, mount, timings, velocity)
+        return Plan(path, timings, mount, command)
 
     def plan_mounted(self, frame: Frame, goal: Pose2D, mount: Extrinsics, timings: dict | None = None) -> DecodedPath:
-        """The plan for a known camera mounting; stage times are added to ``timings``."""
+        """The plan for a known camera mounting, from rest; stage times are added to ``timings``."""
         raise NotImplementedError
+
+    def plan_moving(
+        self, frame: Frame, goal: Pose2D, mount: Extrinsics, timings: dict, velocity: tuple[float, float]
+    ) -> tuple[DecodedPath, tuple[float, float] | None]:
+        """:meth:`plan_mounted` for a robot moving at ``velocity``, with the velocity a reactive planner chose;
+        a planner that does not choose one plans as from rest."""
+        return self.plan_mounted(frame, goal, mount, timings), None
 
 
 class CostmapPlanner(PathPlanner):
@@ -107,13 +140,18 @@ class CostmapPlanner(PathPlanner):
 
     def plan_mounted(self, frame, goal, mount, timings=None):
         timings = {} if timings is None else timings
-        t = time.perf_counter()
-        costmap = frame_costmap(frame, mount, self.costmap_config, self.seg_net).costmap
-        timings["costmap"] = time.perf_counter() - t
+        costmap = self.frame_costmap(frame, mount, timings)
         t = time.perf_counter()
         path = self.plan_costmap(costmap, goal)
         timings["inference"] = time.perf_counter() - t
         return path
+
+    def frame_costmap(self, frame: Frame, mount: Extrinsics, timings: dict):
+        """The costmap this planner plans on (timed as ``costmap``)."""
+        t = time.perf_counter()
+        costmap = frame_costmap(frame, mount, self.costmap_config, self.seg_net).costmap
+        timings["costmap"] = time.perf_counter() - t
+        return costmap
 
     def plan_costmap(self, costmap, goal: Pose2D) -> DecodedPath:
         raise NotImplementedError
@@ -231,9 +269,10 @@ class LearnedPlanner(PathPlanner):
 
 class LocalCostmapPlanner(CostmapPlanner):
     """A local planner of the map framework (APF, DWA: :mod:`s2p2_edge.nav`) on the frame's costmap, its path
-    resampled to 25 nodes. serve does not estimate the chair's velocity, so DWA plans from rest on every frame:
-    its path is the horizon's arc of the command it would choose from standstill (0.16 m at its defaults), a
-    short path the check can judge, not a long one to track."""
+    resampled to 25 nodes. DWA is reactive: with the robot's velocity (the simulator's) it chooses the next
+    command, which ``Plan.command`` carries. serve does not estimate the chair's velocity, so there DWA plans
+    from rest on every frame: its path is the horizon's arc of the command it would choose from standstill
+    (0.16 m at its defaults), a short path the check can judge, not a long one to track."""
 
     kind = "local"
 
@@ -247,9 +286,19 @@ class LocalCostmapPlanner(CostmapPlanner):
     ) -> None:
         super().__init__(extrinsics, seg_net)
         self.name, self.local, self.costmap_config = name, local_planner, costmap
+        self.reactive = bool(local_planner.gives_command)
 
     def plan_costmap(self, costmap, goal):
-        result = self.local.plan(costmap, goal)
+        return self._path(self.local.plan(costmap, goal))
+
+    def plan_moving(self, frame, goal, mount, timings, velocity):
+        costmap = self.frame_costmap(frame, mount, timings)
+        t = time.perf_counter()
+        result = self.local.plan(costmap, goal, velocity)
+        timings["inference"] = time.perf_counter() - t
+        return self._path(result), result.command
+
+    def _path(self, result) -> DecodedPath:
         if not result.ok:
             return DecodedPath.invalid(f"{self.name}: {result.reason}", result.code)
         if len(result.path) < 2 or np.hypot(*result.path[-1]) < 1e-3:  # 'at goal': nowhere to go
@@ -257,16 +306,58 @@ class LocalCostmapPlanner(CostmapPlanner):
         return nodes_to_path(resample_path(result.path))
 
 
+class RCMPlanner(CostmapPlanner):
+    """PPG's A* on the risk-contour map (:mod:`s2p2_edge.ppg.rcm`, the paper's RCM baseline) built from the same
+    points as the frame's costmap: free where the footprint lies in known space and the risk is within
+    ``delta``."""
+
+    kind = "classical"
+
+    def __init__(
+        self,
+        delta: float,
+        extrinsics: Extrinsics | None = None,
+        start_snap_m: float = 3.0,
+        seg_net: Path | None = None,
+        **options,
+    ) -> None:
+        from .ppg.rcm import RCMConfig
+
+        super().__init__(extrinsics, seg_net)
+        if not 0.0 < delta < 1.0:
+            raise UsageError(f"the RCM risk bound must lie in (0, 1), got {delta}")
+        self.name, self.rcm = f"rcm-{delta:g}", RCMConfig(delta=delta)
+        self.planner = make_planner("astar", max_start_snap_m=start_snap_m, **options)
+
+    def frame_costmap(self, frame, mount, timings):
+        from .ppg.rcm import rcm_costmap
+
+        t = time.perf_counter()
+        built = frame_costmap(frame, mount, self.costmap_config, self.seg_net)
+        costmap = rcm_costmap(built.costmap.grid, built.free_raw, built.occupied_raw, built.obstacle_counts, self.rcm)
+        timings["costmap"] = time.perf_counter() - t
+        return costmap
+
+    def plan_costmap(self, costmap, goal):
+        result = self.planner.plan(costmap, (0.0, 0.0), goal)
+        if not result.ok:
+            return DecodedPath.invalid(f"{self.name}: {result.reason}", result.code)
+        return nodes_to_path(resample_path(result.path))
+
+
 @dataclass(frozen=True)
 class PlannerSpec:
-    """A named frame planner: ``build(extrinsics, seg_net, **options)`` makes it."""
+    """A named frame planner: ``build(extrinsics, seg_net, **options)`` makes it. ``searches``: it is one of PPG's
+    searches on a costmap, which take ``start_snap_m`` and ``reachable_goal`` (the simulator's local planners go
+    to the reachable cell nearest the goal when the goal's free area is cut off, as a navigation stack's would)."""
 
     name: str
     build: Callable[..., PathPlanner]
+    searches: bool = False
 
 
-#: The frame planners by name (``--model NAME`` in serve, bench, eval and doctor; ``serve --planner``);
-#: a learned model is given as its file (or an embedded model's name) instead.
+#: The frame planners by name (``--model NAME`` in serve, bench, eval and doctor; ``serve --planner``; sim and
+#: eval-paper's ``--planner``); a learned model is given as its file (or an embedded model's name) instead.
 FRAME_PLANNERS: Registry[PlannerSpec] = Registry("planner", PlannerSpec, lambda p: p.name, "s2p2_edge.planners")
 
 
@@ -276,17 +367,25 @@ def _classical(name: str):
     )
 
 
+def _rcm(delta: float):
+    return lambda extrinsics=None, seg_net=None, **options: RCMPlanner(delta, extrinsics, seg_net=seg_net, **options)
+
+
 def _local(name: str):
     def build(extrinsics=None, seg_net=None, **options):
-        from .nav.local_planners import CLASSICAL_LOCAL
+        from .nav.apf import APF
+        from .nav.dwa import DWA
 
-        return LocalCostmapPlanner(name, CLASSICAL_LOCAL[name](**options), extrinsics, seg_net=seg_net)
+        local = {"apf": APF, "dwa": DWA}[name](**options)
+        return LocalCostmapPlanner(name, local, extrinsics, seg_net=seg_net)
 
     return build
 
 
 for _name in PLANNERS:
-    FRAME_PLANNERS.register(PlannerSpec(_name, _classical(_name)))  # PPG's pipeline with this planner
+    FRAME_PLANNERS.register(PlannerSpec(_name, _classical(_name), searches=True))  # PPG's pipeline with it
+for _delta in (0.01, 0.1):  # the paper's RCM baseline at its two risk bounds
+    FRAME_PLANNERS.register(PlannerSpec(f"rcm-{_delta:g}", _rcm(_delta), searches=True))
 for _name in ("apf", "dwa"):  # the paper's local baselines
     FRAME_PLANNERS.register(PlannerSpec(_name, _local(_name)))
 
@@ -298,9 +397,9 @@ def make_path_planner(
     seg_net: Path | None = None,
     **options,
 ) -> PathPlanner:
-    """A frame planner by name (:data:`FRAME_PLANNERS`: astar, jps, prm, rrtstar, apf, dwa) or a learned one
-    from an ONNX file (or an embedded model's name); ``seg_net``: the camera's segmentation network (checked
-    here: a missing or wrong model fails now, not on a frame)."""
+    """A frame planner by name (:data:`FRAME_PLANNERS`: astar, jps, prm, rrtstar, rcm-0.01, rcm-0.1, apf, dwa) or a
+    learned one from an ONNX file (or an embedded model's name); ``seg_net``: the camera's segmentation network
+    (checked here: a missing or wrong model fails now, not on a frame)."""
     if seg_net is not None:
         from .ppg.learned_segmentation import load_segnet
 

@@ -10,22 +10,26 @@ import numpy as np
 import pytest
 
 from s2p2_edge.errors import UsageError
-from s2p2_edge.nav.local import LocalPlan
-from s2p2_edge.nav.local_planners import FramePlanner, make_local_planner
+from s2p2_edge.geometry import Pose2D
+from s2p2_edge.outcomes import Outcome
+from s2p2_edge.decode import nodes_to_path
+from s2p2_edge.nav.local_planners import ClosedLoopPlanner, make_local_planner
 from s2p2_edge.nav.robot import RobotModel
+from s2p2_edge.planner import PathPlanner
+from s2p2_edge.ppg.path import resample_path
 from s2p2_edge.nav.sim import SimConfig, make_episode, run_episode, trajectory_turning_cost
 
 REPO = Path(__file__).resolve().parents[1]
 SHORT = SimConfig(scene="indoor", time_limit_s=6.0, width=192, height=128)
 
 
-class Straight(FramePlanner):
+class Straight(PathPlanner):
     """Drives straight ahead whatever it sees: the sim must catch it hitting a wall."""
 
     name = "straight"
 
-    def plan(self, frame, goal, velocity=(0.0, 0.0), odom=None):
-        return LocalPlan(True, np.array([[0.0, 0.0], [8.0, 0.0]]))
+    def plan_mounted(self, frame, goal, mount, timings=None):
+        return nodes_to_path(resample_path(np.array([[0.0, 0.0], [8.0, 0.0]])))
 
 
 @pytest.mark.parametrize("name", ["astar", "rcm-0.1", "e3rs", "i3rs", "i3rs+guard", "apf", "dwa"])
@@ -54,7 +58,10 @@ def test_episodes_are_deterministic_and_a_classical_planner_reaches_the_goal():
 
 
 def test_driving_blindly_straight_collides():
-    outcomes = [run_episode(Straight(), SimConfig(scene="indoor", time_limit_s=20), i).outcome for i in (1, 2)]
+    outcomes = [
+        run_episode(ClosedLoopPlanner(Straight()), SimConfig(scene="indoor", time_limit_s=20), i).outcome
+        for i in (1, 2)
+    ]
     assert outcomes == ["collision", "collision"]
 
 
@@ -79,10 +86,38 @@ def test_trajectory_turning_cost():
 def test_unknown_planner_and_bad_config_are_usage_errors():
     with pytest.raises(UsageError, match="unknown local planner"):
         make_local_planner("teleport")
-    with pytest.raises(UsageError, match="does not apply|applies to"):
-        make_local_planner("apf+guard")
     with pytest.raises(UsageError, match="scene"):
         SimConfig(scene="moon")
+
+
+def test_every_frame_planner_runs_in_the_closed_loop_through_the_runtimes_interface():
+    """The simulator's planners are the runtime's (serve's, bench's) by the same names: DWA chooses the
+    velocity itself alone and its checked path is followed under the guard, as serve publishes it."""
+    from s2p2_edge.planner import FRAME_PLANNERS, LocalCostmapPlanner, RCMPlanner
+
+    for name in FRAME_PLANNERS.names():
+        planner = make_local_planner(name)
+        assert isinstance(planner.planner, PathPlanner) and planner.name == name
+        planner.close()
+    dwa, guarded = make_local_planner("dwa"), make_local_planner("dwa+guard")
+    try:
+        assert isinstance(dwa.planner, LocalCostmapPlanner) and dwa.reactive
+        assert guarded.guard is not None and not guarded.reactive and guarded.name == "dwa+guard"
+        assert isinstance(make_local_planner("rcm-0.1").planner, RCMPlanner)
+        frame = make_episode(SHORT, 2)  # a frame of its first pose, as the loop renders it
+        from s2p2_edge.nav.sim import render_frame
+        from s2p2_edge.world import Renderer
+
+        image = render_frame(
+            SHORT, Renderer(SHORT.intrinsics()), frame.world, frame.start, 0, np.random.default_rng(0), 0.0
+        )
+        moving = dwa.plan(image, Pose2D(3.0, 0.0, 0.0), (0.5, 0.0))
+        assert moving.ok and moving.command is not None and moving.code == Outcome.OK
+        checked = guarded.plan(image, Pose2D(3.0, 0.0, 0.0), (0.5, 0.0), odom=frame.start)
+        assert checked.command is None and (checked.ok or checked.code != Outcome.OK)
+    finally:
+        dwa.close()
+        guarded.close()
 
 
 def test_sim_cli_writes_json_and_pictures(tmp_path):

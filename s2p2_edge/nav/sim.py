@@ -45,7 +45,7 @@ from ..sources.synthetic.config import SyntheticConfig
 from ..world import Renderer, RenderSettings, World, make_scene, perturb_labels
 from .global_planner import GlobalPlanner
 from .local import LocalPlan
-from .local_planners import FramePlanner
+from .local_planners import ClosedLoopPlanner
 from .maps import OccupancyMap
 from .navigator import Navigator, Route, RouteError
 from .robot import ContractFollower, DiffDrive, PurePursuit, RobotModel
@@ -233,7 +233,7 @@ def render_frame(
     )
 
 
-def run_episode(planner: FramePlanner, config: SimConfig, index: int, record: bool = False) -> EpisodeResult:
+def run_episode(planner: ClosedLoopPlanner, config: SimConfig, index: int, record: bool = False) -> EpisodeResult:
     """One closed-loop episode with ``planner`` as the local planner (see the module docstring)."""
     ep = make_episode(config, index)
     model = RobotModel()

@@ -11,6 +11,7 @@ from typing import Any, Mapping
 
 from ..errors import UsageError
 from ..options import FLAG, Option, Options, non_negative_int, numeric, positive_int
+from ..planner import FRAME_PLANNERS
 from .global_planner import KINDS as GLOBAL_PLANNERS
 from .sim import FOLLOWERS, SCENES, SimConfig
 
@@ -27,8 +28,8 @@ SIM_OPTIONS = Options(
     [
         Option(
             "planner",
-            "e3rs, i3rs (the embedded models), an .onnx file, astar, jps, prm, rrtstar, rcm-0.01, rcm-0.1, "
-            "apf or dwa (default: %(default)s)",
+            f"e3rs, i3rs (the embedded models), an .onnx file, or a planner on the frame's costmap "
+            f"({', '.join(FRAME_PLANNERS.names())}) (default: %(default)s)",
             default="i3rs",
         ),
         Option(
