@@ -718,9 +718,10 @@ def _check_body(
     )
 
 
-#: The fallback plans first this far inside the traversable cells (metres), where the chair's ends and corners
-#: (0.55 and 0.63 m from its centre with the margin) clear more than the 0.3 m disk leaves, then on all of them.
-FALLBACK_MARGINS_M = (0.2, 0.0)
+#: The fallback's attempts, in order: PPG's planner this far inside the traversable cells (metres), where the
+#: chair's ends and corners (0.55 and 0.63 m from its centre with the margin) clear more than the 0.3 m disk
+#: leaves, then on all of them, then (None) A* for the chair's body.
+FALLBACK_ATTEMPTS: tuple[float | None, ...] = (0.2, 0.0, None)
 #: A path that fails the check is cut short before its first unsafe point (by :data:`PREFIX_BACKOFF_M`) and
 #: published when at least this much of it is left and the cut path passes the check (metres): the chair
 #: drives as far as it saw it may and plans again on the next frame.
@@ -806,6 +807,13 @@ class GuardedPlanner:
     @property
     def name(self) -> str:
         return self.planner.name
+
+    def reset(self) -> None:
+        """Forget what earlier frames showed (the last safety map, the memory): the next frame is of another
+        place (the simulator's next episode)."""
+        self.last_map = None
+        if self.memory is not None:
+            self.memory.clear()
 
     def close(self) -> None:
         if self._pool is not None:
@@ -896,7 +904,7 @@ class GuardedPlanner:
         moved = None  # the first safe fallback path to a nearer goal than the one asked for
         # PPG's A* for a point at decreasing margins (fast), then A* for the chair's body (body_planner.py)
         # where none of those reaches the goal safely (close to an obstacle, where the body must turn early).
-        attempts = [*FALLBACK_MARGINS_M, None] if self.fallback is not None else []
+        attempts = FALLBACK_ATTEMPTS if self.fallback is not None else ()
         for margin in attempts:
             assert self.fallback is not None and self._fallback_search is not None  # attempts is [] without them
             with _Stage(timings, "fallback"):

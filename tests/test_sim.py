@@ -57,6 +57,21 @@ def test_episodes_are_deterministic_and_a_classical_planner_reaches_the_goal():
     assert a.path_length_m >= 0.9 * a.global_length_m
 
 
+def test_an_episode_does_not_depend_on_the_episodes_run_before_it():
+    """A guarded planner remembers what it saw (its last map decides whether the chair may turn in place at
+    the start); a new episode is another world, so it starts with nothing remembered."""
+    config = SimConfig(scene="indoor", time_limit_s=8.0, width=192, height=128)
+    fresh = make_local_planner("astar+guard")
+    used = make_local_planner("astar+guard")
+    try:
+        run_episode(used, config, 1)
+        assert used.guard.last_map is not None
+        assert run_episode(used, config, 2).to_dict() == run_episode(fresh, config, 2).to_dict()
+    finally:
+        fresh.close()
+        used.close()
+
+
 def test_driving_blindly_straight_collides():
     outcomes = [
         run_episode(ClosedLoopPlanner(Straight()), SimConfig(scene="indoor", time_limit_s=20), i).outcome

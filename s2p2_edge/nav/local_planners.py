@@ -81,6 +81,12 @@ class ClosedLoopPlanner:
         plan = self.planner.plan(frame, goal, velocity)
         return _local_plan(plan.path, command=plan.command)
 
+    def reset(self) -> None:
+        """A new episode: forget what the last one's frames showed (a guarded planner's last map and memory), so
+        that an episode's outcome does not depend on the episodes run before it with the same planner."""
+        if self.guard is not None:
+            self.guard.reset()
+
     def can_turn_in_place(self) -> bool:
         """Whether a turn in place that the controller makes on its own toward the goal is clear, by what this
         planner last saw; a planner without a safety check cannot tell and says yes."""

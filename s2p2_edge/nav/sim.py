@@ -235,6 +235,7 @@ def render_frame(
 
 def run_episode(planner: ClosedLoopPlanner, config: SimConfig, index: int, record: bool = False) -> EpisodeResult:
     """One closed-loop episode with ``planner`` as the local planner (see the module docstring)."""
+    planner.reset()
     ep = make_episode(config, index)
     model = RobotModel()
     drive, follow = DiffDrive(model), FOLLOWERS[config.follower](config, model)
