@@ -15,7 +15,10 @@ projected body frame:
 * ground seen free longer ago than ``horizon_s`` (3 s: something may have come there since) and
   obstacles seen longer ago than ``obstacle_horizon_s`` (3 s too: kept for 30 s, the perception noise of
   every frame piled up out of view around the chair and boxed it in, in the simulator), or either seen
-  more than ``max_travel_m`` of driving ago (odometry drifts), are dropped. A frame is
+  more than ``max_travel_m`` of driving ago (odometry drifts), are dropped. The known gap: a chair that
+  stands beside a wall's corner, turning, for longer than that forgets the corner, and a turn at a path's
+  start may sweep its body into it (once in 80 guarded episodes in the simulator; longer or confirmed
+  obstacle memories boxed the chair in: docs/results.md, Table III, session 15). A frame is
   kept when the robot moved or turned since the last kept one; standing still, the newest replaces it, so
   a chair waiting in place keeps what it saw on the way.
 

@@ -149,7 +149,7 @@ class SeenConfig:
     #: At most this fraction of the image's columns, at each side, may count as the depth's side band: the
     #: columns at the left and right edges where fewer than ``side_band_valid`` of the pixels that image the
     #: blind zone's ground (the rows below its far edge, above the bottom band) have depth, measured on each
-    #: frame. A D415's depth registered to its colour image lacks 3-7 % of the columns at each side there
+    #: frame. A D415's depth registered to its colour image lacks 5-9 % of the columns at each side there
     #: (the left imager's band, and the registration's shadow at the right; all three real frames): the
     #: colour camera sees wider than the stereo pair overlaps. Ground imaged only there is as unobservable as
     #: below the image, so it is blind zone where it lies in the blind zone's reach, and never seen; without

@@ -75,7 +75,8 @@ def test_a_rotated_pose_carries_the_memory_into_the_present_frame():
     memory.remember(0.0, Pose2D(0.0, 0.0, 0.0), grid, seen, np.array([[2.0, 0.0]]))
     # the robot 1 m further on, turned 90 deg left: the point is now 1 m ahead... to its right
     got = memory.recall(0.5, Pose2D(1.0, 0.0, math.pi / 2), grid)
-    assert got.frames == 1 and np.allclose(got.obstacle_xy, [[0.0, -1.0]], atol=1e-9)
+    assert got.frames == 1 and got.obstacle_xy.shape == (1, 2)
+    assert np.allclose(got.obstacle_xy, [[0.0, -1.0]], atol=1e-9)
 
 
 def test_what_the_camera_sees_now_wins_where_it_sees():
@@ -108,7 +109,7 @@ def test_a_chair_standing_still_keeps_what_it_saw_on_the_way():
     for k in range(9):  # then waiting at one spot, a frame every 0.2 s, seeing nothing there
         memory.remember(0.2 * (k + 1), Pose2D(1.0, 0.0), grid, np.zeros(grid.shape, bool), np.zeros((0, 2)))
     got = memory.recall(2.0, Pose2D(1.0, 0.0), grid)
-    assert np.allclose(got.obstacle_xy, [[1.0, 1.0]])  # still there, beside the chair
+    assert got.obstacle_xy.shape == (1, 2) and np.allclose(got.obstacle_xy, [[1.0, 1.0]])  # still beside the chair
 
 
 def test_bad_poses_and_times_are_neither_remembered_nor_trusted():

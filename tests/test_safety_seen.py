@@ -258,7 +258,7 @@ D415_INTR = Intrinsics.from_fov(320, 180, math.radians(69.0))  # a D415's 16:9 c
 
 def _side_banded(frame, top, cols=16):
     """``frame`` without depth in its ``cols`` leftmost and rightmost columns from row ``top`` down (5 % of 320
-    each: a D415's depth registered to its colour image lacks 4-9 % there on the real frames)."""
+    each: a D415's depth registered to its colour image lacks 5-9 % there on the real frames)."""
     depth = frame.depth.copy()
     depth[top:, :cols] = 0
     depth[top:, -cols:] = 0
