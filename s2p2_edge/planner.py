@@ -2,7 +2,7 @@
 
 ``make_path_planner("i3rs.onnx")`` runs an exported E3RS or I3RS model (``"i3rs"``, ``"e3rs"``: the
 embedded ones); a name from the registry :data:`FRAME_PLANNERS` runs a classical planner on the frame's
-costmap: ``astar`` (or jps, prm, rrtstar) PPG's own pipeline, ``rcm-DELTA`` A* on the risk-contour map,
+costmap: ``astar`` (or jps, prm, rrtstar) PPG's own pipeline, ``rcm-0.01``, ``rcm-0.1`` A* on the risk-contour map,
 ``apf`` and ``dwa`` the paper's local baselines, so every comparison goes through the same call, and serve
 (:class:`~s2p2_edge.safety.GuardedPlanner`) and the simulator run any of them, under the safety check or
 alone. ``PathPlanner.plan(frame, goal, velocity)`` returns a :class:`Plan`: its typed outcome
