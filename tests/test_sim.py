@@ -119,16 +119,16 @@ def test_every_frame_planner_runs_in_the_closed_loop_through_the_runtimes_interf
         assert isinstance(dwa.planner, LocalCostmapPlanner) and dwa.reactive
         assert guarded.guard is not None and not guarded.reactive and guarded.name == "dwa+guard"
         assert isinstance(make_local_planner("rcm-0.1").planner, RCMPlanner)
-        frame = make_episode(SHORT, 2)  # a frame of its first pose, as the loop renders it
         from s2p2_edge.nav.sim import render_frame
         from s2p2_edge.world import Renderer
 
-        image = render_frame(
-            SHORT, Renderer(SHORT.intrinsics()), frame.world, frame.start, 0, np.random.default_rng(0), 0.0
-        )
+        ep = make_episode(SHORT, 2)  # the frame of its first pose, as the loop renders it
+        image = render_frame(SHORT, Renderer(SHORT.intrinsics()), ep.world, ep.start, 0, np.random.default_rng(0), 0.0)
         moving = dwa.plan(image, Pose2D(3.0, 0.0, 0.0), (0.5, 0.0))
         assert moving.ok and moving.command is not None and moving.code == Outcome.OK
-        checked = guarded.plan(image, Pose2D(3.0, 0.0, 0.0), (0.5, 0.0), odom=frame.start)
+        # the robot's velocity reaches DWA: its dynamic window, so its command, depends on it
+        assert dwa.plan(image, Pose2D(3.0, 0.0, 0.0), (0.0, 0.0)).command != moving.command
+        checked = guarded.plan(image, Pose2D(3.0, 0.0, 0.0), (0.5, 0.0), odom=ep.start)
         assert checked.command is None and (checked.ok or checked.code != Outcome.OK)
     finally:
         dwa.close()
