@@ -306,12 +306,10 @@ class LocalCostmapPlanner(CostmapPlanner):
         return nodes_to_path(resample_path(result.path))
 
 
-class RCMPlanner(CostmapPlanner):
+class RCMPlanner(ClassicalPlanner):
     """PPG's A* on the risk-contour map (:mod:`s2p2_edge.ppg.rcm`, the paper's RCM baseline) built from the same
     points as the frame's costmap: free where the footprint lies in known space and the risk is within
-    ``delta``."""
-
-    kind = "classical"
+    ``delta``. It plans as :class:`ClassicalPlanner`'s A* does; only its costmap differs."""
 
     def __init__(
         self,
@@ -323,11 +321,10 @@ class RCMPlanner(CostmapPlanner):
     ) -> None:
         from .ppg.rcm import RCMConfig
 
-        super().__init__(extrinsics, seg_net)
         if not 0.0 < delta < 1.0:
             raise UsageError(f"the RCM risk bound must lie in (0, 1), got {delta}")
+        super().__init__("astar", extrinsics, start_snap_m=start_snap_m, seg_net=seg_net, **options)
         self.name, self.rcm = f"rcm-{delta:g}", RCMConfig(delta=delta)
-        self.planner = make_planner("astar", max_start_snap_m=start_snap_m, **options)
 
     def frame_costmap(self, frame, mount, timings):
         from .ppg.rcm import rcm_costmap
@@ -337,12 +334,6 @@ class RCMPlanner(CostmapPlanner):
         costmap = rcm_costmap(built.costmap.grid, built.free_raw, built.occupied_raw, built.obstacle_counts, self.rcm)
         timings["costmap"] = time.perf_counter() - t
         return costmap
-
-    def plan_costmap(self, costmap, goal):
-        result = self.planner.plan(costmap, (0.0, 0.0), goal)
-        if not result.ok:
-            return DecodedPath.invalid(f"{self.name}: {result.reason}", result.code)
-        return nodes_to_path(resample_path(result.path))
 
 
 @dataclass(frozen=True)
